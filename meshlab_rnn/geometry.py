@@ -1,0 +1,395 @@
+"""Geometric core: per-face and per-vertex quantities and cached mesh topology.
+
+All functions work on ``V (n, 3) float64`` and ``F (m, 3) int64`` arrays,
+never modify their inputs, and are vectorised (no Python loop over faces).
+
+Degenerate-face policy: a face whose area is (numerically) zero gets a zero
+normal and ``valid = False``; it never produces NaN. Such faces have zero
+weight in every area-weighted sum of this package.
+"""
+
+from __future__ import annotations
+
+from functools import cached_property
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from .validation import MeshValidationError, check_faces, check_int, check_mesh, check_positive, check_vertices
+
+__all__ = [
+    "MeshContext",
+    "face_normals",
+    "face_areas",
+    "face_centroids",
+    "vertex_normals",
+    "mean_edge_length",
+    "mean_centroid_distance",
+    "normalize_rows",
+]
+
+# Relative tolerance under which a face counts as degenerate: |cross| <= tol * (longest edge)^2.
+_DEGENERATE_RTOL = 1e-12
+
+
+def normalize_rows(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Normalise the rows of ``X`` to unit length, keeping zero rows at zero.
+
+    Parameters
+    ----------
+    X : numpy.ndarray, shape (k, d)
+
+    Returns
+    -------
+    unit : numpy.ndarray, shape (k, d)
+        A new array; rows of (near) zero length stay exactly zero, never NaN.
+    valid : numpy.ndarray of bool, shape (k,)
+        True where the row could be normalised.
+    """
+    norm = np.linalg.norm(X, axis=1)
+    valid = norm > 1e-300
+    out = np.zeros_like(X, dtype=np.float64)
+    np.divide(X, norm[:, None], out=out, where=valid[:, None])
+    return out, valid
+
+
+def _raw_face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    v0, v1, v2 = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    return np.cross(v1 - v0, v2 - v0)
+
+
+def _unit_face_normals(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    cross = _raw_face_normals(V, F)
+    e = np.stack([V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 1]], V[F[:, 0]] - V[F[:, 2]]], axis=1)
+    longest2 = np.einsum("mki,mki->mk", e, e).max(axis=1)
+    cross_norm = np.linalg.norm(cross, axis=1)
+    valid = cross_norm > _DEGENERATE_RTOL * np.maximum(longest2, 1e-300)
+    N = np.zeros_like(cross)
+    np.divide(cross, cross_norm[:, None], out=N, where=valid[:, None])
+    return N, valid
+
+
+def face_normals(V, F, *, return_valid: bool = False):
+    """Unit face normals (right-hand rule on the vertex order).
+
+    Parameters
+    ----------
+    V : array_like, shape (n, 3)
+    F : array_like, shape (m, 3)
+    return_valid : bool
+        Also return the mask of non-degenerate faces.
+
+    Returns
+    -------
+    N : numpy.ndarray, shape (m, 3), float64
+        Unit normals; a degenerate face has a zero row.
+    valid : numpy.ndarray of bool, shape (m,)
+        Only when ``return_valid`` is True.
+
+    Raises
+    ------
+    MeshValidationError
+        If ``V`` or ``F`` is invalid (see :func:`meshlab_rnn.validation.check_mesh`).
+    """
+    V, F = check_mesh(V, F)
+    N, valid = _unit_face_normals(V, F)
+    return (N, valid) if return_valid else N
+
+
+def face_areas(V, F) -> np.ndarray:
+    """Triangle areas.
+
+    Parameters
+    ----------
+    V : array_like, shape (n, 3)
+    F : array_like, shape (m, 3)
+
+    Returns
+    -------
+    numpy.ndarray, shape (m,), float64
+
+    Raises
+    ------
+    MeshValidationError
+        If ``V`` or ``F`` is invalid.
+    """
+    V, F = check_mesh(V, F)
+    return 0.5 * np.linalg.norm(_raw_face_normals(V, F), axis=1)
+
+
+def face_centroids(V, F) -> np.ndarray:
+    """Triangle centroids.
+
+    Parameters
+    ----------
+    V : array_like, shape (n, 3)
+    F : array_like, shape (m, 3)
+
+    Returns
+    -------
+    numpy.ndarray, shape (m, 3), float64
+
+    Raises
+    ------
+    MeshValidationError
+        If ``V`` or ``F`` is invalid.
+    """
+    V, F = check_mesh(V, F)
+    return V[F].mean(axis=1)
+
+
+def _vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    # The raw cross product has length 2*area, so summing it is area weighting.
+    cross = _raw_face_normals(V, F)
+    acc = np.zeros((V.shape[0], 3))
+    for k in range(3):
+        for d in range(3):
+            acc[:, d] += np.bincount(F[:, k], weights=cross[:, d], minlength=V.shape[0])
+    return normalize_rows(acc)[0]
+
+
+def vertex_normals(V, F) -> np.ndarray:
+    """Area-weighted unit vertex normals.
+
+    Parameters
+    ----------
+    V : array_like, shape (n, 3)
+    F : array_like, shape (m, 3)
+
+    Returns
+    -------
+    numpy.ndarray, shape (n, 3), float64
+        Unit length; an isolated vertex (or one whose faces cancel out) gets a zero row.
+
+    Raises
+    ------
+    MeshValidationError
+        If ``V`` or ``F`` is invalid.
+    """
+    V, F = check_mesh(V, F)
+    return _vertex_normals(V, F)
+
+
+def _unique_edges(F: np.ndarray) -> np.ndarray:
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    e.sort(axis=1)
+    return np.unique(e, axis=0)
+
+
+def mean_edge_length(V, F) -> float:
+    """Mean length of the mesh's unique edges.
+
+    Parameters
+    ----------
+    V : array_like, shape (n, 3)
+    F : array_like, shape (m, 3)
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    MeshValidationError
+        If ``V`` or ``F`` is invalid.
+    """
+    V, F = check_mesh(V, F)
+    E = _unique_edges(F)
+    return float(np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1).mean())
+
+
+def mean_centroid_distance(V, F, *, context: "MeshContext | None" = None) -> float:
+    """Mean distance between the centroids of edge-adjacent faces.
+
+    This is the usual mesh scale for the spatial sigma of normal filters.
+
+    Parameters
+    ----------
+    V : array_like, shape (n, 3)
+    F : array_like, shape (m, 3)
+    context : MeshContext, optional
+        Cached topology of ``F``.
+
+    Returns
+    -------
+    float
+        Falls back to :func:`mean_edge_length` for a mesh without adjacent faces.
+
+    Raises
+    ------
+    MeshValidationError
+        If ``V`` or ``F`` is invalid.
+    """
+    ctx = MeshContext.ensure(V, F, context)
+    V = ctx.check_vertices(V)
+    pairs = ctx.edge_adjacent_pairs
+    if len(pairs) == 0:
+        return mean_edge_length(V, ctx.F)
+    C = V[ctx.F].mean(axis=1)
+    return float(np.linalg.norm(C[pairs[:, 0]] - C[pairs[:, 1]], axis=1).mean())
+
+
+class MeshContext:
+    """Topology of one triangle mesh, computed once and cached.
+
+    Filters, descriptors, the cascade and the vertex update all take an
+    optional ``context=``; passing one context lets many filter iterations and
+    cascade stages reuse the same adjacency and neighbourhoods. A context
+    depends only on the connectivity, so it stays valid while vertices move.
+
+    Parameters
+    ----------
+    F : array_like, shape (m, 3)
+        Triangle indices.
+    n_vertices : int
+        Number of vertices.
+
+    Raises
+    ------
+    MeshValidationError
+        If ``F`` is invalid for ``n_vertices`` vertices.
+    """
+
+    def __init__(self, F, n_vertices: int):
+        n_vertices = check_int(n_vertices, "n_vertices", minimum=1)
+        # A private read-only copy: the caller's array is never aliased or modified.
+        self.F = np.array(check_faces(F, n_vertices), dtype=np.int64, copy=True)
+        self.F.setflags(write=False)
+        self.n_vertices = n_vertices
+        self.n_faces = self.F.shape[0]
+        self._rings: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    @classmethod
+    def from_mesh(cls, V, F) -> "MeshContext":
+        """Build the context of the mesh ``(V, F)``."""
+        V, F = check_mesh(V, F)
+        return cls(F, V.shape[0])
+
+    @classmethod
+    def ensure(cls, V, F, context: "MeshContext | None") -> "MeshContext":
+        """Return ``context`` after checking it matches ``(V, F)``, or build a new one."""
+        if context is None:
+            return cls.from_mesh(V, F)
+        if not isinstance(context, MeshContext):
+            raise MeshValidationError(f"context must be a MeshContext, got {type(context).__name__}")
+        Fa = np.asarray(F)
+        if Fa.shape != context.F.shape or not np.array_equal(Fa, context.F):
+            raise MeshValidationError(
+                f"context was built for faces of shape {context.F.shape}, which differ from F of shape {Fa.shape}"
+            )
+        context.check_vertices(V)
+        return context
+
+    def check_vertices(self, V, *, name: str = "V") -> np.ndarray:
+        """Validate ``V`` against this context's vertex count and return it as float64."""
+        V = check_vertices(V, name=name)
+        if V.shape[0] != self.n_vertices:
+            raise MeshValidationError(
+                f"{name} has {V.shape[0]} vertices but the mesh context expects {self.n_vertices}"
+            )
+        return V
+
+    # --- cached topology -------------------------------------------------
+
+    @cached_property
+    def face_vertex(self) -> sp.csr_matrix:
+        """Incidence matrix, shape (m, n): 1 where face i uses vertex j."""
+        rows = np.repeat(np.arange(self.n_faces), 3)
+        return sp.csr_matrix(
+            (np.ones(rows.size), (rows, self.F.ravel())), shape=(self.n_faces, self.n_vertices)
+        )
+
+    @cached_property
+    def vertex_face_count(self) -> np.ndarray:
+        """Number of faces incident to each vertex, shape (n,)."""
+        return np.bincount(self.F.ravel(), minlength=self.n_vertices)
+
+    @cached_property
+    def edges(self) -> np.ndarray:
+        """Unique undirected edges, shape (e, 2), each row sorted."""
+        return _unique_edges(self.F)
+
+    @cached_property
+    def edge_adjacent_pairs(self) -> np.ndarray:
+        """Pairs of faces that share an edge, shape (p, 2), i < j."""
+        e = np.concatenate([self.F[:, [0, 1]], self.F[:, [1, 2]], self.F[:, [2, 0]]])
+        e.sort(axis=1)
+        face = np.tile(np.arange(self.n_faces), 3)
+        key = e[:, 0] * np.int64(self.n_vertices) + e[:, 1]
+        order = np.argsort(key, kind="stable")
+        k, f = key[order], face[order]
+        same = k[1:] == k[:-1]
+        pairs = np.stack([f[:-1][same], f[1:][same]], axis=1)
+        pairs.sort(axis=1)
+        return pairs
+
+    def face_ring(self, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """Faces within ``k`` vertex rings of each face, itself included.
+
+        Ring 1 is every face that shares at least one vertex with the face;
+        ring k+1 adds the faces that share a vertex with ring k.
+
+        Parameters
+        ----------
+        k : int
+            Ring radius, >= 1.
+
+        Returns
+        -------
+        indptr : numpy.ndarray, shape (m + 1,), int64
+        indices : numpy.ndarray, shape (nnz,), int64
+            CSR layout: the neighbours of face i are ``indices[indptr[i]:indptr[i+1]]``.
+
+        Raises
+        ------
+        MeshValidationError
+            If ``k`` is not an integer >= 1.
+        """
+        k = check_int(k, "k", minimum=1)
+        if k not in self._rings:
+            A = self.face_vertex
+            ring1 = (A @ A.T).tocsr()
+            R = ring1
+            for _ in range(k - 1):
+                R = (R @ ring1).tocsr()
+            R.sum_duplicates()
+            R.sort_indices()
+            self._rings[k] = (R.indptr.astype(np.int64), R.indices.astype(np.int64))
+        return self._rings[k]
+
+    def radius_neighbourhood(self, V, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """Faces whose centroid lies within ``radius`` of each face's centroid (itself included).
+
+        Parameters
+        ----------
+        V : array_like, shape (n, 3)
+            Current vertex positions (geometric neighbourhoods depend on them,
+            so they are not cached).
+        radius : float
+            Euclidean radius, > 0.
+
+        Returns
+        -------
+        indptr, indices : numpy.ndarray
+            CSR layout, as :meth:`face_ring`.
+
+        Raises
+        ------
+        MeshValidationError
+            If ``V`` does not match the context or ``radius`` is not positive.
+        """
+        V = self.check_vertices(V)
+        radius = check_positive(radius, "radius")
+        C = V[self.F].mean(axis=1)
+        tree = cKDTree(C)
+        D = tree.sparse_distance_matrix(tree, radius, output_type="coo_matrix").tocsr()
+        D = (D + sp.identity(self.n_faces, format="csr")).tocsr()
+        D.sum_duplicates()
+        D.sort_indices()
+        return D.indptr.astype(np.int64), D.indices.astype(np.int64)
+
+    @staticmethod
+    def rows_of(indptr: np.ndarray) -> np.ndarray:
+        """Row index of every CSR entry, shape (nnz,)."""
+        return np.repeat(np.arange(indptr.size - 1), np.diff(indptr))
