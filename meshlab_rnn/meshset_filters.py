@@ -1,0 +1,766 @@
+"""PyMeshLab-style filters over a ``pymeshlab.MeshSet``: the edge of the toolkit.
+
+Every callable here takes the ``MeshSet`` first, acts on its **current mesh**
+(as PyMeshLab's own filters do), takes lowercase keyword options and returns
+a ``dict`` of results, like ``MeshSet.apply_filter``. The algorithms are the
+array functions of the core modules; this module only moves arrays in and out
+of the MeshSet.
+
+Writing in place
+----------------
+PyMeshLab has no vertex setter for a mesh that lives inside a MeshSet. The
+filters here therefore write new vertex positions (and face normals, and face
+quality) through per-element custom attributes and PyMeshLab's own
+``compute_coord_by_function`` (``compute_normal_by_function_per_face``,
+``compute_scalar_by_function_per_face``). That keeps the mesh in its layer:
+same id, label, position in the set, connectivity, colours, texture
+coordinates, selection and other attributes; positions are copied exactly
+(double precision). Side effects to know about: a few helper custom
+attributes named ``mrnn_*`` stay on the mesh (PyMeshLab cannot delete custom
+attributes; they are not written to files), and the helper filter calls are
+recorded in the MeshSet's filter script.
+
+By-name calls
+-------------
+:func:`register` makes ``ms.apply_filter("apply_coord_rnn_denoising", ...)``
+and ``ms.apply_coord_rnn_denoising(...)`` work on every MeshSet; PyMeshLab's
+own filters are untouched. :func:`unregister` restores PyMeshLab.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import numbers
+import os
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .geometry import _unit_face_normals, mean_centroid_distance, mean_edge_length
+from .validation import MeshValidationError, check_int, check_nonnegative
+
+__all__ = [
+    "FILTERS",
+    "apply_coord_rnn_denoising",
+    "compute_normal_rnn_per_face",
+    "apply_coord_gaussian_noise",
+    "apply_coord_impulsive_noise",
+    "apply_coord_scan_noise",
+    "apply_coord_bilateral_normal_denoising",
+    "apply_coord_guided_normal_denoising",
+    "get_mean_angular_error",
+    "get_symmetric_hausdorff_distance",
+    "compute_scalar_angular_error_per_face",
+    "resolve_model",
+    "register",
+    "unregister",
+    "is_registered",
+]
+
+log = logging.getLogger(__name__)
+
+
+def _pymeshlab():
+    import pymeshlab
+
+    return pymeshlab
+
+
+# --------------------------------------------------------------------------------------
+# MeshSet access helpers
+# --------------------------------------------------------------------------------------
+
+
+def _check_meshset(ms):
+    """Return the current mesh of ``ms``, raising ``ValueError`` for anything unusable."""
+    pymeshlab = _pymeshlab()
+    if not isinstance(ms, pymeshlab.MeshSet):
+        raise TypeError(f"ms must be a pymeshlab.MeshSet, got {type(ms).__name__}")
+    if ms.mesh_number() == 0:
+        raise ValueError("the MeshSet is empty: load or add a mesh first")
+    cid = ms.current_mesh_id()
+    if not ms.mesh_id_exists(cid):  # PyMeshLab segfaults on a stale id; never touch it
+        raise ValueError(f"the MeshSet has no valid current mesh (current id {cid}); call ms.set_current_mesh(id)")
+    return ms.current_mesh()
+
+
+def _check_mesh_id(ms, mesh_id, name: str = "reference_mesh") -> int:
+    """Validate a mesh id of ``ms`` (PyMeshLab segfaults on an id that does not exist)."""
+    if isinstance(mesh_id, bool) or not isinstance(mesh_id, numbers.Integral):
+        raise ValueError(f"{name} must be an integer mesh id, got {mesh_id!r}")
+    mesh_id = int(mesh_id)
+    if mesh_id < 0 or not ms.mesh_id_exists(mesh_id):
+        ids = _mesh_ids(ms)
+        raise ValueError(f"{name}={mesh_id} is not a mesh of this MeshSet (mesh ids: {ids})")
+    return mesh_id
+
+
+def _mesh_ids(ms) -> list[int]:
+    ids, k = [], 0
+    # ids are never reused and grow monotonically; scan until all meshes are found
+    n = ms.mesh_number()
+    while len(ids) < n and k < 100000:
+        if ms.mesh_id_exists(k):
+            ids.append(k)
+        k += 1
+    return ids
+
+
+def _ensure_compact(mesh) -> None:
+    if not mesh.is_compact():
+        log.info("compacting mesh %r (it holds deleted elements) before writing attributes", mesh.label())
+        mesh.compact()
+
+
+def _mesh_arrays(mesh, what: str = "mesh") -> tuple[np.ndarray, np.ndarray]:
+    """(V float64, F int64) of a pymeshlab.Mesh, raising ValueError for meshes without triangles."""
+    if mesh.face_number() == 0:
+        kind = "a point cloud" if mesh.vertex_number() else "empty"
+        raise MeshValidationError(f"{what} {mesh.label()!r} (id {mesh.id()}) has no triangles: it is {kind}")
+    _ensure_compact(mesh)
+    V = np.array(mesh.vertex_matrix(), dtype=np.float64)
+    F = np.array(mesh.face_matrix(), dtype=np.int64)
+    if not np.isfinite(V).all():
+        raise MeshValidationError(f"{what} {mesh.label()!r} has NaN or inf vertex coordinates")
+    return V, F
+
+
+_counter = itertools.count()
+_counter_lock = threading.Lock()
+
+
+def _scratch_names(prefix: str) -> tuple[str, str, str]:
+    # Custom attribute names cannot be reused on a mesh (PyMeshLab refuses an existing
+    # name and cannot delete one), so each write gets fresh names.
+    with _counter_lock:
+        k = next(_counter)
+    tag = f"mrnn_{prefix}_{os.getpid()}_{k}"
+    return f"{tag}_x", f"{tag}_y", f"{tag}_z"
+
+
+def _write_vertices(ms, V_new: np.ndarray) -> None:
+    """Set the current mesh's vertex positions exactly, keeping the mesh in its layer."""
+    mesh = ms.current_mesh()
+    _ensure_compact(mesh)
+    V_new = np.asarray(V_new, dtype=np.float64)
+    if V_new.shape != (mesh.vertex_number(), 3) or not np.isfinite(V_new).all():
+        raise MeshValidationError(
+            f"new vertices must be finite with shape ({mesh.vertex_number()}, 3), got shape {V_new.shape}"
+        )
+    names = _scratch_names("v")
+    for k, name in enumerate(names):
+        mesh.add_vertex_custom_scalar_attribute(np.ascontiguousarray(V_new[:, k]), name)
+    ms.compute_coord_by_function(x=names[0], y=names[1], z=names[2], onselected=False)
+    # compute_coord_by_function recomputes normals and the bounding box of the mesh.
+
+
+def _write_face_normals(ms, N: np.ndarray) -> None:
+    mesh = ms.current_mesh()
+    _ensure_compact(mesh)
+    N = np.asarray(N, dtype=np.float64)
+    names = _scratch_names("fn")
+    for k, name in enumerate(names):
+        mesh.add_face_custom_scalar_attribute(np.ascontiguousarray(N[:, k]), name)
+    ms.compute_normal_by_function_per_face(x=names[0], y=names[1], z=names[2], onselected=False)
+
+
+def _write_face_quality(ms, q: np.ndarray) -> None:
+    mesh = ms.current_mesh()
+    _ensure_compact(mesh)
+    name = _scratch_names("fq")[0]
+    mesh.add_face_custom_scalar_attribute(np.ascontiguousarray(q, dtype=np.float64), name)
+    ms.compute_scalar_by_function_per_face(q=name, normalize=False, map=False, onselected=False)
+
+
+def _selection_mask(mesh, F: np.ndarray, selected: bool) -> np.ndarray | None:
+    """Vertices that may move: None (all) or a bool mask of the vertices of selected faces."""
+    if not selected:
+        return None
+    fsel = np.asarray(mesh.face_selection_array(), dtype=bool)
+    mask = np.zeros(mesh.vertex_number(), dtype=bool)
+    mask[F[fsel].ravel()] = True
+    if not mask.any():
+        log.warning("selected=True but no face of mesh %r is selected: nothing moves", mesh.label())
+    return mask
+
+
+def _apply_moves(ms, V: np.ndarray, V_new: np.ndarray, mask: np.ndarray | None, t0: float) -> dict:
+    if mask is not None:
+        V_new = np.where(mask[:, None], V_new, V)
+    if not np.isfinite(V_new).all():
+        raise MeshValidationError("the filter produced NaN or inf vertex positions; the mesh was not changed")
+    d = np.linalg.norm(V_new - V, axis=1)
+    moved = d > 0
+    if moved.any():
+        _write_vertices(ms, V_new)
+    return {
+        "moved_vertices": int(moved.sum()),
+        "max_displacement": float(d.max()),
+        "mean_displacement": float(d.mean()),
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+def _length(value, *, scale: float, diag: float, name: str) -> float:
+    """A mesh-relative length: a float (times ``scale``), PureValue (absolute) or PercentageValue (% of diag).
+
+    Returned relative to ``scale``.
+    """
+    pymeshlab = _pymeshlab()
+    if isinstance(value, pymeshlab.PureValue):
+        return check_nonnegative(float(value.value()), name) / scale
+    if isinstance(value, pymeshlab.PercentageValue):
+        return check_nonnegative(float(value.value()), name) / 100.0 * diag / scale
+    return check_nonnegative(value, name)
+
+
+def _diag(V: np.ndarray) -> float:
+    return float(np.linalg.norm(np.ptp(V, axis=0)))
+
+
+# --------------------------------------------------------------------------------------
+# Models
+# --------------------------------------------------------------------------------------
+
+_model_cache: dict = {}
+_model_lock = threading.Lock()
+
+
+def resolve_model(model=None):
+    """Return a loaded model for ``model``: None (the shipped default), a name, a path or a model.
+
+    Loaded models are cached per process (a path by its modification time).
+
+    Raises
+    ------
+    ValueError
+        If the name is unknown or the file is not a model (``meshlab_rnn.cascade.ModelError``).
+    OSError
+        If the file cannot be read.
+    """
+    if model is not None and not isinstance(model, (str, os.PathLike)):
+        if not hasattr(model, "denoise") or not hasattr(model, "predict_normals"):
+            raise TypeError(f"model must be None, a name, a path or a loaded model, got {type(model).__name__}")
+        return model
+    from .models import load_model
+
+    if model is None:
+        key = (None,)
+    else:
+        p = Path(model)
+        key = (str(p.resolve()), p.stat().st_mtime_ns) if p.is_file() else (str(model),)
+    with _model_lock:
+        if key not in _model_cache:
+            _model_cache[key] = load_model(None if model is None else str(model))
+        return _model_cache[key]
+
+
+# --------------------------------------------------------------------------------------
+# Filters
+# --------------------------------------------------------------------------------------
+
+
+def apply_coord_rnn_denoising(ms, model=None, *, vertex_iterations=None, selected: bool = False) -> dict:
+    """Denoise the current mesh with the learned cascade, in place (same layer, label and id).
+
+    Parameters
+    ----------
+    ms : pymeshlab.MeshSet
+    model : None, str, os.PathLike or model
+        None: the shipped default model; a model name (``"scan"``); a path to a saved
+        model; or a loaded model (anything with ``denoise``/``predict_normals``).
+    vertex_iterations : int, optional
+        Iterations of the vertex update; None uses the model's own setting.
+    selected : bool
+        Only move the vertices of the selected faces.
+
+    Returns
+    -------
+    dict
+        ``moved_vertices``, ``max_displacement``, ``mean_displacement``, ``seconds``.
+
+    Raises
+    ------
+    ValueError
+        Empty MeshSet, a mesh without triangles, an unknown model (``ModelError``).
+    """
+    t0 = time.perf_counter()
+    mesh = _check_meshset(ms)
+    V, F = _mesh_arrays(mesh)
+    if vertex_iterations is not None:
+        vertex_iterations = check_int(vertex_iterations, "vertex_iterations")
+    mask = _selection_mask(mesh, F, selected)
+    mdl = resolve_model(model)
+    V_new = np.asarray(mdl.denoise(V, F, vertex_iterations=vertex_iterations), dtype=np.float64)
+    return _apply_moves(ms, V, V_new, mask, t0)
+
+
+def compute_normal_rnn_per_face(ms, model=None, *, selected: bool = False) -> dict:
+    """Set the current mesh's face normals to the model's denoised normals; vertices stay put.
+
+    Parameters
+    ----------
+    ms : pymeshlab.MeshSet
+    model : None, str, os.PathLike or model
+        As for :func:`apply_coord_rnn_denoising`.
+    selected : bool
+        Only set the normals of the selected faces; the others keep their normals.
+
+    Returns
+    -------
+    dict
+        ``changed_faces``, ``mean_change`` (degrees, vs the current normals), ``seconds``.
+
+    Raises
+    ------
+    ValueError
+        As for :func:`apply_coord_rnn_denoising`.
+    """
+    t0 = time.perf_counter()
+    mesh = _check_meshset(ms)
+    V, F = _mesh_arrays(mesh)
+    mdl = resolve_model(model)
+    N = np.asarray(mdl.predict_normals(V, F), dtype=np.float64)
+    if N.shape != F.shape or not np.isfinite(N).all():
+        raise MeshValidationError(f"the model returned normals of shape {N.shape} for {F.shape[0]} faces")
+    old = np.array(mesh.face_normal_matrix(), dtype=np.float64)
+    if selected:
+        fsel = np.asarray(mesh.face_selection_array(), dtype=bool)
+        N = np.where(fsel[:, None], N, old)
+        changed = int(fsel.sum())
+    else:
+        changed = F.shape[0]
+    from .metrics import normal_angular_errors
+
+    delta = normal_angular_errors(N, old)
+    _write_face_normals(ms, N)
+    return {"changed_faces": changed, "mean_change": float(delta.mean()), "seconds": time.perf_counter() - t0}
+
+
+def _noise_common(ms, fn, *, selected, **kw) -> dict:
+    t0 = time.perf_counter()
+    mesh = _check_meshset(ms)
+    V, F = _mesh_arrays(mesh)
+    mask = _selection_mask(mesh, F, selected)
+    V_new = np.asarray(fn(V, F, **kw), dtype=np.float64)
+    return _apply_moves(ms, V, V_new, mask, t0)
+
+
+def _noise_level(V, F, level):
+    return _length(level, scale=mean_edge_length(V, F), diag=_diag(V), name="level")
+
+
+def apply_coord_gaussian_noise(
+    ms, *, level=0.2, seed=None, direction: str = "normal", selected: bool = False
+) -> dict:
+    """Add zero-mean Gaussian noise to the current mesh (see :func:`meshlab_rnn.noise.gaussian_noise`).
+
+    Parameters
+    ----------
+    ms : pymeshlab.MeshSet
+    level : float, pymeshlab.PureValue or pymeshlab.PercentageValue
+        Standard deviation: a float is a multiple of the mean edge length (the benchmark
+        convention), a PureValue an absolute length, a PercentageValue a percentage of
+        the bounding-box diagonal.
+    seed : int, optional
+        Random seed; None draws fresh noise.
+    direction : {"normal", "random"}
+        Along the vertex normals, or in random directions.
+    selected : bool
+        Only displace the vertices of the selected faces.
+
+    Returns
+    -------
+    dict
+        ``moved_vertices``, ``max_displacement``, ``mean_displacement``, ``seconds``.
+
+    Raises
+    ------
+    ValueError
+        On an empty MeshSet or invalid parameters.
+    """
+    from .noise import gaussian_noise
+
+    mesh = _check_meshset(ms)
+    V, F = _mesh_arrays(mesh)
+    lvl = _noise_level(V, F, level)
+    return _noise_common(ms, gaussian_noise, selected=selected, level=lvl, direction=direction, seed=seed)
+
+
+def apply_coord_impulsive_noise(
+    ms, *, level=0.5, fraction: float = 0.1, seed=None, direction: str = "normal", selected: bool = False
+) -> dict:
+    """Displace a random fraction of the vertices (see :func:`meshlab_rnn.noise.impulsive_noise`).
+
+    Parameters
+    ----------
+    ms : pymeshlab.MeshSet
+    level : float, pymeshlab.PureValue or pymeshlab.PercentageValue
+        Impulse standard deviation (as for :func:`apply_coord_gaussian_noise`).
+    fraction : float
+        Fraction of the vertices displaced, in [0, 1].
+    seed : int, optional
+    direction : {"normal", "random"}
+    selected : bool
+        Only displace the vertices of the selected faces.
+
+    Returns
+    -------
+    dict
+        As for :func:`apply_coord_gaussian_noise`.
+
+    Raises
+    ------
+    ValueError
+        On an empty MeshSet or invalid parameters.
+    """
+    from .noise import impulsive_noise
+
+    mesh = _check_meshset(ms)
+    V, F = _mesh_arrays(mesh)
+    lvl = _noise_level(V, F, level)
+    return _noise_common(
+        ms, impulsive_noise, selected=selected, level=lvl, fraction=fraction, direction=direction, seed=seed
+    )
+
+
+def apply_coord_scan_noise(ms, *, level=0.3, view_direction=None, seed=None, selected: bool = False) -> dict:
+    """Add scanner-like noise (see ``meshlab_rnn.noise.scan_noise``, when available).
+
+    Parameters
+    ----------
+    ms : pymeshlab.MeshSet
+    level : float, pymeshlab.PureValue or pymeshlab.PercentageValue
+        Noise magnitude (as for :func:`apply_coord_gaussian_noise`).
+    view_direction : array_like of 3 floats, optional
+        The scanner's viewing direction; None lets the noise model choose.
+    seed : int, optional
+    selected : bool
+
+    Returns
+    -------
+    dict
+        As for :func:`apply_coord_gaussian_noise`.
+
+    Raises
+    ------
+    ValueError
+        If this installation has no scan noise model, or on invalid parameters.
+    """
+    try:
+        from .noise import scan_noise
+    except ImportError:
+        raise ValueError("scan noise is not available in this version of meshlab-rnn") from None
+    mesh = _check_meshset(ms)
+    V, F = _mesh_arrays(mesh)
+    lvl = _noise_level(V, F, level)
+    return _noise_common(ms, scan_noise, selected=selected, level=lvl, view_direction=view_direction, seed=seed)
+
+
+def _classical(ms, fn, sigma_s, sigma_r, normal_iterations, vertex_iterations, selected) -> dict:
+    t0 = time.perf_counter()
+    mesh = _check_meshset(ms)
+    V, F = _mesh_arrays(mesh)
+    mask = _selection_mask(mesh, F, selected)
+    s = _length(sigma_s, scale=mean_centroid_distance(V, F), diag=_diag(V), name="sigma_s")
+    V_new = fn(
+        V,
+        F,
+        sigma_s=s,
+        sigma_r=sigma_r,
+        normal_iterations=normal_iterations,
+        vertex_iterations=vertex_iterations,
+    )
+    return _apply_moves(ms, V, V_new, mask, t0)
+
+
+def apply_coord_bilateral_normal_denoising(
+    ms,
+    *,
+    sigma_s=1.0,
+    sigma_r: float = 0.35,
+    normal_iterations: int = 20,
+    vertex_iterations: int = 10,
+    selected: bool = False,
+) -> dict:
+    """Bilateral normal filtering (BNF) and vertex update, in place on the current mesh.
+
+    Parameters
+    ----------
+    ms : pymeshlab.MeshSet
+    sigma_s : float, pymeshlab.PureValue or pymeshlab.PercentageValue
+        Spatial sigma: a float is a multiple of the mean adjacent-centroid distance, a
+        PureValue an absolute length, a PercentageValue a percentage of the bbox diagonal.
+    sigma_r : float
+        Range sigma on normal differences.
+    normal_iterations, vertex_iterations : int
+        Iterations of the normal filter and of the vertex update.
+    selected : bool
+        Only move the vertices of the selected faces.
+
+    Returns
+    -------
+    dict
+        ``moved_vertices``, ``max_displacement``, ``mean_displacement``, ``seconds``.
+
+    Raises
+    ------
+    ValueError
+        On an empty MeshSet or invalid parameters.
+    """
+    from .classical import denoise_bnf
+
+    return _classical(ms, denoise_bnf, sigma_s, sigma_r, normal_iterations, vertex_iterations, selected)
+
+
+def apply_coord_guided_normal_denoising(
+    ms,
+    *,
+    sigma_s=1.0,
+    sigma_r: float = 0.35,
+    normal_iterations: int = 20,
+    vertex_iterations: int = 10,
+    selected: bool = False,
+) -> dict:
+    """Guided normal filtering (GNF) and vertex update, in place on the current mesh.
+
+    Parameters and returned dict as for :func:`apply_coord_bilateral_normal_denoising`.
+
+    Raises
+    ------
+    ValueError
+        On an empty MeshSet or invalid parameters.
+    """
+    from .classical import denoise_gnf
+
+    return _classical(ms, denoise_gnf, sigma_s, sigma_r, normal_iterations, vertex_iterations, selected)
+
+
+def _angular_errors_vs(ms, reference_mesh) -> np.ndarray:
+    from .metrics import angular_errors
+
+    mesh = _check_meshset(ms)
+    ref_id = _check_mesh_id(ms, reference_mesh)
+    V, F = _mesh_arrays(mesh)
+    Vr, Fr = _mesh_arrays(ms.mesh(ref_id), "reference mesh")
+    if Vr.shape != V.shape or Fr.shape != F.shape or not np.array_equal(Fr, F):
+        raise MeshValidationError(
+            f"the angular error needs the same connectivity: current mesh has {V.shape[0]} vertices and "
+            f"{F.shape[0]} faces, reference mesh {ref_id} has {Vr.shape[0]} vertices and {Fr.shape[0]} faces"
+            + ("" if Fr.shape != F.shape else " (or a different face order)")
+        )
+    return angular_errors(V, F, Vr, Fr)
+
+
+def get_mean_angular_error(ms, *, reference_mesh: int) -> dict:
+    """Angular error (paper Eq 14) of the current mesh's face normals against a reference mesh.
+
+    Parameters
+    ----------
+    ms : pymeshlab.MeshSet
+    reference_mesh : int
+        Id of the ground-truth mesh in ``ms``; it must have the current mesh's connectivity.
+
+    Returns
+    -------
+    dict
+        ``mean``, ``median``, ``max`` (degrees) and ``faces``.
+
+    Raises
+    ------
+    ValueError
+        On an unknown mesh id or different connectivity.
+    """
+    e = _angular_errors_vs(ms, reference_mesh)
+    return {"mean": float(e.mean()), "median": float(np.median(e)), "max": float(e.max()), "faces": int(e.size)}
+
+
+def get_symmetric_hausdorff_distance(ms, *, reference_mesh: int, sampled: bool = True, samples=None) -> dict:
+    """Symmetric Hausdorff distances (paper Eq 15-16) of the current mesh to a reference mesh.
+
+    Parameters
+    ----------
+    ms : pymeshlab.MeshSet
+    reference_mesh : int
+        Id of the reference mesh in ``ms`` (any connectivity).
+    sampled : bool
+        Also compute the surface-sampled distance (PyMeshLab sampling; slower).
+    samples : int, optional
+        Surface samples per direction (see :func:`meshlab_rnn.metrics.surface_hausdorff`).
+
+    Returns
+    -------
+    dict
+        ``vertex_hausdorff``, ``surface_hausdorff`` (only when ``sampled``) and
+        ``diag_mesh`` (the reference's bounding-box diagonal, to make them relative).
+
+    Raises
+    ------
+    ValueError
+        On an unknown mesh id or a mesh without triangles.
+    """
+    from .metrics import surface_hausdorff, vertex_hausdorff
+
+    mesh = _check_meshset(ms)
+    ref_id = _check_mesh_id(ms, reference_mesh)
+    V, F = _mesh_arrays(mesh)
+    Vr, Fr = _mesh_arrays(ms.mesh(ref_id), "reference mesh")
+    out = {"vertex_hausdorff": vertex_hausdorff(V, Vr)}
+    if sampled:
+        out["surface_hausdorff"] = surface_hausdorff(V, F, Vr, Fr, samples=samples)
+    out["diag_mesh"] = _diag(Vr)
+    return out
+
+
+def compute_scalar_angular_error_per_face(
+    ms, *, reference_mesh: int, colorize: bool = True, max_angle=None, colormap: str = "RGB"
+) -> dict:
+    """Store the per-face angular error (degrees) against a reference as face quality.
+
+    For viewing in MeshLab: the error becomes the face quality (scalar) of the
+    current mesh, and with ``colorize`` the face colour, through PyMeshLab's
+    ``compute_color_from_scalar_per_face`` (red = small error, blue = large, in
+    PyMeshLab's ``RGB`` ramp).
+
+    Parameters
+    ----------
+    ms : pymeshlab.MeshSet
+    reference_mesh : int
+        Id of the ground-truth mesh; it must have the current mesh's connectivity.
+    colorize : bool
+        Also set face colours from the error.
+    max_angle : float, optional
+        Angle (degrees) at the top of the colour ramp; None: the largest error.
+    colormap : str
+        Any colormap of ``compute_color_from_scalar_per_face`` (e.g. ``"RGB"``, ``"Viridis"``).
+
+    Returns
+    -------
+    dict
+        ``mean``, ``median``, ``max`` (degrees), ``faces``, and ``max_angle`` used for colours.
+
+    Raises
+    ------
+    ValueError
+        On an unknown mesh id or different connectivity.
+    """
+    e = _angular_errors_vs(ms, reference_mesh)
+    _write_face_quality(ms, e)
+    top = float(e.max()) if max_angle is None else check_nonnegative(max_angle, "max_angle")
+    if colorize:
+        ms.compute_color_from_scalar_per_face(minval=0.0, maxval=max(top, 1e-9), colormap=colormap)
+    return {
+        "mean": float(e.mean()),
+        "median": float(np.median(e)),
+        "max": float(e.max()),
+        "faces": int(e.size),
+        "max_angle": top,
+    }
+
+
+FILTERS = {
+    f.__name__: f
+    for f in (
+        apply_coord_rnn_denoising,
+        compute_normal_rnn_per_face,
+        apply_coord_gaussian_noise,
+        apply_coord_impulsive_noise,
+        apply_coord_scan_noise,
+        apply_coord_bilateral_normal_denoising,
+        apply_coord_guided_normal_denoising,
+        get_mean_angular_error,
+        get_symmetric_hausdorff_distance,
+        compute_scalar_angular_error_per_face,
+    )
+}
+"""Our filters by name, for :func:`register` and the CLI."""
+
+
+# --------------------------------------------------------------------------------------
+# By-name registration on pymeshlab.MeshSet
+# --------------------------------------------------------------------------------------
+
+_state: dict = {"original": None, "methods": []}
+_reg_lock = threading.Lock()
+
+
+def _method(fn):
+    def method(self, *args, **kwargs):
+        return fn(self, *args, **kwargs)
+
+    method.__name__ = fn.__name__
+    method.__qualname__ = f"MeshSet.{fn.__name__}"
+    method.__doc__ = fn.__doc__
+    method._meshlab_rnn = True
+    return method
+
+
+def is_registered() -> bool:
+    """Whether :func:`register` is in effect."""
+    return _state["original"] is not None
+
+
+def register() -> list[str]:
+    """Make our filters callable by name on every ``pymeshlab.MeshSet``.
+
+    After it, ``ms.apply_filter("apply_coord_rnn_denoising", model="scan")`` and
+    ``ms.apply_coord_rnn_denoising(model="scan")`` work. ``MeshSet.apply_filter``
+    is wrapped: names of ours go to our callables, every other name (all of
+    PyMeshLab's own filters) to PyMeshLab unchanged. A name PyMeshLab itself
+    defines is never shadowed. Calling it again does nothing.
+
+    Returns
+    -------
+    list of str
+        The names registered.
+    """
+    pymeshlab = _pymeshlab()
+    MeshSet = pymeshlab.MeshSet
+    with _reg_lock:
+        if _state["original"] is not None:
+            return sorted(_state["methods"])
+        native = set(pymeshlab.filter_list())
+        ours = {name: fn for name, fn in FILTERS.items() if name not in native}
+        for name in set(FILTERS) - set(ours):
+            log.warning("PyMeshLab defines a filter %r itself; keeping PyMeshLab's", name)
+        original = MeshSet.apply_filter
+
+        def apply_filter(self, filter_name, **kwargs):
+            fn = ours.get(filter_name)
+            if fn is None:
+                return original(self, filter_name, **kwargs)
+            return fn(self, **kwargs)
+
+        apply_filter.__doc__ = original.__doc__
+        apply_filter.__name__ = "apply_filter"
+        apply_filter._meshlab_rnn = True
+        MeshSet.apply_filter = apply_filter
+        added = []
+        for name, fn in ours.items():
+            if name in MeshSet.__dict__ and not getattr(MeshSet.__dict__[name], "_meshlab_rnn", False):
+                log.warning("pymeshlab.MeshSet already has an attribute %r; not replacing it", name)
+                continue
+            setattr(MeshSet, name, _method(fn))
+            added.append(name)
+        _state["original"] = original
+        _state["methods"] = added
+        log.debug("registered %d meshlab-rnn filters on pymeshlab.MeshSet", len(added))
+        return sorted(added)
+
+
+def unregister() -> None:
+    """Undo :func:`register`: PyMeshLab's ``apply_filter`` is restored and our methods removed."""
+    pymeshlab = _pymeshlab()
+    MeshSet = pymeshlab.MeshSet
+    with _reg_lock:
+        if _state["original"] is None:
+            return
+        MeshSet.apply_filter = _state["original"]
+        for name in _state["methods"]:
+            if getattr(MeshSet.__dict__.get(name), "_meshlab_rnn", False):
+                delattr(MeshSet, name)
+        _state["original"] = None
+        _state["methods"] = []
