@@ -1,0 +1,729 @@
+"""Procedural training shapes: CAD-like solids with sharp features, and simple primitives.
+
+The training set of organic scans has few parts with sharp creases and flat
+faces, while mesh-denoising benchmarks are full of them. :func:`cad_shape`
+fills the gap with random solids built by constructive solid geometry
+(``manifold3d``, the optional ``train`` extra) and remeshed with PyMeshLab's
+isotropic explicit remeshing, so that their triangles look like those of a
+scanned or benchmark mesh (near-uniform, near-equilateral) while the creases
+survive (edges sharper than ``featuredeg`` = 30 degrees are kept as features).
+
+Every generated shape is
+
+* a closed, two-manifold, consistently and outwardly oriented triangle mesh
+  (every undirected edge is shared by exactly two faces, each directed edge
+  occurs once, the signed volume is positive), without self-intersections;
+* normalised: centred on its bounding-box centre, with bounding-box diagonal 1
+  (so the mean edge length follows from ``target_faces``);
+* randomly rotated, and fully determined by its ``seed``.
+
+The kinds are generic primitives and random combinations of them; none is
+modelled after a benchmark object.
+
+:func:`icosphere`, :func:`box` and :func:`plane_grid` are plain-numpy
+primitives with known answers for tests and examples.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+from .validation import MeshValidationError, check_int, check_mesh, check_positive
+
+__all__ = [
+    "SHAPE_KINDS",
+    "cad_shape",
+    "cad_shapes",
+    "icosphere",
+    "box",
+    "plane_grid",
+    "sharp_edge_fraction",
+    "is_closed_oriented",
+]
+
+logger = logging.getLogger(__name__)
+
+#: Names accepted by ``cad_shape(kind=...)``.
+SHAPE_KINDS: tuple[str, ...] = (
+    "box",
+    "cylinder",
+    "frustum",
+    "prism",
+    "chamfered_box",
+    "bevelled_box",
+    "extrusion",
+    "stepped_block",
+    "holed_block",
+    "revolved",
+    "boolean",
+    "sphere_box",
+    "capped_cylinder",
+)
+
+_SEGMENTS = 96  # circular segments of round primitives: 3.75 degrees between facets, far below featuredeg
+_FEATURE_DEG = 30.0
+_MAX_ATTEMPTS = 12
+
+
+# ---------------------------------------------------------------------------
+# plain-numpy primitives
+# ---------------------------------------------------------------------------
+
+
+def icosphere(subdivisions: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """A unit-radius geodesic sphere centred at the origin.
+
+    Parameters
+    ----------
+    subdivisions : int
+        Number of 1-to-4 midpoint subdivisions of the icosahedron, >= 0.
+
+    Returns
+    -------
+    V : numpy.ndarray, shape (10 * 4**s + 2, 3), float64
+        Vertices, all at distance 1 from the origin.
+    F : numpy.ndarray, shape (20 * 4**s, 3), int64
+        Outward (counter-clockwise seen from outside) triangles.
+
+    Raises
+    ------
+    MeshValidationError
+        If ``subdivisions`` is not an integer >= 0.
+    """
+    subdivisions = check_int(subdivisions, "subdivisions", minimum=0)
+    t = (1.0 + math.sqrt(5.0)) / 2.0
+    V = np.array(
+        [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0],
+         [0, -1, t], [0, 1, t], [0, -1, -t], [0, 1, -t],
+         [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]],
+        dtype=np.float64,
+    )
+    F = np.array(
+        [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11],
+         [1, 5, 9], [5, 11, 4], [11, 10, 2], [10, 7, 6], [7, 1, 8],
+         [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9],
+         [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]],
+        dtype=np.int64,
+    )
+    V /= np.linalg.norm(V, axis=1, keepdims=True)
+    for _ in range(subdivisions):
+        n = V.shape[0]
+        E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+        uniq, inv = np.unique(E, axis=0, return_inverse=True)
+        inv = inv.reshape(-1)
+        mid = V[uniq[:, 0]] + V[uniq[:, 1]]
+        mid /= np.linalg.norm(mid, axis=1, keepdims=True)
+        m = F.shape[0]
+        a, b, c = F[:, 0], F[:, 1], F[:, 2]
+        ab, bc, ca = n + inv[:m], n + inv[m:2 * m], n + inv[2 * m:]
+        F = np.concatenate([
+            np.stack([a, ab, ca], 1), np.stack([b, bc, ab], 1),
+            np.stack([c, ca, bc], 1), np.stack([ab, bc, ca], 1),
+        ])
+        V = np.vstack([V, mid])
+    return V, F
+
+
+def box(size=(1.0, 1.0, 1.0), *, target_faces: int = 1200) -> tuple[np.ndarray, np.ndarray]:
+    """An axis-aligned box centred at the origin, each side a regular grid of right triangles.
+
+    Parameters
+    ----------
+    size : sequence of 3 floats
+        Edge lengths along x, y, z, each > 0.
+    target_faces : int
+        Approximate number of triangles (>= 12). Each axis is split into
+        ``max(1, round(size_i / h))`` segments, with ``h`` chosen so the total
+        is close to this number.
+
+    Returns
+    -------
+    V : numpy.ndarray, shape (n, 3), float64
+    F : numpy.ndarray, shape (m, 3), int64
+        A closed, outwardly oriented two-manifold; the 12 box edges are 90 degree creases.
+
+    Raises
+    ------
+    MeshValidationError
+        On a size that is not three positive numbers, or ``target_faces`` < 12.
+    """
+    s = np.asarray(size, dtype=np.float64) if not isinstance(size, str) else np.array([])
+    if s.shape != (3,) or not np.isfinite(s).all() or (s <= 0).any():
+        raise MeshValidationError(f"size must be three positive numbers, got {size!r}")
+    target_faces = check_int(target_faces, "target_faces", minimum=12)
+    area = 2.0 * (s[0] * s[1] + s[1] * s[2] + s[2] * s[0])
+    h = math.sqrt(2.0 * area / target_faces)
+    nseg = np.maximum(1, np.rint(s / h)).astype(np.int64)
+    keys, tris = [], []
+    for ax in range(3):
+        u, v = [a for a in range(3) if a != ax]
+        iu, iv = np.meshgrid(np.arange(nseg[u]), np.arange(nseg[v]), indexing="ij")
+        iu, iv = iu.ravel(), iv.ravel()
+        for side in (0, nseg[ax]):
+            quad = np.zeros((iu.size, 4, 3), dtype=np.int64)
+            quad[:, :, ax] = side
+            for k, (du, dv) in enumerate(((0, 0), (1, 0), (1, 1), (0, 1))):
+                quad[:, k, u] = iu + du
+                quad[:, k, v] = iv + dv
+            t = np.concatenate([quad[:, [0, 1, 2]], quad[:, [0, 2, 3]]])
+            # orient outward: the normal's ax-component must point away from the box
+            nrm = np.cross(t[0, 1] - t[0, 0], t[0, 2] - t[0, 0])[ax]
+            outward = 1 if side > 0 else -1
+            if nrm * outward < 0:
+                t = t[:, [0, 2, 1]]
+            tris.append(t.reshape(-1, 3))
+    allv = np.concatenate(tris)
+    keys, inv = np.unique(allv, axis=0, return_inverse=True)
+    V = keys / nseg * s - s / 2.0
+    F = inv.reshape(-1, 3).astype(np.int64)
+    return V.astype(np.float64), F
+
+
+def plane_grid(n: int = 20) -> tuple[np.ndarray, np.ndarray]:
+    """An open, flat ``n`` x ``n`` grid of squares on the unit square ``[0, 1]^2`` at z = 0.
+
+    Parameters
+    ----------
+    n : int
+        Squares per side, >= 1; each square is split into two triangles.
+
+    Returns
+    -------
+    V : numpy.ndarray, shape ((n + 1)**2, 3), float64
+    F : numpy.ndarray, shape (2 * n**2, 3), int64
+        Triangles with normal +z.
+
+    Raises
+    ------
+    MeshValidationError
+        If ``n`` is not an integer >= 1.
+    """
+    n = check_int(n, "n", minimum=1)
+    x, y = np.meshgrid(np.linspace(0.0, 1.0, n + 1), np.linspace(0.0, 1.0, n + 1), indexing="ij")
+    V = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    a = (i * (n + 1) + j).ravel()
+    b, c, d = a + (n + 1), a + (n + 2), a + 1
+    F = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]).astype(np.int64)
+    return V, F
+
+
+# ---------------------------------------------------------------------------
+# checks
+# ---------------------------------------------------------------------------
+
+
+def is_closed_oriented(V, F) -> bool:
+    """Whether a mesh is a closed, consistently and outwardly oriented two-manifold.
+
+    True when every directed edge occurs exactly once and its reverse occurs
+    too (so every undirected edge has exactly two faces, oriented coherently),
+    no face is degenerate in its indices, and the signed volume is positive.
+
+    Parameters
+    ----------
+    V : array_like, shape (n, 3)
+    F : array_like, shape (m, 3)
+
+    Returns
+    -------
+    bool
+
+    Raises
+    ------
+    MeshValidationError
+        If the arrays are invalid.
+    """
+    V, F = check_mesh(V, F)
+    if ((F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0])).any():
+        return False
+    n = np.int64(V.shape[0])
+    a = np.concatenate([F[:, 0], F[:, 1], F[:, 2]])
+    b = np.concatenate([F[:, 1], F[:, 2], F[:, 0]])
+    fwd = a * n + b
+    if np.unique(fwd).size != fwd.size:
+        return False
+    rev = np.sort(b * n + a)
+    if not np.array_equal(np.sort(fwd), rev):
+        return False
+    return _signed_volume(V, F) > 0
+
+
+def _signed_volume(V: np.ndarray, F: np.ndarray) -> float:
+    return float(np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])).sum() / 6.0)
+
+
+def sharp_edge_fraction(V, F, *, angle: float = 60.0) -> float:
+    """Fraction of interior edges whose dihedral angle (between face normals) exceeds ``angle``.
+
+    Parameters
+    ----------
+    V : array_like, shape (n, 3)
+    F : array_like, shape (m, 3)
+    angle : float
+        Threshold in degrees, > 0.
+
+    Returns
+    -------
+    float
+        In [0, 1]; 0 when the mesh has no edge shared by two faces.
+
+    Raises
+    ------
+    MeshValidationError
+        On invalid arrays or a non-positive angle.
+    """
+    V, F = check_mesh(V, F)
+    angle = check_positive(angle, "angle")
+    N = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    N /= np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
+    m = F.shape[0]
+    E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    face = np.tile(np.arange(m), 3)
+    order = np.lexsort((E[:, 1], E[:, 0]))
+    E, face = E[order], face[order]
+    same = (E[1:] == E[:-1]).all(axis=1)
+    if not same.any():
+        return 0.0
+    f0, f1 = face[:-1][same], face[1:][same]
+    cos = np.clip(np.einsum("ij,ij->i", N[f0], N[f1]), -1.0, 1.0)
+    return float((cos < math.cos(math.radians(angle))).mean())
+
+
+# ---------------------------------------------------------------------------
+# CSG building blocks (manifold3d, imported lazily)
+# ---------------------------------------------------------------------------
+
+
+def _m3d():
+    try:
+        import manifold3d
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise ImportError(
+            "cad_shape needs the optional 'manifold3d' package: pip install 'meshlab-rnn[train]'"
+        ) from exc
+    return manifold3d
+
+
+def _rotation(rng: np.random.Generator) -> np.ndarray:
+    """A uniformly random 3-D rotation matrix (QR of a Gaussian matrix)."""
+    q, r = np.linalg.qr(rng.standard_normal((3, 3)))
+    q = q * np.sign(np.diag(r))
+    if np.linalg.det(q) < 0:
+        q[:, 0] = -q[:, 0]
+    return q
+
+
+def _place(man, R: np.ndarray, t) -> object:
+    A = np.hstack([R, np.asarray(t, dtype=np.float64).reshape(3, 1)])
+    return man.transform(A.tolist())
+
+
+def _volume(man) -> float:
+    return 0.0 if man.is_empty() else float(man.volume())
+
+
+def _star_polygon(rng: np.random.Generator, *, k: int, radius: float, irregular: float) -> np.ndarray:
+    """A simple (star-shaped) counter-clockwise polygon with ``k`` corners."""
+    ang = np.sort(rng.uniform(0.0, 2.0 * np.pi, k) * irregular + np.arange(k) * 2.0 * np.pi / k * (1 - irregular))
+    ang = np.sort(np.mod(ang, 2.0 * np.pi))
+    # keep corners apart so no sliver edges appear
+    gaps = np.diff(np.concatenate([ang, ang[:1] + 2 * np.pi]))
+    if gaps.min() < 0.25 * 2 * np.pi / k:
+        ang = np.arange(k) * 2.0 * np.pi / k + rng.uniform(0, 2 * np.pi)
+    r = radius * rng.uniform(1.0 - irregular, 1.0, k)
+    return np.stack([r * np.cos(ang), r * np.sin(ang)], axis=1)
+
+
+def _regular_polygon(rng: np.random.Generator, *, k: int, radius: float) -> np.ndarray:
+    ang = np.arange(k) * 2.0 * np.pi / k + rng.uniform(0, 2 * np.pi / k)
+    ang = ang + rng.uniform(-0.15, 0.15, k) * 2.0 * np.pi / k
+    r = radius * rng.uniform(0.85, 1.0, k)
+    return np.stack([r * np.cos(ang), r * np.sin(ang)], axis=1)
+
+
+def _extrude(m3d, poly: np.ndarray, height: float, *, scale_top=(1.0, 1.0)):
+    cs = m3d.CrossSection([np.ascontiguousarray(poly, dtype=np.float64)])
+    return m3d.Manifold.extrude(cs, height, scale_top=scale_top).translate((0.0, 0.0, -height / 2.0))
+
+
+def _p_box(m3d, rng):
+    return m3d.Manifold.cube(tuple(rng.uniform(0.35, 1.0, 3)), True)
+
+
+def _p_cylinder(m3d, rng):
+    return m3d.Manifold.cylinder(rng.uniform(0.4, 1.2), rng.uniform(0.15, 0.5), -1.0, _SEGMENTS, True)
+
+
+def _p_frustum(m3d, rng):
+    r0 = rng.uniform(0.25, 0.55)
+    r1 = 0.0 if rng.random() < 0.25 else r0 * rng.uniform(0.2, 0.8)
+    return m3d.Manifold.cylinder(rng.uniform(0.4, 1.0), r0, r1, _SEGMENTS, True)
+
+
+def _p_prism(m3d, rng):
+    k = int(rng.integers(3, 9))
+    return _extrude(m3d, _regular_polygon(rng, k=k, radius=rng.uniform(0.25, 0.5)), rng.uniform(0.3, 1.2))
+
+
+def _p_sphere(m3d, rng):
+    return m3d.Manifold.sphere(rng.uniform(0.3, 0.55), _SEGMENTS)
+
+
+def _chamfered_box(m3d, rng):
+    """A box whose edges parallel to one or two of its axes are chamfered (the others stay 90 degrees)."""
+    d = rng.uniform(0.4, 1.0, 3)
+    half = d / 2.0
+    man = m3d.Manifold.cube(tuple(d), True)
+    axes = rng.choice(3, size=int(rng.integers(1, 3)), replace=False)
+    for ax in axes:
+        u, v = [a for a in range(3) if a != ax]
+        c = rng.uniform(0.08, 0.25) * min(d[u], d[v])
+        phi = np.radians(45.0) if rng.random() < 0.6 else rng.uniform(np.radians(30), np.radians(60))
+        for su in (-1.0, 1.0):
+            for sv in (-1.0, 1.0):
+                n = np.zeros(3)
+                n[u], n[v] = su * math.cos(phi), sv * math.sin(phi)
+                corner = np.zeros(3)
+                corner[u], corner[v] = su * half[u], sv * half[v]
+                man = man.trim_by_plane(tuple(-n), float(-(n @ corner - c)))
+    return man
+
+
+def _bevelled_box(m3d, rng):
+    d = rng.uniform(0.4, 1.0, 3)
+    man = m3d.Manifold.cube(tuple(d), True)
+    half = d / 2.0
+    for _ in range(int(rng.integers(1, 5))):
+        sgn = rng.choice([-1.0, 1.0], 3)
+        if rng.random() < 0.7:  # bevel one edge, at a random angle
+            ax = int(rng.integers(3))
+            u, v = [a for a in range(3) if a != ax]
+            phi = rng.uniform(np.radians(25), np.radians(65))
+            n = np.zeros(3)
+            n[u], n[v] = sgn[u] * math.cos(phi), sgn[v] * math.sin(phi)
+            corner = np.zeros(3)
+            corner[u], corner[v] = sgn[u] * half[u], sgn[v] * half[v]
+        else:  # cut one corner
+            n = sgn * rng.uniform(0.6, 1.0, 3)
+            n /= np.linalg.norm(n)
+            corner = sgn * half
+        depth = rng.uniform(0.1, 0.3) * d.min()
+        # keep the points x with n.x <= n.corner - depth
+        man = man.trim_by_plane(tuple(-n), float(-(n @ corner - depth)))
+    return man
+
+
+def _extrusion(m3d, rng):
+    k = int(rng.integers(5, 13))
+    poly = _star_polygon(rng, k=k, radius=0.5, irregular=rng.uniform(0.2, 0.55))
+    man = _extrude(m3d, poly, rng.uniform(0.15, 0.6))
+    if rng.random() < 0.4:  # a second, crossing extrusion
+        poly2 = _star_polygon(rng, k=int(rng.integers(4, 9)), radius=0.35, irregular=rng.uniform(0.1, 0.4))
+        other = _extrude(m3d, poly2, rng.uniform(0.3, 0.8)).translate(tuple(rng.uniform(-0.15, 0.15, 3)))
+        man = man + other
+    return man
+
+
+def _stepped_block(m3d, rng):
+    n = int(rng.integers(2, 5))
+    man = None
+    if rng.random() < 0.5:  # tower of shrinking blocks
+        d = np.array([rng.uniform(0.6, 1.0), rng.uniform(0.6, 1.0), rng.uniform(0.12, 0.3)])
+        z, c = 0.0, np.zeros(2)
+        for _ in range(n):
+            blk = m3d.Manifold.cube(tuple(d), True).translate((c[0], c[1], z + d[2] / 2))
+            man = blk if man is None else man + blk
+            z += d[2]
+            shrink = rng.uniform(0.55, 0.85, 2)
+            c = c + (1 - shrink) * d[:2] / 2 * rng.uniform(-1, 1, 2)
+            d = np.array([d[0] * shrink[0], d[1] * shrink[1], rng.uniform(0.12, 0.3)])
+    else:  # staircase
+        w, depth = rng.uniform(0.4, 1.0), rng.uniform(0.12, 0.3)
+        rise = rng.uniform(0.1, 0.3)
+        for i in range(n):
+            h = rise * (i + 1)
+            blk = m3d.Manifold.cube((depth, w, h), False).translate((i * depth, 0.0, 0.0))
+            man = blk if man is None else man + blk
+    return man
+
+
+def _holed_block(m3d, rng):
+    d = rng.uniform(0.45, 1.0, 3)
+    man = m3d.Manifold.cube(tuple(d), True)
+    for _ in range(int(rng.integers(1, 5))):
+        ax = int(rng.integers(3))
+        u, v = [a for a in range(3) if a != ax]
+        r = rng.uniform(0.06, 0.2) * min(d[u], d[v])
+        c = np.zeros(3)
+        c[u] = rng.uniform(-1, 1) * (d[u] / 2 - 2 * r)
+        c[v] = rng.uniform(-1, 1) * (d[v] / 2 - 2 * r)
+        through = rng.random() < 0.6
+        length = d[ax] * (1.5 if through else rng.uniform(0.3, 0.7))
+        tool = m3d.Manifold.cylinder(length, r, -1.0, _SEGMENTS, True)
+        if rng.random() < 0.3:  # a square pocket / slot instead of a round hole
+            s = np.full(3, 2 * r)
+            s[u] *= rng.uniform(1.0, 2.5)
+            s[2] = length
+            tool = m3d.Manifold.cube(tuple(s), True)
+        # the tool is built along z: bring z onto axis ax
+        R = np.eye(3)[:, [u, v, ax]]
+        if np.linalg.det(R) < 0:
+            R[:, 0] = -R[:, 0]
+        if not through:
+            c[ax] = rng.choice([-1.0, 1.0]) * d[ax] / 2
+        man = man - _place(tool, R, c)
+    return man
+
+
+def _revolved(m3d, rng):
+    n = int(rng.integers(2, 6))
+    zs = np.cumsum(rng.uniform(0.1, 0.35, n + 1))
+    zs -= zs[0]
+    rs = rng.uniform(0.15, 0.5, n)
+    r_in = rng.uniform(0.05, 0.6) * rs.min() if rng.random() < 0.4 else 0.0
+    pts = [(r_in, zs[0])]
+    for i in range(n):
+        if rng.random() < 0.3:  # a tapered section
+            pts += [(rs[i], zs[i]), (rs[i] * rng.uniform(0.6, 1.0), zs[i + 1])]
+        else:  # a cylindrical step
+            pts += [(rs[i], zs[i]), (rs[i], zs[i + 1])]
+    pts.append((r_in, zs[-1]))
+    poly = np.asarray(pts, dtype=np.float64)
+    # drop consecutive duplicates so the contour is simple
+    keep = np.ones(len(poly), bool)
+    keep[1:] = np.abs(np.diff(poly, axis=0)).sum(axis=1) > 1e-9
+    poly = poly[keep]
+    cs = m3d.CrossSection([poly[::-1].copy()]) if _area2(poly) < 0 else m3d.CrossSection([poly])
+    return m3d.Manifold.revolve(cs, _SEGMENTS)
+
+
+def _area2(p: np.ndarray) -> float:
+    x, y = p[:, 0], p[:, 1]
+    return float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+
+
+_PRIMITIVES = (_p_box, _p_cylinder, _p_frustum, _p_prism, _p_sphere)
+
+
+def _boolean(m3d, rng):
+    man = _PRIMITIVES[int(rng.integers(4))](m3d, rng)  # start from a sharp primitive
+    v0 = _volume(man)
+    for _ in range(int(rng.integers(1, 4))):
+        p = _PRIMITIVES[int(rng.integers(len(_PRIMITIVES)))](m3d, rng)
+        p = _place(p.scale(tuple(np.full(3, rng.uniform(0.5, 1.0)))), _rotation(rng), rng.normal(0, 0.22, 3))
+        op = rng.choice(["union", "difference", "intersection"], p=[0.45, 0.4, 0.15])
+        new = {"union": lambda: man + p, "difference": lambda: man - p, "intersection": lambda: man ^ p}[op]()
+        if _volume(new) > 0.25 * v0:
+            man = new
+    return man
+
+
+def _sphere_box(m3d, rng):
+    r = rng.uniform(0.4, 0.6)
+    half = r * rng.uniform(0.45, 1.05, 3)
+    # at least two flat cuts, meeting in a 90 degree crease inside the sphere
+    half[rng.choice(3, size=2, replace=False)] = r * rng.uniform(0.3, 0.65, 2)
+    b = m3d.Manifold.cube(tuple(2 * half), True).translate(tuple(rng.uniform(-0.1, 0.1, 3) * r))
+    return m3d.Manifold.sphere(r, _SEGMENTS) ^ b
+
+
+def _capped_cylinder(m3d, rng):
+    """A cylinder with a flat bottom and a spherical cap: tangent (hemisphere) or meeting at a crease."""
+    r, h = rng.uniform(0.2, 0.45), rng.uniform(0.4, 1.1)
+    man = m3d.Manifold.cylinder(h, r, -1.0, _SEGMENTS, False)
+    R = r * (1.0 if rng.random() < 0.3 else rng.uniform(1.1, 2.5))
+    cap = m3d.Manifold.sphere(R, _SEGMENTS).translate((0.0, 0.0, h - math.sqrt(max(R * R - r * r, 0.0))))
+    return man + cap.trim_by_plane((0.0, 0.0, 1.0), h)
+
+
+_BUILDERS = {
+    "box": _p_box,
+    "cylinder": _p_cylinder,
+    "frustum": _p_frustum,
+    "prism": _p_prism,
+    "chamfered_box": _chamfered_box,
+    "bevelled_box": _bevelled_box,
+    "extrusion": _extrusion,
+    "stepped_block": _stepped_block,
+    "holed_block": _holed_block,
+    "revolved": _revolved,
+    "boolean": _boolean,
+    "sphere_box": _sphere_box,
+    "capped_cylinder": _capped_cylinder,
+}
+
+
+# ---------------------------------------------------------------------------
+# remeshing and the public generators
+# ---------------------------------------------------------------------------
+
+
+def _largest_component(man):
+    parts = man.decompose()
+    if len(parts) <= 1:
+        return man
+    return max(parts, key=_volume)
+
+
+def _normalise(V: np.ndarray) -> np.ndarray:
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    return (V - (lo + hi) / 2.0) / np.linalg.norm(hi - lo)
+
+
+def _target_length(area: float, target_faces: int) -> float:
+    # a near-equilateral triangle of side L has area sqrt(3)/4 L^2
+    return math.sqrt(4.0 * area / (math.sqrt(3.0) * target_faces))
+
+
+def _remesh(V: np.ndarray, F: np.ndarray, length: float, target_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    import pymeshlab
+
+    from .io import meshset_from_arrays
+
+    def run(length: float):
+        ms = meshset_from_arrays((V, F))
+        ms.meshing_isotropic_explicit_remeshing(
+            iterations=6, targetlen=pymeshlab.PureValue(length), featuredeg=_FEATURE_DEG
+        )
+        ms.meshing_remove_duplicate_vertices()
+        ms.meshing_remove_duplicate_faces()
+        ms.meshing_remove_null_faces()
+        ms.meshing_remove_unreferenced_vertices()
+        return ms
+
+    ms = run(length)
+    got = ms.current_mesh().face_number()
+    if abs(got - target_faces) > 0.1 * target_faces and got > 0:
+        ms = run(length * math.sqrt(got / target_faces))
+    ms.compute_selection_by_self_intersections_per_face()
+    if ms.current_mesh().selected_face_number() > 0:
+        raise _Retry("self-intersections after remeshing")
+    m = ms.current_mesh()
+    return np.array(m.vertex_matrix(), dtype=np.float64), np.array(m.face_matrix(), dtype=np.int64)
+
+
+class _Retry(Exception):
+    pass
+
+
+def _build(kind: str, rng: np.random.Generator, target_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    m3d = _m3d()
+    man = _BUILDERS[kind](m3d, rng)
+    if man is None or man.is_empty() or man.status() != m3d.Error.NoError:
+        raise _Retry("empty or invalid solid")
+    man = _largest_component(man)
+    bb = np.asarray(man.bounding_box(), dtype=np.float64)
+    lo, hi = bb[:3], bb[3:]
+    if (hi - lo).min() < 0.05 * np.linalg.norm(hi - lo):
+        raise _Retry("too thin")
+    scale = 1.0 / np.linalg.norm(hi - lo)
+    man = man.translate(tuple(-(lo + hi) / 2.0)).scale((scale, scale, scale))
+    area = float(man.surface_area())
+    length = _target_length(area, target_faces)
+    # Split long CSG triangles first: the remesher starts better and creates no folds.
+    mesh = man.refine_to_length(length).to_mesh()
+    V = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3]
+    F = np.asarray(mesh.tri_verts, dtype=np.int64)
+    V, F = _remesh(V, F, length, target_faces)
+    if F.shape[0] < 0.5 * target_faces or not is_closed_oriented(V, F):
+        raise _Retry("remeshed surface is not a closed oriented manifold of the requested size")
+    # The random rotation is applied to the final vertices: exact, and the remesher
+    # behaves best on the construction frame.
+    return _normalise(V @ _rotation(rng).T), F
+
+
+def cad_shape(*, seed: int, target_faces: int = 8000, kind: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """One random CAD-like solid with sharp features, remeshed to near-uniform triangles.
+
+    The solid is built with ``manifold3d`` CSG, randomly rotated, normalised
+    to bounding-box diagonal 1 centred at the origin, then remeshed with
+    PyMeshLab's ``meshing_isotropic_explicit_remeshing`` (6 iterations,
+    target edge length from the surface area so the face count is close to
+    ``target_faces``, creases sharper than 30 degrees kept as features) and
+    cleaned (duplicate vertices and faces, zero-area faces, unreferenced
+    vertices removed). A candidate that fails the final check (closed,
+    outwardly oriented two-manifold without self-intersections) is rebuilt
+    from the same random stream, so the result is still a pure function of
+    ``seed``.
+
+    Parameters
+    ----------
+    seed : int
+        Seed (>= 0); the same seed, kind and target give the same mesh.
+    target_faces : int
+        Approximate number of triangles, >= 200; typically within 10 %.
+    kind : str or None
+        One of :data:`SHAPE_KINDS`; None picks one at random from ``seed``.
+
+    Returns
+    -------
+    V : numpy.ndarray, shape (n, 3), float64
+    F : numpy.ndarray, shape (m, 3), int64
+        A new closed, outwardly oriented two-manifold mesh.
+
+    Raises
+    ------
+    MeshValidationError
+        On a bad seed, target or kind.
+    ImportError
+        If ``manifold3d`` is not installed.
+    RuntimeError
+        If no valid shape could be built (should not happen).
+    """
+    seed = check_int(seed, "seed", minimum=0)
+    target_faces = check_int(target_faces, "target_faces", minimum=200)
+    if kind is not None and kind not in SHAPE_KINDS:
+        raise MeshValidationError(f"kind must be None or one of {SHAPE_KINDS}, got {kind!r}")
+    rng = np.random.default_rng(seed)
+    if kind is None:
+        kind = SHAPE_KINDS[int(rng.integers(len(SHAPE_KINDS)))]
+    last = None
+    for attempt in range(_MAX_ATTEMPTS):
+        try:
+            return _build(kind, rng, target_faces)
+        except _Retry as exc:
+            last = exc
+            logger.debug("cad_shape(seed=%d, kind=%s): attempt %d rejected: %s", seed, kind, attempt, exc)
+    raise RuntimeError(f"cad_shape(seed={seed}, kind={kind!r}) failed {_MAX_ATTEMPTS} times: {last}")
+
+
+def cad_shapes(n: int, *, seed: int = 0, target_faces: int = 8000) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``n`` random CAD-like shapes, covering the kinds evenly.
+
+    The kinds are taken in a seeded random order of :data:`SHAPE_KINDS`,
+    repeated as needed, and every shape gets its own seed derived from
+    ``seed`` (``numpy.random.SeedSequence``), so the list is deterministic.
+
+    Parameters
+    ----------
+    n : int
+        Number of shapes, >= 0.
+    seed : int
+        Seed (>= 0) of the whole list.
+    target_faces : int
+        Approximate triangle count of each shape (see :func:`cad_shape`).
+
+    Returns
+    -------
+    list of (V, F)
+        ``V`` (n_i, 3) float64 and ``F`` (m_i, 3) int64 per shape.
+
+    Raises
+    ------
+    MeshValidationError
+        On bad arguments.
+    """
+    n = check_int(n, "n", minimum=0)
+    seed = check_int(seed, "seed", minimum=0)
+    target_faces = check_int(target_faces, "target_faces", minimum=200)
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(len(SHAPE_KINDS))
+    seeds = np.random.SeedSequence(seed).generate_state(max(n, 1), dtype=np.uint32)
+    return [
+        cad_shape(seed=int(seeds[i]), target_faces=target_faces, kind=SHAPE_KINDS[order[i % len(order)]])
+        for i in range(n)
+    ]
