@@ -321,8 +321,21 @@ class MeshContext:
         k, f = key[order], face[order]
         same = k[1:] == k[:-1]
         pairs = np.stack([f[:-1][same], f[1:][same]], axis=1)
+        # Non-manifold edges (3+ faces) need every pair of their faces, not just consecutive ones.
+        starts = np.flatnonzero(np.r_[True, ~same])
+        sizes = np.diff(np.r_[starts, k.size])
+        extra = [
+            (f[s + a], f[s + b])
+            for s, n in zip(starts[sizes > 2], sizes[sizes > 2])
+            for a in range(n)
+            for b in range(a + 2, n)
+        ]
+        if extra:
+            pairs = np.concatenate([pairs, np.array(extra, dtype=np.int64)])
         pairs.sort(axis=1)
-        return pairs
+        # A face with a repeated index lists one edge twice: it is not adjacent to itself.
+        pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+        return np.unique(pairs, axis=0).reshape(-1, 2)
 
     def face_ring(self, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """Faces within ``k`` vertex rings of each face, itself included.
@@ -383,8 +396,13 @@ class MeshContext:
         radius = check_positive(radius, "radius")
         C = V[self.F].mean(axis=1)
         tree = cKDTree(C)
-        D = tree.sparse_distance_matrix(tree, radius, output_type="coo_matrix").tocsr()
-        D = (D + sp.identity(self.n_faces, format="csr")).tocsr()
+        pairs = tree.query_pairs(radius, output_type="ndarray")
+        # Build the pattern from the pairs with explicit ones: a distance matrix would store
+        # coincident centroids (distance 0) as zeros, which sparse arithmetic drops.
+        diag = np.arange(self.n_faces)
+        rows = np.concatenate([pairs[:, 0], pairs[:, 1], diag])
+        cols = np.concatenate([pairs[:, 1], pairs[:, 0], diag])
+        D = sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(self.n_faces,) * 2)
         D.sum_duplicates()
         D.sort_indices()
         return D.indptr.astype(np.int64), D.indices.astype(np.int64)

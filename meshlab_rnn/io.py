@@ -23,6 +23,11 @@ class MeshIOError(OSError):
     """A mesh file could not be read or written."""
 
 
+def _one_line(exc: BaseException) -> str:
+    # PyMeshLab's messages span several lines; a MeshIOError carries one clear line.
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
 def _pymeshlab():
     import pymeshlab
 
@@ -84,7 +89,7 @@ def load_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     try:
         ms.load_new_mesh(str(path))
     except Exception as exc:  # PyMeshLab raises its own PyMeshLabException
-        raise MeshIOError(f"cannot read mesh {path}: {str(exc).strip() or type(exc).__name__}") from None
+        raise MeshIOError(f"cannot read mesh {path}: {_one_line(exc)}") from None
     m = ms.current_mesh()
     if m.face_number() == 0:
         raise MeshIOError(f"mesh {path} has no triangles ({m.vertex_number()} vertices)")
@@ -140,7 +145,7 @@ def save_meshset_current(ms, path, *, overwrite: bool = False) -> Path:
         try:
             ms.save_current_mesh(tmp)
         except Exception as exc:
-            raise MeshIOError(f"cannot write mesh {path}: {str(exc).strip() or type(exc).__name__}") from None
+            raise MeshIOError(f"cannot write mesh {path}: {_one_line(exc)}") from None
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

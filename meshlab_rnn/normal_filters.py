@@ -26,6 +26,15 @@ from .validation import check_face_vectors, check_int, check_positive
 __all__ = ["bilateral_normals", "guided_normals", "FilterBank"]
 
 
+def _neg_half_inv_sq(sigma: float) -> np.float32:
+    """``-1 / (2 sigma^2)`` as float32, clamped so that tiny or huge sigmas neither overflow nor divide by 0.
+
+    With the clamp, ``0 * coef`` stays 0 (weight 1 for identical values) and any
+    representable nonzero squared difference still gets weight ~0 for tiny sigmas.
+    """
+    return np.float32(max(-0.5 / sigma / sigma, -1e30))
+
+
 class FilterBank:
     """Spatial weights of one mesh geometry over one neighbourhood, shared by many filters.
 
@@ -77,7 +86,7 @@ class FilterBank:
         """Per-entry weight ``A_j exp(-|c_i-c_j|^2 / 2 sigma_s^2)``, sigma_s relative to the scale."""
         sigma_s = check_positive(sigma_s, "sigma_s")
         if sigma_s not in self._spatial:
-            self._spatial[sigma_s] = self.area_j * np.exp(-self.dist2 / np.float32(2.0 * sigma_s**2))
+            self._spatial[sigma_s] = self.area_j * np.exp(self.dist2 * _neg_half_inv_sq(sigma_s))
         return self._spatial[sigma_s]
 
     @cached_property
@@ -113,7 +122,7 @@ class FilterBank:
         np.subtract(di, dj, out=di)
         np.multiply(di, di, out=di)
         d2 = di @ np.ones(4, np.float32)
-        return np.exp(d2 * np.float32(-0.5 / sigma_r**2), out=d2)
+        return np.exp(d2 * _neg_half_inv_sq(sigma_r), out=d2)
 
     def smooth(self, N: np.ndarray, sigma_s: float) -> np.ndarray:
         """One pass of Eq 5: spatially weighted mean normal (the guidance), shape (m, 3)."""

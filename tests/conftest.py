@@ -1,0 +1,134 @@
+"""Generated meshes with known answers, shared by the test suite (numpy only)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+
+
+def icosphere(subdivisions: int = 2, radius: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """A subdivided icosahedron projected to the sphere; outward-facing triangles.
+
+    Returns ``V (10*4**s + 2, 3)``, ``F (20*4**s, 3)``.
+    """
+    t = (1.0 + 5.0**0.5) / 2.0
+    V = np.array(
+        [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0],
+         [0, -1, t], [0, 1, t], [0, -1, -t], [0, 1, -t],
+         [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]],
+        dtype=np.float64,
+    )
+    F = np.array(
+        [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11],
+         [1, 5, 9], [5, 11, 4], [11, 10, 2], [10, 7, 6], [7, 1, 8],
+         [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9],
+         [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]],
+        dtype=np.int64,
+    )
+    V /= np.linalg.norm(V, axis=1, keepdims=True)
+    for _ in range(subdivisions):
+        e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+        e.sort(axis=1)
+        uniq, inv = np.unique(e, axis=0, return_inverse=True)
+        inv = inv.ravel()
+        mid = V[uniq].mean(axis=1)
+        mid /= np.linalg.norm(mid, axis=1, keepdims=True)
+        m = F.shape[0]
+        a, b, c = (V.shape[0] + inv[k * m:(k + 1) * m] for k in range(3))  # midpoints of 01, 12, 20
+        V = np.vstack([V, mid])
+        F = np.concatenate(
+            [np.stack([F[:, 0], a, c], 1), np.stack([F[:, 1], b, a], 1),
+             np.stack([F[:, 2], c, b], 1), np.stack([a, b, c], 1)]
+        )
+    return V * radius, F
+
+
+def grid(n: int = 10, size: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """A planar square grid in z=0 of ``n x n`` cells, each split into two triangles (normal +z).
+
+    Vertices ``(n+1)**2``, faces ``2 n**2``; edge lengths: ``h`` (axis) and ``h*sqrt(2)`` (diagonal).
+    """
+    h = size / n
+    x, y = np.meshgrid(np.arange(n + 1) * h, np.arange(n + 1) * h, indexing="ij")
+    V = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+    idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a, b = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel()
+    c, d = idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    F = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    return V, F
+
+
+def box(n: int = 6, size: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """A closed axis-aligned cube ``[0, size]^3`` with sharp edges, ``n x n`` cells per side, outward normals."""
+    Vg, Fg = grid(n, 1.0)
+    u, v = Vg[:, 0], Vg[:, 1]
+    verts, faces, off = [], [], 0
+    # (origin, axis_u, axis_v): u x v points outward.
+    sides = [
+        ((0, 0, 0), (0, 1, 0), (1, 0, 0)),  # z=0, normal -z
+        ((0, 0, 1), (1, 0, 0), (0, 1, 0)),  # z=1, normal +z
+        ((0, 0, 0), (1, 0, 0), (0, 0, 1)),  # y=0, normal -y
+        ((0, 1, 0), (0, 0, 1), (1, 0, 0)),  # y=1, normal +y
+        ((0, 0, 0), (0, 0, 1), (0, 1, 0)),  # x=0, normal -x
+        ((1, 0, 0), (0, 1, 0), (0, 0, 1)),  # x=1, normal +x
+    ]
+    for o, au, av in sides:
+        P = np.asarray(o, float) + u[:, None] * np.asarray(au, float) + v[:, None] * np.asarray(av, float)
+        verts.append(P)
+        faces.append(Fg + off)
+        off += P.shape[0]
+    V = np.vstack(verts)
+    F = np.vstack(faces)
+    # Weld the duplicated seam vertices.
+    key = np.round(V * n).astype(np.int64)
+    _, first, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    V = V[first] * size
+    F = inv.ravel()[F]
+    return V, F
+
+
+def tetrahedron() -> tuple[np.ndarray, np.ndarray]:
+    """A regular-ish closed tetrahedron with outward normals."""
+    V = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=np.float64)
+    F = np.array([[0, 1, 2], [0, 3, 1], [0, 2, 3], [1, 3, 2]], dtype=np.int64)
+    return V, F
+
+
+def rotation(axis=(1.0, 2.0, 3.0), angle: float = 0.7) -> np.ndarray:
+    """A 3x3 rotation matrix (Rodrigues)."""
+    k = np.asarray(axis, float)
+    k = k / np.linalg.norm(k)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def noisy_normals(N: np.ndarray, sigma: float, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    M = N + sigma * rng.standard_normal(N.shape)
+    return M / np.linalg.norm(M, axis=1, keepdims=True)
+
+
+@pytest.fixture
+def sphere():
+    return icosphere(3)
+
+
+@pytest.fixture
+def plane():
+    return grid(12)
+
+
+@pytest.fixture
+def cube():
+    return box(6)
+
+
+@pytest.fixture
+def shared_dir():
+    if not (SHARED / "data" / "manifest.json").is_file():
+        pytest.skip(f"shared data not found at {SHARED}")
+    return SHARED

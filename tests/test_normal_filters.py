@@ -1,0 +1,197 @@
+"""Bilateral (Eq 3) and guided (Eq 4-5) normal filters on meshes with known answers."""
+
+import numpy as np
+import pytest
+
+from meshlab_rnn import MeshValidationError
+from meshlab_rnn.geometry import MeshContext, face_normals
+from meshlab_rnn.metrics import normal_angular_errors
+from meshlab_rnn.normal_filters import FilterBank, bilateral_normals, guided_normals
+
+from conftest import box, grid, icosphere, noisy_normals, rotation
+
+FILTERS = [bilateral_normals, guided_normals]
+ids = ["bilateral", "guided"]
+
+
+def _plane_mae(N):
+    return normal_angular_errors(N, np.tile([0.0, 0.0, 1.0], (len(N), 1))).mean()
+
+
+@pytest.mark.parametrize("filt", FILTERS, ids=ids)
+def test_noisy_plane_filtered_toward_plane_normal(filt):
+    V, F = grid(16)
+    N0 = noisy_normals(face_normals(V, F), 0.15, seed=1)
+    before = _plane_mae(N0)
+    out = filt(V, F, normals=N0, sigma_r=0.5, iterations=20)
+    after = _plane_mae(out)
+    assert before > 5.0
+    assert after < 0.25 * before
+    np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("filt", FILTERS, ids=ids)
+def test_noisy_vertices_plane(filt):
+    # noise in the geometry itself (normals taken from V)
+    V, F = grid(16)
+    rng = np.random.default_rng(3)
+    Vn = V.copy()
+    Vn[:, 2] += 0.01 * rng.standard_normal(len(V))
+    before = _plane_mae(face_normals(Vn, F))
+    after = _plane_mae(filt(Vn, F, sigma_r=0.5, iterations=20))
+    assert after < 0.3 * before
+
+
+@pytest.mark.parametrize("filt", FILTERS, ids=ids)
+def test_tiny_sigma_r_and_zero_iterations_leave_normals(filt):
+    V, F = icosphere(2)
+    N0 = noisy_normals(face_normals(V, F), 0.1, seed=2)
+    np.testing.assert_allclose(filt(V, F, normals=N0, iterations=0), N0, atol=1e-12)
+    np.testing.assert_allclose(filt(V, F, normals=N0, sigma_r=1e-4, iterations=5), N0, atol=1e-6)
+    # extreme sigmas neither overflow nor produce NaN / zero rows
+    with np.errstate(over="raise", invalid="raise", divide="raise"):
+        for s in (1e-30, 1e-200):
+            np.testing.assert_allclose(filt(V, F, normals=N0, sigma_r=s, iterations=2), N0, atol=1e-6)
+        out = filt(V, F, normals=N0, sigma_s=1e200, iterations=2)
+    assert np.isfinite(out).all()
+
+
+def test_tiny_sigma_r_guided_on_geometry():
+    V, F = icosphere(2)
+    N0 = face_normals(V, F)
+    np.testing.assert_allclose(guided_normals(V, F, iterations=0), N0, atol=1e-12)
+
+
+@pytest.mark.parametrize("filt", FILTERS, ids=ids)
+def test_clean_plane_is_fixed_point(filt):
+    V, F = grid(8)
+    out = filt(V, F)
+    np.testing.assert_allclose(out, face_normals(V, F), atol=1e-6)
+
+
+@pytest.mark.parametrize("filt", FILTERS, ids=ids)
+def test_clean_sphere_nearly_fixed(filt):
+    V, F = icosphere(3)
+    out = filt(V, F, iterations=5)
+    err = normal_angular_errors(out, face_normals(V, F))
+    assert err.max() < 1.0  # ring-1 smoothing of a 5k-face sphere moves normals by well under a degree
+
+
+def test_cube_sharp_edges_survive_bilateral():
+    # clean cube: faces adjacent across a 90 degree edge get range weight exp(-2/(2*0.35^2)) ~ 3e-4.
+    # (The guided filter with the Eq 5 guidance, a Gaussian-weighted mean normal, blurs these edges:
+    # the guidance itself is averaged across them. That is a known limitation, not tested as a feature.)
+    V, F = box(4)
+    out = bilateral_normals(V, F, iterations=10)
+    err = normal_angular_errors(out, face_normals(V, F))
+    assert err.max() < 2.0
+
+
+@pytest.mark.parametrize("filt", FILTERS, ids=ids)
+def test_rotation_equivariance(filt):
+    V, F = icosphere(2)
+    rng = np.random.default_rng(5)
+    V = V + 0.02 * rng.standard_normal(V.shape)
+    R = rotation((0.3, -1.0, 2.0), 1.1)
+    a = filt(V, F, iterations=5)
+    b = filt(V @ R.T, F, iterations=5)
+    np.testing.assert_allclose(b, a @ R.T, atol=2e-5)
+
+
+@pytest.mark.parametrize("filt", FILTERS, ids=ids)
+def test_scale_and_translation_invariance(filt):
+    V, F = icosphere(2)
+    rng = np.random.default_rng(6)
+    V = V + 0.02 * rng.standard_normal(V.shape)
+    a = filt(V, F, iterations=5)
+    np.testing.assert_allclose(filt(V * 37.5, F, iterations=5), a, atol=2e-5)
+    np.testing.assert_allclose(filt(V * 1e-3 + [100.0, -5.0, 2.0], F, iterations=5), a, atol=2e-4)
+
+
+@pytest.mark.parametrize("filt", FILTERS, ids=ids)
+def test_inputs_not_mutated(filt):
+    V, F = icosphere(2)
+    N = noisy_normals(face_normals(V, F), 0.1)
+    ctx = MeshContext.from_mesh(V, F)
+    V0, F0, N0 = V.copy(), F.copy(), N.copy()
+    out = filt(V, F, normals=N, iterations=3, context=ctx)
+    out0 = filt(V, F, normals=N, iterations=0)
+    np.testing.assert_array_equal(V, V0)
+    np.testing.assert_array_equal(F, F0)
+    np.testing.assert_array_equal(N, N0)
+    assert not np.shares_memory(out, N) and not np.shares_memory(out0, N)
+
+
+@pytest.mark.parametrize("filt", FILTERS, ids=ids)
+def test_context_reuse_matches(filt):
+    V, F = icosphere(2)
+    ctx = MeshContext.from_mesh(V, F)
+    np.testing.assert_array_equal(filt(V, F, context=ctx, iterations=3), filt(V, F, iterations=3))
+    W, G = grid(3)
+    with pytest.raises(MeshValidationError, match="context"):
+        filt(W, G, context=ctx)
+
+
+@pytest.mark.parametrize("filt", FILTERS, ids=ids)
+def test_ring_and_scale_options(filt):
+    V, F = icosphere(2)
+    rng = np.random.default_rng(7)
+    V = V + 0.03 * rng.standard_normal(V.shape)
+    r1 = filt(V, F, iterations=3, ring=1)
+    r2 = filt(V, F, iterations=3, ring=2)
+    assert not np.allclose(r1, r2)
+    from meshlab_rnn.geometry import mean_centroid_distance
+
+    s = mean_centroid_distance(V, F)
+    np.testing.assert_allclose(filt(V, F, iterations=3, scale=s), r1, atol=1e-6)
+
+
+@pytest.mark.parametrize("filt", FILTERS, ids=ids)
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        ({"sigma_r": 0}, "sigma_r"),
+        ({"sigma_r": -1.0}, "sigma_r"),
+        ({"sigma_s": 0.0}, "sigma_s"),
+        ({"sigma_s": np.nan}, "sigma_s"),
+        ({"iterations": -1}, "iterations"),
+        ({"iterations": 2.0}, "iterations"),
+        ({"ring": 0}, "ring"),
+        ({"scale": -1.0}, "scale"),
+        ({"normals": np.zeros((3, 3))}, "normals"),
+        ({"normals": np.full((80, 3), np.nan)}, "normals"),
+    ],
+)
+def test_bad_parameters(filt, kwargs, name):
+    V, F = icosphere(1)
+    with pytest.raises(MeshValidationError, match=name):
+        filt(V, F, **kwargs)
+
+
+@pytest.mark.parametrize("filt", FILTERS, ids=ids)
+def test_degenerate_faces_no_nan(filt):
+    V, F = grid(4)
+    V = np.vstack([V, [[5.0, 5.0, 0.0], [6.0, 6.0, 0.0], [7.0, 7.0, 0.0]]])
+    n = len(V)
+    F = np.vstack([F, [[n - 3, n - 2, n - 1]], [[0, 0, 1]]])
+    out = filt(V, F)
+    assert not np.isnan(out).any()
+    # the isolated collinear face has no valid neighbour: it stays zero
+    np.testing.assert_array_equal(out[-2], 0.0)
+    # the repeated-index face sits among valid faces and takes their normal
+    np.testing.assert_allclose(out[-1], [0.0, 0.0, 1.0], atol=1e-6)
+    np.testing.assert_allclose(out[:-2], np.tile([0.0, 0.0, 1.0], (len(F) - 2, 1)), atol=1e-6)
+
+
+def test_filter_bank_shared_across_sigmas():
+    V, F = icosphere(2)
+    ctx = MeshContext.from_mesh(V, F)
+    bank = FilterBank(V, ctx)
+    N = bank.normals
+    a = bank.bilateral(N, sigma_s=1.0, sigma_r=0.35, iterations=3)
+    np.testing.assert_allclose(a, bilateral_normals(V, F, iterations=3), atol=1e-12)
+    g = bank.guided(N, sigma_s=2.0, sigma_r=0.35, iterations=3)
+    np.testing.assert_allclose(g, guided_normals(V, F, sigma_s=2.0, iterations=3), atol=1e-12)
+    assert bank.spatial(1.0) is bank.spatial(1.0)
+    sm = bank.smooth(N, 1.0)
+    np.testing.assert_allclose(np.linalg.norm(sm, axis=1), 1.0, atol=1e-6)
