@@ -1,0 +1,536 @@
+"""The learned cascade: descriptors -> cluster -> regress, three times, then the vertex update.
+
+:class:`CascadeDenoiser` is a scikit-learn style estimator. Stage 1 uses the
+guided descriptor D_g (Eq 7), later stages the bilateral descriptor D (Eq 6),
+each computed from the previous stage's output normals. Each stage clusters
+faces with k-means (Eq 11) and regresses a normal per face with the RNN of its
+cluster (Eq 9-10, 12). Between stages the vertices can be moved to the new
+normals with Eq 13, so that the next stage's spatial weights see the improved
+geometry; the last stage's vertex update produces the output mesh.
+
+Models are data, not pickles: :meth:`CascadeDenoiser.save` writes one ``.npz``
+holding the weights and the cluster centres plus a JSON metadata record
+(format version, package version, descriptor config, training record).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from sklearn.base import BaseEstimator
+from sklearn.exceptions import NotFittedError
+
+from . import __version__
+from .clustering import FaceClusterer
+from .descriptors import DescriptorConfig, compute_descriptors, to_local, to_world
+from .geometry import MeshContext, _unit_face_normals, mean_centroid_distance
+from .regression import WEIGHT_NAMES, RNNRegressor
+from .validation import MeshValidationError, check_int, check_mesh, check_vertices
+from .vertex_update import update_vertices
+
+__all__ = ["CascadeDenoiser", "ModelError", "FORMAT_VERSION"]
+
+log = logging.getLogger(__name__)
+
+FORMAT_VERSION = 1
+STAGE_INPUTS = ("predicted", "mesh")
+
+
+class ModelError(ValueError):
+    """A model file is missing, corrupt, truncated or incompatible."""
+
+
+def _as_config(descriptor) -> DescriptorConfig:
+    if descriptor is None:
+        return DescriptorConfig()
+    if isinstance(descriptor, DescriptorConfig):
+        return descriptor
+    if isinstance(descriptor, dict):
+        return DescriptorConfig.from_dict(descriptor) if "sigma_r" in descriptor else DescriptorConfig(**descriptor)
+    raise MeshValidationError(f"descriptor must be a DescriptorConfig or dict, got {type(descriptor).__name__}")
+
+
+def _progress(iterable, enabled: bool, **kw):
+    if not enabled:
+        return iterable
+    from tqdm.auto import tqdm
+
+    return tqdm(iterable, **kw)
+
+
+class CascadeDenoiser(BaseEstimator):
+    """Cascaded RNN normal regression (the paper's method).
+
+    Parameters
+    ----------
+    n_stages : int
+        Number of cascaded regression stages (paper: 3).
+    n_clusters : int
+        k-means clusters per stage (paper: 4).
+    hidden, steps, reading, mu, max_epochs, batch_size, learning_rate, patience
+        Hyper-parameters of each cluster's :class:`~meshlab_rnn.regression.RNNRegressor`.
+    descriptor : DescriptorConfig or dict, optional
+        The descriptor filter bank (default ``DescriptorConfig()``).
+    first_stage : {"guided", "bilateral"}
+        Descriptor kind of stage 1 (paper: guided).
+    stage_vertex_iterations : int
+        Eq 13 iterations after every stage; the last stage's update makes the
+        output mesh. 0 disables updates between stages (the output still gets
+        ``final_vertex_iterations``).
+    final_vertex_iterations : int or None
+        Eq 13 iterations after the last stage; default ``stage_vertex_iterations``.
+    stage_input : {"predicted", "mesh"}
+        What the next stage filters: the predicted normals, or the face normals
+        of the updated mesh.
+    max_faces_per_mesh : int
+        Training faces sampled from each training pair per stage.
+    max_samples_per_cluster : int
+        Cap on one cluster's RNN training set.
+    random_state : int or None
+        Seed of every random choice in :meth:`fit`.
+
+    Attributes
+    ----------
+    stages_ : list of dict
+        Per stage: ``kind``, ``clusterer`` (:class:`FaceClusterer`), ``regressors`` (list).
+    training_record_ : dict
+        What :meth:`fit` saw and measured.
+    """
+
+    def __init__(
+        self,
+        *,
+        n_stages: int = 3,
+        n_clusters: int = 4,
+        hidden: int = 10,
+        steps: int = 3,
+        reading: str = "full",
+        mu: float = 0.05,
+        max_epochs: int = 60,
+        batch_size: int = 1024,
+        learning_rate: float = 1e-2,
+        patience: int = 3,
+        descriptor=None,
+        first_stage: str = "guided",
+        stage_vertex_iterations: int = 10,
+        final_vertex_iterations: int | None = None,
+        stage_input: str = "predicted",
+        max_faces_per_mesh: int = 20_000,
+        max_samples_per_cluster: int = 150_000,
+        random_state: int | None = None,
+    ):
+        self.n_stages = n_stages
+        self.n_clusters = n_clusters
+        self.hidden = hidden
+        self.steps = steps
+        self.reading = reading
+        self.mu = mu
+        self.max_epochs = max_epochs
+        self.batch_size = batch_size
+        self.learning_rate = learning_rate
+        self.patience = patience
+        self.descriptor = descriptor
+        self.first_stage = first_stage
+        self.stage_vertex_iterations = stage_vertex_iterations
+        self.final_vertex_iterations = final_vertex_iterations
+        self.stage_input = stage_input
+        self.max_faces_per_mesh = max_faces_per_mesh
+        self.max_samples_per_cluster = max_samples_per_cluster
+        self.random_state = random_state
+
+    # ------------------------------------------------------------------
+    def _regressor_params(self) -> dict:
+        return dict(
+            hidden=self.hidden,
+            steps=self.steps,
+            reading=self.reading,
+            mu=self.mu,
+            max_epochs=self.max_epochs,
+            batch_size=self.batch_size,
+            learning_rate=self.learning_rate,
+            patience=self.patience,
+        )
+
+    def _check_params(self):
+        check_int(self.n_stages, "n_stages", minimum=1)
+        check_int(self.n_clusters, "n_clusters", minimum=1)
+        check_int(self.stage_vertex_iterations, "stage_vertex_iterations")
+        if self.final_vertex_iterations is not None:
+            check_int(self.final_vertex_iterations, "final_vertex_iterations")
+        if self.first_stage not in ("guided", "bilateral"):
+            raise MeshValidationError(f"first_stage must be 'guided' or 'bilateral', got {self.first_stage!r}")
+        if self.stage_input not in STAGE_INPUTS:
+            raise MeshValidationError(f"stage_input must be one of {STAGE_INPUTS}, got {self.stage_input!r}")
+        check_int(self.max_faces_per_mesh, "max_faces_per_mesh", minimum=1)
+        check_int(self.max_samples_per_cluster, "max_samples_per_cluster", minimum=1)
+        RNNRegressor(**self._regressor_params())._check_params()
+        return _as_config(self.descriptor)
+
+    def _stage_kind(self, s: int) -> str:
+        return self.first_stage if s == 0 else "bilateral"
+
+    def _vertex_iterations(self, s: int, n_stages: int) -> int:
+        if s == n_stages - 1:
+            return self.stage_vertex_iterations if self.final_vertex_iterations is None else self.final_vertex_iterations
+        return self.stage_vertex_iterations
+
+    def _check_fitted(self):
+        if not hasattr(self, "stages_"):
+            raise NotFittedError("This CascadeDenoiser is not fitted yet; call fit or load a model first.")
+
+    # ------------------------------------------------------------------
+    @staticmethod
+    def _check_pairs(pairs) -> list:
+        out = []
+        for i, item in enumerate(pairs):
+            try:
+                Vn, Vc, F = item
+            except (TypeError, ValueError):
+                raise MeshValidationError(f"pairs[{i}] must be a (V_noisy, V_clean, F) triple") from None
+            Vn, F = check_mesh(Vn, F, v_name=f"pairs[{i}] V_noisy", f_name=f"pairs[{i}] F")
+            Vc = check_vertices(Vc, name=f"pairs[{i}] V_clean")
+            if Vc.shape != Vn.shape:
+                raise MeshValidationError(f"pairs[{i}]: V_clean has shape {Vc.shape}, V_noisy has shape {Vn.shape}")
+            out.append((Vn, Vc, F))
+        if not out:
+            raise MeshValidationError("pairs is empty: fit needs at least one (V_noisy, V_clean, F) triple")
+        return out
+
+    def _predict_stage(self, stage: dict, desc) -> np.ndarray:
+        labels = stage["clusterer"].predict(desc.features)
+        local = np.zeros((desc.features.shape[0], 3))
+        for l, reg in enumerate(stage["regressors"]):
+            sel = labels == l
+            if sel.any():
+                local[sel] = reg.predict(desc.features[sel])
+        return to_world(desc.frames, local)
+
+    def fit(self, pairs, *, progress: bool = False) -> "CascadeDenoiser":
+        """Train the cascade on noisy/clean pairs.
+
+        Parameters
+        ----------
+        pairs : iterable of (V_noisy (n,3), V_clean (n,3), F (m,3))
+            Training meshes: a noisy mesh and its ground truth with identical connectivity.
+        progress : bool
+            Show tqdm progress bars (on stderr).
+
+        Returns
+        -------
+        self
+
+        Raises
+        ------
+        MeshValidationError
+            On invalid pairs or hyper-parameters.
+        """
+        config = self._check_params()
+        pairs = self._check_pairs(pairs)
+        rng = np.random.default_rng(self.random_state)
+        t0 = time.perf_counter()
+        states = []
+        for Vn, Vc, F in pairs:
+            ctx = MeshContext(F, Vn.shape[0])
+            gt, gt_ok = _unit_face_normals(Vc, ctx.F)
+            states.append(
+                dict(
+                    ctx=ctx,
+                    V=Vn,
+                    N=_unit_face_normals(Vn, ctx.F)[0],
+                    gt=gt,
+                    ok=gt_ok,
+                    scale=mean_centroid_distance(Vn, ctx.F, context=ctx),
+                )
+            )
+        stages, records = [], []
+        for s in range(self.n_stages):
+            kind = self._stage_kind(s)
+            X, Y, descs = [], [], []
+            for st in _progress(states, progress, desc=f"stage {s + 1} descriptors", leave=False):
+                d = compute_descriptors(
+                    st["V"], st["ctx"].F, st["N"], kind=kind, config=config, context=st["ctx"], scale=st["scale"]
+                )
+                descs.append(d)
+                cand = np.flatnonzero(st["ok"])
+                if cand.size > self.max_faces_per_mesh:
+                    cand = rng.choice(cand, self.max_faces_per_mesh, replace=False)
+                X.append(d.features[cand])
+                Y.append(to_local(d.frames[cand], st["gt"][cand]))
+            X, Y = np.concatenate(X), np.concatenate(Y)
+            k = min(self.n_clusters, X.shape[0])
+            clusterer = FaceClusterer(n_clusters=k, random_state=int(rng.integers(2**31))).fit(X)
+            labels = clusterer.predict(X)
+            regs, rec = [], []
+            for l in _progress(range(k), progress, desc=f"stage {s + 1} clusters", leave=False):
+                idx = np.flatnonzero(labels == l)
+                if idx.size > self.max_samples_per_cluster:
+                    idx = rng.choice(idx, self.max_samples_per_cluster, replace=False)
+                if idx.size == 0:  # an empty cluster: fit on everything so predict stays defined
+                    idx = np.arange(X.shape[0])
+                reg = RNNRegressor(**self._regressor_params(), random_state=int(rng.integers(2**31)))
+                reg.fit(X[idx], Y[idx])
+                regs.append(reg)
+                rec.append({"cluster": l, "size": int((labels == l).sum()), **reg.training_record_})
+            stage = {"kind": kind, "clusterer": clusterer, "regressors": regs}
+            stages.append(stage)
+            its = self._vertex_iterations(s, self.n_stages)
+            err_in, err_out = [], []
+            for st, d in zip(states, descs):
+                Np = self._predict_stage(stage, d)
+                err_in.append(_angles(st["N"], st["gt"])[st["ok"]])
+                err_out.append(_angles(Np, st["gt"])[st["ok"]])
+                if s < self.n_stages - 1:
+                    if its:
+                        st["V"] = update_vertices(st["V"], st["ctx"].F, Np, iterations=its, context=st["ctx"])
+                    st["N"] = Np if self.stage_input == "predicted" else _unit_face_normals(st["V"], st["ctx"].F)[0]
+            records.append(
+                {
+                    "stage": s + 1,
+                    "kind": kind,
+                    "n_samples": int(X.shape[0]),
+                    "input_mae_deg": float(np.concatenate(err_in).mean()),
+                    "output_mae_deg": float(np.concatenate(err_out).mean()),
+                    "clusters": rec,
+                }
+            )
+            log.info("stage %d: training MAE %.3f -> %.3f deg", s + 1, records[-1]["input_mae_deg"], records[-1]["output_mae_deg"])
+        self.stages_ = stages
+        self.descriptor_config_ = config
+        self.training_record_ = {
+            "n_pairs": len(pairs),
+            "n_faces": int(sum(p[2].shape[0] for p in pairs)),
+            "fit_seconds": round(time.perf_counter() - t0, 2),
+            "stages": records,
+        }
+        return self
+
+    # ------------------------------------------------------------------
+    def _run(self, V, F, context, vertex_iterations, *, update_last: bool):
+        self._check_fitted()
+        ctx = MeshContext.ensure(V, F, context)
+        V = ctx.check_vertices(V)
+        scale = mean_centroid_distance(V, ctx.F, context=ctx)
+        N = _unit_face_normals(V, ctx.F)[0]
+        n = len(self.stages_)
+        Np = N
+        for s, stage in enumerate(self.stages_):
+            d = compute_descriptors(
+                V, ctx.F, N, kind=stage["kind"], config=self.descriptor_config_, context=ctx, scale=scale
+            )
+            Np = self._predict_stage(stage, d)
+            last = s == n - 1
+            its = self._vertex_iterations(s, n)
+            if last and vertex_iterations is not None:
+                its = check_int(vertex_iterations, "vertex_iterations")
+            if its and (not last or update_last):
+                V = update_vertices(V, ctx.F, Np, iterations=its, context=ctx)
+            if not last:
+                N = Np if self.stage_input == "predicted" else _unit_face_normals(V, ctx.F)[0]
+        return V, Np
+
+    def predict_normals(self, V, F, *, context: MeshContext | None = None) -> np.ndarray:
+        """Denoised unit face normals of the last stage.
+
+        Parameters
+        ----------
+        V : array_like, shape (n, 3)
+        F : array_like, shape (m, 3)
+        context : MeshContext, optional
+
+        Returns
+        -------
+        numpy.ndarray, shape (m, 3)
+
+        Raises
+        ------
+        sklearn.exceptions.NotFittedError
+            Before :meth:`fit` or :meth:`load`.
+        MeshValidationError
+            On invalid arrays.
+        """
+        return self._run(V, F, context, None, update_last=False)[1]
+
+    def denoise(
+        self,
+        V,
+        F,
+        *,
+        context: MeshContext | None = None,
+        vertex_iterations: int | None = None,
+        return_normals: bool = False,
+    ):
+        """Denoise a mesh: the cascade, then the Eq 13 vertex update.
+
+        Parameters
+        ----------
+        V : array_like, shape (n, 3)
+        F : array_like, shape (m, 3)
+        context : MeshContext, optional
+        vertex_iterations : int, optional
+            Eq 13 iterations after the last stage; default the model's own.
+        return_normals : bool
+            Also return the last stage's predicted normals.
+
+        Returns
+        -------
+        V_new : numpy.ndarray, shape (n, 3)
+            New vertex positions (``V`` is not modified).
+        normals : numpy.ndarray, shape (m, 3)
+            Only when ``return_normals``.
+
+        Raises
+        ------
+        sklearn.exceptions.NotFittedError
+            Before :meth:`fit` or :meth:`load`.
+        MeshValidationError
+            On invalid arrays.
+        """
+        V_new, N = self._run(V, F, context, vertex_iterations, update_last=True)
+        if V_new is V:
+            V_new = V.copy()
+        return (V_new, N) if return_normals else V_new
+
+    # ------------------------------------------------------------------
+    def _params_json(self) -> dict:
+        p = self.get_params()
+        p["descriptor"] = self.descriptor_config_.to_dict()
+        p.pop("random_state", None)
+        return p
+
+    def model_card(self) -> dict:
+        """JSON-able description of the fitted model.
+
+        Raises
+        ------
+        sklearn.exceptions.NotFittedError
+            Before :meth:`fit` or :meth:`load`.
+        """
+        self._check_fitted()
+        return {
+            "format": "meshlab-rnn-model",
+            "format_version": FORMAT_VERSION,
+            "package_version": getattr(self, "package_version_", __version__),
+            "params": self._params_json(),
+            "random_state": self.random_state,
+            "n_features": self.descriptor_config_.n_features,
+            "stages": [{"kind": st["kind"], "n_clusters": len(st["regressors"])} for st in self.stages_],
+            "training": getattr(self, "training_record_", {}),
+            "training_info": getattr(self, "training_info_", {}),
+        }
+
+    def save(self, path) -> Path:
+        """Write the model as one ``.npz`` (weights, centres, JSON metadata), atomically.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            Target file; ``.npz`` is appended when missing.
+
+        Returns
+        -------
+        pathlib.Path
+
+        Raises
+        ------
+        sklearn.exceptions.NotFittedError
+            Before :meth:`fit`.
+        OSError
+            If the file cannot be written.
+        """
+        card = self.model_card()
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_name(path.name + ".npz")
+        arrays = {"metadata": np.frombuffer(json.dumps(card).encode("utf-8"), dtype=np.uint8)}
+        for s, st in enumerate(self.stages_):
+            arrays[f"s{s}_centers"] = st["clusterer"].cluster_centers_
+            for l, reg in enumerate(st["regressors"]):
+                for k in WEIGHT_NAMES:
+                    arrays[f"s{s}_c{l}_{k}"] = reg.weights_[k]
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npz", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                np.savez_compressed(fh, **arrays)
+            os.replace(tmp, path)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+        return path
+
+    @classmethod
+    def load(cls, path) -> "CascadeDenoiser":
+        """Read a model written by :meth:`save`.
+
+        Parameters
+        ----------
+        path : str, os.PathLike or binary file object
+
+        Returns
+        -------
+        CascadeDenoiser
+            Fitted.
+
+        Raises
+        ------
+        ModelError
+            If the file is missing, not a model, corrupt, truncated, or of an
+            incompatible format version.
+        """
+        name = getattr(path, "name", path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+        except FileNotFoundError:
+            raise ModelError(f"model file not found: {name}") from None
+        except Exception as exc:  # zipfile.BadZipFile, ValueError, EOFError, OSError ...
+            raise ModelError(f"cannot read model {name}: not a valid model file ({type(exc).__name__})") from None
+        try:
+            card = json.loads(bytes(arrays["metadata"].astype(np.uint8)).decode("utf-8"))
+            if card.get("format") != "meshlab-rnn-model":
+                raise ModelError(f"{name} is not a meshlab-rnn model")
+            if card.get("format_version") != FORMAT_VERSION:
+                raise ModelError(
+                    f"model {name} has format version {card.get('format_version')}, this meshlab-rnn reads {FORMAT_VERSION}"
+                )
+            params = dict(card["params"])
+            config = DescriptorConfig.from_dict(params["descriptor"])
+            params["descriptor"] = config
+            est = cls(**params, random_state=card.get("random_state"))
+            est._check_params()
+            stages = []
+            for s, st in enumerate(card["stages"]):
+                clusterer = FaceClusterer.from_centers(arrays[f"s{s}_centers"])
+                if clusterer.n_features_in_ != config.n_features:
+                    raise ModelError(f"model {name}: stage {s + 1} centres do not match the descriptor size")
+                regs = [
+                    RNNRegressor.from_weights(
+                        {k: arrays[f"s{s}_c{l}_{k}"] for k in WEIGHT_NAMES},
+                        n_features_in=config.n_features,
+                        **est._regressor_params(),
+                    )
+                    for l in range(int(st["n_clusters"]))
+                ]
+                if len(regs) != clusterer.n_clusters:
+                    raise ModelError(f"model {name}: stage {s + 1} has {len(regs)} regressors for {clusterer.n_clusters} clusters")
+                stages.append({"kind": st["kind"], "clusterer": clusterer, "regressors": regs})
+        except ModelError:
+            raise
+        except (KeyError, TypeError, ValueError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ModelError(f"model {name} is corrupt or incompatible: {exc}") from None
+        est.stages_ = stages
+        est.descriptor_config_ = config
+        est.training_record_ = card.get("training", {})
+        est.training_info_ = card.get("training_info", {})
+        est.package_version_ = card.get("package_version")
+        return est
+
+
+def _angles(N: np.ndarray, G: np.ndarray) -> np.ndarray:
+    return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", N, G), -1.0, 1.0)))

@@ -1,0 +1,244 @@
+"""Multi-scale face descriptors (paper Eq 6-7), expressed in a per-face local frame.
+
+A descriptor stacks L filtered normals of a face::
+
+    D_i   = (n_i'(sigma_1), ..., n_i'(sigma_L))      bilateral filter, Eq 3  (stages 2, 3)
+    D_g,i = (n_g,i'(sigma_1), ..., n_g,i'(sigma_L))  guided filter, Eq 4-5   (stage 1)
+
+The paper does not list its (sigma_s, sigma_r) pairs. Here the scales come
+from a small set of range sigmas, each iterated and read off at several
+iteration counts ("checkpoints"): repeated filtering over a 1-ring widens the
+spatial support, so one run of 16 iterations yields the normals at 1, 2, 4, 8
+and 16 iterations for the price of 16. ``sigma_r = inf`` is the purely
+spatial (Gaussian) filter, the most smoothed member. The stage's input normal
+itself is the first member (a filter with zero iterations).
+
+**Local frame.** A face's descriptor is rotated into a frame that moves with
+the surface, so that a regressor does not have to learn every orientation:
+``z`` is the most smoothed member, ``x`` the in-plane direction along which
+neighbouring normals vary most (the middle eigenvector of the normal voting
+tensor, which at a sharp edge points across it), its sign fixed by the
+skewness of the neighbouring normals along it, and ``y = z x x``. The
+regressor predicts the normal in this frame; :func:`to_world` rotates it back.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .geometry import MeshContext, normalize_rows
+from .normal_filters import FilterBank
+from .validation import MeshValidationError, check_face_vectors
+
+__all__ = ["DescriptorConfig", "Descriptors", "compute_descriptors", "to_world", "to_local"]
+
+KINDS = ("guided", "bilateral")
+
+
+@dataclass(frozen=True)
+class DescriptorConfig:
+    """Filter bank of a descriptor.
+
+    Parameters
+    ----------
+    sigma_r : tuple of float
+        Range sigmas; ``math.inf`` means no range term (a Gaussian filter).
+    checkpoints : tuple of int
+        Increasing iteration counts at which each filter's normals are read off.
+    sigma_s : float
+        Spatial sigma relative to the mesh scale (mean adjacent-centroid distance).
+    ring : int
+        Vertex-ring radius of the filter neighbourhood.
+    include_input : bool
+        Put the stage's input normals first in the descriptor.
+    local_frame : bool
+        Express the descriptor in the per-face local frame (rotation invariance).
+    """
+
+    sigma_r: tuple = (0.2, 0.4, math.inf)
+    checkpoints: tuple = (1, 2, 4, 8, 16)
+    sigma_s: float = 1.0
+    ring: int = 1
+    include_input: bool = True
+    local_frame: bool = True
+
+    def __post_init__(self):
+        if not self.sigma_r or any((not isinstance(s, (int, float))) or s <= 0 for s in self.sigma_r):
+            raise MeshValidationError(f"sigma_r must be positive numbers, got {self.sigma_r!r}")
+        cps = tuple(self.checkpoints)
+        if not cps or any(int(c) != c or c < 1 for c in cps) or list(cps) != sorted(set(cps)):
+            raise MeshValidationError(f"checkpoints must be increasing positive integers, got {self.checkpoints!r}")
+        if not isinstance(self.sigma_s, (int, float)) or self.sigma_s <= 0:
+            raise MeshValidationError(f"sigma_s must be > 0, got {self.sigma_s!r}")
+        if math.inf not in self.sigma_r and self.local_frame:
+            raise MeshValidationError("the local frame needs math.inf among sigma_r (its z axis)")
+        object.__setattr__(self, "sigma_r", tuple(float(s) for s in self.sigma_r))
+        object.__setattr__(self, "checkpoints", tuple(int(c) for c in cps))
+
+    @property
+    def n_normals(self) -> int:
+        """L, the number of normals in a descriptor."""
+        return len(self.sigma_r) * len(self.checkpoints) + int(self.include_input)
+
+    @property
+    def n_features(self) -> int:
+        """3 L, the descriptor length."""
+        return 3 * self.n_normals
+
+    def to_dict(self) -> dict:
+        """JSON-able form (``inf`` written as the string ``"inf"``)."""
+        d = asdict(self)
+        d["sigma_r"] = ["inf" if math.isinf(s) else s for s in self.sigma_r]
+        d["checkpoints"] = list(self.checkpoints)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "DescriptorConfig":
+        """Inverse of :meth:`to_dict`."""
+        d = dict(d)
+        d["sigma_r"] = tuple(math.inf if s == "inf" else float(s) for s in d["sigma_r"])
+        d["checkpoints"] = tuple(d["checkpoints"])
+        return cls(**d)
+
+
+@dataclass
+class Descriptors:
+    """Descriptors of every face of one mesh.
+
+    Attributes
+    ----------
+    features : numpy.ndarray, shape (m, 3 L), float32
+        Stacked filtered normals, in the local frame when configured.
+    frames : numpy.ndarray, shape (m, 3, 3), float64
+        Rows are the frame axes x, y, z (world coordinates); identity rows
+        when the local frame is off.
+    """
+
+    features: np.ndarray
+    frames: np.ndarray
+
+
+def _local_frames(bank: FilterBank, z: np.ndarray, smooth: np.ndarray, raw: np.ndarray) -> np.ndarray:
+    m = z.shape[0]
+    w = bank.spatial(1.0).astype(np.float64)
+    rows, cols = bank.rows, bank.indices
+    # Normal voting tensor of (lightly smoothed) neighbouring normals.
+    S = smooth[cols]
+    T = np.zeros((m, 3, 3))
+    for a in range(3):
+        for b in range(a, 3):
+            T[:, a, b] = np.bincount(rows, weights=w * S[:, a] * S[:, b], minlength=m)
+            T[:, b, a] = T[:, a, b]
+    _, vecs = np.linalg.eigh(T)
+    e = vecs[:, :, 1]  # middle eigenvector: across an edge
+    x = e - np.einsum("ij,ij->i", e, z)[:, None] * z
+    x, ok = normalize_rows(x)
+    # Degenerate tensors (flat, noise free): any in-plane axis will do; pick one deterministically.
+    if not ok.all():
+        helper = np.where(np.abs(z[:, [0]]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+        alt = normalize_rows(np.cross(z, helper))[0]
+        x[~ok] = alt[~ok]
+    # Sign: the skewness of the raw neighbouring normals along x is positive.
+    p = np.einsum("ij,ij->i", raw[cols], x[rows])
+    skew = np.bincount(rows, weights=w * p**3, minlength=m)
+    x *= np.where(skew < 0, -1.0, 1.0)[:, None]
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=1)
+
+
+def to_local(frames: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """Express world vectors (m, 3) or (m, k, 3) in the frames (m, 3, 3)."""
+    if vectors.ndim == 2:
+        return np.einsum("mij,mj->mi", frames, vectors)
+    return np.einsum("mij,mkj->mki", frames, vectors)
+
+
+def to_world(frames: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """Rotate local vectors (m, 3) back to world coordinates."""
+    return np.einsum("mji,mj->mi", frames, vectors)
+
+
+def compute_descriptors(
+    V,
+    F,
+    normals=None,
+    *,
+    kind: str = "bilateral",
+    config: DescriptorConfig | None = None,
+    context: MeshContext | None = None,
+    scale: float | None = None,
+) -> Descriptors:
+    """Compute the multi-scale descriptor of every face.
+
+    Parameters
+    ----------
+    V : array_like, shape (n, 3)
+        Vertex positions (spatial weights use their centroids and areas).
+    F : array_like, shape (m, 3)
+        Triangle indices.
+    normals : array_like, shape (m, 3), optional
+        The stage's input face normals (default: the face normals of ``(V, F)``).
+    kind : {"bilateral", "guided"}
+        Eq 6 (bilateral) or Eq 7 (guided).
+    config : DescriptorConfig, optional
+        The filter bank; default ``DescriptorConfig()``.
+    context : MeshContext, optional
+        Cached topology of ``F``.
+    scale : float, optional
+        Mesh scale for ``sigma_s``; default the mean adjacent-centroid distance.
+
+    Returns
+    -------
+    Descriptors
+
+    Raises
+    ------
+    MeshValidationError
+        On invalid arrays, an unknown ``kind`` or a bad config.
+    """
+    if kind not in KINDS:
+        raise MeshValidationError(f"kind must be one of {KINDS}, got {kind!r}")
+    config = DescriptorConfig() if config is None else config
+    if not isinstance(config, DescriptorConfig):
+        raise MeshValidationError(f"config must be a DescriptorConfig, got {type(config).__name__}")
+    ctx = MeshContext.ensure(V, F, context)
+    bank = FilterBank(V, ctx, ring=config.ring, scale=scale)
+    N0 = bank.normals if normals is None else check_face_vectors(normals, ctx.n_faces, name="normals")
+    N0 = normalize_rows(N0)[0]
+
+    members = [N0] if config.include_input else []
+    zaxis = None
+    smooth = None
+    for sr in config.sigma_r:
+        N = N0
+        done = 0
+        for cp in config.checkpoints:
+            steps = cp - done
+            if math.isinf(sr):
+                for _ in range(steps):
+                    N = bank.smooth(N, config.sigma_s)
+            elif kind == "bilateral":
+                N = bank.bilateral(N, sigma_s=config.sigma_s, sigma_r=sr, iterations=steps)
+            else:
+                N = bank.guided(N, sigma_s=config.sigma_s, sigma_r=sr, iterations=steps)
+            done = cp
+            members.append(N)
+            if math.isinf(sr):
+                if smooth is None:
+                    smooth = N
+                zaxis = N
+    D = np.stack(members, axis=1)  # (m, L, 3)
+    if config.local_frame:
+        z = zaxis.copy()
+        # A face whose smoothed normal vanished (isolated degenerate face) falls back to its input normal.
+        bad = np.linalg.norm(z, axis=1) < 0.5
+        z[bad] = N0[bad]
+        z[np.linalg.norm(z, axis=1) < 0.5] = (0.0, 0.0, 1.0)
+        frames = _local_frames(bank, z, smooth, N0)
+        D = to_local(frames, D)
+    else:
+        frames = np.broadcast_to(np.eye(3), (ctx.n_faces, 3, 3)).copy()
+    return Descriptors(features=D.reshape(ctx.n_faces, -1).astype(np.float32), frames=frames)

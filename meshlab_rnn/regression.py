@@ -1,0 +1,345 @@
+"""The per-cluster recurrent regressor (paper Eq 8-10).
+
+For a descriptor ``D`` the network runs ``T`` steps of::
+
+    s_t = tanh(U x_t + W s_{t-1} + W s_{t-2} + b),   s_0 = s_{-1} = 0     (Eq 10)
+    R(D) = V s_T                                                          (Eq 9)
+
+with ``N_r`` hidden tanh units, the *same* ``W`` on both delayed states, and a
+linear output. What a time step is, is ambiguous in the paper; two readings
+are implemented:
+
+- ``reading="full"`` (faithful to ``U in R^{3L}``): every step sees the whole
+  descriptor, ``x_t = D`` for ``t = 1..T``.
+- ``reading="scales"``: one step per filter scale, ``x_t`` the t-th 3-vector
+  of the descriptor, so ``T = L`` and ``U in R^3``.
+
+Training (Eq 8) minimises ``sum ||norm(R(D_i)) - n_i||^2 + mu ||theta||^2``
+with torch, stopping when the validation error rises. Inference is numpy only:
+torch is imported only inside :meth:`RNNRegressor.fit`.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from sklearn.base import BaseEstimator
+from sklearn.exceptions import NotFittedError
+
+from .geometry import normalize_rows
+from .validation import MeshValidationError, check_int, check_nonnegative, check_positive
+
+__all__ = ["RNNRegressor", "rnn_forward", "READINGS"]
+
+log = logging.getLogger(__name__)
+
+READINGS = ("full", "scales")
+WEIGHT_NAMES = ("U", "W", "b", "V")
+
+
+def _sequence(X: np.ndarray, reading: str, steps: int):
+    if reading == "full":
+        return [X] * steps
+    return [X[:, 3 * t : 3 * t + 3] for t in range(X.shape[1] // 3)]
+
+
+def rnn_forward(X: np.ndarray, U: np.ndarray, W: np.ndarray, b: np.ndarray, V: np.ndarray, *, reading: str, steps: int):
+    """Numpy forward pass of Eq 9-10 (before normalisation).
+
+    Parameters
+    ----------
+    X : numpy.ndarray, shape (N, 3L)
+        Descriptors.
+    U : numpy.ndarray, shape (N_r, d)
+        Input weights; ``d = 3L`` for ``reading="full"``, 3 for ``"scales"``.
+    W : numpy.ndarray, shape (N_r, N_r)
+        Shared feedback weights for ``s_{t-1}`` and ``s_{t-2}``.
+    b : numpy.ndarray, shape (N_r,)
+    V : numpy.ndarray, shape (3, N_r)
+        Linear output weights.
+    reading : {"full", "scales"}
+    steps : int
+        T for ``reading="full"`` (ignored for ``"scales"``, where T = L).
+
+    Returns
+    -------
+    numpy.ndarray, shape (N, 3)
+        ``R(D)``, not normalised.
+    """
+    X = np.asarray(X, dtype=np.float64)
+    s1 = np.zeros((X.shape[0], U.shape[0]))
+    s2 = np.zeros_like(s1)
+    for x in _sequence(X, reading, steps):
+        s = np.tanh(x @ U.T + (s1 + s2) @ W.T + b)
+        s2, s1 = s1, s
+    return s1 @ V.T
+
+
+class RNNRegressor(BaseEstimator):
+    """Recurrent normal regressor of one cluster (Eq 8-10).
+
+    Parameters
+    ----------
+    hidden : int
+        N_r, the number of tanh units (paper: 10).
+    steps : int
+        T, the number of recurrent steps for ``reading="full"``.
+    reading : {"full", "scales"}
+        What a time step is (see the module docstring).
+    mu : float
+        Weight of the L2 regulariser in Eq 8 (paper: 0.05), on the summed loss.
+    max_epochs : int
+        Upper bound on training epochs.
+    batch_size : int
+        Minibatch size for Adam.
+    learning_rate : float
+        Adam learning rate.
+    patience : int
+        Epochs without a validation improvement before stopping (1 stops as
+        soon as the validation error rises, as in the paper).
+    validation_fraction, test_fraction : float
+        Shares of the samples held out for early stopping and for the reported
+        test error.
+    random_state : int or None
+        Seed for the split, the initialisation and the batches.
+
+    Attributes
+    ----------
+    weights_ : dict of numpy.ndarray
+        ``U``, ``W``, ``b``, ``V`` (float64).
+    n_features_in_ : int
+    training_record_ : dict
+        Epochs run, best epoch, train/validation/test mean angular error (deg), sample counts.
+    """
+
+    def __init__(
+        self,
+        *,
+        hidden: int = 10,
+        steps: int = 3,
+        reading: str = "full",
+        mu: float = 0.05,
+        max_epochs: int = 60,
+        batch_size: int = 1024,
+        learning_rate: float = 1e-2,
+        patience: int = 3,
+        validation_fraction: float = 0.15,
+        test_fraction: float = 0.1,
+        random_state: int | None = None,
+    ):
+        self.hidden = hidden
+        self.steps = steps
+        self.reading = reading
+        self.mu = mu
+        self.max_epochs = max_epochs
+        self.batch_size = batch_size
+        self.learning_rate = learning_rate
+        self.patience = patience
+        self.validation_fraction = validation_fraction
+        self.test_fraction = test_fraction
+        self.random_state = random_state
+
+    # -- validation ------------------------------------------------------
+    def _check_params(self):
+        check_int(self.hidden, "hidden", minimum=1)
+        check_int(self.steps, "steps", minimum=1)
+        if self.reading not in READINGS:
+            raise MeshValidationError(f"reading must be one of {READINGS}, got {self.reading!r}")
+        check_nonnegative(self.mu, "mu")
+        check_int(self.max_epochs, "max_epochs", minimum=1)
+        check_int(self.batch_size, "batch_size", minimum=1)
+        check_positive(self.learning_rate, "learning_rate")
+        check_int(self.patience, "patience", minimum=1)
+        for name in ("validation_fraction", "test_fraction"):
+            v = check_nonnegative(getattr(self, name), name)
+            if v >= 0.5:
+                raise MeshValidationError(f"{name} must be < 0.5, got {v}")
+
+    @staticmethod
+    def _check_X(X, name="X") -> np.ndarray:
+        X = np.asarray(X)
+        if X.ndim != 2 or X.shape[0] == 0 or X.shape[1] == 0 or X.shape[1] % 3:
+            raise MeshValidationError(f"{name} must have shape (N, 3L) with N, L > 0, got shape {X.shape}")
+        X = X.astype(np.float64, copy=False)
+        if not np.isfinite(X).all():
+            raise MeshValidationError(f"{name} has NaN or inf values (shape {X.shape})")
+        return X
+
+    # -- fit ---------------------------------------------------------------
+    def fit(self, X, y) -> "RNNRegressor":
+        """Train on descriptors ``X (N, 3L)`` and target unit normals ``y (N, 3)``.
+
+        Returns
+        -------
+        self
+
+        Raises
+        ------
+        MeshValidationError
+            On invalid data or hyper-parameters.
+        ImportError
+            If torch is not installed (training needs the ``train`` extra).
+        """
+        import torch
+
+        self._check_params()
+        X = self._check_X(X)
+        y = np.asarray(y, dtype=np.float64)
+        if y.shape != (X.shape[0], 3) or not np.isfinite(y).all():
+            raise MeshValidationError(f"y must be finite with shape ({X.shape[0]}, 3), got shape {y.shape}")
+        y = normalize_rows(y)[0]
+        rng = np.random.default_rng(self.random_state)
+        n = X.shape[0]
+        perm = rng.permutation(n)
+        n_val = int(round(self.validation_fraction * n)) if n >= 10 else 0
+        n_test = int(round(self.test_fraction * n)) if n >= 10 else 0
+        val, test, train = perm[:n_val], perm[n_val : n_val + n_test], perm[n_val + n_test :]
+
+        torch.manual_seed(int(rng.integers(2**31)))
+        d_in = X.shape[1] if self.reading == "full" else 3
+        model = _TorchRNN(d_in, self.hidden, self.reading, self.steps)
+        opt = torch.optim.Adam(model.parameters(), lr=self.learning_rate)
+        sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.3, patience=1)
+        Xt = torch.as_tensor(X, dtype=torch.float32)
+        yt = torch.as_tensor(y, dtype=torch.float32)
+        n_train = len(train)
+        # Eq 8 sums the data term over the training set; per sample that is mu / N_train on ||theta||^2.
+        reg = self.mu / max(n_train, 1)
+
+        def data_loss(idx):
+            out = torch.nn.functional.normalize(model(Xt[idx]), dim=1, eps=1e-12)
+            return ((out - yt[idx]) ** 2).sum(dim=1)
+
+        def evaluate(idx) -> float:
+            if len(idx) == 0:
+                return float("nan")
+            with torch.no_grad():
+                return float(data_loss(torch.as_tensor(idx)).mean())
+
+        best = (np.inf, None, 0)
+        bad = 0
+        epoch = 0
+        for epoch in range(1, self.max_epochs + 1):
+            order = torch.as_tensor(rng.permutation(train))
+            model.train()
+            for start in range(0, n_train, self.batch_size):
+                idx = order[start : start + self.batch_size]
+                loss = data_loss(idx).mean() + reg * model.l2()
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+            score = evaluate(val) if n_val else evaluate(train)
+            sched.step(score)
+            if score < best[0] - 1e-7:
+                best = (score, {k: v.detach().clone() for k, v in model.state_dict().items()}, epoch)
+                bad = 0
+            else:
+                bad += 1
+                if bad >= self.patience:
+                    break
+        model.load_state_dict(best[1])
+        self.weights_ = model.numpy_weights()
+        self.n_features_in_ = X.shape[1]
+
+        def mae(idx):
+            if len(idx) == 0:
+                return None
+            p = self.predict(X[idx])
+            return float(np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", p, y[idx]), -1, 1))).mean())
+
+        self.training_record_ = {
+            "epochs": epoch,
+            "best_epoch": best[2],
+            "n_train": int(n_train),
+            "n_validation": int(n_val),
+            "n_test": int(n_test),
+            "train_mae_deg": mae(train[: min(len(train), 20000)]),
+            "validation_mae_deg": mae(val),
+            "test_mae_deg": mae(test),
+        }
+        log.debug("RNN cluster fit: %s", self.training_record_)
+        return self
+
+    # -- inference -------------------------------------------------------
+    def _check_fitted(self):
+        if not hasattr(self, "weights_"):
+            raise NotFittedError("This RNNRegressor is not fitted yet; call fit or load a model first.")
+
+    def decision_function(self, X) -> np.ndarray:
+        """``R(D)`` before normalisation, shape (N, 3)."""
+        self._check_fitted()
+        X = self._check_X(X)
+        if X.shape[1] != self.n_features_in_:
+            raise MeshValidationError(f"X has {X.shape[1]} features, the model expects {self.n_features_in_}")
+        w = self.weights_
+        return rnn_forward(X, w["U"], w["W"], w["b"], w["V"], reading=self.reading, steps=self.steps)
+
+    def predict(self, X) -> np.ndarray:
+        """Predicted unit normals ``norm(R(D))`` (Eq 12), shape (N, 3), numpy only.
+
+        Raises
+        ------
+        sklearn.exceptions.NotFittedError
+            Before :meth:`fit`.
+        MeshValidationError
+            On invalid descriptors.
+        """
+        out, ok = normalize_rows(self.decision_function(X))
+        out[~ok] = (0.0, 0.0, 1.0)  # a zero output: fall back to the frame's z axis, never NaN
+        return out
+
+    @classmethod
+    def from_weights(cls, weights: dict, *, n_features_in: int, **params) -> "RNNRegressor":
+        """Rebuild a fitted regressor from its weights (used when loading a model)."""
+        est = cls(**params)
+        w = {k: np.asarray(weights[k], dtype=np.float64) for k in WEIGHT_NAMES}
+        d_in = n_features_in if est.reading == "full" else 3
+        expect = {"U": (est.hidden, d_in), "W": (est.hidden, est.hidden), "b": (est.hidden,), "V": (3, est.hidden)}
+        for k, shape in expect.items():
+            if w[k].shape != shape or not np.isfinite(w[k]).all():
+                raise MeshValidationError(f"weight {k} has shape {w[k].shape}, expected {shape} (finite)")
+        est.weights_ = w
+        est.n_features_in_ = int(n_features_in)
+        return est
+
+
+def _torch_module():
+    import torch
+
+    class TorchRNN(torch.nn.Module):
+        """The same network as :func:`rnn_forward`, in torch, for training."""
+
+        def __init__(self, d_in: int, hidden: int, reading: str, steps: int):
+            super().__init__()
+            self.reading, self.steps = reading, steps
+            self.U = torch.nn.Linear(d_in, hidden, bias=True)  # U x + b
+            self.W = torch.nn.Linear(hidden, hidden, bias=False)
+            self.V = torch.nn.Linear(hidden, 3, bias=False)
+            torch.nn.init.orthogonal_(self.W.weight, gain=0.5)
+
+        def forward(self, X):
+            xs = [X] * self.steps if self.reading == "full" else list(X.split(3, dim=1))
+            s1 = X.new_zeros((X.shape[0], self.W.weight.shape[0]))
+            s2 = s1
+            for x in xs:
+                s = torch.tanh(self.U(x) + self.W(s1 + s2))
+                s2, s1 = s1, s
+            return self.V(s1)
+
+        def l2(self):
+            return sum((p**2).sum() for p in self.parameters())
+
+        def numpy_weights(self) -> dict:
+            return {
+                "U": self.U.weight.detach().double().numpy().copy(),
+                "W": self.W.weight.detach().double().numpy().copy(),
+                "b": self.U.bias.detach().double().numpy().copy(),
+                "V": self.V.weight.detach().double().numpy().copy(),
+            }
+
+    return TorchRNN
+
+
+def _TorchRNN(d_in, hidden, reading, steps):  # noqa: N802 - a factory standing in for the lazily built class
+    return _torch_module()(d_in, hidden, reading, steps)
