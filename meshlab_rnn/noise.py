@@ -10,9 +10,9 @@ from __future__ import annotations
 import numpy as np
 
 from .geometry import _vertex_normals, mean_edge_length
-from .validation import MeshValidationError, check_mesh, check_nonnegative
+from .validation import MeshValidationError, check_int, check_mesh, check_nonnegative, check_positive
 
-__all__ = ["gaussian_noise", "impulsive_noise"]
+__all__ = ["gaussian_noise", "impulsive_noise", "scan_noise"]
 
 _DIRECTIONS = ("normal", "random")
 
@@ -102,3 +102,157 @@ def impulsive_noise(
     sigma = level * mean_edge_length(V, F)
     out[idx] += D[idx] * (sigma * rng.standard_normal(k))[:, None]
     return out
+
+
+def _unit_direction(direction, rng: np.random.Generator) -> np.ndarray:
+    if direction is None:
+        d = rng.standard_normal(3)
+        while np.linalg.norm(d) < 1e-12:  # pragma: no cover - probability zero
+            d = rng.standard_normal(3)
+        return d / np.linalg.norm(d)
+    a = np.asarray(direction)
+    if a.shape != (3,) or a.dtype == bool or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+        raise MeshValidationError(f"view_direction must be a 3-vector of real numbers, got shape {a.shape} and dtype {a.dtype}")
+    a = a.astype(np.float64)
+    norm = float(np.linalg.norm(a)) if np.isfinite(a).all() else float("nan")
+    if not np.isfinite(norm) or norm < 1e-12:
+        raise MeshValidationError(f"view_direction must be finite and non-zero, got {direction!r}")
+    return a / norm
+
+
+def _smooth_field(V: np.ndarray, length: float, n_modes: int, rng: np.random.Generator) -> np.ndarray:
+    """A standardised sample of a smooth random field over the vertices (random Fourier features).
+
+    ``sum_k cos(w_k . x + b_k)`` with ``w_k ~ N(0, I / length^2)`` and ``b_k ~ U(0, 2 pi)``
+    approximates a Gaussian process with squared-exponential covariance of that length scale.
+    """
+    W = rng.standard_normal((n_modes, 3))
+    b = rng.uniform(0.0, 2.0 * np.pi, n_modes)
+    if length <= 0:
+        return np.zeros(V.shape[0])
+    x = V - V.mean(axis=0)
+    phi = np.cos(x @ (W.T / length) + b).sum(axis=1)
+    phi -= phi.mean()
+    sd = phi.std()
+    return phi / sd if sd > 1e-12 else np.zeros_like(phi)
+
+
+def scan_noise(
+    V,
+    F,
+    *,
+    level: float = 0.3,
+    view_direction=None,
+    seed=None,
+    depth_gain: float = 3.0,
+    correlated: float = 0.4,
+    correlation_length: float = 6.0,
+    quantization: float = 0.5,
+    white: float = 0.1,
+    grazing: float = 0.02,
+    n_modes: int = 32,
+) -> np.ndarray:
+    """Displace the vertices like a Kinect-class depth sensor (structured light / time of flight).
+
+    With ``h`` the mean edge length, ``sigma = level * h`` and ``d`` the unit
+    viewing direction (the sensor looks along ``+d``), every vertex ``x_i`` gets
+
+    1. its depth ``z_i = d . x_i - min_j d . x_j`` and relative depth
+       ``t_i = z_i / max_j z_j`` in [0, 1];
+    2. a noise gain ``g_i`` proportional to
+       ``(1 + depth_gain * t_i**2) * (1 + grazing * theta_i**2 / (pi/2 - theta_i)**2)``,
+       quadratic in depth (as the axial noise of these sensors, Nguyen et al.
+       2012) and growing at grazing incidence, ``theta_i`` being the angle
+       between the vertex normal and ``d`` (folded to [0, 90] degrees and
+       capped at 80); ``g`` is scaled to root-mean-square 1 over the vertices;
+    3. an axial (depth) error
+       ``e_i = sigma * g_i * (sqrt(1 - correlated) * xi_i + sqrt(correlated) * phi_i)``
+       with ``xi_i`` i.i.d. standard normal and ``phi`` a smooth random field
+       of unit variance (``n_modes`` random Fourier modes of a Gaussian
+       kernel of length scale ``correlation_length * h``): low-frequency
+       bumps. The RMS of ``e`` is ``sigma``;
+    4. small white noise ``w_i ~ N(0, (white * sigma)**2 I_3)``: its part
+       along ``d`` joins the measured depth, its part across ``d`` is lateral jitter;
+    5. depth quantisation: the measured depth ``z_i + e_i + d . w_i`` is
+       rounded to a multiple of ``q = quantization * sigma`` (skipped when ``q`` is 0);
+
+    and the output is ``x_i + (measured_i - z_i) d + (w_i - (d . w_i) d)``.
+    Everything but the lateral jitter (std ``white * sigma`` per axis) is along ``d``.
+
+    Parameters
+    ----------
+    V : array_like, shape (n, 3)
+    F : array_like, shape (m, 3)
+    level : float
+        RMS depth error ``sigma`` as a multiple of the mean edge length, >= 0.
+        0 returns an unchanged copy.
+    view_direction : array_like, shape (3,), or None
+        Viewing direction (normalised here); None draws a uniformly random
+        unit vector from ``seed``.
+    seed : int, numpy.random.Generator or None
+        Source of randomness.
+    depth_gain : float
+        Extra noise at the far end: the gain grows as ``1 + depth_gain * t**2``, >= 0.
+    correlated : float
+        Share of the depth-error variance in the smooth field, in [0, 1].
+    correlation_length : float
+        Length scale of the smooth field, in mean edge lengths, > 0.
+    quantization : float
+        Depth step as a multiple of ``sigma``, >= 0 (0: no quantisation).
+    white : float
+        Std of the isotropic white noise as a multiple of ``sigma``, >= 0.
+    grazing : float
+        Strength of the incidence-angle term, >= 0 (0: none).
+    n_modes : int
+        Number of Fourier modes of the smooth field, >= 1.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n, 3), float64
+        The noisy vertex positions (a new array; the input is not modified).
+
+    Raises
+    ------
+    MeshValidationError
+        On invalid arrays, a view direction that is not a finite non-zero
+        3-vector, or a parameter out of range.
+    """
+    V, F = check_mesh(V, F)
+    level = check_nonnegative(level, "level")
+    depth_gain = check_nonnegative(depth_gain, "depth_gain")
+    correlated = check_nonnegative(correlated, "correlated")
+    if correlated > 1:
+        raise MeshValidationError(f"correlated must be in [0, 1], got {correlated}")
+    correlation_length = check_positive(correlation_length, "correlation_length")
+    quantization = check_nonnegative(quantization, "quantization")
+    white = check_nonnegative(white, "white")
+    grazing = check_nonnegative(grazing, "grazing")
+    n_modes = check_int(n_modes, "n_modes", minimum=1)
+    rng = _rng(seed)
+    d = _unit_direction(view_direction, rng)
+    h = mean_edge_length(V, F)
+    sigma = level * h
+    n = V.shape[0]
+    # draw everything regardless of sigma, so one seed gives one noise pattern at every level
+    xi = rng.standard_normal(n)
+    phi = _smooth_field(V, correlation_length * h, n_modes, rng)
+    w = rng.standard_normal((n, 3)) * (white * sigma)
+    if sigma == 0:
+        return V.copy()
+
+    proj = V @ d
+    z = proj - proj.min()
+    zmax = z.max()
+    t = z / zmax if zmax > 0 else np.zeros(n)
+    cos = np.abs(_vertex_normals(V, F) @ d)
+    theta = np.minimum(np.arccos(np.clip(cos, 0.0, 1.0)), np.radians(80.0))
+    g = (1.0 + depth_gain * t**2) * (1.0 + grazing * theta**2 / (np.pi / 2 - theta) ** 2)
+    g /= np.sqrt(np.mean(g**2))
+    e = sigma * g * (np.sqrt(1.0 - correlated) * xi + np.sqrt(correlated) * phi)
+    w_axial = w @ d
+    measured = z + e + w_axial
+    q = quantization * sigma
+    if q > 0:
+        measured = np.round(measured / q) * q
+    lateral = w - w_axial[:, None] * d
+    return V + (measured - z)[:, None] * d + lateral
