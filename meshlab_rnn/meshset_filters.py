@@ -29,6 +29,7 @@ own filters are untouched. :func:`unregister` restores PyMeshLab.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import logging
 import numbers
@@ -55,6 +56,9 @@ __all__ = [
     "get_symmetric_hausdorff_distance",
     "compute_scalar_angular_error_per_face",
     "resolve_model",
+    "load_meshset",
+    "load_arrays",
+    "keep_cwd",
     "register",
     "unregister",
     "is_registered",
@@ -72,6 +76,65 @@ def _pymeshlab():
 # --------------------------------------------------------------------------------------
 # MeshSet access helpers
 # --------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def keep_cwd():
+    """Restore the working directory afterwards.
+
+    PyMeshLab changes the process's working directory to a file's folder when
+    loading it fails (seen with pymeshlab 2025.7), which breaks every relative
+    path used afterwards; wrap PyMeshLab loads in this.
+    """
+    cwd = os.getcwd()
+    try:
+        yield
+    finally:
+        if os.getcwd() != cwd:
+            log.debug("PyMeshLab changed the working directory to %s; restoring %s", os.getcwd(), cwd)
+            os.chdir(cwd)
+
+
+def load_meshset(path):
+    """A new ``pymeshlab.MeshSet`` holding the triangle mesh of ``path``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Any format PyMeshLab reads.
+
+    Returns
+    -------
+    pymeshlab.MeshSet
+
+    Raises
+    ------
+    meshlab_rnn.io.MeshIOError
+        If the file is missing, unreadable, or holds no triangles.
+    """
+    from .io import MeshIOError
+
+    p = Path(path)
+    if not p.is_file():
+        raise MeshIOError(f"no such mesh file: {p}")
+    ms = _pymeshlab().MeshSet()
+    with keep_cwd():
+        try:
+            ms.load_new_mesh(str(p.resolve()))
+        except Exception as exc:  # PyMeshLabException
+            raise MeshIOError(f"cannot read mesh {p}: {' '.join(str(exc).split()) or type(exc).__name__}") from None
+    m = ms.current_mesh()
+    if m.face_number() == 0:
+        raise MeshIOError(f"mesh {p} has no triangles ({m.vertex_number()} vertices)")
+    return ms
+
+
+def load_arrays(path) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`meshlab_rnn.io.load_mesh`, guarded against PyMeshLab changing the working directory."""
+    from .io import load_mesh
+
+    with keep_cwd():
+        return load_mesh(Path(path).resolve())
 
 
 def _check_meshset(ms):
@@ -229,6 +292,23 @@ _model_cache: dict = {}
 _model_lock = threading.Lock()
 
 
+def _loader():
+    """``meshlab_rnn.models.load_model``; without the models package, a loader for model files only."""
+    try:
+        from .models import load_model
+
+        return load_model
+    except ImportError:
+        from .cascade import CascadeDenoiser
+
+        def load_model(model):
+            if model is None or not (Path(model).suffix or os.sep in str(model)):
+                raise ValueError(f"no shipped model {model or 'default'!r} in this installation; pass a model file")
+            return CascadeDenoiser.load(model)
+
+        return load_model
+
+
 def resolve_model(model=None):
     """Return a loaded model for ``model``: None (the shipped default), a name, a path or a model.
 
@@ -245,8 +325,7 @@ def resolve_model(model=None):
         if not hasattr(model, "denoise") or not hasattr(model, "predict_normals"):
             raise TypeError(f"model must be None, a name, a path or a loaded model, got {type(model).__name__}")
         return model
-    from .models import load_model
-
+    load_model = _loader()
     if model is None:
         key = (None,)
     else:

@@ -1,0 +1,577 @@
+"""Batch denoising of scan folders.
+
+:func:`process_file` does the work for one file (paths in, a result record
+out); :func:`run_batch` finds the inputs, maps them to outputs under the
+output folder (same relative paths), and dispatches :func:`process_file` to a
+process pool whose workers are recycled every few files, because PyMeshLab
+leaks memory over long runs. A failing file is recorded and the rest carry
+on. Outputs are written atomically (temporary file, then rename), so an
+existing output is always a finished one and ``resume`` can skip it. Inputs
+are never written.
+
+The library logs and never prints; progress is reported through a callback.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import csv
+import io as _io
+import json
+import logging
+import multiprocessing
+import os
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable
+
+import numpy as np
+
+__all__ = [
+    "DEFAULT_PATTERNS",
+    "MESH_EXTENSIONS",
+    "METHODS",
+    "REPORT_NAME",
+    "FileResult",
+    "BatchReport",
+    "find_inputs",
+    "process_file",
+    "run_batch",
+    "write_report",
+]
+
+log = logging.getLogger(__name__)
+
+DEFAULT_PATTERNS = ("*.ply", "*.obj", "*.off", "*.stl")
+"""Files a batch picks up by default."""
+
+MESH_EXTENSIONS = ("ply", "obj", "off", "stl", "wrl", "dae", "ctm", "x3d", "3ds", "3mf")
+"""Triangle-mesh formats PyMeshLab both reads and writes."""
+
+WRITE_ONLY_EXTENSIONS = ("u3d", "idtf", "json")
+"""Formats PyMeshLab writes but cannot read back."""
+
+METHODS = ("rnn", "bnf", "gnf")
+
+REPORT_NAME = "meshlab-rnn-report.json"
+"""Default report file, written into the output folder."""
+
+
+@dataclass
+class FileResult:
+    """The record of one file of a batch (one row of the report)."""
+
+    input: str
+    output: str
+    status: str = "pending"  # ok | failed | skipped | cancelled
+    error: str | None = None
+    vertices: int | None = None
+    faces: int | None = None
+    seconds: float | None = None
+    mae: float | None = None
+    mae_input: float | None = None
+    reference: str | None = None
+
+
+@dataclass
+class BatchReport:
+    """Everything a batch did, for the summary and the machine-readable report."""
+
+    in_dir: str
+    out_dir: str
+    options: dict
+    files: list[FileResult] = field(default_factory=list)
+    seconds: float = 0.0
+    interrupted: bool = False
+
+    def counts(self) -> dict:
+        c = {"ok": 0, "failed": 0, "skipped": 0, "cancelled": 0}
+        for r in self.files:
+            c[r.status] = c.get(r.status, 0) + 1
+        c["total"] = len(self.files)
+        return c
+
+    @property
+    def failed(self) -> list[FileResult]:
+        return [r for r in self.files if r.status == "failed"]
+
+    @property
+    def ok(self) -> bool:
+        """True when nothing failed and the run was not interrupted."""
+        return not self.failed and not self.interrupted
+
+    def summary(self) -> dict:
+        c = self.counts()
+        maes = [r.mae for r in self.files if r.status == "ok" and r.mae is not None]
+        out = dict(c, seconds=round(self.seconds, 3), interrupted=self.interrupted)
+        if maes:
+            out["mean_mae"] = float(np.mean(maes))
+        return out
+
+    def to_dict(self) -> dict:
+        from . import __version__
+
+        return {
+            "tool": "meshlab-rnn batch",
+            "version": __version__,
+            "in_dir": self.in_dir,
+            "out_dir": self.out_dir,
+            "options": self.options,
+            "summary": self.summary(),
+            "files": [asdict(r) for r in self.files],
+        }
+
+
+# --------------------------------------------------------------------------------------
+# Planning
+# --------------------------------------------------------------------------------------
+
+
+def find_inputs(in_dir, *, patterns: Iterable[str] | None = None, recursive: bool = False) -> list[Path]:
+    """Mesh files of a folder, sorted, as paths relative to ``in_dir``.
+
+    Parameters
+    ----------
+    in_dir : str or os.PathLike
+    patterns : iterable of str, optional
+        Glob patterns matched against file names (case-insensitively); default
+        :data:`DEFAULT_PATTERNS`.
+    recursive : bool
+        Also look in sub-folders.
+
+    Returns
+    -------
+    list of pathlib.Path
+        Hidden files (leading ``.``, e.g. unfinished temporary outputs) are skipped.
+
+    Raises
+    ------
+    NotADirectoryError
+        If ``in_dir`` is not a folder.
+    """
+    import fnmatch
+
+    root = Path(in_dir)
+    if not root.is_dir():
+        raise NotADirectoryError(f"input folder not found: {root}")
+    pats = [p.lower() for p in (patterns or DEFAULT_PATTERNS)]
+    it = root.rglob("*") if recursive else root.glob("*")
+    out = []
+    for p in it:
+        rel = p.relative_to(root)
+        if any(part.startswith(".") for part in rel.parts) or not p.is_file():
+            continue
+        name = p.name.lower()
+        if any(fnmatch.fnmatchcase(name, pat) or fnmatch.fnmatchcase(str(rel).lower(), pat) for pat in pats):
+            out.append(rel)
+    return sorted(out)
+
+
+def _inside(a: Path, b: Path) -> bool:
+    try:
+        a.relative_to(b)
+        return True
+    except ValueError:
+        return False
+
+
+def _check_dirs(in_dir: Path, out_dir: Path, recursive: bool) -> None:
+    ri, ro = in_dir.resolve(), out_dir.resolve()
+    if ri == ro:
+        raise ValueError(f"the output folder is the input folder ({in_dir}); choose another output folder")
+    if recursive and _inside(ro, ri):
+        raise ValueError(
+            f"the output folder {out_dir} is inside the input folder {in_dir} and --recursive would read outputs "
+            "as inputs; choose an output folder outside it"
+        )
+
+
+def _find_reference(reference_dir: Path, rel: Path) -> Path | None:
+    cand = reference_dir / rel
+    if cand.is_file():
+        return cand
+    for ext in MESH_EXTENSIONS:
+        c = (reference_dir / rel).with_suffix("." + ext)
+        if c.is_file():
+            return c
+    return None
+
+
+def _check_format(fmt: str | None) -> str | None:
+    if fmt is None:
+        return None
+    f = fmt.lower().lstrip(".")
+    if f not in MESH_EXTENSIONS + WRITE_ONLY_EXTENSIONS:
+        raise ValueError(f"unknown output format {fmt!r}; use one of {', '.join(MESH_EXTENSIONS + WRITE_ONLY_EXTENSIONS)}")
+    return f
+
+
+# --------------------------------------------------------------------------------------
+# One file
+# --------------------------------------------------------------------------------------
+
+
+def _one_line(exc: BaseException) -> str:
+    msg = " ".join(str(exc).split()) or type(exc).__name__
+    return msg
+
+
+def process_file(
+    input_path,
+    output_path,
+    *,
+    method: str = "rnn",
+    model=None,
+    vertex_iterations: int | None = None,
+    reference_path=None,
+    overwrite: bool = False,
+) -> dict:
+    """Denoise one mesh file into another (the work of one batch item).
+
+    Parameters
+    ----------
+    input_path, output_path : str or os.PathLike
+        Any formats PyMeshLab reads / writes; the output's extension picks its format.
+        The output is written atomically.
+    method : {"rnn", "bnf", "gnf"}
+        The learned cascade, or the bilateral / guided normal filtering baselines.
+    model : None, str, os.PathLike or model
+        For ``rnn``: the model (see :func:`meshlab_rnn.meshset_filters.resolve_model`).
+    vertex_iterations : int, optional
+        Vertex-update iterations (None: the method's default).
+    reference_path : str or os.PathLike, optional
+        A clean mesh: the result records the MAE of input and output against it.
+    overwrite : bool
+        Replace an existing output.
+
+    Returns
+    -------
+    dict
+        ``vertices``, ``faces``, ``seconds``, and with a reference ``mae``, ``mae_input``.
+
+    Raises
+    ------
+    ValueError
+        Bad method, bad mesh, model error, or output == input.
+    OSError
+        Unreadable input, unwritable output (``meshlab_rnn.io.MeshIOError``).
+    """
+    from . import meshset_filters as mf
+    from .io import MeshIOError, save_meshset_current
+    from .metrics import mean_angular_error
+
+    t0 = time.perf_counter()
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    src, dst = Path(input_path), Path(output_path)
+    if not src.is_file():
+        raise MeshIOError(f"no such mesh file: {src}")
+    if dst.exists() and dst.resolve() == src.resolve():
+        raise ValueError(f"output {dst} is the input file; refusing to overwrite an input")
+    if dst.exists() and not overwrite:
+        raise MeshIOError(f"{dst} exists; pass overwrite to replace it")
+    ms = mf.load_meshset(src)
+    mesh = ms.current_mesh()
+    V0 = np.array(mesh.vertex_matrix(), dtype=np.float64)
+    F = np.array(mesh.face_matrix(), dtype=np.int64)
+    if method == "rnn":
+        mf.apply_coord_rnn_denoising(ms, model, vertex_iterations=vertex_iterations)
+    else:
+        fn = mf.apply_coord_bilateral_normal_denoising if method == "bnf" else mf.apply_coord_guided_normal_denoising
+        kw = {} if vertex_iterations is None else {"vertex_iterations": vertex_iterations}
+        fn(ms, **kw)
+    V1 = np.array(ms.current_mesh().vertex_matrix(), dtype=np.float64)
+    out = {"vertices": int(V1.shape[0]), "faces": int(F.shape[0])}
+    with mf.keep_cwd():
+        save_meshset_current(ms, dst.resolve(), overwrite=overwrite)
+    if reference_path is not None:
+        Vr, Fr = mf.load_arrays(reference_path)
+        if Vr.shape == V1.shape and Fr.shape == F.shape and np.array_equal(Fr, F):
+            out["mae"] = mean_angular_error(V1, F, Vr, Fr)
+            out["mae_input"] = mean_angular_error(V0, F, Vr, Fr)
+        else:
+            log.warning("reference %s has another connectivity than %s: no MAE", reference_path, src)
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+def _worker(task: dict) -> dict:
+    """Pool entry point: never raises for a bad file, returns a result record instead."""
+    t0 = time.perf_counter()
+    rec = {"input": task["input"], "output": task["output"]}
+    try:
+        res = process_file(
+            task["input"],
+            task["output"],
+            method=task["method"],
+            model=task["model"],
+            vertex_iterations=task["vertex_iterations"],
+            reference_path=task.get("reference"),
+            overwrite=task.get("overwrite", False),
+        )
+        rec.update(res, status="ok")
+    except KeyboardInterrupt:
+        raise
+    except Exception as exc:  # one bad file must not stop the batch
+        log.debug("failed on %s", task["input"], exc_info=True)
+        rec.update(status="failed", error=f"{type(exc).__name__}: {_one_line(exc)}", seconds=time.perf_counter() - t0)
+    return rec
+
+
+def _quiet_worker_init(level: int) -> None:
+    logging.basicConfig(level=level, format="meshlab-rnn[%(process)d]: %(levelname)s: %(message)s", stream=sys.stderr)
+
+
+# --------------------------------------------------------------------------------------
+# The batch
+# --------------------------------------------------------------------------------------
+
+
+def run_batch(
+    in_dir,
+    out_dir,
+    *,
+    patterns: Iterable[str] | None = None,
+    recursive: bool = False,
+    jobs: int = 1,
+    resume: bool = False,
+    overwrite: bool = False,
+    reference_dir=None,
+    model=None,
+    method: str = "rnn",
+    vertex_iterations: int | None = None,
+    fmt: str | None = None,
+    tasks_per_worker: int = 20,
+    callback: Callable[[FileResult], None] | None = None,
+) -> BatchReport:
+    """Denoise every mesh of a folder into another folder.
+
+    Parameters
+    ----------
+    in_dir, out_dir : str or os.PathLike
+        Input and output folders; outputs keep their relative paths. ``out_dir`` must
+        differ from ``in_dir`` (and not lie inside it with ``recursive``).
+    patterns : iterable of str, optional
+        File-name globs (default :data:`DEFAULT_PATTERNS`).
+    recursive : bool
+        Include sub-folders.
+    jobs : int
+        Worker processes. ``0`` runs in this process (no pool; for debugging).
+    resume : bool
+        Skip files whose output exists (outputs are atomic, so they are complete).
+    overwrite : bool
+        Replace existing outputs (without it and without ``resume`` they fail).
+    reference_dir : str or os.PathLike, optional
+        Clean meshes at the same relative paths (any mesh extension): adds MAE.
+    model : None, str or os.PathLike
+        Model for ``rnn`` (a name or path, so that workers can load it).
+    method : {"rnn", "bnf", "gnf"}
+    vertex_iterations : int, optional
+    fmt : str, optional
+        Output format (extension); default: the input's.
+    tasks_per_worker : int
+        Files a worker process handles before it is replaced by a fresh one.
+    callback : callable, optional
+        Called in this process with each :class:`FileResult` as it completes.
+
+    Returns
+    -------
+    BatchReport
+
+    Raises
+    ------
+    ValueError
+        Bad options, output folder equal to (or, recursive, inside) the input folder.
+    OSError
+        Input folder missing.
+    """
+    from .validation import check_int
+
+    t0 = time.perf_counter()
+    in_dir, out_dir = Path(in_dir), Path(out_dir)
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    jobs = check_int(jobs, "jobs", minimum=0)
+    tasks_per_worker = check_int(tasks_per_worker, "tasks_per_worker", minimum=1)
+    if vertex_iterations is not None:
+        vertex_iterations = check_int(vertex_iterations, "vertex_iterations")
+    fmt = _check_format(fmt)
+    if not in_dir.is_dir():
+        raise NotADirectoryError(f"input folder not found: {in_dir}")
+    _check_dirs(in_dir, out_dir, recursive)
+    ref_dir = Path(reference_dir) if reference_dir is not None else None
+    if ref_dir is not None and not ref_dir.is_dir():
+        raise NotADirectoryError(f"reference folder not found: {ref_dir}")
+    if model is not None and not isinstance(model, (str, os.PathLike)) and jobs > 0:
+        raise ValueError("with jobs > 0 pass the model as a name or path (workers load it themselves)")
+    model_arg = str(model) if isinstance(model, os.PathLike) else model
+    if isinstance(model_arg, str) and Path(model_arg).is_file():
+        model_arg = str(Path(model_arg).resolve())
+
+    options = {
+        "patterns": list(patterns or DEFAULT_PATTERNS),
+        "recursive": recursive,
+        "jobs": jobs,
+        "resume": resume,
+        "method": method,
+        "model": None if model_arg is None else (model_arg if isinstance(model_arg, str) else type(model).__name__),
+        "vertex_iterations": vertex_iterations,
+        "format": fmt,
+        "reference_dir": None if ref_dir is None else str(ref_dir),
+    }
+    report = BatchReport(in_dir=str(in_dir), out_dir=str(out_dir), options=options)
+    rels = find_inputs(in_dir, patterns=patterns, recursive=recursive)
+    inputs_resolved = {(in_dir / r).resolve() for r in rels}
+    seen_outputs: dict[Path, str] = {}
+    tasks: list[tuple[FileResult, dict]] = []
+    for rel in rels:
+        src = in_dir / rel
+        dst = out_dir / (rel.with_suffix("." + fmt) if fmt else rel)
+        rec = FileResult(input=str(src), output=str(dst))
+        report.files.append(rec)
+        key = dst.resolve()
+        if key in inputs_resolved:
+            rec.status, rec.error = "failed", "the output path is an input file; refusing to overwrite an input"
+        elif key in seen_outputs:
+            rec.status, rec.error = "failed", f"output clash: {seen_outputs[key]} writes the same output"
+        elif resume and dst.exists():
+            rec.status = "skipped"
+        if rec.status != "pending":
+            if rec.status == "failed":
+                log.warning("failed: %s: %s", src, rec.error)
+            if callback:
+                callback(rec)
+            continue
+        seen_outputs[key] = str(src)
+        ref = _find_reference(ref_dir, rel) if ref_dir is not None else None
+        rec.reference = None if ref is None else str(ref)
+        if ref_dir is not None and ref is None:
+            log.info("no reference mesh for %s", rel)
+        tasks.append(
+            (
+                rec,
+                {
+                    "input": str(src.resolve()),
+                    "output": str(key),
+                    "method": method,
+                    "model": model_arg if jobs > 0 else model,
+                    "vertex_iterations": vertex_iterations,
+                    "reference": rec.reference,
+                    "overwrite": overwrite,
+                },
+            )
+        )
+    log.info("%d file(s) found, %d to process", len(rels), len(tasks))
+
+    def finish(rec: FileResult, res: dict) -> None:
+        for k in ("status", "error", "vertices", "faces", "seconds", "mae", "mae_input"):
+            if k in res:
+                setattr(rec, k, res[k])
+        if rec.status == "failed":
+            log.warning("failed: %s: %s", rec.input, rec.error)
+        else:
+            log.info("%s -> %s (%.2f s)", rec.input, rec.output, rec.seconds or 0.0)
+        if callback:
+            callback(rec)
+
+    try:
+        if jobs == 0:
+            for rec, task in tasks:
+                finish(rec, _worker(task))
+        elif tasks:
+            _run_pool(tasks, jobs, tasks_per_worker, finish)
+    except KeyboardInterrupt:
+        report.interrupted = True
+        for rec in report.files:
+            if rec.status == "pending":
+                rec.status = "cancelled"
+        log.warning("interrupted: %d file(s) cancelled", report.counts()["cancelled"])
+    report.seconds = time.perf_counter() - t0
+    return report
+
+
+def _make_pool(jobs: int, tasks_per_worker: int) -> cf.ProcessPoolExecutor:
+    ctx = multiprocessing.get_context("spawn")
+    kw = {"max_workers": jobs, "mp_context": ctx, "initializer": _quiet_worker_init,
+          "initargs": (logging.getLogger("meshlab_rnn").getEffectiveLevel(),)}
+    if sys.version_info >= (3, 11):
+        kw["max_tasks_per_child"] = tasks_per_worker
+    else:  # pragma: no cover - Python 3.10
+        log.warning("Python < 3.11: worker processes are not recycled")
+    return cf.ProcessPoolExecutor(**kw)
+
+
+def _run_pool(tasks, jobs: int, tasks_per_worker: int, finish) -> None:
+    """Dispatch tasks to a recycling pool; a crashed worker costs its file(s), not the batch."""
+    queue = list(tasks)
+    attempts: dict[int, int] = {}
+    while queue:
+        pool = _make_pool(jobs, tasks_per_worker)
+        broken = False
+        pending: dict[cf.Future, tuple] = {}
+        try:
+            while (queue or pending) and not broken:
+                while queue and len(pending) < 2 * jobs:
+                    item = queue.pop(0)
+                    pending[pool.submit(_worker, item[1])] = item
+                done, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+                for fut in done:
+                    item = pending.pop(fut)
+                    rec, task = item
+                    try:
+                        finish(rec, fut.result())
+                    except cf.process.BrokenProcessPool:
+                        broken = True
+                        n = attempts.get(id(rec), 0) + 1
+                        attempts[id(rec)] = n
+                        if n >= 2:
+                            finish(rec, {"status": "failed", "error": "the worker process died on this file (crash)"})
+                        else:
+                            queue.insert(0, item)
+            if broken:
+                # every in-flight file of a broken pool is retried once in a fresh pool
+                for fut, item in pending.items():
+                    rec = item[0]
+                    attempts[id(rec)] = attempts.get(id(rec), 0) + 1
+                    queue.insert(0, item)
+                pending.clear()
+                log.warning("a worker process died; restarting the pool")
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        else:
+            pool.shutdown(wait=True)
+
+
+def write_report(report: BatchReport, path) -> Path:
+    """Write the report atomically: CSV for a ``.csv`` path, JSON otherwise.
+
+    Raises
+    ------
+    OSError
+        If the file cannot be written.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix.lower() == ".csv":
+        buf = _io.StringIO()
+        cols = list(FileResult.__dataclass_fields__)
+        w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
+        w.writeheader()
+        for r in report.files:
+            w.writerow({k: ("" if v is None else v) for k, v in asdict(r).items()})
+        text = buf.getvalue()
+    else:
+        text = json.dumps(report.to_dict(), indent=2) + "\n"
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path

@@ -1,0 +1,543 @@
+"""The ``meshlab-rnn`` command.
+
+Subcommands: ``apply``, ``batch``, ``noise``, ``train``, ``evaluate``, ``info``
+(and ``benchmark`` when :mod:`meshlab_rnn.evaluation` is installed). Run
+``meshlab-rnn SUBCOMMAND --help`` for each.
+
+Exit codes: 0 success; 1 some files of a batch failed, or an unexpected
+internal error; 2 usage errors and bad input (missing or unreadable file,
+existing output without ``--overwrite``, bad model); 130 interrupted.
+Every error is one line ``meshlab-rnn: error: ...`` on stderr; ``--verbose``
+adds the traceback of unexpected errors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["main", "build_parser"]
+
+PROG = "meshlab-rnn"
+log = logging.getLogger("meshlab_rnn.cli")
+
+EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+class UsageError(Exception):
+    """A command-line usage error (exit code 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line and do not exit."""
+
+    def error(self, message):  # noqa: D401 - argparse API
+        raise UsageError(f"{message} (see '{self.prog} --help')")
+
+
+def _err(msg: str) -> None:
+    msg = " ".join(str(msg).split())
+    print(f"{PROG}: error: {msg}", file=sys.stderr)
+
+
+def _out(text: str = "") -> None:
+    print(text)
+
+
+# --------------------------------------------------------------------------------------
+# Helpers
+# --------------------------------------------------------------------------------------
+
+
+def _input_file(path: str) -> Path:
+    p = Path(path)
+    if not p.exists():
+        raise UsageError(f"input not found: {p}")
+    if not p.is_file():
+        raise UsageError(f"input is not a file: {p}")
+    return p
+
+
+def _output_file(path: str, *, inputs: tuple[Path, ...], overwrite: bool) -> Path:
+    from .batch import MESH_EXTENSIONS, WRITE_ONLY_EXTENSIONS
+
+    p = Path(path)
+    for i in inputs:
+        if p.resolve() == i.resolve() or (p.exists() and os.path.samefile(p, i)):
+            raise UsageError(f"output {p} is the input file; write to another file")
+    ext = p.suffix.lower().lstrip(".")
+    if not ext:
+        raise UsageError(f"output {p} has no extension to choose a mesh format from")
+    if ext not in MESH_EXTENSIONS + WRITE_ONLY_EXTENSIONS:
+        raise UsageError(f"cannot write .{ext} meshes; use one of {', '.join(MESH_EXTENSIONS)}")
+    if p.exists() and not overwrite:
+        raise UsageError(f"output {p} exists; pass --overwrite to replace it")
+    if p.exists() and p.is_dir():
+        raise UsageError(f"output {p} is a folder")
+    return p
+
+
+def _load_meshset(path: Path):
+    from .meshset_filters import load_meshset
+
+    return load_meshset(path)
+
+
+def _print_json(obj) -> None:
+    _out(json.dumps(obj, indent=2, default=str))
+
+
+def _progress(total: int | None, desc: str, args):
+    if args.quiet:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover
+        return None
+    return tqdm(total=total, desc=desc, unit="file", file=sys.stderr, dynamic_ncols=True, leave=True)
+
+
+# --------------------------------------------------------------------------------------
+# Subcommands
+# --------------------------------------------------------------------------------------
+
+
+def _denoise_ms(ms, method: str, model, vertex_iterations):
+    from . import meshset_filters as mf
+
+    if method == "rnn":
+        return mf.apply_coord_rnn_denoising(ms, model, vertex_iterations=vertex_iterations)
+    fn = mf.apply_coord_bilateral_normal_denoising if method == "bnf" else mf.apply_coord_guided_normal_denoising
+    kw = {} if vertex_iterations is None else {"vertex_iterations": vertex_iterations}
+    return fn(ms, **kw)
+
+
+def cmd_apply(args) -> int:
+    from .io import save_meshset_current
+
+    src = _input_file(args.input)
+    dst = _output_file(args.output, inputs=(src,), overwrite=args.overwrite)
+    if args.vertex_iterations is not None and args.vertex_iterations < 0:
+        raise UsageError("--vertex-iterations must be >= 0")
+    t0 = time.perf_counter()
+    ms = _load_meshset(src)
+    res = _denoise_ms(ms, args.method, args.model, args.vertex_iterations)
+    save_meshset_current(ms, dst, overwrite=args.overwrite)
+    m = ms.current_mesh()
+    log.info(
+        "%s -> %s: %s, %d vertices, %d faces, %.2f s",
+        src, dst, args.method, m.vertex_number(), m.face_number(), time.perf_counter() - t0,
+    )
+    if not args.quiet:
+        _out(f"wrote {dst} ({args.method}, {m.vertex_number()} vertices, {m.face_number()} faces, "
+             f"max displacement {res['max_displacement']:.4g}, {time.perf_counter() - t0:.2f} s)")
+    return EXIT_OK
+
+
+def cmd_noise(args) -> int:
+    from . import meshset_filters as mf
+    from .io import save_meshset_current
+
+    src = _input_file(args.input)
+    dst = _output_file(args.output, inputs=(src,), overwrite=args.overwrite)
+    if args.level < 0:
+        raise UsageError("--level must be >= 0")
+    ms = _load_meshset(src)
+    if args.kind == "gaussian":
+        mf.apply_coord_gaussian_noise(ms, level=args.level, seed=args.seed, direction=args.direction)
+    elif args.kind == "impulsive":
+        mf.apply_coord_impulsive_noise(
+            ms, level=args.level, fraction=args.fraction, seed=args.seed, direction=args.direction
+        )
+    else:
+        mf.apply_coord_scan_noise(ms, level=args.level, seed=args.seed)
+    save_meshset_current(ms, dst, overwrite=args.overwrite)
+    if not args.quiet:
+        _out(f"wrote {dst} ({args.kind} noise, level {args.level:g})")
+    return EXIT_OK
+
+
+def cmd_batch(args) -> int:
+    from .batch import REPORT_NAME, run_batch, write_report
+
+    in_dir, out_dir = Path(args.in_dir), Path(args.out_dir)
+    if not in_dir.is_dir():
+        raise UsageError(f"input folder not found: {in_dir}")
+    if args.jobs < 0:
+        raise UsageError("--jobs must be >= 0")
+    from .batch import find_inputs
+
+    try:
+        total = len(find_inputs(in_dir, patterns=args.pattern, recursive=args.recursive))
+    except OSError:
+        total = None
+    bar = _progress(total, "meshlab-rnn batch", args)
+
+    def on_result(rec):
+        if bar is not None:
+            bar.update(1)
+
+    import contextlib
+
+    redirect = contextlib.nullcontext()
+    if bar is not None:
+        try:
+            from tqdm.contrib.logging import logging_redirect_tqdm
+
+            redirect = logging_redirect_tqdm(loggers=[logging.getLogger("meshlab_rnn")])
+        except ImportError:  # pragma: no cover
+            pass
+    try:
+        with redirect:
+            report = run_batch(
+            in_dir,
+            out_dir,
+            patterns=args.pattern,
+            recursive=args.recursive,
+            jobs=args.jobs,
+            resume=args.resume,
+            overwrite=args.overwrite,
+            reference_dir=args.reference_dir,
+            model=args.model,
+            method=args.method,
+            vertex_iterations=args.vertex_iterations,
+            fmt=args.format,
+            tasks_per_worker=args.tasks_per_worker,
+            callback=on_result,
+            )
+    finally:
+        if bar is not None:
+            bar.close()
+    report_path = Path(args.report) if args.report else out_dir / REPORT_NAME
+    write_report(report, report_path)
+    s = report.summary()
+    if not args.quiet:
+        line = (f"{s['total']} file(s): {s['ok']} ok, {s['failed']} failed, {s['skipped']} skipped"
+                + (f", {s['cancelled']} cancelled" if s["cancelled"] else "")
+                + f" in {s['seconds']:.1f} s")
+        if "mean_mae" in s:
+            line += f"; mean MAE {s['mean_mae']:.3f} deg"
+        _out(line)
+        _out(f"report: {report_path}")
+    if s["total"] == 0:
+        log.warning("no input files matched in %s", in_dir)
+    if report.failed:
+        first = report.failed[0]
+        _err(f"{len(report.failed)} file(s) failed, e.g. {first.input}: {first.error} (details in {report_path})")
+    if report.interrupted:
+        return EXIT_INTERRUPTED
+    return EXIT_OK if report.ok else EXIT_FAILURE
+
+
+def cmd_train(args) -> int:
+    try:
+        from .training import train_from_folder
+    except ImportError as exc:
+        raise UsageError(f"training is not available in this installation ({exc}); install meshlab-rnn[train]")
+    clean = Path(args.clean_dir)
+    if not clean.is_dir():
+        raise UsageError(f"clean folder not found: {clean}")
+    if args.noisy_dir and not Path(args.noisy_dir).is_dir():
+        raise UsageError(f"noisy folder not found: {args.noisy_dir}")
+    out = Path(args.output)
+    if out.exists() and not args.overwrite:
+        raise UsageError(f"output {out} exists; pass --overwrite to replace it")
+    kw = {}
+    if args.levels:
+        kw["levels"] = tuple(args.levels)
+    if args.seeds:
+        kw["seeds"] = tuple(args.seeds)
+    t0 = time.perf_counter()
+    model = train_from_folder(
+        clean,
+        out,
+        noisy_dir=args.noisy_dir,
+        noise=args.noise,
+        procedural=args.procedural,
+        random_state=args.seed,
+        progress=not args.quiet,
+        **kw,
+    )
+    if not args.quiet:
+        _out(f"wrote model {out} ({time.perf_counter() - t0:.1f} s)")
+    log.debug("model card: %s", model.model_card() if hasattr(model, "model_card") else None)
+    return EXIT_OK
+
+
+def cmd_evaluate(args) -> int:
+    from .meshset_filters import load_arrays as load_mesh
+    from .metrics import angular_errors, surface_hausdorff, vertex_hausdorff
+
+    clean, other = _input_file(args.clean), _input_file(args.other)
+    Vc, Fc = load_mesh(clean)
+    Vo, Fo = load_mesh(other)
+    same = Vc.shape == Vo.shape and Fc.shape == Fo.shape and (Fc == Fo).all()
+    res: dict = {"clean": str(clean), "other": str(other), "vertices": int(Vo.shape[0]), "faces": int(Fo.shape[0])}
+    if not args.no_mae:
+        if not same:
+            raise UsageError(
+                f"MAE needs the same connectivity: {clean} has {Vc.shape[0]} vertices / {Fc.shape[0]} faces, "
+                f"{other} has {Vo.shape[0]} / {Fo.shape[0]} (or another face order); pass --no-mae for Hausdorff only"
+            )
+        e = angular_errors(Vo, Fo, Vc, Fc)
+        res.update(mae=float(e.mean()), median_angular_error=float(sorted(e)[len(e) // 2]), max_angular_error=float(e.max()))
+    res["vertex_hausdorff"] = vertex_hausdorff(Vo, Vc)
+    if not args.no_surface:
+        res["surface_hausdorff"] = surface_hausdorff(Vo, Fo, Vc, Fc)
+    import numpy as np
+
+    res["diag"] = float(np.linalg.norm(np.ptp(Vc, axis=0)))
+    if args.json:
+        _print_json(res)
+        return EXIT_OK
+    if "mae" in res:
+        _out(f"MAE (deg):          {res['mae']:.4f}")
+    _out(f"vertex Hausdorff:   {res['vertex_hausdorff']:.6g}")
+    if "surface_hausdorff" in res:
+        _out(f"surface Hausdorff:  {res['surface_hausdorff']:.6g}")
+    _out(f"bbox diagonal:      {res['diag']:.6g}")
+    return EXIT_OK
+
+
+def cmd_info(args) -> int:
+    from .meshset_filters import resolve_model
+
+    model = resolve_model(args.model)
+    card = model.model_card()
+    names = None
+    try:
+        from .models import available_models
+
+        names = list(available_models())
+    except ImportError:
+        pass
+    if args.json:
+        _print_json(card if names is None else dict(card, available_models=names))
+        return EXIT_OK
+    _out(f"model: {args.model or 'default'}")
+    _print_card(card)
+    if names is not None:
+        _out(f"available models: {', '.join(map(str, names)) or '(none)'}")
+    return EXIT_OK
+
+
+def _print_card(card, indent: int = 0) -> None:
+    pad = "  " * indent
+    for k, v in card.items():
+        if isinstance(v, dict):
+            _out(f"{pad}{k}:")
+            _print_card(v, indent + 1)
+        else:
+            _out(f"{pad}{k}: {json.dumps(v, default=str) if isinstance(v, (list, tuple)) else v}")
+
+
+# --------------------------------------------------------------------------------------
+# Parser
+# --------------------------------------------------------------------------------------
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                   help="only errors; no progress bars")
+    g.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
+                   help="more log output (-vv: debug); tracebacks of internal errors")
+
+
+def _model_arg(p) -> None:
+    p.add_argument("--model", metavar="NAME|PATH", default=None,
+                   help="model name (e.g. 'scan') or path to a saved model (default: the shipped default model)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``meshlab-rnn`` argument parser."""
+    from . import __version__
+    from .batch import DEFAULT_PATTERNS, METHODS
+
+    parser = _Parser(
+        prog=PROG,
+        description="Learned mesh denoising (cascaded RNN normal regression) for PyMeshLab users.",
+        epilog="Exit codes: 0 ok, 1 some files failed or internal error, 2 usage error or bad input, 130 interrupted.",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    _common(parser)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    p = sub.add_parser("apply", help="denoise one mesh file", description="Denoise one mesh file. "
+                       "Any format PyMeshLab reads; the output format follows OUT's extension.")
+    p.add_argument("input", metavar="IN")
+    p.add_argument("output", metavar="OUT")
+    _model_arg(p)
+    p.add_argument("--method", choices=METHODS, default="rnn",
+                   help="rnn: learned cascade (default); bnf/gnf: bilateral/guided normal filtering")
+    p.add_argument("--vertex-iterations", type=int, default=None, metavar="N",
+                   help="vertex-update iterations (default: the method's own)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
+    _common(p)
+    p.set_defaults(func=cmd_apply)
+
+    p = sub.add_parser("batch", help="denoise every mesh of a folder", description="Denoise every mesh of "
+                       "IN_DIR into OUT_DIR (same relative paths), with a pool of worker processes, a report "
+                       "(JSON, or CSV for a .csv path) and a non-zero exit if any file failed.")
+    p.add_argument("in_dir", metavar="IN_DIR")
+    p.add_argument("out_dir", metavar="OUT_DIR")
+    p.add_argument("--pattern", action="append", metavar="GLOB",
+                   help=f"file-name glob, repeatable (default: {' '.join(DEFAULT_PATTERNS)})")
+    p.add_argument("--recursive", "-r", action="store_true", help="include sub-folders")
+    p.add_argument("--jobs", "-j", type=int, default=1, metavar="N",
+                   help="worker processes (default 1; 0: no pool, in this process)")
+    p.add_argument("--tasks-per-worker", type=int, default=20, metavar="K",
+                   help="files per worker process before it is replaced (PyMeshLab leaks memory; default 20)")
+    p.add_argument("--resume", action="store_true", help="skip files whose output already exists")
+    p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    p.add_argument("--report", metavar="PATH", help="report file, .json or .csv (default: OUT_DIR/meshlab-rnn-report.json)")
+    p.add_argument("--reference-dir", metavar="DIR",
+                   help="clean meshes at the same relative paths: adds the MAE of each output to the report")
+    _model_arg(p)
+    p.add_argument("--method", choices=METHODS, default="rnn", help="as for apply")
+    p.add_argument("--vertex-iterations", type=int, default=None, metavar="N")
+    p.add_argument("--format", metavar="EXT", help="output format (extension), default: the input's")
+    _common(p)
+    p.set_defaults(func=cmd_batch)
+
+    p = sub.add_parser("noise", help="add synthetic noise to a mesh", description="Add synthetic noise; "
+                       "--level is a multiple of the mean edge length.")
+    p.add_argument("input", metavar="IN")
+    p.add_argument("output", metavar="OUT")
+    p.add_argument("--level", type=float, required=True, metavar="L", help="noise std / mean edge length")
+    p.add_argument("--kind", choices=("gaussian", "impulsive", "scan"), default="gaussian")
+    p.add_argument("--direction", choices=("normal", "random"), default="normal")
+    p.add_argument("--fraction", type=float, default=0.1, help="impulsive: fraction of displaced vertices")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
+    _common(p)
+    p.set_defaults(func=cmd_noise)
+
+    p = sub.add_parser("train", help="train a model on a folder of clean meshes",
+                       description="Train a cascade on clean meshes (noise synthesised, or paired noisy meshes).")
+    p.add_argument("clean_dir", metavar="CLEAN_DIR")
+    p.add_argument("-o", "--output", required=True, metavar="MODEL", help="model file to write (.npz)")
+    p.add_argument("--noisy-dir", metavar="DIR", help="noisy meshes with the same names as the clean ones")
+    p.add_argument("--levels", type=float, nargs="+", metavar="L", help="noise levels (default 0.1 0.2 0.3 0.5)")
+    p.add_argument("--seeds", type=int, nargs="+", metavar="S", help="noise seeds per level (default 0 1)")
+    p.add_argument("--noise", choices=("gaussian", "scan"), default="gaussian")
+    p.add_argument("--procedural", type=int, default=0, metavar="N", help="add N generated CAD-like shapes")
+    p.add_argument("--seed", type=int, default=0, help="random state of the training")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing MODEL")
+    _common(p)
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate", help="compare a mesh with its clean original",
+                       description="MAE (degrees; needs the same connectivity), vertex and surface Hausdorff "
+                       "of OTHER against CLEAN.")
+    p.add_argument("clean", metavar="CLEAN")
+    p.add_argument("other", metavar="OTHER")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.add_argument("--no-mae", action="store_true", help="skip the MAE (for meshes of different connectivity)")
+    p.add_argument("--no-surface", action="store_true", help="skip the (slower) surface-sampled Hausdorff")
+    _common(p)
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("info", help="show a model card", description="Print a model's card "
+                       "(format, version, descriptor config, training record, metrics).")
+    _model_arg(p)
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    _common(p)
+    p.set_defaults(func=cmd_info)
+
+    try:
+        from . import evaluation  # noqa: F401
+    except ImportError:
+        evaluation = None
+    if evaluation is not None and hasattr(evaluation, "add_arguments") and hasattr(evaluation, "run"):
+        p = sub.add_parser("benchmark", help="run the benchmark", description=(evaluation.__doc__ or "").strip() or None)
+        evaluation.add_arguments(p)
+        _common(p)
+        p.set_defaults(func=evaluation.run)
+    return parser
+
+
+def _setup_logging(args) -> None:
+    level = logging.WARNING
+    if getattr(args, "quiet", False):
+        level = logging.ERROR
+    elif getattr(args, "verbose", 0):
+        level = logging.INFO if args.verbose == 1 else logging.DEBUG
+    logger = logging.getLogger("meshlab_rnn")
+    for h in list(logger.handlers):
+        if getattr(h, "_meshlab_rnn_cli", False):
+            logger.removeHandler(h)
+    h = logging.StreamHandler(sys.stderr)
+    h.setFormatter(logging.Formatter(f"{PROG}: %(levelname)s: %(message)s"))
+    h._meshlab_rnn_cli = True
+    logger.addHandler(h)
+    logger.setLevel(level)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``meshlab-rnn`` with ``argv`` (default ``sys.argv[1:]``) and return the exit code."""
+    verbose = False
+    args = None
+    previous_level = logging.getLogger("meshlab_rnn").level
+    try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        args.quiet = getattr(args, "quiet", False)
+        args.verbose = getattr(args, "verbose", 0)
+        verbose = bool(args.verbose)
+        if not getattr(args, "command", None):
+            raise UsageError(f"a command is required: {', '.join(_commands(parser))} (see '{PROG} --help')")
+        _setup_logging(args)
+        return int(args.func(args) or 0)
+    except SystemExit as exc:  # --help / --version
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else EXIT_USAGE)
+    except UsageError as exc:
+        _err(exc)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        _err("interrupted")
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:  # e.g. `meshlab-rnn info | head`: stop quietly
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
+        return EXIT_FAILURE
+    except (ValueError, OSError) as exc:
+        _err(exc)
+        if verbose:
+            import traceback
+
+            traceback.print_exc()
+        return EXIT_USAGE
+    except Exception as exc:  # noqa: BLE001 - the CLI edge: one line, never a traceback unless asked
+        _err(f"internal error: {type(exc).__name__}: {exc}"
+             + ("" if verbose else " (run with --verbose for the traceback)"))
+        if verbose:
+            import traceback
+
+            traceback.print_exc()
+        return EXIT_FAILURE
+    finally:
+        logger = logging.getLogger("meshlab_rnn")
+        logger.setLevel(previous_level)
+        for h in list(logger.handlers):
+            if getattr(h, "_meshlab_rnn_cli", False):
+                logger.removeHandler(h)
+
+
+def _commands(parser) -> list[str]:
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            return list(a.choices)
+    return []
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
