@@ -330,12 +330,13 @@ class MeshContext:
             for a in range(n)
             for b in range(a + 2, n)
         ]
-        if extra:
-            pairs = np.concatenate([pairs, np.array(extra, dtype=np.int64)])
         pairs.sort(axis=1)
+        if extra:
+            pairs = np.concatenate([pairs, np.sort(np.array(extra, dtype=np.int64), axis=1)])
+            key = np.unique(pairs[:, 0] * np.int64(self.n_faces) + pairs[:, 1])
+            pairs = np.stack([key // self.n_faces, key % self.n_faces], axis=1)
         # A face with a repeated index lists one edge twice: it is not adjacent to itself.
-        pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-        return np.unique(pairs, axis=0).reshape(-1, 2)
+        return pairs[pairs[:, 0] != pairs[:, 1]]
 
     def face_ring(self, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """Faces within ``k`` vertex rings of each face, itself included.
