@@ -16,5 +16,6 @@ __version__ = "0.1.0"
 logging.getLogger(__name__).addHandler(logging.NullHandler())
 
 from .validation import MeshValidationError  # noqa: E402
+from .meshset_filters import register as register_pymeshlab_filters  # noqa: E402,F401
 
 __all__ = ["__version__", "MeshValidationError"]
