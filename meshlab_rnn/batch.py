@@ -37,6 +37,7 @@ __all__ = [
     "REPORT_NAME",
     "FileResult",
     "BatchReport",
+    "check_dirs",
     "find_inputs",
     "process_file",
     "run_batch",
@@ -178,7 +179,15 @@ def _inside(a: Path, b: Path) -> bool:
         return False
 
 
-def _check_dirs(in_dir: Path, out_dir: Path, recursive: bool) -> None:
+def check_dirs(in_dir, out_dir, *, recursive: bool = False) -> None:
+    """Refuse an output folder that could clash with the inputs.
+
+    Raises
+    ------
+    ValueError
+        If ``out_dir`` is ``in_dir``, or lies inside it while ``recursive``.
+    """
+    in_dir, out_dir = Path(in_dir), Path(out_dir)
     ri, ro = in_dir.resolve(), out_dir.resolve()
     if ri == ro:
         raise ValueError(f"the output folder is the input folder ({in_dir}); choose another output folder")
@@ -401,7 +410,7 @@ def run_batch(
     fmt = _check_format(fmt)
     if not in_dir.is_dir():
         raise NotADirectoryError(f"input folder not found: {in_dir}")
-    _check_dirs(in_dir, out_dir, recursive)
+    check_dirs(in_dir, out_dir, recursive=recursive)
     ref_dir = Path(reference_dir) if reference_dir is not None else None
     if ref_dir is not None and not ref_dir.is_dir():
         raise NotADirectoryError(f"reference folder not found: {ref_dir}")

@@ -170,8 +170,11 @@ def cmd_batch(args) -> int:
         raise UsageError(f"input folder not found: {in_dir}")
     if args.jobs < 0:
         raise UsageError("--jobs must be >= 0")
-    from .batch import find_inputs
+    from .batch import check_dirs, find_inputs
 
+    check_dirs(in_dir, out_dir, recursive=args.recursive)
+    if args.reference_dir and not Path(args.reference_dir).is_dir():
+        raise UsageError(f"reference folder not found: {args.reference_dir}")
     try:
         total = len(find_inputs(in_dir, patterns=args.pattern, recursive=args.recursive))
     except OSError:

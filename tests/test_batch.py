@@ -1,0 +1,158 @@
+"""Batch processing: a broken file fails alone, reports, resume, inputs untouched."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+
+import numpy as np
+import pytest
+
+from meshlab_rnn.batch import find_inputs, process_file, run_batch, write_report
+from meshlab_rnn.cli import main
+from meshlab_rnn.io import load_mesh, save_mesh
+from meshlab_rnn.noise import gaussian_noise
+from meshlab_rnn.shapes import icosphere
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory):
+    from meshlab_rnn.cascade import CascadeDenoiser
+
+    V, F = icosphere(2)
+    pairs = [(gaussian_noise(V, F, level=0.3, seed=s), V, F) for s in range(2)]
+    model = CascadeDenoiser(n_stages=1, n_clusters=2, max_epochs=5, random_state=0).fit(pairs)
+    path = tmp_path_factory.mktemp("model") / "tiny.npz"
+    model.save(path)
+    return str(path)
+
+
+@pytest.fixture
+def scans(tmp_path):
+    """in/ with 3 good meshes (one in a sub-folder, one .obj) and a broken one; ref/ with clean meshes."""
+    V, F = icosphere(2)
+    src, ref = tmp_path / "in", tmp_path / "ref"
+    (src / "sub").mkdir(parents=True)
+    ref.mkdir()
+    for i, name in enumerate(["a.ply", "b.obj", "sub/c.ply"]):
+        save_mesh(src / name, gaussian_noise(V, F, level=0.3, seed=i), F)
+    save_mesh(ref / "a.ply", V, F)
+    (src / "broken.ply").write_bytes(b"ply\nformat ascii 1.0\nelement vertex 3\nend_header\n1 2\n")
+    (src / "notes.txt").write_text("not a mesh")
+    return tmp_path
+
+
+def _digest(folder):
+    return {p.relative_to(folder): hashlib.sha256(p.read_bytes()).hexdigest() for p in folder.rglob("*") if p.is_file()}
+
+
+def test_find_inputs(scans):
+    assert [str(p) for p in find_inputs(scans / "in")] == ["a.ply", "b.obj", "broken.ply"]
+    assert [str(p) for p in find_inputs(scans / "in", recursive=True)] == ["a.ply", "b.obj", "broken.ply", "sub/c.ply"]
+    assert [str(p) for p in find_inputs(scans / "in", patterns=["*.OBJ"])] == ["b.obj"]
+    (scans / "in" / ".a.tmp.ply").write_bytes(b"")
+    assert ".a.tmp.ply" not in [str(p) for p in find_inputs(scans / "in")]
+
+
+def test_cli_batch_with_a_broken_file(scans, tiny_model, capsys):
+    before = _digest(scans / "in")
+    out = scans / "out"
+    rc = main(["batch", str(scans / "in"), str(out), "--recursive", "--model", tiny_model, "--jobs", "2",
+               "--reference-dir", str(scans / "ref"), "--quiet"])
+    assert rc == 1
+    err = capsys.readouterr().err
+    assert "broken.ply" in err and "Traceback" not in err
+    assert (out / "a.ply").is_file() and (out / "b.obj").is_file() and (out / "sub" / "c.ply").is_file()
+    assert not (out / "broken.ply").exists()
+    assert not [p for p in out.rglob(".*")]  # no temporary files left
+    report = json.loads((out / "meshlab-rnn-report.json").read_text())
+    by_name = {r["input"].split("in/")[-1]: r for r in report["files"]}
+    assert by_name["broken.ply"]["status"] == "failed" and by_name["broken.ply"]["error"]
+    assert {by_name[k]["status"] for k in ("a.ply", "b.obj", "sub/c.ply")} == {"ok"}
+    assert by_name["a.ply"]["faces"] == 320 and by_name["a.ply"]["vertices"] == 162
+    assert by_name["a.ply"]["mae"] < by_name["a.ply"]["mae_input"]  # the reference was found
+    assert by_name["b.obj"]["mae"] is None
+    assert report["summary"]["failed"] == 1 and report["summary"]["ok"] == 3
+    assert _digest(scans / "in") == before  # inputs untouched
+    V, F = load_mesh(out / "a.ply")
+    assert np.isfinite(V).all() and F.shape == (320, 3)
+
+    # --resume skips what is done; the broken file fails again
+    mtime = (out / "a.ply").stat().st_mtime_ns
+    rc = main(["batch", str(scans / "in"), str(out), "-r", "--model", tiny_model, "--jobs", "0", "--resume",
+               "--report", str(scans / "report.csv"), "-q"])
+    assert rc == 1
+    rows = list(csv.DictReader((scans / "report.csv").open()))
+    status = {r["input"].split("in/")[-1]: r["status"] for r in rows}
+    assert status == {"a.ply": "skipped", "b.obj": "skipped", "sub/c.ply": "skipped", "broken.ply": "failed"}
+    assert (out / "a.ply").stat().st_mtime_ns == mtime
+    assert _digest(scans / "in") == before
+
+
+def test_batch_all_good_exits_zero_and_prints_summary(scans, capsys):
+    (scans / "in" / "broken.ply").unlink()
+    rc = main(["batch", str(scans / "in"), str(scans / "out"), "--method", "bnf", "--jobs", "1",
+               "--format", "off"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "2 file(s): 2 ok, 0 failed" in out
+    assert (scans / "out" / "a.off").is_file() and (scans / "out" / "b.off").is_file()
+
+
+def test_existing_outputs_fail_without_resume_or_overwrite(scans):
+    out = scans / "out"
+    run_batch(scans / "in", out, method="bnf", jobs=0)
+    again = run_batch(scans / "in", out, method="bnf", jobs=0)
+    assert {r.status for r in again.files if not r.input.endswith("broken.ply")} == {"failed"}
+    assert "exists" in again.files[0].error
+    third = run_batch(scans / "in", out, method="bnf", jobs=0, overwrite=True)
+    assert [r.status for r in third.files] == ["ok", "ok", "failed"]
+
+
+def test_refuses_output_folder_equal_to_or_inside_input(scans, capsys):
+    src = scans / "in"
+    with pytest.raises(ValueError, match="is the input folder"):
+        run_batch(src, src, method="bnf")
+    with pytest.raises(ValueError, match="inside the input folder"):
+        run_batch(src, src / "out", method="bnf", recursive=True)
+    assert main(["batch", str(src), str(src), "--method", "bnf"]) == 2
+    err = capsys.readouterr().err
+    assert err.strip().count("\n") == 0 and err.startswith("meshlab-rnn: error:")
+    assert main(["batch", str(scans / "missing"), str(scans / "out")]) == 2
+
+
+def test_output_clash_is_reported(tmp_path):
+    V, F = icosphere(1)
+    save_mesh(tmp_path / "in" / "x.ply", V, F)
+    save_mesh(tmp_path / "in" / "x.obj", V, F)
+    rep = run_batch(tmp_path / "in", tmp_path / "out", method="bnf", jobs=0, fmt="ply")
+    assert sorted(r.status for r in rep.files) == ["failed", "ok"]
+    assert any("clash" in (r.error or "") for r in rep.files)
+    assert not rep.ok
+
+
+def test_callback_and_report_formats(scans, tmp_path):
+    seen = []
+    rep = run_batch(scans / "in", scans / "out", method="gnf", jobs=0, callback=seen.append,
+                    patterns=["a.*"])
+    assert [r.status for r in seen] == ["ok"]
+    js = json.loads(write_report(rep, tmp_path / "r.json").read_text())
+    assert js["summary"]["ok"] == 1 and js["options"]["method"] == "gnf"
+    rows = list(csv.DictReader(write_report(rep, tmp_path / "r.csv").open()))
+    assert rows[0]["status"] == "ok" and float(rows[0]["seconds"]) > 0
+
+
+def test_process_file_refuses_to_overwrite_its_input(scans):
+    a = scans / "in" / "a.ply"
+    with pytest.raises(ValueError, match="input"):
+        process_file(a, a, method="bnf", overwrite=True)
+
+
+def test_bad_options(scans):
+    with pytest.raises(ValueError):
+        run_batch(scans / "in", scans / "out", method="nope")
+    with pytest.raises(ValueError):
+        run_batch(scans / "in", scans / "out", method="bnf", fmt="doc")
+    with pytest.raises(ValueError):
+        run_batch(scans / "in", scans / "out", method="bnf", jobs=-1)
