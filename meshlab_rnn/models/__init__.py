@@ -1,0 +1,60 @@
+"""Shipped models, read as package data with :mod:`importlib.resources`.
+
+``default``: Gaussian-noise model (trained on the clean training meshes plus
+procedural CAD shapes, never on benchmark objects). ``scan``: trained with
+Kinect-like scan noise. See ``docs/models.md`` for how each was produced.
+"""
+
+from __future__ import annotations
+
+import importlib.resources as resources
+from pathlib import Path
+
+__all__ = ["available_models", "load_model", "model_path"]
+
+DEFAULT = "default"
+
+
+def available_models() -> list[str]:
+    """Names of the models shipped in the package."""
+    root = resources.files(__name__)
+    return sorted(p.name[:-4] for p in root.iterdir() if p.name.endswith(".npz"))
+
+
+def model_path(name: str):
+    """The package resource of a shipped model (a Traversable)."""
+    return resources.files(__name__).joinpath(f"{name}.npz")
+
+
+def load_model(name_or_path=None):
+    """Load a shipped model by name, or a model file by path.
+
+    Parameters
+    ----------
+    name_or_path : str, os.PathLike, CascadeDenoiser or None
+        None for the default model; a shipped model's name (see
+        :func:`available_models`); or the path of a ``.npz`` model file. An
+        already loaded model is returned as is.
+
+    Returns
+    -------
+    CascadeDenoiser
+
+    Raises
+    ------
+    ModelError
+        If the name is unknown or the file is missing, corrupt or incompatible.
+    """
+    from ..cascade import CascadeDenoiser, ModelError
+
+    if isinstance(name_or_path, CascadeDenoiser):
+        return name_or_path
+    if name_or_path is None:
+        name_or_path = DEFAULT
+    if isinstance(name_or_path, str) and name_or_path in available_models():
+        with model_path(name_or_path).open("rb") as fh:
+            return CascadeDenoiser.load(fh)
+    path = Path(name_or_path)
+    if path.suffix != ".npz" and not path.exists() and isinstance(name_or_path, str) and "/" not in name_or_path:
+        raise ModelError(f"unknown model {name_or_path!r}; shipped models: {', '.join(available_models()) or 'none'}")
+    return CascadeDenoiser.load(path)

@@ -1,0 +1,224 @@
+"""Training data and training runs for :class:`~meshlab_rnn.cascade.CascadeDenoiser`.
+
+Training pairs are synthesised from clean meshes: each clean mesh gets noisy
+copies at several noise levels and seeds (Gaussian along vertex normals, the
+benchmark's noise, by default; or Kinect-like scan noise), optionally joined
+by procedural CAD-like shapes with sharp edges (:mod:`meshlab_rnn.shapes`).
+Real scans with ground truth come as paired folders of clean and noisy meshes
+with the same relative paths.
+"""
+
+from __future__ import annotations
+
+import logging
+import platform
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from .io import load_mesh
+from .noise import gaussian_noise
+from .validation import MeshValidationError, check_int, check_nonnegative
+
+__all__ = ["NOISE_KINDS", "MESH_SUFFIXES", "find_meshes", "synthesize_pairs", "paired_folder", "train_from_folder"]
+
+log = logging.getLogger(__name__)
+
+NOISE_KINDS = ("gaussian", "mixed", "scan")
+MESH_SUFFIXES = (".ply", ".obj", ".off", ".stl")
+
+
+def find_meshes(folder, *, suffixes=MESH_SUFFIXES) -> list[Path]:
+    """Mesh files under ``folder`` (recursive), sorted by relative path.
+
+    Raises
+    ------
+    MeshValidationError
+        If ``folder`` is not a directory or holds no mesh.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise MeshValidationError(f"not a folder: {folder}")
+    files = sorted(p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() in suffixes)
+    if not files:
+        raise MeshValidationError(f"no mesh files ({', '.join(suffixes)}) under {folder}")
+    return files
+
+
+def _noisy(V, F, kind: str, level: float, rng: np.random.Generator) -> np.ndarray:
+    if kind == "gaussian":
+        return gaussian_noise(V, F, level=level, seed=rng)
+    if kind == "mixed":
+        # Mostly the benchmark's normal-direction noise, some in random directions.
+        direction = "random" if rng.random() < 0.3 else "normal"
+        return gaussian_noise(V, F, level=level, direction=direction, seed=rng)
+    from .noise import scan_noise
+
+    return scan_noise(V, F, level=level, seed=rng)
+
+
+def synthesize_pairs(meshes, *, levels=(0.1, 0.2, 0.3, 0.5, 0.7), seeds=(0,), noise: str = "gaussian", random_state=0):
+    """Noisy copies of clean meshes.
+
+    Parameters
+    ----------
+    meshes : iterable of (V, F)
+        Clean meshes.
+    levels : sequence of float
+        Noise levels (multiples of the mean edge length); one copy per level and seed.
+    seeds : sequence of int
+        Noise seeds; every (mesh, level, seed) gets an independent stream.
+    noise : {"gaussian", "mixed", "scan"}
+        Gaussian along vertex normals; a mix with random directions; or scan noise.
+    random_state : int
+        Base seed combined with ``seeds``.
+
+    Returns
+    -------
+    list of (V_noisy, V_clean, F)
+
+    Raises
+    ------
+    MeshValidationError
+        On an unknown noise kind or bad levels/seeds.
+    """
+    if noise not in NOISE_KINDS:
+        raise MeshValidationError(f"noise must be one of {NOISE_KINDS}, got {noise!r}")
+    levels = [check_nonnegative(l, "levels") for l in levels]
+    seeds = [check_int(s, "seeds") for s in seeds]
+    if not levels or not seeds:
+        raise MeshValidationError("levels and seeds must not be empty")
+    pairs = []
+    for i, (V, F) in enumerate(meshes):
+        for j, level in enumerate(levels):
+            for s in seeds:
+                rng = np.random.default_rng([int(random_state), i, j, s])
+                pairs.append((_noisy(V, F, noise, level, rng), V, F))
+    return pairs
+
+
+def paired_folder(clean_dir, noisy_dir) -> list:
+    """Pairs from two folders whose meshes share relative paths (stem match, any extension).
+
+    Raises
+    ------
+    MeshValidationError
+        If a folder is missing, nothing pairs up, or a pair's connectivity differs.
+    """
+    clean = {p.relative_to(clean_dir).with_suffix(""): p for p in find_meshes(clean_dir)}
+    pairs = []
+    for p in find_meshes(noisy_dir):
+        key = p.relative_to(noisy_dir).with_suffix("")
+        if key not in clean:
+            log.warning("no clean mesh for %s; skipped", p)
+            continue
+        Vc, Fc = load_mesh(clean[key])
+        Vn, Fn = load_mesh(p)
+        if Fc.shape != Fn.shape or not np.array_equal(Fc, Fn):
+            raise MeshValidationError(f"{p} and {clean[key]} have different connectivity")
+        pairs.append((Vn, Vc, Fc))
+    if not pairs:
+        raise MeshValidationError(f"no mesh in {noisy_dir} has a same-named clean mesh in {clean_dir}")
+    return pairs
+
+
+def train_from_folder(
+    clean_dir,
+    output_path,
+    *,
+    noisy_dir=None,
+    levels=(0.1, 0.2, 0.3, 0.5, 0.7),
+    seeds=(0,),
+    noise: str = "gaussian",
+    procedural: int = 0,
+    procedural_faces: int = 8000,
+    exclude=(),
+    random_state: int = 0,
+    progress: bool = True,
+    command: str | None = None,
+    **estimator_params,
+):
+    """Train a cascade on a folder of clean meshes (or clean/noisy pairs) and save it.
+
+    Parameters
+    ----------
+    clean_dir : path
+        Folder of clean meshes (searched recursively).
+    output_path : path
+        Where the model (``.npz``) is written.
+    noisy_dir : path, optional
+        Folder of real noisy meshes matching ``clean_dir`` by relative path;
+        when given, no noise is synthesised for those meshes.
+    levels, seeds, noise
+        Synthetic noise (see :func:`synthesize_pairs`).
+    procedural : int
+        Number of procedural CAD-like shapes to add (needs ``manifold3d``).
+    procedural_faces : int
+        Approximate face count of each procedural shape.
+    exclude : sequence of str
+        File stems to leave out (for validation splits).
+    random_state : int
+        Seed of everything: noise, shapes, clustering and training.
+    progress : bool
+        tqdm progress bars on stderr.
+    command : str, optional
+        The command line to record in the model card (default ``sys.argv``).
+    **estimator_params
+        Passed to :class:`~meshlab_rnn.cascade.CascadeDenoiser`.
+
+    Returns
+    -------
+    CascadeDenoiser
+        The fitted model (also written to ``output_path``).
+
+    Raises
+    ------
+    MeshValidationError
+        On bad folders or parameters.
+    MeshIOError
+        If a mesh cannot be read.
+    """
+    from .cascade import CascadeDenoiser
+
+    t0 = time.perf_counter()
+    started = datetime.now(timezone.utc)
+    procedural = check_int(procedural, "procedural")
+    files = [p for p in find_meshes(clean_dir) if p.stem not in set(exclude)]
+    data = []
+    if noisy_dir is not None:
+        pairs = paired_folder(clean_dir, noisy_dir)
+        data = [{"source": str(noisy_dir), "kind": "paired", "pairs": len(pairs)}]
+    else:
+        meshes = []
+        for p in files:
+            V, F = load_mesh(p)
+            meshes.append((V, F))
+            data.append({"mesh": p.stem, "faces": int(F.shape[0])})
+        pairs = synthesize_pairs(meshes, levels=levels, seeds=seeds, noise=noise, random_state=random_state)
+    if procedural:
+        from .shapes import cad_shapes
+
+        shapes = cad_shapes(procedural, seed=random_state, target_faces=procedural_faces)
+        pairs += synthesize_pairs(shapes, levels=levels, seeds=seeds, noise=noise, random_state=random_state + 1)
+        data.append({"procedural_shapes": procedural, "faces_each": procedural_faces, "seed": random_state})
+    log.info("training on %d pairs", len(pairs))
+    model = CascadeDenoiser(random_state=random_state, **estimator_params)
+    model.fit(pairs, progress=progress)
+    model.training_info_ = {
+        "command": command if command is not None else " ".join(sys.argv),
+        "seed": random_state,
+        "clean_dir": str(clean_dir),
+        "noise": noise if noisy_dir is None else "paired",
+        "levels": list(levels),
+        "seeds": list(seeds),
+        "data": data,
+        "n_pairs": len(pairs),
+        "started_utc": started.isoformat(timespec="seconds"),
+        "wall_seconds": round(time.perf_counter() - t0, 1),
+        "machine": f"{platform.machine()} {platform.processor() or ''} python {platform.python_version()}".strip(),
+    }
+    model.save(output_path)
+    return model

@@ -1,0 +1,97 @@
+"""Descriptors (Eq 6-7) and their local frames."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from conftest import box, icosphere, rotation
+
+from meshlab_rnn.clustering import FaceClusterer
+from meshlab_rnn.descriptors import DescriptorConfig, compute_descriptors, to_local, to_world
+from meshlab_rnn.noise import gaussian_noise
+from meshlab_rnn.validation import MeshValidationError
+
+
+@pytest.fixture(scope="module")
+def noisy_box():
+    V, F = box(8)
+    return gaussian_noise(V, F, level=0.3, seed=3), F
+
+
+def test_shape_and_frames(noisy_box):
+    V, F = noisy_box
+    cfg = DescriptorConfig()
+    d = compute_descriptors(V, F, kind="guided", config=cfg)
+    assert d.features.shape == (F.shape[0], cfg.n_features) and d.features.dtype == np.float32
+    assert np.isfinite(d.features).all()
+    R = d.frames
+    np.testing.assert_allclose(R @ R.transpose(0, 2, 1), np.broadcast_to(np.eye(3), R.shape), atol=1e-9)
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-9)
+    v = np.random.default_rng(0).standard_normal((F.shape[0], 3))
+    np.testing.assert_allclose(to_world(R, to_local(R, v)), v, atol=1e-12)
+
+
+@pytest.mark.parametrize("kind", ["guided", "bilateral"])
+def test_rotation_invariant_features(noisy_box, kind):
+    V, F = noisy_box
+    R = rotation((1.0, -0.4, 0.2), 2.0)
+    a = compute_descriptors(V, F, kind=kind)
+    b = compute_descriptors(V @ R.T, F, kind=kind)
+    np.testing.assert_allclose(a.features, b.features, atol=2e-4)
+    np.testing.assert_allclose(b.frames, a.frames @ R.T, atol=2e-4)
+
+
+def test_global_frame_rotates_with_mesh(noisy_box):
+    V, F = noisy_box
+    cfg = DescriptorConfig(local_frame=False)
+    R = rotation()
+    a = compute_descriptors(V, F, config=cfg).features.reshape(F.shape[0], -1, 3)
+    b = compute_descriptors(V @ R.T, F, config=cfg).features.reshape(F.shape[0], -1, 3)
+    np.testing.assert_allclose(b, a @ R.T, atol=2e-4)
+
+
+def test_clean_sphere_descriptor_is_the_normal():
+    V, F = icosphere(3)
+    d = compute_descriptors(V, F, kind="bilateral", config=DescriptorConfig(checkpoints=(1,)))
+    world = to_world(np.repeat(d.frames, d.features.shape[1] // 3, axis=0), d.features.reshape(-1, 3).astype(float))
+    C = V[F].mean(axis=1)
+    C /= np.linalg.norm(C, axis=1, keepdims=True)
+    ref = np.repeat(C, d.features.shape[1] // 3, axis=0)
+    assert np.degrees(np.arccos(np.clip((world * ref).sum(1), -1, 1))).max() < 3.0
+
+
+def test_config_round_trip_and_validation():
+    cfg = DescriptorConfig(sigma_r=(0.3, math.inf), checkpoints=(1, 3))
+    assert DescriptorConfig.from_dict(cfg.to_dict()) == cfg
+    assert cfg.n_normals == 5 and cfg.n_features == 15
+    for bad in (dict(sigma_r=()), dict(sigma_r=(-1.0, math.inf)), dict(checkpoints=(3, 1)), dict(checkpoints=(0,)),
+                dict(sigma_s=0.0), dict(sigma_r=(0.3,))):
+        with pytest.raises(MeshValidationError):
+            DescriptorConfig(**bad)
+    V, F = box(3)
+    with pytest.raises(MeshValidationError):
+        compute_descriptors(V, F, kind="median")
+    with pytest.raises(MeshValidationError):
+        compute_descriptors(V, F, normals=np.zeros((2, 3)))
+
+
+def test_clusterer_nearest_centre():
+    rng = np.random.default_rng(0)
+    X = np.concatenate([rng.normal(0, 0.1, (200, 3)), rng.normal(5, 0.1, (200, 3))])
+    c = FaceClusterer(n_clusters=2, random_state=0)
+    assert c.fit(X) is c
+    lab = c.predict(X)
+    assert len(set(lab[:200])) == 1 and len(set(lab[200:])) == 1 and lab[0] != lab[-1]
+    c2 = FaceClusterer.from_centers(c.cluster_centers_)
+    np.testing.assert_array_equal(c2.predict(X), lab)
+    from sklearn.exceptions import NotFittedError
+
+    with pytest.raises(NotFittedError):
+        FaceClusterer().predict(X)
+    with pytest.raises(MeshValidationError):
+        FaceClusterer(n_clusters=5).fit(X[:3])
+    with pytest.raises(MeshValidationError):
+        c.predict(X[:, :2])
