@@ -8,17 +8,21 @@ of the MeshSet.
 
 Writing in place
 ----------------
-PyMeshLab has no vertex setter for a mesh that lives inside a MeshSet. The
-filters here therefore write new vertex positions (and face normals, and face
-quality) through per-element custom attributes and PyMeshLab's own
-``compute_coord_by_function`` (``compute_normal_by_function_per_face``,
-``compute_scalar_by_function_per_face``). That keeps the mesh in its layer:
-same id, label, position in the set, connectivity, colours, texture
-coordinates, selection and other attributes; positions are copied exactly
-(double precision). Side effects to know about: a few helper custom
-attributes named ``mrnn_*`` stay on the mesh (PyMeshLab cannot delete custom
-attributes; they are not written to files), and the helper filter calls are
-recorded in the MeshSet's filter script.
+PyMeshLab has no vertex setter for a mesh that lives inside a MeshSet. New
+vertex positions are written with a temporary mesh and PyMeshLab's
+``compute_coord_linear_morphing`` at 100% (exact), face normals and face
+quality through per-face custom attributes and
+``compute_normal_by_function_per_face`` / ``compute_scalar_by_function_per_face``.
+That keeps the mesh in its layer: same id, label, position in the set,
+connectivity, colours, texture coordinates, selection and other attributes;
+positions are copied exactly (double precision). Side effects to know about:
+
+- each vertex write uses up one mesh id (PyMeshLab never reuses ids), so a
+  mesh loaded afterwards does not get the next consecutive id: use
+  ``ms.current_mesh_id()`` after loading instead of counting;
+- helper per-face custom attributes named ``mrnn_*`` stay on the mesh (PyMeshLab
+  cannot delete custom attributes; they are not written to files);
+- the helper filter calls are recorded in the MeshSet's filter script.
 
 By-name calls
 -------------
@@ -205,7 +209,18 @@ def _scratch_names(prefix: str) -> tuple[str, str, str]:
 
 
 def _write_vertices(ms, V_new: np.ndarray) -> None:
-    """Set the current mesh's vertex positions exactly, keeping the mesh in its layer."""
+    """Set the current mesh's vertex positions exactly, keeping the mesh in its layer.
+
+    The new positions go into a temporary mesh of the set, and PyMeshLab's
+    ``compute_coord_linear_morphing`` at 100% copies them (exactly) onto the
+    current mesh; the temporary mesh is then deleted. Per-vertex custom
+    attributes are deliberately not used as the carrier: PyMeshLab 2025.7
+    segfaults in per-vertex function filters (``compute_coord_by_function``,
+    ``compute_scalar_by_function_per_vertex``) on a copy (``ms.add_mesh``) of a
+    mesh that has any, and they cannot be deleted. The cost: each call uses up
+    one mesh id of the set.
+    """
+    pymeshlab = _pymeshlab()
     mesh = ms.current_mesh()
     _ensure_compact(mesh)
     V_new = np.asarray(V_new, dtype=np.float64)
@@ -213,11 +228,20 @@ def _write_vertices(ms, V_new: np.ndarray) -> None:
         raise MeshValidationError(
             f"new vertices must be finite with shape ({mesh.vertex_number()}, 3), got shape {V_new.shape}"
         )
-    names = _scratch_names("v")
-    for k, name in enumerate(names):
-        mesh.add_vertex_custom_scalar_attribute(np.ascontiguousarray(V_new[:, k]), name)
-    ms.compute_coord_by_function(x=names[0], y=names[1], z=names[2], onselected=False)
-    # compute_coord_by_function recomputes normals and the bounding box of the mesh.
+    cid = ms.current_mesh_id()
+    F = np.ascontiguousarray(mesh.face_matrix(), dtype=np.int32)
+    carrier = pymeshlab.Mesh(vertex_matrix=np.ascontiguousarray(V_new), face_matrix=F)
+    ms.add_mesh(carrier, f"mrnn_tmp_{cid}", set_as_current=True)
+    tid = ms.current_mesh_id()
+    try:
+        ms.set_current_mesh(cid)
+        ms.compute_coord_linear_morphing(targetmesh=tid, percentmorph=100.0)
+    finally:
+        if ms.mesh_id_exists(tid):
+            ms.set_current_mesh(tid)
+            ms.delete_current_mesh()
+        ms.set_current_mesh(cid)
+    # the morph recomputes normals and the bounding box of the mesh
 
 
 def _write_face_normals(ms, N: np.ndarray) -> None:

@@ -78,12 +78,14 @@ def test_rnn_writes_exactly_the_model_output_and_keeps_attributes(tiny_model):
 
     ms, V, Vn, F = _noisy_meshset()
     ms.compute_color_random_per_face()
+    ms.compute_selection_by_condition_per_face(condselect="fi < 7")
     colours = ms.current_mesh().face_color_matrix().copy()
     expected = load_model(str(tiny_model)).denoise(Vn, F)
     mf.apply_coord_rnn_denoising(ms, str(tiny_model))
     cur = ms.current_mesh()
     np.testing.assert_array_equal(cur.vertex_matrix(), expected)  # exact, double precision
     np.testing.assert_array_equal(cur.face_color_matrix(), colours)
+    assert cur.selected_face_number() == 7
     assert cur.label() == "noisy" and cur.id() == 1 and ms.mesh_number() == 2
     # face normals follow the new geometry
     np.testing.assert_allclose(cur.face_normal_matrix(), face_normals(expected, F), atol=1e-9)
@@ -329,3 +331,39 @@ def test_load_meshset_keeps_the_working_directory(tmp_path, monkeypatch):
     with pytest.raises(MeshIOError):
         mf.load_meshset("sub/bad.ply")
     assert os.getcwd() == str(tmp_path)
+
+
+def test_copies_of_filtered_meshes_survive_pymeshlab_function_filters(tmp_path):
+    """PyMeshLab segfaults in per-vertex function filters on a copy of a mesh with vertex custom
+    attributes; our filters must not leave any. Run in a subprocess so a crash fails one test."""
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent(
+        """
+        import pymeshlab
+        from meshlab_rnn import meshset_filters as mf
+        ms = pymeshlab.MeshSet()
+        ms.create_sphere(subdiv=2)
+        mf.apply_coord_gaussian_noise(ms, level=0.2, seed=0)
+        mf.compute_scalar_angular_error_per_face(ms, reference_mesh=0)
+        ms.add_mesh(ms.current_mesh(), "copy")
+        mf.apply_coord_bilateral_normal_denoising(ms, normal_iterations=2, vertex_iterations=2)
+        ms.compute_coord_by_function(x="x", y="y", z="z")
+        ms.compute_scalar_by_function_per_vertex(q="x")
+        print("survived", ms.mesh_number())
+        """
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "survived 2" in r.stdout
+
+
+def test_vertex_writes_keep_mesh_count_and_current_id():
+    ms, V, Vn, F = _noisy_meshset()
+    ms.set_current_mesh(0)
+    mf.apply_coord_gaussian_noise(ms, level=0.1, seed=0)
+    assert ms.mesh_number() == 2 and ms.current_mesh_id() == 0
+    assert ms.mesh_id_exists(1) and ms.mesh(1).label() == "noisy"
+    np.testing.assert_array_equal(ms.mesh(1).vertex_matrix(), Vn)
