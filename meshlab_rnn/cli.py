@@ -264,6 +264,7 @@ def cmd_train(args) -> int:
         procedural=args.procedural,
         random_state=args.seed,
         progress=not args.quiet,
+        command=args.command_line,
         **kw,
     )
     if not args.quiet:
@@ -426,8 +427,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("clean_dir", metavar="CLEAN_DIR")
     p.add_argument("-o", "--output", required=True, metavar="MODEL", help="model file to write (.npz)")
     p.add_argument("--noisy-dir", metavar="DIR", help="noisy meshes with the same names as the clean ones")
-    p.add_argument("--levels", type=float, nargs="+", metavar="L", help="noise levels (default 0.1 0.2 0.3 0.5)")
-    p.add_argument("--seeds", type=int, nargs="+", metavar="S", help="noise seeds per level (default 0 1)")
+    p.add_argument("--levels", type=float, nargs="+", metavar="L", help="noise levels, x mean edge length (default: the trainer's)")
+    p.add_argument("--seeds", type=int, nargs="+", metavar="S", help="noise seeds per level (default: the trainer's)")
     p.add_argument("--noise", choices=("gaussian", "scan"), default="gaussian")
     p.add_argument("--procedural", type=int, default=0, metavar="N", help="add N generated CAD-like shapes")
     p.add_argument("--seed", type=int, default=0, help="random state of the training")
@@ -491,6 +492,7 @@ def main(argv: list[str] | None = None) -> int:
         parser = build_parser()
         args = parser.parse_args(argv)
         args.quiet = getattr(args, "quiet", False)
+        args.command_line = " ".join([PROG, *(sys.argv[1:] if argv is None else argv)])
         args.verbose = getattr(args, "verbose", 0)
         verbose = bool(args.verbose)
         if not getattr(args, "command", None):
