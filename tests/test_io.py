@@ -119,3 +119,14 @@ def test_arrays_to_pymeshlab_do_not_mutate():
     assert ms.mesh_number() == 2
     np.testing.assert_array_equal(V, V0)
     np.testing.assert_array_equal(F, F0)
+
+
+def test_load_bench_mesh_matches_manifest(shared_dir):
+    import json
+
+    manifest = json.loads((shared_dir / "data" / "manifest.json").read_text())
+    case = min(manifest["bench"], key=lambda c: c["faces"])
+    V, F = load_mesh(shared_dir / "data" / case["noisy"])
+    Vc, Fc = load_mesh(shared_dir / "data" / case["clean"])
+    assert F.shape == (case["faces"], 3) and V.shape == (case["vertices"], 3)
+    np.testing.assert_array_equal(F, Fc)  # identical connectivity, as documented
