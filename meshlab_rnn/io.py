@@ -8,6 +8,7 @@ half-written mesh, and an existing file is only replaced when asked.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
 from pathlib import Path
@@ -16,7 +17,7 @@ import numpy as np
 
 from .validation import MeshValidationError, check_mesh
 
-__all__ = ["MeshIOError", "load_mesh", "save_mesh", "meshset_from_arrays", "mesh_from_arrays"]
+__all__ = ["MeshIOError", "keep_cwd", "load_meshset", "load_mesh", "save_mesh", "meshset_from_arrays", "mesh_from_arrays"]
 
 
 class MeshIOError(OSError):
@@ -63,6 +64,54 @@ def meshset_from_arrays(*meshes):
     return ms
 
 
+@contextlib.contextmanager
+def keep_cwd():
+    """Restore the working directory afterwards.
+
+    PyMeshLab changes the process's working directory to a file's folder when
+    loading it fails (seen with pymeshlab 2025.7), which breaks every relative
+    path used afterwards; every PyMeshLab load and save here runs inside this.
+    """
+    cwd = os.getcwd()
+    try:
+        yield
+    finally:
+        if os.getcwd() != cwd:
+            os.chdir(cwd)
+
+
+def load_meshset(path):
+    """A new ``pymeshlab.MeshSet`` holding the triangle mesh of ``path``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Any format PyMeshLab reads.
+
+    Returns
+    -------
+    pymeshlab.MeshSet
+
+    Raises
+    ------
+    MeshIOError
+        If the file is missing, unreadable, or holds no triangles.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise MeshIOError(f"no such mesh file: {path}")
+    ms = _pymeshlab().MeshSet()
+    with keep_cwd():
+        try:
+            ms.load_new_mesh(str(path.resolve()))
+        except Exception as exc:  # PyMeshLab raises its own PyMeshLabException
+            raise MeshIOError(f"cannot read mesh {path}: {_one_line(exc)}") from None
+    m = ms.current_mesh()
+    if m.face_number() == 0:
+        raise MeshIOError(f"mesh {path} has no triangles ({m.vertex_number()} vertices)")
+    return ms
+
+
 def load_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     """Read a triangle mesh.
 
@@ -82,17 +131,8 @@ def load_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     MeshIOError
         If the file is missing, unreadable, or holds no triangles.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise MeshIOError(f"no such mesh file: {path}")
-    ms = _pymeshlab().MeshSet()
-    try:
-        ms.load_new_mesh(str(path))
-    except Exception as exc:  # PyMeshLab raises its own PyMeshLabException
-        raise MeshIOError(f"cannot read mesh {path}: {_one_line(exc)}") from None
+    ms = load_meshset(path)  # keep the MeshSet alive: its meshes are references into it
     m = ms.current_mesh()
-    if m.face_number() == 0:
-        raise MeshIOError(f"mesh {path} has no triangles ({m.vertex_number()} vertices)")
     V = np.array(m.vertex_matrix(), dtype=np.float64)
     F = np.array(m.face_matrix(), dtype=np.int64)
     try:
@@ -143,7 +183,8 @@ def save_meshset_current(ms, path, *, overwrite: bool = False) -> Path:
     os.close(fd)
     try:
         try:
-            ms.save_current_mesh(tmp)
+            with keep_cwd():
+                ms.save_current_mesh(tmp)
         except Exception as exc:
             raise MeshIOError(f"cannot write mesh {path}: {_one_line(exc)}") from None
         os.replace(tmp, path)

@@ -33,7 +33,6 @@ own filters are untouched. :func:`unregister` restores PyMeshLab.
 
 from __future__ import annotations
 
-import contextlib
 import itertools
 import logging
 import numbers
@@ -44,7 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .geometry import _unit_face_normals, mean_centroid_distance, mean_edge_length
+from . import io as _io
+from .geometry import mean_centroid_distance, mean_edge_length
 from .validation import MeshValidationError, check_int, check_nonnegative
 
 __all__ = [
@@ -82,63 +82,14 @@ def _pymeshlab():
 # --------------------------------------------------------------------------------------
 
 
-@contextlib.contextmanager
-def keep_cwd():
-    """Restore the working directory afterwards.
-
-    PyMeshLab changes the process's working directory to a file's folder when
-    loading it fails (seen with pymeshlab 2025.7), which breaks every relative
-    path used afterwards; wrap PyMeshLab loads in this.
-    """
-    cwd = os.getcwd()
-    try:
-        yield
-    finally:
-        if os.getcwd() != cwd:
-            log.debug("PyMeshLab changed the working directory to %s; restoring %s", os.getcwd(), cwd)
-            os.chdir(cwd)
-
-
-def load_meshset(path):
-    """A new ``pymeshlab.MeshSet`` holding the triangle mesh of ``path``.
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-        Any format PyMeshLab reads.
-
-    Returns
-    -------
-    pymeshlab.MeshSet
-
-    Raises
-    ------
-    meshlab_rnn.io.MeshIOError
-        If the file is missing, unreadable, or holds no triangles.
-    """
-    from .io import MeshIOError
-
-    p = Path(path)
-    if not p.is_file():
-        raise MeshIOError(f"no such mesh file: {p}")
-    ms = _pymeshlab().MeshSet()
-    with keep_cwd():
-        try:
-            ms.load_new_mesh(str(p.resolve()))
-        except Exception as exc:  # PyMeshLabException
-            raise MeshIOError(f"cannot read mesh {p}: {' '.join(str(exc).split()) or type(exc).__name__}") from None
-    m = ms.current_mesh()
-    if m.face_number() == 0:
-        raise MeshIOError(f"mesh {p} has no triangles ({m.vertex_number()} vertices)")
-    return ms
+# PyMeshLab loading lives in the I/O module; re-exported here for scripts.
+keep_cwd = _io.keep_cwd
+load_meshset = _io.load_meshset
 
 
 def load_arrays(path) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`meshlab_rnn.io.load_mesh`, guarded against PyMeshLab changing the working directory."""
-    from .io import load_mesh
-
-    with keep_cwd():
-        return load_mesh(Path(path).resolve())
+    """:func:`meshlab_rnn.io.load_mesh` (kept as a name scripts already use)."""
+    return _io.load_mesh(path)
 
 
 def _check_meshset(ms):
