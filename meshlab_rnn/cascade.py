@@ -73,7 +73,7 @@ class CascadeDenoiser(BaseEstimator):
         Number of cascaded regression stages (paper: 3).
     n_clusters : int
         k-means clusters per stage (paper: 4).
-    hidden, steps, reading, mu, max_epochs, batch_size, learning_rate, patience
+    hidden, steps, reading, mu, loss, max_epochs, batch_size, learning_rate, patience
         Hyper-parameters of each cluster's :class:`~meshlab_rnn.regression.RNNRegressor`.
     descriptor : DescriptorConfig or dict, optional
         The descriptor filter bank (default ``DescriptorConfig()``).
@@ -112,6 +112,7 @@ class CascadeDenoiser(BaseEstimator):
         steps: int = 3,
         reading: str = "full",
         mu: float = 0.05,
+        loss: str = "squared",
         max_epochs: int = 60,
         batch_size: int = 1024,
         learning_rate: float = 1e-2,
@@ -131,6 +132,7 @@ class CascadeDenoiser(BaseEstimator):
         self.steps = steps
         self.reading = reading
         self.mu = mu
+        self.loss = loss
         self.max_epochs = max_epochs
         self.batch_size = batch_size
         self.learning_rate = learning_rate
@@ -151,6 +153,7 @@ class CascadeDenoiser(BaseEstimator):
             steps=self.steps,
             reading=self.reading,
             mu=self.mu,
+            loss=self.loss,
             max_epochs=self.max_epochs,
             batch_size=self.batch_size,
             learning_rate=self.learning_rate,

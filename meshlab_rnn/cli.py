@@ -255,6 +255,17 @@ def cmd_train(args) -> int:
         kw["levels"] = tuple(args.levels)
     if args.seeds:
         kw["seeds"] = tuple(args.seeds)
+    from .cascade import CascadeDenoiser
+
+    known = set(CascadeDenoiser().get_params()) - {"random_state"}
+    for item in args.param:
+        key, sep, value = item.partition("=")
+        if not sep or key not in known:
+            raise UsageError(f"--param takes KEY=VALUE with KEY one of {', '.join(sorted(known))}; got {item!r}")
+        try:
+            kw[key] = json.loads(value)
+        except json.JSONDecodeError:
+            kw[key] = value  # a bare word: a string parameter such as loss=norm
     t0 = time.perf_counter()
     model = train_from_folder(
         clean,
@@ -262,6 +273,8 @@ def cmd_train(args) -> int:
         noisy_dir=args.noisy_dir,
         noise=args.noise,
         procedural=args.procedural,
+        procedural_faces=args.procedural_faces,
+        exclude=tuple(args.exclude),
         random_state=args.seed,
         progress=not args.quiet,
         command=args.command_line,
@@ -429,8 +442,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noisy-dir", metavar="DIR", help="noisy meshes with the same names as the clean ones")
     p.add_argument("--levels", type=float, nargs="+", metavar="L", help="noise levels, x mean edge length (default: the trainer's)")
     p.add_argument("--seeds", type=int, nargs="+", metavar="S", help="noise seeds per level (default: the trainer's)")
-    p.add_argument("--noise", choices=("gaussian", "scan"), default="gaussian")
+    p.add_argument("--noise", choices=("gaussian", "mixed", "scan"), default="gaussian",
+                   help="synthetic noise: along vertex normals, mixed with random directions, or Kinect-like scan noise")
     p.add_argument("--procedural", type=int, default=0, metavar="N", help="add N generated CAD-like shapes")
+    p.add_argument("--procedural-faces", type=int, default=8000, metavar="M", help="faces per generated shape")
+    p.add_argument("--exclude", nargs="+", default=(), metavar="STEM", help="leave these meshes (file stems) out")
+    p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                   help="a CascadeDenoiser parameter, VALUE as JSON (e.g. n_stages=3, loss=\"norm\"); repeatable")
     p.add_argument("--seed", type=int, default=0, help="random state of the training")
     p.add_argument("--overwrite", action="store_true", help="replace an existing MODEL")
     _common(p)

@@ -35,6 +35,7 @@ __all__ = ["RNNRegressor", "rnn_forward", "READINGS"]
 log = logging.getLogger(__name__)
 
 READINGS = ("full", "scales")
+LOSSES = ("squared", "norm")
 WEIGHT_NAMES = ("U", "W", "b", "V")
 
 
@@ -89,6 +90,10 @@ class RNNRegressor(BaseEstimator):
         What a time step is (see the module docstring).
     mu : float
         Weight of the L2 regulariser in Eq 8 (paper: 0.05), on the summed loss.
+    loss : {"squared", "norm"}
+        Data term per face: ``||norm(R(D)) - n||^2`` as in Eq 8, or its square
+        root ``||norm(R(D)) - n||`` (= 2 sin(angle/2)), which weighs small
+        errors like the mean angular error does.
     max_epochs : int
         Upper bound on training epochs.
     batch_size : int
@@ -120,6 +125,7 @@ class RNNRegressor(BaseEstimator):
         steps: int = 3,
         reading: str = "full",
         mu: float = 0.05,
+        loss: str = "squared",
         max_epochs: int = 60,
         batch_size: int = 1024,
         learning_rate: float = 1e-2,
@@ -132,6 +138,7 @@ class RNNRegressor(BaseEstimator):
         self.steps = steps
         self.reading = reading
         self.mu = mu
+        self.loss = loss
         self.max_epochs = max_epochs
         self.batch_size = batch_size
         self.learning_rate = learning_rate
@@ -147,6 +154,8 @@ class RNNRegressor(BaseEstimator):
         if self.reading not in READINGS:
             raise MeshValidationError(f"reading must be one of {READINGS}, got {self.reading!r}")
         check_nonnegative(self.mu, "mu")
+        if self.loss not in LOSSES:
+            raise MeshValidationError(f"loss must be one of {LOSSES}, got {self.loss!r}")
         check_int(self.max_epochs, "max_epochs", minimum=1)
         check_int(self.batch_size, "batch_size", minimum=1)
         check_positive(self.learning_rate, "learning_rate")
@@ -209,7 +218,8 @@ class RNNRegressor(BaseEstimator):
 
         def data_loss(idx):
             out = torch.nn.functional.normalize(model(Xt[idx]), dim=1, eps=1e-12)
-            return ((out - yt[idx]) ** 2).sum(dim=1)
+            sq = ((out - yt[idx]) ** 2).sum(dim=1)
+            return sq if self.loss == "squared" else torch.sqrt(sq + 1e-12)
 
         def evaluate(idx) -> float:
             if len(idx) == 0:
