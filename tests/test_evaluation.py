@@ -1,0 +1,239 @@
+"""The evaluation suite (meshlab_rnn.evaluation, `meshlab-rnn benchmark`, benchmarks/evaluate.py) on tiny generated cases."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import SHARED, box, icosphere
+from model_fixtures import tiny_model, tiny_model_path  # noqa: F401
+
+pytest.importorskip("matplotlib")
+
+from meshlab_rnn import evaluation as ev  # noqa: E402
+from meshlab_rnn.io import save_mesh  # noqa: E402
+from meshlab_rnn.noise import gaussian_noise  # noqa: E402
+
+OUR_METHODS = ("bnf", "gnf", "laplacian", "taubin", "two_step")
+
+
+def _write_cases(root: Path) -> Path:
+    """Two tiny cases as DIR/<case>/clean.ply + noisy.ply; the sphere also carries a 'peer' output."""
+    data = root / "data"
+    for name, (V, F), level, seed in (("cube_n3", box(6), 0.3, 3), ("sphere_n2", icosphere(2), 0.2, 4)):
+        d = data / name
+        Vn = gaussian_noise(V, F, level=level, seed=seed)
+        save_mesh(d / "clean.ply", V, F)
+        save_mesh(d / "noisy.ply", Vn, F)
+        if name == "sphere_n2":
+            save_mesh(d / "peer_demo.ply", 0.5 * (V + Vn), F)
+    return data
+
+
+def _args(argv):
+    p = argparse.ArgumentParser()
+    ev.add_arguments(p)
+    return p.parse_args(argv)
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory, tiny_model_path):  # noqa: F811
+    root = tmp_path_factory.mktemp("bench")
+    data = _write_cases(root)
+    out = root / "out"
+    args = _args(["--data", str(data), "--out", str(out), "--model", str(tiny_model_path), "--quick"])
+    args.quiet = True
+    rc = ev.run(args)
+    report = json.loads((out / "benchmarks.json").read_text())
+    return rc, out, report
+
+
+def test_run_writes_json_markdown_and_images(bench):
+    rc, out, report = bench
+    assert rc == 0
+    assert (out / "benchmarks.md").is_file()
+    assert [c["case"] for c in report["cases"]] == ["cube_n3", "sphere_n2"]
+    assert report["failed"] == []
+    for key in ("mae_bars", "hausdorff_bars", "noise_sweep", "error_histogram"):
+        p = out / report["images"][key]
+        assert p.is_file() and p.stat().st_size > 1000, key
+    assert report["images"]["renders"], "one case is pictured by default"
+    for p in report["images"]["renders"].values():
+        assert (out / p).is_file()
+    assert report["wall_seconds"] > 0 and report["machine"]
+
+
+def test_every_method_has_every_metric(bench):
+    _, _, report = bench
+    keys = report["method_keys"]
+    assert keys == ["rnn_tiny"] + list(OUR_METHODS)
+    for c in report["cases"]:
+        res = c["results"]
+        for k in keys:
+            for metric in ev.METRICS:
+                v = res[k][metric]
+                assert isinstance(v, float) and np.isfinite(v) and v >= 0, (c["case"], k, metric)
+        for k in ("clean", "noisy"):
+            for metric in ("mae", "vertex_hausdorff", "surface_hausdorff"):
+                assert np.isfinite(res[k][metric])
+        assert np.isfinite(res["rnn_tiny"]["mae_normals"])
+
+
+def test_values_are_sane(bench):
+    _, _, report = bench
+    for c in report["cases"]:
+        res = c["results"]
+        assert res["clean"]["mae"] == pytest.approx(0.0, abs=1e-5)
+        assert res["clean"]["vertex_hausdorff"] == pytest.approx(0.0, abs=1e-12)
+        assert res["clean"]["surface_hausdorff"] == pytest.approx(0.0, abs=1e-6)
+        assert res["noisy"]["mae"] > 1.0 and res["noisy"]["vertex_hausdorff"] > 0
+        # the denoisers help on these easy cases
+        assert res["bnf"]["mae"] < res["noisy"]["mae"]
+        assert res["rnn_tiny"]["mae"] < res["noisy"]["mae"]
+        assert c["group"] == "organic" and c["paper"] is None and "target" not in c
+    sphere = report["cases"][1]["results"]
+    assert "peer_demo" in sphere and 0 < sphere["peer_demo"]["mae"] < sphere["noisy"]["mae"]
+    assert sphere["peer_demo"]["seconds"] is None
+    assert report["peer_keys"] == ["peer_demo"]
+    gm = report["group_means"]
+    assert gm["n_organic"] == 2 and gm["n_cad"] == 0
+    assert gm["organic"]["bnf"] == pytest.approx(np.mean([c["results"]["bnf"]["mae"] for c in report["cases"]]))
+    assert gm["organic"]["peer_demo"] is None  # missing on one case of the group
+    sw = report["noise_sweep"]
+    assert sw["levels"] == [0.2, 0.6] and len(sw["mae"]["bnf"]) == 2
+    assert sw["mae"]["noisy"][1] > sw["mae"]["noisy"][0]
+
+
+def test_markdown_tables_bold_best(bench):
+    _, out, report = bench
+    md = (out / "benchmarks.md").read_text()
+    for title in ("Table 1", "Table 2", "Table 3"):
+        assert title in md
+    assert "python" in md or "benchmark" in md  # the regeneration command is at the top
+    assert "Boy (Kinect V1)" in md and "6,627" in md  # dataset caveats
+    keys = report["method_keys"] + report["peer_keys"]
+    for c in report["cases"]:
+        vals = {k: c["results"][k]["mae"] for k in keys if k in c["results"]}
+        best = min(vals.values())
+        row = next(line for line in md.splitlines() if line.startswith(f"| {c['case']} |"))
+        assert f"**{best:.3f}**" in row
+        assert row.count("**") == 2 or len([v for v in vals.values() if f"{v:.3f}" == f"{best:.3f}"]) > 1
+    assert "*organic mean* (2)" in md
+    for p in report["images"].values():
+        for q in ([p] if isinstance(p, str) else p.values()):
+            assert f"]({q})" in md
+
+
+def test_methods_and_cases_selection(tmp_path):
+    data = _write_cases(tmp_path)
+    rep = ev.evaluate(data, tmp_path / "o", methods=["bnf", "taubin"], cases=["sphere_n2"], images=False, quick=True)
+    assert rep["method_keys"] == ["bnf", "taubin"]
+    assert [c["case"] for c in rep["cases"]] == ["sphere_n2"]
+    assert (tmp_path / "o" / "benchmarks.json").is_file() and not (tmp_path / "o" / "images").exists()
+    with pytest.raises(ValueError, match="unknown case"):
+        ev.discover_cases(data, cases=["nope"])
+    with pytest.raises(ValueError, match="unknown method"):
+        ev.build_methods(["bogus"], models=[])
+
+
+def test_clean_noisy_subfolder_layout_and_bad_case(tmp_path):
+    V, F = icosphere(1)
+    for sub, W in (("clean", V), ("noisy", gaussian_noise(V, F, level=0.2, seed=0))):
+        save_mesh(tmp_path / "pairs" / sub / "ball.ply", W, F)
+    save_mesh(tmp_path / "pairs" / "clean" / "lonely.ply", V, F)  # no noisy partner: ignored
+    cases = ev.discover_cases(tmp_path / "pairs")
+    assert [c.name for c in cases] == ["ball"]
+    # a case whose connectivity differs is reported as failed, the others still run
+    Vb, Fb = box(3)
+    save_mesh(tmp_path / "pairs" / "clean" / "odd.ply", Vb, Fb)
+    save_mesh(tmp_path / "pairs" / "noisy" / "odd.ply", V, F)
+    rep = ev.evaluate(tmp_path / "pairs", tmp_path / "o", methods=["laplacian"], images=False, quick=True)
+    assert [f["case"] for f in rep["failed"]] == ["odd"]
+    assert "results" in rep["cases"][0]
+    with pytest.raises(FileNotFoundError):
+        ev.discover_cases(tmp_path / "missing")
+
+
+def test_paper_columns_and_table_layout():
+    tables = {
+        "methods": list(ev.PAPER_METHODS),
+        "mae_deg": {"Fandisk (Gaussian 0.2)": [2.0, 2.1, 5.1, 1.7, 2.0, 4.2, 1.6, 1.7]},
+        "hausdorff": {"Fandisk (Gaussian 0.2)": [0.8, 0.9, 0.9, 0.7, 0.7, 0.7, 0.7, 0.7]},
+        "seconds": {"columns": ["vertices", "faces", "edges", *ev.PAPER_METHODS],
+                    "Fandisk": [6475, 12946, 19419, 1.8, 33.8, 131.9, 0.6, 4.0, 132.2, 5.1, 0.6]},
+    }
+    p = ev.paper_columns(tables, "Fandisk (Gaussian 0.2)")
+    assert p["mae"]["GCN"] == 1.6 and p["seconds"]["OURS"] == 0.6 and p["hausdorff"]["BNF"] == 0.8
+    assert ev.paper_columns(tables, "Fandisk (Gaussian 0.9, Figure 8)") is None
+    report = {
+        "labels": {"noisy": "noisy", "bnf": "BNF"}, "method_keys": ["bnf"], "peer_keys": [],
+        "cases": [{"case": "fandisk_n2", "faces": 12946, "group": "cad", "paper": p,
+                   "results": {"noisy": {"mae": 20.0}, "bnf": {"mae": 1.5}},
+                   "target": {"target": 1.64, "met": True}}],
+        "group_means": {"n_cad": 1, "n_organic": 0, "cad": {"noisy": 20.0, "bnf": 1.5}, "organic": {}},
+    }
+    md = ev._table(report, "mae", "mae", targets=False, means=True)
+    head, _, row, mean = md.splitlines()
+    assert "paper GCN" in head and "paper OURS" in head
+    assert "**1.500**" in row and "**1.600**" not in row  # ours beats the paper's best here
+    assert mean.startswith("| *CAD mean* (1)")
+
+
+def test_target_column_for_rnn(tmp_path, tiny_model_path):  # noqa: F811
+    V, F = box(4)
+    d = tmp_path / "data" / "fandisk_n2"  # a name with a target; a generated cube, not the real mesh
+    save_mesh(d / "clean.ply", V, F)
+    save_mesh(d / "noisy.ply", gaussian_noise(V, F, level=0.2, seed=1), F)
+    rep = ev.evaluate(tmp_path / "data", tmp_path / "o", methods=["rnn"], models=[str(tiny_model_path)],
+                      images=False, quick=True, tables=None)
+    c = rep["cases"][0]
+    assert c["group"] == "cad"
+    assert c["target"]["target"] == ev.TARGETS["fandisk_n2"]
+    assert c["target"]["met"] == (c["results"]["rnn_tiny"]["mae"] <= ev.TARGETS["fandisk_n2"])
+    md = (tmp_path / "o" / "benchmarks.md").read_text()
+    assert re.search(r"1\.64 (met|not met)", md)
+    assert rep["targets_summary"]["total"] == 1
+
+
+def test_cli_benchmark_subcommand(tmp_path, tiny_model_path, capsys):  # noqa: F811
+    from meshlab_rnn.cli import main
+
+    assert main(["benchmark", "--help"]) == 0
+    assert "--methods" in capsys.readouterr().out
+    data = _write_cases(tmp_path)
+    rc = main(["benchmark", "--data", str(data), "--out", str(tmp_path / "o"), "--methods", "rnn,bnf",
+               "--model", str(tiny_model_path), "--cases", "cube_n3", "--no-images", "-q"])
+    assert rc == 0
+    rep = json.loads((tmp_path / "o" / "benchmarks.json").read_text())
+    assert rep["method_keys"] == ["rnn_tiny", "bnf"]
+    assert main(["benchmark", "--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o2")]) == 2
+
+
+def test_script_entry_point_help():
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, str(root / "benchmarks" / "evaluate.py"), "--help"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "--data" in r.stdout and "--quick" in r.stdout
+
+
+def test_shared_manifest_cases():
+    if not (SHARED / "data" / "manifest.json").is_file():
+        pytest.skip(f"shared data not found at {SHARED}")
+    cases = ev.discover_cases(SHARED / "data")
+    names = [c.name for c in cases]
+    assert set(ev.TARGETS) <= set(names)
+    tables = json.loads((SHARED / "paper" / "tables.json").read_text())
+    rows = {c.name: ev.paper_columns(tables, c.paper_row) for c in cases}
+    assert rows["fandisk_n2"]["mae"]["OURS"] == pytest.approx(1.740)
+    assert rows["fandisk_n9"] is None and rows["julius_n2"] is None
+    groups = {c.name: c.group for c in cases}
+    assert groups["pyramid_kinect"] == "cad" and groups["bunny_hi_n3"] == "organic"
+    assert all(p.is_file() for c in cases for p in c.peers.values())
