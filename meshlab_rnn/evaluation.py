@@ -80,6 +80,10 @@ FIGURE_CASES = {
     "pyramid_kinect": "Figure 7", "fandisk_n9": "Figure 8",
 }
 
+#: Picture views chosen by eye for objects whose automatic view shows a dull side (by case-name
+#: prefix; pictures only, no effect on any number).
+RENDER_VIEWS = {"fandisk": {"view": (0.36, 0.75, -0.80), "up": (0.0, 1.0, 0.0)}}
+
 PAPER_METHODS = ("BNF", "GNF", "L0", "CNR", "RFD", "DNF", "GCN", "OURS")
 METHOD_CHOICES = ("rnn", "bnf", "gnf", "laplacian", "taubin", "two_step")
 PEER_LABELS = {"gcn": "GCN", "tgv": "MeshTGV", "nllr": "NLLR"}
@@ -666,7 +670,8 @@ def markdown_report(report: dict, *, command: str | None = None) -> str:
         if renders:
             L.append("### Pictures (cf. the paper's Figures 3-8)")
             L.append("")
-            L.append("Flat-shaded, headless (`meshlab_rnn.render`, every face drawn). Top: clean | noisy | BNF | GNF | RNN; "
+            L.append("Flat-shaded, headless (`meshlab_rnn.render`, every face drawn). Top: clean | noisy | BNF | GNF | RNN "
+                     "(| the published peer output, where the case ships one); "
                      "bottom: per-face angular error against the clean mesh (degrees, clipped at the colour bar's top).")
             L.append("")
             for case, path in renders.items():
@@ -730,8 +735,7 @@ def plot_bars(report: dict, metric: str, path: Path, *, relative: bool = False) 
     ax.set_xticks(x)
     ax.set_xticklabels([c["case"] for c in cases], rotation=30, ha="right", fontsize=8)
     ax.set_ylabel("MAE (deg)" if metric == "mae" else ("Hausdorff (% of bbox diagonal)" if relative else metric))
-    ax.set_yscale("log")
-    ax.grid(axis="y", alpha=0.3, which="both")
+    ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=7, ncol=min(n + 1, 8), loc="upper left", frameon=False)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -783,13 +787,22 @@ def plot_histogram(errors: dict, labels: dict, case: str, path: Path) -> Path:
 
 
 def render_comparison(V_clean, F, outputs: list[tuple[str, np.ndarray]], path: Path, *, case: str = "",
-                      panel: int = 190, vmax: float = 30.0) -> Path:
-    """Picture row ``clean | noisy | methods...`` plus a row of per-face error heat maps, as one PNG."""
+                      panel: int = 190, vmax: float = 30.0, view=None, up=None) -> Path:
+    """Picture row ``clean | noisy | methods...`` plus a row of per-face error heat maps, as one PNG.
+
+    ``view``/``up`` as for :func:`meshlab_rnn.render.render_mesh`; default
+    :data:`RENDER_VIEWS` for the case's prefix, else :func:`meshlab_rnn.render.auto_view`.
+    """
     from .metrics import angular_errors
     from .render import auto_view, error_colors, picture_bounds, render_mesh
 
     plt = _plt()
-    view, up = auto_view(V_clean, F)
+    if view is None:
+        preset = next((v for k, v in RENDER_VIEWS.items() if case.lower().startswith(k)), None)
+        if preset is not None:
+            view, up = preset["view"], preset["up"]
+        else:
+            view, up = auto_view(V_clean, F)
     bounds = picture_bounds(V_clean, view=view, up=up, size=(panel, panel))
     cols = [("clean", V_clean)] + list(outputs)
     n = len(cols)
@@ -1053,7 +1066,8 @@ def evaluate(data, out, *, methods=None, models=None, cases=None, tables="auto",
             if name not in kept:
                 continue
             Vc, Fc, outs = kept[name]
-            cols = [(labels[k], outs[k]) for k in ["noisy", "bnf", "gnf"] + rnn_keys[:1] if k in outs]
+            cols = [(labels[k], outs[k]) for k in ["noisy", "bnf", "gnf"] + rnn_keys[:1] + report["peer_keys"]
+                    if k in outs]
             log.info("rendering %s", name)
             p = render_comparison(Vc, Fc, cols, img_dir / f"render_{name}.png", case=name, panel=120 if quick else 190)
             imgs["renders"][name] = p.relative_to(out).as_posix()
