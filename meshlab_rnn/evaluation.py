@@ -712,7 +712,7 @@ def _colors(keys):
 def plot_bars(report: dict, metric: str, path: Path, *, relative: bool = False) -> Path:
     """Grouped bars per case (x) and method (bars), like the paper's Figures 9-10."""
     plt = _plt()
-    keys = report["method_keys"]
+    keys = report["method_keys"] + report["peer_keys"]
     cases = [c for c in report["cases"] if "results" in c]
     colors = _colors(keys)
     n = len(keys)
@@ -726,7 +726,8 @@ def plot_bars(report: dict, metric: str, path: Path, *, relative: bool = False) 
             if v is not None and relative:
                 v = 100.0 * v / c["diag"]
             vals.append(np.nan if v is None else v)
-        ax.bar(x - 0.4 + width * (i + 0.5), vals, width, label=report["labels"][k], color=colors[k])
+        ax.bar(x - 0.4 + width * (i + 0.5), vals, width, label=report["labels"][k], color=colors[k],
+               hatch="//" if k.startswith("peer_") else None, edgecolor="white" if k.startswith("peer_") else None)
     if metric == "mae":
         px = [(j, (c.get("paper") or {}).get("mae", {}).get("OURS")) for j, c in enumerate(cases)]
         px = [(j, v) for j, v in px if v is not None]
@@ -736,7 +737,8 @@ def plot_bars(report: dict, metric: str, path: Path, *, relative: bool = False) 
     ax.set_xticklabels([c["case"] for c in cases], rotation=30, ha="right", fontsize=8)
     ax.set_ylabel("MAE (deg)" if metric == "mae" else ("Hausdorff (% of bbox diagonal)" if relative else metric))
     ax.grid(axis="y", alpha=0.3)
-    ax.legend(fontsize=7, ncol=min(n + 1, 8), loc="upper left", frameon=False)
+    ax.legend(fontsize=7, ncol=min(n + 1, 6), loc="lower left", bbox_to_anchor=(0.0, 1.0), frameon=False)
+    ax.set_xlim(-0.5, len(cases) - 0.5)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
