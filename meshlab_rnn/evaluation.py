@@ -489,7 +489,7 @@ def _fmt(v, kind: str) -> str:
         return f"{v:.3f}"
     if kind == "seconds":
         return f"{v:.2f}"
-    return f"{v:.4g}"
+    return f"{v:#.4g}"
 
 
 def _table(report: dict, metric: str, paper_key: str | None, *, normals: bool = False, targets: bool = False,
@@ -507,10 +507,10 @@ def _table(report: dict, metric: str, paper_key: str | None, *, normals: bool = 
         if normals and k in rnn_keys:
             cols.append((f"{labels[k]} normals", "normals", k))
         cols.append((labels[k], "ours", k))
+        if targets and rnn_keys and k == rnn_keys[0]:
+            cols.append((f"{labels[k]} target", "target", k))
     for k in peers:
         cols.append((labels[k], "ours", k))
-    if targets and rnn_keys:
-        cols.append(("target", "target", rnn_keys[0]))
     if has_paper:
         for m in PAPER_METHODS:
             cols.append((f"paper {m}", "paper", m))
