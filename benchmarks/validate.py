@@ -65,10 +65,10 @@ def build_data(args):
     return train, val_pairs, names
 
 
-def score(model, val, names):
+def score(model, val, names, final_iterations=None):
     rows = {}
     for (Vn, Vc, F), name in zip(val, names):
-        Vd, N = model.denoise(Vn, F, return_normals=True)
+        Vd, N = model.denoise(Vn, F, return_normals=True, vertex_iterations=final_iterations)
         rows[name] = (
             float(normal_angular_errors(N, face_normals(Vc, F)).mean()),
             mean_angular_error(Vd, F, Vc),
@@ -87,6 +87,8 @@ def main():
     ap.add_argument("--cache", default="/tmp/meshlab_rnn_val_cache.npz")
     ap.add_argument("--out", default=str(HERE / "validation_results.jsonl"))
     ap.add_argument("--bnf", action="store_true", help="also score the BNF baseline")
+    ap.add_argument("--final-iterations", type=int, nargs="+", default=[],
+                    help="also score these vertex-update iterations after the last stage")
     args = ap.parse_args()
     train, val, names = build_data(args)
     print(f"{len(train)} training pairs, {len(val)} validation pairs", file=sys.stderr)
@@ -113,6 +115,12 @@ def main():
             "per_mesh": {k: [round(x, 2) for x in r] for k, r in rows.items()},
         }
         print(json.dumps(res))
+        for its in args.final_iterations:
+            r2 = score(model, val, names, its)
+            res[f"mean_mesh_final{its}"] = round(float(np.mean([r[1] for r in r2.values()])), 3)
+            res[f"cad_mesh_final{its}"] = round(float(np.mean([r[1] for n, r in r2.items() if n.startswith("cad")])), 3)
+            res[f"organic_mesh_final{its}"] = round(float(np.mean([r[1] for n, r in r2.items() if not n.startswith("cad")])), 3)
+            print(its, res[f"mean_mesh_final{its}"], res[f"cad_mesh_final{its}"], res[f"organic_mesh_final{its}"], flush=True)
         with open(args.out, "a") as fh:
             fh.write(json.dumps(res) + "\n")
 

@@ -75,19 +75,22 @@ class CascadeDenoiser(BaseEstimator):
         k-means clusters per stage (paper: 4).
     hidden, steps, reading, mu, loss, max_epochs, batch_size, learning_rate, patience
         Hyper-parameters of each cluster's :class:`~meshlab_rnn.regression.RNNRegressor`.
+        The defaults are the ones chosen on the validation split of the
+        training data (``docs/ablation.md``): ``loss="norm"`` beat Eq 8's
+        squared loss (4.37 vs 5.20 degrees mean mesh MAE).
     descriptor : DescriptorConfig or dict, optional
         The descriptor filter bank (default ``DescriptorConfig()``).
     first_stage : {"guided", "bilateral"}
         Descriptor kind of stage 1 (paper: guided).
     stage_vertex_iterations : int
-        Eq 13 iterations after every stage; the last stage's update makes the
-        output mesh. 0 disables updates between stages (the output still gets
-        ``final_vertex_iterations``).
+        Eq 13 iterations after every stage but the last. 0 disables updates
+        between stages.
     final_vertex_iterations : int or None
-        Eq 13 iterations after the last stage; default ``stage_vertex_iterations``.
+        Eq 13 iterations after the last stage, which make the output mesh;
+        None means ``stage_vertex_iterations``.
     stage_input : {"predicted", "mesh"}
         What the next stage filters: the predicted normals, or the face normals
-        of the updated mesh.
+        of the mesh updated to them (the default; it was better on validation).
     max_faces_per_mesh : int
         Training faces sampled from each training pair per stage.
     max_samples_per_cluster : int
@@ -112,16 +115,16 @@ class CascadeDenoiser(BaseEstimator):
         steps: int = 3,
         reading: str = "full",
         mu: float = 0.05,
-        loss: str = "squared",
+        loss: str = "norm",
         max_epochs: int = 60,
         batch_size: int = 1024,
         learning_rate: float = 1e-2,
         patience: int = 3,
         descriptor=None,
         first_stage: str = "guided",
-        stage_vertex_iterations: int = 10,
-        final_vertex_iterations: int | None = None,
-        stage_input: str = "predicted",
+        stage_vertex_iterations: int = 5,
+        final_vertex_iterations: int | None = 40,
+        stage_input: str = "mesh",
         max_faces_per_mesh: int = 20_000,
         max_samples_per_cluster: int = 150_000,
         random_state: int | None = None,
