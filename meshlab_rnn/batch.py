@@ -22,13 +22,14 @@ import logging
 import multiprocessing
 import os
 import sys
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
 
 import numpy as np
+
+from .io import atomic_path
 
 __all__ = [
     "DEFAULT_PATTERNS",
@@ -575,12 +576,7 @@ def write_report(report: BatchReport, path) -> Path:
         text = buf.getvalue()
     else:
         text = json.dumps(report.to_dict(), indent=2) + "\n"
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", encoding="utf-8", newline="") as fh:
             fh.write(text)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return path

@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
-import tempfile
 import time
 from pathlib import Path
 
@@ -30,6 +28,7 @@ from . import __version__
 from .clustering import FaceClusterer
 from .descriptors import DescriptorConfig, compute_descriptors, to_local, to_world
 from .geometry import MeshContext, _unit_face_normals, mean_centroid_distance
+from .io import atomic_path
 from .regression import WEIGHT_NAMES, RNNRegressor
 from .validation import MeshValidationError, check_int, check_mesh, check_vertices
 from .vertex_update import update_vertices
@@ -73,7 +72,7 @@ class CascadeDenoiser(BaseEstimator):
         Number of cascaded regression stages (paper: 3).
     n_clusters : int
         k-means clusters per stage (paper: 4).
-    hidden, steps, reading, mu, loss, max_epochs, batch_size, learning_rate, patience
+    hidden, steps, reading, mu, loss, residual, max_epochs, batch_size, learning_rate, patience
         Hyper-parameters of each cluster's :class:`~meshlab_rnn.regression.RNNRegressor`.
         The defaults are the ones chosen on the validation split of the
         training data (``docs/ablation.md``): ``loss="norm"`` beat Eq 8's
@@ -116,6 +115,7 @@ class CascadeDenoiser(BaseEstimator):
         reading: str = "full",
         mu: float = 0.05,
         loss: str = "norm",
+        residual: bool = False,
         max_epochs: int = 60,
         batch_size: int = 1024,
         learning_rate: float = 1e-2,
@@ -136,6 +136,7 @@ class CascadeDenoiser(BaseEstimator):
         self.reading = reading
         self.mu = mu
         self.loss = loss
+        self.residual = residual
         self.max_epochs = max_epochs
         self.batch_size = batch_size
         self.learning_rate = learning_rate
@@ -157,6 +158,7 @@ class CascadeDenoiser(BaseEstimator):
             reading=self.reading,
             mu=self.mu,
             loss=self.loss,
+            residual=self.residual,
             max_epochs=self.max_epochs,
             batch_size=self.batch_size,
             learning_rate=self.learning_rate,
@@ -459,15 +461,9 @@ class CascadeDenoiser(BaseEstimator):
             for l, reg in enumerate(st["regressors"]):
                 for k in WEIGHT_NAMES:
                     arrays[f"s{s}_c{l}_{k}"] = reg.weights_[k]
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npz", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as fh:
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as fh:
                 np.savez_compressed(fh, **arrays)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
         return path
 
     @classmethod

@@ -56,6 +56,10 @@ class DescriptorConfig:
         Put the stage's input normals first in the descriptor.
     local_frame : bool
         Express the descriptor in the per-face local frame (rotation invariance).
+    frame_axis : {"smooth", "feature"}
+        The frame's z axis: the most smoothed member (``sigma_r = inf`` at the
+        last checkpoint), or the feature-preserving member with the largest
+        finite ``sigma_r`` at the last checkpoint.
     """
 
     sigma_r: tuple = (0.2, 0.4, math.inf)
@@ -64,6 +68,7 @@ class DescriptorConfig:
     ring: int = 1
     include_input: bool = True
     local_frame: bool = True
+    frame_axis: str = "smooth"
 
     def __post_init__(self):
         if not self.sigma_r or any((not isinstance(s, (int, float))) or s <= 0 for s in self.sigma_r):
@@ -74,7 +79,11 @@ class DescriptorConfig:
         if not isinstance(self.sigma_s, (int, float)) or self.sigma_s <= 0:
             raise MeshValidationError(f"sigma_s must be > 0, got {self.sigma_s!r}")
         if math.inf not in self.sigma_r and self.local_frame:
-            raise MeshValidationError("the local frame needs math.inf among sigma_r (its z axis)")
+            raise MeshValidationError("the local frame needs math.inf among sigma_r (its x axis and default z axis)")
+        if self.frame_axis not in ("smooth", "feature"):
+            raise MeshValidationError(f"frame_axis must be 'smooth' or 'feature', got {self.frame_axis!r}")
+        if self.frame_axis == "feature" and all(math.isinf(s) for s in self.sigma_r):
+            raise MeshValidationError("frame_axis='feature' needs a finite sigma_r")
         object.__setattr__(self, "sigma_r", tuple(float(s) for s in self.sigma_r))
         object.__setattr__(self, "checkpoints", tuple(int(c) for c in cps))
 
@@ -212,6 +221,9 @@ def compute_descriptors(
     members = [N0] if config.include_input else []
     zaxis = None
     smooth = None
+    finite = [s for s in config.sigma_r if not math.isinf(s)]
+    feature_sr = max(finite) if finite else None
+    feature_axis = None
     for sr in config.sigma_r:
         N = N0
         done = 0
@@ -226,13 +238,15 @@ def compute_descriptors(
                 N = bank.guided(N, sigma_s=config.sigma_s, sigma_r=sr, iterations=steps)
             done = cp
             members.append(N)
+            if sr == feature_sr:
+                feature_axis = N
             if math.isinf(sr):
                 if smooth is None:
                     smooth = N
                 zaxis = N
     D = np.stack(members, axis=1)  # (m, L, 3)
     if config.local_frame:
-        z = zaxis.copy()
+        z = (feature_axis if config.frame_axis == "feature" else zaxis).copy()
         # A face whose smoothed normal vanished (isolated degenerate face) falls back to its input normal.
         bad = np.linalg.norm(z, axis=1) < 0.5
         z[bad] = N0[bad]

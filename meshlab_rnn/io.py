@@ -17,7 +17,7 @@ import numpy as np
 
 from .validation import MeshValidationError, check_mesh
 
-__all__ = ["MeshIOError", "keep_cwd", "load_meshset", "load_mesh", "save_mesh", "meshset_from_arrays", "mesh_from_arrays"]
+__all__ = ["MeshIOError", "atomic_path", "keep_cwd", "load_meshset", "load_mesh", "save_mesh", "meshset_from_arrays", "mesh_from_arrays"]
 
 
 class MeshIOError(OSError):
@@ -170,6 +170,35 @@ def save_mesh(path, V, F, *, overwrite: bool = False) -> Path:
     return save_meshset_current(ms, path, overwrite=overwrite)
 
 
+def _default_mode() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+@contextlib.contextmanager
+def atomic_path(path):
+    """Yield a temporary path beside ``path`` that replaces ``path`` on success.
+
+    The temporary file has the same extension (writers that pick a format by
+    extension keep working) and lives in the same folder, so the final
+    ``os.replace`` is atomic. On success it gets the permissions a new file
+    would have (``mkstemp`` creates 0600); on any error it is removed and
+    ``path`` is left as it was.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        yield tmp
+        os.chmod(tmp, _default_mode())
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
 def save_meshset_current(ms, path, *, overwrite: bool = False) -> Path:
     """Atomically save the current mesh of a MeshSet (see :func:`save_mesh`)."""
     path = Path(path)
@@ -177,18 +206,10 @@ def save_meshset_current(ms, path, *, overwrite: bool = False) -> Path:
         raise MeshIOError(f"{path} exists; pass overwrite to replace it")
     if not path.suffix:
         raise MeshIOError(f"{path} has no extension to choose a mesh format from")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # Same folder, same extension: PyMeshLab picks the format by extension and rename stays atomic.
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         try:
             with keep_cwd():
                 ms.save_current_mesh(tmp)
         except Exception as exc:
             raise MeshIOError(f"cannot write mesh {path}: {_one_line(exc)}") from None
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return path

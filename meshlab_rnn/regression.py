@@ -45,7 +45,17 @@ def _sequence(X: np.ndarray, reading: str, steps: int):
     return [X[:, 3 * t : 3 * t + 3] for t in range(X.shape[1] // 3)]
 
 
-def rnn_forward(X: np.ndarray, U: np.ndarray, W: np.ndarray, b: np.ndarray, V: np.ndarray, *, reading: str, steps: int):
+def rnn_forward(
+    X: np.ndarray,
+    U: np.ndarray,
+    W: np.ndarray,
+    b: np.ndarray,
+    V: np.ndarray,
+    *,
+    reading: str,
+    steps: int,
+    residual: bool = False,
+):
     """Numpy forward pass of Eq 9-10 (before normalisation).
 
     Parameters
@@ -62,6 +72,8 @@ def rnn_forward(X: np.ndarray, U: np.ndarray, W: np.ndarray, b: np.ndarray, V: n
     reading : {"full", "scales"}
     steps : int
         T for ``reading="full"`` (ignored for ``"scales"``, where T = L).
+    residual : bool
+        Add the frame's z axis ``(0, 0, 1)`` to the output (see :class:`RNNRegressor`).
 
     Returns
     -------
@@ -74,7 +86,10 @@ def rnn_forward(X: np.ndarray, U: np.ndarray, W: np.ndarray, b: np.ndarray, V: n
     for x in _sequence(X, reading, steps):
         s = np.tanh(x @ U.T + (s1 + s2) @ W.T + b)
         s2, s1 = s1, s
-    return s1 @ V.T
+    out = s1 @ V.T
+    if residual:
+        out[:, 2] += 1.0
+    return out
 
 
 class RNNRegressor(BaseEstimator):
@@ -94,6 +109,11 @@ class RNNRegressor(BaseEstimator):
         Data term per face: ``||norm(R(D)) - n||^2`` as in Eq 8, or its square
         root ``||norm(R(D)) - n||`` (= 2 sin(angle/2)), which weighs small
         errors like the mean angular error does.
+    residual : bool
+        Predict ``e_z + V s_T`` instead of ``V s_T`` (Eq 9 with a fixed output
+        offset): in the local frame ``e_z`` is the descriptor's reference
+        normal, so a network with small weights leaves it alone, and the L2
+        term of Eq 8 pulls towards "keep" rather than towards zero.
     max_epochs : int
         Upper bound on training epochs.
     batch_size : int
@@ -126,6 +146,7 @@ class RNNRegressor(BaseEstimator):
         reading: str = "full",
         mu: float = 0.05,
         loss: str = "squared",
+        residual: bool = False,
         max_epochs: int = 60,
         batch_size: int = 1024,
         learning_rate: float = 1e-2,
@@ -139,6 +160,7 @@ class RNNRegressor(BaseEstimator):
         self.reading = reading
         self.mu = mu
         self.loss = loss
+        self.residual = residual
         self.max_epochs = max_epochs
         self.batch_size = batch_size
         self.learning_rate = learning_rate
@@ -207,7 +229,7 @@ class RNNRegressor(BaseEstimator):
 
         torch.manual_seed(int(rng.integers(2**31)))
         d_in = X.shape[1] if self.reading == "full" else 3
-        model = _TorchRNN(d_in, self.hidden, self.reading, self.steps)
+        model = _TorchRNN(d_in, self.hidden, self.reading, self.steps, bool(self.residual))
         opt = torch.optim.Adam(model.parameters(), lr=self.learning_rate)
         sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.3, patience=1)
         Xt = torch.as_tensor(X, dtype=torch.float32)
@@ -283,7 +305,9 @@ class RNNRegressor(BaseEstimator):
         if X.shape[1] != self.n_features_in_:
             raise MeshValidationError(f"X has {X.shape[1]} features, the model expects {self.n_features_in_}")
         w = self.weights_
-        return rnn_forward(X, w["U"], w["W"], w["b"], w["V"], reading=self.reading, steps=self.steps)
+        return rnn_forward(
+            X, w["U"], w["W"], w["b"], w["V"], reading=self.reading, steps=self.steps, residual=bool(self.residual)
+        )
 
     def predict(self, X) -> np.ndarray:
         """Predicted unit normals ``norm(R(D))`` (Eq 12), shape (N, 3), numpy only.
@@ -320,9 +344,9 @@ def _torch_module():
     class TorchRNN(torch.nn.Module):
         """The same network as :func:`rnn_forward`, in torch, for training."""
 
-        def __init__(self, d_in: int, hidden: int, reading: str, steps: int):
+        def __init__(self, d_in: int, hidden: int, reading: str, steps: int, residual: bool = False):
             super().__init__()
-            self.reading, self.steps = reading, steps
+            self.reading, self.steps, self.residual = reading, steps, residual
             self.U = torch.nn.Linear(d_in, hidden, bias=True)  # U x + b
             self.W = torch.nn.Linear(hidden, hidden, bias=False)
             self.V = torch.nn.Linear(hidden, 3, bias=False)
@@ -335,7 +359,10 @@ def _torch_module():
             for x in xs:
                 s = torch.tanh(self.U(x) + self.W(s1 + s2))
                 s2, s1 = s1, s
-            return self.V(s1)
+            out = self.V(s1)
+            if self.residual:
+                out = out + out.new_tensor([0.0, 0.0, 1.0])
+            return out
 
         def l2(self):
             return sum((p**2).sum() for p in self.parameters())
@@ -351,5 +378,5 @@ def _torch_module():
     return TorchRNN
 
 
-def _TorchRNN(d_in, hidden, reading, steps):  # noqa: N802 - a factory standing in for the lazily built class
-    return _torch_module()(d_in, hidden, reading, steps)
+def _TorchRNN(d_in, hidden, reading, steps, residual=False):  # noqa: N802 - a factory for the lazily built class
+    return _torch_module()(d_in, hidden, reading, steps, residual)

@@ -130,3 +130,16 @@ def test_load_bench_mesh_matches_manifest(shared_dir):
     Vc, Fc = load_mesh(shared_dir / "data" / case["clean"])
     assert F.shape == (case["faces"], 3) and V.shape == (case["vertices"], 3)
     np.testing.assert_array_equal(F, Fc)  # identical connectivity, as documented
+
+
+def test_saved_files_get_normal_permissions(tmp_path):
+    """mkstemp creates 0600 files; a saved mesh must get the mode a new file would have."""
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    F = np.array([[0, 1, 2]])
+    old = os.umask(0o022)
+    try:
+        p = save_mesh(tmp_path / "t.ply", V, F)
+    finally:
+        os.umask(old)
+    assert (p.stat().st_mode & 0o777) == 0o644
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["t.ply"]
