@@ -230,6 +230,24 @@ def _model_key(spec) -> tuple[str, str]:
     return f"rnn_{slug}", f"RNN ({name})"
 
 
+def _model_digest(spec) -> str | None:
+    """SHA-256 of a shipped model's or a model path's file (None for in-memory models)."""
+    import hashlib
+
+    from .models import available_models, model_path
+
+    try:
+        if spec is None or (isinstance(spec, str) and spec in available_models()):
+            data = model_path("default" if spec is None else spec).read_bytes()
+        elif isinstance(spec, (str, os.PathLike)) and Path(spec).is_file():
+            data = Path(spec).read_bytes()
+        else:
+            return None
+    except OSError:
+        return None
+    return hashlib.sha256(data).hexdigest()
+
+
 def default_models() -> list:
     """The shipped models to evaluate: ``default`` (when shipped) and ``scan`` (when shipped)."""
     from .models import available_models
@@ -284,9 +302,12 @@ def build_methods(methods=None, models=None) -> list[Method]:
             def fn(V, F, _m=model):
                 return _m.denoise(V, F, return_normals=True)
 
-            card = {}
+            card: dict = {}
+            digest = _model_digest(spec)
+            if digest:
+                card["sha256"] = digest
             try:
-                card = {"n_stages": len(model.stages_), "params": model.model_card().get("params", {})}
+                card.update(n_stages=len(model.stages_), params=model.model_card().get("params", {}))
             except Exception:  # noqa: BLE001 - the card is informative only
                 pass
             out.append(Method(key, label, "rnn", fn, {"model": str(spec)} | card,
@@ -969,7 +990,8 @@ def evaluate(data, out, *, methods=None, models=None, cases=None, tables="auto",
     for m in meth:
         labels[m.key] = m.label
         descriptions[m.key] = m.description + (f", parameters {json.dumps({k: v for k, v in m.params.items() if k != 'params'}, default=str)}"
-                                               if m.kind != "rnn" else f", model `{m.params.get('model')}`")
+                                               if m.kind != "rnn" else f", model `{m.params.get('model')}`"
+                                               + (f" (sha256 {m.params['sha256'][:12]}…)" if m.params.get("sha256") else ""))
         params[m.key] = m.params
     report: dict = {
         "generated": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
