@@ -8,8 +8,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 TRAIN=../shared/data/train
 COMMON=(--procedural 40 --procedural-faces 8000 --seed 0
-        --param loss=norm --param stage_input=mesh --param stage_vertex_iterations=5
-        --param final_vertex_iterations=40 --overwrite)
+        --param loss=norm --param stage_input=mesh --param stage_vertex_iterations=5 --param residual=true
+        --param final_vertex_iterations=40 --param 'descriptor={"frame_axis": "feature"}' --overwrite)
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 
 which=${1:-all}

@@ -76,7 +76,8 @@ class CascadeDenoiser(BaseEstimator):
         Hyper-parameters of each cluster's :class:`~meshlab_rnn.regression.RNNRegressor`.
         The defaults are the ones chosen on the validation split of the
         training data (``docs/ablation.md``): ``loss="norm"`` beat Eq 8's
-        squared loss (4.37 vs 5.20 degrees mean mesh MAE).
+        squared loss (4.37 vs 5.20 degrees mean mesh MAE), and ``residual=True``
+        with the feature-preserving frame axis beat plain Eq 9 (3.65 vs 4.02).
     descriptor : DescriptorConfig or dict, optional
         The descriptor filter bank (default ``DescriptorConfig()``).
     first_stage : {"guided", "bilateral"}
@@ -115,7 +116,7 @@ class CascadeDenoiser(BaseEstimator):
         reading: str = "full",
         mu: float = 0.05,
         loss: str = "norm",
-        residual: bool = False,
+        residual: bool = True,
         max_epochs: int = 60,
         batch_size: int = 1024,
         learning_rate: float = 1e-2,

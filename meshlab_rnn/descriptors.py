@@ -15,7 +15,8 @@ itself is the first member (a filter with zero iterations).
 
 **Local frame.** A face's descriptor is rotated into a frame that moves with
 the surface, so that a regressor does not have to learn every orientation:
-``z`` is the most smoothed member, ``x`` the in-plane direction along which
+``z`` is a feature-preserving member (the last checkpoint of the largest
+finite range sigma; or, optionally, the most smoothed member), ``x`` the in-plane direction along which
 neighbouring normals vary most (the middle eigenvector of the normal voting
 tensor, which at a sharp edge points across it), its sign fixed by the
 skewness of the neighbouring normals along it, and ``y = z x x``. The
@@ -56,10 +57,10 @@ class DescriptorConfig:
         Put the stage's input normals first in the descriptor.
     local_frame : bool
         Express the descriptor in the per-face local frame (rotation invariance).
-    frame_axis : {"smooth", "feature"}
-        The frame's z axis: the most smoothed member (``sigma_r = inf`` at the
-        last checkpoint), or the feature-preserving member with the largest
-        finite ``sigma_r`` at the last checkpoint.
+    frame_axis : {"feature", "smooth"}
+        The frame's z axis: the feature-preserving member with the largest
+        finite ``sigma_r`` at the last checkpoint (default; better on the
+        validation split), or the most smoothed member (``sigma_r = inf``).
     """
 
     sigma_r: tuple = (0.2, 0.4, math.inf)
@@ -68,7 +69,7 @@ class DescriptorConfig:
     ring: int = 1
     include_input: bool = True
     local_frame: bool = True
-    frame_axis: str = "smooth"
+    frame_axis: str = "feature"
 
     def __post_init__(self):
         if not self.sigma_r or any((not isinstance(s, (int, float))) or s <= 0 for s in self.sigma_r):
@@ -110,6 +111,7 @@ class DescriptorConfig:
         d = dict(d)
         d["sigma_r"] = tuple(math.inf if s == "inf" else float(s) for s in d["sigma_r"])
         d["checkpoints"] = tuple(d["checkpoints"])
+        d.setdefault("frame_axis", "smooth")  # written before the option existed
         return cls(**d)
 
 
