@@ -29,6 +29,7 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
+import scipy.sparse as sp
 
 from .geometry import MeshContext, normalize_rows
 from .normal_filters import FilterBank
@@ -134,15 +135,10 @@ class Descriptors:
 
 def _local_frames(bank: FilterBank, z: np.ndarray, smooth: np.ndarray, raw: np.ndarray) -> np.ndarray:
     m = z.shape[0]
-    w = bank.spatial(1.0).astype(np.float64)
-    rows, cols = bank.rows, bank.indices
+    # Neighbourhood sums sum_j w_ij f(n_j) as one sparse product each (no (nnz, k) temporaries).
+    W = sp.csr_matrix((bank.spatial(1.0).astype(np.float64), bank.indices, bank.indptr), shape=(m, m))
     # Normal voting tensor of (lightly smoothed) neighbouring normals.
-    S = smooth[cols]
-    T = np.zeros((m, 3, 3))
-    for a in range(3):
-        for b in range(a, 3):
-            T[:, a, b] = np.bincount(rows, weights=w * S[:, a] * S[:, b], minlength=m)
-            T[:, b, a] = T[:, a, b]
+    T = np.asarray(W @ (smooth[:, :, None] * smooth[:, None, :]).reshape(m, 9)).reshape(m, 3, 3)
     _, vecs = np.linalg.eigh(T)
     e = vecs[:, :, 1]  # middle eigenvector: across an edge
     x = e - np.einsum("ij,ij->i", e, z)[:, None] * z
@@ -152,9 +148,11 @@ def _local_frames(bank: FilterBank, z: np.ndarray, smooth: np.ndarray, raw: np.n
         helper = np.where(np.abs(z[:, [0]]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
         alt = normalize_rows(np.cross(z, helper))[0]
         x[~ok] = alt[~ok]
-    # Sign: the skewness of the raw neighbouring normals along x is positive.
-    p = np.einsum("ij,ij->i", raw[cols], x[rows])
-    skew = np.bincount(rows, weights=w * p**3, minlength=m)
+    # Sign: the skewness sum_j w_ij (n_j . x_i)^3 of the raw neighbouring normals along x is
+    # positive; it is the third-moment tensor of the neighbours contracted three times with x_i.
+    R3 = (raw[:, :, None, None] * raw[:, None, :, None] * raw[:, None, None, :]).reshape(m, 27)
+    M3 = np.asarray(W @ R3).reshape(m, 3, 3, 3)
+    skew = np.einsum("mabc,ma,mb,mc->m", M3, x, x, x)
     x *= np.where(skew < 0, -1.0, 1.0)[:, None]
     y = np.cross(z, x)
     return np.stack([x, y, z], axis=1)

@@ -51,15 +51,18 @@ def update_vertices(V, F, normals, *, iterations: int = 10, context: MeshContext
     X = np.array(ctx.check_vertices(V), dtype=np.float64, copy=True)
     Nt = check_face_vectors(normals, ctx.n_faces, name="normals")
     iterations = check_int(iterations, "iterations")
+    if iterations == 0:
+        return X
+    # With fixed normals, sum_k n_k (n_k . (c_k - v_i)) = b_i - M_i v_i, where
+    # M_i = sum_k n_k n_k^T is fixed and b_i = sum_k n_k (n_k . c_k) is one
+    # sparse product per iteration (k runs over the faces of vertex i).
+    A = ctx.face_vertex.T.tocsr()  # (n, m) vertex-face incidence
+    count = np.maximum(ctx.vertex_face_count, 1).astype(np.float64)[:, None]
+    outer = (Nt[:, :, None] * Nt[:, None, :]).reshape(-1, 9)
+    M = np.asarray(A @ outer).reshape(-1, 3, 3)
     F = ctx.F
-    n = ctx.n_vertices
-    count = np.maximum(ctx.vertex_face_count, 1).astype(np.float64)
-    flat = F.ravel()
-    Nrep = np.repeat(Nt, 3, axis=0)  # normal of the face of each corner, shape (3m, 3)
     for _ in range(iterations):
-        C = X[F].mean(axis=1)
-        d = np.repeat(C, 3, axis=0) - X[flat]
-        proj = np.einsum("ij,ij->i", Nrep, d)[:, None] * Nrep
-        delta = np.stack([np.bincount(flat, weights=proj[:, k], minlength=n) for k in range(3)], axis=1)
-        X += delta / count[:, None]
+        C = (X[F[:, 0]] + X[F[:, 1]] + X[F[:, 2]]) / 3.0
+        b = A @ (Nt * np.einsum("ij,ij->i", Nt, C)[:, None])
+        X += (b - np.einsum("nij,nj->ni", M, X)) / count
     return X
