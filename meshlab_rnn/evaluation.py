@@ -530,7 +530,7 @@ def _table(report: dict, metric: str, paper_key: str | None, *, normals: bool = 
         cols.append((labels[k], "ours", k))
         if targets and rnn_keys and k == rnn_keys[0]:
             cols.append((f"{labels[k]} target", "target", k))
-    for k in peers:
+    for k in peers if metric != "seconds" else ():  # published outputs have no timing
         cols.append((labels[k], "ours", k))
     if has_paper:
         for m in PAPER_METHODS:
@@ -635,6 +635,11 @@ def markdown_report(report: dict, *, command: str | None = None) -> str:
     if t:
         L.append(f"RNN targets met: {t['met']} of {t['total']} "
                  f"({', '.join(t['met_cases']) or 'none'}); not met: {', '.join(t['missed_cases']) or 'none'}.")
+        for k in [k for k in report["method_keys"] if k.startswith("rnn")][1:]:
+            met = [c["case"] for c in report["cases"] if (c.get("target") or {}).get(f"met_{k}")]
+            L.append("")
+            L.append(f"{report['labels'][k]} against the same targets: {len(met)} of {t['total']} met "
+                     f"({', '.join(met) or 'none'}).")
         L.append("")
     L.append("## Table 2: Hausdorff distance (mesh units)")
     L.append("")
