@@ -25,7 +25,7 @@ from meshlab_rnn.geometry import face_normals
 from meshlab_rnn.io import load_mesh
 from meshlab_rnn.metrics import mean_angular_error, normal_angular_errors
 from meshlab_rnn.shapes import cad_shapes
-from meshlab_rnn.training import synthesize_pairs
+from meshlab_rnn.training import subdivide_small, synthesize_pairs
 
 HERE = Path(__file__).resolve().parent
 DATA = HERE.parent.parent / "shared" / "data" / "train"
@@ -35,6 +35,8 @@ VAL_LEVELS = (0.1, 0.3, 0.6)
 
 def build_data(args):
     cache = Path(args.cache)
+    if args.subdivide_below:
+        cache = cache.with_name(f"{cache.stem}_sub{args.subdivide_below}{cache.suffix}")
     if cache.exists():
         z = np.load(cache, allow_pickle=True)
         return list(z["train"]), list(z["val"]), list(z["val_names"])
@@ -47,6 +49,12 @@ def build_data(args):
     t = time.perf_counter()
     cad = cad_shapes(args.cad + args.cad_val, seed=1234, target_faces=args.cad_faces)
     print(f"{len(cad)} CAD shapes in {time.perf_counter() - t:.1f}s", file=sys.stderr)
+    if args.subdivide_below:
+        train_meshes += subdivide_small(train_meshes, below=args.subdivide_below)
+    # Held-out objects, also subdivided once: smooth at the scale of a triangle, like high-resolution scans.
+    sub = subdivide_small(val_meshes, below=10**9)
+    val_meshes += sub
+    val_names += [f"{n}-sub" for n in val_names]
     train_meshes += cad[: args.cad]
     val_meshes += cad[args.cad :]
     val_names += [f"cad{i}" for i in range(args.cad_val)]
@@ -84,7 +92,8 @@ def main():
     ap.add_argument("--cad-faces", type=int, default=6000)
     ap.add_argument("--levels", type=float, nargs="+", default=[0.1, 0.2, 0.3, 0.5, 0.7])
     ap.add_argument("--noise", default="gaussian")
-    ap.add_argument("--cache", default="/tmp/meshlab_rnn_val_cache.npz")
+    ap.add_argument("--cache", default="/tmp/meshlab_rnn_val_cache2.npz")
+    ap.add_argument("--subdivide-below", type=int, default=0, help="augment training with subdivided small meshes")
     ap.add_argument("--out", default=str(HERE / "validation_results.jsonl"))
     ap.add_argument("--bnf", action="store_true", help="also score the BNF baseline")
     ap.add_argument("--final-iterations", type=int, nargs="+", default=[],

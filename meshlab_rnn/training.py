@@ -100,6 +100,39 @@ def synthesize_pairs(meshes, *, levels=(0.1, 0.2, 0.3, 0.5, 0.7), seeds=(0,), no
     return pairs
 
 
+def subdivide_small(meshes, *, below: int) -> list:
+    """Loop-subdivided copies (PyMeshLab) of the meshes with fewer than ``below`` faces.
+
+    Low-resolution scans carry much detail per triangle; their subdivided
+    copies are smooth at the scale of a triangle, like high-resolution scans,
+    which teaches the regressors how much to smooth there.
+
+    Parameters
+    ----------
+    meshes : iterable of (V, F)
+    below : int
+        Face-count threshold; 0 returns an empty list.
+
+    Returns
+    -------
+    list of (V, F)
+        One subdivided copy (4x the faces) per small mesh.
+    """
+    import pymeshlab
+
+    from .io import meshset_from_arrays
+
+    out = []
+    for V, F in meshes:
+        if F.shape[0] >= below:
+            continue
+        ms = meshset_from_arrays((V, F))
+        ms.meshing_surface_subdivision_loop(iterations=1, threshold=pymeshlab.PercentageValue(0))
+        m = ms.current_mesh()
+        out.append((np.array(m.vertex_matrix(), dtype=np.float64), np.array(m.face_matrix(), dtype=np.int64)))
+    return out
+
+
 def paired_folder(clean_dir, noisy_dir) -> list:
     """Pairs from two folders whose meshes share relative paths (stem match, any extension).
 
@@ -135,6 +168,7 @@ def train_from_folder(
     noise: str = "gaussian",
     procedural: int = 0,
     procedural_faces: int = 8000,
+    subdivide_below: int = 0,
     exclude=(),
     random_state: int = 0,
     progress: bool = True,
@@ -158,6 +192,9 @@ def train_from_folder(
         Number of procedural CAD-like shapes to add (needs ``manifold3d``).
     procedural_faces : int
         Approximate face count of each procedural shape.
+    subdivide_below : int
+        Also train on a Loop-subdivided copy of every clean mesh with fewer
+        faces than this (see :func:`subdivide_small`); 0 disables it.
     exclude : sequence of str
         File stems to leave out (for validation splits).
     random_state : int
@@ -197,7 +234,10 @@ def train_from_folder(
             V, F = load_mesh(p)
             meshes.append((V, F))
             data.append({"mesh": p.stem, "faces": int(F.shape[0])})
-        pairs = synthesize_pairs(meshes, levels=levels, seeds=seeds, noise=noise, random_state=random_state)
+        extra = subdivide_small(meshes, below=check_int(subdivide_below, "subdivide_below"))
+        if extra:
+            data.append({"subdivided_copies": len(extra), "below_faces": subdivide_below})
+        pairs = synthesize_pairs(meshes + extra, levels=levels, seeds=seeds, noise=noise, random_state=random_state)
     if procedural:
         from .shapes import cad_shapes
 
