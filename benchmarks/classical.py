@@ -24,7 +24,6 @@ import argparse
 import datetime as _dt
 import json
 import os
-import platform
 import statistics
 import sys
 import time
@@ -35,6 +34,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from meshlab_rnn.evaluation import machine_description  # noqa: E402
 from meshlab_rnn.classical import denoise_bnf, denoise_gnf  # noqa: E402
 from meshlab_rnn.geometry import MeshContext  # noqa: E402
 from meshlab_rnn.io import load_mesh  # noqa: E402
@@ -44,22 +44,6 @@ from meshlab_rnn.normal_filters import bilateral_normals  # noqa: E402
 DEFAULTS = {"sigma_s": 1.0, "sigma_r": 0.35, "normal_iterations": 20, "vertex_iterations": 10, "ring": 1}
 METHODS = {"BNF": denoise_bnf, "GNF": denoise_gnf}
 DASH = "—"
-
-
-def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:
-        cores = os.cpu_count()
-    return f"{cpu}, {cores} cores available, {platform.system()} {platform.release()}, Python {platform.python_version()}, numpy {np.__version__}"
 
 
 def _paper(tables: dict, row: str | None) -> dict:
@@ -331,7 +315,7 @@ def main(argv=None) -> int:
 
     meta = {
         "date": _dt.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
-        "machine": _machine(),
+        "machine": machine_description(),
         "parameters": DEFAULTS | {"sigma_s_meaning": "x mean adjacent-centroid distance"},
         "data": str(args.data),
     }

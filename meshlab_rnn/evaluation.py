@@ -873,7 +873,8 @@ def render_comparison(V_clean, F, outputs: list[tuple[str, np.ndarray]], path: P
 # --------------------------------------------------------------------------------------
 
 
-def _machine() -> str:
+def machine_description() -> str:
+    """CPU model, cores available, OS, Python and numpy versions, for benchmark reports."""
     cpu = platform.processor() or platform.machine()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -1000,7 +1001,7 @@ def evaluate(data, out, *, methods=None, models=None, cases=None, tables="auto",
         params[m.key] = m.params
     report: dict = {
         "generated": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-        "machine": _machine(),
+        "machine": machine_description(),
         "command": command,
         "data": str(data),
         "tables": str(tables) if tab else None,

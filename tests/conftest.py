@@ -7,43 +7,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from meshlab_rnn import shapes
+
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 
 
 def icosphere(subdivisions: int = 2, radius: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """A subdivided icosahedron projected to the sphere; outward-facing triangles.
+    """:func:`meshlab_rnn.shapes.icosphere` scaled to ``radius``; outward-facing triangles.
 
     Returns ``V (10*4**s + 2, 3)``, ``F (20*4**s, 3)``.
     """
-    t = (1.0 + 5.0**0.5) / 2.0
-    V = np.array(
-        [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0],
-         [0, -1, t], [0, 1, t], [0, -1, -t], [0, 1, -t],
-         [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]],
-        dtype=np.float64,
-    )
-    F = np.array(
-        [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11],
-         [1, 5, 9], [5, 11, 4], [11, 10, 2], [10, 7, 6], [7, 1, 8],
-         [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9],
-         [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]],
-        dtype=np.int64,
-    )
-    V /= np.linalg.norm(V, axis=1, keepdims=True)
-    for _ in range(subdivisions):
-        e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-        e.sort(axis=1)
-        uniq, inv = np.unique(e, axis=0, return_inverse=True)
-        inv = inv.ravel()
-        mid = V[uniq].mean(axis=1)
-        mid /= np.linalg.norm(mid, axis=1, keepdims=True)
-        m = F.shape[0]
-        a, b, c = (V.shape[0] + inv[k * m:(k + 1) * m] for k in range(3))  # midpoints of 01, 12, 20
-        V = np.vstack([V, mid])
-        F = np.concatenate(
-            [np.stack([F[:, 0], a, c], 1), np.stack([F[:, 1], b, a], 1),
-             np.stack([F[:, 2], c, b], 1), np.stack([a, b, c], 1)]
-        )
+    V, F = shapes.icosphere(subdivisions)
     return V * radius, F
 
 
