@@ -44,9 +44,9 @@ def check_vertices(V, *, name: str = "V") -> np.ndarray:
 
     Returns
     -------
-    numpy.ndarray, shape (n, 3), float64
-        ``V`` itself when it already is float64, otherwise a converted copy.
-        The input is never modified.
+    numpy.ndarray, shape (n, 3), float64, C-contiguous
+        ``V`` itself when it already is C-ordered float64, otherwise a converted
+        copy. The input is never modified.
 
     Raises
     ------
@@ -60,7 +60,9 @@ def check_vertices(V, *, name: str = "V") -> np.ndarray:
         raise MeshValidationError(f"{name} is empty: {_describe(a)}")
     if a.dtype == bool or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
         raise MeshValidationError(f"{name} must be real numbers, got {_describe(a)}")
-    a = a.astype(np.float64, copy=False)
+    # C order: results must not depend on the caller's memory layout (PyMeshLab hands out
+    # Fortran-ordered matrices, and BLAS sums in another order for them).
+    a = np.ascontiguousarray(a, dtype=np.float64)
     if not np.isfinite(a).all():
         bad = int((~np.isfinite(a)).any(axis=1).sum())
         raise MeshValidationError(f"{name} has {bad} row(s) with NaN or inf values ({_describe(a)})")
@@ -96,7 +98,7 @@ def check_faces(F, n_vertices: int, *, name: str = "F") -> np.ndarray:
         raise MeshValidationError(f"{name} is empty: {_describe(a)}")
     if a.dtype == bool or not np.issubdtype(a.dtype, np.integer):
         raise MeshValidationError(f"{name} must hold integer indices, got {_describe(a)}")
-    a = a.astype(np.int64, copy=False)
+    a = np.ascontiguousarray(a, dtype=np.int64)
     lo, hi = int(a.min()), int(a.max())
     if lo < 0:
         raise MeshValidationError(f"{name} has a negative index ({lo}); {_describe(a)}")
@@ -156,7 +158,7 @@ def check_face_vectors(N, n_faces: int, *, name: str = "normals") -> np.ndarray:
         raise MeshValidationError(f"{name} must have shape ({n_faces}, 3), got {_describe(a)}")
     if a.dtype == bool or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
         raise MeshValidationError(f"{name} must be real numbers, got {_describe(a)}")
-    a = a.astype(np.float64, copy=False)
+    a = np.ascontiguousarray(a, dtype=np.float64)
     if not np.isfinite(a).all():
         raise MeshValidationError(f"{name} has NaN or inf values ({_describe(a)})")
     return a

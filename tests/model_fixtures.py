@@ -1,7 +1,8 @@
 """A tiny trained cascade shared by the tests (trains in a few seconds).
 
 Import the fixtures into a test module with
-``from model_fixtures import tiny_model, tiny_model_path  # noqa: F401``.
+``from model_fixtures import tiny_cascade, tiny_model_path  # noqa: F401``
+(``tiny_model_path`` needs ``tiny_cascade`` in the module namespace too).
 """
 
 from __future__ import annotations
@@ -44,15 +45,15 @@ def train_tiny_model():
 
 
 @pytest.fixture(scope="session")
-def tiny_model():
-    """A fitted 2-stage, 2-cluster CascadeDenoiser."""
+def tiny_cascade():
+    """A fitted 2-stage, 2-cluster CascadeDenoiser, trained once per test session."""
     return train_tiny_model()
 
 
 @pytest.fixture(scope="session")
-def tiny_model_path(tiny_model, tmp_path_factory):
+def tiny_model_path(tiny_cascade, tmp_path_factory):
     """The tiny model saved as an .npz file."""
-    return tiny_model.save(tmp_path_factory.mktemp("model") / "tiny.npz")
+    return tiny_cascade.save(tmp_path_factory.mktemp("model") / "tiny.npz")
 
 
 def unseen_shape(seed: int = 5, level: float = 0.3):

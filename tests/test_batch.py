@@ -9,6 +9,8 @@ import json
 import numpy as np
 import pytest
 
+from model_fixtures import tiny_cascade, tiny_model_path  # noqa: F401
+
 from meshlab_rnn.batch import find_inputs, process_file, run_batch, write_report
 from meshlab_rnn.cli import main
 from meshlab_rnn.io import load_mesh, save_mesh
@@ -17,15 +19,9 @@ from meshlab_rnn.shapes import icosphere
 
 
 @pytest.fixture(scope="module")
-def tiny_model(tmp_path_factory):
-    from meshlab_rnn.cascade import CascadeDenoiser
-
-    V, F = icosphere(2)
-    pairs = [(gaussian_noise(V, F, level=0.3, seed=s), V, F) for s in range(2)]
-    model = CascadeDenoiser(n_stages=1, n_clusters=2, max_epochs=5, random_state=0).fit(pairs)
-    path = tmp_path_factory.mktemp("model") / "tiny.npz"
-    model.save(path)
-    return str(path)
+def tiny_model(tiny_model_path):  # noqa: F811
+    """Path of the session's tiny trained model (tests/model_fixtures.py), as a string."""
+    return str(tiny_model_path)
 
 
 @pytest.fixture

@@ -10,7 +10,7 @@ import pytest
 from sklearn.exceptions import NotFittedError
 
 from conftest import rotation
-from model_fixtures import TINY_PARAMS, tiny_model, tiny_model_path, tiny_training_pairs, unseen_shape  # noqa: F401
+from model_fixtures import TINY_PARAMS, tiny_cascade, tiny_model_path, tiny_training_pairs, unseen_shape  # noqa: F401
 
 from meshlab_rnn.cascade import CascadeDenoiser, ModelError
 from meshlab_rnn.geometry import face_normals
@@ -34,21 +34,21 @@ def test_init_stores_params_only():
     assert not any(k.endswith("_") and not k.startswith("_") for k in vars(est))
 
 
-def test_fit_returns_self_and_beats_its_input(tiny_model):
+def test_fit_returns_self_and_beats_its_input(tiny_cascade):
     Vn, Vc, F = unseen_shape()
     G = face_normals(Vc, F)
-    N = tiny_model.predict_normals(Vn, F)
+    N = tiny_cascade.predict_normals(Vn, F)
     assert N.shape == F.shape and np.isfinite(N).all()
     np.testing.assert_allclose(np.linalg.norm(N, axis=1), 1.0, atol=1e-9)
     input_mae = normal_angular_errors(face_normals(Vn, F), G).mean()
     out_mae = normal_angular_errors(N, G).mean()
     assert out_mae < 0.6 * input_mae
-    Vd = tiny_model.denoise(Vn, F)
+    Vd = tiny_cascade.denoise(Vn, F)
     assert mean_angular_error(Vd, F, Vc) < mean_angular_error(Vn, F, Vc)
 
 
-def test_training_record(tiny_model):
-    rec = tiny_model.training_record_
+def test_training_record(tiny_cascade):
+    rec = tiny_cascade.training_record_
     assert rec["n_pairs"] == 4 and len(rec["stages"]) == TINY_PARAMS["n_stages"]
     s1 = rec["stages"][0]
     assert s1["kind"] == "guided" and rec["stages"][1]["kind"] == "bilateral"
@@ -56,41 +56,41 @@ def test_training_record(tiny_model):
     assert len(s1["clusters"]) == TINY_PARAMS["n_clusters"]
 
 
-def test_inputs_not_modified(tiny_model):
+def test_inputs_not_modified(tiny_cascade):
     Vn, _, F = unseen_shape()
     V0, F0 = Vn.copy(), F.copy()
-    tiny_model.denoise(Vn, F)
+    tiny_cascade.denoise(Vn, F)
     np.testing.assert_array_equal(Vn, V0)
     np.testing.assert_array_equal(F, F0)
 
 
-def test_rotation_equivariance(tiny_model):
+def test_rotation_equivariance(tiny_cascade):
     Vn, _, F = unseen_shape()
     R = rotation((0.3, -1.0, 0.5), 1.1)
-    N = tiny_model.predict_normals(Vn, F)
-    Nr = tiny_model.predict_normals(Vn @ R.T, F)
+    N = tiny_cascade.predict_normals(Vn, F)
+    Nr = tiny_cascade.predict_normals(Vn @ R.T, F)
     err = normal_angular_errors(Nr, N @ R.T)
     # float32 descriptors: faces on a k-means boundary may switch cluster, so allow a few outliers.
     assert np.median(err) < 1e-3
     assert np.mean(err < 0.01) > 0.98
-    Vd = tiny_model.denoise(Vn, F)
-    Vdr = tiny_model.denoise(Vn @ R.T, F)
+    Vd = tiny_cascade.denoise(Vn, F)
+    Vdr = tiny_cascade.denoise(Vn @ R.T, F)
     assert np.abs(Vdr - Vd @ R.T).max() < 1e-2 * np.ptp(Vn, axis=0).max()
 
 
-def test_scale_and_translation_invariance(tiny_model):
+def test_scale_and_translation_invariance(tiny_cascade):
     Vn, _, F = unseen_shape()
-    N = tiny_model.predict_normals(Vn, F)
-    N2 = tiny_model.predict_normals(Vn * 37.0 + np.array([5.0, -2.0, 1.0]), F)
+    N = tiny_cascade.predict_normals(Vn, F)
+    N2 = tiny_cascade.predict_normals(Vn * 37.0 + np.array([5.0, -2.0, 1.0]), F)
     err = normal_angular_errors(N2, N)
     assert np.mean(err < 0.01) > 0.98
 
 
-def test_save_load_round_trip(tiny_model, tiny_model_path):
+def test_save_load_round_trip(tiny_cascade, tiny_model_path):
     loaded = CascadeDenoiser.load(tiny_model_path)
     Vn, _, F = unseen_shape()
-    np.testing.assert_allclose(loaded.predict_normals(Vn, F), tiny_model.predict_normals(Vn, F), atol=1e-12)
-    np.testing.assert_allclose(loaded.denoise(Vn, F), tiny_model.denoise(Vn, F), atol=1e-12)
+    np.testing.assert_allclose(loaded.predict_normals(Vn, F), tiny_cascade.predict_normals(Vn, F), atol=1e-12)
+    np.testing.assert_allclose(loaded.denoise(Vn, F), tiny_cascade.denoise(Vn, F), atol=1e-12)
     card = loaded.model_card()
     assert card["format_version"] == 1 and card["params"]["n_clusters"] == 2
     assert card["params"]["descriptor"]["sigma_r"][-1] == "inf"

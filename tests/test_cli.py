@@ -10,6 +10,8 @@ import sys
 import numpy as np
 import pytest
 
+from model_fixtures import tiny_cascade, tiny_model_path  # noqa: F401
+
 from meshlab_rnn.cli import build_parser, main
 from meshlab_rnn.io import load_mesh, save_mesh
 from meshlab_rnn.noise import gaussian_noise
@@ -19,15 +21,9 @@ SUBCOMMANDS = ["apply", "batch", "noise", "train", "evaluate", "info"]
 
 
 @pytest.fixture(scope="module")
-def tiny_model(tmp_path_factory):
-    from meshlab_rnn.cascade import CascadeDenoiser
-
-    V, F = icosphere(2)
-    pairs = [(gaussian_noise(V, F, level=0.3, seed=s), V, F) for s in range(2)]
-    model = CascadeDenoiser(n_stages=1, n_clusters=2, max_epochs=5, random_state=0).fit(pairs)
-    path = tmp_path_factory.mktemp("model") / "tiny.npz"
-    model.save(path)
-    return str(path)
+def tiny_model(tiny_model_path):  # noqa: F811
+    """Path of the session's tiny trained model (tests/model_fixtures.py), as a string."""
+    return str(tiny_model_path)
 
 
 @pytest.fixture

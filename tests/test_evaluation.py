@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from conftest import SHARED, box, icosphere
-from model_fixtures import tiny_model, tiny_model_path  # noqa: F401
+from model_fixtures import tiny_cascade, tiny_model_path  # noqa: F401
 
 pytest.importorskip("matplotlib")
 

@@ -6,6 +6,8 @@ import numpy as np
 import pymeshlab
 import pytest
 
+from model_fixtures import tiny_cascade, tiny_model_path  # noqa: F401
+
 from meshlab_rnn import meshset_filters as mf
 from meshlab_rnn.geometry import face_normals
 from meshlab_rnn.metrics import angular_errors
@@ -14,16 +16,9 @@ from meshlab_rnn.shapes import icosphere
 
 
 @pytest.fixture(scope="module")
-def tiny_model(tmp_path_factory):
-    """A real (tiny) cascade trained in seconds, saved to a file."""
-    from meshlab_rnn.cascade import CascadeDenoiser
-
-    V, F = icosphere(2)
-    pairs = [(gaussian_noise(V, F, level=0.3, seed=s), V, F) for s in range(2)]
-    model = CascadeDenoiser(n_stages=1, n_clusters=2, max_epochs=5, random_state=0).fit(pairs)
-    path = tmp_path_factory.mktemp("model") / "tiny.npz"
-    model.save(path)
-    return path
+def tiny_model(tiny_model_path):  # noqa: F811
+    """Path of the session's tiny trained model (tests/model_fixtures.py), as a string."""
+    return str(tiny_model_path)
 
 
 def _noisy_meshset(label="noisy", seed=0, subdiv=2):

@@ -163,3 +163,19 @@ def test_validation_does_not_mutate():
     check_mesh(V32, F32)
     np.testing.assert_array_equal(V32, v0)
     np.testing.assert_array_equal(F32, f0)
+
+
+def test_results_do_not_depend_on_memory_layout():
+    """PyMeshLab hands out Fortran-ordered matrices; the core normalises to C order."""
+    from conftest import icosphere
+
+    from meshlab_rnn.normal_filters import bilateral_normals
+    from meshlab_rnn.noise import gaussian_noise
+    from meshlab_rnn.validation import check_mesh
+
+    V, F = icosphere(2)
+    Vn = gaussian_noise(V, F, level=0.3, seed=0)
+    Vf, Ff = np.asfortranarray(Vn), np.asfortranarray(F)
+    a, b = check_mesh(Vf, Ff)
+    assert a.flags["C_CONTIGUOUS"] and b.flags["C_CONTIGUOUS"]
+    np.testing.assert_array_equal(bilateral_normals(Vf, Ff), bilateral_normals(Vn, F))
