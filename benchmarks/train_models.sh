@@ -15,7 +15,7 @@ export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 which=${1:-all}
 if [[ $which == all || $which == default ]]; then
   meshlab-rnn train "$TRAIN" -o meshlab_rnn/models/default.npz \
-    --noise gaussian --levels 0.1 0.2 0.3 0.5 0.7 0.9 "${COMMON[@]}" "${@:2}"
+    --noise gaussian --levels 0.1 0.2 0.3 0.5 0.7 "${COMMON[@]}" "${@:2}"
 fi
 if [[ $which == all || $which == scan ]]; then
   meshlab-rnn train "$TRAIN" -o meshlab_rnn/models/scan.npz \
