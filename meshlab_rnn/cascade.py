@@ -29,7 +29,7 @@ from .clustering import FaceClusterer
 from .descriptors import DescriptorConfig, compute_descriptors, to_local, to_world
 from .geometry import MeshContext, _unit_face_normals, mean_centroid_distance
 from .io import atomic_path
-from .regression import WEIGHT_NAMES, RNNRegressor
+from .regression import NETWORK_PARAMS, WEIGHT_NAMES, RNNRegressor
 from .validation import MeshValidationError, check_int, check_mesh, check_vertices
 from .vertex_update import update_vertices
 
@@ -153,18 +153,7 @@ class CascadeDenoiser(BaseEstimator):
 
     # ------------------------------------------------------------------
     def _regressor_params(self) -> dict:
-        return dict(
-            hidden=self.hidden,
-            steps=self.steps,
-            reading=self.reading,
-            mu=self.mu,
-            loss=self.loss,
-            residual=self.residual,
-            max_epochs=self.max_epochs,
-            batch_size=self.batch_size,
-            learning_rate=self.learning_rate,
-            patience=self.patience,
-        )
+        return {k: getattr(self, k) for k in NETWORK_PARAMS}
 
     def _check_params(self):
         check_int(self.n_stages, "n_stages", minimum=1)

@@ -10,7 +10,7 @@ import numpy as np
 from sklearn.base import BaseEstimator
 from sklearn.exceptions import NotFittedError
 
-from .validation import MeshValidationError, check_int
+from .validation import MeshValidationError, check_features, check_int
 
 __all__ = ["FaceClusterer"]
 
@@ -40,15 +40,6 @@ class FaceClusterer(BaseEstimator):
         self.n_init = n_init
         self.random_state = random_state
 
-    @staticmethod
-    def _check_X(X) -> np.ndarray:
-        X = np.asarray(X, dtype=np.float64)
-        if X.ndim != 2 or X.shape[0] == 0:
-            raise MeshValidationError(f"X must have shape (N, d) with N > 0, got shape {X.shape}")
-        if not np.isfinite(X).all():
-            raise MeshValidationError(f"X has NaN or inf values (shape {X.shape})")
-        return X
-
     def fit(self, X) -> "FaceClusterer":
         """Fit k-means on descriptors ``X (N, d)``; returns self.
 
@@ -61,7 +52,7 @@ class FaceClusterer(BaseEstimator):
 
         k = check_int(self.n_clusters, "n_clusters", minimum=1)
         check_int(self.max_samples, "max_samples", minimum=1)
-        X = self._check_X(X)
+        X = check_features(X)
         if X.shape[0] < k:
             raise MeshValidationError(f"X has {X.shape[0]} samples, fewer than n_clusters={k}")
         rng = np.random.default_rng(self.random_state)
@@ -84,10 +75,8 @@ class FaceClusterer(BaseEstimator):
         """
         if not hasattr(self, "cluster_centers_"):
             raise NotFittedError("This FaceClusterer is not fitted yet; call fit first.")
-        X = self._check_X(X)
         C = self.cluster_centers_
-        if X.shape[1] != C.shape[1]:
-            raise MeshValidationError(f"X has {X.shape[1]} features, the centres have {C.shape[1]}")
+        X = check_features(X, n_features=C.shape[1])
         # |x - c|^2 = |x|^2 - 2 x.c + |c|^2; |x|^2 is the same for every centre.
         d = (C**2).sum(axis=1)[None, :] - 2.0 * X @ C.T
         return np.argmin(d, axis=1)

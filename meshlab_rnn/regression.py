@@ -28,13 +28,15 @@ from sklearn.base import BaseEstimator
 from sklearn.exceptions import NotFittedError
 
 from .geometry import normalize_rows
-from .validation import MeshValidationError, check_int, check_nonnegative, check_positive
+from .validation import MeshValidationError, check_features, check_int, check_nonnegative, check_positive
 
 __all__ = ["RNNRegressor", "rnn_forward", "READINGS"]
 
 log = logging.getLogger(__name__)
 
 READINGS = ("full", "scales")
+#: The network and training hyper-parameters a cascade passes to each cluster's regressor.
+NETWORK_PARAMS = ("hidden", "steps", "reading", "mu", "loss", "residual", "max_epochs", "batch_size", "learning_rate", "patience")
 LOSSES = ("squared", "norm")
 WEIGHT_NAMES = ("U", "W", "b", "V")
 
@@ -187,16 +189,6 @@ class RNNRegressor(BaseEstimator):
             if v >= 0.5:
                 raise MeshValidationError(f"{name} must be < 0.5, got {v}")
 
-    @staticmethod
-    def _check_X(X, name="X") -> np.ndarray:
-        X = np.asarray(X)
-        if X.ndim != 2 or X.shape[0] == 0 or X.shape[1] == 0 or X.shape[1] % 3:
-            raise MeshValidationError(f"{name} must have shape (N, 3L) with N, L > 0, got shape {X.shape}")
-        X = X.astype(np.float64, copy=False)
-        if not np.isfinite(X).all():
-            raise MeshValidationError(f"{name} has NaN or inf values (shape {X.shape})")
-        return X
-
     # -- fit ---------------------------------------------------------------
     def fit(self, X, y) -> "RNNRegressor":
         """Train on descriptors ``X (N, 3L)`` and target unit normals ``y (N, 3)``.
@@ -215,7 +207,7 @@ class RNNRegressor(BaseEstimator):
         import torch
 
         self._check_params()
-        X = self._check_X(X)
+        X = check_features(X, multiple_of=3)
         y = np.asarray(y, dtype=np.float64)
         if y.shape != (X.shape[0], 3) or not np.isfinite(y).all():
             raise MeshValidationError(f"y must be finite with shape ({X.shape[0]}, 3), got shape {y.shape}")
@@ -301,9 +293,7 @@ class RNNRegressor(BaseEstimator):
     def decision_function(self, X) -> np.ndarray:
         """``R(D)`` before normalisation, shape (N, 3)."""
         self._check_fitted()
-        X = self._check_X(X)
-        if X.shape[1] != self.n_features_in_:
-            raise MeshValidationError(f"X has {X.shape[1]} features, the model expects {self.n_features_in_}")
+        X = check_features(X, n_features=self.n_features_in_, multiple_of=3)
         w = self.weights_
         return rnn_forward(
             X, w["U"], w["W"], w["b"], w["V"], reading=self.reading, steps=self.steps, residual=bool(self.residual)

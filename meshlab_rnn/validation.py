@@ -18,6 +18,7 @@ __all__ = [
     "check_vertices",
     "check_faces",
     "check_face_vectors",
+    "check_features",
     "check_positive",
     "check_nonnegative",
     "check_int",
@@ -158,6 +159,42 @@ def check_face_vectors(N, n_faces: int, *, name: str = "normals") -> np.ndarray:
         raise MeshValidationError(f"{name} must have shape ({n_faces}, 3), got {_describe(a)}")
     if a.dtype == bool or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
         raise MeshValidationError(f"{name} must be real numbers, got {_describe(a)}")
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    if not np.isfinite(a).all():
+        raise MeshValidationError(f"{name} has NaN or inf values ({_describe(a)})")
+    return a
+
+
+def check_features(X, *, name: str = "X", n_features: int | None = None, multiple_of: int = 1) -> np.ndarray:
+    """Validate a sample-by-feature matrix (descriptors) and return it as C-ordered float64.
+
+    Parameters
+    ----------
+    X : array_like, shape (N, d)
+    name : str
+        Argument name used in error messages.
+    n_features : int, optional
+        Required ``d``.
+    multiple_of : int
+        ``d`` must be a positive multiple of this (3 for stacked normals).
+
+    Returns
+    -------
+    numpy.ndarray, shape (N, d), float64
+
+    Raises
+    ------
+    MeshValidationError
+        On a wrong shape or dtype, an empty matrix, or NaN/inf values.
+    """
+    a = np.asarray(X)
+    if a.ndim != 2 or a.shape[0] == 0 or a.shape[1] == 0 or a.shape[1] % multiple_of:
+        what = f"a positive multiple of {multiple_of}" if multiple_of > 1 else "> 0"
+        raise MeshValidationError(f"{name} must have shape (N, d) with N > 0 and d {what}, got {_describe(a)}")
+    if a.dtype == bool or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+        raise MeshValidationError(f"{name} must be real numbers, got {_describe(a)}")
+    if n_features is not None and a.shape[1] != n_features:
+        raise MeshValidationError(f"{name} has {a.shape[1]} features, expected {n_features}; {_describe(a)}")
     a = np.ascontiguousarray(a, dtype=np.float64)
     if not np.isfinite(a).all():
         raise MeshValidationError(f"{name} has NaN or inf values ({_describe(a)})")

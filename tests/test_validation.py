@@ -179,3 +179,30 @@ def test_results_do_not_depend_on_memory_layout():
     a, b = check_mesh(Vf, Ff)
     assert a.flags["C_CONTIGUOUS"] and b.flags["C_CONTIGUOUS"]
     np.testing.assert_array_equal(bilateral_normals(Vf, Ff), bilateral_normals(Vn, F))
+
+
+@pytest.mark.parametrize(
+    "X, kw, match",
+    [
+        (np.zeros(6), {}, r"shape \(N, d\)"),
+        (np.zeros((0, 6)), {}, r"shape \(N, d\)"),
+        (np.zeros((2, 5)), {"multiple_of": 3}, "multiple of 3"),
+        (np.zeros((2, 6), dtype=bool), {}, "real numbers"),
+        (np.zeros((2, 6)), {"n_features": 9}, "6 features, expected 9"),
+        (np.array([[0.0, np.inf, 0, 0, 0, 0]]), {}, "NaN or inf"),
+    ],
+)
+def test_check_features_branches(X, kw, match):
+    from meshlab_rnn.validation import check_features
+
+    with pytest.raises(MeshValidationError, match=match):
+        check_features(X, name="D", **kw)
+
+
+def test_check_features_accepts_and_converts():
+    from meshlab_rnn.validation import check_features
+
+    X = np.asfortranarray(np.arange(12, dtype=np.int32).reshape(2, 6))
+    out = check_features(X, multiple_of=3, n_features=6)
+    assert out.dtype == np.float64 and out.flags["C_CONTIGUOUS"]
+    np.testing.assert_array_equal(out, X)
