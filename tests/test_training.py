@@ -1,0 +1,92 @@
+"""Training runs end to end on tiny generated meshes: synthetic pairs, paired folders, the CLI."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from conftest import box, icosphere
+
+from meshlab_rnn.cascade import CascadeDenoiser
+from meshlab_rnn.io import save_mesh
+from meshlab_rnn.noise import gaussian_noise
+from meshlab_rnn.training import find_meshes, paired_folder, subdivide_small, synthesize_pairs, train_from_folder
+from meshlab_rnn.validation import MeshValidationError
+
+pytest.importorskip("torch")
+
+TINY = dict(
+    n_stages=1,
+    n_clusters=2,
+    max_epochs=3,
+    descriptor=dict(sigma_r=(0.3, math.inf), checkpoints=(1, 2)),
+    max_faces_per_mesh=2000,
+)
+
+
+def test_synthesize_pairs_levels_seeds_and_determinism():
+    V, F = icosphere(2)
+    pairs = synthesize_pairs([(V, F)], levels=(0.1, 0.3), seeds=(0, 1), random_state=5)
+    assert len(pairs) == 4
+    assert all(np.array_equal(p[1], V) and p[2] is F for p in pairs)
+    again = synthesize_pairs([(V, F)], levels=(0.1, 0.3), seeds=(0, 1), random_state=5)
+    for a, b in zip(pairs, again):
+        np.testing.assert_array_equal(a[0], b[0])
+    # A higher level moves the vertices further.
+    d = [np.linalg.norm(p[0] - V, axis=1).mean() for p in pairs]
+    assert d[2] > 2 * d[0]
+    with pytest.raises(MeshValidationError):
+        synthesize_pairs([(V, F)], noise="pink")
+    with pytest.raises(MeshValidationError):
+        synthesize_pairs([(V, F)], levels=())
+
+
+def test_subdivide_small_quadruples_small_meshes_only():
+    small, big = icosphere(1), icosphere(3)
+    out = subdivide_small([small, big], below=1000)
+    assert len(out) == 1 and out[0][1].shape[0] == 4 * small[1].shape[0]
+
+
+def test_train_from_folder_writes_a_reproducible_model(tmp_path):
+    clean = tmp_path / "clean"
+    clean.mkdir()
+    save_mesh(clean / "ball.ply", *icosphere(3))
+    save_mesh(clean / "cube.obj", *box(8))
+    out = tmp_path / "m.npz"
+    model = train_from_folder(clean, out, levels=(0.2, 0.4), progress=False, command="test", **TINY)
+    assert out.is_file()
+    card = CascadeDenoiser.load(out).model_card()
+    info = card["training_info"]
+    assert info["command"] == "test" and info["n_pairs"] == 4 and info["seed"] == 0
+    assert {d.get("mesh") for d in info["data"]} == {"ball", "cube"}
+    V, F = icosphere(3)
+    Vn = gaussian_noise(V, F, level=0.3, seed=9)
+    again = train_from_folder(clean, tmp_path / "m2.npz", levels=(0.2, 0.4), progress=False, **TINY)
+    np.testing.assert_allclose(again.predict_normals(Vn, F), model.predict_normals(Vn, F), atol=1e-6)
+
+
+def test_paired_folders(tmp_path):
+    clean, noisy = tmp_path / "clean", tmp_path / "noisy"
+    (clean / "sub").mkdir(parents=True)
+    (noisy / "sub").mkdir(parents=True)
+    V, F = icosphere(2)
+    save_mesh(clean / "sub" / "a.ply", V, F)
+    save_mesh(noisy / "sub" / "a.ply", gaussian_noise(V, F, level=0.3, seed=1), F)
+    save_mesh(noisy / "orphan.ply", V, F)  # no clean partner: skipped with a warning
+    pairs = paired_folder(clean, noisy)
+    assert len(pairs) == 1
+    model = train_from_folder(clean, tmp_path / "p.npz", noisy_dir=noisy, progress=False, **TINY)
+    assert model.training_info_["noise"] == "paired"
+    Vc, Fc = box(3)
+    save_mesh(noisy / "sub" / "a.ply", Vc, Fc, overwrite=True)
+    with pytest.raises(MeshValidationError, match="different connectivity"):
+        paired_folder(clean, noisy)
+
+
+def test_find_meshes_errors(tmp_path):
+    with pytest.raises(MeshValidationError, match="not a folder"):
+        find_meshes(tmp_path / "missing")
+    with pytest.raises(MeshValidationError, match="no mesh files"):
+        find_meshes(tmp_path)
