@@ -31,6 +31,7 @@ import math
 
 import numpy as np
 
+from .geometry import MeshContext, face_normals
 from .validation import MeshValidationError, check_int, check_mesh, check_positive
 
 __all__ = [
@@ -276,20 +277,13 @@ def sharp_edge_fraction(V, F, *, angle: float = 60.0) -> float:
     MeshValidationError
         On invalid arrays or a non-positive angle.
     """
-    V, F = check_mesh(V, F)
     angle = check_positive(angle, "angle")
-    N = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    N /= np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
-    m = F.shape[0]
-    E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
-    face = np.tile(np.arange(m), 3)
-    order = np.lexsort((E[:, 1], E[:, 0]))
-    E, face = E[order], face[order]
-    same = (E[1:] == E[:-1]).all(axis=1)
-    if not same.any():
+    ctx = MeshContext.from_mesh(V, F)
+    pairs = ctx.edge_adjacent_pairs
+    if len(pairs) == 0:
         return 0.0
-    f0, f1 = face[:-1][same], face[1:][same]
-    cos = np.clip(np.einsum("ij,ij->i", N[f0], N[f1]), -1.0, 1.0)
+    N = face_normals(V, ctx.F)
+    cos = np.clip(np.einsum("ij,ij->i", N[pairs[:, 0]], N[pairs[:, 1]]), -1.0, 1.0)
     return float((cos < math.cos(math.radians(angle))).mean())
 
 
