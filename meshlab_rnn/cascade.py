@@ -30,8 +30,8 @@ from .descriptors import DescriptorConfig, compute_descriptors, to_local, to_wor
 from .geometry import MeshContext, _unit_face_normals, mean_centroid_distance
 from .io import atomic_path
 from .regression import NETWORK_PARAMS, WEIGHT_NAMES, RNNRegressor
-from .validation import MeshValidationError, check_int, check_mesh, check_vertices
-from .vertex_update import update_vertices
+from .validation import MeshValidationError, check_int, check_mesh, check_positive, check_vertices
+from .vertex_update import VERTEX_UPDATES, solve_vertices, update_vertices
 
 __all__ = ["CascadeDenoiser", "ModelError", "FORMAT_VERSION"]
 
@@ -91,6 +91,18 @@ class CascadeDenoiser(BaseEstimator):
     stage_input : {"predicted", "mesh"}
         What the next stage filters: the predicted normals, or the face normals
         of the mesh updated to them (the default; it was better on validation).
+    vertex_update : {"eq13", "solve"}
+        The final vertex update: ``final_vertex_iterations`` steps of Eq 13
+        (the paper's), or the converged least-squares fit of
+        :func:`~meshlab_rnn.vertex_update.solve_vertices` started from them.
+    fidelity : float
+        Fidelity weight of ``vertex_update="solve"``.
+    robust : int
+        Reweighting rounds of ``vertex_update="solve"``.
+    active_stages : int or None
+        Stages used at inference (the first ``active_stages`` of the fitted
+        ones); None uses all. :meth:`select_stages` sets it on validation
+        pairs, so that a later stage that makes things worse is not run.
     max_faces_per_mesh : int
         Training faces sampled from each training pair per stage.
     max_samples_per_cluster : int
@@ -126,6 +138,10 @@ class CascadeDenoiser(BaseEstimator):
         stage_vertex_iterations: int = 5,
         final_vertex_iterations: int | None = 40,
         stage_input: str = "mesh",
+        vertex_update: str = "eq13",
+        fidelity: float = 0.01,
+        robust: int = 0,
+        active_stages: int | None = None,
         max_faces_per_mesh: int = 20_000,
         max_samples_per_cluster: int = 150_000,
         random_state: int | None = None,
@@ -147,6 +163,10 @@ class CascadeDenoiser(BaseEstimator):
         self.stage_vertex_iterations = stage_vertex_iterations
         self.final_vertex_iterations = final_vertex_iterations
         self.stage_input = stage_input
+        self.vertex_update = vertex_update
+        self.fidelity = fidelity
+        self.robust = robust
+        self.active_stages = active_stages
         self.max_faces_per_mesh = max_faces_per_mesh
         self.max_samples_per_cluster = max_samples_per_cluster
         self.random_state = random_state
@@ -165,6 +185,12 @@ class CascadeDenoiser(BaseEstimator):
             raise MeshValidationError(f"first_stage must be 'guided' or 'bilateral', got {self.first_stage!r}")
         if self.stage_input not in STAGE_INPUTS:
             raise MeshValidationError(f"stage_input must be one of {STAGE_INPUTS}, got {self.stage_input!r}")
+        if self.vertex_update not in VERTEX_UPDATES:
+            raise MeshValidationError(f"vertex_update must be one of {VERTEX_UPDATES}, got {self.vertex_update!r}")
+        check_positive(self.fidelity, "fidelity")
+        check_int(self.robust, "robust")
+        if self.active_stages is not None:
+            check_int(self.active_stages, "active_stages", minimum=1)
         check_int(self.max_faces_per_mesh, "max_faces_per_mesh", minimum=1)
         check_int(self.max_samples_per_cluster, "max_samples_per_cluster", minimum=1)
         RNNRegressor(**self._regressor_params())._check_params()
@@ -309,28 +335,88 @@ class CascadeDenoiser(BaseEstimator):
         return self
 
     # ------------------------------------------------------------------
-    def _run(self, V, F, context, vertex_iterations, *, update_last: bool):
-        self._check_fitted()
-        ctx = MeshContext.ensure(V, F, context)
-        V = ctx.check_vertices(V)
+    def _n_active(self) -> int:
+        n = len(self.stages_)
+        return n if self.active_stages is None else min(int(self.active_stages), n)
+
+    def _final_update(self, V, Np, ctx, its: int) -> np.ndarray:
+        if its:
+            V = update_vertices(V, ctx.F, Np, iterations=its, context=ctx)
+        if self.vertex_update == "solve":
+            V = solve_vertices(V, ctx.F, Np, fidelity=self.fidelity, robust=self.robust, context=ctx)
+        return V
+
+    def _stages(self, V, ctx, n_stages: int):
+        """Run the first ``n_stages`` stages; yield ``(s, V, Np)``: the stage's input mesh and its normals."""
         scale = mean_centroid_distance(V, ctx.F, context=ctx)
         N = _unit_face_normals(V, ctx.F)[0]
-        n = len(self.stages_)
-        Np = N
-        for s, stage in enumerate(self.stages_):
+        for s in range(n_stages):
+            stage = self.stages_[s]
             d = compute_descriptors(
                 V, ctx.F, N, kind=stage["kind"], config=self.descriptor_config_, context=ctx, scale=scale
             )
             Np = self._predict_stage(stage, d)
-            last = s == n - 1
-            its = self._vertex_iterations(s, n)
-            if last and vertex_iterations is not None:
-                its = check_int(vertex_iterations, "vertex_iterations")
-            if its and (not last or update_last):
-                V = update_vertices(V, ctx.F, Np, iterations=its, context=ctx)
-            if not last:
+            yield s, V, Np
+            if s < n_stages - 1:
+                if self.stage_vertex_iterations:
+                    V = update_vertices(V, ctx.F, Np, iterations=self.stage_vertex_iterations, context=ctx)
                 N = Np if self.stage_input == "predicted" else _unit_face_normals(V, ctx.F)[0]
-        return V, Np
+
+    def _run(self, V, F, context, vertex_iterations, *, update_last: bool):
+        self._check_fitted()
+        ctx = MeshContext.ensure(V, F, context)
+        V = ctx.check_vertices(V)
+        n = self._n_active()
+        its = self._vertex_iterations(n - 1, n)
+        if vertex_iterations is not None:
+            its = check_int(vertex_iterations, "vertex_iterations")
+        for s, V_s, Np in self._stages(V, ctx, n):
+            pass
+        if not update_last:
+            return V_s, Np
+        return self._final_update(V_s, Np, ctx, its), Np
+
+    def select_stages(self, pairs) -> "CascadeDenoiser":
+        """Choose :attr:`active_stages` on validation pairs: the stage count with the lowest final-mesh MAE.
+
+        Every stage count is scored with the model's own final vertex update; a
+        later stage is kept only if it lowers the mean over ``pairs``.
+
+        Parameters
+        ----------
+        pairs : iterable of (V_noisy (n,3), V_clean (n,3), F (m,3))
+            Validation meshes (never the training meshes).
+
+        Returns
+        -------
+        self
+
+        Raises
+        ------
+        sklearn.exceptions.NotFittedError
+            Before :meth:`fit` or :meth:`load`.
+        MeshValidationError
+            On invalid pairs.
+        """
+        self._check_fitted()
+        pairs = self._check_pairs(pairs)
+        n = len(self.stages_)
+        err = np.zeros((len(pairs), n))
+        for p, (Vn, Vc, F) in enumerate(pairs):
+            ctx = MeshContext(F, Vn.shape[0])
+            gt, ok = _unit_face_normals(Vc, ctx.F)
+            for s, V_s, Np in self._stages(Vn, ctx, n):
+                Vd = self._final_update(V_s, Np, ctx, self._vertex_iterations(s, s + 1))
+                err[p, s] = _angles(_unit_face_normals(Vd, ctx.F)[0], gt)[ok].mean()
+        means = err.mean(axis=0)
+        best = 0
+        for s in range(1, n):
+            if means[s] < means[best]:
+                best = s
+        self.active_stages = best + 1
+        self.stage_selection_ = {"pairs": len(pairs), "mesh_mae_by_stages": [round(float(m), 4) for m in means], "active_stages": best + 1}
+        log.info("stage selection: mesh MAE by stage count %s -> %d stages", self.stage_selection_["mesh_mae_by_stages"], best + 1)
+        return self
 
     def predict_normals(self, V, F, *, context: MeshContext | None = None) -> np.ndarray:
         """Denoised unit face normals of the last stage.
@@ -419,6 +505,7 @@ class CascadeDenoiser(BaseEstimator):
             "n_features": self.descriptor_config_.n_features,
             "stages": [{"kind": st["kind"], "n_clusters": len(st["regressors"])} for st in self.stages_],
             "training": getattr(self, "training_record_", {}),
+            "stage_selection": getattr(self, "stage_selection_", None),
             "training_info": getattr(self, "training_info_", {}),
         }
 
@@ -441,20 +528,17 @@ class CascadeDenoiser(BaseEstimator):
         OSError
             If the file cannot be written.
         """
-        card = self.model_card()
-        path = Path(path)
-        if path.suffix != ".npz":
-            path = path.with_name(path.name + ".npz")
-        arrays = {"metadata": np.frombuffer(json.dumps(card).encode("utf-8"), dtype=np.uint8)}
+        arrays = {"metadata": _json_array(self.model_card()), **self._weight_arrays()}
+        return _write_npz(path, arrays)
+
+    def _weight_arrays(self, prefix: str = "") -> dict:
+        arrays = {}
         for s, st in enumerate(self.stages_):
-            arrays[f"s{s}_centers"] = st["clusterer"].cluster_centers_
+            arrays[f"{prefix}s{s}_centers"] = st["clusterer"].cluster_centers_
             for l, reg in enumerate(st["regressors"]):
                 for k in WEIGHT_NAMES:
-                    arrays[f"s{s}_c{l}_{k}"] = reg.weights_[k]
-        with atomic_path(path) as tmp:
-            with open(tmp, "wb") as fh:
-                np.savez_compressed(fh, **arrays)
-        return path
+                    arrays[f"{prefix}s{s}_c{l}_{k}"] = reg.weights_[k]
+        return arrays
 
     @classmethod
     def load(cls, path) -> "CascadeDenoiser":
@@ -475,18 +559,14 @@ class CascadeDenoiser(BaseEstimator):
             If the file is missing, not a model, corrupt, truncated, or of an
             incompatible format version.
         """
-        name = getattr(path, "name", path)
+        name, arrays, card = read_model_file(path)
+        if card.get("format") != "meshlab-rnn-model":
+            raise ModelError(f"{name} is not a meshlab-rnn cascade model")
+        return cls._from_arrays(arrays, card, name)
+
+    @classmethod
+    def _from_arrays(cls, arrays: dict, card: dict, name, prefix: str = "") -> "CascadeDenoiser":
         try:
-            with np.load(path, allow_pickle=False) as z:
-                arrays = {k: z[k] for k in z.files}
-        except FileNotFoundError:
-            raise ModelError(f"model file not found: {name}") from None
-        except Exception as exc:  # zipfile.BadZipFile, ValueError, EOFError, OSError ...
-            raise ModelError(f"cannot read model {name}: not a valid model file ({type(exc).__name__})") from None
-        try:
-            card = json.loads(bytes(arrays["metadata"].astype(np.uint8)).decode("utf-8"))
-            if card.get("format") != "meshlab-rnn-model":
-                raise ModelError(f"{name} is not a meshlab-rnn model")
             if card.get("format_version") != FORMAT_VERSION:
                 raise ModelError(
                     f"model {name} has format version {card.get('format_version')}, this meshlab-rnn reads {FORMAT_VERSION}"
@@ -498,12 +578,12 @@ class CascadeDenoiser(BaseEstimator):
             est._check_params()
             stages = []
             for s, st in enumerate(card["stages"]):
-                clusterer = FaceClusterer.from_centers(arrays[f"s{s}_centers"])
+                clusterer = FaceClusterer.from_centers(arrays[f"{prefix}s{s}_centers"])
                 if clusterer.n_features_in_ != config.n_features:
                     raise ModelError(f"model {name}: stage {s + 1} centres do not match the descriptor size")
                 regs = [
                     RNNRegressor.from_weights(
-                        {k: arrays[f"s{s}_c{l}_{k}"] for k in WEIGHT_NAMES},
+                        {k: arrays[f"{prefix}s{s}_c{l}_{k}"] for k in WEIGHT_NAMES},
                         n_features_in=config.n_features,
                         **est._regressor_params(),
                     )
@@ -520,8 +600,49 @@ class CascadeDenoiser(BaseEstimator):
         est.descriptor_config_ = config
         est.training_record_ = card.get("training", {})
         est.training_info_ = card.get("training_info", {})
+        if card.get("stage_selection"):
+            est.stage_selection_ = card["stage_selection"]
         est.package_version_ = card.get("package_version")
         return est
+
+
+def _json_array(obj) -> np.ndarray:
+    return np.frombuffer(json.dumps(obj).encode("utf-8"), dtype=np.uint8)
+
+
+def _write_npz(path, arrays: dict) -> Path:
+    path = Path(path)
+    if path.suffix != ".npz":
+        path = path.with_name(path.name + ".npz")
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
+    return path
+
+
+def read_model_file(path) -> tuple:
+    """Read a model ``.npz`` without pickles: ``(name, arrays, metadata card)``.
+
+    Raises
+    ------
+    ModelError
+        If the file is missing, not an npz, or has no readable metadata.
+    """
+    name = getattr(path, "name", path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise ModelError(f"model file not found: {name}") from None
+    except Exception as exc:  # zipfile.BadZipFile, ValueError, EOFError, OSError ...
+        raise ModelError(f"cannot read model {name}: not a valid model file ({type(exc).__name__})") from None
+    try:
+        card = json.loads(bytes(arrays["metadata"].astype(np.uint8)).decode("utf-8"))
+    except (KeyError, TypeError, ValueError, UnicodeDecodeError) as exc:
+        raise ModelError(f"model {name} is corrupt or incompatible: {exc}") from None
+    if not isinstance(card, dict) or not str(card.get("format", "")).startswith("meshlab-rnn"):
+        raise ModelError(f"{name} is not a meshlab-rnn model")
+    return name, arrays, card
 
 
 def _angles(N: np.ndarray, G: np.ndarray) -> np.ndarray:

@@ -9,16 +9,32 @@ with ``c_k`` the centroid, so the update is the mean over incident faces of
 ``n_k (n_k . (c_k - v_i))``: each vertex moves towards the planes through the
 face centroids with the target normals. That is what is computed here, with
 ``bincount`` instead of a loop over faces.
+
+Eq 13 is gradient descent on the energy ``sum_k sum_{(i,j) in f_k} (n_k . (v_i - v_j))^2``
+with a fixed step, stopped early; it regularises by stopping, and it never
+converges in a few dozen iterations (low-frequency error decays slowly).
+:func:`solve_vertices` minimises the same energy plus a fidelity term
+``fidelity * sum_i w_i |v_i - v0_i|^2`` (``w_i`` the vertex's number of incident
+faces, so the weight is relative to the local stiffness and the result is
+scale-invariant) as one sparse symmetric positive definite system, by
+conjugate gradients warm-started at the input. With ``robust`` it reweights
+each face's term by how well the face can match its target normal (iteratively
+reweighted least squares), so that a wrong target normal pulls less.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import cg
 
 from .geometry import MeshContext
-from .validation import check_face_vectors, check_int
+from .validation import check_face_vectors, check_int, check_positive
 
-__all__ = ["update_vertices"]
+__all__ = ["update_vertices", "solve_vertices", "VERTEX_UPDATES"]
+
+#: Vertex-update methods a model or filter can name.
+VERTEX_UPDATES = ("eq13", "solve")
 
 
 def update_vertices(V, F, normals, *, iterations: int = 10, context: MeshContext | None = None) -> np.ndarray:
@@ -65,4 +81,113 @@ def update_vertices(V, F, normals, *, iterations: int = 10, context: MeshContext
         C = (X[F[:, 0]] + X[F[:, 1]] + X[F[:, 2]]) / 3.0
         b = A @ (Nt * np.einsum("ij,ij->i", Nt, C)[:, None])
         X += (b - np.einsum("nij,nj->ni", M, X)) / count
+    return X
+
+
+def _edge_system(ctx: MeshContext, Nt: np.ndarray, face_weight: np.ndarray) -> sp.csr_matrix:
+    """The (3n, 3n) matrix of ``sum_k w_k sum_{(i,j) in f_k} (n_k . (v_i - v_j))^2``, coordinate-major."""
+    F = ctx.F
+    n = ctx.n_vertices
+    I = F.ravel()  # edges (F[:,0],F[:,1]), (F[:,1],F[:,2]), (F[:,2],F[:,0]) of every face
+    J = F[:, [1, 2, 0]].ravel()
+    Ne = np.repeat(Nt * np.sqrt(face_weight)[:, None], 3, axis=0)  # one row per directed face edge
+    rows, cols, vals = [], [], []
+    for a in range(3):
+        for b in range(3):
+            w = Ne[:, a] * Ne[:, b]
+            # Block (a, b) is the graph Laplacian of the edge weights w (D - W, symmetrised).
+            rows += [a * n + I, a * n + J, a * n + I, a * n + J]
+            cols += [b * n + I, b * n + J, b * n + J, b * n + I]
+            vals += [w, w, -w, -w]
+    H = sp.coo_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(3 * n, 3 * n)
+    ).tocsr()
+    H.sum_duplicates()
+    return H
+
+
+def solve_vertices(
+    V,
+    F,
+    normals,
+    *,
+    fidelity: float = 0.05,
+    robust: int = 0,
+    tol: float = 1e-7,
+    max_iterations: int = 500,
+    context: MeshContext | None = None,
+) -> np.ndarray:
+    """Vertex positions that best match the target face normals (a converged Eq 13).
+
+    Minimises ``sum_k r_k sum_{(i,j) in edges of f_k} (n_k . (v_i - v_j))^2
+    + fidelity * sum_i |F_i| |v_i - V_i|^2`` over the vertices ``v``, where
+    ``|F_i|`` is the number of faces of vertex ``i`` and ``r_k`` is 1 (or the
+    robust weight).
+
+    Parameters
+    ----------
+    V : array_like, shape (n, 3)
+        Starting positions; also the positions the fidelity term holds on to.
+    F : array_like, shape (m, 3)
+        Triangle indices.
+    normals : array_like, shape (m, 3)
+        Target unit face normals (rows of zeros leave their face without effect).
+    fidelity : float
+        Weight of the fidelity term, relative to the normal-matching term
+        (> 0; smaller follows the normals more closely).
+    robust : int
+        Rounds of reweighting: each face's weight becomes
+        ``1 / (1 + (e_k / e_med)^2)`` with ``e_k`` its residual edge misfit
+        after the previous solve and ``e_med`` the median; 0 solves once.
+    tol : float
+        Relative residual at which conjugate gradients stop.
+    max_iterations : int
+        Conjugate-gradient iterations per solve.
+    context : MeshContext, optional
+        Cached topology of ``F``.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n, 3), float64
+        New vertex positions; ``V`` is not modified. Vertices without faces stay put.
+
+    Raises
+    ------
+    MeshValidationError
+        On invalid arrays or parameters.
+    """
+    ctx = MeshContext.ensure(V, F, context)
+    X0 = np.array(ctx.check_vertices(V), dtype=np.float64, copy=True)
+    Nt = check_face_vectors(normals, ctx.n_faces, name="normals")
+    fidelity = check_positive(fidelity, "fidelity")
+    robust = check_int(robust, "robust")
+    tol = check_positive(tol, "tol")
+    max_iterations = check_int(max_iterations, "max_iterations", minimum=1)
+    n = ctx.n_vertices
+    if ctx.n_faces == 0 or n == 0:
+        return X0
+    # Solve in coordinates relative to the centroid and the mesh size, so that
+    # the CG tolerance means the same at any scale and position.
+    centre = X0.mean(axis=0)
+    size = float(np.abs(X0 - centre).max()) or 1.0
+    Y0 = ((X0 - centre) / size).T.ravel()  # coordinate-major (x..., y..., z...)
+    count = ctx.vertex_face_count.astype(np.float64)
+    fid = fidelity * np.tile(np.maximum(count, 1.0), 3)
+    weight = np.ones(ctx.n_faces)
+    Y = Y0.copy()
+    for _ in range(robust + 1):
+        H = _edge_system(ctx, Nt, weight) + sp.diags(fid)
+        diag = H.diagonal()
+        M = sp.diags(1.0 / np.where(diag > 0, diag, 1.0))
+        Y, _info = cg(H, fid * Y0, x0=Y, rtol=tol, atol=0.0, maxiter=max_iterations, M=M)
+        if robust:
+            P = Y.reshape(3, n).T
+            E = P[ctx.F[:, [1, 2, 0]]] - P[ctx.F]  # (m, 3 edges, 3)
+            misfit = np.abs(np.einsum("mej,mj->me", E, Nt)).sum(axis=1)
+            scale = np.median(misfit[misfit > 0]) if np.any(misfit > 0) else 1.0
+            weight = 1.0 / (1.0 + (misfit / scale) ** 2)
+    X = Y.reshape(3, n).T * size + centre
+    X[count == 0] = X0[count == 0]
+    if not np.isfinite(X).all():  # cannot happen for an SPD system; never hand out NaN
+        return X0
     return X

@@ -97,3 +97,82 @@ def test_context_and_validation():
         update_vertices(V, F, N, iterations=1.5)
     with pytest.raises(MeshValidationError, match="context"):
         update_vertices(*grid(2), np.zeros((8, 3)), context=ctx)
+
+
+# --- the converged least-squares update (solve_vertices) ---------------------------------
+
+from meshlab_rnn.vertex_update import solve_vertices  # noqa: E402
+
+
+@pytest.mark.parametrize("mesh", [icosphere(2), box(4), grid(6)], ids=["sphere", "box", "grid"])
+@pytest.mark.parametrize("scale", [1.0, 1e4, 1e-4])
+def test_solve_clean_mesh_with_own_normals_is_fixed_point(mesh, scale):
+    V, F = mesh
+    V = (V @ rotation().T) * scale + 0.5 * scale
+    out = solve_vertices(V, F, face_normals(V, F), fidelity=0.01)
+    np.testing.assert_allclose(out, V, rtol=0, atol=1e-9 * scale)
+
+
+def test_solve_converges_where_eq13_stops_early():
+    """With the true normals, the converged fit removes far more noise than 40 Eq 13 steps."""
+    from meshlab_rnn.noise import gaussian_noise
+    from meshlab_rnn.metrics import mean_angular_error
+
+    V, F = box(10)
+    Vn = gaussian_noise(V, F, level=0.4, seed=3)
+    N = face_normals(V, F)
+    eq13 = mean_angular_error(update_vertices(Vn, F, N, iterations=40), F, V)
+    solved = mean_angular_error(solve_vertices(Vn, F, N, fidelity=0.002), F, V)
+    assert solved < 0.5 * eq13
+    # a larger fidelity weight stays closer to the input
+    loose = solve_vertices(Vn, F, N, fidelity=1.0)
+    tight = solve_vertices(Vn, F, N, fidelity=0.001)
+    assert np.abs(loose - Vn).mean() < np.abs(tight - Vn).mean()
+
+
+def test_solve_flat_plane_and_invariances():
+    V, F = grid(12)
+    rng = np.random.default_rng(0)
+    Vn = V.copy()
+    Vn[:, 2] += 0.02 * rng.standard_normal(len(V))
+    target = np.tile([0.0, 0.0, 1.0], (len(F), 1))
+    out = solve_vertices(Vn, F, target, fidelity=1e-4)
+    assert np.std(out[:, 2]) < 0.05 * np.std(Vn[:, 2])
+    # rotation, scale and translation equivariance
+    R = rotation()
+    out2 = solve_vertices((Vn @ R.T) * 7.0 + 3.0, F, target @ R.T, fidelity=1e-4)
+    np.testing.assert_allclose(out2, (out @ R.T) * 7.0 + 3.0, atol=1e-6)
+
+
+def test_solve_robust_downweights_a_wrong_normal():
+    V, F = grid(12)
+    target = np.tile([0.0, 0.0, 1.0], (len(F), 1))
+    bad = len(F) // 2 + 6
+    target[bad] = [0.6, 0.0, 0.8]  # one wrong target normal
+    plain = solve_vertices(V, F, target, fidelity=0.01)
+    robust = solve_vertices(V, F, target, fidelity=0.01, robust=3)
+    assert np.abs(robust[:, 2]).max() < np.abs(plain[:, 2]).max()
+
+
+def test_solve_does_not_mutate_and_rejects_bad_input():
+    V, F = icosphere(1)
+    N = face_normals(V, F)
+    V0, N0 = V.copy(), N.copy()
+    out = solve_vertices(V, F, np.zeros_like(N))  # zero normals: only the fidelity term is left
+    np.testing.assert_allclose(out, V, atol=1e-12)
+    np.testing.assert_array_equal(V, V0)
+    np.testing.assert_array_equal(N, N0)
+    with pytest.raises(MeshValidationError, match="fidelity"):
+        solve_vertices(V, F, N, fidelity=0)
+    with pytest.raises(MeshValidationError, match="normals"):
+        solve_vertices(V, F, N[:-1])
+    with pytest.raises(MeshValidationError, match="robust"):
+        solve_vertices(V, F, N, robust=-1)
+
+
+def test_solve_unreferenced_vertex_stays_put():
+    V, F = icosphere(1)
+    V = np.vstack([V, [[5.0, 5.0, 5.0]]])
+    out = solve_vertices(V, F, face_normals(V, F))
+    np.testing.assert_array_equal(out[-1], V[-1])
+    assert np.isfinite(out).all()

@@ -38,7 +38,8 @@ def load_model(name_or_path=None):
 
     Returns
     -------
-    CascadeDenoiser
+    CascadeDenoiser or RoutedDenoiser
+        Whichever the file holds; both have ``denoise`` and ``predict_normals``.
 
     Raises
     ------
@@ -46,15 +47,16 @@ def load_model(name_or_path=None):
         If the name is unknown or the file is missing, corrupt or incompatible.
     """
     from ..cascade import CascadeDenoiser, ModelError
+    from ..routing import RoutedDenoiser, load_any
 
-    if isinstance(name_or_path, CascadeDenoiser):
+    if isinstance(name_or_path, (CascadeDenoiser, RoutedDenoiser)):
         return name_or_path
     if name_or_path is None:
         name_or_path = DEFAULT
     if isinstance(name_or_path, str) and name_or_path in available_models():
         with model_path(name_or_path).open("rb") as fh:
-            return CascadeDenoiser.load(fh)
+            return load_any(fh)
     path = Path(name_or_path)
     if path.suffix != ".npz" and not path.exists() and isinstance(name_or_path, str) and "/" not in name_or_path:
         raise ModelError(f"unknown model {name_or_path!r}; shipped models: {', '.join(available_models()) or 'none'}")
-    return CascadeDenoiser.load(path)
+    return load_any(path)

@@ -1,0 +1,354 @@
+"""Routing between specialist cascades: one model for CAD parts and organic surfaces alike.
+
+CAD and organic training data fight inside one cascade: k-means on the
+descriptors does not separate the two regimes, and a model trained on both
+smooths organic detail away, while a model trained on organic meshes alone
+rounds CAD edges off. :class:`RoutedDenoiser` holds one specialist cascade per
+regime and a small per-mesh classifier, :class:`MeshRouter`, that picks the
+specialist from features of the noisy mesh itself:
+
+* the distribution of dihedral angles between edge-adjacent faces after a
+  light bilateral filtering (CAD parts: most angles near zero, a few large
+  ones at the creases; organic surfaces: a broad unimodal spread), and
+* a noise estimate, the median angle between the raw and the filtered normals
+  (so that the router does not read strong noise as curvature).
+
+The router is a scikit-learn ``LogisticRegression`` on standardised features,
+stored as plain arrays: inference needs numpy only. The router is learned on
+training meshes labelled by where they come from (procedural CAD shapes vs
+organic scans) and checked on the validation split, never on the benchmark.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+
+import numpy as np
+from sklearn.base import BaseEstimator
+from sklearn.exceptions import NotFittedError
+
+from . import __version__
+from .cascade import CascadeDenoiser, ModelError, _json_array, _write_npz, read_model_file
+from .geometry import MeshContext, _unit_face_normals
+from .normal_filters import FilterBank
+from .validation import MeshValidationError, check_mesh
+
+__all__ = ["route_features", "MeshRouter", "RoutedDenoiser", "ROUTED_FORMAT", "FEATURE_NAMES"]
+
+log = logging.getLogger(__name__)
+
+ROUTED_FORMAT = "meshlab-rnn-routed"
+ROUTED_FORMAT_VERSION = 1
+_ANGLE_BINS = (0.0, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 181.0)
+FEATURE_NAMES = tuple(f"dihedral {a:g}-{b:g} deg" for a, b in zip(_ANGLE_BINS[:-1], _ANGLE_BINS[1:])) + (
+    "log noise angle",
+    "log filtered/raw dihedral",
+)
+
+
+def _angles(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", A, B), -1.0, 1.0)))
+
+
+def _features(V: np.ndarray, ctx: MeshContext) -> np.ndarray:
+    N, ok = _unit_face_normals(V, ctx.F)
+    bank = FilterBank(V, ctx, ring=1)
+    Nb = bank.bilateral(N, sigma_s=1.0, sigma_r=0.35, iterations=8)
+    pairs = ctx.edge_adjacent_pairs
+    if pairs.shape[0] == 0:
+        return np.zeros(len(FEATURE_NAMES))
+    good = ok[pairs[:, 0]] & ok[pairs[:, 1]]
+    pairs = pairs[good] if good.any() else pairs
+    dihedral = _angles(Nb[pairs[:, 0]], Nb[pairs[:, 1]])
+    hist = np.histogram(dihedral, bins=_ANGLE_BINS)[0] / max(dihedral.size, 1)
+    noise = np.median(_angles(N[ok], Nb[ok])) if ok.any() else 0.0
+    raw = np.median(_angles(N[pairs[:, 0]], N[pairs[:, 1]]))
+    return np.concatenate(
+        [hist, [np.log1p(noise), np.log((np.median(dihedral) + 0.1) / (raw + 0.1))]]
+    )
+
+
+def route_features(V, F, *, context: MeshContext | None = None) -> np.ndarray:
+    """Per-mesh routing features of a (noisy) mesh.
+
+    Parameters
+    ----------
+    V : array_like, shape (n, 3)
+    F : array_like, shape (m, 3)
+    context : MeshContext, optional
+        Cached topology of ``F``.
+
+    Returns
+    -------
+    numpy.ndarray, shape (len(FEATURE_NAMES),)
+        Scale-, rotation- and translation-invariant features (see :data:`FEATURE_NAMES`).
+
+    Raises
+    ------
+    MeshValidationError
+        On invalid arrays.
+    """
+    ctx = MeshContext.ensure(V, F, context)
+    return _features(ctx.check_vertices(V), ctx)
+
+
+class MeshRouter(BaseEstimator):
+    """Per-mesh classifier that names the specialist for a mesh.
+
+    Parameters
+    ----------
+    C : float
+        Inverse regularisation strength of the logistic regression.
+
+    Attributes
+    ----------
+    classes_ : list of str
+        The specialists' names, in the order of :meth:`predict_proba`'s columns.
+    mean_, scale_ : numpy.ndarray, shape (k,)
+        Feature standardisation.
+    coef_ : numpy.ndarray, shape (n_classes or 1, k)
+    intercept_ : numpy.ndarray, shape (n_classes or 1,)
+    """
+
+    def __init__(self, *, C: float = 1.0):
+        self.C = C
+
+    def fit(self, X, y) -> "MeshRouter":
+        """Fit on route features.
+
+        Parameters
+        ----------
+        X : array_like, shape (n_meshes, k)
+            :func:`route_features` of training meshes.
+        y : sequence of str, length n_meshes
+            The specialist each mesh belongs to (at least two distinct names).
+
+        Returns
+        -------
+        self
+
+        Raises
+        ------
+        MeshValidationError
+            If shapes disagree or fewer than two classes are given.
+        """
+        from sklearn.linear_model import LogisticRegression
+
+        X = np.asarray(X, dtype=np.float64)
+        y = np.asarray(y).astype(str)
+        if X.ndim != 2 or X.shape[1] != len(FEATURE_NAMES) or X.shape[0] != y.shape[0]:
+            raise MeshValidationError(f"X must have shape (len(y), {len(FEATURE_NAMES)}), got {X.shape} for {y.shape[0]} labels")
+        if not np.isfinite(X).all():
+            raise MeshValidationError("X has NaN or inf values")
+        if np.unique(y).size < 2:
+            raise MeshValidationError(f"y must name at least two specialists, got {sorted(set(y))}")
+        self.mean_ = X.mean(axis=0)
+        self.scale_ = np.where(X.std(axis=0) > 1e-12, X.std(axis=0), 1.0)
+        clf = LogisticRegression(C=self.C, max_iter=1000).fit((X - self.mean_) / self.scale_, y)
+        self.classes_ = [str(c) for c in clf.classes_]
+        self.coef_ = clf.coef_.astype(np.float64)
+        self.intercept_ = clf.intercept_.astype(np.float64)
+        return self
+
+    def _check_fitted(self):
+        if not hasattr(self, "coef_"):
+            raise NotFittedError("This MeshRouter is not fitted yet.")
+
+    def predict_proba_features(self, X) -> np.ndarray:
+        """Class probabilities, shape (n, n_classes), from route features (numpy only)."""
+        self._check_fitted()
+        Z = (np.atleast_2d(np.asarray(X, dtype=np.float64)) - self.mean_) / self.scale_
+        logits = Z @ self.coef_.T + self.intercept_
+        if logits.shape[1] == 1:  # binary: sklearn keeps one row of coefficients for classes_[1]
+            p1 = 1.0 / (1.0 + np.exp(-logits[:, 0]))
+            return np.stack([1.0 - p1, p1], axis=1)
+        e = np.exp(logits - logits.max(axis=1, keepdims=True))
+        return e / e.sum(axis=1, keepdims=True)
+
+    def predict_proba(self, V, F, *, context: MeshContext | None = None) -> dict:
+        """Probability of each specialist for one mesh, as ``{name: p}``.
+
+        Raises
+        ------
+        sklearn.exceptions.NotFittedError
+            Before :meth:`fit`.
+        MeshValidationError
+            On invalid arrays.
+        """
+        p = self.predict_proba_features(route_features(V, F, context=context))[0]
+        return {c: float(q) for c, q in zip(self.classes_, p)}
+
+    def to_arrays(self, prefix: str = "router_") -> dict:
+        self._check_fitted()
+        return {f"{prefix}{k}": getattr(self, f"{k}_") for k in ("mean", "scale", "coef", "intercept")}
+
+    @classmethod
+    def from_arrays(cls, arrays: dict, classes, *, C: float = 1.0, prefix: str = "router_") -> "MeshRouter":
+        r = cls(C=C)
+        for k in ("mean", "scale", "coef", "intercept"):
+            setattr(r, f"{k}_", np.asarray(arrays[f"{prefix}{k}"], dtype=np.float64))
+        r.classes_ = [str(c) for c in classes]
+        k = len(FEATURE_NAMES)
+        n_rows = 1 if len(r.classes_) == 2 else len(r.classes_)
+        if r.mean_.shape != (k,) or r.scale_.shape != (k,) or r.coef_.shape != (n_rows, k) or r.intercept_.shape != (n_rows,):
+            raise ModelError("router arrays do not match the router's feature count or classes")
+        if not all(np.isfinite(a).all() for a in (r.mean_, r.scale_, r.coef_, r.intercept_)):
+            raise ModelError("router arrays hold NaN or inf")
+        return r
+
+
+class RoutedDenoiser(BaseEstimator):
+    """Specialist cascades behind a per-mesh router; a drop-in for :class:`CascadeDenoiser`.
+
+    Parameters
+    ----------
+    experts : dict of str -> CascadeDenoiser
+        Fitted specialists by name (for example ``"organic"`` and ``"cad"``).
+    router : MeshRouter
+        Fitted router whose classes are the experts' names.
+
+    Attributes
+    ----------
+    last_route_ : dict
+        The name and probabilities of the last routed mesh (for logs and reports).
+    """
+
+    def __init__(self, experts=None, router=None):
+        self.experts = experts
+        self.router = router
+
+    def _check(self):
+        if not self.experts or self.router is None:
+            raise NotFittedError("This RoutedDenoiser has no experts or router; build it from fitted parts or load a model.")
+        for name in getattr(self.router, "classes_", []):
+            if name not in self.experts:
+                raise ModelError(f"router names specialist {name!r}, which the model does not hold")
+
+    def route(self, V, F, *, context: MeshContext | None = None) -> tuple[str, dict]:
+        """The specialist for a mesh: ``(name, {name: probability})``.
+
+        Raises
+        ------
+        sklearn.exceptions.NotFittedError
+            Without experts or router.
+        MeshValidationError
+            On invalid arrays.
+        """
+        self._check()
+        proba = self.router.predict_proba(V, F, context=context)
+        name = max(proba, key=proba.get)
+        self.last_route_ = {"expert": name, "proba": proba}
+        log.info("routed to %s (%s)", name, ", ".join(f"{k} {v:.2f}" for k, v in proba.items()))
+        return name, proba
+
+    def predict_normals(self, V, F, *, context: MeshContext | None = None) -> np.ndarray:
+        """The routed specialist's denoised face normals, shape (m, 3) (see :meth:`CascadeDenoiser.predict_normals`)."""
+        V, F = check_mesh(V, F)
+        ctx = MeshContext.ensure(V, F, context)
+        name, _ = self.route(V, ctx.F, context=ctx)
+        return self.experts[name].predict_normals(V, ctx.F, context=ctx)
+
+    def denoise(self, V, F, *, context: MeshContext | None = None, vertex_iterations=None, return_normals: bool = False):
+        """Denoise with the routed specialist (see :meth:`CascadeDenoiser.denoise`).
+
+        Raises
+        ------
+        sklearn.exceptions.NotFittedError
+            Without experts or router.
+        MeshValidationError
+            On invalid arrays.
+        """
+        V, F = check_mesh(V, F)
+        ctx = MeshContext.ensure(V, F, context)
+        name, _ = self.route(V, ctx.F, context=ctx)
+        return self.experts[name].denoise(
+            V, ctx.F, context=ctx, vertex_iterations=vertex_iterations, return_normals=return_normals
+        )
+
+    # ------------------------------------------------------------------
+    def model_card(self) -> dict:
+        """JSON-able description: the router and every specialist's own card."""
+        self._check()
+        return {
+            "format": ROUTED_FORMAT,
+            "format_version": ROUTED_FORMAT_VERSION,
+            "package_version": getattr(self, "package_version_", __version__),
+            "router": {
+                "classes": list(self.router.classes_),
+                "C": self.router.C,
+                "features": list(FEATURE_NAMES),
+                "record": getattr(self, "router_record_", {}),
+            },
+            "experts": {name: self.experts[name].model_card() for name in self.router.classes_},
+            "training_info": getattr(self, "training_info_", {}),
+        }
+
+    def save(self, path):
+        """Write router and specialists into one ``.npz`` (arrays plus JSON metadata; no pickle), atomically.
+
+        Raises
+        ------
+        sklearn.exceptions.NotFittedError
+            Without experts or router.
+        OSError
+            If the file cannot be written.
+        """
+        card = self.model_card()
+        arrays = {"metadata": _json_array(card), **self.router.to_arrays()}
+        for i, name in enumerate(self.router.classes_):
+            arrays.update(self.experts[name]._weight_arrays(prefix=f"e{i}_"))
+        return _write_npz(path, arrays)
+
+    @classmethod
+    def load(cls, path) -> "RoutedDenoiser":
+        """Read a routed model written by :meth:`save`.
+
+        Raises
+        ------
+        ModelError
+            If the file is missing, corrupt, truncated or of another format version.
+        """
+        name, arrays, card = read_model_file(path)
+        return cls._from_card(name, arrays, card)
+
+    @classmethod
+    def _from_card(cls, name, arrays, card) -> "RoutedDenoiser":
+        if card.get("format") != ROUTED_FORMAT:
+            raise ModelError(f"{name} is not a routed meshlab-rnn model")
+        if card.get("format_version") != ROUTED_FORMAT_VERSION:
+            raise ModelError(
+                f"model {name} has routed format version {card.get('format_version')}, this meshlab-rnn reads {ROUTED_FORMAT_VERSION}"
+            )
+        try:
+            rc = card["router"]
+            router = MeshRouter.from_arrays(arrays, rc["classes"], C=float(rc.get("C", 1.0)))
+            experts = {
+                ename: CascadeDenoiser._from_arrays(arrays, card["experts"][ename], name, prefix=f"e{i}_")
+                for i, ename in enumerate(router.classes_)
+            }
+        except ModelError:
+            raise
+        except (KeyError, TypeError, ValueError, json.JSONDecodeError) as exc:
+            raise ModelError(f"model {name} is corrupt or incompatible: {exc}") from None
+        model = cls(experts=experts, router=router)
+        model.router_record_ = rc.get("record", {})
+        model.training_info_ = card.get("training_info", {})
+        model.package_version_ = card.get("package_version")
+        return model
+
+
+def load_any(path):
+    """Load a cascade or a routed model file, whichever it holds.
+
+    Raises
+    ------
+    ModelError
+        If the file is missing, corrupt, truncated or incompatible.
+    """
+    name, arrays, card = read_model_file(path)
+    if card.get("format") == ROUTED_FORMAT:
+        return RoutedDenoiser._from_card(name, arrays, card)
+    if card.get("format") != "meshlab-rnn-model":
+        raise ModelError(f"{name} is not a meshlab-rnn model")
+    return CascadeDenoiser._from_arrays(arrays, card, name)
