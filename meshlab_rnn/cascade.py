@@ -33,12 +33,26 @@ from .regression import NETWORK_PARAMS, WEIGHT_NAMES, RNNRegressor
 from .validation import MeshValidationError, check_int, check_mesh, check_positive, check_vertices
 from .vertex_update import VERTEX_UPDATES, solve_vertices, update_vertices
 
-__all__ = ["CascadeDenoiser", "ModelError", "FORMAT_VERSION"]
+__all__ = ["CascadeDenoiser", "ModelError", "FORMAT_VERSION", "PRESETS"]
 
 log = logging.getLogger(__name__)
 
 FORMAT_VERSION = 1
 STAGE_INPUTS = ("predicted", "mesh")
+
+#: Named configurations. ``paper`` is the paper's own: 3 stages, 4 clusters,
+#: 10 tanh units with T = 3, Eq 8's squared loss with mu = 0.05, the plain
+#: Eq 9 output in global coordinates, the next stage filtering the predicted
+#: normals, and only the final Eq 13 vertex update. ``default`` is the
+#: configuration chosen on the validation split (docs/ablation.md).
+PRESETS = {
+    "paper": dict(
+        n_stages=3, n_clusters=4, hidden=10, steps=3, mu=0.05, loss="squared", residual=False,
+        descriptor={"local_frame": False}, first_stage="guided", stage_vertex_iterations=0,
+        final_vertex_iterations=20, stage_input="predicted", vertex_update="eq13",
+    ),
+    "default": {},
+}
 
 
 class ModelError(ValueError):

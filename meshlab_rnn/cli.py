@@ -255,8 +255,9 @@ def cmd_train(args) -> int:
         kw["levels"] = tuple(args.levels)
     if args.seeds:
         kw["seeds"] = tuple(args.seeds)
-    from .cascade import CascadeDenoiser
+    from .cascade import PRESETS, CascadeDenoiser
 
+    kw.update(PRESETS[args.preset])
     known = set(CascadeDenoiser().get_params()) - {"random_state"}
     for item in args.param:
         key, sep, value = item.partition("=")
@@ -274,6 +275,9 @@ def cmd_train(args) -> int:
         noise=args.noise,
         procedural=args.procedural,
         procedural_faces=args.procedural_faces,
+        organic=args.organic,
+        organic_faces=tuple(args.organic_faces),
+        routed=args.routed,
         exclude=tuple(args.exclude),
         random_state=args.seed,
         progress=not args.quiet,
@@ -446,6 +450,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="synthetic noise: along vertex normals, mixed with random directions, or Kinect-like scan noise")
     p.add_argument("--procedural", type=int, default=0, metavar="N", help="add N generated CAD-like shapes")
     p.add_argument("--procedural-faces", type=int, default=8000, metavar="M", help="faces per generated shape")
+    p.add_argument("--organic", type=int, default=0, metavar="N", help="add N generated organic shapes")
+    p.add_argument("--organic-faces", type=int, nargs="+", default=[8000, 30000, 100000], metavar="M",
+                   help="face counts of the generated organic shapes, cycled (default: 8000 30000 100000)")
+    p.add_argument("--routed", action="store_true",
+                   help="train an organic and a CAD specialist and a per-mesh router between them (needs --procedural)")
+    p.add_argument("--preset", choices=("default", "paper"), default="default",
+                   help="default: the configuration chosen on validation; paper: the paper's own "
+                        "(3 stages, 4 clusters, 10 tanh units, Eq 8 squared loss, global coordinates); "
+                        "--param overrides either")
     p.add_argument("--exclude", nargs="+", default=(), metavar="STEM", help="leave these meshes (file stems) out")
     p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
                    help="a CascadeDenoiser parameter, VALUE as JSON (e.g. n_stages=3, loss=\"norm\"); repeatable")

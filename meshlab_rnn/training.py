@@ -168,6 +168,10 @@ def train_from_folder(
     noise: str = "gaussian",
     procedural: int = 0,
     procedural_faces: int = 8000,
+    organic: int = 0,
+    organic_faces=(8000, 30000, 100000),
+    routed: bool = False,
+    router_specialists: dict | None = None,
     subdivide_below: int = 0,
     exclude=(),
     random_state: int = 0,
@@ -192,6 +196,19 @@ def train_from_folder(
         Number of procedural CAD-like shapes to add (needs ``manifold3d``).
     procedural_faces : int
         Approximate face count of each procedural shape.
+    organic : int
+        Number of procedural organic shapes to add (:func:`meshlab_rnn.shapes.organic_shapes`).
+    organic_faces : int or sequence of int
+        Face counts of the organic shapes (cycled).
+    routed : bool
+        Train two specialists and a router instead of one cascade
+        (:class:`~meshlab_rnn.routing.RoutedDenoiser`): ``organic`` on the
+        clean meshes and the organic shapes, ``cad`` on the clean meshes and
+        the CAD shapes; the router learns from every training pair whether it
+        comes from a CAD shape.
+    router_specialists : dict, optional
+        Per-specialist CascadeDenoiser parameters that override
+        ``estimator_params``, as ``{"organic": {...}, "cad": {...}}``.
     subdivide_below : int
         Also train on a Loop-subdivided copy of every clean mesh with fewer
         faces than this (see :func:`subdivide_small`); 0 disables it.
@@ -208,7 +225,7 @@ def train_from_folder(
 
     Returns
     -------
-    CascadeDenoiser
+    CascadeDenoiser or RoutedDenoiser
         The fitted model (also written to ``output_path``).
 
     Raises
@@ -238,15 +255,49 @@ def train_from_folder(
         if extra:
             data.append({"subdivided_copies": len(extra), "below_faces": subdivide_below})
         pairs = synthesize_pairs(meshes + extra, levels=levels, seeds=seeds, noise=noise, random_state=random_state)
+    cad_pairs, organic_pairs = [], []
     if procedural:
         from .shapes import cad_shapes
 
         shapes = cad_shapes(procedural, seed=random_state, target_faces=procedural_faces)
-        pairs += synthesize_pairs(shapes, levels=levels, seeds=seeds, noise=noise, random_state=random_state + 1)
+        cad_pairs = synthesize_pairs(shapes, levels=levels, seeds=seeds, noise=noise, random_state=random_state + 1)
         data.append({"procedural_shapes": procedural, "faces_each": procedural_faces, "seed": random_state})
-    log.info("training on %d pairs", len(pairs))
-    model = CascadeDenoiser(random_state=random_state, **estimator_params)
-    model.fit(pairs, progress=progress)
+    organic = check_int(organic, "organic")
+    if organic:
+        from .shapes import organic_shapes
+
+        faces = [organic_faces] if np.isscalar(organic_faces) else list(organic_faces)
+        shapes = organic_shapes(organic, seed=random_state + 500, target_faces=faces)
+        organic_pairs = synthesize_pairs(shapes, levels=levels, seeds=seeds, noise=noise, random_state=random_state + 2)
+        data.append({"organic_shapes": organic, "faces": faces, "seed": random_state + 500})
+    if routed:
+        from .routing import MeshRouter, RoutedDenoiser, route_features
+
+        if not cad_pairs:
+            raise MeshValidationError("routed training needs procedural CAD shapes (procedural > 0)")
+        overrides = router_specialists or {}
+        sets = {"organic": pairs + organic_pairs, "cad": pairs + cad_pairs}
+        experts = {}
+        for name, subset in sets.items():
+            log.info("training the %s specialist on %d pairs", name, len(subset))
+            params = {**estimator_params, **overrides.get(name, {})}
+            experts[name] = CascadeDenoiser(random_state=random_state, **params).fit(subset, progress=progress)
+        labelled = [(p, "organic") for p in pairs + organic_pairs] + [(p, "cad") for p in cad_pairs]
+        X = np.array([route_features(Vn, F) for (Vn, _, F), _ in labelled])
+        router = MeshRouter().fit(X, [lab for _, lab in labelled])
+        model = RoutedDenoiser(experts=experts, router=router)
+        labels = np.array([lab for _, lab in labelled])
+        predicted = np.array(router.classes_)[router.predict_proba_features(X).argmax(axis=1)]
+        model.router_record_ = {
+            "training_meshes": {lab: int((labels == lab).sum()) for lab in ("organic", "cad")},
+            "training_accuracy": round(float((predicted == labels).mean()), 4),
+        }
+        pairs = pairs + organic_pairs + cad_pairs
+    else:
+        pairs = pairs + organic_pairs + cad_pairs
+        log.info("training on %d pairs", len(pairs))
+        model = CascadeDenoiser(random_state=random_state, **estimator_params)
+        model.fit(pairs, progress=progress)
     model.training_info_ = {
         "command": command if command is not None else " ".join(sys.argv),
         "seed": random_state,

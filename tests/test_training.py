@@ -90,3 +90,38 @@ def test_find_meshes_errors(tmp_path):
         find_meshes(tmp_path / "missing")
     with pytest.raises(MeshValidationError, match="no mesh files"):
         find_meshes(tmp_path)
+
+
+def test_routed_training_writes_a_routed_model(tmp_path):
+    """Two specialists and a router from one folder plus procedural CAD shapes."""
+    pytest.importorskip("manifold3d")
+    from meshlab_rnn.models import load_model
+    from meshlab_rnn.routing import RoutedDenoiser
+
+    clean = tmp_path / "clean"
+    clean.mkdir()
+    save_mesh(clean / "ball.ply", *icosphere(3))
+    out = tmp_path / "routed.npz"
+    model = train_from_folder(
+        clean, out, levels=(0.2,), procedural=2, procedural_faces=1500, routed=True, progress=False, command="t", **TINY
+    )
+    assert isinstance(model, RoutedDenoiser) and set(model.experts) == {"organic", "cad"}
+    loaded = load_model(out)
+    assert isinstance(loaded, RoutedDenoiser)
+    card = loaded.model_card()
+    assert card["router"]["record"]["training_meshes"] == {"organic": 1, "cad": 2}
+    assert card["training_info"]["data"][-1]["procedural_shapes"] == 2
+    V, F = icosphere(2)
+    Vn = gaussian_noise(V, F, level=0.2, seed=1)
+    out_v = loaded.denoise(Vn, F)
+    assert out_v.shape == V.shape and np.isfinite(out_v).all()
+    with pytest.raises(MeshValidationError, match="procedural"):
+        train_from_folder(clean, tmp_path / "x.npz", levels=(0.2,), routed=True, progress=False, **TINY)
+
+
+def test_paper_preset_is_the_papers_configuration():
+    from meshlab_rnn.cascade import PRESETS
+
+    m = CascadeDenoiser(**PRESETS["paper"])
+    assert (m.n_stages, m.n_clusters, m.hidden, m.steps, m.mu, m.loss, m.residual) == (3, 4, 10, 3, 0.05, "squared", False)
+    m._check_params()
