@@ -1,6 +1,7 @@
-"""Generate a dozen procedural CAD shapes; print face counts, sharp-edge fractions and times.
+"""Generate a dozen procedural CAD shapes and a few organic ones; print face counts, sharp-edge fractions and times.
 
-    python benchmarks/show_shapes.py [--n 12] [--faces 8000] [--seed 0] [--png /tmp/shapes.png]
+    python benchmarks/show_shapes.py [--n 12] [--faces 8000] [--organic 4] [--organic-faces 20000]
+                                     [--seed 0] [--png /tmp/shapes.png]
 
 With ``--png`` it also renders a flat-shaded grid of the shapes with
 matplotlib (write it outside the repository; images are not committed).
@@ -13,7 +14,7 @@ import time
 
 import numpy as np
 
-from meshlab_rnn.shapes import SHAPE_KINDS, cad_shape, is_closed_oriented, sharp_edge_fraction
+from meshlab_rnn.shapes import SHAPE_KINDS, cad_shape, is_closed_oriented, organic_shape, sharp_edge_fraction
 
 
 def render(shapes, path: str) -> None:
@@ -48,17 +49,22 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=12)
     ap.add_argument("--faces", type=int, default=8000)
+    ap.add_argument("--organic", type=int, default=4, help="number of organic shapes")
+    ap.add_argument("--organic-faces", type=int, default=20000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--png", default=None, help="optional output image, e.g. /tmp/shapes.png")
     args = ap.parse_args()
 
     shapes = []
     print(f"{'kind':<16} {'seed':>6} {'faces':>6} {'sharp>60':>9} {'sharp>30':>9} {'closed':>6} {'time s':>7}")
-    for i in range(args.n):
-        kind = SHAPE_KINDS[i % len(SHAPE_KINDS)]
-        seed = args.seed + i
+    jobs = [(SHAPE_KINDS[i % len(SHAPE_KINDS)], args.seed + i) for i in range(args.n)]
+    jobs += [("organic", args.seed + i) for i in range(args.organic)]
+    for kind, seed in jobs:
         t = time.perf_counter()
-        V, F = cad_shape(seed=seed, target_faces=args.faces, kind=kind)
+        if kind == "organic":
+            V, F = organic_shape(seed, target_faces=args.organic_faces)
+        else:
+            V, F = cad_shape(seed=seed, target_faces=args.faces, kind=kind)
         dt = time.perf_counter() - t
         print(
             f"{kind:<16} {seed:>6} {F.shape[0]:>6} {sharp_edge_fraction(V, F, angle=60):>9.4f} "

@@ -36,8 +36,11 @@ from .validation import MeshValidationError, check_int, check_mesh, check_positi
 
 __all__ = [
     "SHAPE_KINDS",
+    "ORGANIC_RESOLUTIONS",
     "cad_shape",
     "cad_shapes",
+    "organic_shape",
+    "organic_shapes",
     "icosphere",
     "box",
     "plane_grid",
@@ -721,3 +724,339 @@ def cad_shapes(n: int, *, seed: int = 0, target_faces: int = 8000) -> list[tuple
         cad_shape(seed=int(seeds[i]), target_faces=target_faces, kind=SHAPE_KINDS[order[i % len(order)]])
         for i in range(n)
     ]
+
+
+# ---------------------------------------------------------------------------
+# organic shapes: star-shaped blobs with multi-scale displacement
+# ---------------------------------------------------------------------------
+
+#: Resolutions (triangle counts) that :func:`organic_shapes` cycles through by default,
+#: from a coarse training mesh to a high-resolution statue scan.
+ORGANIC_RESOLUTIONS: tuple[int, ...] = (8000, 20000, 50000, 150000)
+
+_PLANE_WAVES = 24  # random plane waves per noise band: enough to look isotropic, cheap to evaluate
+_MIN_RADIAL_COS = 0.2  # every face normal within 78 degrees of the radial direction: no fold, no sliver
+_CHUNK = 8192  # rows per block when evaluating the noise (bounds the temporary arrays)
+
+
+def _unit(X: np.ndarray) -> np.ndarray:
+    return X / np.linalg.norm(X, axis=-1, keepdims=True)
+
+
+def _band(rng: np.random.Generator, omega: float, k: int = _PLANE_WAVES, *, spread: float = 0.25) -> tuple:
+    """A band-limited isotropic noise on the sphere of unit variance: ``k`` random plane waves.
+
+    Returns ``(D, w, phase, amp)``: directions (k, 3), angular frequencies (k,)
+    within ``omega * (1 +- spread)``, phases and amplitudes ``sqrt(2 / k)``.
+    """
+    D = _unit(rng.standard_normal((k, 3)))
+    w = omega * rng.uniform(1.0 - spread, 1.0 + spread, k)
+    phase = rng.uniform(0.0, 2.0 * np.pi, k)
+    return D, w, phase, np.full(k, math.sqrt(2.0 / k))
+
+
+def _eval_band(U: np.ndarray, band: tuple) -> np.ndarray:
+    D, w, phase, amp = band
+    out = np.empty(U.shape[0])
+    for s in range(0, U.shape[0], _CHUNK):
+        out[s:s + _CHUNK] = np.sin((U[s:s + _CHUNK] @ D.T) * w + phase) @ amp
+    return out
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 0.5 * (1.0 + np.tanh(0.5 * x))
+
+
+class _OrganicField:
+    """The log-radius ``g(u)`` of one random organic shape, ``r(u) = exp(g(u))`` along unit directions ``u``.
+
+    Layers, all smooth functions of the direction (so the surface is a smooth
+    star-shaped sphere, embedded for any finite ``g``):
+
+    * an ellipsoid base (semi-axes 0.55 .. 1) in a random frame;
+    * 2 .. 6 large Gaussian lobes (bulges or dents, a fraction of the radius);
+    * medium bumps and a fractal sum of finer octaves up to a wavelength of
+      about ``detail_wavelength`` edge lengths, amplitude falling as
+      ``omega**-beta`` and modulated by a slowly varying mask (smooth skin in
+      some parts, carved detail in others);
+    * wrinkles: rounded creases along the zero set of a band noise,
+      ``A * (sqrt(n**2 + eps**2) - eps)``, grooves or ridges, masked to some
+      regions. Their slope jump ``2 A |grad n|`` is bounded, so a crease bends
+      the surface by a few tens of degrees at most, never a CAD edge.
+
+    The constructor draws the base (ellipsoid and lobes); :meth:`add_detail`
+    the rest, once the edge length on the base is known.
+    """
+
+    def __init__(self, rng: np.random.Generator):
+        self.axes = np.sort(rng.uniform(0.45, 1.0, 3))
+        self.axes[0] = min(self.axes[0], rng.uniform(0.4, 0.7))  # some elongation always
+        self.frame = _rotation(rng)
+        k = int(rng.integers(2, 7))
+        self.lobe_c = _unit(rng.standard_normal((k, 3)))
+        self.lobe_w = rng.uniform(0.22, 0.55, k)
+        self.lobe_h = np.where(rng.random(k) < 0.25, rng.uniform(-0.3, -0.1, k), rng.uniform(0.15, 0.8, k))
+        self.octaves, self.wrinkles, self.detail_mask = [], [], None
+
+    def add_detail(self, rng: np.random.Generator, h: float) -> None:
+        """Draw the bumps, octaves and wrinkles for triangles of edge length ``h`` on the base surface."""
+        # Fractal octaves from medium bumps (omega ~ 4) down to a wavelength of a few edges. The
+        # amplitude falls as omega**-beta, beta near 1: each octave tilts the normals by a similar
+        # angle, as on scans of carved stone, where the finest detail still bends the normals
+        # by a few degrees between neighbouring triangles.
+        omega_max = 2.0 * np.pi / (rng.uniform(3.5, 6.0) * h)
+        omega0 = rng.uniform(3.5, 6.0)
+        beta = rng.uniform(1.0, 1.3)
+        slope_fine = rng.uniform(0.15, 0.35)  # normal tilt of the finest octave, in radians
+        n_oct = max(1, int(math.ceil(math.log2(omega_max / omega0))) + 1)
+        omegas = np.geomspace(omega0, max(omega_max, omega0), n_oct)
+        amps = np.minimum(slope_fine / omegas[-1] * (omegas / omegas[-1]) ** -beta, 0.08)
+        self.octaves = [(_band(rng, w), a) for w, a in zip(omegas, amps)]
+        # mask of the octaves above the medium scale: between 0.3 and 1
+        self.detail_mask = (_band(rng, rng.uniform(1.5, 3.0), 8), rng.uniform(-1.0, 1.5))
+        self.wrinkles = []
+        for _ in range(int(rng.integers(1, 3))):
+            omega_c = rng.uniform(6.0, 16.0)
+            slope = rng.uniform(0.12, 0.3)  # A * omega_c: the crease's half slope jump
+            eps = omega_c * rng.uniform(0.004, 0.012)  # rounding width ~ eps / omega_c on the unit sphere
+            sign = 1.0 if rng.random() < 0.5 else -1.0  # grooves or ridges
+            mask = _band(rng, rng.uniform(1.5, 3.0), 8)
+            self.wrinkles.append((_band(rng, omega_c), sign * slope / omega_c, eps, mask, rng.uniform(-1.5, 0.5)))
+
+    def __call__(self, U: np.ndarray, *, detail: bool = True) -> np.ndarray:
+        """Log-radius at unit directions ``U`` (n, 3); of the base alone unless ``detail``."""
+        X = U @ self.frame
+        g = -0.5 * np.log(((X / self.axes) ** 2).sum(axis=1))  # ellipsoid in radial form
+        d2 = ((U[:, None, :] - self.lobe_c[None]) ** 2).sum(axis=2)
+        g = g + np.log1p(np.clip((np.exp(-d2 / (2.0 * self.lobe_w**2)) * self.lobe_h).sum(axis=1), -0.6, None))
+        if not detail or self.detail_mask is None:
+            return g
+        if self.detail_mask is not None:
+            band, bias = self.detail_mask
+            mask = 0.3 + 0.7 * _sigmoid(3.0 * _eval_band(U, band) + bias)
+        for i, (band, amp) in enumerate(self.octaves):
+            g = g + amp * _eval_band(U, band) * (mask if i > 0 else 1.0)
+        for band, amp, eps, mband, bias in self.wrinkles:
+            n = _eval_band(U, band)
+            m = _sigmoid(4.0 * _eval_band(U, mband) + bias)
+            g = g + amp * m * (np.sqrt(n * n + eps * eps) - eps)
+        return g
+
+    def surface(self, U: np.ndarray, *, detail: bool = True) -> np.ndarray:
+        """Points of the surface (of the base alone unless ``detail``) along unit directions ``U`` (n, 3)."""
+        return U * np.exp(self(U, detail=detail))[:, None]
+
+
+def _sphere_points(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """An irregular Delaunay triangulation of ``n`` jittered Fibonacci points on the unit sphere.
+
+    The jitter (a third of the point spacing, in the tangent plane) breaks
+    the lattice so valences and triangle shapes vary as in a reconstructed
+    scan. Returns unit directions (n, 3) and outward triangles (2n - 4, 3).
+    """
+    from scipy.spatial import ConvexHull
+
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    phi = i * math.pi * (3.0 - math.sqrt(5.0))
+    rho = np.sqrt(1.0 - z * z)
+    U = np.stack([rho * np.cos(phi), rho * np.sin(phi), z], axis=1)
+    U = _unit(U + rng.normal(0.0, 0.33 * math.sqrt(4.0 * math.pi / n), U.shape))
+    F = ConvexHull(U).simplices.astype(np.int64)
+    # the hull of points on a sphere around the origin: outward means a positive triple product
+    flip = np.einsum("ij,ij->i", U[F[:, 0]], np.cross(U[F[:, 1]], U[F[:, 2]])) < 0
+    F[flip] = F[flip][:, ::-1]
+    return U, F
+
+
+def _star_certificate(V: np.ndarray, F: np.ndarray) -> str | None:
+    """Why ``(V, F)`` is not certainly an embedded star-shaped surface around the origin, or None.
+
+    Every face must be seen from the origin counter-clockwise with its normal
+    within ~78 degrees of the radial direction, and the solid angles must
+    sum to 4 pi: then the radial projection onto the unit sphere is an
+    orientation-preserving covering of degree one, a homeomorphism, so the
+    mesh does not intersect itself.
+    """
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    cr = np.cross(b - a, c - a)
+    area2 = np.linalg.norm(cr, axis=1)
+    if not (area2 > 1e-6 * area2.mean()).all():
+        return "degenerate faces"
+    radial = _unit(a + b + c)
+    if (np.einsum("ij,ij->i", cr, radial) < _MIN_RADIAL_COS * area2).any():
+        return "a face turns away from the centre"
+    la, lb, lc = (np.linalg.norm(x, axis=1) for x in (a, b, c))
+    num = np.einsum("ij,ij->i", a, np.cross(b, c))
+    dot = lambda x, y: np.einsum("ij,ij->i", x, y)  # noqa: E731
+    den = la * lb * lc + dot(a, b) * lc + dot(b, c) * la + dot(c, a) * lb
+    total = 2.0 * np.arctan2(num, den).sum()  # Van Oosterom & Strackee solid angles
+    if abs(total - 4.0 * np.pi) > 1e-6:
+        return f"solid angle {total:.6f} != 4 pi"
+    return None
+
+
+def _topology_problem(ms) -> str | None:
+    """Why the current mesh of ``ms`` is not a watertight genus-0 two-manifold in one piece, or None."""
+    t = ms.get_topological_measures()
+    if not t["is_mesh_two_manifold"] or t["boundary_edges"] or t["connected_components_number"] != 1:
+        return f"not a closed manifold in one piece: {t}"
+    if t["genus"] != 0 or t["unreferenced_vertices"]:
+        return f"unexpected topology: {t}"
+    return None
+
+
+def _relax(field: _OrganicField, U: np.ndarray, F: np.ndarray, iterations: int = 3) -> np.ndarray:
+    """Directions of the vertices after ``iterations`` rounds of tangential Laplacian smoothing on the base.
+
+    Each vertex moves halfway to the mean of its neighbours on the base
+    surface, then back onto it along its ray: cheaper than more remeshing
+    passes, and it opens up the thin triangles one pass leaves behind.
+    """
+    import scipy.sparse as sp
+
+    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    A = sp.csr_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(len(U), len(U)))
+    A = sp.diags(1.0 / np.asarray(A.sum(axis=1)).ravel()) @ A  # each directed edge once: one row per ring
+    for _ in range(iterations):
+        X = field.surface(U, detail=False)
+        U = _unit(0.5 * X + 0.5 * (A @ X))
+    return U
+
+
+def _area(V: np.ndarray, F: np.ndarray) -> float:
+    return float(np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1).sum() / 2.0)
+
+
+def _build_organic(rng: np.random.Generator, target_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    import pymeshlab
+
+    from .io import meshset_from_arrays
+
+    field = _OrganicField(rng)
+    U, F = _sphere_points(rng, target_faces // 2 + 2)
+    V = field.surface(U)  # the base: ellipsoid and lobes, which set the triangle sizes
+    length = _target_length(_area(V, F), target_faces)
+    field.add_detail(rng, length)
+    # One pass of isotropic remeshing of the base evens out the triangles that the lobes
+    # stretched (the finer layers change the area by a few per cent only). No feature edges
+    # (the surface is smooth) and no reprojection: the vertices go onto the exact surface
+    # below, which keeps the finest octave instead of a piecewise-linear copy of it.
+    ms = meshset_from_arrays((V, F))
+    ms.meshing_isotropic_explicit_remeshing(
+        iterations=1, targetlen=pymeshlab.PureValue(length * 1.02),
+        featuredeg=180.0, checksurfdist=False, reprojectflag=False,
+    )
+    # only the vertex positions change from here on: the topology measured now is the result's
+    why = _topology_problem(ms)
+    m = ms.current_mesh()
+    F = np.array(m.face_matrix(), dtype=np.int64)
+    U = _relax(field, _unit(np.array(m.vertex_matrix(), dtype=np.float64)), F)
+    V = field.surface(U)
+    why = why or _star_certificate(V, F)
+    if why is not None:
+        raise _Retry(why)
+    return _normalise(V @ _rotation(rng).T), F
+
+
+def organic_shape(seed: int, *, target_faces: int = 20000) -> tuple[np.ndarray, np.ndarray]:
+    """One random smooth, closed organic surface with multi-scale detail, like a statue scan.
+
+    The surface is star-shaped: along each unit direction ``u`` it lies at
+    radius ``exp(g(u))``, where the log-radius ``g`` sums an ellipsoid (semi-
+    axes 0.55 to 1 in a random frame), 2 to 6 large Gaussian lobes, medium
+    bumps, a fractal series of finer octaves down to a wavelength of 3 to 6
+    edge lengths (fine detail at about the triangle scale, stronger in some
+    regions than others), and rounded wrinkles (creases along the zero set of
+    a band noise, bending the surface by some tens of degrees, never a sharp
+    CAD edge). The triangulation is irregular, like a reconstructed scan:
+    a Delaunay triangulation of jittered Fibonacci points on the sphere,
+    displaced, given one pass of PyMeshLab's isotropic explicit remeshing to
+    even the triangle sizes at the target length, with the vertices put back
+    onto the exact surface afterwards.
+
+    Every result is checked: no degenerate face, every face seen
+    counter-clockwise from the centre with a solid-angle sum of 4 pi (so the
+    mesh is an embedded sphere, free of self-intersections), and PyMeshLab's
+    topological measures report a watertight genus-0 two-manifold in one
+    piece. A candidate that fails is rebuilt from the same random stream, so
+    the result is a pure function of ``seed`` and ``target_faces``. It is then
+    randomly rotated and normalised as every shape here (centred,
+    bounding-box diagonal 1). A 150k-face shape takes a few seconds.
+
+    Parameters
+    ----------
+    seed : int
+        Seed (>= 0); the same seed and target give the same mesh.
+    target_faces : int
+        Approximate number of triangles, >= 200; typically within 10 %. The
+        finest detail follows the triangle size, so the same seed at another
+        resolution gives the same large shape with other fine detail.
+
+    Returns
+    -------
+    V : numpy.ndarray, shape (n, 3), float64
+    F : numpy.ndarray, shape (m, 3), int64
+        A new closed, outwardly oriented genus-0 two-manifold mesh.
+
+    Raises
+    ------
+    MeshValidationError
+        On a bad seed or target.
+    RuntimeError
+        If no valid shape could be built (should not happen).
+    """
+    seed = check_int(seed, "seed", minimum=0)
+    target_faces = check_int(target_faces, "target_faces", minimum=200)
+    rng = np.random.default_rng(seed)
+    last = None
+    for attempt in range(_MAX_ATTEMPTS):
+        try:
+            return _build_organic(rng, target_faces)
+        except _Retry as exc:
+            last = exc
+            logger.debug("organic_shape(seed=%d): attempt %d rejected: %s", seed, attempt, exc)
+    raise RuntimeError(f"organic_shape(seed={seed}) failed {_MAX_ATTEMPTS} times: {last}")
+
+
+def _face_targets(target_faces) -> tuple[int, ...]:
+    if isinstance(target_faces, (str, bytes)) or not np.iterable(target_faces):
+        return (check_int(target_faces, "target_faces", minimum=200),)
+    targets = tuple(check_int(t, "target_faces", minimum=200) for t in target_faces)
+    if not targets:
+        raise MeshValidationError("target_faces must be an int or a non-empty sequence of ints")
+    return targets
+
+
+def organic_shapes(n: int, *, seed: int = 0, target_faces=ORGANIC_RESOLUTIONS) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``n`` random organic shapes (see :func:`organic_shape`), cycling through resolutions.
+
+    Every shape gets its own seed derived from ``seed``
+    (``numpy.random.SeedSequence``), so the list is deterministic.
+
+    Parameters
+    ----------
+    n : int
+        Number of shapes, >= 0.
+    seed : int
+        Seed (>= 0) of the whole list.
+    target_faces : int or sequence of int
+        Approximate triangle count of each shape (each >= 200); shape ``i``
+        gets ``target_faces[i % len(target_faces)]``. The default cycles
+        :data:`ORGANIC_RESOLUTIONS`, 8k to 150k faces.
+
+    Returns
+    -------
+    list of (V, F)
+        ``V`` (n_i, 3) float64 and ``F`` (m_i, 3) int64 per shape.
+
+    Raises
+    ------
+    MeshValidationError
+        On bad arguments.
+    """
+    n = check_int(n, "n", minimum=0)
+    seed = check_int(seed, "seed", minimum=0)
+    targets = _face_targets(target_faces)
+    seeds = np.random.SeedSequence(seed).generate_state(max(n, 1), dtype=np.uint32)
+    return [organic_shape(int(seeds[i]), target_faces=targets[i % len(targets)]) for i in range(n)]
