@@ -770,57 +770,65 @@ def _sigmoid(x: np.ndarray) -> np.ndarray:
 class _OrganicField:
     """The log-radius ``g(u)`` of one random organic shape, ``r(u) = exp(g(u))`` along unit directions ``u``.
 
-    Layers, all smooth functions of the direction (so the surface is a smooth
-    star-shaped sphere, embedded for any finite ``g``):
+    Every layer is a smooth function of the direction, so the surface is a
+    smooth star-shaped sphere, embedded for any finite ``g``:
 
-    * an ellipsoid base (semi-axes 0.55 .. 1) in a random frame;
-    * 2 .. 6 large Gaussian lobes (bulges or dents, a fraction of the radius);
-    * medium bumps and a fractal sum of finer octaves up to a wavelength of
-      about ``detail_wavelength`` edge lengths, amplitude falling as
-      ``omega**-beta`` and modulated by a slowly varying mask (smooth skin in
-      some parts, carved detail in others);
-    * wrinkles: rounded creases along the zero set of a band noise,
-      ``A * (sqrt(n**2 + eps**2) - eps)``, grooves or ridges, masked to some
-      regions. Their slope jump ``2 A |grad n|`` is bounded, so a crease bends
-      the surface by a few tens of degrees at most, never a CAD edge.
+    * the base: an ellipsoid (semi-axes 0.35 to 1, one at most 0.7) in a
+      random frame, times 3 to 8 large Gaussian lobes (bulges up to 2.2 times
+      the radius, or dents);
+    * solid noise evaluated at the base point ``p(u)``, so that its
+      wavelengths are lengths on the surface (a stretched lobe gets as much
+      detail as the rest), added as ``D(p) / r_base(u)`` to the log-radius,
+      so that ``D`` is about a radial displacement, and the radius stays
+      positive:
 
-    The constructor draws the base (ellipsoid and lobes); :meth:`add_detail`
-    the rest, once the edge length on the base is known.
+      - medium bumps and a fractal series of finer octaves down to a
+        wavelength of 3.5 to 6 edge lengths, amplitude falling as
+        ``omega**-beta`` (beta 1 to 1.3, so every octave tilts the normals by
+        a similar angle), the finer ones modulated by a slowly varying mask
+        (smooth skin in some parts, carved detail in others);
+      - wrinkles: rounded creases along the zero set of a band noise ``n``,
+        ``A * (sqrt(n**2 + eps**2) - eps)``, grooves or ridges, masked to
+        some regions. Their slope jump ``2 A |grad n|`` is bounded, so a
+        crease bends the surface by some tens of degrees, never a CAD edge.
+
+    The constructor draws the base; :meth:`add_detail` the rest, once the
+    edge length on the base is known.
     """
 
     def __init__(self, rng: np.random.Generator):
         self.axes = np.sort(rng.uniform(0.45, 1.0, 3))
-        self.axes[0] = min(self.axes[0], rng.uniform(0.4, 0.7))  # some elongation always
+        self.axes[0] = min(self.axes[0], rng.uniform(0.35, 0.7))  # always somewhat elongated or flat
         self.frame = _rotation(rng)
-        k = int(rng.integers(2, 7))
+        k = int(rng.integers(3, 9))
         self.lobe_c = _unit(rng.standard_normal((k, 3)))
-        self.lobe_w = rng.uniform(0.22, 0.55, k)
-        self.lobe_h = np.where(rng.random(k) < 0.25, rng.uniform(-0.3, -0.1, k), rng.uniform(0.15, 0.8, k))
-        self.octaves, self.wrinkles, self.detail_mask = [], [], None
+        self.lobe_w = rng.uniform(0.18, 0.45, k)
+        self.lobe_h = np.where(rng.random(k) < 0.3, rng.uniform(-0.35, -0.1, k), rng.uniform(0.2, 1.2, k))
+        self.octaves, self.wrinkles, self.detail_mask, self.scale = [], [], None, 1.0
 
-    def add_detail(self, rng: np.random.Generator, h: float) -> None:
-        """Draw the bumps, octaves and wrinkles for triangles of edge length ``h`` on the base surface."""
-        # Fractal octaves from medium bumps (omega ~ 4) down to a wavelength of a few edges. The
-        # amplitude falls as omega**-beta, beta near 1: each octave tilts the normals by a similar
-        # angle, as on scans of carved stone, where the finest detail still bends the normals
-        # by a few degrees between neighbouring triangles.
+    def add_detail(self, rng: np.random.Generator, h: float, scale: float) -> None:
+        """Draw the bumps, octaves and wrinkles for edge length ``h`` on a base of mean radius ``scale``."""
+        self.scale = scale
+        # Octaves from medium bumps (a few per circumference) down to a wavelength of a few edges;
+        # the finest still tilts the normals by some degrees between neighbouring triangles, as
+        # on scans of carved stone.
         omega_max = 2.0 * np.pi / (rng.uniform(3.5, 6.0) * h)
-        omega0 = rng.uniform(3.5, 6.0)
+        omega0 = rng.uniform(3.5, 6.0) / scale
         beta = rng.uniform(1.0, 1.3)
-        slope_fine = rng.uniform(0.15, 0.35)  # normal tilt of the finest octave, in radians
+        slope_fine = rng.uniform(0.2, 0.45)  # normal tilt of the finest octave, in radians
         n_oct = max(1, int(math.ceil(math.log2(omega_max / omega0))) + 1)
         omegas = np.geomspace(omega0, max(omega_max, omega0), n_oct)
-        amps = np.minimum(slope_fine / omegas[-1] * (omegas / omegas[-1]) ** -beta, 0.08)
+        amps = np.minimum(slope_fine / omegas[-1] * (omegas / omegas[-1]) ** -beta, 0.08 * scale)
         self.octaves = [(_band(rng, w), a) for w, a in zip(omegas, amps)]
         # mask of the octaves above the medium scale: between 0.3 and 1
-        self.detail_mask = (_band(rng, rng.uniform(1.5, 3.0), 8), rng.uniform(-1.0, 1.5))
+        self.detail_mask = (_band(rng, rng.uniform(1.5, 3.0) / scale, 8), rng.uniform(-1.0, 1.5))
         self.wrinkles = []
         for _ in range(int(rng.integers(1, 3))):
-            omega_c = rng.uniform(6.0, 16.0)
-            slope = rng.uniform(0.12, 0.3)  # A * omega_c: the crease's half slope jump
-            eps = omega_c * rng.uniform(0.004, 0.012)  # rounding width ~ eps / omega_c on the unit sphere
+            omega_c = rng.uniform(6.0, 16.0) / scale
+            slope = rng.uniform(0.15, 0.35)  # A * omega_c: the crease's half slope jump
+            eps = omega_c * scale * rng.uniform(0.004, 0.012)  # rounding width eps / omega_c
             sign = 1.0 if rng.random() < 0.5 else -1.0  # grooves or ridges
-            mask = _band(rng, rng.uniform(1.5, 3.0), 8)
+            mask = _band(rng, rng.uniform(1.5, 3.0) / scale, 8)
             self.wrinkles.append((_band(rng, omega_c), sign * slope / omega_c, eps, mask, rng.uniform(-1.5, 0.5)))
 
     def __call__(self, U: np.ndarray, *, detail: bool = True) -> np.ndarray:
@@ -831,16 +839,17 @@ class _OrganicField:
         g = g + np.log1p(np.clip((np.exp(-d2 / (2.0 * self.lobe_w**2)) * self.lobe_h).sum(axis=1), -0.6, None))
         if not detail or self.detail_mask is None:
             return g
-        if self.detail_mask is not None:
-            band, bias = self.detail_mask
-            mask = 0.3 + 0.7 * _sigmoid(3.0 * _eval_band(U, band) + bias)
+        P = U * np.exp(g)[:, None]
+        band, bias = self.detail_mask
+        mask = 0.3 + 0.7 * _sigmoid(3.0 * _eval_band(P, band) + bias)
+        D = np.zeros(U.shape[0])
         for i, (band, amp) in enumerate(self.octaves):
-            g = g + amp * _eval_band(U, band) * (mask if i > 0 else 1.0)
+            D += amp * _eval_band(P, band) * (mask if i > 0 else 1.0)
         for band, amp, eps, mband, bias in self.wrinkles:
-            n = _eval_band(U, band)
-            m = _sigmoid(4.0 * _eval_band(U, mband) + bias)
-            g = g + amp * m * (np.sqrt(n * n + eps * eps) - eps)
-        return g
+            n = _eval_band(P, band)
+            D += amp * _sigmoid(4.0 * _eval_band(P, mband) + bias) * (np.sqrt(n * n + eps * eps) - eps)
+        # r = r_base * exp(D / r_base), about r_base + D: the same relief on a far lobe as near the centre
+        return g + D * np.exp(-g)
 
     def surface(self, U: np.ndarray, *, detail: bool = True) -> np.ndarray:
         """Points of the surface (of the base alone unless ``detail``) along unit directions ``U`` (n, 3)."""
@@ -936,8 +945,9 @@ def _build_organic(rng: np.random.Generator, target_faces: int) -> tuple[np.ndar
     field = _OrganicField(rng)
     U, F = _sphere_points(rng, target_faces // 2 + 2)
     V = field.surface(U)  # the base: ellipsoid and lobes, which set the triangle sizes
-    length = _target_length(_area(V, F), target_faces)
-    field.add_detail(rng, length)
+    area = _area(V, F)
+    length = _target_length(area, target_faces)
+    field.add_detail(rng, length, math.sqrt(area / (4.0 * np.pi)))
     # One pass of isotropic remeshing of the base evens out the triangles that the lobes
     # stretched (the finer layers change the area by a few per cent only). No feature edges
     # (the surface is smooth) and no reprojection: the vertices go onto the exact surface

@@ -336,9 +336,9 @@ def test_organic_has_multiscale_detail_but_no_sharp_edges(organic):
         assert fine > 3 * sphere_fine and fine > 1.0
         assert medium > 2 * fine and medium > 4 * sphere_medium
         assert np.percentile(dihedral_deg(V, F), 95) > 2 * sphere_p95
-        # moderate creases at most: CAD shapes have over 0.2 % of edges above 60 degrees
+        # moderate creases at most: CAD shapes have over 0.2 % (boxes 5 %) of edges above 60 degrees
         assert sharp_edge_fraction(V, F, angle=60.0) < 0.0005
-        assert sharp_edge_fraction(V, F, angle=45.0) < 0.001
+        assert sharp_edge_fraction(V, F, angle=45.0) < 0.005
 
 
 def test_organic_fine_detail_follows_the_resolution():
