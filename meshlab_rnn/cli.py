@@ -267,6 +267,18 @@ def cmd_train(args) -> int:
             kw[key] = json.loads(value)
         except json.JSONDecodeError:
             kw[key] = value  # a bare word: a string parameter such as loss=norm
+    specialists: dict = {}
+    for item in args.specialist_param:
+        name, sep, rest = item.partition(":")
+        key, sep2, value = rest.partition("=")
+        if not (sep and sep2) or name not in ("organic", "cad") or key not in known:
+            raise UsageError(f"--specialist-param takes organic:KEY=VALUE or cad:KEY=VALUE; got {item!r}")
+        try:
+            specialists.setdefault(name, {})[key] = json.loads(value)
+        except json.JSONDecodeError:
+            specialists.setdefault(name, {})[key] = value
+    if specialists and not args.routed:
+        raise UsageError("--specialist-param needs --routed")
     t0 = time.perf_counter()
     model = train_from_folder(
         clean,
@@ -278,6 +290,7 @@ def cmd_train(args) -> int:
         organic=args.organic,
         organic_faces=tuple(args.organic_faces),
         routed=args.routed,
+        router_specialists=specialists,
         exclude=tuple(args.exclude),
         random_state=args.seed,
         progress=not args.quiet,
@@ -455,6 +468,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="face counts of the generated organic shapes, cycled (default: 8000 30000 100000)")
     p.add_argument("--routed", action="store_true",
                    help="train an organic and a CAD specialist and a per-mesh router between them (needs --procedural)")
+    p.add_argument("--specialist-param", action="append", default=[], metavar="NAME:KEY=VALUE",
+                   help="with --routed: a parameter of one specialist (organic or cad), e.g. organic:active_stages=1")
     p.add_argument("--preset", choices=("default", "paper"), default="default",
                    help="default: the configuration chosen on validation; paper: the paper's own "
                         "(3 stages, 4 clusters, 10 tanh units, Eq 8 squared loss, global coordinates); "

@@ -58,10 +58,19 @@ class DescriptorConfig:
         Put the stage's input normals first in the descriptor.
     local_frame : bool
         Express the descriptor in the per-face local frame (rotation invariance).
-    frame_axis : {"feature", "smooth"}
+    frame_axis : {"feature", "smooth", "mild", "taubin"}
         The frame's z axis: the feature-preserving member with the largest
         finite ``sigma_r`` at the last checkpoint (default; better on the
-        validation split), or the most smoothed member (``sigma_r = inf``).
+        validation split), or the most smoothed member (``sigma_r = inf``), or
+        a mildly filtered member (the smallest finite ``sigma_r`` at the middle
+        checkpoint), which keeps fine organic detail in the frame, or the
+        last Taubin member (needs ``taubin``).
+    taubin : tuple of int
+        Also stack the face normals of the mesh after these numbers of
+        Taubin smoothing steps (uniform Laplacian, lambda 0.5, mu -0.53, as
+        PyMeshLab's default). A step beyond the paper: the normal filters
+        smooth normals only, while low noise on finely detailed organic
+        surfaces is removed best by a gentle low-pass on the positions.
     """
 
     sigma_r: tuple = (0.2, 0.4, math.inf)
@@ -71,6 +80,7 @@ class DescriptorConfig:
     include_input: bool = True
     local_frame: bool = True
     frame_axis: str = "feature"
+    taubin: tuple = ()
 
     def __post_init__(self):
         if not self.sigma_r or any((not isinstance(s, (int, float))) or s <= 0 for s in self.sigma_r):
@@ -82,17 +92,23 @@ class DescriptorConfig:
             raise MeshValidationError(f"sigma_s must be > 0, got {self.sigma_s!r}")
         if math.inf not in self.sigma_r and self.local_frame:
             raise MeshValidationError("the local frame needs math.inf among sigma_r (its x axis and default z axis)")
-        if self.frame_axis not in ("smooth", "feature"):
-            raise MeshValidationError(f"frame_axis must be 'smooth' or 'feature', got {self.frame_axis!r}")
-        if self.frame_axis == "feature" and all(math.isinf(s) for s in self.sigma_r):
-            raise MeshValidationError("frame_axis='feature' needs a finite sigma_r")
+        if self.frame_axis not in ("smooth", "feature", "mild", "taubin"):
+            raise MeshValidationError(f"frame_axis must be 'smooth', 'feature', 'mild' or 'taubin', got {self.frame_axis!r}")
+        tb = tuple(self.taubin)
+        if any(int(c) != c or c < 1 for c in tb) or list(tb) != sorted(set(tb)):
+            raise MeshValidationError(f"taubin must be increasing positive integers, got {self.taubin!r}")
+        if self.frame_axis == "taubin" and not tb:
+            raise MeshValidationError("frame_axis='taubin' needs taubin steps")
+        object.__setattr__(self, "taubin", tuple(int(c) for c in tb))
+        if self.frame_axis in ("feature", "mild") and all(math.isinf(s) for s in self.sigma_r):
+            raise MeshValidationError(f"frame_axis={self.frame_axis!r} needs a finite sigma_r")
         object.__setattr__(self, "sigma_r", tuple(float(s) for s in self.sigma_r))
         object.__setattr__(self, "checkpoints", tuple(int(c) for c in cps))
 
     @property
     def n_normals(self) -> int:
         """L, the number of normals in a descriptor."""
-        return len(self.sigma_r) * len(self.checkpoints) + int(self.include_input)
+        return len(self.sigma_r) * len(self.checkpoints) + int(self.include_input) + len(self.taubin)
 
     @property
     def n_features(self) -> int:
@@ -104,6 +120,7 @@ class DescriptorConfig:
         d = asdict(self)
         d["sigma_r"] = ["inf" if math.isinf(s) else s for s in self.sigma_r]
         d["checkpoints"] = list(self.checkpoints)
+        d["taubin"] = list(self.taubin)
         return d
 
     @classmethod
@@ -113,6 +130,7 @@ class DescriptorConfig:
         d["sigma_r"] = tuple(math.inf if s == "inf" else float(s) for s in d["sigma_r"])
         d["checkpoints"] = tuple(d["checkpoints"])
         d.setdefault("frame_axis", "smooth")  # written before the option existed
+        d["taubin"] = tuple(d.get("taubin", ()))
         return cls(**d)
 
 
@@ -170,6 +188,25 @@ def to_world(frames: np.ndarray, vectors: np.ndarray) -> np.ndarray:
     return np.einsum("mji,mj->mi", frames, vectors)
 
 
+def _taubin_normals(V: np.ndarray, ctx: MeshContext, steps) -> list:
+    """Unit face normals after each count in ``steps`` of Taubin smoothing (uniform weights)."""
+    n = ctx.n_vertices
+    e = ctx.edges
+    A = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n)).tocsr()
+    deg = np.asarray(A.sum(axis=1)).ravel()
+    inv = np.divide(1.0, deg, out=np.zeros(n), where=deg > 0)
+    P = sp.diags(inv) @ A  # umbrella operator: mean of the neighbours
+    X = np.array(V, dtype=np.float64, copy=True)
+    out, done = [], 0
+    for target in steps:
+        for _ in range(target - done):
+            for f in (0.5, -0.53):
+                X = X + f * (P @ X - X * (deg > 0)[:, None])
+        done = target
+        out.append(normalize_rows(np.cross(X[ctx.F[:, 1]] - X[ctx.F[:, 0]], X[ctx.F[:, 2]] - X[ctx.F[:, 0]]))[0])
+    return out
+
+
 def compute_descriptors(
     V,
     F,
@@ -224,6 +261,9 @@ def compute_descriptors(
     finite = [s for s in config.sigma_r if not math.isinf(s)]
     feature_sr = max(finite) if finite else None
     feature_axis = None
+    mild_sr = min(finite) if finite else None
+    mild_cp = config.checkpoints[len(config.checkpoints) // 2]
+    mild_axis = None
     for sr in config.sigma_r:
         N = N0
         done = 0
@@ -240,13 +280,20 @@ def compute_descriptors(
             members.append(N)
             if sr == feature_sr:
                 feature_axis = N
+            if sr == mild_sr and cp == mild_cp:
+                mild_axis = N
             if math.isinf(sr):
                 if smooth is None:
                     smooth = N
                 zaxis = N
+    taubin_axis = None
+    if config.taubin:
+        for N in _taubin_normals(V, ctx, config.taubin):
+            members.append(N)
+            taubin_axis = N
     D = np.stack(members, axis=1)  # (m, L, 3)
     if config.local_frame:
-        z = (feature_axis if config.frame_axis == "feature" else zaxis).copy()
+        z = {"feature": feature_axis, "mild": mild_axis, "smooth": zaxis, "taubin": taubin_axis}[config.frame_axis].copy()
         # A face whose smoothed normal vanished (isolated degenerate face) falls back to its input normal.
         bad = np.linalg.norm(z, axis=1) < 0.5
         z[bad] = N0[bad]

@@ -95,3 +95,37 @@ def test_clusterer_nearest_centre():
         FaceClusterer(n_clusters=5).fit(X[:3])
     with pytest.raises(MeshValidationError):
         c.predict(X[:, :2])
+
+
+def test_taubin_members_match_pymeshlab_taubin():
+    """The Taubin members are the face normals of PyMeshLab's own Taubin smoothing (its defaults)."""
+    from meshlab_rnn.descriptors import _taubin_normals
+    from meshlab_rnn.evaluation import SMOOTHER_DEFAULTS, _smoother
+    from meshlab_rnn.geometry import MeshContext, face_normals
+
+    V, F = icosphere(3)
+    Vn = gaussian_noise(V, F, level=0.2, seed=4)
+    name, params = SMOOTHER_DEFAULTS["taubin"]
+    ref = face_normals(_smoother(name, params)(Vn, F)[0], F)
+    ours = _taubin_normals(Vn, MeshContext(F, len(Vn)), (params["stepsmoothnum"],))[0]
+    np.testing.assert_allclose(ours, ref, atol=1e-6)
+
+
+def test_taubin_members_and_frame_axes():
+    V, F = icosphere(3)
+    Vn = gaussian_noise(V, F, level=0.2, seed=4)
+    base = DescriptorConfig()
+    cfg = DescriptorConfig(taubin=(2, 5), frame_axis="taubin")
+    assert cfg.n_normals == base.n_normals + 2
+    assert DescriptorConfig.from_dict(cfg.to_dict()) == cfg
+    d = compute_descriptors(Vn, F, kind="bilateral", config=cfg)
+    assert d.features.shape == (F.shape[0], cfg.n_features) and np.isfinite(d.features).all()
+    # in the Taubin frame, the last member (the frame's z axis) is e_z
+    last = d.features.reshape(F.shape[0], -1, 3)[:, -1]
+    np.testing.assert_allclose(last, np.tile([0, 0, 1], (F.shape[0], 1)), atol=1e-5)
+    mild = compute_descriptors(Vn, F, kind="bilateral", config=DescriptorConfig(frame_axis="mild"))
+    assert np.isfinite(mild.features).all()
+    with pytest.raises(MeshValidationError, match="taubin"):
+        DescriptorConfig(frame_axis="taubin")
+    with pytest.raises(MeshValidationError, match="taubin"):
+        DescriptorConfig(taubin=(5, 2))
