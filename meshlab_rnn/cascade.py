@@ -354,11 +354,11 @@ class CascadeDenoiser(BaseEstimator):
         return n if self.active_stages is None else min(int(self.active_stages), n)
 
     def _final_update(self, V, Np, ctx, its: int) -> np.ndarray:
-        if its:
-            V = update_vertices(V, ctx.F, Np, iterations=its, context=ctx)
+        V_eq = update_vertices(V, ctx.F, Np, iterations=its, context=ctx) if its else V
         if self.vertex_update == "solve":
-            V = solve_vertices(V, ctx.F, Np, fidelity=self.fidelity, robust=self.robust, context=ctx)
-        return V
+            # Anchored to the stage's input mesh; the Eq 13 steps only warm-start the solver.
+            return solve_vertices(V, ctx.F, Np, fidelity=self.fidelity, robust=self.robust, start=V_eq, context=ctx)
+        return V_eq
 
     def _stages(self, V, ctx, n_stages: int):
         """Run the first ``n_stages`` stages; yield ``(s, V, Np)``: the stage's input mesh and its normals."""

@@ -115,6 +115,7 @@ def solve_vertices(
     robust: int = 0,
     tol: float = 1e-7,
     max_iterations: int = 500,
+    start=None,
     context: MeshContext | None = None,
 ) -> np.ndarray:
     """Vertex positions that best match the target face normals (a converged Eq 13).
@@ -143,6 +144,9 @@ def solve_vertices(
         Relative residual at which conjugate gradients stop.
     max_iterations : int
         Conjugate-gradient iterations per solve.
+    start : array_like, shape (n, 3), optional
+        Initial guess of the solver (for example a few Eq 13 steps from
+        ``V``); default ``V``. It changes the speed, not the minimiser.
     context : MeshContext, optional
         Cached topology of ``F``.
 
@@ -171,10 +175,11 @@ def solve_vertices(
     centre = X0.mean(axis=0)
     size = float(np.abs(X0 - centre).max()) or 1.0
     Y0 = ((X0 - centre) / size).T.ravel()  # coordinate-major (x..., y..., z...)
+    Ystart = Y0 if start is None else ((ctx.check_vertices(start, name="start") - centre) / size).T.ravel()
     count = ctx.vertex_face_count.astype(np.float64)
     fid = fidelity * np.tile(np.maximum(count, 1.0), 3)
     weight = np.ones(ctx.n_faces)
-    Y = Y0.copy()
+    Y = np.array(Ystart, copy=True)
     for _ in range(robust + 1):
         H = _edge_system(ctx, Nt, weight) + sp.diags(fid)
         diag = H.diagonal()

@@ -1,0 +1,255 @@
+"""Model selection on validation split v2 (issue 8): CAD and organic weighed equally, never the benchmark.
+
+Split (all from ``../shared/data/train`` and procedural shapes; no benchmark mesh or object):
+
+* **training part:** the 9 clean training meshes other than the held-out objects, 12 procedural
+  organic shapes (``organic_shapes(12, seed=500, target_faces=[8000, 20000, 50000])``) and 24
+  procedural CAD shapes (``cad_shapes(30, seed=1234, target_faces=6000)[:24]``), Gaussian noise
+  along the normals at 0.1, 0.2, 0.3, 0.5, 0.7;
+* **validation part:** the held-out objects ``homer``, ``cheburashka`` (small, smooth) and ``angel``,
+  ``rabbit`` (48k/74k-face detailed range scans) plus 4 procedural organic shapes of another seed
+  (``organic_shapes(4, seed=900, target_faces=[20000, 60000])``) at levels 0.1, 0.2, 0.3 (organic: 24
+  meshes), and the 6 remaining CAD shapes at 0.1, 0.3, 0.6 (CAD: 18 meshes). Means are reported per
+  group and as the mean of the two group means (equal weight).
+
+Subcommands:
+
+    python benchmarks/validate_routed.py train OUT.npz {organic,cad,mixed} [--params JSON] [--organic-shapes N]
+    python benchmarks/validate_routed.py score MODEL.npz OUT.json     # per stage, per final vertex update
+    python benchmarks/validate_routed.py baselines OUT.json            # BNF, Laplacian, Taubin
+    python benchmarks/validate_routed.py router OUT.json               # router features and accuracy
+    python benchmarks/validate_routed.py summary A.json [B.json ...]   # group means
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+DATA = HERE.parent.parent / "shared" / "data" / "train"
+VAL_OBJECTS = ("homer", "cheburashka", "angel", "rabbit")
+LEVELS = (0.1, 0.2, 0.3, 0.5, 0.7)
+ORG_LEVELS = (0.1, 0.2, 0.3)
+CAD_LEVELS = (0.1, 0.3, 0.6)
+
+
+def real_split():
+    from meshlab_rnn.io import load_mesh
+
+    tr, va = [], []
+    for p in sorted(DATA.glob("*.ply")):
+        V, F = load_mesh(p)
+        (va if p.stem in VAL_OBJECTS else tr).append((p.stem, V, F))
+    return tr, va
+
+
+def cad_split(n_train=24, n_val=6, faces=6000):
+    from meshlab_rnn.shapes import cad_shapes
+
+    cad = cad_shapes(n_train + n_val, seed=1234, target_faces=faces)
+    return cad[:n_train], cad[n_train:]
+
+
+def organic_train(n=12):
+    from meshlab_rnn.shapes import organic_shapes
+
+    return organic_shapes(n, seed=500, target_faces=[8000, 20000, 50000]) if n else []
+
+
+def organic_val(n=4):
+    from meshlab_rnn.shapes import organic_shapes
+
+    return organic_shapes(n, seed=900, target_faces=[20000, 60000]) if n else []
+
+
+def val_pairs(va_real, va_cad, va_org=()):
+    """Validation pairs ``((V_noisy, V_clean, F), "group:name@level")``."""
+    from meshlab_rnn.training import synthesize_pairs
+
+    out = []
+    for name, V, F in va_real:
+        for lv in ORG_LEVELS:
+            out.append((synthesize_pairs([(V, F)], levels=(lv,), seeds=(99,), random_state=11)[0], f"org:{name}@{lv}"))
+    for i, (V, F) in enumerate(va_org):
+        for lv in ORG_LEVELS:
+            out.append((synthesize_pairs([(V, F)], levels=(lv,), seeds=(99,), random_state=13)[0], f"org:proc{i}@{lv}"))
+    for i, (V, F) in enumerate(va_cad):
+        for lv in CAD_LEVELS:
+            out.append((synthesize_pairs([(V, F)], levels=(lv,), seeds=(99,), random_state=11)[0], f"cad:cad{i}@{lv}"))
+    return out
+
+
+def all_val():
+    _, va = real_split()
+    _, vc = cad_split()
+    return val_pairs(va, vc, organic_val())
+
+
+def cmd_train(args):
+    from meshlab_rnn.cascade import CascadeDenoiser
+    from meshlab_rnn.training import synthesize_pairs
+
+    tr, _ = real_split()
+    pairs = synthesize_pairs([(V, F) for _, V, F in tr], levels=LEVELS, seeds=(0,), random_state=7)
+    if args.kind in ("cad", "mixed"):
+        pairs += synthesize_pairs(cad_split()[0], levels=LEVELS, seeds=(0,), random_state=8)
+    if args.kind in ("organic", "mixed") and args.organic_shapes:
+        pairs += synthesize_pairs(organic_train(args.organic_shapes), levels=LEVELS, seeds=(0,), random_state=9)
+    t = time.perf_counter()
+    params = {"descriptor": {"frame_axis": "feature"}, **json.loads(args.params)}
+    CascadeDenoiser(random_state=0, **params).fit(pairs).save(args.out)
+    print(args.out, args.kind, params, len(pairs), "pairs", round(time.perf_counter() - t, 1), "s", flush=True)
+
+
+FINALS = ("eq13", "solve0.01", "solve0.03", "solve0.1")
+
+
+def _final(key, V, F, N, ctx):
+    from meshlab_rnn.vertex_update import solve_vertices, update_vertices
+
+    V_eq = update_vertices(V, F, N, iterations=40, context=ctx)
+    return V_eq if key == "eq13" else solve_vertices(V, F, N, fidelity=float(key[5:]), start=V_eq, context=ctx)
+
+
+def _stagewise(model, V, F):
+    from meshlab_rnn.geometry import MeshContext
+
+    ctx = MeshContext(F, V.shape[0])
+    for s, V_s, Np in model._stages(V, ctx, len(model.stages_)):
+        yield s, V_s, Np, ctx
+
+
+def cmd_score(args):
+    from meshlab_rnn.geometry import MeshContext, face_normals
+    from meshlab_rnn.metrics import mean_angular_error, normal_angular_errors
+    from meshlab_rnn.models import load_model
+    from meshlab_rnn.routing import RoutedDenoiser
+
+    model = load_model(args.model)
+    rows = {}
+    for (Vn, Vc, F), name in all_val():
+        t = time.perf_counter()
+        G = face_normals(Vc, F)
+        r = {"noisy": mean_angular_error(Vn, F, Vc), "normals": [], "mesh": {k: [] for k in FINALS}}
+        m = model
+        if isinstance(model, RoutedDenoiser):
+            expert, proba = model.route(Vn, F)
+            m = model.experts[expert]
+            r["route"] = {"expert": expert, "proba": proba}
+            r["shipped"] = mean_angular_error(model.denoise(Vn, F), F, Vc)
+        for s, V_s, Np, ctx in _stagewise(m, Vn, F):
+            r["normals"].append(float(normal_angular_errors(Np, G).mean()))
+            for k in FINALS:
+                r["mesh"][k].append(mean_angular_error(_final(k, V_s, F, Np, ctx), F, Vc))
+        ctx = MeshContext(F, Vn.shape[0])
+        r["oracle"] = {k: mean_angular_error(_final(k, Vn, F, G, ctx), F, Vc) for k in FINALS}
+        rows[name] = r
+        print(name, round(r["noisy"], 2), [round(x, 2) for x in r["normals"]],
+              {k: [round(x, 2) for x in v] for k, v in r["mesh"].items()}, f"{time.perf_counter() - t:.1f}s", flush=True)
+    Path(args.out).write_text(json.dumps(rows))
+
+
+def cmd_baselines(args):
+    from meshlab_rnn.classical import denoise_bnf
+    from meshlab_rnn.evaluation import SMOOTHER_DEFAULTS, _smoother
+    from meshlab_rnn.metrics import mean_angular_error
+
+    fns = {"bnf": lambda V, F: denoise_bnf(V, F)}
+    for k in ("laplacian", "taubin"):
+        name, params = SMOOTHER_DEFAULTS[k]
+        fns[k] = (lambda f: lambda V, F: f(V, F)[0])(_smoother(name, params))
+    rows = {}
+    for (Vn, Vc, F), name in all_val():
+        rows[name] = {"noisy": mean_angular_error(Vn, F, Vc), **{k: mean_angular_error(fn(Vn, F), F, Vc) for k, fn in fns.items()}}
+        print(name, {k: round(v, 2) for k, v in rows[name].items()}, flush=True)
+    Path(args.out).write_text(json.dumps(rows))
+
+
+def cmd_router(args):
+    from meshlab_rnn.routing import MeshRouter, route_features
+    from meshlab_rnn.training import synthesize_pairs
+
+    tr, _ = real_split()
+    labelled = [((V, F), "organic") for _, V, F in tr] + [(m, "organic") for m in organic_train()]
+    labelled += [(m, "cad") for m in cad_split()[0]]
+    X, y = [], []
+    for (V, F), lab in labelled:
+        for Vn, _, _ in synthesize_pairs([(V, F)], levels=LEVELS, seeds=(0,), random_state=7):
+            X.append(route_features(Vn, F))
+            y.append(lab)
+    router = MeshRouter().fit(X, y)
+    rows = {}
+    for (Vn, _, F), name in all_val():
+        rows[name] = router.predict_proba(Vn, F)
+    acc = np.mean([max(p, key=p.get) == ("cad" if n.startswith("cad") else "organic") for n, p in rows.items()])
+    print("router validation accuracy", acc)
+    Path(args.out).write_text(json.dumps(rows))
+
+
+def group_means(rows: dict, value) -> dict:
+    out = {}
+    for grp in ("cad", "org"):
+        vals = [value(v) for k, v in rows.items() if k.startswith(grp)]
+        if vals:
+            out[grp] = float(np.mean(vals))
+    if len(out) == 2:
+        out["equal_weight"] = (out["cad"] + out["org"]) / 2
+    return out
+
+
+def cmd_summary(args):
+    for path in args.files:
+        rows = json.loads(Path(path).read_text())
+        print("==", path)
+        v = next(iter(rows.values()))
+        if "mesh" not in v:
+            for k in v:
+                print(f"  {k:10s}", {g: round(x, 3) for g, x in group_means(rows, lambda r: r[k]).items()})
+            continue
+        n = len(v["normals"])
+        print("  normals by stage", [{g: round(x, 2) for g, x in group_means(rows, lambda r: r["normals"][s]).items()} for s in range(n)])
+        for k in v["mesh"]:
+            print(f"  {k:10s} mesh by stage", [{g: round(x, 2) for g, x in group_means(rows, lambda r: r["mesh"][k][s]).items()} for s in range(n)],
+                  "oracle", {g: round(x, 2) for g, x in group_means(rows, lambda r: r["oracle"][k]).items()})
+        if "shipped" in v:
+            print("  shipped", {g: round(x, 3) for g, x in group_means(rows, lambda r: r["shipped"]).items()})
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    p = sub.add_parser("train")
+    p.add_argument("out")
+    p.add_argument("kind", choices=("organic", "cad", "mixed"))
+    p.add_argument("--params", default="{}")
+    p.add_argument("--organic-shapes", type=int, default=12)
+    p.set_defaults(fn=cmd_train)
+    p = sub.add_parser("score")
+    p.add_argument("model")
+    p.add_argument("out")
+    p.set_defaults(fn=cmd_score)
+    p = sub.add_parser("baselines")
+    p.add_argument("out")
+    p.set_defaults(fn=cmd_baselines)
+    p = sub.add_parser("router")
+    p.add_argument("out")
+    p.set_defaults(fn=cmd_router)
+    p = sub.add_parser("summary")
+    p.add_argument("files", nargs="+")
+    p.set_defaults(fn=cmd_summary)
+    args = ap.parse_args(argv)
+    if not DATA.is_dir():
+        print(f"validate_routed: no training data at {DATA}", file=sys.stderr)
+        return 2
+    args.fn(args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
