@@ -7,11 +7,12 @@ rounds CAD edges off. :class:`RoutedDenoiser` holds one specialist cascade per
 regime and a small per-mesh classifier, :class:`MeshRouter`, that picks the
 specialist from features of the noisy mesh itself:
 
-* the distribution of dihedral angles between edge-adjacent faces after a
-  light bilateral filtering (CAD parts: most angles near zero, a few large
-  ones at the creases; organic surfaces: a broad unimodal spread), and
-* a noise estimate, the median angle between the raw and the filtered normals
-  (so that the router does not read strong noise as curvature).
+* the distribution of dihedral angles between edge-adjacent faces after 8
+  and after 32 steps of Gaussian normal smoothing (CAD parts: most angles
+  near zero on their flat sides, a few large ones at the creases; organic
+  surfaces: a broad spread), and
+* a noise estimate at each scale, the median angle between the raw and the
+  smoothed normals (so that the router does not read strong noise as curvature).
 
 The router is a scikit-learn ``LogisticRegression`` on standardised features,
 stored as plain arrays: inference needs numpy only. The router is learned on
@@ -41,9 +42,13 @@ log = logging.getLogger(__name__)
 ROUTED_FORMAT = "meshlab-rnn-routed"
 ROUTED_FORMAT_VERSION = 1
 _ANGLE_BINS = (0.0, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 181.0)
-FEATURE_NAMES = tuple(f"dihedral {a:g}-{b:g} deg" for a, b in zip(_ANGLE_BINS[:-1], _ANGLE_BINS[1:])) + (
-    "log noise angle",
-    "log filtered/raw dihedral",
+#: Gaussian-filter iteration counts at which the features are read off.
+_SMOOTHING = (8, 32)
+FEATURE_NAMES = tuple(
+    name
+    for its in _SMOOTHING
+    for name in [f"dihedral {a:g}-{b:g} deg after {its} smoothing steps" for a, b in zip(_ANGLE_BINS[:-1], _ANGLE_BINS[1:])]
+    + [f"log noise angle after {its} smoothing steps"]
 )
 
 
@@ -52,21 +57,25 @@ def _angles(A: np.ndarray, B: np.ndarray) -> np.ndarray:
 
 
 def _features(V: np.ndarray, ctx: MeshContext) -> np.ndarray:
+    # Chosen on the validation split (benchmarks/validate_routed.py router): the dihedral-angle
+    # histograms after 8 and 32 Gaussian normal-smoothing steps separated CAD from organic meshes
+    # on every validation mesh (light bilateral filtering read strong noise on CAD parts as curvature).
     N, ok = _unit_face_normals(V, ctx.F)
-    bank = FilterBank(V, ctx, ring=1)
-    Nb = bank.bilateral(N, sigma_s=1.0, sigma_r=0.35, iterations=8)
     pairs = ctx.edge_adjacent_pairs
-    if pairs.shape[0] == 0:
+    if pairs.shape[0] == 0 or not ok.any():
         return np.zeros(len(FEATURE_NAMES))
     good = ok[pairs[:, 0]] & ok[pairs[:, 1]]
     pairs = pairs[good] if good.any() else pairs
-    dihedral = _angles(Nb[pairs[:, 0]], Nb[pairs[:, 1]])
-    hist = np.histogram(dihedral, bins=_ANGLE_BINS)[0] / max(dihedral.size, 1)
-    noise = np.median(_angles(N[ok], Nb[ok])) if ok.any() else 0.0
-    raw = np.median(_angles(N[pairs[:, 0]], N[pairs[:, 1]]))
-    return np.concatenate(
-        [hist, [np.log1p(noise), np.log((np.median(dihedral) + 0.1) / (raw + 0.1))]]
-    )
+    bank = FilterBank(V, ctx, ring=1)
+    out, Ns, done = [], N, 0
+    for its in _SMOOTHING:
+        for _ in range(its - done):
+            Ns = bank.smooth(Ns, 1.0)
+        done = its
+        dihedral = _angles(Ns[pairs[:, 0]], Ns[pairs[:, 1]])
+        out.append(np.histogram(dihedral, bins=_ANGLE_BINS)[0] / max(dihedral.size, 1))
+        out.append([np.log1p(np.median(_angles(N[ok], Ns[ok])))])
+    return np.concatenate(out)
 
 
 def route_features(V, F, *, context: MeshContext | None = None) -> np.ndarray:
@@ -111,7 +120,7 @@ class MeshRouter(BaseEstimator):
     intercept_ : numpy.ndarray, shape (n_classes or 1,)
     """
 
-    def __init__(self, *, C: float = 1.0):
+    def __init__(self, *, C: float = 10.0):
         self.C = C
 
     def fit(self, X, y) -> "MeshRouter":
@@ -184,7 +193,7 @@ class MeshRouter(BaseEstimator):
         return {f"{prefix}{k}": getattr(self, f"{k}_") for k in ("mean", "scale", "coef", "intercept")}
 
     @classmethod
-    def from_arrays(cls, arrays: dict, classes, *, C: float = 1.0, prefix: str = "router_") -> "MeshRouter":
+    def from_arrays(cls, arrays: dict, classes, *, C: float = 10.0, prefix: str = "router_") -> "MeshRouter":
         r = cls(C=C)
         for k in ("mean", "scale", "coef", "intercept"):
             setattr(r, f"{k}_", np.asarray(arrays[f"{prefix}{k}"], dtype=np.float64))
@@ -322,7 +331,7 @@ class RoutedDenoiser(BaseEstimator):
             )
         try:
             rc = card["router"]
-            router = MeshRouter.from_arrays(arrays, rc["classes"], C=float(rc.get("C", 1.0)))
+            router = MeshRouter.from_arrays(arrays, rc["classes"], C=float(rc.get("C", 10.0)))
             experts = {
                 ename: CascadeDenoiser._from_arrays(arrays, card["experts"][ename], name, prefix=f"e{i}_")
                 for i, ename in enumerate(router.classes_)

@@ -33,15 +33,16 @@ def test_features_shape_and_invariance():
     f = route_features(Vn, F)
     assert f.shape == (len(FEATURE_NAMES),) and np.isfinite(f).all()
     np.testing.assert_allclose(f[:7].sum(), 1.0)
+    np.testing.assert_allclose(f[8:15].sum(), 1.0)
     R = rotation()
     np.testing.assert_allclose(route_features((Vn @ R.T) * 1e3 + 5.0, F), f, atol=1e-4)
 
 
 def test_features_separate_flat_parts_from_curved_surfaces():
-    fb = route_features(*_box(0))
-    fs = route_features(*_bumpy_sphere(0))
-    # a clean box: almost every dihedral angle is ~0 (flat sides); a bumpy sphere has none at ~0
-    assert fb[0] > 0.8 and fs[0] < 0.2
+    fb = route_features(*box(20))
+    fs = route_features(*_bumpy_sphere(0, sub=4))
+    # a clean box keeps many exactly flat pairs (dihedral < 1 deg) on its sides after smoothing; a bumpy sphere few
+    assert fb[0] > 0.4 and fs[0] < 0.1
 
 
 def test_router_learns_and_generalises():
