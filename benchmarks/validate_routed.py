@@ -96,11 +96,13 @@ def cmd_train(args):
     from meshlab_rnn.training import synthesize_pairs
 
     tr, _ = real_split()
-    pairs = synthesize_pairs([(V, F) for _, V, F in tr], levels=LEVELS, seeds=(0,), random_state=7)
+    levels = tuple(args.levels)
+    kw = dict(levels=levels, seeds=(0,), noise=args.noise)
+    pairs = synthesize_pairs([(V, F) for _, V, F in tr], random_state=7, **kw)
     if args.kind in ("cad", "mixed"):
-        pairs += synthesize_pairs(cad_split()[0], levels=LEVELS, seeds=(0,), random_state=8)
+        pairs += synthesize_pairs(cad_split()[0], random_state=8, **kw)
     if args.kind in ("organic", "mixed") and args.organic_shapes:
-        pairs += synthesize_pairs(organic_train(args.organic_shapes), levels=LEVELS, seeds=(0,), random_state=9)
+        pairs += synthesize_pairs(organic_train(args.organic_shapes), random_state=9, **kw)
     t = time.perf_counter()
     params = {"descriptor": {"frame_axis": "feature"}, **json.loads(args.params)}
     CascadeDenoiser(random_state=0, **params).fit(pairs).save(args.out)
@@ -192,6 +194,57 @@ def cmd_router(args):
     Path(args.out).write_text(json.dumps(rows))
 
 
+def cmd_build(args):
+    """Combine two specialists trained by ``train`` with a router fitted on the same training part."""
+    import platform
+    from datetime import datetime, timezone
+
+    from meshlab_rnn.cascade import CascadeDenoiser
+    from meshlab_rnn.routing import MeshRouter, RoutedDenoiser, route_features
+    from meshlab_rnn.training import synthesize_pairs
+
+    t0 = time.perf_counter()
+    experts = {}
+    for name, path, params in (("organic", args.organic, args.organic_params), ("cad", args.cad, args.cad_params)):
+        m = CascadeDenoiser.load(path)
+        m.set_params(**json.loads(params))  # inference-only settings chosen on validation
+        m._check_params()
+        experts[name] = m
+    tr, _ = real_split()
+    kw = dict(levels=tuple(args.levels), seeds=(0,), noise=args.noise)
+    labelled = [(p, "organic") for p in synthesize_pairs([(V, F) for _, V, F in tr], random_state=7, **kw)]
+    labelled += [(p, "organic") for p in synthesize_pairs(organic_train(args.organic_shapes), random_state=9, **kw)]
+    labelled += [(p, "cad") for p in synthesize_pairs(cad_split()[0], random_state=8, **kw)]
+    X = np.array([route_features(Vn, F) for (Vn, _, F), _ in labelled])
+    y = np.array([lab for _, lab in labelled])
+    router = MeshRouter().fit(X, y)
+    pred = np.array(router.classes_)[router.predict_proba_features(X).argmax(axis=1)]
+    model = RoutedDenoiser(experts=experts, router=router)
+    model.router_record_ = {"training_meshes": {k: int((y == k).sum()) for k in ("organic", "cad")},
+                            "training_accuracy": round(float((pred == y).mean()), 4)}
+    fit = {k: m.training_record_.get("fit_seconds") for k, m in experts.items()}
+    model.training_info_ = {
+        "command": "python benchmarks/validate_routed.py " + " ".join(sys.argv[2:] if sys.argv[1:2] == ["build"] else sys.argv[1:]),
+        "recipe": "benchmarks/train_models.sh",
+        "seed": 0,
+        "noise": args.noise,
+        "levels": list(args.levels),
+        "data": {
+            "clean_meshes": [n for n, _, _ in tr],
+            "held_out_for_validation": list(VAL_OBJECTS),
+            "organic_shapes": {"n": args.organic_shapes, "seed": 500, "faces": [8000, 20000, 50000]},
+            "cad_shapes": {"n": 24, "seed": 1234, "faces": 6000, "first": 24},
+        },
+        "specialist_fit_seconds": fit,
+        "router_seconds": round(time.perf_counter() - t0, 1),
+        "wall_seconds": round(sum(v or 0 for v in fit.values()) + time.perf_counter() - t0, 1),
+        "built_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "machine": f"{platform.machine()} python {platform.python_version()}",
+    }
+    model.save(args.out)
+    print(args.out, model.router_record_, model.training_info_["wall_seconds"], "s")
+
+
 def group_means(rows: dict, value) -> dict:
     out = {}
     for grp in ("cad", "org"):
@@ -229,7 +282,19 @@ def main(argv=None):
     p.add_argument("kind", choices=("organic", "cad", "mixed"))
     p.add_argument("--params", default="{}")
     p.add_argument("--organic-shapes", type=int, default=12)
+    p.add_argument("--noise", default="gaussian", choices=("gaussian", "scan"))
+    p.add_argument("--levels", type=float, nargs="+", default=list(LEVELS))
     p.set_defaults(fn=cmd_train)
+    p = sub.add_parser("build")
+    p.add_argument("out")
+    p.add_argument("--organic", required=True, help="organic specialist (from train)")
+    p.add_argument("--cad", required=True, help="CAD specialist (from train)")
+    p.add_argument("--organic-params", default="{}", help="inference settings of the organic specialist (JSON)")
+    p.add_argument("--cad-params", default="{}", help="inference settings of the CAD specialist (JSON)")
+    p.add_argument("--organic-shapes", type=int, default=12)
+    p.add_argument("--noise", default="gaussian", choices=("gaussian", "scan"))
+    p.add_argument("--levels", type=float, nargs="+", default=list(LEVELS))
+    p.set_defaults(fn=cmd_build)
     p = sub.add_parser("score")
     p.add_argument("model")
     p.add_argument("out")

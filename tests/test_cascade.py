@@ -157,3 +157,42 @@ def test_deterministic_with_seed():
     b = CascadeDenoiser(**params).fit(pairs)
     Vn, _, F = unseen_shape()
     np.testing.assert_allclose(a.predict_normals(Vn, F), b.predict_normals(Vn, F), atol=1e-6)
+
+
+def test_select_stages_picks_the_best_stage_count(tiny_cascade):
+    """select_stages keeps a later stage only if it lowers the validation MAE, and records why."""
+    import copy
+
+    from meshlab_rnn.metrics import mean_angular_error
+
+    model = copy.deepcopy(tiny_cascade)
+    val = [unseen_shape(seed=s, level=0.3) for s in (11, 12)]
+    model.select_stages(val)
+    rec = model.stage_selection_
+    means = rec["mesh_mae_by_stages"]
+    assert len(means) == len(model.stages_) and model.active_stages == int(np.argmin(means)) + 1
+    # the recorded means are what denoise gives with that many stages
+    for k in range(1, len(model.stages_) + 1):
+        model.active_stages = k
+        got = np.mean([mean_angular_error(model.denoise(Vn, F), F, Vc) for Vn, Vc, F in val])
+        assert got == pytest.approx(means[k - 1], abs=1e-3)
+
+
+def test_active_stages_and_solve_vertex_update(tiny_cascade, tmp_path):
+    import copy
+
+    model = copy.deepcopy(tiny_cascade)
+    Vn, Vc, F = unseen_shape(seed=3)
+    full = model.denoise(Vn, F)
+    model.set_params(active_stages=1)
+    one = model.denoise(Vn, F)
+    assert not np.allclose(one, full)
+    model.set_params(active_stages=None, vertex_update="solve", fidelity=0.02)
+    solved = model.denoise(Vn, F)
+    assert np.isfinite(solved).all() and not np.allclose(solved, full)
+    # the choice travels with the saved model
+    loaded = CascadeDenoiser.load(model.save(tmp_path / "m.npz"))
+    assert loaded.vertex_update == "solve" and loaded.fidelity == 0.02
+    np.testing.assert_allclose(loaded.denoise(Vn, F), solved, atol=1e-9)
+    with pytest.raises(MeshValidationError, match="vertex_update"):
+        CascadeDenoiser(vertex_update="magic")._check_params()
