@@ -390,6 +390,38 @@ class CascadeDenoiser(BaseEstimator):
             return V_s, Np
         return self._final_update(V_s, Np, ctx, its), Np
 
+    def update_to(self, V, F, normals, *, context: MeshContext | None = None) -> np.ndarray:
+        """This model's final vertex update applied to given face normals (for example ground truth).
+
+        With the true normals this bounds what the vertex update can reach
+        (the benchmark's oracle row).
+
+        Parameters
+        ----------
+        V : array_like, shape (n, 3)
+        F : array_like, shape (m, 3)
+        normals : array_like, shape (m, 3)
+            Target unit face normals.
+        context : MeshContext, optional
+
+        Returns
+        -------
+        numpy.ndarray, shape (n, 3)
+
+        Raises
+        ------
+        MeshValidationError
+            On invalid arrays.
+        """
+        from .validation import check_face_vectors
+
+        ctx = MeshContext.ensure(V, F, context)
+        V = ctx.check_vertices(V)
+        N = check_face_vectors(normals, ctx.n_faces, name="normals")
+        n = len(self.stages_) if hasattr(self, "stages_") else self.n_stages
+        its = self._vertex_iterations(n - 1, n)
+        return self._final_update(V, N, ctx, its)
+
     def select_stages(self, pairs) -> "CascadeDenoiser":
         """Choose :attr:`active_stages` on validation pairs: the stage count with the lowest final-mesh MAE.
 

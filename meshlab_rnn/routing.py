@@ -275,6 +275,13 @@ class RoutedDenoiser(BaseEstimator):
             V, ctx.F, context=ctx, vertex_iterations=vertex_iterations, return_normals=return_normals
         )
 
+    def update_to(self, V, F, normals, *, context: MeshContext | None = None) -> np.ndarray:
+        """The routed specialist's final vertex update applied to given normals (see :meth:`CascadeDenoiser.update_to`)."""
+        V, F = check_mesh(V, F)
+        ctx = MeshContext.ensure(V, F, context)
+        name, _ = self.route(V, ctx.F, context=ctx)
+        return self.experts[name].update_to(V, ctx.F, normals, context=ctx)
+
     # ------------------------------------------------------------------
     def model_card(self) -> dict:
         """JSON-able description: the router and every specialist's own card."""

@@ -131,3 +131,13 @@ def test_unfitted_routed_model_raises():
     V, F = icosphere(1)
     with pytest.raises(NotFittedError):
         RoutedDenoiser().denoise(V, F)
+
+
+def test_update_to_true_normals_bounds_the_vertex_update(routed):
+    from meshlab_rnn.geometry import face_normals
+    from meshlab_rnn.metrics import mean_angular_error
+
+    Vn, Vc, F = unseen_shape(seed=8)
+    oracle = mean_angular_error(routed.update_to(Vn, F, face_normals(Vc, F)), F, Vc)
+    assert oracle < mean_angular_error(routed.denoise(Vn, F), F, Vc)
+    assert oracle < 0.5 * mean_angular_error(Vn, F, Vc)
