@@ -117,6 +117,17 @@ class CascadeDenoiser(BaseEstimator):
         Stages used at inference (the first ``active_stages`` of the fitted
         ones); None uses all. :meth:`select_stages` sets it on validation
         pairs, so that a later stage that makes things worse is not run.
+    light_below : float or None
+        A per-mesh stop for lightly noisy meshes: when the mesh's noise
+        estimate (the median angle, in degrees, between its face normals and
+        the normals after 8 Gaussian smoothing steps) is below this, only
+        ``light_stages`` stages run and the final update is the converged
+        solve with ``light_fidelity``, which keeps more of the input's fine
+        detail. None disables it. Chosen on validation (docs/ablation.md).
+    light_stages : int
+        Stages run on a lightly noisy mesh.
+    light_fidelity : float
+        Fidelity weight of the final solve on a lightly noisy mesh.
     max_faces_per_mesh : int
         Training faces sampled from each training pair per stage.
     max_samples_per_cluster : int
@@ -156,6 +167,9 @@ class CascadeDenoiser(BaseEstimator):
         fidelity: float = 0.01,
         robust: int = 0,
         active_stages: int | None = None,
+        light_below: float | None = None,
+        light_stages: int = 1,
+        light_fidelity: float = 0.1,
         max_faces_per_mesh: int = 20_000,
         max_samples_per_cluster: int = 150_000,
         random_state: int | None = None,
@@ -181,6 +195,9 @@ class CascadeDenoiser(BaseEstimator):
         self.fidelity = fidelity
         self.robust = robust
         self.active_stages = active_stages
+        self.light_below = light_below
+        self.light_stages = light_stages
+        self.light_fidelity = light_fidelity
         self.max_faces_per_mesh = max_faces_per_mesh
         self.max_samples_per_cluster = max_samples_per_cluster
         self.random_state = random_state
@@ -205,6 +222,10 @@ class CascadeDenoiser(BaseEstimator):
         check_int(self.robust, "robust")
         if self.active_stages is not None:
             check_int(self.active_stages, "active_stages", minimum=1)
+        if self.light_below is not None:
+            check_positive(self.light_below, "light_below")
+        check_int(self.light_stages, "light_stages", minimum=1)
+        check_positive(self.light_fidelity, "light_fidelity")
         check_int(self.max_faces_per_mesh, "max_faces_per_mesh", minimum=1)
         check_int(self.max_samples_per_cluster, "max_samples_per_cluster", minimum=1)
         RNNRegressor(**self._regressor_params())._check_params()
@@ -353,12 +374,20 @@ class CascadeDenoiser(BaseEstimator):
         n = len(self.stages_)
         return n if self.active_stages is None else min(int(self.active_stages), n)
 
-    def _final_update(self, V, Np, ctx, its: int) -> np.ndarray:
+    def _final_update(self, V, Np, ctx, its: int, *, fidelity: float | None = None) -> np.ndarray:
         V_eq = update_vertices(V, ctx.F, Np, iterations=its, context=ctx) if its else V
-        if self.vertex_update == "solve":
+        if self.vertex_update == "solve" or fidelity is not None:
             # Anchored to the stage's input mesh; the Eq 13 steps only warm-start the solver.
-            return solve_vertices(V, ctx.F, Np, fidelity=self.fidelity, robust=self.robust, start=V_eq, context=ctx)
+            fid = self.fidelity if fidelity is None else fidelity
+            return solve_vertices(V, ctx.F, Np, fidelity=fid, robust=self.robust, start=V_eq, context=ctx)
         return V_eq
+
+    def _is_light(self, V, ctx) -> bool:
+        if self.light_below is None:
+            return False
+        angle = noise_angle(V, ctx)
+        log.info("noise estimate %.2f deg (light below %.2f)", angle, self.light_below)
+        return angle < self.light_below
 
     def _stages(self, V, ctx, n_stages: int):
         """Run the first ``n_stages`` stages; yield ``(s, V, Np)``: the stage's input mesh and its normals."""
@@ -384,11 +413,14 @@ class CascadeDenoiser(BaseEstimator):
         its = self._vertex_iterations(n - 1, n)
         if vertex_iterations is not None:
             its = check_int(vertex_iterations, "vertex_iterations")
+        light = self._is_light(V, ctx)
+        if light:
+            n = min(n, int(self.light_stages))
         for s, V_s, Np in self._stages(V, ctx, n):
             pass
         if not update_last:
             return V_s, Np
-        return self._final_update(V_s, Np, ctx, its), Np
+        return self._final_update(V_s, Np, ctx, its, fidelity=self.light_fidelity if light else None), Np
 
     def update_to(self, V, F, normals, *, context: MeshContext | None = None) -> np.ndarray:
         """This model's final vertex update applied to given face normals (for example ground truth).
@@ -650,6 +682,24 @@ class CascadeDenoiser(BaseEstimator):
             est.stage_selection_ = card["stage_selection"]
         est.package_version_ = card.get("package_version")
         return est
+
+
+def noise_angle(V, ctx: MeshContext, *, steps: int = 8) -> float:
+    """Median angle (degrees) between the face normals and their Gaussian-smoothed version.
+
+    A scale-free estimate of how noisy a mesh is (it also grows with the
+    surface's own detail per triangle); the router reads the same quantity.
+    """
+    from .normal_filters import FilterBank
+
+    N, ok = _unit_face_normals(V, ctx.F)
+    if not ok.any():
+        return 0.0
+    bank = FilterBank(V, ctx, ring=1)
+    Ns = N
+    for _ in range(steps):
+        Ns = bank.smooth(Ns, 1.0)
+    return float(np.median(_angles(N[ok], Ns[ok])))
 
 
 def _json_array(obj) -> np.ndarray:

@@ -196,3 +196,22 @@ def test_active_stages_and_solve_vertex_update(tiny_cascade, tmp_path):
     np.testing.assert_allclose(loaded.denoise(Vn, F), solved, atol=1e-9)
     with pytest.raises(MeshValidationError, match="vertex_update"):
         CascadeDenoiser(vertex_update="magic")._check_params()
+
+
+def test_light_noise_stop(tiny_cascade):
+    """Below light_below (the noise estimate, degrees) the cascade stops early and solves with light_fidelity."""
+    import copy
+
+    from meshlab_rnn.cascade import noise_angle
+    from meshlab_rnn.geometry import MeshContext
+
+    Vn, Vc, F = unseen_shape(seed=4, level=0.2)
+    angle = noise_angle(Vn, MeshContext(F, len(Vn)))
+    assert 0 < angle < 90
+    light = copy.deepcopy(tiny_cascade).set_params(light_below=angle + 1.0, light_stages=1, light_fidelity=0.2)
+    manual = copy.deepcopy(tiny_cascade).set_params(active_stages=1, vertex_update="solve", fidelity=0.2)
+    np.testing.assert_allclose(light.denoise(Vn, F), manual.denoise(Vn, F), atol=1e-9)
+    heavy = copy.deepcopy(tiny_cascade).set_params(light_below=angle - 1.0)
+    np.testing.assert_allclose(heavy.denoise(Vn, F), tiny_cascade.denoise(Vn, F), atol=1e-12)
+    # a clean, smooth mesh has a far smaller estimate than its noisy copy
+    assert noise_angle(Vc, MeshContext(F, len(Vc))) < angle
