@@ -1,23 +1,40 @@
 #!/usr/bin/env bash
-# Reproduces the models shipped in meshlab_rnn/models/ (see docs/models.md).
-# Run from the repository root with ../shared/data/train present and the
-# "train" extra installed (pip install torch==2.13.0 && pip install -e ".[train]").
-# Training data: the 10 clean meshes of ../shared/data/train plus 40 procedural
-# CAD-like shapes (meshlab_rnn.shapes); no benchmark mesh or object.
+# Reproduces the models shipped in meshlab_rnn/models/ (see docs/models.md and docs/ablation.md).
+# Run from the repository root with ../shared/data/train present and the "train" extra installed
+# (pip install torch==2.13.0 && pip install -e ".[train]").
+#
+# Each shipped model is a routed model: an organic and a CAD specialist cascade behind a per-mesh
+# router, all trained on the training part of validation split v2 (benchmarks/validate_routed.py):
+# the clean training meshes except the validation objects homer, cheburashka, angel and rabbit,
+# 12 procedural organic shapes (seed 500) and 24 procedural CAD shapes (seed 1234). No benchmark
+# mesh or object is used. The inference settings (final vertex update, per-mesh light-noise stop)
+# were chosen on the validation part.
+#
+#   bash benchmarks/train_models.sh [default|scan|all] [WORK_DIR]
 set -euo pipefail
 cd "$(dirname "$0")/.."
-TRAIN=../shared/data/train
-COMMON=(--procedural 40 --procedural-faces 8000 --seed 0
-        --param loss=norm --param stage_input=mesh --param stage_vertex_iterations=5 --param residual=true
-        --param final_vertex_iterations=40 --param 'descriptor={"frame_axis": "feature"}' --overwrite)
-export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
-
 which=${1:-all}
+WORK=${2:-build/models}
+mkdir -p "$WORK"
+export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
+V=benchmarks/validate_routed.py
+ORGANIC='{"descriptor": {"frame_axis": "taubin", "taubin": [1, 3, 6, 10]}}'
+CAD='{"descriptor": {"frame_axis": "feature"}}'
+ORGANIC_INFER='{"vertex_update": "solve", "fidelity": 0.01, "light_below": 22.0, "light_stages": 1, "light_fidelity": 0.1}'
+CAD_INFER='{"vertex_update": "solve", "fidelity": 0.01}'
+
+build() {  # name noise levels...
+  local name=$1 noise=$2; shift 2
+  python $V train "$WORK/${name}_organic.npz" organic --noise "$noise" --levels "$@" --params "$ORGANIC" &
+  python $V train "$WORK/${name}_cad.npz" cad --noise "$noise" --levels "$@" --params "$CAD" &
+  wait
+  python $V build "meshlab_rnn/models/${name}.npz" --organic "$WORK/${name}_organic.npz" --cad "$WORK/${name}_cad.npz" \
+    --organic-params "$ORGANIC_INFER" --cad-params "$CAD_INFER" --noise "$noise" --levels "$@"
+}
+
 if [[ $which == all || $which == default ]]; then
-  meshlab-rnn train "$TRAIN" -o meshlab_rnn/models/default.npz \
-    --noise gaussian --levels 0.1 0.2 0.3 0.5 0.7 "${COMMON[@]}" "${@:2}"
+  build default gaussian 0.1 0.2 0.3 0.5 0.7
 fi
 if [[ $which == all || $which == scan ]]; then
-  meshlab-rnn train "$TRAIN" -o meshlab_rnn/models/scan.npz \
-    --noise scan --levels 0.2 0.4 0.6 0.8 1.0 "${COMMON[@]}" "${@:2}"
+  build scan scan 0.2 0.4 0.6 0.8 1.0
 fi

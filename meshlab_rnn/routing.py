@@ -368,3 +368,44 @@ def load_any(path):
     if card.get("format") != "meshlab-rnn-model":
         raise ModelError(f"{name} is not a meshlab-rnn model")
     return CascadeDenoiser._from_arrays(arrays, card, name)
+
+
+#: CascadeDenoiser parameters that change inference only (not the learned weights).
+INFERENCE_PARAMS = ("vertex_update", "fidelity", "robust", "active_stages", "final_vertex_iterations",
+                    "light_below", "light_stages", "light_fidelity")
+
+
+def with_inference_params(model, **params):
+    """A copy of a cascade or routed model with other inference settings; ``model`` is unchanged.
+
+    Parameters
+    ----------
+    model : CascadeDenoiser or RoutedDenoiser
+    **params
+        Any of :data:`INFERENCE_PARAMS`; None values are ignored. For a routed
+        model they apply to every specialist.
+
+    Returns
+    -------
+    CascadeDenoiser or RoutedDenoiser
+
+    Raises
+    ------
+    MeshValidationError
+        On an unknown or invalid setting.
+    """
+    import copy
+
+    params = {k: v for k, v in params.items() if v is not None}
+    unknown = sorted(set(params) - set(INFERENCE_PARAMS))
+    if unknown:
+        raise MeshValidationError(f"not an inference setting: {', '.join(unknown)} (one of {', '.join(INFERENCE_PARAMS)})")
+    if not params:
+        return model
+    out = copy.copy(model)
+    if isinstance(model, RoutedDenoiser):
+        out.experts = {k: with_inference_params(m, **params) for k, m in model.experts.items()}
+        return out
+    out.set_params(**params)
+    out._check_params()
+    return out

@@ -141,3 +141,16 @@ def test_update_to_true_normals_bounds_the_vertex_update(routed):
     oracle = mean_angular_error(routed.update_to(Vn, F, face_normals(Vc, F)), F, Vc)
     assert oracle < mean_angular_error(routed.denoise(Vn, F), F, Vc)
     assert oracle < 0.5 * mean_angular_error(Vn, F, Vc)
+
+
+def test_with_inference_params_copies(routed, tiny_cascade):
+    from meshlab_rnn.routing import with_inference_params
+
+    solved = with_inference_params(routed, vertex_update="solve", fidelity=0.05)
+    assert all(m.vertex_update == "solve" and m.fidelity == 0.05 for m in solved.experts.values())
+    assert all(m.vertex_update == "eq13" for m in routed.experts.values())  # the original is unchanged
+    assert with_inference_params(tiny_cascade, fidelity=None) is tiny_cascade
+    with pytest.raises(MeshValidationError, match="inference setting"):
+        with_inference_params(tiny_cascade, hidden=3)
+    with pytest.raises(MeshValidationError, match="vertex_update"):
+        with_inference_params(tiny_cascade, vertex_update="nope")
