@@ -1,4 +1,4 @@
-"""Procedural training shapes: CAD-like solids with sharp features, and simple primitives.
+"""Procedural training shapes: CAD-like solids with sharp features, organic surfaces, and simple primitives.
 
 The training set of organic scans has few parts with sharp creases and flat
 faces, while mesh-denoising benchmarks are full of them. :func:`cad_shape`
@@ -7,6 +7,13 @@ fills the gap with random solids built by constructive solid geometry
 isotropic explicit remeshing, so that their triangles look like those of a
 scanned or benchmark mesh (near-uniform, near-equilateral) while the creases
 survive (edges sharper than ``featuredeg`` = 30 degrees are kept as features).
+
+The organic test meshes, on the other hand, are 50k-170k-face scans of
+statues with detail down to the triangle scale, and the training scans are
+few. :func:`organic_shape` adds random smooth blobs with large lobes, medium
+bumps, fine relief at a few edge lengths and rounded wrinkles, on an
+irregular triangulation, at any resolution (:func:`organic_shapes` cycles
+through :data:`ORGANIC_RESOLUTIONS`, 8k to 150k faces).
 
 Every generated shape is
 
@@ -972,14 +979,18 @@ def _build_organic(rng: np.random.Generator, target_faces: int) -> tuple[np.ndar
 def organic_shape(seed: int, *, target_faces: int = 20000) -> tuple[np.ndarray, np.ndarray]:
     """One random smooth, closed organic surface with multi-scale detail, like a statue scan.
 
-    The surface is star-shaped: along each unit direction ``u`` it lies at
-    radius ``exp(g(u))``, where the log-radius ``g`` sums an ellipsoid (semi-
-    axes 0.55 to 1 in a random frame), 2 to 6 large Gaussian lobes, medium
-    bumps, a fractal series of finer octaves down to a wavelength of 3 to 6
-    edge lengths (fine detail at about the triangle scale, stronger in some
-    regions than others), and rounded wrinkles (creases along the zero set of
-    a band noise, bending the surface by some tens of degrees, never a sharp
-    CAD edge). The triangulation is irregular, like a reconstructed scan:
+    The surface is star-shaped: along each unit direction ``u`` it lies at a
+    radius ``r(u) > 0``. The base is an ellipsoid (semi-axes 0.35 to 1 in a
+    random frame) with 3 to 8 large Gaussian lobes (bulges up to 2.2 times
+    the radius, or dents). On it lies a relief of about ``D(p)`` along the
+    ray, ``p`` the base point: medium bumps, a fractal series of finer
+    octaves down to a wavelength of 3.5 to 6 edge lengths (fine detail at
+    about the triangle scale, stronger in some regions than others), and
+    rounded wrinkles (creases along the zero set of a band noise, bending the
+    surface by some tens of degrees, never a sharp CAD edge: at 8k faces,
+    0.003 % of the edges bend by over 60 degrees on average, at most 0.03 %,
+    against 0.2 % to 5 % on CAD shapes; coarser meshes bend more per edge).
+    The triangulation is irregular, like a reconstructed scan:
     a Delaunay triangulation of jittered Fibonacci points on the sphere,
     displaced, given one pass of PyMeshLab's isotropic explicit remeshing to
     even the triangle sizes at the target length, with the vertices put back
