@@ -34,7 +34,9 @@ def render(shapes, path: str) -> None:
         n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         n /= np.linalg.norm(n, axis=1, keepdims=True)
         shade = 0.25 + 0.75 * np.clip(n @ (light / np.linalg.norm(light)), 0, 1)
-        pc = Poly3DCollection(tri, facecolors=plt.cm.gray(shade), edgecolors=(0, 0, 0, 0.08), linewidths=0.2)
+        # edges drawn on coarse meshes only: on fine ones they hide the relief
+        edges = (0, 0, 0, 0.08) if F.shape[0] <= 10000 else "none"
+        pc = Poly3DCollection(tri, facecolors=plt.cm.gray(shade), edgecolors=edges, linewidths=0.2)
         ax.add_collection3d(pc)
         ax.set_xlim(-0.5, 0.5), ax.set_ylim(-0.5, 0.5), ax.set_zlim(-0.5, 0.5)
         ax.set_box_aspect((1, 1, 1))

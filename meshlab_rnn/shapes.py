@@ -751,7 +751,7 @@ def _unit(X: np.ndarray) -> np.ndarray:
 
 
 def _band(rng: np.random.Generator, omega: float, k: int = _PLANE_WAVES, *, spread: float = 0.25) -> tuple:
-    """A band-limited isotropic noise on the sphere of unit variance: ``k`` random plane waves.
+    """A band-limited isotropic solid noise of unit variance: ``k`` random plane waves in 3-D.
 
     Returns ``(D, w, phase, amp)``: directions (k, 3), angular frequencies (k,)
     within ``omega * (1 +- spread)``, phases and amplitudes ``sqrt(2 / k)``.
@@ -762,11 +762,12 @@ def _band(rng: np.random.Generator, omega: float, k: int = _PLANE_WAVES, *, spre
     return D, w, phase, np.full(k, math.sqrt(2.0 / k))
 
 
-def _eval_band(U: np.ndarray, band: tuple) -> np.ndarray:
+def _eval_band(P: np.ndarray, band: tuple) -> np.ndarray:
+    """The noise ``band`` of :func:`_band` at points ``P`` (n, 3)."""
     D, w, phase, amp = band
-    out = np.empty(U.shape[0])
-    for s in range(0, U.shape[0], _CHUNK):
-        out[s:s + _CHUNK] = np.sin((U[s:s + _CHUNK] @ D.T) * w + phase) @ amp
+    out = np.empty(P.shape[0])
+    for s in range(0, P.shape[0], _CHUNK):
+        out[s:s + _CHUNK] = np.sin((P[s:s + _CHUNK] @ D.T) * w + phase) @ amp
     return out
 
 
