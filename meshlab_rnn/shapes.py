@@ -590,8 +590,13 @@ def _remesh(V: np.ndarray, F: np.ndarray, length: float, target_faces: int) -> t
 
     def run(length: float):
         ms = meshset_from_arrays((V, F))
+        # Every option explicit: PyMeshLab keeps the last values a process passed as the next
+        # call's defaults, so an earlier organic_shape (no surface check, no reprojection)
+        # would otherwise change these shapes. These are PyMeshLab's own defaults.
         ms.meshing_isotropic_explicit_remeshing(
-            iterations=6, targetlen=pymeshlab.PureValue(length), featuredeg=_FEATURE_DEG
+            iterations=6, targetlen=pymeshlab.PureValue(length), featuredeg=_FEATURE_DEG,
+            adaptive=False, selectedonly=False, checksurfdist=True, maxsurfdist=pymeshlab.PercentageValue(1.0),
+            splitflag=True, collapseflag=True, swapflag=True, smoothflag=True, reprojectflag=True,
         )
         ms.meshing_remove_duplicate_vertices()
         ms.meshing_remove_duplicate_faces()

@@ -388,3 +388,15 @@ def test_star_certificate_accepts_spheres_and_rejects_folds():
     assert _star_certificate(bad, F) is not None
     assert _star_certificate(V, F[:, ::-1]) is not None  # inward
     assert _star_certificate(V, np.vstack([F, F[:1]])) is not None  # covers part of the sphere twice
+
+
+def test_cad_shape_does_not_depend_on_earlier_remeshing():
+    """PyMeshLab keeps a process's last remeshing options as defaults; cad_shape passes all of its own."""
+    pytest.importorskip("manifold3d")
+    from meshlab_rnn import shapes
+
+    first = shapes.cad_shape(seed=5, target_faces=1500)
+    shapes.organic_shape(3, target_faces=2000)  # remeshes without surface check or reprojection
+    again = shapes.cad_shape(seed=5, target_faces=1500)
+    np.testing.assert_array_equal(first[0], again[0])
+    np.testing.assert_array_equal(first[1], again[1])
