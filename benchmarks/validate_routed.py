@@ -68,27 +68,33 @@ def organic_val(n=4):
     return organic_shapes(n, seed=900, target_faces=[20000, 60000]) if n else []
 
 
-def val_pairs(va_real, va_cad, va_org=()):
+#: Validation levels of scan noise (the scan model trains on 0.2-1.0), both groups.
+SCAN_LEVELS = (0.2, 0.4, 0.6)
+
+
+def val_pairs(va_real, va_cad, va_org=(), *, noise="gaussian"):
     """Validation pairs ``((V_noisy, V_clean, F), "group:name@level")``."""
     from meshlab_rnn.training import synthesize_pairs
 
+    org_levels, cad_levels = (ORG_LEVELS, CAD_LEVELS) if noise == "gaussian" else (SCAN_LEVELS, SCAN_LEVELS)
+    kw = dict(seeds=(99,), noise=noise)
     out = []
     for name, V, F in va_real:
-        for lv in ORG_LEVELS:
-            out.append((synthesize_pairs([(V, F)], levels=(lv,), seeds=(99,), random_state=11)[0], f"org:{name}@{lv}"))
+        for lv in org_levels:
+            out.append((synthesize_pairs([(V, F)], levels=(lv,), random_state=11, **kw)[0], f"org:{name}@{lv}"))
     for i, (V, F) in enumerate(va_org):
-        for lv in ORG_LEVELS:
-            out.append((synthesize_pairs([(V, F)], levels=(lv,), seeds=(99,), random_state=13)[0], f"org:proc{i}@{lv}"))
+        for lv in org_levels:
+            out.append((synthesize_pairs([(V, F)], levels=(lv,), random_state=13, **kw)[0], f"org:proc{i}@{lv}"))
     for i, (V, F) in enumerate(va_cad):
-        for lv in CAD_LEVELS:
-            out.append((synthesize_pairs([(V, F)], levels=(lv,), seeds=(99,), random_state=11)[0], f"cad:cad{i}@{lv}"))
+        for lv in cad_levels:
+            out.append((synthesize_pairs([(V, F)], levels=(lv,), random_state=11, **kw)[0], f"cad:cad{i}@{lv}"))
     return out
 
 
-def all_val():
+def all_val(noise="gaussian"):
     _, va = real_split()
     _, vc = cad_split()
-    return val_pairs(va, vc, organic_val())
+    return val_pairs(va, vc, organic_val(), noise=noise)
 
 
 def cmd_train(args):
@@ -135,7 +141,7 @@ def cmd_score(args):
 
     model = load_model(args.model)
     rows = {}
-    for (Vn, Vc, F), name in all_val():
+    for (Vn, Vc, F), name in all_val(args.noise):
         t = time.perf_counter()
         G = face_normals(Vc, F)
         r = {"noisy": mean_angular_error(Vn, F, Vc), "normals": [], "mesh": {k: [] for k in FINALS}}
@@ -167,7 +173,7 @@ def cmd_baselines(args):
         name, params = SMOOTHER_DEFAULTS[k]
         fns[k] = (lambda f: lambda V, F: f(V, F)[0])(_smoother(name, params))
     rows = {}
-    for (Vn, Vc, F), name in all_val():
+    for (Vn, Vc, F), name in all_val(args.noise):
         rows[name] = {"noisy": mean_angular_error(Vn, F, Vc), **{k: mean_angular_error(fn(Vn, F), F, Vc) for k, fn in fns.items()}}
         print(name, {k: round(v, 2) for k, v in rows[name].items()}, flush=True)
     Path(args.out).write_text(json.dumps(rows))
@@ -212,9 +218,10 @@ def cmd_build(args):
         experts[name] = m
     tr, _ = real_split()
     kw = dict(levels=tuple(args.levels), seeds=(0,), noise=args.noise)
+    cad = cad_split()[0]
     labelled = [(p, "organic") for p in synthesize_pairs([(V, F) for _, V, F in tr], random_state=7, **kw)]
     labelled += [(p, "organic") for p in synthesize_pairs(organic_train(args.organic_shapes), random_state=9, **kw)]
-    labelled += [(p, "cad") for p in synthesize_pairs(cad_split()[0], random_state=8, **kw)]
+    labelled += [(p, "cad") for p in synthesize_pairs(cad, random_state=8, **kw)]
     X = np.array([route_features(Vn, F) for (Vn, _, F), _ in labelled])
     y = np.array([lab for _, lab in labelled])
     router = MeshRouter().fit(X, y)
@@ -298,9 +305,11 @@ def main(argv=None):
     p = sub.add_parser("score")
     p.add_argument("model")
     p.add_argument("out")
+    p.add_argument("--noise", default="gaussian", choices=("gaussian", "scan"))
     p.set_defaults(fn=cmd_score)
     p = sub.add_parser("baselines")
     p.add_argument("out")
+    p.add_argument("--noise", default="gaussian", choices=("gaussian", "scan"))
     p.set_defaults(fn=cmd_baselines)
     p = sub.add_parser("router")
     p.add_argument("out")
