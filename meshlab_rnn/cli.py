@@ -391,7 +391,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("output", metavar="OUT")
     _model_arg(p)
     p.add_argument("--method", choices=METHODS, default="rnn",
-                   help="rnn: learned cascade (default); bnf/gnf: bilateral/guided normal filtering")
+                   help="rnn: learned cascade (default); bnf: bilateral normal filtering; "
+                   "gnf: guided mesh normal filtering (Zhang et al. 2015)")
     p.add_argument("--vertex-iterations", type=int, default=None, metavar="N",
                    help="vertex-update iterations (default: the method's own)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing OUT")

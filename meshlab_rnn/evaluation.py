@@ -317,8 +317,10 @@ def build_methods(methods=None, models=None) -> list[Method]:
         out.append(Method("bnf", "BNF", "classical", lambda V, F: (denoise_bnf(V, F), None), classical,
                           "bilateral normal filtering + Eq 13 (meshlab_rnn.classical.denoise_bnf defaults)"))
     if "gnf" in methods:
-        out.append(Method("gnf", "GNF", "classical", lambda V, F: (denoise_gnf(V, F), None), classical,
-                          "guided normal filtering + Eq 13 (meshlab_rnn.classical.denoise_gnf defaults)"))
+        gnf = dict(sigma_s=1.0, sigma_r=0.35, normal_iterations=20, vertex_iterations=10, radius=2.0)
+        out.append(Method("gnf", "GNF", "classical", lambda V, F: (denoise_gnf(V, F), None), gnf,
+                          "guided mesh normal filtering (Zhang et al. 2015) with Eq 13 after each pass "
+                          "(meshlab_rnn.classical.denoise_gnf, GuidedDenoising's defaults)"))
     labels = {"laplacian": "Laplacian", "taubin": "Taubin", "two_step": "Two-step"}
     for k in ("laplacian", "taubin", "two_step"):
         if k in methods:

@@ -579,9 +579,12 @@ def apply_coord_guided_normal_denoising(
     vertex_iterations: int = 10,
     selected: bool = False,
 ) -> dict:
-    """Guided normal filtering (GNF) and vertex update, in place on the current mesh.
+    """Guided mesh normal filtering (GNF, Zhang et al. 2015) and vertex update, in place on the current mesh.
 
-    Parameters and returned dict as for :func:`apply_coord_bilateral_normal_denoising`.
+    Each normal-filter pass is followed by ``vertex_iterations`` of the vertex
+    update (:func:`meshlab_rnn.classical.denoise_gnf`). Parameters and returned
+    dict as for :func:`apply_coord_bilateral_normal_denoising`; ``sigma_r`` is
+    on guidance-normal differences.
 
     Raises
     ------
