@@ -254,3 +254,40 @@ def test_one_filter_pass_matches_the_definition():
                 ref[i] += A[j] * np.exp(-d**2 / (2 * sigma_s**2) - np.sum((G[i] - G[j]) ** 2) / (2 * sigma_r**2)) * N[j]
     ref /= np.linalg.norm(ref, axis=1, keepdims=True)
     np.testing.assert_allclose(guided_mesh_normals(Vn, F, iterations=1), ref, atol=1e-12)
+
+
+def test_benchmark_script_on_a_generated_case(tmp_path):
+    # benchmarks/classical.py end to end on a generated cube named like a bench case (not the real mesh)
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from meshlab_rnn.io import save_mesh
+
+    V, F = box(4)
+    data = tmp_path / "data"
+    save_mesh(data / "cube" / "clean.ply", V, F)
+    save_mesh(data / "cube" / "noisy.ply", gaussian_noise(V, F, level=0.2, seed=1), F)
+    row = "Fandisk (Gaussian 0.2)"
+    (data / "manifest.json").write_text(json.dumps({"bench": [
+        {"case": "fandisk_n2", "clean": "cube/clean.ply", "noisy": "cube/noisy.ply", "paper_row": row}]}))
+    methods = ["BNF", "GNF", "L0", "CNR", "RFD", "DNF", "GCN", "OURS"]
+    tables = {"methods": methods, "mae_deg": {row: [2.0, 2.2, 5, 1.8, 2, 4, 1.6, 1.7]},
+              "hausdorff": {row: [0.8] * 8},
+              "seconds": {"columns": ["vertices", "faces", "edges", *methods], "Fandisk": [1, 2, 3] + [1.0] * 8}}
+    (tmp_path / "tables.json").write_text(json.dumps(tables))
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "classical.py"
+    r = subprocess.run([sys.executable, str(script), "--data", str(data), "--tables", str(tmp_path / "tables.json"),
+                        "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    rep = json.loads((tmp_path / "out" / "classical.json").read_text())
+    case = rep["cases"][0]
+    assert case["noisy"]["mae"] > case["GNF"]["mae"] and case["noisy"]["mae"] > case["BNF"]["mae"]
+    assert case["GJF"]["seconds"] > 0
+    assert case["paper"]["mae_deg_GNF"] == 2.2 and "mae_deg_GJF" not in case["paper"]
+    assert rep["meta"]["parameters"]["GNF"]["radius"] == 2.0
+    md = (tmp_path / "out" / "classical.md").read_text()
+    met = "yes" if case["GNF"]["mae"] <= 2.5 else "no"
+    assert f"| fandisk_n2 | {case['GNF']['mae']:.3f} | <= 2.5 | 2.200 | {met} |" in md
+    assert "| case | faces | noisy | BNF | GNF | GJF | paper BNF | paper GNF |" in md
