@@ -59,8 +59,6 @@ class _PatchTopology:
         m = ctx.n_faces
         self.indptr, self.indices = ctx.face_ring(1)
         self.rows = MeshContext.rows_of(self.indptr)
-        # Row j of this matrix is patch P_j; its data is overwritten with areas per call.
-        self.patches = sp.csr_matrix((np.ones(self.indices.size), self.indices, self.indptr), shape=(m, m))
         # Patches grouped by size so each group is a dense (faces, size) index block, no padding.
         sizes = np.diff(self.indptr)
         self.groups = []
@@ -73,7 +71,7 @@ class _PatchTopology:
         # Inner edges: an edge-adjacent pair (a, b) is inside P_j iff j is in both 1-rings.
         self.pairs = ctx.edge_adjacent_pairs
         if len(self.pairs):
-            P = self.patches.astype(bool)
+            P = sp.csr_matrix((np.ones(self.indices.size, bool), self.indices, self.indptr), shape=(m, m))
             inside = P[self.pairs[:, 0]].multiply(P[self.pairs[:, 1]]).T.tocsr()  # (m, pairs)
             inside.sum_duplicates()
             self.edge_indptr, self.edge_indices = inside.indptr, inside.indices
@@ -117,14 +115,15 @@ class _PatchTopology:
         peak = np.zeros(N.shape[0])
         if self.edge_indices.size:
             peak[has] = np.maximum.reduceat(tv[self.edge_indices], self.edge_indptr[:-1][has])
-        np.divide(peak, total + eps, out=R)
+        # eps = 0 is allowed: a patch without variation then has R = 0, not 0 / 0.
+        np.divide(peak, total + eps, out=R, where=(total + eps) > 0)
         return R
 
     def guidance(self, N: np.ndarray, valid: np.ndarray, areas: np.ndarray, eps: float):
         """Guidance normals (m, 3) and the consistency ``H`` (m,) of every patch."""
         H = self.largest_difference(N, valid) * self.edge_saliency(N, valid, eps)
-        W = self.patches
-        W.data[:] = areas[self.indices]
+        # Row j is patch P_j weighted by area; a new matrix per call keeps a shared context thread-safe.
+        W = sp.csr_matrix((areas[self.indices], self.indices, self.indptr), shape=(N.shape[0],) * 2)
         mean = normalize_rows(W @ N)[0]
         # Per face, the first candidate (in face order) of least H.
         h = H[self.indices]

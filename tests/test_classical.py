@@ -291,3 +291,10 @@ def test_benchmark_script_on_a_generated_case(tmp_path):
     met = "yes" if case["GNF"]["mae"] <= 2.5 else "no"
     assert f"| fandisk_n2 | {case['GNF']['mae']:.3f} | <= 2.5 | 2.200 | {met} |" in md
     assert "| case | faces | noisy | BNF | GNF | GJF | paper BNF | paper GNF |" in md
+
+
+def test_guidance_with_eps_zero_on_a_plane():
+    V, F = grid(6)
+    G, H = patch_guidance_normals(V, F, eps=0.0, return_consistency=True)
+    np.testing.assert_allclose(G, np.tile([0.0, 0.0, 1.0], (len(F), 1)), atol=1e-12)
+    assert np.isfinite(H).all()
