@@ -17,6 +17,7 @@ Usage::
 
     python benchmarks/classical.py                 # ../shared/data, writes docs/classical.{md,json}
     python benchmarks/classical.py --data DIR --no-write
+    python benchmarks/classical.py --jobs 4        # cases in 4 processes
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import os
 import statistics
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -101,14 +103,16 @@ def run_case(data: Path, case: dict) -> dict:
         },
     }
     for name, fn in METHODS.items():
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         Vd = fn(Vn, F, **PARAMS[name])  # cold: the topology context is built inside
-        sec = time.perf_counter() - t0
+        sec, cpu = time.perf_counter() - t0, time.process_time() - c0
         res[name] = {
             "mae": mean_angular_error(Vd, F, Vc),
             "vertex_hausdorff": vertex_hausdorff(Vd, Vc),
             "surface_hausdorff": surface_hausdorff(Vd, F, Vc, F),
             "seconds": sec,
+            # CPU seconds of this process: on a shared machine, wall seconds include waiting for a core.
+            "cpu_seconds": cpu,
         }
     return res
 
@@ -232,20 +236,28 @@ def markdown(results: list[dict], speed: dict | None, meta: dict) -> str:
     L.append("")
     L.append("## Seconds (whole denoiser, cold: topology built inside)")
     L.append("")
-    L.append("| case | faces | BNF s | GNF s | GJF s | paper BNF s | paper GNF s |")
-    L.append("|---|---:|---:|---:|---:|---:|---:|")
+    L.append(
+        f"Wall seconds, with the cases run in {meta.get('jobs', 1)} process(es) at once on the shared machine "
+        "(waiting for a core included), and GNF's CPU seconds (time.process_time, one thread), which "
+        "is what it costs on an idle core."
+    )
+    L.append("")
+    L.append("| case | faces | BNF s | GNF s | GJF s | GNF CPU s | paper BNF s | paper GNF s |")
+    L.append("|---|---:|---:|---:|---:|---:|---:|---:|")
     for r in results:
         p = r["paper"]
         L.append(
             f"| {r['case']} | {r['faces']:,} | {r['BNF']['seconds']:.2f} | {r['GNF']['seconds']:.2f} | "
-            f"{r['GJF']['seconds']:.2f} | {_f(p['seconds_BNF'], '{:.2f}')} | {_f(p['seconds_GNF'], '{:.2f}')} |"
+            f"{r['GJF']['seconds']:.2f} | {_f(r['GNF'].get('cpu_seconds'), '{:.2f}')} | "
+            f"{_f(p['seconds_BNF'], '{:.2f}')} | {_f(p['seconds_GNF'], '{:.2f}')} |"
         )
     L.append("")
     if "nicolo_n1" in by_case:
         r = by_case["nicolo_n1"]
         L.append(
-            f"GNF on nicolo_n1 ({r['faces']:,} faces): **{r['GNF']['seconds']:.1f} s** for the whole denoiser "
-            "(20 guidance + filter passes and 200 vertex iterations, numpy/scipy.sparse on one process); "
+            f"GNF on nicolo_n1 ({r['faces']:,} faces): **{r['GNF']['cpu_seconds']:.1f} CPU s** "
+            f"({r['GNF']['seconds']:.1f} s wall on the shared machine) for the whole denoiser "
+            "(20 guidance + filter passes and 200 vertex iterations, numpy/scipy.sparse, one thread); "
             f"the paper's Table 3 gives {_f(r['paper']['seconds_GNF'], '{:.2f}')} s on its own machine."
         )
         L.append("")
@@ -332,6 +344,7 @@ def main(argv=None) -> int:
     ap.add_argument("--tables", type=Path, default=None, help="paper tables.json (default DATA/../paper/tables.json)")
     ap.add_argument("--out", type=Path, default=ROOT / "docs", help="where classical.md / classical.json go")
     ap.add_argument("--no-write", action="store_true", help="print only")
+    ap.add_argument("--jobs", type=int, default=1, help="cases run in this many processes at once (default 1)")
     args = ap.parse_args(argv)
 
     manifest_path = args.data / "manifest.json"
@@ -348,19 +361,20 @@ def main(argv=None) -> int:
     )
     print(cols)
     results = []
-    for case in manifest["bench"]:
-        r = run_case(args.data, case)
-        r["paper"] = _paper(tables, case.get("paper_row"))
-        results.append(r)
-        p = r["paper"]
-        print(
-            f"{r['case']:16s} {r['faces']:7d} {r['noisy']['mae']:7.3f} {r['BNF']['mae']:7.3f} {r['GNF']['mae']:7.3f} "
-            f"{r['GJF']['mae']:7.3f} {_f(p['mae_deg_BNF']):>7s} {_f(p['mae_deg_GNF']):>7s} "
-            f"{r['BNF']['vertex_hausdorff']:9.4g} {r['GNF']['vertex_hausdorff']:9.4g} "
-            f"{r['BNF']['surface_hausdorff']:9.4g} {r['GNF']['surface_hausdorff']:9.4g} "
-            f"{r['BNF']['seconds']:6.2f} {r['GNF']['seconds']:6.2f}",
-            flush=True,
-        )
+    with ProcessPoolExecutor(max(1, args.jobs)) as pool:
+        done = pool.map(run_case, [args.data] * len(manifest["bench"]), manifest["bench"])
+        for case, r in zip(manifest["bench"], done):
+            r["paper"] = _paper(tables, case.get("paper_row"))
+            results.append(r)
+            p = r["paper"]
+            print(
+                f"{r['case']:16s} {r['faces']:7d} {r['noisy']['mae']:7.3f} {r['BNF']['mae']:7.3f} {r['GNF']['mae']:7.3f} "
+                f"{r['GJF']['mae']:7.3f} {_f(p['mae_deg_BNF']):>7s} {_f(p['mae_deg_GNF']):>7s} "
+                f"{r['BNF']['vertex_hausdorff']:9.4g} {r['GNF']['vertex_hausdorff']:9.4g} "
+                f"{r['BNF']['surface_hausdorff']:9.4g} {r['GNF']['surface_hausdorff']:9.4g} "
+                f"{r['BNF']['seconds']:6.2f} {r['GNF']['seconds']:6.2f}",
+                flush=True,
+            )
 
     speed = None
     nicolo = [c for c in manifest["bench"] if c["case"] == "nicolo_n1"]
@@ -377,6 +391,7 @@ def main(argv=None) -> int:
         "machine": machine_description(),
         "parameters": PARAMS | {"sigma_s_meaning": "x mean adjacent-centroid distance", "radius_meaning": "same"},
         "data": str(args.data),
+        "jobs": max(1, args.jobs),
     }
     if not args.no_write:
         args.out.mkdir(parents=True, exist_ok=True)
