@@ -1,21 +1,23 @@
 #!/usr/bin/env python
-"""Benchmark the classical baselines (BNF, GNF) on every bench case of ``shared/data``.
+"""Benchmark the classical baselines (BNF, GNF, GJF) on every bench case of ``shared/data``.
 
-Runs :func:`meshlab_rnn.classical.denoise_bnf` and :func:`~meshlab_rnn.classical.denoise_gnf`
-with the reference defaults (sigma_r 0.35, 20 normal iterations, 10 vertex
-iterations, sigma_s = 1 x the mean adjacent-centroid distance, vertex 1-ring)
+Runs :func:`meshlab_rnn.classical.denoise_bnf` (bilateral normal filtering),
+:func:`~meshlab_rnn.classical.denoise_gnf` (Zhang et al. 2015's guided mesh normal
+filtering, with the defaults of the authors' GuidedDenoising program) and
+:func:`~meshlab_rnn.classical.denoise_gjf` (the paper's Eq 4-5 guided joint filter)
 on each case of ``manifest.json``'s ``bench`` list, and prints MAE (Eq 14),
 vertex Hausdorff (Eq 15-16), PyMeshLab surface Hausdorff and seconds, next to
 the paper's BNF / GNF columns where the case has a ``paper_row`` in the tables.
 It also times ``bilateral_normals`` (20 iterations, cold: topology included) on
 ``nicolo_n1``.
 
-Nothing here is tuned: the parameters are the fixed reference defaults.
+Nothing here is tuned: the parameters are the fixed reference defaults (``PARAMS``).
 
 Usage::
 
     python benchmarks/classical.py                 # ../shared/data, writes docs/classical.{md,json}
     python benchmarks/classical.py --data DIR --no-write
+    python benchmarks/classical.py --jobs 4        # cases in 4 processes
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import os
 import statistics
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -35,14 +38,23 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from meshlab_rnn.evaluation import machine_description  # noqa: E402
-from meshlab_rnn.classical import denoise_bnf, denoise_gnf  # noqa: E402
+from meshlab_rnn.classical import denoise_bnf, denoise_gjf, denoise_gnf  # noqa: E402
 from meshlab_rnn.geometry import MeshContext  # noqa: E402
 from meshlab_rnn.io import load_mesh  # noqa: E402
 from meshlab_rnn.metrics import mean_angular_error, surface_hausdorff, vertex_hausdorff  # noqa: E402
 from meshlab_rnn.normal_filters import bilateral_normals  # noqa: E402
 
-DEFAULTS = {"sigma_s": 1.0, "sigma_r": 0.35, "normal_iterations": 20, "vertex_iterations": 10, "ring": 1}
-METHODS = {"BNF": denoise_bnf, "GNF": denoise_gnf}
+_TWO_STEP = {"sigma_s": 1.0, "sigma_r": 0.35, "normal_iterations": 20, "vertex_iterations": 10, "ring": 1}
+PARAMS = {
+    "BNF": _TWO_STEP,
+    # GuidedDenoising's local scheme: Eq 13 after every one of the 20 filter passes.
+    "GNF": {"sigma_s": 1.0, "sigma_r": 0.35, "normal_iterations": 20, "vertex_iterations": 10, "radius": 2.0},
+    "GJF": _TWO_STEP,
+}
+METHODS = {"BNF": denoise_bnf, "GNF": denoise_gnf, "GJF": denoise_gjf}
+PAPER_COLUMNS = ("BNF", "GNF")  # the paper has no column for the Eq 4-5 filter on its own
+# Issue 8's targets for GNF: the paper's GNF column within about 15% (final mesh MAE, degrees).
+GNF_TARGETS = {"fandisk_n2": 2.5, "trim-star_n2": 8.0, "nicolo_n1": 6.6, "bunny_hi_n3": 8.2}
 DASH = "—"
 
 
@@ -50,9 +62,9 @@ def _paper(tables: dict, row: str | None) -> dict:
     """The paper's BNF / GNF numbers for an exact row name, or None entries."""
     out = {"row_found": False}
     for key in ("mae_deg", "hausdorff"):
-        for m in METHODS:
+        for m in PAPER_COLUMNS:
             out[f"{key}_{m}"] = None
-    for m in METHODS:
+    for m in PAPER_COLUMNS:
         out[f"seconds_{m}"] = None
     if row is None or row not in tables["mae_deg"]:
         return out
@@ -61,12 +73,12 @@ def _paper(tables: dict, row: str | None) -> dict:
     for key in ("mae_deg", "hausdorff"):
         vals = tables[key].get(row)
         if vals is not None:
-            for m in METHODS:
+            for m in PAPER_COLUMNS:
                 out[f"{key}_{m}"] = vals[methods.index(m)]
     short = row.split(" (")[0]
     sec = tables["seconds"]
     if short in sec:
-        for m in METHODS:
+        for m in PAPER_COLUMNS:
             out[f"seconds_{m}"] = sec[short][sec["columns"].index(m)]
     return out
 
@@ -91,14 +103,16 @@ def run_case(data: Path, case: dict) -> dict:
         },
     }
     for name, fn in METHODS.items():
-        t0 = time.perf_counter()
-        Vd = fn(Vn, F, **DEFAULTS)  # cold: the topology context is built inside
-        sec = time.perf_counter() - t0
+        t0, c0 = time.perf_counter(), time.process_time()
+        Vd = fn(Vn, F, **PARAMS[name])  # cold: the topology context is built inside
+        sec, cpu = time.perf_counter() - t0, time.process_time() - c0
         res[name] = {
             "mae": mean_angular_error(Vd, F, Vc),
             "vertex_hausdorff": vertex_hausdorff(Vd, Vc),
             "surface_hausdorff": surface_hausdorff(Vd, F, Vc, F),
             "seconds": sec,
+            # CPU seconds of this process: on a shared machine, wall seconds include waiting for a core.
+            "cpu_seconds": cpu,
         }
     return res
 
@@ -139,28 +153,62 @@ def _g(x):
 
 def markdown(results: list[dict], speed: dict | None, meta: dict) -> str:
     L = []
-    L.append("# Classical baselines: BNF and GNF on the bench set")
+    L.append("# Classical baselines: BNF, GNF and GJF on the bench set")
     L.append("")
     L.append(f"Generated by `python benchmarks/classical.py` on {meta['date']}.  ")
     L.append(f"Machine: {meta['machine']}.")
     L.append("")
     L.append(
-        "Parameters (the fixed reference defaults, not tuned on any case): sigma_r = 0.35, 20 normal "
-        "iterations, 10 vertex iterations (Eq 13), sigma_s = 1 x the mean distance between centroids of "
-        "edge-adjacent faces, vertex 1-ring face neighbourhood. Paper numbers are from "
-        "`shared/paper/tables.json` (Tables 1-3), matched by the case's exact `paper_row`; "
-        f"{DASH} where the case has no row in the tables."
+        "Methods and parameters (fixed reference defaults, not tuned on any case; sigma_s and the radius "
+        "in units of the mean distance between centroids of edge-adjacent faces):"
+    )
+    L.append("")
+    L.append(
+        "- **BNF**: bilateral normal filtering (Zheng et al. 2011, paper Eq 3), sigma_s = 1, sigma_r = 0.35, "
+        "vertex 1-ring neighbourhood, 20 normal iterations, then 10 vertex iterations (Eq 13)."
+    )
+    L.append(
+        "- **GNF**: guided mesh normal filtering (Zhang et al. 2015, `meshlab_rnn.guided`) with the defaults "
+        "of the authors' GuidedDenoising program: each face's guidance is the area-weighted mean normal of "
+        "the most consistent vertex-1-ring patch containing it; joint bilateral filter over the faces within "
+        "radius 2, sigma_s = 1 (of the current mesh), sigma_r = 0.35; 20 passes, each followed by 10 vertex "
+        "iterations (Eq 13), guidance recomputed from the moved mesh."
+    )
+    L.append(
+        "- **GJF**: the paper's guided joint filter (Eq 4-5), whose guidance is the plain Gaussian-weighted "
+        "mean normal (what this table called GNF before); parameters as BNF. The paper has no column for it."
+    )
+    L.append("")
+    L.append(
+        "Paper numbers are from `shared/paper/tables.json` (Tables 1-3), matched by the case's exact "
+        f"`paper_row`; {DASH} where the case has no row in the tables."
     )
     L.append("")
     L.append("## Mean angular error (degrees, Eq 14)")
     L.append("")
-    L.append("| case | faces | noisy | BNF | GNF | paper BNF | paper GNF |")
-    L.append("|---|---:|---:|---:|---:|---:|---:|")
+    L.append("| case | faces | noisy | BNF | GNF | GJF | paper BNF | paper GNF |")
+    L.append("|---|---:|---:|---:|---:|---:|---:|---:|")
     for r in results:
         p = r["paper"]
         L.append(
             f"| {r['case']} | {r['faces']:,} | {r['noisy']['mae']:.3f} | {r['BNF']['mae']:.3f} | "
-            f"{r['GNF']['mae']:.3f} | {_f(p['mae_deg_BNF'])} | {_f(p['mae_deg_GNF'])} |"
+            f"{r['GNF']['mae']:.3f} | {r['GJF']['mae']:.3f} | {_f(p['mae_deg_BNF'])} | {_f(p['mae_deg_GNF'])} |"
+        )
+    L.append("")
+    L.append("## GNF against the paper's GNF column")
+    L.append("")
+    L.append("Targets of issue 8 (the paper's GNF within about 15%), final mesh MAE in degrees:")
+    L.append("")
+    L.append("| case | GNF | target | paper GNF | met |")
+    L.append("|---|---:|---:|---:|---|")
+    by_case = {r["case"]: r for r in results}
+    for case, target in GNF_TARGETS.items():
+        if case not in by_case:
+            continue
+        r = by_case[case]
+        L.append(
+            f"| {case} | {r['GNF']['mae']:.3f} | <= {target} | {_f(r['paper']['mae_deg_GNF'])} | "
+            f"{'yes' if r['GNF']['mae'] <= target else 'no'} |"
         )
     L.append("")
     L.append("## Hausdorff distance (mesh units)")
@@ -173,29 +221,46 @@ def markdown(results: list[dict], speed: dict | None, meta: dict) -> str:
     L.append("")
     L.append(
         "| case | noisy vertex | noisy surface | BNF vertex | BNF surface | GNF vertex | GNF surface "
-        "| paper BNF | paper GNF |"
+        "| GJF vertex | GJF surface | paper BNF | paper GNF |"
     )
-    L.append("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    L.append("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in results:
         p = r["paper"]
         L.append(
             f"| {r['case']} | {_g(r['noisy']['vertex_hausdorff'])} | {_g(r['noisy']['surface_hausdorff'])} | "
             f"{_g(r['BNF']['vertex_hausdorff'])} | {_g(r['BNF']['surface_hausdorff'])} | "
             f"{_g(r['GNF']['vertex_hausdorff'])} | {_g(r['GNF']['surface_hausdorff'])} | "
+            f"{_g(r['GJF']['vertex_hausdorff'])} | {_g(r['GJF']['surface_hausdorff'])} | "
             f"{_g(p['hausdorff_BNF'])} | {_g(p['hausdorff_GNF'])} |"
         )
     L.append("")
     L.append("## Seconds (whole denoiser, cold: topology built inside)")
     L.append("")
-    L.append("| case | faces | BNF s | GNF s | paper BNF s | paper GNF s |")
-    L.append("|---|---:|---:|---:|---:|---:|")
+    L.append(
+        f"Wall seconds, with the cases run in {meta.get('jobs', 1)} process(es) at once on the shared machine "
+        "(waiting for a core included), and GNF's CPU seconds (time.process_time, one thread), which "
+        "is what it costs on an idle core."
+    )
+    L.append("")
+    L.append("| case | faces | BNF s | GNF s | GJF s | GNF CPU s | paper BNF s | paper GNF s |")
+    L.append("|---|---:|---:|---:|---:|---:|---:|---:|")
     for r in results:
         p = r["paper"]
         L.append(
             f"| {r['case']} | {r['faces']:,} | {r['BNF']['seconds']:.2f} | {r['GNF']['seconds']:.2f} | "
+            f"{r['GJF']['seconds']:.2f} | {_f(r['GNF'].get('cpu_seconds'), '{:.2f}')} | "
             f"{_f(p['seconds_BNF'], '{:.2f}')} | {_f(p['seconds_GNF'], '{:.2f}')} |"
         )
     L.append("")
+    if "nicolo_n1" in by_case:
+        r = by_case["nicolo_n1"]
+        L.append(
+            f"GNF on nicolo_n1 ({r['faces']:,} faces): **{r['GNF']['cpu_seconds']:.1f} CPU s** "
+            f"({r['GNF']['seconds']:.1f} s wall on the shared machine) for the whole denoiser "
+            "(20 guidance + filter passes and 200 vertex iterations, numpy/scipy.sparse, one thread); "
+            f"the paper's Table 3 gives {_f(r['paper']['seconds_GNF'], '{:.2f}')} s on its own machine."
+        )
+        L.append("")
     if speed is not None:
         ok = "meets" if speed["cold_seconds_median"] < speed["target_seconds"] else "MISSES"
         L.append("## BNF speed")
@@ -230,14 +295,20 @@ def markdown(results: list[dict], speed: dict | None, meta: dict) -> str:
         "`trim-star_n5`) the fixed sigma_r = 0.35 takes much of the noise for features and BNF keeps it; "
         "the paper's figures for those cases are not in its tables, so there is nothing to compare with."
     )
+    gnf_vs_gjf = [r for r in results if r["GNF"]["mae"] < r["GJF"]["mae"]]
     L.append(
-        "- **GNF is not Zhang et al.'s GNF.** Our guided filter uses the paper's Eq 5 guidance, a "
-        "Gaussian-weighted mean normal over the 1-ring, not the patch-consistency guidance of Zhang et al. "
-        "(the normal of the most consistent patch). A mean normal is itself averaged across a crease, so the "
-        "range weights of Eq 4 no longer separate the two sides: GNF blurs sharp CAD edges and is far worse "
-        "than BNF on fandisk and trim-star at moderate noise (about 11-12 degrees against the paper's ~2-7), "
-        "while the paper's GNF is close to its BNF. The same smoothing makes our GNF more robust than BNF to "
-        "strong noise (fandisk_n6/n9, trim-star_n5) and on the organic meshes it is on par with BNF."
+        "- **GNF** is Zhang et al.'s filter with the authors' published defaults. Choosing each face's "
+        "guidance from the most consistent patch that contains it keeps a face next to a crease guided by "
+        "its own side, so the range weights separate the two sides of sharp edges. It beats the Eq 4-5 "
+        f"filter (GJF) on {len(gnf_vs_gjf)} of {len(results)} cases. Like the original it can take the "
+        "facets of a coarse, curved tessellation, or strong noise, for features and flatten them into "
+        "larger planar pieces; GuidedDenoising's per-mesh parameter choice (which the paper's runs may have "
+        "used) is not reproduced here."
+    )
+    L.append(
+        "- **GJF** (the paper's Eq 4-5 filter) takes its guidance from a mean normal that is itself "
+        "averaged across a crease, so its range weights do not separate the two sides: it blurs sharp CAD "
+        "edges (fandisk, trim-star) but is robust to strong noise and on par with BNF on organic meshes."
     )
     L.append(
         "- **Not all noisy inputs are the paper's.** The noise of `gargoyle_n2`, `fandisk_n2`, `fandisk_n9` "
@@ -260,7 +331,7 @@ def markdown(results: list[dict], speed: dict | None, meta: dict) -> str:
         f"(peer-comparison inputs) have none either: {DASH}."
     )
     L.append(
-        "- **Timing.** Our seconds are on the machine above with a vectorised float32 filter; the paper's "
+        "- **Timing.** Our seconds are on the machine above with vectorised numpy/scipy filters; the paper's "
         "Table 3 is on its own hardware and implementation."
     )
     L.append("")
@@ -273,6 +344,7 @@ def main(argv=None) -> int:
     ap.add_argument("--tables", type=Path, default=None, help="paper tables.json (default DATA/../paper/tables.json)")
     ap.add_argument("--out", type=Path, default=ROOT / "docs", help="where classical.md / classical.json go")
     ap.add_argument("--no-write", action="store_true", help="print only")
+    ap.add_argument("--jobs", type=int, default=1, help="cases run in this many processes at once (default 1)")
     args = ap.parse_args(argv)
 
     manifest_path = args.data / "manifest.json"
@@ -284,24 +356,25 @@ def main(argv=None) -> int:
     tables = json.loads(tables_path.read_text())
 
     cols = (
-        f"{'case':16s} {'faces':>7s} {'noisy':>7s} {'BNF':>7s} {'GNF':>7s} {'pBNF':>7s} {'pGNF':>7s} "
+        f"{'case':16s} {'faces':>7s} {'noisy':>7s} {'BNF':>7s} {'GNF':>7s} {'GJF':>7s} {'pBNF':>7s} {'pGNF':>7s} "
         f"{'vH BNF':>9s} {'vH GNF':>9s} {'sH BNF':>9s} {'sH GNF':>9s} {'s BNF':>6s} {'s GNF':>6s}"
     )
     print(cols)
     results = []
-    for case in manifest["bench"]:
-        r = run_case(args.data, case)
-        r["paper"] = _paper(tables, case.get("paper_row"))
-        results.append(r)
-        p = r["paper"]
-        print(
-            f"{r['case']:16s} {r['faces']:7d} {r['noisy']['mae']:7.3f} {r['BNF']['mae']:7.3f} {r['GNF']['mae']:7.3f} "
-            f"{_f(p['mae_deg_BNF']):>7s} {_f(p['mae_deg_GNF']):>7s} "
-            f"{r['BNF']['vertex_hausdorff']:9.4g} {r['GNF']['vertex_hausdorff']:9.4g} "
-            f"{r['BNF']['surface_hausdorff']:9.4g} {r['GNF']['surface_hausdorff']:9.4g} "
-            f"{r['BNF']['seconds']:6.2f} {r['GNF']['seconds']:6.2f}",
-            flush=True,
-        )
+    with ProcessPoolExecutor(max(1, args.jobs)) as pool:
+        done = pool.map(run_case, [args.data] * len(manifest["bench"]), manifest["bench"])
+        for case, r in zip(manifest["bench"], done):
+            r["paper"] = _paper(tables, case.get("paper_row"))
+            results.append(r)
+            p = r["paper"]
+            print(
+                f"{r['case']:16s} {r['faces']:7d} {r['noisy']['mae']:7.3f} {r['BNF']['mae']:7.3f} {r['GNF']['mae']:7.3f} "
+                f"{r['GJF']['mae']:7.3f} {_f(p['mae_deg_BNF']):>7s} {_f(p['mae_deg_GNF']):>7s} "
+                f"{r['BNF']['vertex_hausdorff']:9.4g} {r['GNF']['vertex_hausdorff']:9.4g} "
+                f"{r['BNF']['surface_hausdorff']:9.4g} {r['GNF']['surface_hausdorff']:9.4g} "
+                f"{r['BNF']['seconds']:6.2f} {r['GNF']['seconds']:6.2f}",
+                flush=True,
+            )
 
     speed = None
     nicolo = [c for c in manifest["bench"] if c["case"] == "nicolo_n1"]
@@ -316,8 +389,9 @@ def main(argv=None) -> int:
     meta = {
         "date": _dt.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
         "machine": machine_description(),
-        "parameters": DEFAULTS | {"sigma_s_meaning": "x mean adjacent-centroid distance"},
+        "parameters": PARAMS | {"sigma_s_meaning": "x mean adjacent-centroid distance", "radius_meaning": "same"},
         "data": str(args.data),
+        "jobs": max(1, args.jobs),
     }
     if not args.no_write:
         args.out.mkdir(parents=True, exist_ok=True)
