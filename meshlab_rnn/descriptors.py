@@ -133,12 +133,24 @@ class Descriptors:
     frames: np.ndarray
 
 
+# Unique monomials of the symmetric 2nd and 3rd moment tensors (6 and 10 of 9 and 27
+# entries), with their multiplicities: one sparse product per unique entry only.
+_PAIRS = [(a, b) for a in range(3) for b in range(a, 3)]
+_TRIPLES = [(a, b, c) for a in range(3) for b in range(a, 3) for c in range(b, 3)]
+_TRIPLE_COUNT = np.array([6 / (math.factorial(t.count(0)) * math.factorial(t.count(1)) * math.factorial(t.count(2)))
+                          for t in _TRIPLES])
+
+
 def _local_frames(bank: FilterBank, z: np.ndarray, smooth: np.ndarray, raw: np.ndarray) -> np.ndarray:
     m = z.shape[0]
     # Neighbourhood sums sum_j w_ij f(n_j) as one sparse product each (no (nnz, k) temporaries).
     W = sp.csr_matrix((bank.spatial(1.0).astype(np.float64), bank.indices, bank.indptr), shape=(m, m))
-    # Normal voting tensor of (lightly smoothed) neighbouring normals.
-    T = np.asarray(W @ (smooth[:, :, None] * smooth[:, None, :]).reshape(m, 9)).reshape(m, 3, 3)
+    # Normal voting tensor of (lightly smoothed) neighbouring normals; eigh reads its lower triangle.
+    a, b = np.array(_PAIRS).T
+    T6 = np.asarray(W @ (smooth[:, a] * smooth[:, b]))
+    T = np.empty((m, 3, 3))
+    T[:, a, b] = T6
+    T[:, b, a] = T6
     _, vecs = np.linalg.eigh(T)
     e = vecs[:, :, 1]  # middle eigenvector: across an edge
     x = e - np.einsum("ij,ij->i", e, z)[:, None] * z
@@ -149,10 +161,10 @@ def _local_frames(bank: FilterBank, z: np.ndarray, smooth: np.ndarray, raw: np.n
         alt = normalize_rows(np.cross(z, helper))[0]
         x[~ok] = alt[~ok]
     # Sign: the skewness sum_j w_ij (n_j . x_i)^3 of the raw neighbouring normals along x is
-    # positive; it is the third-moment tensor of the neighbours contracted three times with x_i.
-    R3 = (raw[:, :, None, None] * raw[:, None, :, None] * raw[:, None, None, :]).reshape(m, 27)
-    M3 = np.asarray(W @ R3).reshape(m, 3, 3, 3)
-    skew = np.einsum("mabc,ma,mb,mc->m", M3, x, x, x)
+    # positive; it is the (symmetric) third-moment tensor of the neighbours contracted three times with x_i.
+    a, b, c = np.array(_TRIPLES).T
+    M3 = np.asarray(W @ (raw[:, a] * raw[:, b] * raw[:, c]))
+    skew = (M3 * (x[:, a] * x[:, b] * x[:, c])) @ _TRIPLE_COUNT
     x *= np.where(skew < 0, -1.0, 1.0)[:, None]
     y = np.cross(z, x)
     return np.stack([x, y, z], axis=1)
@@ -162,7 +174,7 @@ def to_local(frames: np.ndarray, vectors: np.ndarray) -> np.ndarray:
     """Express world vectors (m, 3) or (m, k, 3) in the frames (m, 3, 3)."""
     if vectors.ndim == 2:
         return np.einsum("mij,mj->mi", frames, vectors)
-    return np.einsum("mij,mkj->mki", frames, vectors)
+    return np.matmul(vectors, frames.transpose(0, 2, 1))  # several times faster than the plain einsum
 
 
 def to_world(frames: np.ndarray, vectors: np.ndarray) -> np.ndarray:
@@ -230,8 +242,7 @@ def compute_descriptors(
         for cp in config.checkpoints:
             steps = cp - done
             if math.isinf(sr):
-                for _ in range(steps):
-                    N = bank.smooth(N, config.sigma_s)
+                N = bank.smooth_steps(N, sigma_s=config.sigma_s, iterations=steps)
             elif kind == "bilateral":
                 N = bank.bilateral(N, sigma_s=config.sigma_s, sigma_r=sr, iterations=steps)
             else:

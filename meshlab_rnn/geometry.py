@@ -259,6 +259,7 @@ class MeshContext:
         self.n_vertices = n_vertices
         self.n_faces = self.F.shape[0]
         self._rings: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._ring_pairs: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray] | None] = {}
 
     @classmethod
     def from_mesh(cls, V, F) -> "MeshContext":
@@ -371,6 +372,50 @@ class MeshContext:
             R.sort_indices()
             self._rings[k] = (R.indptr.astype(np.int64), R.indices.astype(np.int64))
         return self._rings[k]
+
+    def ring_pairs(self, k: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The unordered pairs of :meth:`face_ring`, for weights that are symmetric in (i, j).
+
+        Parameters
+        ----------
+        k : int
+            Ring radius, >= 1.
+
+        Returns
+        -------
+        i, j : numpy.ndarray, shape (p,), intp
+            The pairs ``i < j`` of the ring, in CSR order (sorted by ``i``, then ``j``).
+        pos : numpy.ndarray, shape (nnz,), intp
+            For every CSR entry of :meth:`face_ring`, the index of its pair in
+            ``i, j``, or ``p`` for a diagonal entry: a symmetric per-pair value
+            ``h`` (with one extra last slot for the diagonal) spreads to the
+            CSR entries as ``h[pos]``.
+        None
+            If the neighbourhood is not symmetric (it always is for vertex rings).
+
+        Raises
+        ------
+        MeshValidationError
+            If ``k`` is not an integer >= 1.
+        """
+        k = check_int(k, "k", minimum=1)
+        if k not in self._ring_pairs:
+            indptr, indices = self.face_ring(k)
+            rows = self.rows_of(indptr)
+            upper, lower = rows < indices, rows > indices
+            n_half = int(upper.sum())
+            result = None
+            if int(lower.sum()) == n_half:
+                pos = np.full(indices.size, n_half, dtype=np.intp)
+                pos[upper] = np.arange(n_half)
+                low = np.flatnonzero(lower)
+                # Lower entries (i, j) sorted by (j, i) line up with the upper entries (j, i) in CSR order.
+                pos[low[np.lexsort((rows[low], indices[low]))]] = np.arange(n_half)
+                i_half, j_half = rows[upper].astype(np.intp), indices[upper].astype(np.intp)
+                if np.array_equal(i_half[pos[low]], indices[low]) and np.array_equal(j_half[pos[low]], rows[low]):
+                    result = (i_half, j_half, pos)
+            self._ring_pairs[k] = result
+        return self._ring_pairs[k]
 
     def radius_neighbourhood(self, V, radius: float) -> tuple[np.ndarray, np.ndarray]:
         """Faces whose centroid lies within ``radius`` of each face's centroid (itself included).

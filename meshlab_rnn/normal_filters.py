@@ -81,6 +81,7 @@ class FilterBank:
         self.dist2 = (np.einsum("ij,ij->i", d, d) / self.scale**2).astype(np.float32)
         self.area_j = np.take((self.areas / max(self.areas.mean(), 1e-300)).astype(np.float32), self.indices)
         self._spatial: dict[float, np.ndarray] = {}
+        self._spatial_matrices: dict[float, sp.csr_matrix] = {}
 
     def spatial(self, sigma_s: float) -> np.ndarray:
         """Per-entry weight ``A_j exp(-|c_i-c_j|^2 / 2 sigma_s^2)``, sigma_s relative to the scale."""
@@ -96,54 +97,109 @@ class FilterBank:
             (np.ones(self.indices.size, np.float32), self.indices, self.indptr), shape=(self.context.n_faces,) * 2
         )
 
-    @cached_property
-    def _buffers(self) -> tuple[np.ndarray, np.ndarray]:
-        # Reused gather buffers: fresh (nnz, 4) arrays per iteration cost more in page faults than the arithmetic.
-        return (np.empty((self.indices.size, 2), np.complex64), np.empty((self.indices.size, 2), np.complex64))
+    def _spatial_matrix(self, sigma_s: float) -> sp.csr_matrix:
+        if sigma_s not in self._spatial_matrices:
+            W = self._matrix.copy()
+            W.data[:] = self.spatial(sigma_s)
+            self._spatial_matrices[sigma_s] = W
+        return self._spatial_matrices[sigma_s]
 
-    def _apply(self, weights: np.ndarray, X: np.ndarray) -> np.ndarray:
+    def _filter32(self, X: np.ndarray, sigma_s: float, S: np.ndarray | None = None, sigma_r: float = 0.0) -> np.ndarray:
+        # One unnormalised filter pass in float32 (the filters are memory-bound): spatial
+        # weights only, or times the range weights on the signal S.
+        if S is None:
+            return self._spatial_matrix(sigma_s) @ X
         W = self._matrix
-        W.data[:] = weights
-        return (W @ X.astype(np.float32)).astype(np.float64)
+        self._weights(self.spatial(sigma_s), S, sigma_r, out=W.data)
+        return W @ X
 
-    def _range_weights(self, S: np.ndarray, sigma_r: float) -> np.ndarray:
-        # exp(-|s_i - s_j|^2 / 2 sigma_r^2) for every neighbourhood entry. The
-        # filters are gather-bound: pad to 4 float32 and gather 16-byte items
-        # through a complex128 view, several times faster than fancy-indexing
-        # an (m, 3) float64 array.
+    def _weights(self, ws: np.ndarray, S: np.ndarray, sigma_r: float, *, out: np.ndarray) -> np.ndarray:
+        """Per-entry weight ``ws * exp(-|s_i - s_j|^2 / 2 sigma_r^2)`` into ``out`` (nnz,) float32."""
+        sym = self.context.ring_pairs(self.ring)
+        if sym is None:
+            return np.multiply(ws, self._range_weights(S, sigma_r), out=out)
+        i_half, j_half, pos = sym
+        # Gather 16-byte items (3 float32 padded to 4, viewed as complex128): several
+        # times faster than fancy-indexing an (m, 3) array.
         S4 = np.zeros((S.shape[0], 4), np.float32)
         S4[:, :3] = S
         flat = S4.view(np.complex128).ravel()
-        bi, bj = self._buffers
-        fi, fj = bi.view(np.complex128).ravel(), bj.view(np.complex128).ravel()
-        np.take(flat, self.rows, out=fi, mode="clip")  # clip: no buffered bounds check
-        np.take(flat, self.indices, out=fj, mode="clip")
-        di, dj = bi.view(np.float32), bj.view(np.float32)
-        np.subtract(di, dj, out=di)
-        np.multiply(di, di, out=di)
-        d2 = di @ np.ones(4, np.float32)
-        return np.exp(d2 * _neg_half_inv_sq(sigma_r), out=d2)
+        di = np.take(flat, i_half).view(np.float32).reshape(-1, 4)
+        dj = np.take(flat, j_half).view(np.float32).reshape(-1, 4)
+        r = np.empty(i_half.size + 1, np.float32)
+        _sq_dist(di, dj, out=r[:-1])
+        np.multiply(r[:-1], _neg_half_inv_sq(sigma_r), out=r[:-1])
+        np.exp(r[:-1], out=r[:-1])
+        r[-1] = 1.0  # the diagonal: identical values
+        np.take(r, pos, out=out)
+        return np.multiply(out, ws, out=out)
+
+    def _range_weights(self, S: np.ndarray, sigma_r: float) -> np.ndarray:
+        # exp(-|s_i - s_j|^2 / 2 sigma_r^2) for every neighbourhood entry (general pattern).
+        S4 = np.zeros((S.shape[0], 4), np.float32)
+        S4[:, :3] = S
+        flat = S4.view(np.complex128).ravel()
+        di = np.take(flat, self.rows).view(np.float32).reshape(-1, 4)
+        dj = np.take(flat, self.indices).view(np.float32).reshape(-1, 4)
+        d2 = _sq_dist(di, dj, out=np.empty(di.shape[0], np.float32))
+        np.multiply(d2, _neg_half_inv_sq(sigma_r), out=d2)
+        return np.exp(d2, out=d2)
 
     def smooth(self, N: np.ndarray, sigma_s: float) -> np.ndarray:
         """One pass of Eq 5: spatially weighted mean normal (the guidance), shape (m, 3)."""
-        return normalize_rows(self._apply(self.spatial(sigma_s), N))[0]
+        return self.smooth_steps(N, sigma_s=sigma_s, iterations=1)
+
+    def smooth_steps(self, N: np.ndarray, *, sigma_s: float, iterations: int) -> np.ndarray:
+        """``iterations`` passes of :meth:`smooth` (the Gaussian filter, ``sigma_r = inf``)."""
+        sigma_s = check_positive(sigma_s, "sigma_s")
+        X = np.asarray(N, dtype=np.float32)
+        for _ in range(iterations):
+            X = _normalize32(self._filter32(X, sigma_s))
+        return normalize_rows(X.astype(np.float64))[0]
 
     def bilateral(self, N: np.ndarray, *, sigma_s: float, sigma_r: float, iterations: int) -> np.ndarray:
         """Iterate Eq 3 starting from normals ``N`` (m, 3); returns new unit normals."""
-        ws = self.spatial(sigma_s)
+        sigma_s = check_positive(sigma_s, "sigma_s")
+        if iterations == 0:
+            return N
+        X = np.asarray(N, dtype=np.float32)
         for _ in range(iterations):
-            wr = self._range_weights(N, sigma_r)
-            N = normalize_rows(self._apply(ws * wr, N))[0]
-        return N
+            X = _normalize32(self._filter32(X, sigma_s, X, sigma_r))
+        return normalize_rows(X.astype(np.float64))[0]
 
     def guided(self, N: np.ndarray, *, sigma_s: float, sigma_r: float, iterations: int) -> np.ndarray:
         """Iterate Eq 4 with the guidance of Eq 5 recomputed from the current normals."""
-        ws = self.spatial(sigma_s)
+        sigma_s = check_positive(sigma_s, "sigma_s")
+        if iterations == 0:
+            return N
+        X = np.asarray(N, dtype=np.float32)
         for _ in range(iterations):
-            G = normalize_rows(self._apply(ws, N))[0]
-            wr = self._range_weights(G, sigma_r)
-            N = normalize_rows(self._apply(ws * wr, N))[0]
-        return N
+            G = _normalize32(self._filter32(X, sigma_s))
+            X = _normalize32(self._filter32(X, sigma_s, G, sigma_r))
+        return normalize_rows(X.astype(np.float64))[0]
+
+
+def _sq_dist(di: np.ndarray, dj: np.ndarray, *, out: np.ndarray) -> np.ndarray:
+    """Row-wise squared distance of two (k, 4) float32 arrays (4th column zero); ``di`` is overwritten."""
+    np.subtract(di, dj, out=di)
+    np.multiply(di, di, out=di)
+    # Column adds: a reduction over a length-4 axis (sum, matmul, einsum) is several times slower.
+    np.add(di[:, 0], di[:, 1], out=out)
+    np.add(out, di[:, 2], out=out)
+    return out
+
+
+def _normalize32(X: np.ndarray) -> np.ndarray:
+    """Unit rows of a float32 (k, 3) array in place; zero rows stay zero (as :func:`normalize_rows`)."""
+    sq = X * X
+    n2 = sq[:, 0] + sq[:, 1]
+    n2 += sq[:, 2]
+    ok = n2 > 0
+    inv = np.zeros_like(n2)
+    np.sqrt(n2, out=inv, where=ok)
+    np.divide(1.0, inv, out=inv, where=ok)
+    X *= inv[:, None]
+    return X
 
 
 def _prepare(V, F, normals, context, ring, scale):
