@@ -15,7 +15,18 @@ __version__ = "0.1.0"
 
 logging.getLogger(__name__).addHandler(logging.NullHandler())
 
-from .validation import MeshValidationError  # noqa: E402
-from .meshset_filters import register as register_pymeshlab_filters  # noqa: E402,F401
-
 __all__ = ["__version__", "MeshValidationError"]
+
+
+def __getattr__(name):
+    # Lazy: ``import meshlab_rnn`` (and so ``meshlab-rnn --help``) must not pay for numpy,
+    # scipy or PyMeshLab; the names below load their module on first use.
+    if name == "MeshValidationError":
+        from .validation import MeshValidationError
+
+        return MeshValidationError
+    if name == "register_pymeshlab_filters":
+        from .meshset_filters import register
+
+        return register
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
