@@ -1,0 +1,225 @@
+#!/usr/bin/env python
+"""Speed of ``meshlab-rnn apply`` per bench case, next to PyMeshLab's two-step smoothing and the paper.
+
+A benchmark, not a test: it prints figures. For every bench case it times, as the
+median of ``--repeats`` runs in this one process:
+
+- the stage split of the learned cascade: load, descriptors per stage, clustering and
+  regression, vertex update (per stage), save;
+- the whole apply as the CLI does it (load a MeshSet, ``apply_coord_rnn_denoising``, save);
+- PyMeshLab's ``apply_coord_two_steps_smoothing`` on the same mesh (load, filter, save), in the
+  same run, interleaved with the apply, and the ratio apply / two-step;
+- the paper's Table 3 time for the mesh (``../shared/paper/tables.json``) and the ratio;
+- once per case, the ``meshlab-rnn apply`` command itself in a fresh process (interpreter
+  start, imports and model loading included).
+
+The stage split follows whatever :meth:`CascadeDenoiser._run` does: it wraps the
+cascade's ``compute_descriptors``, ``_predict_stage`` and ``update_vertices`` with timers,
+so it stays right when the stage count or the vertex update change::
+
+    python benchmarks/speed.py --data ../shared/data
+    python benchmarks/speed.py --data ../shared/data --cases nicolo_n1,fandisk_n2 --repeats 5 --json speed.json
+
+Timings on a shared machine are noisy: compare only ratios measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from meshlab_rnn import cascade as _cascade  # noqa: E402
+from meshlab_rnn import meshset_filters as mf  # noqa: E402
+from meshlab_rnn.evaluation import SMOOTHER_DEFAULTS, machine_description  # noqa: E402
+from meshlab_rnn.io import load_meshset, save_meshset_current  # noqa: E402
+
+
+class StageTimer:
+    """Wraps the cascade's stage functions with timers; ``split`` holds the seconds of one denoise."""
+
+    def __init__(self):
+        self.split: dict[str, float] = defaultdict(float)
+        self._stage = 0
+        self._orig = (_cascade.compute_descriptors, _cascade.CascadeDenoiser._predict_stage, _cascade.update_vertices)
+
+    def _timed(self, fn, key):
+        def wrapper(*args, **kw):
+            if key == "descriptors":
+                self._stage += 1
+            t = time.perf_counter()
+            try:
+                return fn(*args, **kw)
+            finally:
+                self.split[f"stage {self._stage} {key}"] += time.perf_counter() - t
+        return wrapper
+
+    def __enter__(self):
+        desc, pred, upd = self._orig
+        _cascade.compute_descriptors = self._timed(desc, "descriptors")
+        _cascade.CascadeDenoiser._predict_stage = self._timed(pred, "cluster+regress")
+        _cascade.update_vertices = self._timed(upd, "vertex update")
+        return self
+
+    def __exit__(self, *exc):
+        _cascade.compute_descriptors, _cascade.CascadeDenoiser._predict_stage, _cascade.update_vertices = self._orig
+
+    def reset(self):
+        self.split = defaultdict(float)
+        self._stage = 0
+
+
+def _apply_once(src: Path, dst: Path, model, timer: StageTimer) -> dict:
+    timer.reset()
+    c0, t0 = time.process_time(), time.perf_counter()
+    ms = load_meshset(src)
+    t1 = time.perf_counter()
+    mf.apply_coord_rnn_denoising(ms, model)
+    t2 = time.perf_counter()
+    save_meshset_current(ms, dst, overwrite=True)
+    t3 = time.perf_counter()
+    return {"load": t1 - t0, **timer.split, "denoise": t2 - t1, "save": t3 - t2, "apply": t3 - t0,
+            "apply_cpu": time.process_time() - c0}
+
+
+def _two_step_once(src: Path, dst: Path) -> dict:
+    name, params = SMOOTHER_DEFAULTS["two_step"]
+    c0, t0 = time.process_time(), time.perf_counter()
+    ms = load_meshset(src)
+    t1 = time.perf_counter()
+    getattr(ms, name)(**params)
+    t2 = time.perf_counter()
+    save_meshset_current(ms, dst, overwrite=True)
+    t3 = time.perf_counter()
+    return {"two_step_filter": t2 - t1, "two_step": t3 - t0, "two_step_cpu": time.process_time() - c0}
+
+
+def _cli_once(src: Path, dst: Path, model: str | None) -> float:
+    exe = shutil.which("meshlab-rnn")
+    cmd = [exe] if exe else [sys.executable, "-m", "meshlab_rnn.cli"]
+    cmd += ["apply", str(src), str(dst), "--overwrite", "--quiet"] + (["--model", model] if model else [])
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    t = time.perf_counter()
+    subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL)
+    return time.perf_counter() - t
+
+
+def paper_seconds(tables_path: Path | None, paper_row: str | None) -> float | None:
+    """The paper's Table 3 time ("OURS") for a Table 1 row name such as ``"Nicolo (Gaussian 0.1)"``."""
+    if not tables_path or not paper_row or not tables_path.is_file():
+        return None
+    t = json.loads(tables_path.read_text())["seconds"]
+    row = t.get(paper_row.split(" (")[0])
+    return None if row is None else float(row[t["columns"].index("OURS")])
+
+
+def bench_case(case: dict, data: Path, *, repeats: int, model, model_name, tables: Path | None, cli: bool) -> dict:
+    src = data / case["noisy"]
+    runs = defaultdict(list)
+    with tempfile.TemporaryDirectory() as tmp, StageTimer() as timer:
+        dst, dst2 = Path(tmp) / "out.ply", Path(tmp) / "two_step.ply"
+        _apply_once(src, dst, model, timer)  # warm-up: model, caches, page cache
+        for _ in range(repeats):
+            for k, v in {**_apply_once(src, dst, model, timer), **_two_step_once(src, dst2)}.items():
+                runs[k].append(v)
+        cli_s = _cli_once(src, Path(tmp) / "cli.ply", model_name) if cli else None
+    med = {k: statistics.median(v) for k, v in runs.items()}
+    paper = paper_seconds(tables, case.get("paper_row"))
+    return {
+        "case": case["case"], "faces": case.get("faces"), "repeats": repeats, "median_s": med,
+        "runs_s": dict(runs), "cli_apply_s": cli_s, "paper_s": paper,
+        "ratio_two_step": med["apply"] / med["two_step"],
+        "ratio_two_step_cpu": med["apply_cpu"] / med["two_step_cpu"],
+        "ratio_paper": None if paper is None else med["apply"] / paper,
+    }
+
+
+def _fmt(x, nd=2):
+    return "-" if x is None else f"{x:.{nd}f}"
+
+
+def markdown(results: list[dict], machine: str, repeats: int) -> str:
+    stage_keys = []
+    for r in results:
+        for k in r["median_s"]:
+            if k.startswith("stage ") and k not in stage_keys:
+                stage_keys.append(k)
+    lines = [f"Machine: {machine}. Median of {repeats} runs, wall-clock seconds; CPU: process CPU seconds "
+             "(all threads), the steadier figure on a shared machine.", ""]
+    lines += ["| case | faces | apply | two-step | apply / two-step | CPU apply / two-step | paper (Table 3) "
+              "| apply / paper | CLI apply |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        m = r["median_s"]
+        lines.append(f"| {r['case']} | {r['faces']} | {_fmt(m['apply'])} | {_fmt(m['two_step'])} | "
+                     f"{_fmt(r['ratio_two_step'])} | {_fmt(m['apply_cpu'])} / {_fmt(m['two_step_cpu'])} = "
+                     f"{_fmt(r['ratio_two_step_cpu'])} | {_fmt(r['paper_s'])} | {_fmt(r['ratio_paper'])} | "
+                     f"{_fmt(r['cli_apply_s'])} |")
+    cols = ["load", *stage_keys, "save"]
+    lines += ["", "Stage split (seconds):", "", "| case | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    for r in results:
+        lines.append(f"| {r['case']} | " + " | ".join(_fmt(r["median_s"].get(k), 3) for k in cols) + " |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    default_data = ROOT.parent / "shared" / "data"
+    p = argparse.ArgumentParser(prog="benchmarks/speed.py", description=__doc__.split("\n\n")[0])
+    p.add_argument("--data", default=str(default_data), help="folder with manifest.json (default ../shared/data)")
+    p.add_argument("--cases", help="comma-separated bench case names (default: all)")
+    p.add_argument("--repeats", type=int, default=3, help="timed runs per case (median; default 3)")
+    p.add_argument("--model", default=None, help="model name or file (default: the shipped default model)")
+    p.add_argument("--tables", default=None, help="the paper's tables.json (default ../shared/paper/tables.json)")
+    p.add_argument("--no-cli", action="store_true", help="skip the fresh-process `meshlab-rnn apply` run")
+    p.add_argument("--json", help="also write the results to this JSON file")
+    args = p.parse_args(argv)
+    data = Path(args.data)
+    manifest = data / "manifest.json"
+    if not manifest.is_file():
+        print(f"speed.py: error: no manifest.json in {data}", file=sys.stderr)
+        return 2
+    if args.repeats < 1:
+        print("speed.py: error: --repeats must be >= 1", file=sys.stderr)
+        return 2
+    cases = json.loads(manifest.read_text())["bench"]
+    if args.cases:
+        wanted = args.cases.split(",")
+        unknown = sorted(set(wanted) - {c["case"] for c in cases})
+        if unknown:
+            print(f"speed.py: error: unknown case(s): {', '.join(unknown)}", file=sys.stderr)
+            return 2
+        cases = [c for c in cases if c["case"] in wanted]
+    tables = Path(args.tables) if args.tables else data.parent / "paper" / "tables.json"
+    t = time.perf_counter()
+    model = mf.resolve_model(args.model)
+    model_load = time.perf_counter() - t
+    machine = machine_description()
+    results = []
+    for c in cases:
+        r = bench_case(c, data, repeats=args.repeats, model=model, model_name=args.model, tables=tables,
+                       cli=not args.no_cli)
+        m = r["median_s"]
+        print(f"{r['case']}: apply {m['apply']:.2f} s, two-step {m['two_step']:.2f} s "
+              f"(x{r['ratio_two_step']:.2f}), paper {_fmt(r['paper_s'])} s", file=sys.stderr, flush=True)
+        results.append(r)
+    print(markdown(results, machine, args.repeats))
+    print(f"\nModel loading (once per process, not in `apply` above): {model_load:.3f} s")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"machine": machine, "model": args.model or "default",
+                                               "model_load_s": model_load, "results": results}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
