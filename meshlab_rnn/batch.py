@@ -331,8 +331,14 @@ def _worker(task: dict) -> dict:
     return rec
 
 
-def _quiet_worker_init(level: int) -> None:
+def _quiet_worker_init(level: int, pin_threads: bool = False) -> None:
     logging.basicConfig(level=level, format="meshlab-rnn[%(process)d]: %(levelname)s: %(message)s", stream=sys.stderr)
+    if pin_threads:
+        # Several workers: one BLAS/OpenMP/filter thread each, or they oversubscribe the cores.
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(limits=1)
+        os.environ["MESHLAB_RNN_THREADS"] = "1"
 
 
 # --------------------------------------------------------------------------------------
@@ -506,7 +512,7 @@ def run_batch(
 def _make_pool(jobs: int, tasks_per_worker: int) -> cf.ProcessPoolExecutor:
     ctx = multiprocessing.get_context("spawn")
     kw = {"max_workers": jobs, "mp_context": ctx, "initializer": _quiet_worker_init,
-          "initargs": (logging.getLogger("meshlab_rnn").getEffectiveLevel(),)}
+          "initargs": (logging.getLogger("meshlab_rnn").getEffectiveLevel(), jobs > 1)}
     if sys.version_info >= (3, 11):
         kw["max_tasks_per_child"] = tasks_per_worker
     else:  # pragma: no cover - Python 3.10

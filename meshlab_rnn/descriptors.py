@@ -144,7 +144,8 @@ _TRIPLE_COUNT = np.array([6 / (math.factorial(t.count(0)) * math.factorial(t.cou
 def _local_frames(bank: FilterBank, z: np.ndarray, smooth: np.ndarray, raw: np.ndarray) -> np.ndarray:
     m = z.shape[0]
     # Neighbourhood sums sum_j w_ij f(n_j) as one sparse product each (no (nnz, k) temporaries).
-    W = sp.csr_matrix((bank.spatial(1.0).astype(np.float64), bank.indices, bank.indptr), shape=(m, m))
+    S = bank._spatial_matrix(1.0)  # share its (int32) index arrays
+    W = sp.csr_matrix((S.data.astype(np.float64), S.indices, S.indptr), shape=(m, m))
     # Normal voting tensor of (lightly smoothed) neighbouring normals; eigh reads its lower triangle.
     a, b = np.array(_PAIRS).T
     T6 = np.asarray(W @ (smooth[:, a] * smooth[:, b]))

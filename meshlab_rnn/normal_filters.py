@@ -15,6 +15,9 @@ the mesh. The same functions build the learned cascade's descriptors.
 
 from __future__ import annotations
 
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from functools import cached_property
 
 import numpy as np
@@ -24,6 +27,38 @@ from .geometry import MeshContext, _unit_face_normals, mean_centroid_distance, n
 from .validation import check_face_vectors, check_int, check_positive
 
 __all__ = ["bilateral_normals", "guided_normals", "FilterBank"]
+
+
+#: Meshes with fewer neighbourhood entries than this are filtered in one thread (pool overhead).
+_THREAD_MIN_NNZ = 400_000
+_pool_lock = threading.Lock()
+_pool: tuple[int, ThreadPoolExecutor] | None = None
+
+
+def filter_threads() -> int:
+    """Threads the filters split face blocks over: ``MESHLAB_RNN_THREADS``, else the usable cores (at most 4).
+
+    numpy's gathers and ufuncs and scipy's sparse products release the GIL, so
+    face blocks run in parallel. Batch workers set ``MESHLAB_RNN_THREADS=1``.
+    """
+    env = os.environ.get("MESHLAB_RNN_THREADS", "").strip()
+    if env.isdigit() and int(env) >= 1:
+        return int(env)
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(4, cores))
+
+
+def _executor(n: int) -> ThreadPoolExecutor:
+    global _pool
+    with _pool_lock:
+        if _pool is None or _pool[0] != n:
+            if _pool is not None:
+                _pool[1].shutdown(wait=False)
+            _pool = (n, ThreadPoolExecutor(max_workers=n, thread_name_prefix="meshlab-rnn-filter"))
+        return _pool[1]
 
 
 def _neg_half_inv_sq(sigma: float) -> np.float32:
@@ -65,7 +100,6 @@ class FilterBank:
         self.context = context
         self.ring = check_int(ring, "ring", minimum=1)
         self.indptr, self.indices = context.face_ring(self.ring)
-        self.rows = MeshContext.rows_of(self.indptr)
         F = context.F
         self.normals, self.valid = _unit_face_normals(V, F)
         cross = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
@@ -74,14 +108,19 @@ class FilterBank:
         self.scale = (
             mean_centroid_distance(V, F, context=context) if scale is None else check_positive(scale, "scale")
         )
-        d = np.take(C, self.rows, axis=0)
-        d -= np.take(C, self.indices, axis=0)
         # Squared centroid distance in units of the mesh scale, float32: the
         # filters are gather-bound, and single precision halves the traffic.
-        self.dist2 = (np.einsum("ij,ij->i", d, d) / self.scale**2).astype(np.float32)
+        self.dist2 = (_sq_centroid_dist(C, self.indptr, self.indices, context.ring_pairs(self.ring))
+                      / self.scale**2).astype(np.float32)
         self.area_j = np.take((self.areas / max(self.areas.mean(), 1e-300)).astype(np.float32), self.indices)
         self._spatial: dict[float, np.ndarray] = {}
         self._spatial_matrices: dict[float, sp.csr_matrix] = {}
+        self._block_cache: dict = {}
+
+    @cached_property
+    def rows(self) -> np.ndarray:
+        """Row (face) index of every neighbourhood entry, shape (nnz,)."""
+        return MeshContext.rows_of(self.indptr)
 
     def spatial(self, sigma_s: float) -> np.ndarray:
         """Per-entry weight ``A_j exp(-|c_i-c_j|^2 / 2 sigma_s^2)``, sigma_s relative to the scale."""
@@ -99,48 +138,104 @@ class FilterBank:
 
     def _spatial_matrix(self, sigma_s: float) -> sp.csr_matrix:
         if sigma_s not in self._spatial_matrices:
-            W = self._matrix.copy()
-            W.data[:] = self.spatial(sigma_s)
-            self._spatial_matrices[sigma_s] = W
+            W = self._matrix  # shares its index arrays
+            self._spatial_matrices[sigma_s] = sp.csr_matrix((self.spatial(sigma_s), W.indices, W.indptr), shape=W.shape)
         return self._spatial_matrices[sigma_s]
 
+    def _blocks(self, n: int) -> list[tuple[int, int, int, int, int, int]]:
+        """``n`` row blocks of about equal entry counts: (row0, row1, entry0, entry1, pair0, pair1)."""
+        m, nnz = self.context.n_faces, self.indices.size
+        cuts = np.searchsorted(self.indptr, np.linspace(0, nnz, n + 1)[1:-1])
+        r = np.unique(np.r_[0, cuts, m])
+        sym = self.context.ring_pairs(self.ring)
+        h = np.searchsorted(sym[0], r) if sym is not None else np.zeros_like(r)
+        return [(int(r[b]), int(r[b + 1]), int(self.indptr[r[b]]), int(self.indptr[r[b + 1]]), int(h[b]), int(h[b + 1]))
+                for b in range(r.size - 1)]
+
+    def _block_matrix(self, W: sp.csr_matrix, block) -> sp.csr_matrix:
+        # Rows row0:row1 of W as a CSR matrix whose data is a view of W.data (no copy).
+        r0, r1, e0, e1 = block[:4]
+        key = ("indptr", r0, r1)
+        if key not in self._block_cache:
+            self._block_cache[key] = (self.indptr[r0 : r1 + 1] - e0).astype(W.indptr.dtype)
+        B = sp.csr_matrix((r1 - r0, W.shape[1]), dtype=W.dtype)
+        B.data, B.indices, B.indptr = W.data[e0:e1], W.indices[e0:e1], self._block_cache[key]
+        return B
+
     def _filter32(self, X: np.ndarray, sigma_s: float, S: np.ndarray | None = None, sigma_r: float = 0.0) -> np.ndarray:
-        # One unnormalised filter pass in float32 (the filters are memory-bound): spatial
-        # weights only, or times the range weights on the signal S.
-        if S is None:
-            return self._spatial_matrix(sigma_s) @ X
-        W = self._matrix
-        self._weights(self.spatial(sigma_s), S, sigma_r, out=W.data)
-        return W @ X
+        """One filter pass in float32 (the filters are memory-bound), normalised.
+
+        Spatial weights only, or times the range weights on the signal ``S``. On
+        large meshes the faces are split into row blocks filtered by threads; each
+        entry and row is computed exactly as in one thread.
+        """
+        n = filter_threads() if self.indices.size >= _THREAD_MIN_NNZ else 1
+        W = self._spatial_matrix(sigma_s) if S is None else self._matrix
+        if n == 1:
+            if S is not None:
+                self._weights(self.spatial(sigma_s), S, sigma_r, out=W.data)
+            return _normalize32(W @ X)
+        blocks = self._blocks(n)
+        pool = _executor(n)
+        if S is not None:
+            ws = self.spatial(sigma_s)
+            r = self._pair_weights(S, sigma_r, blocks, pool)
+            if r is None:
+                list(pool.map(lambda b: np.multiply(ws[b[2]:b[3]], self._range_weights(S, sigma_r, b), out=W.data[b[2]:b[3]]),
+                              blocks))
+            else:
+                pos = self.context.ring_pairs(self.ring)[2]
+
+                def spread(b):
+                    out = W.data[b[2] : b[3]]
+                    np.take(r, pos[b[2] : b[3]], out=out)
+                    np.multiply(out, ws[b[2] : b[3]], out=out)
+
+                list(pool.map(spread, blocks))
+        parts = list(pool.map(lambda b: _normalize32(self._block_matrix(W, b) @ X), blocks))
+        return np.concatenate(parts)
+
+    def _pair_weights(self, S: np.ndarray, sigma_r: float, blocks, pool) -> np.ndarray | None:
+        """Range weight once per unordered pair (last slot: the diagonal's 1), by blocks; None if not symmetric."""
+        sym = self.context.ring_pairs(self.ring)
+        if sym is None:
+            return None
+        i_half, j_half, _ = sym
+        flat = _padded(S)
+        r = np.empty(i_half.size + 1, np.float32)
+        r[-1] = 1.0  # the diagonal: identical values
+        c = _neg_half_inv_sq(sigma_r)
+
+        def pairs(b):
+            h0, h1 = b[4], b[5]
+            di = np.take(flat, i_half[h0:h1]).view(np.float32).reshape(-1, 4)
+            dj = np.take(flat, j_half[h0:h1]).view(np.float32).reshape(-1, 4)
+            out = r[h0:h1]
+            _sq_dist(di, dj, out=out)
+            np.multiply(out, c, out=out)
+            np.exp(out, out=out)
+
+        if pool is None:
+            pairs((0, 0, 0, 0, 0, i_half.size))
+        else:
+            list(pool.map(pairs, blocks))
+        return r
 
     def _weights(self, ws: np.ndarray, S: np.ndarray, sigma_r: float, *, out: np.ndarray) -> np.ndarray:
         """Per-entry weight ``ws * exp(-|s_i - s_j|^2 / 2 sigma_r^2)`` into ``out`` (nnz,) float32."""
         sym = self.context.ring_pairs(self.ring)
         if sym is None:
             return np.multiply(ws, self._range_weights(S, sigma_r), out=out)
-        i_half, j_half, pos = sym
-        # Gather 16-byte items (3 float32 padded to 4, viewed as complex128): several
-        # times faster than fancy-indexing an (m, 3) array.
-        S4 = np.zeros((S.shape[0], 4), np.float32)
-        S4[:, :3] = S
-        flat = S4.view(np.complex128).ravel()
-        di = np.take(flat, i_half).view(np.float32).reshape(-1, 4)
-        dj = np.take(flat, j_half).view(np.float32).reshape(-1, 4)
-        r = np.empty(i_half.size + 1, np.float32)
-        _sq_dist(di, dj, out=r[:-1])
-        np.multiply(r[:-1], _neg_half_inv_sq(sigma_r), out=r[:-1])
-        np.exp(r[:-1], out=r[:-1])
-        r[-1] = 1.0  # the diagonal: identical values
-        np.take(r, pos, out=out)
+        r = self._pair_weights(S, sigma_r, None, None)
+        np.take(r, sym[2], out=out)
         return np.multiply(out, ws, out=out)
 
-    def _range_weights(self, S: np.ndarray, sigma_r: float) -> np.ndarray:
+    def _range_weights(self, S: np.ndarray, sigma_r: float, block=None) -> np.ndarray:
         # exp(-|s_i - s_j|^2 / 2 sigma_r^2) for every neighbourhood entry (general pattern).
-        S4 = np.zeros((S.shape[0], 4), np.float32)
-        S4[:, :3] = S
-        flat = S4.view(np.complex128).ravel()
-        di = np.take(flat, self.rows).view(np.float32).reshape(-1, 4)
-        dj = np.take(flat, self.indices).view(np.float32).reshape(-1, 4)
+        flat = _padded(S)
+        e0, e1 = (0, self.indices.size) if block is None else block[2:4]
+        di = np.take(flat, self.rows[e0:e1]).view(np.float32).reshape(-1, 4)
+        dj = np.take(flat, self.indices[e0:e1]).view(np.float32).reshape(-1, 4)
         d2 = _sq_dist(di, dj, out=np.empty(di.shape[0], np.float32))
         np.multiply(d2, _neg_half_inv_sq(sigma_r), out=d2)
         return np.exp(d2, out=d2)
@@ -154,7 +249,7 @@ class FilterBank:
         sigma_s = check_positive(sigma_s, "sigma_s")
         X = np.asarray(N, dtype=np.float32)
         for _ in range(iterations):
-            X = _normalize32(self._filter32(X, sigma_s))
+            X = self._filter32(X, sigma_s)
         return normalize_rows(X.astype(np.float64))[0]
 
     def bilateral(self, N: np.ndarray, *, sigma_s: float, sigma_r: float, iterations: int) -> np.ndarray:
@@ -164,7 +259,7 @@ class FilterBank:
             return N
         X = np.asarray(N, dtype=np.float32)
         for _ in range(iterations):
-            X = _normalize32(self._filter32(X, sigma_s, X, sigma_r))
+            X = self._filter32(X, sigma_s, X, sigma_r)
         return normalize_rows(X.astype(np.float64))[0]
 
     def guided(self, N: np.ndarray, *, sigma_s: float, sigma_r: float, iterations: int) -> np.ndarray:
@@ -174,9 +269,36 @@ class FilterBank:
             return N
         X = np.asarray(N, dtype=np.float32)
         for _ in range(iterations):
-            G = _normalize32(self._filter32(X, sigma_s))
-            X = _normalize32(self._filter32(X, sigma_s, G, sigma_r))
+            G = self._filter32(X, sigma_s)
+            X = self._filter32(X, sigma_s, G, sigma_r)
         return normalize_rows(X.astype(np.float64))[0]
+
+
+def _sq_centroid_dist(C: np.ndarray, indptr: np.ndarray, indices: np.ndarray, pairs) -> np.ndarray:
+    """``|c_i - c_j|^2`` (float64) for every CSR entry; once per unordered pair when ``pairs`` is given."""
+    if pairs is None:
+        rows = MeshContext.rows_of(indptr)
+        i, j = rows, indices
+    else:
+        i, j, pos = pairs
+    d2 = np.zeros(i.size + (pairs is not None))
+    for k in range(3):  # per coordinate: (nnz,) temporaries instead of (nnz, 3)
+        c = C[:, k]
+        dk = np.take(c, i)
+        dk -= np.take(c, j)
+        dk *= dk
+        d2[: i.size] += dk
+    return d2 if pairs is None else np.take(d2, pos)  # the diagonal's slot stays 0
+
+
+def _padded(S: np.ndarray) -> np.ndarray:
+    """Rows of S (k, 3) as 16-byte items: 3 float32 padded to 4, viewed as complex128.
+
+    Gathering those is several times faster than fancy-indexing an (k, 3) array.
+    """
+    S4 = np.zeros((S.shape[0], 4), np.float32)
+    S4[:, :3] = S
+    return S4.view(np.complex128).ravel()
 
 
 def _sq_dist(di: np.ndarray, dj: np.ndarray, *, out: np.ndarray) -> np.ndarray:

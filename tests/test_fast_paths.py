@@ -1,0 +1,171 @@
+"""The optimised inference paths compute what the plain formulas say (issue 9: pure speed-ups)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from conftest import box, icosphere
+
+from meshlab_rnn.descriptors import _local_frames, to_local
+from meshlab_rnn.geometry import MeshContext, face_centroids, face_normals, normalize_rows
+from meshlab_rnn.noise import gaussian_noise
+from meshlab_rnn.normal_filters import FilterBank
+
+
+@pytest.fixture(scope="module")
+def noisy():
+    V, F = box(7)
+    return gaussian_noise(V, F, level=0.3, seed=5), F
+
+
+def _reference_weights(V, F, S, sigma_s, sigma_r, ctx):
+    """Dense float64 Eq 3 weights A_j exp(-|c_i-c_j|^2/2 sigma_s^2 h^2) exp(-|s_i-s_j|^2/2 sigma_r^2) on the 1-ring."""
+    indptr, indices = ctx.face_ring(1)
+    rows = MeshContext.rows_of(indptr)
+    C = face_centroids(V, F)
+    A = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    pairs = ctx.edge_adjacent_pairs
+    h = np.linalg.norm(C[pairs[:, 0]] - C[pairs[:, 1]], axis=1).mean()
+    w = (A[indices] / A.mean()) * np.exp(-((C[rows] - C[indices]) ** 2).sum(1) / (2 * sigma_s**2 * h**2))
+    if sigma_r is not None:
+        w = w * np.exp(-((S[rows] - S[indices]) ** 2).sum(1) / (2 * sigma_r**2))
+    return sp.csr_matrix((w, indices, indptr), shape=(len(F), len(F)))
+
+
+def test_ring_pairs_spread_a_symmetric_value_to_both_entries(noisy):
+    V, F = noisy
+    ctx = MeshContext(F, len(V))
+    indptr, indices = ctx.face_ring(1)
+    rows = MeshContext.rows_of(indptr)
+    i, j, pos = ctx.ring_pairs(1)
+    assert (i < j).all() and i.size * 2 + len(F) == indices.size
+    ext = np.append(i * 100_000 + j, -1)  # a value that names its pair; the last slot is the diagonal's
+    lo, hi = np.minimum(rows, indices), np.maximum(rows, indices)
+    np.testing.assert_array_equal(ext[pos], np.where(rows == indices, -1, lo * 100_000 + hi))
+
+
+@pytest.mark.parametrize("kind", ["bilateral", "guided", "smooth"])
+def test_float32_filters_match_the_float64_formula(noisy, kind):
+    V, F = noisy
+    ctx = MeshContext(F, len(V))
+    bank = FilterBank(V, ctx)
+    N = face_normals(V, F)
+    ref = N
+    for _ in range(4):
+        if kind == "smooth":
+            W = _reference_weights(V, F, None, 1.0, None, ctx)
+        elif kind == "bilateral":
+            W = _reference_weights(V, F, ref, 1.0, 0.3, ctx)
+        else:
+            G = normalize_rows(_reference_weights(V, F, None, 1.0, None, ctx) @ ref)[0]
+            W = _reference_weights(V, F, G, 1.0, 0.3, ctx)
+        ref = normalize_rows(W @ ref)[0]
+    if kind == "smooth":
+        out = bank.smooth_steps(N, sigma_s=1.0, iterations=4)
+    else:
+        out = getattr(bank, kind)(N, sigma_s=1.0, sigma_r=0.3, iterations=4)
+    assert out.dtype == np.float64
+    np.testing.assert_allclose(out, ref, atol=2e-6)
+    np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1.0, atol=1e-12)
+
+
+def test_filter_does_not_modify_float32_input(noisy):
+    V, F = noisy
+    bank = FilterBank(V, MeshContext(F, len(V)))
+    N = face_normals(V, F).astype(np.float32)
+    before = N.copy()
+    bank.bilateral(N, sigma_s=1.0, sigma_r=0.3, iterations=2)
+    bank.smooth_steps(N, sigma_s=1.0, iterations=2)
+    np.testing.assert_array_equal(N, before)
+
+
+def _reference_frames(bank, z, smooth, raw):
+    """The frames as first written: full 3x3 voting tensor and full 3x3x3 third-moment tensor."""
+    m = z.shape[0]
+    W = sp.csr_matrix((bank.spatial(1.0).astype(np.float64), bank.indices, bank.indptr), shape=(m, m))
+    T = np.asarray(W @ (smooth[:, :, None] * smooth[:, None, :]).reshape(m, 9)).reshape(m, 3, 3)
+    e = np.linalg.eigh(T)[1][:, :, 1]
+    x = normalize_rows(e - np.einsum("ij,ij->i", e, z)[:, None] * z)[0]
+    R3 = (raw[:, :, None, None] * raw[:, None, :, None] * raw[:, None, None, :]).reshape(m, 27)
+    skew = np.einsum("mabc,ma,mb,mc->m", np.asarray(W @ R3).reshape(m, 3, 3, 3), x, x, x)
+    x *= np.where(skew < 0, -1.0, 1.0)[:, None]
+    return np.stack([x, np.cross(z, x), z], axis=1), skew
+
+
+def test_symmetric_moment_frames_match_full_tensors(noisy):
+    V, F = noisy
+    bank = FilterBank(V, MeshContext(F, len(V)))
+    raw = bank.normals
+    smooth = bank.smooth_steps(raw, sigma_s=1.0, iterations=2)
+    z = bank.bilateral(raw, sigma_s=1.0, sigma_r=0.4, iterations=4)
+    ref, skew = _reference_frames(bank, z, smooth, raw)
+    out = _local_frames(bank, z, smooth, raw)
+    clear = np.abs(skew) > 1e-9  # a zero skewness is a tie either way
+    assert clear.mean() > 0.9
+    np.testing.assert_allclose(out[clear], ref[clear], atol=1e-9)
+
+
+def test_to_local_matches_einsum():
+    rng = np.random.default_rng(0)
+    frames = np.linalg.qr(rng.normal(size=(50, 3, 3)))[0]
+    D = rng.normal(size=(50, 7, 3))
+    np.testing.assert_allclose(to_local(frames, D), np.einsum("mij,mkj->mki", frames, D), atol=1e-14)
+
+
+def test_sphere_filters_keep_clean_normals():
+    V, F = icosphere(3)
+    bank = FilterBank(V, MeshContext(F, len(V)))
+    N = face_normals(V, F)
+    np.testing.assert_allclose(bank.bilateral(N, sigma_s=1.0, sigma_r=0.2, iterations=3), N, atol=2e-2)
+
+
+@pytest.mark.parametrize("pin, expected", [(True, "1"), (False, "2")])
+def test_batch_workers_pin_blas_threads(pin, expected):
+    code = ("import logging; from threadpoolctl import threadpool_info; import numpy; "
+            f"from meshlab_rnn.batch import _quiet_worker_init; _quiet_worker_init(logging.WARNING, {pin}); "
+            "print(max(i['num_threads'] for i in threadpool_info()))")
+    env = {k: v for k, v in os.environ.items() if k in ("PATH", "PYTHONPATH", "HOME")}
+    env.update(OMP_NUM_THREADS="2", OPENBLAS_NUM_THREADS="2")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
+    assert out.stdout.strip() == expected
+
+
+@pytest.mark.parametrize("kind", ["bilateral", "guided", "smooth"])
+def test_threaded_face_blocks_give_identical_results(noisy, kind, monkeypatch):
+    import meshlab_rnn.normal_filters as nf
+
+    V, F = noisy
+    N = face_normals(V, F)
+
+    def run():
+        bank = FilterBank(V, MeshContext(F, len(V)))
+        if kind == "smooth":
+            return bank.smooth_steps(N, sigma_s=1.0, iterations=3)
+        return getattr(bank, kind)(N, sigma_s=1.0, sigma_r=0.3, iterations=3)
+
+    monkeypatch.setenv("MESHLAB_RNN_THREADS", "1")
+    one = run()
+    monkeypatch.setattr(nf, "_THREAD_MIN_NNZ", 0)
+    monkeypatch.setenv("MESHLAB_RNN_THREADS", "3")
+    assert nf.filter_threads() == 3
+    np.testing.assert_array_equal(run(), one)
+
+
+@pytest.mark.parametrize("threads", ["1", "2"])
+def test_general_pattern_path_matches_the_pair_path(noisy, threads, monkeypatch):
+    import meshlab_rnn.normal_filters as nf
+
+    V, F = noisy
+    N = face_normals(V, F)
+    monkeypatch.setattr(nf, "_THREAD_MIN_NNZ", 0)
+    monkeypatch.setenv("MESHLAB_RNN_THREADS", threads)
+    pairs = FilterBank(V, MeshContext(F, len(V))).bilateral(N, sigma_s=1.0, sigma_r=0.3, iterations=3)
+    monkeypatch.setattr(MeshContext, "ring_pairs", lambda self, k=1: None)  # as for a non-symmetric neighbourhood
+    general = FilterBank(V, MeshContext(F, len(V))).bilateral(N, sigma_s=1.0, sigma_r=0.3, iterations=3)
+    np.testing.assert_allclose(general, pairs, atol=1e-6)
