@@ -38,6 +38,7 @@ from .validation import MeshValidationError, check_face_vectors
 __all__ = ["DescriptorConfig", "Descriptors", "compute_descriptors", "to_world", "to_local"]
 
 KINDS = ("guided", "bilateral")
+_CHUNK = 1 << 16  # rows per chunk of the in-place rotation into the local frame
 
 
 @dataclass(frozen=True)
@@ -231,7 +232,13 @@ def compute_descriptors(
     N0 = bank.normals if normals is None else check_face_vectors(normals, ctx.n_faces, name="normals")
     N0 = normalize_rows(N0)[0]
 
-    members = [N0] if config.include_input else []
+    # Members go straight into one float32 array (the features' type): at 1M faces a
+    # float64 stack and its rotated copy would be ~0.8 GB of temporaries.
+    D = np.empty((ctx.n_faces, config.n_normals, 3), np.float32)
+    k = 0
+    if config.include_input:
+        D[:, 0] = N0
+        k = 1
     zaxis = None
     smooth = None
     finite = [s for s in config.sigma_r if not math.isinf(s)]
@@ -249,14 +256,14 @@ def compute_descriptors(
             else:
                 N = bank.guided(N, sigma_s=config.sigma_s, sigma_r=sr, iterations=steps)
             done = cp
-            members.append(N)
+            D[:, k] = N
+            k += 1
             if sr == feature_sr:
                 feature_axis = N
             if math.isinf(sr):
                 if smooth is None:
                     smooth = N
                 zaxis = N
-    D = np.stack(members, axis=1)  # (m, L, 3)
     if config.local_frame:
         z = (feature_axis if config.frame_axis == "feature" else zaxis).copy()
         # A face whose smoothed normal vanished (isolated degenerate face) falls back to its input normal.
@@ -264,7 +271,8 @@ def compute_descriptors(
         z[bad] = N0[bad]
         z[np.linalg.norm(z, axis=1) < 0.5] = (0.0, 0.0, 1.0)
         frames = _local_frames(bank, z, smooth, N0)
-        D = to_local(frames, D)
+        for a in range(0, ctx.n_faces, _CHUNK):  # rotate in float64, by row chunks, in place
+            D[a : a + _CHUNK] = to_local(frames[a : a + _CHUNK], D[a : a + _CHUNK].astype(np.float64))
     else:
         frames = np.broadcast_to(np.eye(3), (ctx.n_faces, 3, 3)).copy()
-    return Descriptors(features=D.reshape(ctx.n_faces, -1).astype(np.float32), frames=frames)
+    return Descriptors(features=D.reshape(ctx.n_faces, -1), frames=frames)
