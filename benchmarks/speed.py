@@ -116,6 +116,27 @@ def _cli_once(src: Path, dst: Path, model: str | None) -> float:
     return time.perf_counter() - t
 
 
+def batch_throughput(cases: list[dict], data: Path, model: str | None, jobs=(1, 2)) -> dict:
+    """Wall seconds of ``meshlab-rnn batch`` over the cases' noisy meshes for each ``--jobs``."""
+    exe = shutil.which("meshlab-rnn")
+    base = [exe] if exe else [sys.executable, "-m", "meshlab_rnn.cli"]
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / "in"
+        src.mkdir()
+        for c in cases:
+            shutil.copy(data / c["noisy"], src / f"{c['case']}.ply")
+        for j in jobs:
+            cmd = base + ["batch", str(src), str(Path(tmp) / f"out{j}"), "--jobs", str(j), "--quiet"]
+            cmd += ["--model", model] if model else []
+            t = time.perf_counter()
+            subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL)
+            out[j] = time.perf_counter() - t
+    return out
+
+
 def paper_seconds(tables_path: Path | None, paper_row: str | None) -> float | None:
     """The paper's Table 3 time ("OURS") for a Table 1 row name such as ``"Nicolo (Gaussian 0.1)"``."""
     if not tables_path or not paper_row or not tables_path.is_file():
@@ -182,6 +203,8 @@ def main(argv=None) -> int:
     p.add_argument("--model", default=None, help="model name or file (default: the shipped default model)")
     p.add_argument("--tables", default=None, help="the paper's tables.json (default ../shared/paper/tables.json)")
     p.add_argument("--no-cli", action="store_true", help="skip the fresh-process `meshlab-rnn apply` run")
+    p.add_argument("--batch", action="store_true",
+                   help="also time `meshlab-rnn batch` over the cases with --jobs 1 and --jobs 2")
     p.add_argument("--json", help="also write the results to this JSON file")
     args = p.parse_args(argv)
     data = Path(args.data)
@@ -215,9 +238,15 @@ def main(argv=None) -> int:
         results.append(r)
     print(markdown(results, machine, args.repeats))
     print(f"\nModel loading (once per process, not in `apply` above): {model_load:.3f} s")
+    batch = None
+    if args.batch:
+        batch = batch_throughput(cases, data, args.model)
+        print(f"\nBatch over {len(cases)} meshes: --jobs 1 {batch[1]:.2f} s, --jobs 2 {batch[2]:.2f} s, "
+              f"throughput x{batch[1] / batch[2]:.2f}")
     if args.json:
         Path(args.json).write_text(json.dumps({"machine": machine, "model": args.model or "default",
-                                               "model_load_s": model_load, "results": results}, indent=1))
+                                               "model_load_s": model_load, "results": results, "batch_s": batch},
+                                              indent=1))
     return 0
 
 

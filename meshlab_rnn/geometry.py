@@ -274,6 +274,9 @@ class MeshContext:
             return cls.from_mesh(V, F)
         if not isinstance(context, MeshContext):
             raise MeshValidationError(f"context must be a MeshContext, got {type(context).__name__}")
+        if F is context.F:  # the context's own (read-only, validated) faces: nothing to compare
+            context.check_vertices(V)
+            return context
         Fa = np.asarray(F)
         if Fa.shape != context.F.shape or not np.array_equal(Fa, context.F):
             raise MeshValidationError(

@@ -1,0 +1,74 @@
+"""benchmarks/speed.py and benchmarks/scaling.py run end to end on a generated data folder (the commands of docs/performance.md)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+from conftest import box
+
+from meshlab_rnn.io import save_mesh
+from meshlab_rnn.noise import gaussian_noise
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(f"bench_{name}", ROOT / "benchmarks" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    d = tmp_path_factory.mktemp("data")
+    V, F = box(5)
+    (d / "bench" / "tiny").mkdir(parents=True)
+    save_mesh(d / "bench" / "tiny" / "clean.ply", V, F)
+    save_mesh(d / "bench" / "tiny" / "noisy.ply", gaussian_noise(V, F, level=0.2, seed=1), F)
+    (d / "manifest.json").write_text(json.dumps({"train": [], "bench": [
+        {"case": "tiny", "clean": "bench/tiny/clean.ply", "noisy": "bench/tiny/noisy.ply", "faces": len(F),
+         "paper_row": "Fandisk (Gaussian 0.2)"}]}))
+    (d.parent / "paper").mkdir(exist_ok=True)
+    (d.parent / "paper" / "tables.json").write_text(json.dumps({"seconds": {
+        "columns": ["vertices", "faces", "OURS"], "Fandisk": [6475, 12946, 0.6]}}))
+    return d
+
+
+def test_speed_benchmark(data, tmp_path, capsys):
+    out = tmp_path / "speed.json"
+    assert _load("speed").main(["--data", str(data), "--repeats", "1", "--json", str(out), "--batch"]) == 0
+    text = capsys.readouterr().out
+    assert "| tiny |" in text and "stage 3 descriptors" in text and "throughput" in text
+    r = json.loads(out.read_text())
+    res = r["results"][0]
+    assert res["paper_s"] == 0.6 and res["cli_apply_s"] > 0
+    m = res["median_s"]
+    assert m["apply"] >= m["denoise"] > 0 and m["two_step"] > 0
+    # the stage split covers the denoise: descriptors, cluster+regress and vertex update of each stage
+    stages = sum(v for k, v in m.items() if k.startswith("stage "))
+    assert 0.5 * m["denoise"] < stages <= m["denoise"] * 1.01
+    assert set(r["batch_s"]) == {"1", "2"}
+
+
+def test_speed_benchmark_rejects_unknown_case(data, capsys):
+    assert _load("speed").main(["--data", str(data), "--cases", "nope"]) == 2
+    assert "unknown case" in capsys.readouterr().err
+
+
+def test_scaling_benchmark(data, tmp_path, capsys):
+    plot = tmp_path / "scaling.png"
+    out = tmp_path / "scaling.json"
+    assert _load("scaling").main(["--data", str(data), "--series", "tiny:0-1", "--plot", str(plot),
+                                  "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    faces = [row["faces"] for row in r["rows"]]
+    assert faces[1] == 4 * faces[0]  # one midpoint subdivision splits every face in four
+    assert all(row["peak_rss_mb"] > 10 and row["seconds"] > 0 for row in r["rows"])
+    assert plot.stat().st_size > 1000
+    assert r["training"]["wall_seconds"] > 0  # the shipped model's recorded training time
+    assert "Growth exponent" in capsys.readouterr().out
