@@ -38,6 +38,7 @@ from .validation import MeshValidationError, check_face_vectors
 __all__ = ["DescriptorConfig", "Descriptors", "compute_descriptors", "to_world", "to_local"]
 
 KINDS = ("guided", "bilateral")
+_CHUNK = 1 << 16  # rows per chunk of the in-place rotation into the local frame
 
 
 @dataclass(frozen=True)
@@ -151,12 +152,25 @@ class Descriptors:
     frames: np.ndarray
 
 
+# Unique monomials of the symmetric 2nd and 3rd moment tensors (6 and 10 of 9 and 27
+# entries), with their multiplicities: one sparse product per unique entry only.
+_PAIRS = [(a, b) for a in range(3) for b in range(a, 3)]
+_TRIPLES = [(a, b, c) for a in range(3) for b in range(a, 3) for c in range(b, 3)]
+_TRIPLE_COUNT = np.array([6 / (math.factorial(t.count(0)) * math.factorial(t.count(1)) * math.factorial(t.count(2)))
+                          for t in _TRIPLES])
+
+
 def _local_frames(bank: FilterBank, z: np.ndarray, smooth: np.ndarray, raw: np.ndarray) -> np.ndarray:
     m = z.shape[0]
     # Neighbourhood sums sum_j w_ij f(n_j) as one sparse product each (no (nnz, k) temporaries).
-    W = sp.csr_matrix((bank.spatial(1.0).astype(np.float64), bank.indices, bank.indptr), shape=(m, m))
-    # Normal voting tensor of (lightly smoothed) neighbouring normals.
-    T = np.asarray(W @ (smooth[:, :, None] * smooth[:, None, :]).reshape(m, 9)).reshape(m, 3, 3)
+    S = bank._spatial_matrix(1.0)  # share its (int32) index arrays
+    W = sp.csr_matrix((S.data.astype(np.float64), S.indices, S.indptr), shape=(m, m))
+    # Normal voting tensor of (lightly smoothed) neighbouring normals; eigh reads its lower triangle.
+    a, b = np.array(_PAIRS).T
+    T6 = np.asarray(W @ (smooth[:, a] * smooth[:, b]))
+    T = np.empty((m, 3, 3))
+    T[:, a, b] = T6
+    T[:, b, a] = T6
     _, vecs = np.linalg.eigh(T)
     e = vecs[:, :, 1]  # middle eigenvector: across an edge
     x = e - np.einsum("ij,ij->i", e, z)[:, None] * z
@@ -167,10 +181,10 @@ def _local_frames(bank: FilterBank, z: np.ndarray, smooth: np.ndarray, raw: np.n
         alt = normalize_rows(np.cross(z, helper))[0]
         x[~ok] = alt[~ok]
     # Sign: the skewness sum_j w_ij (n_j . x_i)^3 of the raw neighbouring normals along x is
-    # positive; it is the third-moment tensor of the neighbours contracted three times with x_i.
-    R3 = (raw[:, :, None, None] * raw[:, None, :, None] * raw[:, None, None, :]).reshape(m, 27)
-    M3 = np.asarray(W @ R3).reshape(m, 3, 3, 3)
-    skew = np.einsum("mabc,ma,mb,mc->m", M3, x, x, x)
+    # positive; it is the (symmetric) third-moment tensor of the neighbours contracted three times with x_i.
+    a, b, c = np.array(_TRIPLES).T
+    M3 = np.asarray(W @ (raw[:, a] * raw[:, b] * raw[:, c]))
+    skew = (M3 * (x[:, a] * x[:, b] * x[:, c])) @ _TRIPLE_COUNT
     x *= np.where(skew < 0, -1.0, 1.0)[:, None]
     y = np.cross(z, x)
     return np.stack([x, y, z], axis=1)
@@ -180,7 +194,7 @@ def to_local(frames: np.ndarray, vectors: np.ndarray) -> np.ndarray:
     """Express world vectors (m, 3) or (m, k, 3) in the frames (m, 3, 3)."""
     if vectors.ndim == 2:
         return np.einsum("mij,mj->mi", frames, vectors)
-    return np.einsum("mij,mkj->mki", frames, vectors)
+    return np.matmul(vectors, frames.transpose(0, 2, 1))  # several times faster than the plain einsum
 
 
 def to_world(frames: np.ndarray, vectors: np.ndarray) -> np.ndarray:
@@ -255,7 +269,13 @@ def compute_descriptors(
     N0 = bank.normals if normals is None else check_face_vectors(normals, ctx.n_faces, name="normals")
     N0 = normalize_rows(N0)[0]
 
-    members = [N0] if config.include_input else []
+    # Members go straight into one float32 array (the features' type): at 1M faces a
+    # float64 stack and its rotated copy would be ~0.8 GB of temporaries.
+    D = np.empty((ctx.n_faces, config.n_normals, 3), np.float32)
+    k = 0
+    if config.include_input:
+        D[:, 0] = N0
+        k = 1
     zaxis = None
     smooth = None
     finite = [s for s in config.sigma_r if not math.isinf(s)]
@@ -270,14 +290,14 @@ def compute_descriptors(
         for cp in config.checkpoints:
             steps = cp - done
             if math.isinf(sr):
-                for _ in range(steps):
-                    N = bank.smooth(N, config.sigma_s)
+                N = bank.smooth_steps(N, sigma_s=config.sigma_s, iterations=steps)
             elif kind == "bilateral":
                 N = bank.bilateral(N, sigma_s=config.sigma_s, sigma_r=sr, iterations=steps)
             else:
                 N = bank.guided(N, sigma_s=config.sigma_s, sigma_r=sr, iterations=steps)
             done = cp
-            members.append(N)
+            D[:, k] = N
+            k += 1
             if sr == feature_sr:
                 feature_axis = N
             if sr == mild_sr and cp == mild_cp:
@@ -289,9 +309,9 @@ def compute_descriptors(
     taubin_axis = None
     if config.taubin:
         for N in _taubin_normals(V, ctx, config.taubin):
-            members.append(N)
+            D[:, k] = N
+            k += 1
             taubin_axis = N
-    D = np.stack(members, axis=1)  # (m, L, 3)
     if config.local_frame:
         z = {"feature": feature_axis, "mild": mild_axis, "smooth": zaxis, "taubin": taubin_axis}[config.frame_axis].copy()
         # A face whose smoothed normal vanished (isolated degenerate face) falls back to its input normal.
@@ -299,7 +319,8 @@ def compute_descriptors(
         z[bad] = N0[bad]
         z[np.linalg.norm(z, axis=1) < 0.5] = (0.0, 0.0, 1.0)
         frames = _local_frames(bank, z, smooth, N0)
-        D = to_local(frames, D)
+        for a in range(0, ctx.n_faces, _CHUNK):  # rotate in float64, by row chunks, in place
+            D[a : a + _CHUNK] = to_local(frames[a : a + _CHUNK], D[a : a + _CHUNK].astype(np.float64))
     else:
         frames = np.broadcast_to(np.eye(3), (ctx.n_faces, 3, 3)).copy()
-    return Descriptors(features=D.reshape(ctx.n_faces, -1).astype(np.float32), frames=frames)
+    return Descriptors(features=D.reshape(ctx.n_faces, -1), frames=frames)
