@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import tempfile
+from pathlib import Path
+
 import pymeshlab
 
 from meshlab_rnn import meshset_filters as mf
@@ -20,3 +23,18 @@ def demo_meshset(*, noise_level: float = 0.3, seed: int = 0, shape: str = "torus
     ms.add_mesh(ms.current_mesh(), "noisy")
     mf.apply_coord_gaussian_noise(ms, level=noise_level, seed=seed)
     return ms
+
+
+def output_path(given: str | None, default_name: str, script: str) -> Path:
+    """The output file: the one given, or ``default_name`` in a new temporary folder (nothing lands in the cwd)."""
+    if given:
+        return Path(given)
+    return Path(tempfile.mkdtemp(prefix=f"meshlab-rnn-{script}-")) / default_name
+
+
+def check_output(path: Path, *, overwrite: bool) -> None:
+    """Refuse an existing output before any work is done."""
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path} exists; pass --overwrite to replace it")
+    if path.exists() and path.is_dir():
+        raise IsADirectoryError(f"output {path} is a folder")

@@ -1,7 +1,10 @@
 """Denoise a folder of scans with a pool of worker processes, then print the summary.
 
-    python plugin_scripts/batch_folder.py                          # demo: generates ./batch_demo/in
+    python plugin_scripts/batch_folder.py                          # demo, in a new temporary folder
     python plugin_scripts/batch_folder.py scans/ denoised/ --jobs 4 --recursive --model scan
+
+The demo generates its scans, references and outputs in a new temporary
+folder (or under --demo-dir) and prints where they went.
 
 The same as ``meshlab-rnn batch``, from Python: ``meshlab_rnn.batch.run_batch``
 returns a report (per file status, error, faces, vertices, seconds, MAE with
@@ -12,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 from pathlib import Path
 
 import pymeshlab
@@ -35,8 +39,9 @@ def _make_demo(root: Path, n: int, seed: int) -> tuple[Path, Path]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("in_dir", nargs="?", help="folder of scans (default: generate ./batch_demo/in)")
-    ap.add_argument("out_dir", nargs="?", help="output folder (default: ./batch_demo/out)")
+    ap.add_argument("in_dir", nargs="?", help="folder of scans (default: generate a demo folder)")
+    ap.add_argument("out_dir", nargs="?", help="output folder (default: IN_DIR_denoised; demo: DEMO_DIR/out)")
+    ap.add_argument("--demo-dir", help="folder for the demo's files (default: a new temporary folder)")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--recursive", action="store_true")
     ap.add_argument("--resume", action="store_true")
@@ -49,8 +54,10 @@ def main(argv=None) -> int:
 
     ref = args.reference_dir
     if args.in_dir is None:
-        src, ref = _make_demo(Path("batch_demo"), args.demo_files, args.seed)
-        out = Path(args.out_dir or "batch_demo/out")
+        root = Path(args.demo_dir) if args.demo_dir else Path(tempfile.mkdtemp(prefix="meshlab-rnn-batch-demo-"))
+        src, ref = _make_demo(root, args.demo_files, args.seed)
+        out = Path(args.out_dir) if args.out_dir else root / "out"
+        print(f"demo scans in {src.resolve()}, outputs in {out.resolve()}")
     else:
         src, out = Path(args.in_dir), Path(args.out_dir or (Path(args.in_dir).name + "_denoised"))
 

@@ -5,6 +5,7 @@
 
 Everything happens inside one MeshSet, in the same layer: the denoiser keeps
 the mesh's id, label and connectivity, so PyMeshLab filters chain around it.
+Without -o the result goes to a new temporary folder; the script prints where.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import numpy as np
 import pymeshlab
 
 import meshlab_rnn
-from meshlab_rnn.io import save_meshset_current
+from meshlab_rnn.io import load_meshset, save_meshset_current
 
 
 def _demo_file(folder: Path, seed: int) -> Path:
@@ -41,18 +42,21 @@ def _demo_file(folder: Path, seed: int) -> Path:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("input", nargs="?", help="raw scan (default: a generated one)")
-    ap.add_argument("-o", "--output", default="cleaned_denoised.ply", help="output (default: %(default)s)")
+    ap.add_argument("-o", "--output", help="output (default: cleaned_denoised.ply in a new temporary folder)")
     ap.add_argument("--model", default=None, help="model name or path (default: the shipped default model)")
     ap.add_argument("--taubin-steps", type=int, default=3, help="Taubin smoothing steps after denoising")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--overwrite", action="store_true")
     args = ap.parse_args(argv)
 
+    from _common import check_output, output_path
+
+    dst = output_path(args.output, "cleaned_denoised.ply", "cleanup_and_denoise")
+    check_output(dst, overwrite=args.overwrite)
     meshlab_rnn.register_pymeshlab_filters()
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(args.input) if args.input else _demo_file(Path(tmp), args.seed)
-        ms = pymeshlab.MeshSet()
-        ms.load_new_mesh(str(src))
+        ms = load_meshset(src)  # refuses NaN/Inf vertices, which PyMeshLab would drop silently
         m = ms.current_mesh()
         print(f"loaded {m.label()!r}: {m.vertex_number()} vertices, {m.face_number()} faces")
         ms.meshing_remove_duplicate_vertices()
@@ -65,10 +69,11 @@ def main(argv=None) -> int:
         print(f"denoised: {res['moved_vertices']} vertices moved (max {res['max_displacement']:.4g}) "
               f"in {res['seconds']:.2f} s")
         if args.taubin_steps > 0:
-            ms.apply_coord_taubin_smoothing(stepsmoothnum=args.taubin_steps)
+            ms.set_selection_none()  # PyMeshLab's smoothers can act on a stale selection only
+            ms.apply_coord_taubin_smoothing(stepsmoothnum=args.taubin_steps, selected=False)
         m = ms.current_mesh()
         print(f"layers: {ms.mesh_number()}, current id {ms.current_mesh_id()}, label {m.label()!r}")
-        out = save_meshset_current(ms, Path(args.output), overwrite=args.overwrite)
+        out = save_meshset_current(ms, dst, overwrite=args.overwrite)
     print(f"wrote {out}")
     return 0
 

@@ -6,8 +6,11 @@
 Each method runs on its own copy of the noisy mesh, as a new layer of one
 MeshSet. The table gives the mean angular error (degrees) and the vertex and
 surface Hausdorff distances (relative to the bounding-box diagonal) against
-the clean mesh, and the seconds taken. With --save-dir, each result is saved
-with its per-face angular error as quality and colour (open it in MeshLab).
+the clean mesh, and the seconds taken. A method that fails (PyMeshLab's
+two-step filter refuses some meshes) is reported in its row; the others
+still run. With --save-dir, each result is saved with its per-face angular
+error as quality and colour (open it in MeshLab); nothing is written
+otherwise.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from pathlib import Path
 import pymeshlab
 
 import meshlab_rnn
-from meshlab_rnn.io import save_meshset_current
+from meshlab_rnn.io import load_meshset, save_meshset_current
 
 
 def _methods(model):
@@ -28,10 +31,14 @@ def _methods(model):
         "RNN (meshlab-rnn)": lambda ms: ms.apply_coord_rnn_denoising(model=model),
         "BNF": lambda ms: ms.apply_coord_bilateral_normal_denoising(),
         "GNF": lambda ms: ms.apply_coord_guided_normal_denoising(),
-        "Laplacian (PyMeshLab)": lambda ms: ms.apply_coord_laplacian_smoothing(stepsmoothnum=3),
-        "Taubin (PyMeshLab)": lambda ms: ms.apply_coord_taubin_smoothing(stepsmoothnum=10),
-        "two-step (PyMeshLab)": lambda ms: ms.apply_coord_two_steps_smoothing(),
+        "Laplacian (PyMeshLab)": lambda ms: ms.apply_coord_laplacian_smoothing(stepsmoothnum=3, selected=False),
+        "Taubin (PyMeshLab)": lambda ms: ms.apply_coord_taubin_smoothing(stepsmoothnum=10, selected=False),
+        "two-step (PyMeshLab)": lambda ms: ms.apply_coord_two_steps_smoothing(selected=False),
     }
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
 
 
 def main(argv=None) -> int:
@@ -48,11 +55,10 @@ def main(argv=None) -> int:
     meshlab_rnn.register_pymeshlab_filters()
     ms = pymeshlab.MeshSet()
     if args.clean:
-        ms.load_new_mesh(str(Path(args.clean).resolve()))
+        ms = load_meshset(args.clean)  # refuses NaN/Inf vertices, which PyMeshLab would drop silently
         ms.current_mesh().set_label("clean")
         if args.noisy:
-            ms.load_new_mesh(str(Path(args.noisy).resolve()))
-            ms.current_mesh().set_label("noisy")
+            ms.add_mesh(load_meshset(args.noisy).current_mesh(), "noisy")
         else:
             ms.add_mesh(ms.current_mesh(), "noisy")
             ms.apply_coord_gaussian_noise(level=args.noise_level, seed=args.seed)
@@ -68,12 +74,13 @@ def main(argv=None) -> int:
         methods.pop("RNN (meshlab-rnn)")
     for name, apply in methods.items():
         ms.add_mesh(ms.mesh(noisy_id), name)  # a copy of the noisy mesh as a new, current layer
+        ms.set_selection_none()  # PyMeshLab's smoothers can act on a stale selection only
         t0 = time.perf_counter()
         try:
             apply(ms)
             rows.append((name, ms.current_mesh_id(), time.perf_counter() - t0, None))
-        except (ValueError, OSError) as exc:
-            rows.append((name, ms.current_mesh_id(), time.perf_counter() - t0, str(exc)))
+        except (ValueError, OSError, pymeshlab.PyMeshLabException) as exc:  # one failing method, not the table
+            rows.append((name, ms.current_mesh_id(), time.perf_counter() - t0, _one_line(exc)))
 
     print(f"{'method':24s} {'MAE (deg)':>10s} {'Hv/diag':>10s} {'Hs/diag':>10s} {'seconds':>8s}")
     for name, mid, secs, error in rows:
@@ -81,14 +88,20 @@ def main(argv=None) -> int:
             print(f"{name:24s} failed: {error}")
             continue
         ms.set_current_mesh(mid)
-        mae = ms.get_mean_angular_error(reference_mesh=clean_id)["mean"]
-        h = ms.get_symmetric_hausdorff_distance(reference_mesh=clean_id)
+        try:
+            mae = ms.get_mean_angular_error(reference_mesh=clean_id)["mean"]
+            h = ms.get_symmetric_hausdorff_distance(reference_mesh=clean_id)
+        except (ValueError, pymeshlab.PyMeshLabException) as exc:
+            print(f"{name:24s} failed: cannot score the result: {_one_line(exc)}")
+            continue
         d = h["diag_mesh"]
         print(f"{name:24s} {mae:10.3f} {h['vertex_hausdorff'] / d:10.5f} {h['surface_hausdorff'] / d:10.5f} {secs:8.2f}")
         if args.save_dir:
             ms.compute_scalar_angular_error_per_face(reference_mesh=clean_id, max_angle=30.0)
             safe = "".join(c if c.isalnum() else "_" for c in name.split(" (")[0].lower())
             save_meshset_current(ms, Path(args.save_dir) / f"{safe}.ply", overwrite=True)
+    if args.save_dir:
+        print(f"results saved in {Path(args.save_dir).resolve()}")
     return 0
 
 

@@ -4,7 +4,8 @@
     python plugin_scripts/denoise_scan.py scan.ply -o clean.ply --model scan
 
 Without an input, a torus with Gaussian noise is generated and the mean
-angular error against the clean torus is printed before and after.
+angular error against the clean torus is printed before and after. Without
+-o the result goes to a new temporary folder; the script prints where.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from meshlab_rnn.meshset_filters import load_meshset
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("input", nargs="?", help="mesh to denoise (default: a generated noisy torus)")
-    ap.add_argument("-o", "--output", default="denoised_scan.ply", help="output mesh (default: %(default)s)")
+    ap.add_argument("-o", "--output", help="output mesh (default: denoised_scan.ply in a new temporary folder)")
     ap.add_argument("--model", default=None, help="model name or path (default: the shipped default model)")
     ap.add_argument("--vertex-iterations", type=int, default=None)
     ap.add_argument("--noise-level", type=float, default=0.3, help="demo noise, x mean edge length")
@@ -31,6 +32,10 @@ def main(argv=None) -> int:
     ap.add_argument("--overwrite", action="store_true")
     args = ap.parse_args(argv)
 
+    from _common import check_output, output_path
+
+    out = output_path(args.output, "denoised_scan.ply", "denoise_scan")
+    check_output(out, overwrite=args.overwrite)  # before the work, not after it
     meshlab_rnn.register_pymeshlab_filters()  # ms.apply_coord_rnn_denoising(...) from now on
     if args.input:
         ms = load_meshset(args.input)
@@ -46,7 +51,7 @@ def main(argv=None) -> int:
     print(f"denoised {ms.current_mesh().label()!r}: {res['moved_vertices']} vertices moved in {res['seconds']:.2f} s")
     if reference is not None:
         print(f"MAE after:  {ms.get_mean_angular_error(reference_mesh=reference)['mean']:.3f} deg")
-    out = save_meshset_current(ms, Path(args.output), overwrite=args.overwrite)
+    out = save_meshset_current(ms, out, overwrite=args.overwrite)
     print(f"wrote {out}")
     return 0
 
