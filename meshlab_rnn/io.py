@@ -1,23 +1,59 @@
 """Mesh I/O through PyMeshLab: the edge between files and the array core.
 
 Any format PyMeshLab reads or writes works (ply, obj, off, stl, ...). Writes
-are atomic: the mesh goes to a temporary file in the target folder that is
-renamed into place only once complete, so an interrupted run never leaves a
-half-written mesh, and an existing file is only replaced when asked.
+are atomic: the mesh goes to a temporary folder beside the target, under its
+final name (so side files such as an OBJ's ``.mtl`` and textures get their
+final names too), and is renamed into place only once complete, so an
+interrupted run never leaves a half-written mesh, and an existing file is
+only replaced when asked. Temporary names carry the writer's process id
+(``.NAME.mrnn-tmp-PID-XXXX``), so :func:`remove_stale_temporaries` can clear
+what a killed process left behind.
+
+Reading checks what PyMeshLab's loader would otherwise change silently: a
+vertex with NaN or Inf coordinates is dropped by PyMeshLab together with its
+faces, which renumbers every later vertex, so the vertex (STL: face) count
+the file declares is read independently and a mismatch is refused. A mesh
+too large for the available memory is refused from its declared face count
+before loading.
 """
 
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
+import re
+import shutil
+import struct
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from .validation import MeshValidationError, check_mesh
+from .validation import MeshValidationError, check_memory, check_mesh
 
-__all__ = ["MeshIOError", "atomic_path", "keep_cwd", "load_meshset", "load_mesh", "save_mesh", "meshset_from_arrays", "mesh_from_arrays"]
+__all__ = [
+    "MeshIOError",
+    "LOAD_BYTES_PER_FACE",
+    "atomic_path",
+    "declared_counts",
+    "keep_cwd",
+    "load_meshset",
+    "load_mesh",
+    "save_mesh",
+    "save_meshset_current",
+    "meshset_from_arrays",
+    "mesh_from_arrays",
+    "remove_stale_temporaries",
+]
+
+log = logging.getLogger(__name__)
+
+LOAD_BYTES_PER_FACE = 512
+"""Memory a loaded mesh takes per face (PyMeshLab's mesh and our arrays), generously."""
+
+TEMP_MARK = ".mrnn-tmp-"
+_TEMP_RE = re.compile(r"^\..*" + re.escape(TEMP_MARK) + r"(\d+)-")
 
 
 class MeshIOError(OSError):
@@ -80,26 +116,223 @@ def keep_cwd():
             os.chdir(cwd)
 
 
-def load_meshset(path):
+# PLY properties PyMeshLab's importer keeps; any other is dropped on load.
+_PLY_KEPT = {
+    "vertex": {"x", "y", "z", "nx", "ny", "nz", "red", "green", "blue", "alpha", "r", "g", "b", "a",
+               "diffuse_red", "diffuse_green", "diffuse_blue", "diffuse_alpha", "quality", "scalar",
+               "confidence", "radius", "texture_u", "texture_v", "u", "v", "s", "t", "flags"},
+    "face": {"vertex_indices", "vertex_index", "red", "green", "blue", "alpha", "r", "g", "b", "a",
+             "quality", "texcoord", "texnumber", "flags", "nx", "ny", "nz"},
+}
+
+
+def _ply_header(path: Path) -> tuple[dict, dict] | None:
+    """Element counts and property names of a PLY header, or None when it is not one."""
+    counts: dict[str, int] = {}
+    props: dict[str, list[str]] = {}
+    current = None
+    with open(path, "rb") as fh:
+        if fh.readline().strip() != b"ply":
+            return None
+        for _ in range(10000):
+            line = fh.readline()
+            if not line:
+                return None
+            words = line.decode("latin-1").split()
+            if not words:
+                continue
+            if words[0] == "end_header":
+                return counts, props
+            if words[0] == "element" and len(words) >= 3:
+                current = words[1]
+                try:
+                    counts[current] = int(words[2])
+                except ValueError:
+                    return None
+                props[current] = []
+            elif words[0] == "property" and current is not None:
+                props[current].append(words[-1])
+    return None
+
+
+def _count_lines(path: Path, prefixes: tuple[bytes, ...]) -> int:
+    n = 0
+    with open(path, "rb") as fh:
+        for line in fh:
+            if line.lstrip().startswith(prefixes):
+                n += 1
+    return n
+
+
+def _scan_obj(path: Path) -> tuple[int, int, int]:
+    """OBJ vertex count, triangle count (a k-gon makes k - 2) and malformed v/f lines."""
+    nv = nf = bad = 0
+    with open(path, "rb") as fh:
+        for line in fh:
+            t = line.lstrip()[:2]
+            if t in (b"v ", b"v\t"):
+                nv += 1
+                bad += len(line.split()) < 4
+            elif t in (b"f ", b"f\t"):
+                k = len(line.split()) - 1
+                nf += max(k - 2, 1)  # a face of fewer than 3 corners counts, to be seen missing
+                bad += k < 3
+    return nv, nf, bad
+
+
+def _stl_nonfinite(path: Path) -> int:
+    """Facets of an STL file with a NaN or Inf coordinate."""
+    size = path.stat().st_size
+    with open(path, "rb") as fh:
+        head = fh.read(84)
+        if len(head) == 84 and size == 84 + 50 * struct.unpack("<I", head[80:84])[0]:
+            rec = np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
+            facets = np.fromfile(fh, dtype=rec)
+            return int((~np.isfinite(facets["v"].reshape(len(facets), -1))).any(axis=1).sum())
+    bad, in_facet = 0, False
+    with open(path, "rb") as fh:
+        for line in fh:
+            w = line.split()
+            if not w:
+                continue
+            if w[0] == b"facet":
+                in_facet = False
+            elif w[0] == b"vertex" and not in_facet:
+                try:
+                    if not np.isfinite([float(x) for x in w[1:4]]).all():
+                        bad, in_facet = bad + 1, True
+                except ValueError:
+                    bad, in_facet = bad + 1, True
+    return bad
+
+
+def declared_counts(path) -> tuple[int | None, int | None]:
+    """The vertex and face counts a mesh file declares, read without PyMeshLab.
+
+    PLY and OFF headers, OBJ ``v``/``f`` lines, the STL facet count; other
+    formats give ``(None, None)``. A PLY or OFF polygon counts as one face,
+    an OBJ polygon as the triangles it makes.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+
+    Returns
+    -------
+    n_vertices, n_faces : int or None
+        None where the format does not say (STL has no shared vertices).
+
+    Raises
+    ------
+    OSError
+        If the file cannot be read.
+    """
+    path = Path(path)
+    ext = path.suffix.lower()
+    if ext == ".ply":
+        head = _ply_header(path)
+        if head is None:
+            return None, None
+        counts = head[0]
+        return counts.get("vertex"), counts.get("face")
+    if ext == ".obj":
+        nv, nf, _bad = _scan_obj(path)
+        return nv, nf
+    if ext == ".off":
+        words: list[str] = []
+        with open(path, "rb") as fh:
+            for _ in range(1000):
+                line = fh.readline()
+                if not line:
+                    break
+                line = line.split(b"#")[0].decode("latin-1")
+                words += line.split()
+                if len(words) >= 3 and not words[0][:1].isdigit():
+                    words = words[1:] if words[0].upper().endswith("OFF") else words
+                if len(words) >= 2 and words[0].isdigit() and words[1].isdigit():
+                    return int(words[0]), int(words[1])
+        return None, None
+    if ext == ".stl":
+        size = path.stat().st_size
+        with open(path, "rb") as fh:
+            head = fh.read(84)
+        if len(head) == 84:
+            (n,) = struct.unpack("<I", head[80:84])
+            if size == 84 + 50 * n:
+                return None, n
+        return None, _count_lines(path, (b"facet",))
+    return None, None
+
+
+def _check_counts(path: Path, mesh, declared: tuple[int | None, int | None]) -> None:
+    """Refuse a load that lost vertices; report one that lost faces (vertex order intact)."""
+    nv, nf = declared
+    got_v, got_f = mesh.vertex_number(), mesh.face_number()
+    if nv is not None and got_v < nv:
+        raise MeshIOError(
+            f"mesh {path}: {nv - got_v} of its {nv} vertices have NaN or Inf coordinates (or cannot be read); "
+            "refusing it, as loading would drop them and their faces and renumber the other vertices"
+        )
+    if path.suffix.lower() == ".obj" and _scan_obj(path)[2]:
+        raise MeshIOError(f"mesh {path}: {_scan_obj(path)[2]} malformed v or f lines (a truncated file?)")
+    if path.suffix.lower() == ".stl":
+        bad = _stl_nonfinite(path)
+        if bad:
+            raise MeshIOError(f"mesh {path}: {bad} of its {nf} triangles have NaN or Inf coordinates; "
+                              "refusing it, as loading would drop them")
+    if nf is not None and got_f < nf:
+        # PyMeshLab drops a face that repeats a vertex or names one that does not exist;
+        # no vertex is renumbered, so per-vertex data stays aligned.
+        log.warning("%s: %d of its %d faces were dropped on load (a face that repeats a vertex, or names one "
+                    "that does not exist); vertex count and order are kept", path, nf - got_f, nf)
+
+
+def _warn_dropped_properties(path: Path) -> None:
+    head = _ply_header(path) if path.suffix.lower() == ".ply" else None
+    if head is None:
+        return
+    dropped = [f"{el} {p!r}" for el, names in head[1].items() if el in _PLY_KEPT
+               for p in names if p not in _PLY_KEPT[el]]
+    dropped += [f"element {el!r}" for el in head[1] if el not in _PLY_KEPT and el not in ("edge", "material")]
+    if dropped:
+        log.warning("%s: PyMeshLab does not read %s; they are not in the output", path, ", ".join(dropped))
+
+
+def load_meshset(path, *, bytes_per_face: int = LOAD_BYTES_PER_FACE):
     """A new ``pymeshlab.MeshSet`` holding the triangle mesh of ``path``.
 
     Parameters
     ----------
     path : str or os.PathLike
         Any format PyMeshLab reads.
+    bytes_per_face : int
+        Memory needed per face for what follows the load (the default covers
+        the load itself; a denoiser passes its own, larger figure), checked
+        against the available memory from the declared face count before
+        PyMeshLab reads the file.
 
     Returns
     -------
     pymeshlab.MeshSet
+        Polygons are triangulated by PyMeshLab; vertex count and order are the file's.
 
     Raises
     ------
     MeshIOError
-        If the file is missing, unreadable, or holds no triangles.
+        If the file is missing, unreadable, holds no triangles, or has vertices
+        with NaN or Inf coordinates (which PyMeshLab would drop).
+    meshlab_rnn.validation.MeshTooLargeError
+        If the mesh would need more memory than is available.
     """
     path = Path(path)
     if not path.is_file():
         raise MeshIOError(f"no such mesh file: {path}")
+    try:
+        declared = declared_counts(path)
+    except OSError as exc:
+        raise MeshIOError(f"cannot read mesh {path}: {_one_line(exc)}") from None
+    if declared[1]:
+        check_memory(declared[1], bytes_per_face=bytes_per_face, what=f"mesh {path}")
     ms = _pymeshlab().MeshSet()
     with keep_cwd():
         try:
@@ -108,7 +341,14 @@ def load_meshset(path):
             raise MeshIOError(f"cannot read mesh {path}: {_one_line(exc)}") from None
     m = ms.current_mesh()
     if m.face_number() == 0:
-        raise MeshIOError(f"mesh {path} has no triangles ({m.vertex_number()} vertices)")
+        if m.vertex_number() == 0 and not declared[0]:
+            raise MeshIOError(f"mesh {path} is empty (no vertices, no triangles)")
+        raise MeshIOError(f"mesh {path} has no triangles: a point cloud of {m.vertex_number()} vertices")
+    _check_counts(path, m, declared)
+    if not np.isfinite(m.vertex_matrix()).all():
+        bad = int((~np.isfinite(m.vertex_matrix())).any(axis=1).sum())
+        raise MeshIOError(f"mesh {path}: {bad} of its {m.vertex_number()} vertices have NaN or Inf coordinates")
+    _warn_dropped_properties(path)
     return ms
 
 
@@ -176,6 +416,10 @@ def _default_mode() -> int:
     return 0o666 & ~umask
 
 
+def _temp_prefix(path: Path) -> str:
+    return f".{path.name}{TEMP_MARK}{os.getpid()}-"
+
+
 @contextlib.contextmanager
 def atomic_path(path):
     """Yield a temporary path beside ``path`` that replaces ``path`` on success.
@@ -184,11 +428,12 @@ def atomic_path(path):
     extension keep working) and lives in the same folder, so the final
     ``os.replace`` is atomic. On success it gets the permissions a new file
     would have (``mkstemp`` creates 0600); on any error it is removed and
-    ``path`` is left as it was.
+    ``path`` is left as it was. Its name carries this process's id, for
+    :func:`remove_stale_temporaries`.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=_temp_prefix(path), suffix=path.suffix, dir=path.parent)
     os.close(fd)
     try:
         yield tmp
@@ -199,17 +444,123 @@ def atomic_path(path):
             os.unlink(tmp)
 
 
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def remove_stale_temporaries(folder, *, recursive: bool = True) -> list[Path]:
+    """Delete the temporary files and folders a killed writer left in ``folder``.
+
+    Only names of this module's pattern (``.NAME.mrnn-tmp-PID-...``) whose
+    process ``PID`` no longer runs are removed; a live writer's are kept.
+
+    Parameters
+    ----------
+    folder : str or os.PathLike
+    recursive : bool
+        Also look in sub-folders.
+
+    Returns
+    -------
+    list of pathlib.Path
+        What was removed.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    removed = []
+    it = folder.rglob(".*") if recursive else folder.glob(".*")
+    for p in sorted(it):
+        m = _TEMP_RE.match(p.name)
+        if not m or _pid_alive(int(m.group(1))) or not (p.is_file() or p.is_dir()):
+            continue
+        try:
+            shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+        except FileNotFoundError:
+            continue
+        removed.append(p)
+        log.info("removed %s, left by a killed writer", p)
+    return removed
+
+
+def _same_bytes(a: Path, b: Path) -> bool:
+    if a.stat().st_size != b.stat().st_size:
+        return False
+    with open(a, "rb") as fa, open(b, "rb") as fb:
+        while True:
+            x, y = fa.read(1 << 20), fb.read(1 << 20)
+            if x != y:
+                return False
+            if not x:
+                return True
+
+
 def save_meshset_current(ms, path, *, overwrite: bool = False) -> Path:
-    """Atomically save the current mesh of a MeshSet (see :func:`save_mesh`)."""
+    """Atomically save the current mesh of a MeshSet, with its side files (see :func:`save_mesh`).
+
+    PyMeshLab writes the mesh into a hidden temporary folder beside ``path``,
+    under ``path``'s own name, so that side files (an OBJ's ``NAME.mtl``, the
+    textures) are named and referenced as they will finally be. Side files
+    move into place first, the mesh itself last. A side file that already
+    exists with other contents is only replaced with ``overwrite`` (an
+    identical one, such as the input's own texture, is left as it is).
+
+    Raises
+    ------
+    MeshIOError
+        If the output (or one of its side files) exists and ``overwrite`` is
+        False, ``path`` has no extension, or writing fails.
+    """
     path = Path(path)
     if path.exists() and not overwrite:
-        raise MeshIOError(f"{path} exists; pass overwrite to replace it")
+        raise MeshIOError(f"{path} exists; pass --overwrite (overwrite=True in Python) to replace it")
+    if path.exists() and path.is_dir():
+        raise MeshIOError(f"{path} is a folder")
     if not path.suffix:
         raise MeshIOError(f"{path} has no extension to choose a mesh format from")
-    with atomic_path(path) as tmp:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmpdir = Path(tempfile.mkdtemp(prefix=_temp_prefix(path), dir=path.parent))
+    except OSError as exc:
+        raise MeshIOError(f"cannot write mesh {path}: {_one_line(exc)}") from None
+    try:
+        tmp = tmpdir / path.name
         try:
             with keep_cwd():
-                ms.save_current_mesh(tmp)
+                ms.save_current_mesh(str(tmp))
         except Exception as exc:
             raise MeshIOError(f"cannot write mesh {path}: {_one_line(exc)}") from None
+        if not tmp.is_file():
+            raise MeshIOError(f"cannot write mesh {path}: PyMeshLab wrote no file")
+        side = sorted(p for p in tmpdir.rglob("*") if p.is_file() and p != tmp)
+        moves = []
+        for p in side:
+            dst = path.parent / p.relative_to(tmpdir)
+            if dst.exists():
+                if dst.is_file() and _same_bytes(p, dst):
+                    continue
+                if not overwrite:
+                    raise MeshIOError(
+                        f"{dst} (a side file of {path.name}) exists; pass --overwrite (overwrite=True in Python) to replace it"
+                    )
+            moves.append((p, dst))
+        mode = _default_mode()
+        for src, dst in [*moves, (tmp, path)]:
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            os.chmod(src, mode)
+            os.replace(src, dst)
+    except OSError as exc:
+        if isinstance(exc, MeshIOError):
+            raise
+        raise MeshIOError(f"cannot write mesh {path}: {_one_line(exc)}") from None
+    finally:
+        shutil.rmtree(tmpdir, ignore_errors=True)
     return path

@@ -9,11 +9,15 @@ of a NaN mesh or an ``IndexError`` deep inside numpy.
 from __future__ import annotations
 
 import numbers
+import os
 
 import numpy as np
 
 __all__ = [
     "MeshValidationError",
+    "MeshTooLargeError",
+    "available_memory",
+    "check_memory",
     "check_mesh",
     "check_vertices",
     "check_faces",
@@ -27,6 +31,76 @@ __all__ = [
 
 class MeshValidationError(ValueError):
     """Raised when an array argument is not a valid mesh (or per-face field)."""
+
+
+class MeshTooLargeError(MeshValidationError):
+    """Raised, before any work, when a mesh would need more memory than is available."""
+
+
+def available_memory() -> int | None:
+    """Bytes of memory this process can still use, or None when unknown.
+
+    The smaller of the system's available memory (``MemAvailable``) and the
+    room left under the cgroup memory limit (containers, batch schedulers).
+    """
+    found = []
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    found.append(int(line.split()[1]) * 1024)
+                    break
+    except (OSError, ValueError):
+        try:
+            found.append(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+        except (AttributeError, OSError, ValueError):
+            pass
+    try:
+        with open("/sys/fs/cgroup/memory.max") as fh:
+            limit = fh.read().strip()
+        with open("/sys/fs/cgroup/memory.current") as fh:
+            used = int(fh.read().strip())
+        if limit != "max":
+            found.append(max(int(limit) - used, 0))
+    except (OSError, ValueError):
+        pass
+    return min(found) if found else None
+
+
+def _gib(n: float) -> str:
+    return f"{n / 2**30:.1f} GiB"
+
+
+def check_memory(n_faces: int, *, bytes_per_face: int, what: str = "the mesh") -> int:
+    """Refuse, up front, a mesh whose processing would not fit in the available memory.
+
+    Parameters
+    ----------
+    n_faces : int
+        Face count (declared by the file, or of the arrays).
+    bytes_per_face : int
+        Peak memory of the work per face.
+    what : str
+        Names the mesh in the message (e.g. ``"mesh scan.ply"``).
+
+    Returns
+    -------
+    int
+        The estimate in bytes.
+
+    Raises
+    ------
+    MeshTooLargeError
+        If the estimate exceeds :func:`available_memory`.
+    """
+    need = int(n_faces) * int(bytes_per_face)
+    have = available_memory()
+    if have is not None and need > have:
+        raise MeshTooLargeError(
+            f"{what} has {int(n_faces)} faces and needs about {_gib(need)} of memory, but only {_gib(have)} "
+            "is available; simplify it first (e.g. PyMeshLab's meshing_decimation_quadric_edge_collapse) or split it"
+        )
+    return need
 
 
 def _describe(a: np.ndarray) -> str:
