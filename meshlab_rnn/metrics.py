@@ -39,10 +39,13 @@ def normal_angular_errors(N, N_ref) -> np.ndarray:
         raise MeshValidationError(f"N_ref must have shape (m, 3), got shape {N_ref.shape}")
     N_ref = check_face_vectors(N_ref, N_ref.shape[0], name="N_ref")
     N = check_face_vectors(N, N_ref.shape[0], name="N")
-    a = N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
-    b = N_ref / np.maximum(np.linalg.norm(N_ref, axis=1, keepdims=True), 1e-300)
-    cos = np.clip(np.einsum("ij,ij->i", a, b), -1.0, 1.0)
-    return np.degrees(np.arccos(cos))
+    na, nb = np.linalg.norm(N, axis=1, keepdims=True), np.linalg.norm(N_ref, axis=1, keepdims=True)
+    a = N / np.maximum(na, 1e-300)
+    b = N_ref / np.maximum(nb, 1e-300)
+    # atan2(|a x b|, a.b) rather than arccos(a.b): exact 0 for equal normals, accurate near 0 and 180
+    e = np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.einsum("ij,ij->i", a, b)))
+    e[(na[:, 0] == 0) | (nb[:, 0] == 0)] = 90.0
+    return e
 
 
 def angular_errors(V, F, V_ref, F_ref=None) -> np.ndarray:
@@ -113,11 +116,23 @@ def vertex_hausdorff(V, V_ref) -> float:
     return float(max(d1, d2))
 
 
+def _referenced(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh without its unreferenced vertices (new arrays; faces renumbered)."""
+    used, F_new = np.unique(F, return_inverse=True)
+    if used.size == V.shape[0]:
+        return V, F
+    return V[used], F_new.reshape(F.shape).astype(np.int64)
+
+
 def surface_hausdorff(V, F, V_ref, F_ref, *, samples: int | None = None) -> float:
     """Symmetric surface-sampled Hausdorff distance with PyMeshLab's ``get_hausdorff_distance``.
 
     Each mesh is sampled (vertices and faces) and the distance to the other
     surface measured, in both directions; the larger maximum is returned.
+    Unreferenced vertices are not part of a surface and are left out (PyMeshLab
+    would sample them as points, so a scan with stray points against itself
+    would not give 0). A distance under 1e-12 of the bounding-box diagonal is
+    float rounding and returned as 0.
 
     Parameters
     ----------
@@ -141,8 +156,8 @@ def surface_hausdorff(V, F, V_ref, F_ref, *, samples: int | None = None) -> floa
 
     from .io import meshset_from_arrays
 
-    V, F = check_mesh(V, F)
-    V_ref, F_ref = check_mesh(V_ref, F_ref, v_name="V_ref", f_name="F_ref")
+    V, F = _referenced(*check_mesh(V, F))
+    V_ref, F_ref = _referenced(*check_mesh(V_ref, F_ref, v_name="V_ref", f_name="F_ref"))
     ms = meshset_from_arrays((V, F), (V_ref, F_ref))
     diag = float(np.linalg.norm(np.ptp(np.vstack([V, V_ref]), axis=0)))
     # maxdist defaults to 50% of the bbox diagonal and silently drops farther samples.
@@ -154,4 +169,6 @@ def surface_hausdorff(V, F, V_ref, F_ref, *, samples: int | None = None) -> floa
             sampledmesh=a, targetmesh=b, samplevert=True, sampleface=True, samplenum=int(k), maxdist=maxdist
         )
         out.append(r["max"])
-    return float(max(out))
+    h = float(max(out))
+    # point-to-triangle distances carry float rounding (~1e-16 x size): a mesh against itself is 0
+    return 0.0 if h <= 1e-12 * diag else h
