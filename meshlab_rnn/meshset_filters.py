@@ -45,7 +45,7 @@ import numpy as np
 
 from . import io as _io
 from .geometry import mean_centroid_distance, mean_edge_length
-from .validation import MeshValidationError, check_int, check_nonnegative
+from .validation import MeshValidationError, check_int, check_memory, check_nonnegative
 
 __all__ = [
     "FILTERS",
@@ -69,6 +69,12 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+DENOISE_BYTES_PER_FACE = 4096
+"""Peak memory of the learned cascade per face, MeshSet included (measured about 3 KB)."""
+
+CLASSICAL_BYTES_PER_FACE = 2048
+"""Peak memory of BNF / GNF per face, MeshSet included (measured about 1.3 KB)."""
 
 
 def _pymeshlab():
@@ -142,7 +148,10 @@ def _mesh_arrays(mesh, what: str = "mesh") -> tuple[np.ndarray, np.ndarray]:
     V = np.array(mesh.vertex_matrix(), dtype=np.float64)
     F = np.array(mesh.face_matrix(), dtype=np.int64)
     if not np.isfinite(V).all():
-        raise MeshValidationError(f"{what} {mesh.label()!r} has NaN or inf vertex coordinates")
+        bad = int((~np.isfinite(V)).any(axis=1).sum())
+        raise MeshValidationError(f"{what} {mesh.label()!r} has {bad} vertices with NaN or inf coordinates")
+    if not np.ptp(V[F.ravel()], axis=0).any():
+        raise MeshValidationError(f"{what} {mesh.label()!r} has no extent: all its faces collapse to one point")
     return V, F
 
 
@@ -339,11 +348,13 @@ def apply_coord_rnn_denoising(ms, model=None, *, vertex_iterations=None, selecte
     Raises
     ------
     ValueError
-        Empty MeshSet, a mesh without triangles, an unknown model (``ModelError``).
+        Empty MeshSet, a mesh without triangles, an unknown model (``ModelError``),
+        a mesh too large for the available memory (``MeshTooLargeError``, before any work).
     """
     t0 = time.perf_counter()
     mesh = _check_meshset(ms)
     V, F = _mesh_arrays(mesh)
+    check_memory(F.shape[0], bytes_per_face=DENOISE_BYTES_PER_FACE, what=f"mesh {mesh.label()!r}")
     if vertex_iterations is not None:
         vertex_iterations = check_int(vertex_iterations, "vertex_iterations")
     mask = _selection_mask(mesh, F, selected)
@@ -376,6 +387,7 @@ def compute_normal_rnn_per_face(ms, model=None, *, selected: bool = False) -> di
     t0 = time.perf_counter()
     mesh = _check_meshset(ms)
     V, F = _mesh_arrays(mesh)
+    check_memory(F.shape[0], bytes_per_face=DENOISE_BYTES_PER_FACE, what=f"mesh {mesh.label()!r}")
     mdl = resolve_model(model)
     N = np.asarray(mdl.predict_normals(V, F), dtype=np.float64)
     if N.shape != F.shape or not np.isfinite(N).all():
@@ -518,6 +530,7 @@ def _classical(ms, fn, sigma_s, sigma_r, normal_iterations, vertex_iterations, s
     t0 = time.perf_counter()
     mesh = _check_meshset(ms)
     V, F = _mesh_arrays(mesh)
+    check_memory(F.shape[0], bytes_per_face=CLASSICAL_BYTES_PER_FACE, what=f"mesh {mesh.label()!r}")
     mask = _selection_mask(mesh, F, selected)
     s = _length(sigma_s, scale=mean_centroid_distance(V, F), diag=_diag(V), name="sigma_s")
     V_new = fn(
