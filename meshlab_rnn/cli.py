@@ -83,9 +83,22 @@ def _output_file(path: str, *, inputs: tuple[Path, ...], overwrite: bool) -> Pat
 
 
 def _load_meshset(path: Path):
-    from .meshset_filters import load_meshset
+    from .meshset_filters import DENOISE_BYTES_PER_FACE, load_meshset
 
-    return load_meshset(path)
+    return load_meshset(path, bytes_per_face=DENOISE_BYTES_PER_FACE)
+
+
+def _require(modules: tuple[str, ...], *, what: str, extra: str) -> None:
+    """Refuse, before any work, a command whose optional dependencies are not installed."""
+    import importlib
+
+    for name in modules:
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            torch = "pip install torch==2.13.0, then " if extra == "train" else ""
+            raise UsageError(f"{what} needs {name}, which is not installed; install it with: "
+                             f"{torch}pip install \".[{extra}]\" (or pip install \"meshlab-rnn[{extra}]\")") from None
 
 
 def _print_json(obj) -> None:
@@ -238,6 +251,7 @@ def cmd_batch(args) -> int:
 
 
 def cmd_train(args) -> int:
+    _require(("torch",), what="meshlab-rnn train", extra="train")
     try:
         from .training import train_from_folder
     except ImportError as exc:
@@ -480,8 +494,17 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser("benchmark", help="run the benchmark", description=(evaluation.__doc__ or "").strip() or None)
         evaluation.add_arguments(p)
         _common(p)
-        p.set_defaults(func=evaluation.run)
+        p.set_defaults(func=_benchmark(evaluation.run))
     return parser
+
+
+def _benchmark(run):
+    def cmd_benchmark(args) -> int:
+        if not getattr(args, "no_images", False):
+            _require(("matplotlib",), what="meshlab-rnn benchmark", extra="eval")
+        return run(args)
+
+    return cmd_benchmark
 
 
 def _setup_logging(args) -> None:
