@@ -5,9 +5,12 @@ out); :func:`run_batch` finds the inputs, maps them to outputs under the
 output folder (same relative paths), and dispatches :func:`process_file` to a
 process pool whose workers are recycled every few files, because PyMeshLab
 leaks memory over long runs. A failing file is recorded and the rest carry
-on. Outputs are written atomically (temporary file, then rename), so an
-existing output is always a finished one and ``resume`` can skip it. Inputs
-are never written.
+on; a worker process that dies (a segfault in PyMeshLab, the OOM killer)
+costs only its own file, which is retried once alone before it is reported.
+Outputs are written atomically (temporary file, then rename), so an
+existing output is always a finished one and ``resume`` can skip it; the
+temporary files a killed batch left behind are removed when the next batch
+starts on the same output folder. Inputs are never written.
 
 The library logs and never prints; progress is reported through a callback.
 """
@@ -29,7 +32,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from .io import atomic_path
+from .io import atomic_path, remove_stale_temporaries
 
 __all__ = [
     "DEFAULT_PATTERNS",
@@ -282,8 +285,8 @@ def process_file(
     if dst.exists() and dst.resolve() == src.resolve():
         raise ValueError(f"output {dst} is the input file; refusing to overwrite an input")
     if dst.exists() and not overwrite:
-        raise MeshIOError(f"{dst} exists; pass overwrite to replace it")
-    ms = mf.load_meshset(src)
+        raise MeshIOError(f"{dst} exists; pass --overwrite (overwrite=True in Python) to replace it, or --resume to skip it")
+    ms = mf.load_meshset(src, bytes_per_face=mf.DENOISE_BYTES_PER_FACE)
     mesh = ms.current_mesh()
     V0 = np.array(mesh.vertex_matrix(), dtype=np.float64)
     F = np.array(mesh.face_matrix(), dtype=np.int64)
@@ -433,6 +436,9 @@ def run_batch(
         "reference_dir": None if ref_dir is None else str(ref_dir),
     }
     report = BatchReport(in_dir=str(in_dir), out_dir=str(out_dir), options=options)
+    stale = remove_stale_temporaries(out_dir)
+    if stale:
+        log.warning("removed %d temporary file(s) left in %s by a killed run", len(stale), out_dir)
     rels = find_inputs(in_dir, patterns=patterns, recursive=recursive)
     inputs_resolved = {(in_dir / r).resolve() for r in rels}
     seen_outputs: dict[Path, str] = {}
@@ -514,41 +520,52 @@ def _make_pool(jobs: int, tasks_per_worker: int) -> cf.ProcessPoolExecutor:
     return cf.ProcessPoolExecutor(**kw)
 
 
+WORKER_DIED = (
+    "the worker process died on this file (a crash, e.g. a segfault in PyMeshLab, or killed for memory); "
+    "the other files went on"
+)
+
+
 def _run_pool(tasks, jobs: int, tasks_per_worker: int, finish) -> None:
-    """Dispatch tasks to a recycling pool; a crashed worker costs its file(s), not the batch."""
+    """Dispatch tasks to a recycling pool; a crashed worker costs its own file, not the batch.
+
+    When a worker dies, every file then in flight is a suspect: the pool is
+    rebuilt and the suspects run one at a time, so the file that kills a
+    worker while running alone is the one reported, and the others complete.
+    """
     queue = list(tasks)
-    attempts: dict[int, int] = {}
-    while queue:
+    suspects: list = []
+    while queue or suspects:
         pool = _make_pool(jobs, tasks_per_worker)
         broken = False
         pending: dict[cf.Future, tuple] = {}
         try:
-            while (queue or pending) and not broken:
-                while queue and len(pending) < 2 * jobs:
-                    item = queue.pop(0)
-                    pending[pool.submit(_worker, item[1])] = item
+            while (queue or suspects or pending) and not broken:
+                if suspects:
+                    if not pending:
+                        item = suspects.pop(0)
+                        pending[pool.submit(_worker, item[1])] = (item, True)
+                else:
+                    while queue and len(pending) < 2 * jobs:
+                        item = queue.pop(0)
+                        pending[pool.submit(_worker, item[1])] = (item, False)
                 done, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
                 for fut in done:
-                    item = pending.pop(fut)
-                    rec, task = item
+                    item, alone = pending.pop(fut)
                     try:
-                        finish(rec, fut.result())
+                        res = fut.result()
                     except cf.process.BrokenProcessPool:
                         broken = True
-                        n = attempts.get(id(rec), 0) + 1
-                        attempts[id(rec)] = n
-                        if n >= 2:
-                            finish(rec, {"status": "failed", "error": "the worker process died on this file (crash)"})
+                        if alone:
+                            finish(item[0], {"status": "failed", "error": WORKER_DIED})
                         else:
-                            queue.insert(0, item)
+                            suspects.append(item)
+                        continue
+                    finish(item[0], res)
             if broken:
-                # every in-flight file of a broken pool is retried once in a fresh pool
-                for fut, item in pending.items():
-                    rec = item[0]
-                    attempts[id(rec)] = attempts.get(id(rec), 0) + 1
-                    queue.insert(0, item)
+                suspects.extend(item for item, _alone in pending.values())
                 pending.clear()
-                log.warning("a worker process died; restarting the pool")
+                log.warning("a worker process died; restarting the pool (%d file(s) to retry one by one)", len(suspects))
         except BaseException:
             pool.shutdown(wait=False, cancel_futures=True)
             raise
