@@ -236,8 +236,7 @@ def declared_counts(path) -> tuple[int | None, int | None]:
         counts = head[0]
         return counts.get("vertex"), counts.get("face")
     if ext == ".obj":
-        nv, nf, _bad = _scan_obj(path)
-        return nv, nf
+        return _scan_obj(path)[:2]
     if ext == ".off":
         words: list[str] = []
         with open(path, "rb") as fh:
@@ -264,7 +263,7 @@ def declared_counts(path) -> tuple[int | None, int | None]:
     return None, None
 
 
-def _check_counts(path: Path, mesh, declared: tuple[int | None, int | None]) -> None:
+def _check_counts(path: Path, mesh, declared: tuple[int | None, int | None], malformed: int = 0) -> None:
     """Refuse a load that lost vertices; report one that lost faces (vertex order intact)."""
     nv, nf = declared
     got_v, got_f = mesh.vertex_number(), mesh.face_number()
@@ -273,8 +272,8 @@ def _check_counts(path: Path, mesh, declared: tuple[int | None, int | None]) -> 
             f"mesh {path}: {nv - got_v} of its {nv} vertices have NaN or Inf coordinates (or cannot be read); "
             "refusing it, as loading would drop them and their faces and renumber the other vertices"
         )
-    if path.suffix.lower() == ".obj" and _scan_obj(path)[2]:
-        raise MeshIOError(f"mesh {path}: {_scan_obj(path)[2]} malformed v or f lines (a truncated file?)")
+    if malformed:
+        raise MeshIOError(f"mesh {path}: {malformed} malformed v or f lines (a truncated file?)")
     if path.suffix.lower() == ".stl":
         bad = _stl_nonfinite(path)
         if bad:
@@ -328,7 +327,11 @@ def load_meshset(path, *, bytes_per_face: int = LOAD_BYTES_PER_FACE):
     if not path.is_file():
         raise MeshIOError(f"no such mesh file: {path}")
     try:
-        declared = declared_counts(path)
+        if path.suffix.lower() == ".obj":  # one pass over the file for counts and malformed lines
+            nv, nf, malformed = _scan_obj(path)
+            declared = (nv, nf)
+        else:
+            declared, malformed = declared_counts(path), 0
     except OSError as exc:
         raise MeshIOError(f"cannot read mesh {path}: {_one_line(exc)}") from None
     if declared[1]:
@@ -344,7 +347,7 @@ def load_meshset(path, *, bytes_per_face: int = LOAD_BYTES_PER_FACE):
         if m.vertex_number() == 0 and not declared[0]:
             raise MeshIOError(f"mesh {path} is empty (no vertices, no triangles)")
         raise MeshIOError(f"mesh {path} has no triangles: a point cloud of {m.vertex_number()} vertices")
-    _check_counts(path, m, declared)
+    _check_counts(path, m, declared, malformed)
     if not np.isfinite(m.vertex_matrix()).all():
         bad = int((~np.isfinite(m.vertex_matrix())).any(axis=1).sum())
         raise MeshIOError(f"mesh {path}: {bad} of its {m.vertex_number()} vertices have NaN or Inf coordinates")
@@ -369,7 +372,10 @@ def load_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     Raises
     ------
     MeshIOError
-        If the file is missing, unreadable, or holds no triangles.
+        If the file is missing, unreadable, holds no triangles, or has vertices
+        with NaN or Inf coordinates (see :func:`load_meshset`).
+    meshlab_rnn.validation.MeshTooLargeError
+        If the mesh would not fit in the available memory.
     """
     ms = load_meshset(path)  # keep the MeshSet alive: its meshes are references into it
     m = ms.current_mesh()

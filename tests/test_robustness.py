@@ -166,6 +166,14 @@ def _inconsistent():
     return V, np.where((np.arange(len(F)) % 3 == 0)[:, None], F[:, ::-1], F)
 
 
+def _bad_index_obj(d):
+    V, F = _noisy_sphere()
+    p = save_mesh(d / "bad_index.obj", V, F)
+    with open(p, "a") as fh:
+        fh.write("f 1 2 999\n")  # names a vertex the file does not have
+    return p
+
+
 def _single():
     return np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.2]]), np.array([[0, 1, 2]])
 
@@ -221,6 +229,7 @@ PROCESSED = {
     "polygon.off": _polygon_off,
     "colours.ply": _colours,
     "custom.ply": _custom_attribute,
+    "bad_index.obj": _bad_index_obj,
 }
 
 # name -> (writer, words the one-line error must contain)
@@ -390,6 +399,8 @@ def test_apply_processes(name, tmp_path, tiny_model, capsys):
     err = capsys.readouterr().err
     if name == "custom.ply":  # dropped with a warning naming it
         assert "WARNING" in err and "'segment'" in err
+    if name in ("degenerate.ply", "bad_index.obj"):  # PyMeshLab drops such faces on load: said, not silent
+        assert "WARNING" in err and "1 of its" in err and "faces were dropped" in err
     if name == "colours.ply":
         text = out.read_bytes()
         assert b"property uchar red" in text
