@@ -131,8 +131,9 @@ def surface_hausdorff(V, F, V_ref, F_ref, *, samples: int | None = None) -> floa
     surface measured, in both directions; the larger maximum is returned.
     Unreferenced vertices are not part of a surface and are left out (PyMeshLab
     would sample them as points, so a scan with stray points against itself
-    would not give 0). A distance under 1e-12 of the bounding-box diagonal is
-    float rounding and returned as 0.
+    would not give 0). A distance under the rounding of PyMeshLab's
+    point-to-surface distance (``4 sqrt(eps)``, 6e-8, times the largest
+    coordinate magnitude) is returned as 0.
 
     Parameters
     ----------
@@ -170,5 +171,7 @@ def surface_hausdorff(V, F, V_ref, F_ref, *, samples: int | None = None) -> floa
         )
         out.append(r["max"])
     h = float(max(out))
-    # point-to-triangle distances carry float rounding (~1e-16 x size): a mesh against itself is 0
-    return 0.0 if h <= 1e-12 * diag else h
+    # A point-to-triangle distance is the root of a squared one: its rounding is about
+    # sqrt(eps) x the coordinates' magnitude. Below that it is no distance: a mesh against itself is 0.
+    scale = float(np.abs(np.vstack([V, V_ref])).max())
+    return 0.0 if h <= max(1e-12 * diag, 4.0 * np.sqrt(np.finfo(float).eps) * scale) else h
