@@ -1,8 +1,8 @@
 """The ``meshlab-rnn`` command.
 
-Subcommands: ``apply``, ``batch``, ``noise``, ``train``, ``evaluate``, ``info``
-(and ``benchmark`` when :mod:`meshlab_rnn.evaluation` is installed). Run
-``meshlab-rnn SUBCOMMAND --help`` for each.
+Subcommands: ``demo``, ``apply``, ``batch``, ``noise``, ``train``, ``evaluate``,
+``info`` and ``benchmark`` (which needs the ``eval`` extra, matplotlib, for its
+figures). Run ``meshlab-rnn SUBCOMMAND --help`` for each.
 
 Exit codes: 0 success; 1 some files of a batch failed, or an unexpected
 internal error; 2 usage errors and bad input (missing or unreadable file,
@@ -336,21 +336,156 @@ def cmd_info(args) -> int:
     if args.json:
         _print_json(card if names is None else dict(card, available_models=names))
         return EXIT_OK
-    _out(f"model: {args.model or 'default'}")
-    _print_card(card)
+    for line in _card_lines(args.model or "default", card, sha256=_model_sha256(args.model, names or [])):
+        _out(line)
     if names is not None:
-        _out(f"available models: {', '.join(map(str, names)) or '(none)'}")
+        _out(f"shipped models: {', '.join(map(str, names)) or '(none)'}; full card: {PROG} info --json")
     return EXIT_OK
 
 
-def _print_card(card, indent: int = 0) -> None:
-    pad = "  " * indent
-    for k, v in card.items():
-        if isinstance(v, dict):
-            _out(f"{pad}{k}:")
-            _print_card(v, indent + 1)
+def _model_sha256(spec, shipped) -> str | None:
+    """SHA-256 of a shipped model's or a model path's file; None when it cannot be read."""
+    import hashlib
+
+    try:
+        if spec is None or spec in shipped:
+            from .models import model_path
+
+            data = model_path(spec or "default").read_bytes()
         else:
-            _out(f"{pad}{k}: {json.dumps(v, default=str) if isinstance(v, (list, tuple)) else v}")
+            data = Path(spec).read_bytes()
+    except (OSError, ImportError):
+        return None
+    return hashlib.sha256(data).hexdigest()
+
+
+def _wrap(label: str, text: str, width: int = 100) -> list[str]:
+    import textwrap
+
+    return textwrap.wrap(text, width=width, initial_indent=f"{label}: ", subsequent_indent=" " * 4,
+                         break_on_hyphens=False) or [f"{label}:"]
+
+
+def _card_lines(name: str, card: dict, *, sha256: str | None = None, width: int = 100) -> list[str]:
+    """A model card as at most ~40 lines of at most ``width`` columns, for people (``info`` without --json)."""
+    info = card.get("training_info") or {}
+    rec = card.get("training") or {}
+    params = card.get("params") or {}
+    lines = [f"model: {name}  (format {card.get('format_version', '?')}, package {card.get('package_version', '?')})"]
+    if sha256:
+        lines.append(f"sha256: {sha256}")
+    data = info.get("data") or []
+    meshes = [d for d in data if "mesh" in d]
+    extra = [d for d in data if "procedural_shapes" in d]
+    if info.get("clean_dir") or meshes:
+        text = f"{info.get('clean_dir', '?')}, {len(meshes)} clean meshes"
+        if meshes:
+            text += f" ({', '.join(d['mesh'] for d in meshes)}; {sum(d.get('faces', 0) for d in meshes):,} faces)"
+        for d in extra:
+            text += f" + {d['procedural_shapes']} procedural CAD shapes of {d.get('faces_each', '?')} faces"
+        lines += _wrap("training data", text, width)
+    if info.get("noise") or info.get("levels"):
+        levels = " ".join(f"{v:g}" for v in info.get("levels", []))
+        seeds = " ".join(str(v) for v in info.get("seeds", []))
+        lines.append(f"noise: {info.get('noise', '?')}, levels {levels or '?'} (x mean edge length), seeds {seeds or '?'}")
+    if rec.get("n_pairs"):
+        lines.append(f"training pairs: {rec['n_pairs']}, {rec.get('n_faces', 0):,} faces, "
+                     f"fit {rec.get('fit_seconds', 0):.0f} s")
+    stages = card.get("stages") or []
+    lines.append(f"cascade: {len(stages)} stages, {card.get('n_features', '?')} features, "
+                 f"hidden {params.get('hidden', '?')}, steps {params.get('steps', '?')}, "
+                 f"vertex update {params.get('stage_vertex_iterations', '?')} per stage / "
+                 f"{params.get('final_vertex_iterations', '?')} final")
+    by_stage = {s.get("stage"): s for s in rec.get("stages", [])}
+    lines.append("stage  kind       clusters  MAE in -> out (deg)  cluster sizes / validation MAE (deg)")
+    for i, st in enumerate(stages, start=1):
+        r = by_stage.get(i, {})
+        mae = (f"{r['input_mae_deg']:6.2f} -> {r['output_mae_deg']:5.2f}"
+               if "input_mae_deg" in r and "output_mae_deg" in r else "")
+        cl = r.get("clusters") or []
+        sizes = " ".join(f"{_short(c.get('size'))}/{c['validation_mae_deg']:.1f}" if "validation_mae_deg" in c
+                         else _short(c.get("size")) for c in cl)
+        lines.append(f"{i:<6} {st.get('kind', '?'):<10} {st.get('n_clusters', '?'):<9} {mae:<20} {sizes}"[:width])
+    if info.get("started_utc") or info.get("wall_seconds"):
+        lines.append(f"trained: {info.get('started_utc', '?')}, {info.get('wall_seconds', 0):.0f} s wall, "
+                     f"seed {info.get('seed', card.get('random_state', '?'))}, {' '.join(str(info.get('machine', '')).split())}")
+    if info.get("command"):
+        lines += _wrap("command", info["command"], width)
+    return lines
+
+
+def _short(n) -> str:
+    if not isinstance(n, (int, float)):
+        return "?"
+    return f"{n / 1e6:.1f}M" if n >= 1e6 else (f"{n / 1e3:.0f}k" if n >= 1e4 else str(int(n)))
+
+
+def cmd_demo(args) -> int:
+    """Denoise a noisy copy of a sample mesh with a shipped model and score it against the clean one."""
+    import tempfile
+
+    from . import meshset_filters as mf
+    from .io import meshset_from_arrays, save_mesh, save_meshset_current
+    from .metrics import mean_angular_error
+    from .noise import gaussian_noise
+
+    if args.level < 0:
+        raise UsageError("--level must be >= 0")
+    (V, F), source = _demo_mesh(args.mesh)
+    model = mf.resolve_model(args.model)  # a bad model fails before anything is written
+    names = ("clean.ply", "noisy.ply", "denoised.ply", "denoised_error.ply")
+    if args.out:
+        out = Path(args.out)
+        if out.exists() and not out.is_dir():
+            raise UsageError(f"--out {out} is a file, not a folder")
+        taken = [n for n in names if (out / n).exists()]
+        if taken:
+            raise UsageError(f"{out / taken[0]} exists; the demo never overwrites: pass another --out")
+    else:
+        out = Path(tempfile.mkdtemp(prefix="meshlab-rnn-demo-"))
+    Vn = gaussian_noise(V, F, level=args.level, seed=args.seed)
+    t0 = time.perf_counter()
+    Vd = model.denoise(Vn, F)
+    seconds = time.perf_counter() - t0
+    before, after = mean_angular_error(Vn, F, V), mean_angular_error(Vd, F, V)
+    paths = [save_mesh(out / names[0], V, F), save_mesh(out / names[1], Vn, F), save_mesh(out / names[2], Vd, F)]
+    # The error as face colour (and quality), for MeshLab: red small, blue large, 0..30 deg.
+    ms = meshset_from_arrays((V, F), (Vd, F))
+    ms.set_current_mesh(1)
+    mf.compute_scalar_angular_error_per_face(ms, reference_mesh=0, max_angle=30.0)
+    paths.append(save_meshset_current(ms, out / names[3]))
+    if not args.quiet:
+        _out(f"demo mesh: {source} ({V.shape[0]:,} vertices, {F.shape[0]:,} faces), Gaussian noise level "
+             f"{args.level:g} x mean edge length, seed {args.seed}")
+        _out(f"model: {args.model or 'default'}, denoised in {seconds:.2f} s")
+        _out(f"mean angular error (MAE, deg) against the clean mesh: noisy {before:.2f} -> denoised {after:.2f}")
+        _out(f"wrote {len(paths)} meshes to {out}:")
+        for p in paths:
+            _out(f"  {p}")
+        _out("open them in MeshLab (File > Import Mesh, or on the command line):")
+        _out(f"  meshlab {paths[1]} {paths[2]}")
+        _out("  denoised_error.ply: per-face error as colour (Render > Color > Per Face; red small, blue >= 30 deg)")
+    return EXIT_OK
+
+
+def _demo_mesh(path):
+    """The demo's clean mesh ``((V, F), description)``: ``path``, else PyMeshLab's bone.ply, else a generated box."""
+    from .meshset_filters import load_arrays
+
+    if path:
+        p = _input_file(path)
+        return load_arrays(p), str(p)
+    try:
+        import pymeshlab
+
+        bone = Path(pymeshlab.__file__).parent / "tests" / "sample_meshes" / "bone.ply"
+    except ImportError:  # pragma: no cover - pymeshlab is a dependency
+        bone = None
+    if bone is not None and bone.is_file():
+        return load_arrays(bone), f"PyMeshLab's sample {bone.name}"
+    from .shapes import box
+
+    return box((1.0, 0.6, 0.4), target_faces=3000), "a generated box"
 
 
 # --------------------------------------------------------------------------------------
@@ -384,6 +519,21 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     _common(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    p = sub.add_parser("demo", help="denoise a noisy sample mesh and show the error before/after",
+                       description="Add Gaussian noise to a clean sample mesh (PyMeshLab's bone.ply, or a "
+                       "generated box when PyMeshLab ships no samples), denoise it with a shipped model, print "
+                       "the mean angular error before and after, and write clean, noisy, denoised and "
+                       "error-coloured meshes to a new temporary folder (or --out) to open in MeshLab.")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="folder for the demo meshes (default: a new temporary folder); existing files are never replaced")
+    p.add_argument("--mesh", metavar="CLEAN", default=None, help="use this clean mesh instead of the sample")
+    _model_arg(p)
+    p.add_argument("--level", type=float, default=0.3, metavar="L",
+                   help="noise std as a multiple of the mean edge length (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="noise seed (default: %(default)s)")
+    _common(p)
+    p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("apply", help="denoise one mesh file", description="Denoise one mesh file. "
                        "Any format PyMeshLab reads; the output format follows OUT's extension.")
@@ -427,10 +577,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("input", metavar="IN")
     p.add_argument("output", metavar="OUT")
     p.add_argument("--level", type=float, required=True, metavar="L", help="noise std / mean edge length")
-    p.add_argument("--kind", choices=("gaussian", "impulsive", "scan"), default="gaussian")
-    p.add_argument("--direction", choices=("normal", "random"), default="normal")
-    p.add_argument("--fraction", type=float, default=0.1, help="impulsive: fraction of displaced vertices")
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--kind", choices=("gaussian", "impulsive", "scan"), default="gaussian",
+                   help="gaussian: every vertex moved (default); impulsive: a --fraction of the vertices; "
+                        "scan: Kinect-like depth-camera noise")
+    p.add_argument("--direction", choices=("normal", "random"), default="normal",
+                   help="gaussian/impulsive displacement along the vertex normals (default) or in random directions")
+    p.add_argument("--fraction", type=float, default=0.1,
+                   help="impulsive: fraction of displaced vertices (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="random seed; the same seed gives the same noise (default: fresh noise each run)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
     _common(p)
     p.set_defaults(func=cmd_noise)
@@ -440,16 +595,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("clean_dir", metavar="CLEAN_DIR")
     p.add_argument("-o", "--output", required=True, metavar="MODEL", help="model file to write (.npz)")
     p.add_argument("--noisy-dir", metavar="DIR", help="noisy meshes with the same names as the clean ones")
-    p.add_argument("--levels", type=float, nargs="+", metavar="L", help="noise levels, x mean edge length (default: the trainer's)")
-    p.add_argument("--seeds", type=int, nargs="+", metavar="S", help="noise seeds per level (default: the trainer's)")
+    trainer = _train_defaults()
+    p.add_argument("--levels", type=float, nargs="+", metavar="L",
+                   help=f"noise levels, x mean edge length (default: {trainer.get('levels', '?')})")
+    p.add_argument("--seeds", type=int, nargs="+", metavar="S",
+                   help=f"noise seeds per level (default: {trainer.get('seeds', '?')})")
     p.add_argument("--noise", choices=("gaussian", "mixed", "scan"), default="gaussian",
-                   help="synthetic noise: along vertex normals, mixed with random directions, or Kinect-like scan noise")
-    p.add_argument("--procedural", type=int, default=0, metavar="N", help="add N generated CAD-like shapes")
-    p.add_argument("--procedural-faces", type=int, default=8000, metavar="M", help="faces per generated shape")
-    p.add_argument("--exclude", nargs="+", default=(), metavar="STEM", help="leave these meshes (file stems) out")
+                   help="synthetic noise: along vertex normals (default), mixed with random directions, "
+                        "or Kinect-like scan noise")
+    p.add_argument("--procedural", type=int, default=0, metavar="N",
+                   help="add N generated CAD-like shapes (default: %(default)s)")
+    p.add_argument("--procedural-faces", type=int, default=8000, metavar="M",
+                   help="faces per generated shape (default: %(default)s)")
+    p.add_argument("--exclude", nargs="+", default=(), metavar="STEM",
+                   help="leave these meshes (file stems) out (default: none)")
     p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
-                   help="a CascadeDenoiser parameter, VALUE as JSON (e.g. n_stages=3, loss=\"norm\"); repeatable")
-    p.add_argument("--seed", type=int, default=0, help="random state of the training")
+                   help="a CascadeDenoiser parameter, VALUE as JSON (e.g. n_stages=3, loss=\"norm\"); "
+                        "repeatable (default: the CascadeDenoiser defaults)")
+    p.add_argument("--seed", type=int, default=0, help="random state of the training (default: %(default)s)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing MODEL")
     _common(p)
     p.set_defaults(func=cmd_train)
@@ -477,11 +640,45 @@ def build_parser() -> argparse.ArgumentParser:
     except ImportError:
         evaluation = None
     if evaluation is not None and hasattr(evaluation, "add_arguments") and hasattr(evaluation, "run"):
-        p = sub.add_parser("benchmark", help="run the benchmark", description=(evaluation.__doc__ or "").strip() or None)
+        p = sub.add_parser("benchmark", help="run the benchmark (needs the eval extra)",
+                           description=_plain_text(evaluation.__doc__ or "") + " Needs the eval extra "
+                           "(matplotlib) for the figures: pip install \".[eval]\".")
         evaluation.add_arguments(p)
         _common(p)
-        p.set_defaults(func=evaluation.run)
+        p.set_defaults(func=_run_benchmark)
     return parser
+
+
+def _train_defaults() -> dict:
+    """The trainer's own defaults for ``levels`` and ``seeds``, as help text (read, not copied)."""
+    import inspect
+
+    try:
+        from .training import train_from_folder
+    except ImportError:  # pragma: no cover - training needs only numpy to import
+        return {}
+    sig = inspect.signature(train_from_folder).parameters
+    return {k: " ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in sig[k].default)
+            for k in ("levels", "seeds") if k in sig}
+
+
+def _plain_text(doc: str) -> str:
+    """A docstring without reStructuredText markup (``x``, :mod:`x`), for --help."""
+    import re
+
+    doc = re.sub(r":[a-z]+:`~?([^`]+)`", r"\1", doc)
+    return " ".join(doc.replace("``", "").split())
+
+
+def _run_benchmark(args) -> int:
+    from . import evaluation
+
+    if not args.no_images:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise UsageError('the benchmark figures need matplotlib: pip install ".[eval]" (or pass --no-images)')
+    return evaluation.run(args)
 
 
 def _setup_logging(args) -> None:

@@ -17,7 +17,7 @@ from meshlab_rnn.io import load_mesh, save_mesh
 from meshlab_rnn.noise import gaussian_noise
 from meshlab_rnn.shapes import icosphere
 
-SUBCOMMANDS = ["apply", "batch", "noise", "train", "evaluate", "info"]
+SUBCOMMANDS = ["demo", "apply", "batch", "noise", "train", "evaluate", "info", "benchmark"]
 
 
 @pytest.fixture(scope="module")
@@ -193,7 +193,112 @@ def test_info(tiny_model, capsys):
     card = json.loads(capsys.readouterr().out)
     assert card["format_version"] >= 1
     assert main(["info", "--model", tiny_model]) == 0
-    assert "format_version" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert out.startswith(f"model: {tiny_model}  (format {card['format_version']},")
+    assert "stage  kind" in out and "sha256: " in out
+
+
+@pytest.mark.parametrize("name", ["default", "scan"])
+def test_info_card_is_short_and_human(name, capsys):
+    import hashlib
+
+    from meshlab_rnn.models import model_path
+
+    assert main(["info", "--model", name]) == 0
+    out = capsys.readouterr().out
+    lines = out.splitlines()
+    assert len(lines) <= 40 and max(map(len, lines)) <= 100, (len(lines), max(map(len, lines)))
+    assert "{" not in out.replace('{"frame_axis"', "")  # no JSON dumps, except inside the stored command line
+    card = json.loads(subprocess.run([sys.executable, "-m", "meshlab_rnn.cli", "info", "--model", name, "--json"],
+                                     capture_output=True, text=True, timeout=120, check=True).stdout)
+    info = card["training_info"]
+    assert f"sha256: {hashlib.sha256(model_path(name).read_bytes()).hexdigest()}" in lines
+    assert f"noise: {info['noise']}, levels {' '.join(f'{v:g}' for v in info['levels'])} " in out
+    stage_rows = [ln for ln in lines if ln[:1].isdigit()]
+    assert [r.split()[1] for r in stage_rows] == [s["kind"] for s in card["stages"]]
+    first = card["training"]["stages"][0]
+    assert f"{first['input_mae_deg']:.2f} -> {first['output_mae_deg']:.2f}" in stage_rows[0].replace("  ", " ")
+    assert f"/{first['clusters'][0]['validation_mae_deg']:.1f}" in stage_rows[0]  # validation MAE per cluster
+    assert "shipped models: default, scan" in out
+
+
+def test_help_texts_are_plain_and_complete(capsys):
+    assert main(["noise", "--help"]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    assert "--kind {gaussian,impulsive,scan} gaussian:" in out and "--seed SEED random seed" in out
+    assert main(["train", "--help"]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    import inspect
+
+    from meshlab_rnn.training import train_from_folder
+
+    levels = inspect.signature(train_from_folder).parameters["levels"].default
+    assert f"(default: {' '.join(f'{v:g}' for v in levels)})" in out and "trainer's" not in out
+    assert "faces per generated shape (default: 8000)" in out
+    assert main(["benchmark", "--help"]) == 0
+    out = capsys.readouterr().out
+    assert "``" not in out and ":mod:" not in out and "meshlab_rnn.classical" in out and ".[eval]" in out
+
+
+def test_demo_prints_mae_and_writes_a_new_folder(tmp_path, monkeypatch, capsys):
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    monkeypatch.chdir(cwd)
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    import re
+
+    m = re.search(r"noisy ([0-9.]+) -> denoised ([0-9.]+)", text)
+    assert m and float(m.group(2)) < 0.5 * float(m.group(1)), text
+    assert "meshlab " in text and str(out) in text
+    assert sorted(p.name for p in out.iterdir()) == ["clean.ply", "denoised.ply", "denoised_error.ply", "noisy.ply"]
+    V0, F0 = load_mesh(out / "clean.ply")
+    Vd, Fd = load_mesh(out / "denoised.ply")
+    assert Vd.shape == V0.shape and np.array_equal(Fd, F0) and np.isfinite(Vd).all()
+    from meshlab_rnn.metrics import mean_angular_error
+
+    assert mean_angular_error(Vd, Fd, V0) == pytest.approx(float(m.group(2)), abs=0.006)
+    assert list(cwd.iterdir()) == []  # nothing in the working directory
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert main(["demo", "--out", str(out)]) == 2  # never overwrites
+    assert "exists" in _one_error_line(capsys.readouterr().err)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_demo_default_folder_is_a_fresh_temp_folder(tmp_path, monkeypatch, capsys, tiny_model):
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    monkeypatch.chdir(tmp_path)
+    assert main(["demo", "--model", tiny_model, "--seed", "3"]) == 0
+    folders = [p for p in tmp_path.iterdir() if p.name.startswith("meshlab-rnn-demo-")]
+    assert len(folders) == 1 and len(list(folders[0].iterdir())) == 4
+    assert f"to {folders[0]}:" in capsys.readouterr().out
+    assert main(["demo", "--model", tiny_model, "-q"]) == 0
+    assert len([p for p in tmp_path.iterdir() if p.name.startswith("meshlab-rnn-demo-")]) == 2
+    assert capsys.readouterr().out == ""
+
+
+def test_demo_without_pymeshlab_samples_uses_a_generated_box(tmp_path, monkeypatch, capsys, tiny_model):
+    import pymeshlab
+
+    monkeypatch.setattr(pymeshlab, "__file__", str(tmp_path / "nowhere" / "__init__.py"))
+    assert main(["demo", "--out", str(tmp_path / "d"), "--model", tiny_model]) == 0
+    assert "a generated box" in capsys.readouterr().out
+
+
+def test_demo_bad_input_is_one_line(tmp_path, capsys):
+    assert main(["demo", "--mesh", str(tmp_path / "nope.ply"), "--out", str(tmp_path / "d")]) == 2
+    assert "not found" in _one_error_line(capsys.readouterr().err)
+    assert main(["demo", "--model", "no-such-model", "--out", str(tmp_path / "d")]) == 2
+    _one_error_line(capsys.readouterr().err)
+    assert main(["demo", "--level", "-1", "--out", str(tmp_path / "d")]) == 2
+    _one_error_line(capsys.readouterr().err)
+    (tmp_path / "f").write_text("x")
+    assert main(["demo", "--out", str(tmp_path / "f")]) == 2
+    _one_error_line(capsys.readouterr().err)
+    assert not (tmp_path / "d").exists()
 
 
 def test_train_refuses_existing_output_and_missing_dir(tmp_path, capsys):
