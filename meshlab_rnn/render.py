@@ -20,7 +20,8 @@ import numpy as np
 from .geometry import _raw_face_normals
 from .validation import MeshValidationError, check_mesh
 
-__all__ = ["render_mesh", "save_png", "view_direction", "auto_view", "picture_bounds", "error_colors", "BASE_COLOR"]
+__all__ = ["render_mesh", "save_png", "view_direction", "auto_view", "picture_bounds", "error_colors",
+           "zoom_windows", "BASE_COLOR"]
 
 log = logging.getLogger(__name__)
 
@@ -129,6 +130,110 @@ def picture_bounds(V, *, view=(25.0, -60.0), up=None, size=(300, 300), margin: f
     sx, sy = hi - lo
     scale = max(sx / w, sy / h)
     return (cx - scale * w / 2, cx + scale * w / 2, cy - scale * h / 2, cy + scale * h / 2)
+
+
+def _window_sums(x, y, w, *, lo, hi, grid: int, k: int) -> np.ndarray:
+    """Sums of weights ``w`` at points ``(x, y)`` over every k x k block of a grid x grid histogram."""
+    H, _, _ = np.histogram2d(x, y, bins=grid, range=[[lo[0], hi[0]], [lo[1], hi[1]]], weights=w)
+    S = np.zeros((grid + 1, grid + 1))
+    S[1:, 1:] = H.cumsum(0).cumsum(1)
+    return S[k:, k:] - S[:-k, k:] - S[k:, :-k] + S[:-k, :-k]  # (grid - k + 1, grid - k + 1)
+
+
+def zoom_windows(V, F, *, view=(25.0, -60.0), up=None, bounds=None, size=(300, 300), fraction: float = 0.3,
+                 sharp_angle: float = 50.0) -> dict:
+    """Two close-up windows of the picture of ``(V, F)``: a detailed region and a sharp edge.
+
+    Scores the faces that face the camera and are in front in their part of
+    the picture (a coarse depth buffer): *detail* is the area-weighted bending
+    between adjacent faces below ``sharp_angle`` (fine relief such as hair or
+    folds), *sharp edge* the projected length of edges whose dihedral angle is
+    at least ``sharp_angle`` (the steepest 2% of the edges when none is). Each
+    window is the square of side ``fraction`` of the picture's smaller side
+    with the largest score; the sharp-edge window avoids the detail window
+    where another good place exists. Use the clean mesh, so that every
+    method's crop shows the same place.
+
+    Parameters
+    ----------
+    V : array_like, shape (n, 3)
+    F : array_like, shape (m, 3)
+    view, up, size
+        As for :func:`render_mesh`.
+    bounds : (xmin, xmax, ymin, ymax), optional
+        The full picture's window (default :func:`picture_bounds`).
+    fraction : float
+        Side of a window as a fraction of the picture's smaller side, in (0, 1].
+    sharp_angle : float
+        Dihedral angle (degrees) from which an edge counts as sharp.
+
+    Returns
+    -------
+    dict
+        ``{"detail": bounds, "sharp edge": bounds}``, each ``(xmin, xmax, ymin, ymax)``
+        in the camera's right/up coordinates, for ``render_mesh(..., bounds=...)``
+        with a square ``size``.
+
+    Raises
+    ------
+    MeshValidationError
+        On invalid arrays or a ``fraction`` outside (0, 1].
+    """
+    from .geometry import MeshContext
+
+    V, F = check_mesh(V, F)
+    if not 0 < float(fraction) <= 1:
+        raise MeshValidationError(f"fraction must be in (0, 1], got {fraction}")
+    r, u, d = _camera(view, up)
+    if bounds is None:
+        bounds = picture_bounds(V, view=(r, u, d), size=size)
+    xmin, xmax, ymin, ymax = map(float, bounds)
+    side = float(fraction) * min(xmax - xmin, ymax - ymin)
+    raw = _raw_face_normals(V, F)
+    area = 0.5 * np.linalg.norm(raw, axis=1)
+    N = np.divide(raw, 2 * area[:, None], out=np.zeros_like(raw), where=area[:, None] > 0)
+    C = V[F].mean(axis=1)
+    x, y, depth = C @ r, C @ u, C @ d
+    # Visible: facing the camera and near the front of its cell of a coarse depth buffer.
+    grid = 48
+    cell = np.clip(((x - xmin) / (xmax - xmin) * grid).astype(int), 0, grid - 1) * grid + np.clip(
+        ((y - ymin) / (ymax - ymin) * grid).astype(int), 0, grid - 1)
+    front = np.full(grid * grid, -np.inf)
+    np.maximum.at(front, cell, depth)
+    extent = float(np.ptp(V @ d)) or 1.0
+    visible = (N @ d > 0.1) & (depth >= front[cell] - 0.04 * extent)
+    pairs = MeshContext(F, V.shape[0]).edge_adjacent_pairs
+    cosang = np.clip(np.einsum("ij,ij->i", N[pairs[:, 0]], N[pairs[:, 1]]), -1.0, 1.0)
+    angle = np.degrees(np.arccos(cosang))
+    vis_pair = visible[pairs[:, 0]] & visible[pairs[:, 1]]
+    px, py = 0.5 * (x[pairs[:, 0]] + x[pairs[:, 1]]), 0.5 * (y[pairs[:, 0]] + y[pairs[:, 1]])
+    # An edge's projected length ~ the distance between its faces' centroids, in the picture.
+    plen = np.hypot(x[pairs[:, 0]] - x[pairs[:, 1]], y[pairs[:, 0]] - y[pairs[:, 1]])
+    sharp_cut = sharp_angle if (angle[vis_pair] >= sharp_angle).any() else (
+        float(np.percentile(angle[vis_pair], 98)) if vis_pair.any() else np.inf)
+    pa = 0.5 * (area[pairs[:, 0]] + area[pairs[:, 1]])
+    w_detail = np.where(vis_pair & (angle < sharp_cut), angle * pa, 0.0)
+    w_sharp = np.where(vis_pair & (angle >= sharp_cut), plen, 0.0)
+    # Windows are k x k blocks of a fine grid over the square that holds the picture.
+    g = 60
+    k = max(1, int(round(g * side / max(xmax - xmin, ymax - ymin))))
+    lo, hi = (xmin, ymin), (xmin + max(xmax - xmin, ymax - ymin), ymin + max(xmax - xmin, ymax - ymin))
+    h = (hi[0] - lo[0]) / g
+    nx, ny = int(round((xmax - xmin) / h)), int(round((ymax - ymin) / h))  # blocks inside the picture
+    out, taken = {}, None
+    for name, w in (("detail", w_detail), ("sharp edge", w_sharp)):
+        Wsum = _window_sums(px, py, w, lo=lo, hi=hi, grid=g, k=k)[: max(1, nx - k + 1), : max(1, ny - k + 1)]
+        if taken is not None:  # prefer another place than the detail window
+            i0, j0 = taken
+            penal = Wsum.copy()
+            penal[max(0, i0 - k + 1): i0 + k, max(0, j0 - k + 1): j0 + k] *= 0.25
+            Wsum = penal
+        i, j = np.unravel_index(int(np.argmax(Wsum)), Wsum.shape)
+        taken = (i, j) if taken is None else taken
+        x0, y0 = lo[0] + i * h, lo[1] + j * h
+        out[name] = (x0, x0 + k * h, y0, y0 + k * h)
+    log.debug("zoom windows %s", out)
+    return out
 
 
 def error_colors(errors, *, vmax: float = 30.0, cmap: str = "inferno") -> np.ndarray:

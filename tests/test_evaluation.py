@@ -117,10 +117,11 @@ def test_markdown_tables_bold_best(bench):
     assert "python" in md or "benchmark" in md  # the regeneration command is at the top
     assert "Boy (Kinect V1)" in md and "6,627" in md  # dataset caveats
     keys = report["method_keys"] + report["peer_keys"]
+    full = md.split("## Full tables", 1)[1]
     for c in report["cases"]:
         vals = {k: c["results"][k]["mae"] for k in keys if k in c["results"]}
         best = min(vals.values())
-        row = next(line for line in md.splitlines() if line.startswith(f"| {c['case']} |"))
+        row = next(line for line in full.splitlines() if line.startswith(f"| {c['case']} |"))
         assert f"**{best:.3f}**" in row
         assert row.count("**") == 2 or len([v for v in vals.values() if f"{v:.3f}" == f"{best:.3f}"]) > 1
     assert "*organic mean* (2)" in md
@@ -237,3 +238,127 @@ def test_shared_manifest_cases():
     groups = {c.name: c.group for c in cases}
     assert groups["pyramid_kinect"] == "cad" and groups["bunny_hi_n3"] == "organic"
     assert all(p.is_file() for c in cases for p in c.peers.values())
+
+
+def _hand_report():
+    """A two-case report with known numbers: a CAD case with a paper row and target, an organic one with a peer."""
+    res_cad = {"noisy": {"mae": 20.0}, "rnn": {"mae": 1.5}, "rnn_scan": {"mae": 1.9}, "bnf": {"mae": 2.2},
+               "taubin": {"mae": 8.0}}
+    res_org = {"noisy": {"mae": 24.0}, "rnn": {"mae": 7.0}, "rnn_scan": {"mae": 6.5}, "bnf": {"mae": 6.9},
+               "taubin": {"mae": 6.0}, "peer_gcn": {"mae": 5.5}}
+    return {
+        "labels": {"noisy": "noisy", "rnn": "RNN", "rnn_scan": "RNN (scan)", "bnf": "BNF", "taubin": "Taubin",
+                   "peer_gcn": "GCN (published)"},
+        "method_keys": ["rnn", "rnn_scan", "bnf", "taubin"], "peer_keys": ["peer_gcn"],
+        "kinds": {"rnn": "rnn", "rnn_scan": "rnn", "bnf": "classical", "taubin": "pymeshlab"},
+        "cases": [
+            {"case": "fandisk_n2", "group": "cad", "diag": 2.0, "results": res_cad,
+             "paper": {"mae": {"OURS": 1.74}}, "target": {"target": 1.64, "met": True}},
+            {"case": "bunny_n3", "group": "organic", "diag": 4.0, "results": res_org, "paper": None},
+        ],
+    }
+
+
+def test_lead_table_known_answers():
+    md = ev.lead_table(_hand_report())
+    head, align, cad, org, cad_mean, org_mean = md.splitlines()
+    assert head == ("| case | noisy | best classical | RNN | RNN (scan) | paper's Ours | peer (published) | target "
+                    "| RNN vs target |")
+    assert len(head.split("|")) == len(align.split("|")) == 11  # 9 columns, not 24
+    assert cad == "| fandisk_n2 | 20.00 | 2.20 (BNF) | **1.50** | 1.90 | 1.74 | — | 1.64 | met |"
+    assert org == "| bunny_n3 | 24.00 | 6.00 (Taubin) | 7.00 | 6.50 | — | **5.50** (GCN) | — | — |"
+    assert cad_mean.startswith("| *CAD mean* (1) | 20.00 | 2.20 (per-case best) | 1.50 | 1.90 |")
+    assert cad_mean.endswith("| 1 of 1 met |")
+    assert org_mean.startswith("| *organic mean* (1) | 24.00 | 6.00 (per-case best) | 7.00 | 6.50 |")
+
+
+def test_lead_table_follows_the_method_list():
+    rep = _hand_report()  # a renamed or added classical method is picked up from the report, not a fixed list
+    for c in rep["cases"]:
+        c["results"]["guided_joint"] = {"mae": 0.9}
+    rep["method_keys"].append("guided_joint")
+    rep["kinds"]["guided_joint"] = "classical"
+    rep["labels"]["guided_joint"] = "GJF"
+    cad = ev.lead_table(rep).splitlines()[2]
+    assert "| **0.90** (GJF) |" in cad
+    del rep["kinds"]  # reports written before the kinds were recorded: rnn* keys are the learned ones
+    assert "| **0.90** (GJF) | 1.50 | 1.90 |" in ev.lead_table(rep).splitlines()[2]
+
+
+def test_bar_series_and_grouped_chart(tmp_path):
+    rep = _hand_report()
+    series = ev.bar_series(rep)
+    assert [(label, kind) for label, kind, _ in series] == [
+        ("best classical", "classical"), ("ours: RNN", "ours"), ("ours: RNN (scan)", "ours"),
+        ("paper's Ours", "paper"), ("published peer", "peer")]
+    assert [v for _, _, v in series] == [[2.2, 6.0], [1.5, 7.0], [1.9, 6.5], [1.74, None], [None, 5.5]]
+    for c, h in zip(rep["cases"], (0.1, 0.2)):
+        for r in c["results"].values():
+            r["vertex_hausdorff"] = h
+    rel = ev.bar_series(rep, "vertex_hausdorff", relative=True)
+    assert [label for label, _, _ in rel] == ["best classical", "ours: RNN", "ours: RNN (scan)", "published peer"]
+    assert rel[0][2] == pytest.approx([5.0, 5.0])  # 100 * 0.1 / 2 and 100 * 0.2 / 4
+    p = ev.plot_bars(rep, "mae", tmp_path / "bars.png")
+    from PIL import Image
+
+    w, h = Image.open(p).size
+    assert p.stat().st_size > 5000 and w > 2 * h  # one wide figure holding both panels
+
+
+def _fold_and_bumps(n: int = 40):
+    """A square grid seen from +z: a sharp crease along x = 0.75 and fine bumps around (0.25, 0.5).
+
+    Returns (V, F, crease_x, bump_centre).
+    """
+    from conftest import grid
+
+    V, F = grid(n, 1.0)
+    x, y = V[:, 0], V[:, 1]
+    z = 0.6 * np.abs(x - 0.75)  # the crease: a ridge of dihedral angle ~ 62 degrees
+    r2 = (x - 0.25) ** 2 + (y - 0.5) ** 2
+    z = z + 0.02 * np.sin(60 * x) * np.sin(60 * y) * np.exp(-r2 / 0.01)
+    return np.stack([x, y, -z], axis=1), F, 0.75, (0.25, 0.5)
+
+
+def test_zoom_windows_find_the_detail_and_the_sharp_edge():
+    from meshlab_rnn.render import zoom_windows
+
+    V, F, crease, (bx, by) = _fold_and_bumps()
+    view, up = (0.0, 0.0, 1.0), (0.0, 1.0, 0.0)  # from +z: picture x = world x, picture y = world y
+    win = zoom_windows(V, F, view=view, up=up, fraction=0.3)
+    x0, x1, y0, y1 = win["detail"]
+    assert x0 <= bx <= x1 and y0 <= by <= y1, win
+    x0, x1, y0, y1 = win["sharp edge"]
+    assert x0 < crease < x1, win
+    for x0, x1, y0, y1 in win.values():
+        assert x1 - x0 == pytest.approx(y1 - y0) and 0.2 < x1 - x0 < 0.4  # 30% of the picture, square
+    from meshlab_rnn.validation import MeshValidationError
+
+    with pytest.raises(MeshValidationError, match="fraction"):
+        zoom_windows(V, F, fraction=0)
+
+
+def test_render_comparison_adds_two_close_up_rows(tmp_path):
+    from PIL import Image
+
+    V, F, _, _ = _fold_and_bumps(16)
+    Vn = gaussian_noise(V, F, level=0.2, seed=0)
+    outs = [("noisy", Vn), ("half", 0.5 * (V + Vn))]
+    with_zoom = ev.render_comparison(V, F, outs, tmp_path / "z.png", panel=80)
+    without = ev.render_comparison(V, F, outs, tmp_path / "n.png", panel=80, zoom=False)
+    (wz, hz), (wn, hn) = Image.open(with_zoom).size, Image.open(without).size
+    assert wz == pytest.approx(wn, abs=2) and hz - hn == pytest.approx(2 * 80, abs=4)
+    # the close-ups are magnified: the noisy crop is not one flat colour
+    img = np.asarray(Image.open(with_zoom).convert("L"), dtype=float)
+    crop = img[hz - 80:hz - 5, wz // 3 + 5: 2 * wz // 3 - 5]
+    assert crop.std() > 5
+
+
+def test_markdown_leads_with_the_compact_table(bench):
+    _, out, report = bench
+    md = (out / "benchmarks.md").read_text()
+    lead, full = md.split("## Full tables", 1)
+    assert "## In one table" in lead and "### Table 1" in full and "### Table" not in lead
+    header = next(line for line in lead.splitlines() if line.startswith("| case |"))
+    assert len(header.split("|")) - 2 <= 10
+    assert "```bash\n" in md  # the regeneration command is a runnable shell block
