@@ -212,7 +212,8 @@ def zoom_windows(V, F, *, view=(25.0, -60.0), up=None, bounds=None, size=(300, 3
     sharp_cut = sharp_angle if (angle[vis_pair] >= sharp_angle).any() else (
         float(np.percentile(angle[vis_pair], 98)) if vis_pair.any() else np.inf)
     pa = 0.5 * (area[pairs[:, 0]] + area[pairs[:, 1]])
-    w_detail = np.where(vis_pair & (angle < sharp_cut), angle * pa, 0.0)
+    # A little weight for any visible surface: where nothing bends (a cube) the window still shows the mesh.
+    w_detail = np.where(vis_pair, pa * (np.where(angle < sharp_cut, angle, 0.0) + 0.05), 0.0)
     w_sharp = np.where(vis_pair & (angle >= sharp_cut), plen, 0.0)
     # Windows are k x k blocks of a fine grid over the square that holds the picture.
     g = 60
