@@ -356,6 +356,7 @@ def run_batch(
     fmt: str | None = None,
     tasks_per_worker: int = 20,
     callback: Callable[[FileResult], None] | None = None,
+    client=None,
 ) -> BatchReport:
     """Denoise every mesh of a folder into another folder.
 
@@ -386,6 +387,9 @@ def run_batch(
         Files a worker process handles before it is replaced by a fresh one.
     callback : callable, optional
         Called in this process with each :class:`FileResult` as it completes.
+    client : distributed.Client, optional
+        Run the files on this Dask cluster instead of a local pool (``jobs`` and
+        ``tasks_per_worker`` then do not apply); see :mod:`meshlab_rnn.cluster`.
 
     Returns
     -------
@@ -396,7 +400,8 @@ def run_batch(
     ValueError
         Bad options, output folder equal to (or, recursive, inside) the input folder.
     OSError
-        Input folder missing.
+        Input folder missing; with ``client``, a worker that cannot see the folders
+        (:class:`meshlab_rnn.cluster.SharedStorageError`).
     """
     from .validation import check_int
 
@@ -431,7 +436,12 @@ def run_batch(
         "vertex_iterations": vertex_iterations,
         "format": fmt,
         "reference_dir": None if ref_dir is None else str(ref_dir),
+        "scheduler": None if client is None else str(client.scheduler.address),
     }
+    if client is not None:  # before any work: every worker must see the folders and load the model
+        from .cluster import prepare
+
+        plugin = prepare(client, in_dir, out_dir, model=model_arg if jobs > 0 else model)
     report = BatchReport(in_dir=str(in_dir), out_dir=str(out_dir), options=options)
     rels = find_inputs(in_dir, patterns=patterns, recursive=recursive)
     inputs_resolved = {(in_dir / r).resolve() for r in rels}
@@ -488,7 +498,11 @@ def run_batch(
             callback(rec)
 
     try:
-        if jobs == 0:
+        if client is not None:
+            from .cluster import run_tasks
+
+            run_tasks(client, tasks, finish, plugin=plugin)
+        elif jobs == 0:
             for rec, task in tasks:
                 finish(rec, _worker(task))
         elif tasks:

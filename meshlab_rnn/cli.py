@@ -175,20 +175,33 @@ def cmd_batch(args) -> int:
     check_dirs(in_dir, out_dir, recursive=args.recursive)
     if args.reference_dir and not Path(args.reference_dir).is_dir():
         raise UsageError(f"reference folder not found: {args.reference_dir}")
+    client = None
+    if args.scheduler:
+        from .cluster import ClusterUnavailableError, connect
+
+        try:
+            client = connect(args.scheduler)
+        except ClusterUnavailableError as exc:
+            raise UsageError(str(exc)) from None
     try:
         total = len(find_inputs(in_dir, patterns=args.pattern, recursive=args.recursive))
     except OSError:
         total = None
-    bar = _progress(total, "meshlab-rnn batch", args)
+    # on a cluster the bar starts with the first result, after the workers' check, so that
+    # a refusal stays one line
+    bar = _progress(total, "meshlab-rnn batch", args) if client is None else None
 
     def on_result(rec):
+        nonlocal bar
+        if bar is None and client is not None:
+            bar = _progress(total, "meshlab-rnn batch", args)
         if bar is not None:
             bar.update(1)
 
     import contextlib
 
     redirect = contextlib.nullcontext()
-    if bar is not None:
+    if bar is not None or (client is not None and not args.quiet):
         try:
             from tqdm.contrib.logging import logging_redirect_tqdm
 
@@ -212,10 +225,13 @@ def cmd_batch(args) -> int:
             fmt=args.format,
             tasks_per_worker=args.tasks_per_worker,
             callback=on_result,
+            client=client,
             )
     finally:
         if bar is not None:
             bar.close()
+        if client is not None:
+            client.close()
     report_path = Path(args.report) if args.report else out_dir / REPORT_NAME
     write_report(report, report_path)
     s = report.summary()
@@ -419,6 +435,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=METHODS, default="rnn", help="as for apply")
     p.add_argument("--vertex-iterations", type=int, default=None, metavar="N")
     p.add_argument("--format", metavar="EXT", help="output format (extension), default: the input's")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run on the Dask cluster of this scheduler, e.g. "
+                   "tcp://host:8786, instead of local processes (needs meshlab-rnn[dask]; docs/cluster.md)")
     _common(p)
     p.set_defaults(func=cmd_batch)
 

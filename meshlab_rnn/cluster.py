@@ -1,0 +1,402 @@
+"""Batch denoising on a Dask distributed cluster (the ``dask`` extra).
+
+:func:`meshlab_rnn.batch.run_batch` calls into this module when it is given a
+``distributed.Client``: it plans the batch as usual (inputs, outputs, resume,
+clashes), then :func:`prepare` checks the cluster and :func:`run_tasks` runs
+the batch module's own per-file job on the workers, so a file is denoised the
+same way, byte for byte, as by the local process pool.
+
+- **Shared storage.** Inputs and outputs must be on a path every worker sees.
+  :func:`prepare` writes a probe file into the output folder; every worker
+  reads it back, writes its own, and the client reads those back. A worker that
+  cannot (another machine's private ``/data``, a read-only mount) makes the
+  run refuse before any work starts.
+- **The model** travels with the job: the client reads it once (a shipped
+  model by name; a model file's bytes) and registers it as a worker plugin, so
+  every worker, including one that replaces a dead worker, loads it once.
+- **Fault tolerance** is distributed's: the tasks of a worker that dies are
+  run again elsewhere; a file whose task was on ``allowed-failures + 1``
+  workers that all died (``distributed.scheduler.allowed-failures``, a
+  scheduler setting) ends in ``KilledWorker`` and is reported as failed. Outputs
+  are atomic, so an attempt that died left no output, and a rerun that finds
+  the output written by an earlier attempt of the same task keeps it rather
+  than writing it again.
+
+``distributed`` is imported lazily; without it :func:`connect` raises
+:class:`ClusterUnavailableError` with the install command.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Callable
+
+__all__ = [
+    "INSTALL_HINT",
+    "ClusterUnavailableError",
+    "SharedStorageError",
+    "ModelPlugin",
+    "connect",
+    "prepare",
+    "run_tasks",
+]
+
+log = logging.getLogger(__name__)
+
+INSTALL_HINT = "pip install 'meshlab-rnn[dask]'"
+"""How to get the optional Dask dependency."""
+
+PROBE_PREFIX = ".meshlab-rnn-probe-"
+"""Probe files (hidden, so a batch never reads them as inputs) of the shared-storage check."""
+
+# Loaded models of this worker process, by plugin name (one entry per run that uses the worker).
+_MODELS: dict = {}
+_MODELS_LOCK = threading.Lock()
+
+
+class ClusterUnavailableError(ImportError):
+    """``dask.distributed`` is not installed."""
+
+
+class SharedStorageError(OSError):
+    """A worker cannot see the batch's input or output folder (or load its model)."""
+
+
+def _distributed():
+    try:
+        import distributed
+    except ImportError as exc:
+        raise ClusterUnavailableError(
+            f"running on a Dask cluster needs dask.distributed, which is not installed ({exc}); "
+            f"install it with: {INSTALL_HINT}"
+        ) from None
+    return distributed
+
+
+def connect(address: str, *, timeout: float = 20.0):
+    """A ``distributed.Client`` connected to the scheduler at ``address``.
+
+    Parameters
+    ----------
+    address : str
+        The scheduler's address, e.g. ``tcp://10.0.0.5:8786``.
+    timeout : float
+        Seconds to wait for the scheduler.
+
+    Returns
+    -------
+    distributed.Client
+        Not the process-wide default client; close it when done.
+
+    Raises
+    ------
+    ClusterUnavailableError
+        If ``dask.distributed`` is not installed.
+    OSError
+        If the scheduler cannot be reached in time.
+    ValueError
+        If ``address`` is not a scheduler address.
+    """
+    distributed = _distributed()
+    if not isinstance(address, str) or not address.strip():
+        raise ValueError(f"scheduler address must be a non-empty string such as tcp://host:8786, got {address!r}")
+    try:
+        return distributed.Client(address, timeout=timeout, set_as_default=False)
+    except (OSError, TimeoutError) as exc:
+        raise OSError(f"cannot reach the Dask scheduler at {address}: {' '.join(str(exc).split()) or type(exc).__name__}") from None
+    except ValueError as exc:
+        raise ValueError(f"bad scheduler address {address!r}: {exc}") from None
+
+
+# --------------------------------------------------------------------------------------
+# The model on the workers
+# --------------------------------------------------------------------------------------
+
+
+def _worker_plugin_base():
+    try:
+        from distributed.diagnostics.plugin import WorkerPlugin
+    except ImportError:  # without distributed the plugin is never registered anyway
+        return object
+    return WorkerPlugin
+
+
+class ModelPlugin(_worker_plugin_base()):
+    """A worker plugin that loads the batch's model once per worker process.
+
+    Parameters
+    ----------
+    name : str
+        The plugin's name on the cluster (unique per run).
+    model : None, str or bytes
+        None (the shipped default model), a shipped model's name, or a model
+        file's contents (the client reads the file, so workers need not see it).
+    """
+
+    def __init__(self, name: str, model=None):
+        self.name = name
+        self.model_spec = model
+
+    def setup(self, worker=None) -> None:
+        # Load now, not on the first file; a failure shows in the probe and, for a
+        # worker that joins later, in the files it gets.
+        try:
+            self.model()
+        except Exception as exc:  # noqa: BLE001 - a plugin must not crash the worker
+            log.error("cannot load the batch model on this worker: %s", exc)
+
+    def teardown(self, worker=None) -> None:
+        with _MODELS_LOCK:
+            _MODELS.pop(self.name, None)
+
+    def model(self):
+        """The loaded model (cached in this process).
+
+        Raises
+        ------
+        ValueError
+            If the model cannot be loaded (``meshlab_rnn.cascade.ModelError``).
+        """
+        with _MODELS_LOCK:
+            if self.name not in _MODELS:
+                if isinstance(self.model_spec, bytes):
+                    import io
+
+                    from .cascade import CascadeDenoiser
+
+                    _MODELS[self.name] = CascadeDenoiser.load(io.BytesIO(self.model_spec))
+                else:
+                    from .meshset_filters import resolve_model
+
+                    _MODELS[self.name] = resolve_model(self.model_spec)
+            return _MODELS[self.name]
+
+
+def _model_spec(model):
+    """What the plugin carries for ``model``: None, a shipped name, a file's bytes, or a loaded model."""
+    if model is None or (hasattr(model, "denoise") and hasattr(model, "predict_normals")):
+        return model
+    p = Path(model)
+    if p.is_file():
+        return p.read_bytes()
+    from .models import available_models
+
+    if str(model) in available_models():
+        return str(model)
+    raise ValueError(f"model {model!r} is neither a shipped model ({', '.join(available_models())}) nor a model file")
+
+
+# --------------------------------------------------------------------------------------
+# The up-front check
+# --------------------------------------------------------------------------------------
+
+
+def _probe(in_dir: str, out_dir: str, token: str, plugin: str, dask_worker=None) -> dict:
+    """Run on every worker (``Client.run``): can it see both folders and load the model?"""
+    me = dask_worker.address if dask_worker is not None else f"pid {os.getpid()}"
+    res = {"error": None, "nthreads": getattr(dask_worker, "nthreads", None)}
+    try:
+        if not os.path.isdir(in_dir):
+            raise OSError(f"input folder {in_dir} not found")
+        theirs = Path(out_dir) / f"{PROBE_PREFIX}{token}"
+        try:
+            seen = theirs.read_text(encoding="utf-8")
+        except OSError:
+            seen = None
+        if seen != token:
+            raise OSError(f"the client's probe file is not visible in {out_dir} (not shared storage?)")
+        mine = Path(out_dir) / f"{PROBE_PREFIX}{token}-{uuid.uuid4().hex[:12]}"
+        mine.write_text(me, encoding="utf-8")
+        if mine.read_text(encoding="utf-8") != me:
+            raise OSError(f"{out_dir} did not read back what was written")
+        res["file"] = str(mine)
+        if dask_worker is not None:
+            dask_worker.plugins[plugin].model()
+    except Exception as exc:  # noqa: BLE001 - reported to the client, per worker
+        res["error"] = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+    res["worker"] = me
+    return res
+
+
+def prepare(client, in_dir, out_dir, *, model=None, timeout: float = 60.0) -> str:
+    """Check the cluster and send it the model, before any work starts.
+
+    Waits for at least one worker, registers a :class:`ModelPlugin` for
+    ``model`` and has every worker read a probe file written here into
+    ``out_dir`` (created if missing), write its own, and load the model.
+
+    Parameters
+    ----------
+    client : distributed.Client
+    in_dir, out_dir : str or os.PathLike
+        The batch's folders, as this process sees them; the workers get their
+        absolute paths, so these must be the same on every machine.
+    model : None, str, os.PathLike or model
+        As for :func:`meshlab_rnn.batch.run_batch`.
+    timeout : float
+        Seconds to wait for the first worker.
+
+    Returns
+    -------
+    str
+        The name of the registered plugin (pass it to :func:`run_tasks`).
+
+    Raises
+    ------
+    SharedStorageError
+        If a worker cannot see the folders or load the model (the message names it).
+    TimeoutError
+        If no worker joins within ``timeout``.
+    ValueError
+        If ``model`` is neither a shipped model nor a model file.
+    """
+    in_dir, out_dir = Path(in_dir).resolve(), Path(out_dir).resolve()
+    spec = _model_spec(model)
+    try:
+        client.wait_for_workers(1, timeout=timeout)
+    except TimeoutError:
+        raise TimeoutError(f"no Dask worker joined the scheduler {client.scheduler.address} within {timeout:g} s") from None
+    token = uuid.uuid4().hex
+    name = f"meshlab-rnn-model-{token[:12]}"
+    client.register_plugin(ModelPlugin(name, spec), name=name)
+    bad: list[str] = ["the check did not finish"]
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / f"{PROBE_PREFIX}{token}").write_text(token, encoding="utf-8")
+        results = client.run(_probe, str(in_dir), str(out_dir), token, name)
+        bad = []
+        for addr, res in sorted(results.items()):
+            if res["error"] is None:
+                try:
+                    if Path(res["file"]).read_text(encoding="utf-8") != res["worker"]:
+                        res["error"] = "its probe file reads back different here"
+                except OSError:
+                    res["error"] = f"its probe file is not visible here in {out_dir} (not shared storage?)"
+            if res["error"] is not None:
+                bad.append(f"{addr}: {res['error']}")
+            if (res.get("nthreads") or 1) > 1:
+                log.warning("worker %s runs %d threads; PyMeshLab is safest with one (dask worker --nthreads 1)",
+                            addr, res["nthreads"])
+    finally:
+        for p in out_dir.glob(f"{PROBE_PREFIX}{token}*"):
+            p.unlink(missing_ok=True)
+        if bad:
+            client.unregister_worker_plugin(name)
+    if bad:
+        raise SharedStorageError(
+            f"{len(bad)} of {len(results)} Dask worker(s) cannot run this batch (inputs and outputs must be on "
+            f"storage every worker sees, at the same path): " + "; ".join(bad)
+        )
+    log.info("%d Dask worker(s) see %s and %s and have the model", len(results), in_dir, out_dir)
+    return name
+
+
+# --------------------------------------------------------------------------------------
+# The run
+# --------------------------------------------------------------------------------------
+
+
+def _job(task: dict, plugin: str, fresh: bool) -> dict:
+    """One file on a worker: the batch module's own job, with the worker's loaded model."""
+    from distributed import get_worker
+
+    from .batch import _worker
+
+    out = Path(task["output"])
+    if fresh and out.exists():
+        # The output did not exist when the batch was planned: an earlier attempt of this
+        # task wrote it (atomically, so it is complete) and its worker died before reporting.
+        from .io import load_mesh
+
+        t0 = time.perf_counter()
+        V, F = load_mesh(out)
+        log.info("%s was written by an earlier attempt; not writing it again", out)
+        return {"input": task["input"], "output": task["output"], "status": "ok",
+                "vertices": int(V.shape[0]), "faces": int(F.shape[0]), "seconds": time.perf_counter() - t0}
+    try:
+        model = get_worker().plugins[plugin].model()
+    except Exception as exc:  # noqa: BLE001 - the file fails, the batch goes on
+        return {"input": task["input"], "output": task["output"], "status": "failed",
+                "error": f"cannot load the model on this worker: {type(exc).__name__}: {exc}"}
+    return _worker(dict(task, model=model))
+
+
+def _remove_stale_temporaries(outputs) -> None:
+    """Remove the temporary files (``io.atomic_path``) that a killed worker left beside outputs."""
+    by_dir: dict[Path, set[tuple[str, str]]] = {}
+    for o in outputs:
+        o = Path(o)
+        by_dir.setdefault(o.parent, set()).add((o.stem, o.suffix))
+    for d, names in by_dir.items():
+        try:
+            entries = list(d.iterdir())
+        except OSError:
+            continue
+        for p in entries:
+            m = re.fullmatch(r"\.(.+)\.[A-Za-z0-9_]{8}(\.[^.]+)", p.name)
+            if m and (m.group(1), m.group(2)) in names:
+                log.info("removing %s, left by a worker that died while writing", p)
+                p.unlink(missing_ok=True)
+
+
+def run_tasks(client, tasks, finish: Callable, *, plugin: str) -> None:
+    """Run planned batch tasks on the cluster; ``finish(record, result)`` as each completes.
+
+    Parameters
+    ----------
+    client : distributed.Client
+    tasks : list of (FileResult, dict)
+        As planned by :func:`meshlab_rnn.batch.run_batch`.
+    finish : callable
+        Called in this process, once per task, in completion order.
+    plugin : str
+        The name :func:`prepare` returned; unregistered when the run ends.
+
+    Raises
+    ------
+    KeyboardInterrupt
+        After cancelling the tasks still on the cluster.
+    """
+    distributed = _distributed()
+    try:
+        allowed = client.run_on_scheduler(lambda dask_scheduler: dask_scheduler.allowed_failures)
+    except Exception:  # noqa: BLE001 - only for the message
+        allowed = None
+    run = uuid.uuid4().hex[:12]
+    futures = {}
+    try:
+        for i, (rec, task) in enumerate(tasks):
+            fresh = not task.get("overwrite") and not os.path.exists(task["output"])
+            fut = client.submit(_job, task, plugin, fresh, key=f"meshlab-rnn-denoise-{run}-{i}", pure=False)
+            futures[fut] = rec
+        for fut in distributed.as_completed(futures, loop=client.loop):
+            rec = futures[fut]
+            if fut.status == "finished":
+                res = fut.result()
+            elif fut.status == "cancelled":
+                res = {"status": "failed", "error": "the task was cancelled on the cluster"}
+            else:
+                exc = fut.exception()
+                if isinstance(exc, distributed.KilledWorker):
+                    tries = "" if allowed is None else f" {allowed + 1} times"
+                    res = {"status": "failed", "error": f"the worker process died{tries} on this file "
+                           "(crash or out of memory); given up (distributed.scheduler.allowed-failures)"}
+                else:
+                    res = {"status": "failed", "error": f"{type(exc).__name__}: {' '.join(str(exc).split())}"}
+            fut.release()
+            finish(rec, res)
+    except BaseException:
+        client.cancel(list(futures))
+        raise
+    finally:
+        try:
+            client.unregister_worker_plugin(plugin)
+        except Exception:  # noqa: BLE001 - workers gone or scheduler down: nothing to tidy
+            log.debug("could not unregister %s", plugin, exc_info=True)
+        _remove_stale_temporaries(t["output"] for _, t in tasks)

@@ -1,0 +1,365 @@
+"""Batch on a real localhost Dask cluster: same bytes as a local run, probe, killed workers, poisoned files.
+
+Every cluster here listens on 127.0.0.1 only, every wait has a timeout, and every
+process a test starts is stopped by the test (LocalCluster's context, or the
+subprocess fixture's kill of the process group it created).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+from model_fixtures import tiny_cascade, tiny_model_path  # noqa: F401
+
+from meshlab_rnn import cluster
+from meshlab_rnn.batch import run_batch
+from meshlab_rnn.cli import main
+from meshlab_rnn.io import load_mesh, save_mesh
+from meshlab_rnn.noise import gaussian_noise
+from meshlab_rnn.shapes import icosphere
+
+N_FILES = 6
+BROKEN = b"ply\nformat ascii 1.0\nelement vertex 3\nend_header\n1 2\n"
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tiny_model_path):  # noqa: F811
+    return str(tiny_model_path)
+
+
+@pytest.fixture(scope="module")
+def distributed():
+    d = pytest.importorskip("distributed", reason="the dask extra (dask[distributed]) is not installed")
+    import cloudpickle
+
+    # the worker-side helpers below travel by value (workers cannot import this test module)
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    return d
+
+
+@pytest.fixture(scope="module")
+def local_cluster(distributed):
+    """Two worker processes (one thread each) and a scheduler on 127.0.0.1.
+
+    One failure allowed, so a poisoned file is given up on after two dead workers, and
+    one task per worker thread, so a dying worker takes only the file it was running.
+    """
+    import dask
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1,
+                          "distributed.scheduler.worker-saturation": 1.0}):
+        with distributed.LocalCluster(processes=True, n_workers=2, threads_per_worker=1, host="127.0.0.1",
+                                      dashboard_address=":0", death_timeout=60) as lc:
+            with distributed.Client(lc, set_as_default=False, timeout=60) as client:
+                client.wait_for_workers(2, timeout=120)
+                yield lc, client
+
+
+@pytest.fixture
+def client(local_cluster):
+    lc, client = local_cluster
+    client.wait_for_workers(2, timeout=120)  # a test before may have killed one (its nanny restarts it)
+    return client
+
+
+def _make_folder(root, n=N_FILES, *, subdivisions=2, broken=True):
+    V, F = icosphere(subdivisions)
+    src, ref = root / "in", root / "ref"
+    src.mkdir(parents=True)
+    ref.mkdir()
+    for i in range(n):
+        save_mesh(src / f"s{i}.ply", gaussian_noise(V, F, level=0.3, seed=i), F)
+    save_mesh(ref / "s0.ply", V, F)
+    if broken:
+        (src / "broken.ply").write_bytes(BROKEN)
+    return src, ref
+
+
+def _digest(folder, pattern="*.ply"):
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.glob(pattern))}
+
+
+def _hidden(folder):
+    return sorted(p.name for p in folder.rglob(".*"))
+
+
+# --------------------------------------------------------------------------------------
+# Without a cluster
+# --------------------------------------------------------------------------------------
+
+
+def test_scheduler_without_dask_says_how_to_install(tmp_path, monkeypatch, capsys):
+    src, _ = _make_folder(tmp_path, n=1, broken=False)
+    monkeypatch.setitem(sys.modules, "distributed", None)  # as if not installed
+    rc = main(["batch", str(src), str(tmp_path / "out"), "--scheduler", "tcp://127.0.0.1:8786"])
+    assert rc == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and err.startswith("meshlab-rnn: error:")
+    assert "pip install 'meshlab-rnn[dask]'" in err
+    assert not (tmp_path / "out").exists()  # refused before any work
+
+
+def test_unreachable_scheduler_is_an_os_error(distributed):
+    with pytest.raises(OSError, match="cannot reach the Dask scheduler at tcp://127.0.0.1:9"):
+        cluster.connect("tcp://127.0.0.1:9", timeout=1)
+    with pytest.raises(ValueError):
+        cluster.connect("", timeout=1)
+
+
+def test_rerun_keeps_an_output_an_earlier_attempt_wrote(tmp_path):
+    """A worker that died after the atomic rename: the rerun reports it and does not write again."""
+    V, F = icosphere(1)
+    out = save_mesh(tmp_path / "out.ply", V, F)
+    before = (out.stat().st_mtime_ns, out.read_bytes())
+    task = {"input": str(tmp_path / "in.ply"), "output": str(out), "overwrite": False}
+    res = cluster._job(task, "no-plugin-needed", True)
+    assert res["status"] == "ok" and res["vertices"] == 42 and res["faces"] == 80
+    assert (out.stat().st_mtime_ns, out.read_bytes()) == before
+
+
+def test_stale_temporaries_of_our_outputs_are_removed(tmp_path):
+    (tmp_path / "a.ply").write_bytes(b"x")
+    for name in (".a.k2j_8x0q.ply", ".a.other.ply", ".b.k2j_8x0q.ply", ".a.k2j_8x0q.obj"):
+        (tmp_path / name).write_bytes(b"partial")
+    cluster._remove_stale_temporaries([tmp_path / "a.ply"])
+    assert _hidden(tmp_path) == [".a.k2j_8x0q.obj", ".a.other.ply", ".b.k2j_8x0q.ply"]
+
+
+# --------------------------------------------------------------------------------------
+# On a LocalCluster
+# --------------------------------------------------------------------------------------
+
+
+def _count_model_loads():
+    """On a worker: count CascadeDenoiser.load calls from now on."""
+    from meshlab_rnn import cascade
+
+    orig = cascade.CascadeDenoiser.__dict__["load"].__func__
+    cascade._test_loads = 0
+
+    def load(cls, path):
+        cascade._test_loads += 1
+        return orig(cls, path)
+
+    cascade.CascadeDenoiser._test_orig_load = classmethod(orig)
+    cascade.CascadeDenoiser.load = classmethod(load)
+
+
+def _model_loads_and_restore():
+    from meshlab_rnn import cascade
+
+    cascade.CascadeDenoiser.load = cascade.CascadeDenoiser._test_orig_load
+    return cascade._test_loads
+
+
+def test_cluster_batch_is_byte_identical_to_local_jobs_1(client, tmp_path, tiny_model):
+    src, ref = _make_folder(tmp_path)
+    local = run_batch(src, tmp_path / "local", model=tiny_model, jobs=1, reference_dir=ref)
+    client.run(_count_model_loads)
+    seen = []
+    rep = run_batch(src, tmp_path / "dask", model=tiny_model, reference_dir=ref, client=client,
+                    callback=seen.append)
+    loads = client.run(_model_loads_and_restore)
+    assert [r.status for r in rep.files] == [r.status for r in local.files] == ["failed"] + ["ok"] * N_FILES
+    assert "broken.ply" in rep.files[0].input and rep.files[0].error.startswith("MeshIOError")
+    assert _digest(tmp_path / "dask") == _digest(tmp_path / "local") and len(_digest(tmp_path / "local")) == N_FILES
+    assert sorted(r.input for r in seen) == sorted(r.input for r in rep.files)  # each file reported once
+    s0 = rep.files[1]
+    assert s0.mae is not None and s0.mae == pytest.approx(local.files[1].mae) and s0.mae < s0.mae_input
+    assert rep.options["scheduler"] == client.scheduler.address
+    assert _hidden(tmp_path / "dask") == []  # no probe or temporary files left
+    # the model reached every worker once (the plugin), not once per file
+    assert sorted(loads.values()) == [1, 1], loads
+
+    # resume skips the finished files on the cluster too; the broken one fails again
+    again = run_batch(src, tmp_path / "dask", model=tiny_model, resume=True, client=client)
+    assert [r.status for r in again.files] == ["failed"] + ["skipped"] * N_FILES
+    # without resume or overwrite, existing outputs fail and are not touched
+    mtimes = {p: p.stat().st_mtime_ns for p in (tmp_path / "dask").glob("*.ply")}
+    third = run_batch(src, tmp_path / "dask", model=tiny_model, client=client)
+    assert {r.status for r in third.files} == {"failed"} and "exists" in third.files[1].error
+    assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes
+
+
+def _private_storage():
+    """On a worker: look for the client's probe under another name, as if it saw another disk."""
+    from meshlab_rnn import cluster as c
+
+    c._test_prefix, c.PROBE_PREFIX = c.PROBE_PREFIX, ".elsewhere-"
+
+
+def _shared_storage_again():
+    from meshlab_rnn import cluster as c
+
+    c.PROBE_PREFIX = c._test_prefix
+
+
+def test_a_worker_without_the_shared_folder_is_refused_up_front(client, tmp_path, capsys):
+    src, _ = _make_folder(tmp_path, n=2, broken=False)
+    one = sorted(client.scheduler_info()["workers"])[0]
+    client.run(_private_storage, workers=[one])
+    try:
+        with pytest.raises(cluster.SharedStorageError, match=f"1 of 2 Dask worker.*{one}.*not visible"):
+            run_batch(src, tmp_path / "out", method="bnf", client=client)
+        assert list((tmp_path / "out").iterdir()) == []  # no output, no probe file left
+        rc = main(["batch", str(src), str(tmp_path / "out"), "--method", "bnf",
+                   "--scheduler", client.scheduler.address])
+    finally:
+        client.run(_shared_storage_again, workers=[one])
+    assert rc == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "shared" in err.lower() and one in err
+    assert not any((tmp_path / "out").glob("*.ply"))
+    plugins = client.run(lambda dask_worker: list(dask_worker.plugins))
+    assert not [p for v in plugins.values() for p in v if p.startswith("meshlab-rnn-model")]  # withdrawn
+
+
+def test_an_unknown_model_is_refused_before_any_work(client, tmp_path):
+    src, _ = _make_folder(tmp_path, n=1, broken=False)
+    with pytest.raises(ValueError, match="neither a shipped model"):
+        run_batch(src, tmp_path / "out", model="no-such-model", client=client)
+    assert not any((tmp_path / "out").glob("*.ply"))
+
+
+def test_a_killed_worker_costs_no_file(client, tmp_path, tiny_model):
+    src, _ = _make_folder(tmp_path, n=8, subdivisions=3, broken=False)
+    run_batch(src, tmp_path / "local", model=tiny_model, jobs=1)
+    pids = client.run(os.getpid)
+    killed = {}
+
+    def on_result(rec):
+        if killed:
+            return
+        busy = [a for a, keys in client.processing().items() if keys]
+        if busy:  # kill a worker in the middle of a file
+            killed["worker"], killed["done_before"] = busy[0], len(done)
+            os.kill(pids[busy[0]], signal.SIGKILL)
+
+    done = []
+    rep = run_batch(src, tmp_path / "dask", model=tiny_model, client=client,
+                    callback=lambda r: (done.append(r.input), on_result(r)))
+    assert killed and killed["done_before"] < 8, "the test did not kill a worker mid-run"
+    assert [r.status for r in rep.files] == ["ok"] * 8, [r.error for r in rep.files]
+    assert sorted(done) == sorted(set(done)) and len(done) == 8  # every file once
+    assert _digest(tmp_path / "dask") == _digest(tmp_path / "local")
+    assert _hidden(tmp_path / "dask") == []
+    for p in (tmp_path / "dask").glob("*.ply"):
+        V, F = load_mesh(p)
+        assert F.shape == (1280, 3)
+
+
+def test_a_poisoned_file_is_given_up_on_and_reported(client, tmp_path, capsys):
+    from distributed.diagnostics.plugin import WorkerPlugin
+
+    class Poison(WorkerPlugin):
+        """A file named poison*.ply kills the worker process that opens it (every worker, new ones too)."""
+
+        def setup(self, worker):
+            import meshlab_rnn.batch as b
+
+            self.orig = orig = b.process_file
+
+            def process_file(input_path, *args, **kwargs):
+                if os.path.basename(str(input_path)).startswith("poison"):
+                    os._exit(3)  # like a segfault in a mesh reader
+                return orig(input_path, *args, **kwargs)
+
+            b.process_file = process_file
+
+        def teardown(self, worker):
+            import meshlab_rnn.batch as b
+
+            b.process_file = self.orig
+
+    src, _ = _make_folder(tmp_path, n=5, broken=False)
+    (src / "poison.ply").write_bytes((src / "s0.ply").read_bytes())
+    client.register_plugin(Poison(), name="test-poison")
+    try:
+        rc = main(["batch", str(src), str(tmp_path / "out"), "--method", "bnf", "-q",
+                   "--scheduler", client.scheduler.address])
+    finally:
+        client.wait_for_workers(2, timeout=120)
+        client.unregister_worker_plugin("test-poison")  # its teardown restores process_file
+    assert rc == 1
+    err = capsys.readouterr().err
+    assert "poison.ply" in err and "died 2 times" in err and "Traceback" not in err
+    report = json.loads((tmp_path / "out" / "meshlab-rnn-report.json").read_text())
+    status = {os.path.basename(r["input"]): r["status"] for r in report["files"]}
+    assert status == {"poison.ply": "failed", **{f"s{i}.ply": "ok" for i in range(5)}}
+    assert sorted(p.name for p in (tmp_path / "out").glob("*.ply")) == [f"s{i}.ply" for i in range(5)]
+
+
+# --------------------------------------------------------------------------------------
+# `dask scheduler` / `dask worker` / `meshlab-rnn batch --scheduler` as processes (docs/cluster.md)
+# --------------------------------------------------------------------------------------
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def dask_processes(distributed, tmp_path):
+    """Start `dask scheduler` and `dask worker --nworkers 2` (own process groups; killed afterwards)."""
+    procs = []
+
+    def start(*args):
+        log = open(tmp_path / f"{args[0]}.log", "w")
+        procs.append(subprocess.Popen([sys.executable, "-m", "dask", *args], stdout=log, stderr=subprocess.STDOUT,
+                                      start_new_session=True, env=dict(os.environ, OMP_NUM_THREADS="1")))
+
+    address = f"tcp://127.0.0.1:{_free_port()}"
+    start("scheduler", "--host", "127.0.0.1", "--port", address.rsplit(":", 1)[1], "--no-dashboard")
+    start("worker", address, "--nworkers", "2", "--nthreads", "1", "--host", "127.0.0.1", "--no-dashboard")
+    try:
+        with distributed.Client(address, timeout=60, set_as_default=False) as c:
+            c.wait_for_workers(2, timeout=120)
+        yield address
+    finally:
+        for p in procs[::-1]:
+            try:
+                os.killpg(p.pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + 30
+        for p in procs:
+            try:
+                p.wait(timeout=max(1.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait(timeout=10)
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "meshlab_rnn.cli", *map(str, args)], capture_output=True,
+                          text=True, timeout=300, env=dict(os.environ, OMP_NUM_THREADS="1"))
+
+
+def test_cli_on_dask_scheduler_and_worker_processes(dask_processes, tmp_path, tiny_model):
+    src, ref = _make_folder(tmp_path, n=4)
+    local = _cli("batch", src, tmp_path / "local", "--model", tiny_model, "--jobs", "1", "-q")
+    assert local.returncode == 1
+    r = _cli("batch", src, tmp_path / "dask", "--model", tiny_model, "--scheduler", dask_processes,
+             "--reference-dir", ref, "--report", tmp_path / "report.csv")
+    assert r.returncode == 1, r.stderr  # the broken file
+    assert "5 file(s): 4 ok, 1 failed" in r.stdout
+    assert "5/5" in r.stderr  # the progress bar reached the end
+    err = [ln for ln in r.stderr.splitlines() if ln.startswith("meshlab-rnn: error:")]
+    assert len(err) == 1 and "broken.ply" in err[0] and "Traceback" not in r.stderr
+    assert _digest(tmp_path / "dask") == _digest(tmp_path / "local") and len(_digest(tmp_path / "dask")) == 4
+    assert "s0.ply" in (tmp_path / "report.csv").read_text()
+    r = _cli("batch", src, tmp_path / "dask", "--model", tiny_model, "--scheduler", dask_processes, "--resume", "-q")
+    assert r.returncode == 1
+    rep = json.loads((tmp_path / "dask" / "meshlab-rnn-report.json").read_text())
+    assert rep["summary"]["skipped"] == 4 and rep["summary"]["failed"] == 1
