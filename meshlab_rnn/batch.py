@@ -441,7 +441,7 @@ def run_batch(
     if client is not None:  # before any work: every worker must see the folders and load the model
         from .cluster import prepare
 
-        plugin = prepare(client, in_dir, out_dir, model=model_arg if jobs > 0 else model)
+        plugin = prepare(client, in_dir, out_dir, model=model_arg if jobs > 0 else model, reference_dir=ref_dir)
     report = BatchReport(in_dir=str(in_dir), out_dir=str(out_dir), options=options)
     rels = find_inputs(in_dir, patterns=patterns, recursive=recursive)
     inputs_resolved = {(in_dir / r).resolve() for r in rels}

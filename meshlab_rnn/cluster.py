@@ -32,7 +32,6 @@ import logging
 import os
 import re
 import threading
-import time
 import uuid
 from pathlib import Path
 from typing import Callable
@@ -197,13 +196,15 @@ def _model_spec(model):
 # --------------------------------------------------------------------------------------
 
 
-def _probe(in_dir: str, out_dir: str, token: str, plugin: str, dask_worker=None) -> dict:
-    """Run on every worker (``Client.run``): can it see both folders and load the model?"""
+def _probe(in_dir: str, out_dir: str, token: str, plugin: str, ref_dir: str | None = None, dask_worker=None) -> dict:
+    """Run on every worker (``Client.run``): can it see the folders and load the model?"""
     me = dask_worker.address if dask_worker is not None else f"pid {os.getpid()}"
     res = {"error": None, "nthreads": getattr(dask_worker, "nthreads", None)}
     try:
         if not os.path.isdir(in_dir):
             raise OSError(f"input folder {in_dir} not found")
+        if ref_dir is not None and not os.path.isdir(ref_dir):
+            raise OSError(f"reference folder {ref_dir} not found")
         theirs = Path(out_dir) / f"{PROBE_PREFIX}{token}"
         try:
             seen = theirs.read_text(encoding="utf-8")
@@ -224,7 +225,7 @@ def _probe(in_dir: str, out_dir: str, token: str, plugin: str, dask_worker=None)
     return res
 
 
-def prepare(client, in_dir, out_dir, *, model=None, timeout: float = 60.0) -> str:
+def prepare(client, in_dir, out_dir, *, model=None, reference_dir=None, timeout: float = 60.0) -> str:
     """Check the cluster and send it the model, before any work starts.
 
     Waits for at least one worker, registers a :class:`ModelPlugin` for
@@ -239,6 +240,8 @@ def prepare(client, in_dir, out_dir, *, model=None, timeout: float = 60.0) -> st
         absolute paths, so these must be the same on every machine.
     model : None, str, os.PathLike or model
         As for :func:`meshlab_rnn.batch.run_batch`.
+    reference_dir : str or os.PathLike, optional
+        Must be visible to the workers too.
     timeout : float
         Seconds to wait for the first worker.
 
@@ -257,6 +260,7 @@ def prepare(client, in_dir, out_dir, *, model=None, timeout: float = 60.0) -> st
         If ``model`` is neither a shipped model nor a model file.
     """
     in_dir, out_dir = Path(in_dir).resolve(), Path(out_dir).resolve()
+    ref_dir = None if reference_dir is None else str(Path(reference_dir).resolve())
     spec = _model_spec(model)
     try:
         client.wait_for_workers(1, timeout=timeout)
@@ -269,7 +273,7 @@ def prepare(client, in_dir, out_dir, *, model=None, timeout: float = 60.0) -> st
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / f"{PROBE_PREFIX}{token}").write_text(token, encoding="utf-8")
-        results = client.run(_probe, str(in_dir), str(out_dir), token, name)
+        results = client.run(_probe, str(in_dir), str(out_dir), token, name, ref_dir)
         bad = []
         for addr, res in sorted(results.items()):
             if res["error"] is None:
@@ -314,11 +318,14 @@ def _job(task: dict, plugin: str, fresh: bool) -> dict:
         # task wrote it (atomically, so it is complete) and its worker died before reporting.
         from .io import load_mesh
 
-        t0 = time.perf_counter()
-        V, F = load_mesh(out)
         log.info("%s was written by an earlier attempt; not writing it again", out)
-        return {"input": task["input"], "output": task["output"], "status": "ok",
-                "vertices": int(V.shape[0]), "faces": int(F.shape[0]), "seconds": time.perf_counter() - t0}
+        rec = {"input": task["input"], "output": task["output"], "status": "ok"}
+        try:
+            V, F = load_mesh(out)
+            rec.update(vertices=int(V.shape[0]), faces=int(F.shape[0]))
+        except Exception:  # noqa: BLE001 - a write-only format (u3d, json): no counts then
+            pass
+        return rec
     try:
         model = get_worker().plugins[plugin].model()
     except Exception as exc:  # noqa: BLE001 - the file fails, the batch goes on

@@ -58,7 +58,7 @@ def local_cluster(distributed):
     with dask.config.set({"distributed.scheduler.allowed-failures": 1,
                           "distributed.scheduler.worker-saturation": 1.0}):
         with distributed.LocalCluster(processes=True, n_workers=2, threads_per_worker=1, host="127.0.0.1",
-                                      dashboard_address=":0", death_timeout=60) as lc:
+                                      dashboard_address=None, death_timeout=60) as lc:
             with distributed.Client(lc, set_as_default=False, timeout=60) as client:
                 client.wait_for_workers(2, timeout=120)
                 yield lc, client
@@ -363,3 +363,45 @@ def test_cli_on_dask_scheduler_and_worker_processes(dask_processes, tmp_path, ti
     assert r.returncode == 1
     rep = json.loads((tmp_path / "dask" / "meshlab-rnn-report.json").read_text())
     assert rep["summary"]["skipped"] == 4 and rep["summary"]["failed"] == 1
+
+
+def test_cluster_overhead_benchmark_runs(distributed, tmp_path):
+    script = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "cluster_overhead.py")
+    r = subprocess.run([sys.executable, script, "--files", "2", "--subdivisions", "1", "--repeats", "1",
+                        "--method", "bnf"], capture_output=True, text=True, timeout=300, cwd=tmp_path,
+                       env=dict(os.environ, OMP_NUM_THREADS="1"))
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "outputs byte-identical: yes" in r.stdout
+    assert "| local `--jobs 2`" in r.stdout and "overhead per file (Dask - local):" in r.stdout
+
+
+def test_no_worker_is_a_timeout(distributed, tmp_path):
+    src, _ = _make_folder(tmp_path, n=1, broken=False)
+    with distributed.LocalCluster(processes=True, n_workers=0, host="127.0.0.1", dashboard_address=None) as lc:
+        with distributed.Client(lc, set_as_default=False, timeout=60) as c:
+            with pytest.raises(TimeoutError, match="no Dask worker joined"):
+                cluster.prepare(c, src, tmp_path / "out", timeout=1)
+
+
+def _executing(dask_worker):
+    return len(dask_worker.state.executing)
+
+
+def test_interrupt_cancels_the_cluster_tasks_and_resume_finishes(client, tmp_path, tiny_model):
+    src, _ = _make_folder(tmp_path, n=8, broken=False)
+
+    def stop(rec):
+        raise KeyboardInterrupt
+
+    rep = run_batch(src, tmp_path / "out", model=tiny_model, client=client, callback=stop)
+    assert rep.interrupted and not rep.ok
+    counts = rep.counts()
+    assert counts["ok"] == 1 and counts["cancelled"] == 7
+    # a task cancelled while it runs finishes on its worker (Python threads cannot be stopped)
+    deadline = time.monotonic() + 60
+    while any(client.run(_executing).values()) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not any(client.run(_executing).values())  # nothing left running on the cluster
+    rest = run_batch(src, tmp_path / "out", model=tiny_model, client=client, resume=True)
+    assert rest.ok and rest.counts()["ok"] + rest.counts()["skipped"] == 8
+    assert len(list((tmp_path / "out").glob("*.ply"))) == 8 and _hidden(tmp_path / "out") == []
