@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -231,7 +232,7 @@ def cmd_build(args):
                             "training_accuracy": round(float((pred == y).mean()), 4)}
     fit = {k: m.training_record_.get("fit_seconds") for k, m in experts.items()}
     model.training_info_ = {
-        "command": "python benchmarks/validate_routed.py " + " ".join(sys.argv[2:] if sys.argv[1:2] == ["build"] else sys.argv[1:]),
+        "command": "python benchmarks/validate_routed.py " + shlex.join(sys.argv[1:]),
         "recipe": "benchmarks/train_models.sh",
         "seed": 0,
         "noise": args.noise,

@@ -120,11 +120,12 @@ def _progress(total: int | None, desc: str, args):
 # --------------------------------------------------------------------------------------
 
 
-def _denoise_ms(ms, method: str, model, vertex_iterations):
+def _denoise_ms(ms, method: str, model, vertex_iterations, vertex_update=None, fidelity=None):
     from . import meshset_filters as mf
 
     if method == "rnn":
-        return mf.apply_coord_rnn_denoising(ms, model, vertex_iterations=vertex_iterations)
+        return mf.apply_coord_rnn_denoising(ms, model, vertex_iterations=vertex_iterations,
+                                            vertex_update=vertex_update, fidelity=fidelity)
     fn = mf.apply_coord_bilateral_normal_denoising if method == "bnf" else mf.apply_coord_guided_normal_denoising
     kw = {} if vertex_iterations is None else {"vertex_iterations": vertex_iterations}
     return fn(ms, **kw)
@@ -137,9 +138,11 @@ def cmd_apply(args) -> int:
     dst = _output_file(args.output, inputs=(src,), overwrite=args.overwrite)
     if args.vertex_iterations is not None and args.vertex_iterations < 0:
         raise UsageError("--vertex-iterations must be >= 0")
+    if args.fidelity is not None and not args.fidelity > 0:
+        raise UsageError(f"--fidelity must be > 0, got {args.fidelity}")
     t0 = time.perf_counter()
     ms = _load_meshset(src)
-    res = _denoise_ms(ms, args.method, args.model, args.vertex_iterations)
+    res = _denoise_ms(ms, args.method, args.model, args.vertex_iterations, args.vertex_update, args.fidelity)
     save_meshset_current(ms, dst, overwrite=args.overwrite)
     m = ms.current_mesh()
     log.info(
@@ -416,11 +419,35 @@ def _wrap(label: str, text: str, width: int = 100) -> list[str]:
 def _card_lines(name: str, card: dict, *, sha256: str | None = None, width: int = 100) -> list[str]:
     """A model card as at most ~40 lines of at most ``width`` columns, for people (``info`` without --json)."""
     info = card.get("training_info") or {}
-    rec = card.get("training") or {}
-    params = card.get("params") or {}
-    lines = [f"model: {name}  (format {card.get('format_version', '?')}, package {card.get('package_version', '?')})"]
+    kind = "routed format" if "experts" in card else "format"
+    lines = [f"model: {name}  ({kind} {card.get('format_version', '?')}, package {card.get('package_version', '?')})"]
     if sha256:
         lines.append(f"sha256: {sha256}")
+    if "experts" in card:  # a routed model: the router, then each specialist's cascade
+        data = info.get("data") or {}
+        if isinstance(data, dict):
+            text = (f"{len(data.get('clean_meshes', []))} clean meshes ({', '.join(data.get('clean_meshes', []))}); "
+                    f"held out for validation: {', '.join(data.get('held_out_for_validation', []))}; "
+                    f"{(data.get('organic_shapes') or {}).get('n', 0)} organic and "
+                    f"{(data.get('cad_shapes') or {}).get('n', 0)} CAD procedural shapes")
+            lines += _wrap("training data", text, width)
+        levels = " ".join(f"{v:g}" for v in info.get("levels", []))
+        lines.append(f"noise: {info.get('noise', '?')}, levels {levels or '?'} (x mean edge length)")
+        r = card.get("router") or {}
+        rec = r.get("record") or {}
+        lines += _wrap("router", f"logistic regression on {len(r.get('features', []))} features of the noisy mesh, "
+                       f"specialists {', '.join(r.get('classes', []))}; training meshes "
+                       f"{', '.join(f'{v} {k}' for k, v in (rec.get('training_meshes') or {}).items()) or '?'}, "
+                       f"training accuracy {rec.get('training_accuracy', '?')}", width)
+        for ename, ecard in (card.get("experts") or {}).items():
+            lines.append(f"--- specialist {ename}")
+            lines += _cascade_lines(ecard, width)
+        if info.get("wall_seconds"):
+            lines.append(f"built: {info.get('built_utc', '?')}, {info.get('wall_seconds', 0):.0f} s wall in all, "
+                         f"seed {info.get('seed', '?')}, {' '.join(str(info.get('machine', '')).split())}")
+        if info.get("command"):
+            lines += _wrap("command", info["command"], width)
+        return lines
     data = info.get("data") or []
     meshes = [d for d in data if "mesh" in d]
     extra = [d for d in data if "procedural_shapes" in d]
@@ -435,6 +462,20 @@ def _card_lines(name: str, card: dict, *, sha256: str | None = None, width: int 
         levels = " ".join(f"{v:g}" for v in info.get("levels", []))
         seeds = " ".join(str(v) for v in info.get("seeds", []))
         lines.append(f"noise: {info.get('noise', '?')}, levels {levels or '?'} (x mean edge length), seeds {seeds or '?'}")
+    lines += _cascade_lines(card, width)
+    if info.get("started_utc") or info.get("wall_seconds"):
+        lines.append(f"trained: {info.get('started_utc', '?')}, {info.get('wall_seconds', 0):.0f} s wall, "
+                     f"seed {info.get('seed', card.get('random_state', '?'))}, {' '.join(str(info.get('machine', '')).split())}")
+    if info.get("command"):
+        lines += _wrap("command", info["command"], width)
+    return lines
+
+
+def _cascade_lines(card: dict, width: int) -> list[str]:
+    """The cascade part of a card: training pairs, configuration, inference settings, one line per stage."""
+    rec = card.get("training") or {}
+    params = card.get("params") or {}
+    lines = []
     if rec.get("n_pairs"):
         lines.append(f"training pairs: {rec['n_pairs']}, {rec.get('n_faces', 0):,} faces, "
                      f"fit {rec.get('fit_seconds', 0):.0f} s")
@@ -453,11 +494,11 @@ def _card_lines(name: str, card: dict, *, sha256: str | None = None, width: int 
         sizes = " ".join(f"{_short(c.get('size'))}/{c['validation_mae_deg']:.1f}" if "validation_mae_deg" in c
                          else _short(c.get("size")) for c in cl)
         lines.append(f"{i:<6} {st.get('kind', '?'):<10} {st.get('n_clusters', '?'):<9} {mae:<20} {sizes}"[:width])
-    if info.get("started_utc") or info.get("wall_seconds"):
-        lines.append(f"trained: {info.get('started_utc', '?')}, {info.get('wall_seconds', 0):.0f} s wall, "
-                     f"seed {info.get('seed', card.get('random_state', '?'))}, {' '.join(str(info.get('machine', '')).split())}")
-    if info.get("command"):
-        lines += _wrap("command", info["command"], width)
+    light = params.get("light_below")
+    lines.append(f"final update: {params.get('vertex_update', 'eq13')}"
+                 + (f" (fidelity {params.get('fidelity')})" if params.get("vertex_update") == "solve" else "")
+                 + (f"; below {light:g} deg noise estimate: {params.get('light_stages')} stage(s), "
+                    f"fidelity {params.get('light_fidelity')}" if light else ""))
     return lines
 
 
@@ -592,6 +633,11 @@ def build_parser() -> argparse.ArgumentParser:
                    "gnf: guided mesh normal filtering (Zhang et al. 2015)")
     p.add_argument("--vertex-iterations", type=int, default=None, metavar="N",
                    help="vertex-update iterations (default: the method's own)")
+    p.add_argument("--vertex-update", choices=("eq13", "solve"), default=None,
+                   help="rnn: the final vertex update, Eq 13 iterations or the converged least-squares solve "
+                        "(default: the model's own, chosen on validation)")
+    p.add_argument("--fidelity", type=float, default=None, metavar="W",
+                   help="rnn with --vertex-update solve: weight that holds vertices near the input (default: the model's)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
     _common(p)
     p.set_defaults(func=cmd_apply)

@@ -208,6 +208,8 @@ class Method:
     fn: Callable
     params: dict = field(default_factory=dict)
     description: str = ""
+    #: ``oracle(V_noisy, F, N_true) -> V``: the method's own vertex update fed the true normals, or None.
+    oracle: Callable | None = None
 
 
 def _smoother(filter_name: str, params: dict):
@@ -312,8 +314,10 @@ def build_methods(methods=None, models=None) -> list[Method]:
                 card.update(n_stages=len(model.stages_), params=model.model_card().get("params", {}))
             except Exception:  # noqa: BLE001 - the card is informative only
                 pass
+            oracle = getattr(model, "update_to", None)
             out.append(Method(key, label, "rnn", fn, {"model": str(spec)} | card,
-                              "learned cascade (3-stage RNN normal regression + Eq 13 vertex update)"))
+                              "learned cascade (RNN normal regression stages + the model's vertex update)",
+                              oracle=(lambda V, F, N, _o=oracle: _o(V, F, N)) if oracle else None))
     classical = dict(sigma_s=1.0, sigma_r=0.35, normal_iterations=20, vertex_iterations=10, ring=1)
     if "bnf" in methods:
         out.append(Method("bnf", "BNF", "classical", lambda V, F: (denoise_bnf(V, F), None), classical,
@@ -419,6 +423,9 @@ def evaluate_case(V_clean, V_noisy, F, methods, *, peers=None, surface: bool = T
             r["mae_normals"] = float(normal_angular_errors(N, N_clean).mean())
             if keep:
                 outs[m.key + ":normals"] = N
+        if m.oracle is not None:
+            # What the vertex update reaches from the true normals: a bound on the final mesh.
+            r["mae_oracle"] = score_output(m.oracle(V_noisy, F, N_clean), F, V_clean, surface=False)["mae"]
         res[m.key] = r
         if keep:
             outs[m.key] = V_out
@@ -532,6 +539,8 @@ def _table(report: dict, metric: str, paper_key: str | None, *, normals: bool = 
         if normals and k in rnn_keys:
             cols.append((f"{labels[k]} normals", "normals", k))
         cols.append((labels[k], "ours", k))
+        if normals and k in rnn_keys:
+            cols.append((f"{labels[k]} oracle", "oracle", k))
         if targets and rnn_keys and k == rnn_keys[0]:
             cols.append((f"{labels[k]} target", "target", k))
     for k in peers if metric != "seconds" else ():  # published outputs have no timing
@@ -552,6 +561,8 @@ def _table(report: dict, metric: str, paper_key: str | None, *, normals: bool = 
                 v = c["results"].get(k, {}).get(metric)
             elif src == "normals":
                 v = c["results"].get(k, {}).get("mae_normals")
+            elif src == "oracle":
+                v = c["results"].get(k, {}).get("mae_oracle")
             elif src == "paper":
                 v = ((c.get("paper") or {}).get(paper_key) or {}).get(k)
             else:
@@ -584,8 +595,8 @@ def _table(report: dict, metric: str, paper_key: str | None, *, normals: bool = 
             for h, s, k in cols:
                 if s == "ours":
                     cells.append(_fmt(gm[g].get(k), "mae"))
-                elif s == "normals":
-                    cells.append(_fmt(gm.get(f"{g}_normals", {}).get(k), "mae"))
+                elif s in ("normals", "oracle"):
+                    cells.append(_fmt(gm.get(f"{g}_{s}", {}).get(k), "mae"))
                 else:
                     cells.append("")
             lines.append(f"| *{name}* ({n}) | | " + " | ".join(cells) + " |")
@@ -696,11 +707,13 @@ def markdown_report(report: dict, *, command: str | None = None) -> str:
     L.append("Nothing is tuned per case: every method runs with the fixed parameters above on every case. "
              "Seconds are wall time of the whole denoiser on this machine (cold: topology built inside; "
              "model loading excluded). *RNN normals* is the MAE of the cascade's last-stage predicted face "
-             "normals, before the vertex update; *RNN* is the MAE of the final mesh. "
+             "normals, before the vertex update; *RNN* is the MAE of the final mesh; *RNN oracle* is the "
+             "model's own vertex update fed the ground-truth normals from the noisy mesh, a bound on what the "
+             "vertex update can reach. "
              "`paper X` columns are the paper's Tables 1-3, on the paper's own copy of each mesh, next to our "
              "measurements on this data set, where the case has a `paper_row` in `tables.json`. "
              "**Bold**: the best value in the row over all methods (ours, the published peers and the paper's "
-             "columns; not the noisy input nor the RNN normals). `target`: the RNN's MAE target for the case, "
+             "columns; not the noisy input, the RNN normals nor the oracle). `target`: the RNN's MAE target for the case, "
              "met when the final mesh's MAE is at or below it. Means: CAD = fandisk\\*, trim-star\\*, pyramid; "
              "organic = the rest (a method missing on a case of the group has no mean).")
     L.append("")
@@ -1243,10 +1256,11 @@ def evaluate(data, out, *, methods=None, models=None, cases=None, tables="auto",
     all_keys = ["noisy"] + report["method_keys"] + report["peer_keys"]
     gm = group_means(ok, all_keys, "mae")
     for g in ("cad", "organic"):
-        gm[f"{g}_normals"] = {}
-        for k in rnn_keys:
-            vals = [c["results"][k].get("mae_normals") for c in ok if c["group"] == g]
-            gm[f"{g}_normals"][k] = float(np.mean(vals)) if vals and None not in vals else None
+        for what in ("normals", "oracle"):
+            gm[f"{g}_{what}"] = {}
+            for k in rnn_keys:
+                vals = [c["results"][k].get(f"mae_{what}") for c in ok if c["group"] == g]
+                gm[f"{g}_{what}"][k] = float(np.mean(vals)) if vals and None not in vals else None
     report["group_means"] = gm
     report["group_means_hausdorff"] = group_means(ok, all_keys, "vertex_hausdorff")
     tg = [c for c in ok if c.get("target")]

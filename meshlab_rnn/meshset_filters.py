@@ -326,7 +326,8 @@ def resolve_model(model=None):
 # --------------------------------------------------------------------------------------
 
 
-def apply_coord_rnn_denoising(ms, model=None, *, vertex_iterations=None, selected: bool = False) -> dict:
+def apply_coord_rnn_denoising(ms, model=None, *, vertex_iterations=None, vertex_update=None, fidelity=None,
+                              selected: bool = False) -> dict:
     """Denoise the current mesh with the learned cascade, in place (same layer, label and id).
 
     Parameters
@@ -337,6 +338,12 @@ def apply_coord_rnn_denoising(ms, model=None, *, vertex_iterations=None, selecte
         model; or a loaded model (anything with ``denoise``/``predict_normals``).
     vertex_iterations : int, optional
         Iterations of the vertex update; None uses the model's own setting.
+    vertex_update : {"eq13", "solve"}, optional
+        The final vertex update: the paper's Eq 13 iterations, or the converged
+        least-squares fit (:func:`meshlab_rnn.vertex_update.solve_vertices`);
+        None uses the model's own (validated) choice.
+    fidelity : float, optional
+        Fidelity weight of the ``"solve"`` update; None uses the model's own.
     selected : bool
         Only move the vertices of the selected faces.
 
@@ -358,7 +365,9 @@ def apply_coord_rnn_denoising(ms, model=None, *, vertex_iterations=None, selecte
     if vertex_iterations is not None:
         vertex_iterations = check_int(vertex_iterations, "vertex_iterations")
     mask = _selection_mask(mesh, F, selected)
-    mdl = resolve_model(model)
+    from .routing import with_inference_params
+
+    mdl = with_inference_params(resolve_model(model), vertex_update=vertex_update, fidelity=fidelity)
     V_new = np.asarray(mdl.denoise(V, F, vertex_iterations=vertex_iterations), dtype=np.float64)
     return _apply_moves(ms, V, V_new, mask, t0)
 

@@ -75,6 +75,19 @@ def test_apply_rnn(meshes, tiny_model, capsys):
     assert capsys.readouterr().out == ""  # quiet
 
 
+def test_apply_vertex_update_option(meshes, tiny_model, capsys):
+    """--vertex-update solve with a fidelity changes the result; a bad fidelity is a usage error."""
+    d, clean, noisy = meshes
+    a, b = d / "a.ply", d / "b.ply"
+    assert main(["apply", str(noisy), str(a), "--model", tiny_model, "-q"]) == 0
+    assert main(["apply", str(noisy), str(b), "--model", tiny_model, "-q", "--vertex-update", "solve", "--fidelity", "0.05"]) == 0
+    Va, Vb = load_mesh(a)[0], load_mesh(b)[0]
+    assert np.isfinite(Vb).all() and not np.allclose(Va, Vb)
+    assert main(["apply", str(noisy), str(d / "c.ply"), "--model", tiny_model, "--vertex-update", "solve", "--fidelity", "0"]) == 2
+    assert "--fidelity" in _one_error_line(capsys.readouterr().err)
+    assert not (d / "c.ply").exists()
+
+
 @pytest.mark.parametrize("method", ["bnf", "gnf"])
 def test_apply_classical_lowers_error(meshes, method, capsys):
     d, clean, noisy = meshes
@@ -208,17 +221,23 @@ def test_info_card_is_short_and_human(name, capsys):
     out = capsys.readouterr().out
     lines = out.splitlines()
     assert len(lines) <= 40 and max(map(len, lines)) <= 100, (len(lines), max(map(len, lines)))
-    assert "{" not in out.replace('{"frame_axis"', "")  # no JSON dumps, except inside the stored command line
+    assert "{" not in out.split("command:")[0]  # no JSON dumps, except inside the stored command line
     card = json.loads(subprocess.run([sys.executable, "-m", "meshlab_rnn.cli", "info", "--model", name, "--json"],
                                      capture_output=True, text=True, timeout=120, check=True).stdout)
     info = card["training_info"]
     assert f"sha256: {hashlib.sha256(model_path(name).read_bytes()).hexdigest()}" in lines
     assert f"noise: {info['noise']}, levels {' '.join(f'{v:g}' for v in info['levels'])} " in out
+    # a routed model: one block per specialist, each with its stage rows
+    assert f"specialists {', '.join(card['router']['classes'])}" in out
     stage_rows = [ln for ln in lines if ln[:1].isdigit()]
-    assert [r.split()[1] for r in stage_rows] == [s["kind"] for s in card["stages"]]
-    first = card["training"]["stages"][0]
-    assert f"{first['input_mae_deg']:.2f} -> {first['output_mae_deg']:.2f}" in stage_rows[0].replace("  ", " ")
-    assert f"/{first['clusters'][0]['validation_mae_deg']:.1f}" in stage_rows[0]  # validation MAE per cluster
+    expected = [s["kind"] for e in card["router"]["classes"] for s in card["experts"][e]["stages"]]
+    assert [r.split()[1] for r in stage_rows] == expected
+    for i, ename in enumerate(card["router"]["classes"]):
+        assert f"--- specialist {ename}" in lines
+        first = card["experts"][ename]["training"]["stages"][0]
+        row = stage_rows[3 * i]
+        assert f"{first['input_mae_deg']:.2f} -> {first['output_mae_deg']:.2f}" in row.replace("  ", " ")
+        assert f"/{first['clusters'][0]['validation_mae_deg']:.1f}" in row  # validation MAE per cluster
     assert "shipped models: default, scan" in out
 
 

@@ -19,16 +19,22 @@ def test_shipped_models_listed():
 
 @pytest.mark.parametrize("name", ["default", "scan"])
 def test_model_card_records_how_it_was_made(name):
+    """Routed models: the build command, seed, data (never a benchmark object) and both specialists' records."""
     card = load_model(name).model_card()
+    assert card["format"] == "meshlab-rnn-routed"
     info = card["training_info"]
-    assert "meshlab-rnn train" in info["command"] and info["seed"] == 0
-    assert info["wall_seconds"] > 0 and info["started_utc"]
-    names = {d.get("mesh") for d in info["data"]}
-    # Never a benchmark object.
+    assert "validate_routed.py build" in info["command"] and info["seed"] == 0
+    assert info["wall_seconds"] > 0 and info["built_utc"] and info["recipe"] == "benchmarks/train_models.sh"
+    names = set(info["data"]["clean_meshes"]) | set(info["data"]["held_out_for_validation"])
+    # Never a benchmark object; the validation objects are not trained on.
     for bench in ("bunny", "fandisk", "nicolo", "gargoyle", "trim-star", "rocker", "pyramid", "julius"):
-        assert not any(bench in (n or "") for n in names)
-    assert card["params"]["n_stages"] == 3 and card["params"]["hidden"] == 10
-    assert len(card["stages"]) == 3 and card["stages"][0]["kind"] == "guided"
+        assert not any(bench in n for n in names)
+    assert not set(info["data"]["clean_meshes"]) & set(info["data"]["held_out_for_validation"])
+    assert set(card["experts"]) == {"organic", "cad"} and card["router"]["record"]["training_accuracy"] > 0.95
+    for ecard in card["experts"].values():
+        assert ecard["params"]["n_stages"] == 3 and ecard["params"]["hidden"] == 10
+        assert len(ecard["stages"]) == 3 and ecard["stages"][0]["kind"] == "guided"
+        assert ecard["training"]["fit_seconds"] > 0
     with model_path(name).open("rb") as fh:
         assert len(fh.read()) < 1_000_000
 
@@ -55,4 +61,7 @@ def test_unknown_name_and_path():
         load_model("no-such-model")
     with pytest.raises(ModelError):
         load_model("/no/such/model.npz")
-    assert isinstance(load_model(None), CascadeDenoiser)
+    from meshlab_rnn.routing import RoutedDenoiser
+
+    assert isinstance(load_model(None), RoutedDenoiser)
+    assert all(isinstance(m, CascadeDenoiser) for m in load_model(None).experts.values())
