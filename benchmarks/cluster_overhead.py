@@ -13,7 +13,8 @@ Generates a folder of noisy icospheres, then times, on this machine:
 The two are run in alternation (local, Dask, Dask, local, ...), so that both see the
 same load on a shared machine. It prints wall seconds (the fastest run, the least
 disturbed one, and the median), the overhead per file ``(dask - local) / files``
-from both and from the median of the paired differences, and checks that both
+from both and from the median of the paired differences, the worker time per file spent outside the
+per-file job (dispatch, pool start), and checks that both
 give byte-identical outputs. The figures in docs/cluster.md come from this script.
 
 Usage::
@@ -76,15 +77,21 @@ def main(argv=None) -> int:
         kw = dict(method=args.method, model=args.model)
 
         local, dask_runs = [], []
+        outside = {"local": [], "dask": []}  # per file: worker time not spent in the per-file job
+
+        def note(name, t, rep):
+            assert rep.ok, rep.summary()
+            inside = sum(r.seconds or 0.0 for r in rep.files)
+            outside[name].append((2 * t - inside) / len(rep.files))
 
         def run_local(r):
             t, rep = _timed(lambda: run_batch(src, tmp / f"local{r}", jobs=2, **kw))
-            assert rep.ok, rep.summary()
+            note("local", t, rep)
             local.append(t)
 
         def run_dask(r):
             t, rep = _timed(lambda: run_batch(src, tmp / f"dask{r}", client=client, **kw))
-            assert rep.ok, rep.summary()
+            note("dask", t, rep)
             dask_runs.append(t)
 
         t_start, (cluster, client) = _timed(lambda: _start_cluster(LocalCluster, Client))
@@ -116,6 +123,9 @@ def main(argv=None) -> int:
     print()
     print(f"overhead per file (Dask - local): fastest runs {(fd - fl) / n * 1000:+.1f} ms, "
           f"median runs {(md - ml) / n * 1000:+.1f} ms, median of paired runs {paired / n * 1000:+.1f} ms")
+    print("worker time outside the per-file job, per file (2 x wall - sum of the files' own seconds) / files: "
+          f"local {statistics.median(outside['local']) * 1000:.0f} ms, Dask {statistics.median(outside['dask']) * 1000:.0f} ms "
+          "(medians; local includes starting the pool and importing PyMeshLab in each run)")
     print(f"outputs byte-identical: {'yes' if same else 'NO'}")
     return 0 if same else 1
 
