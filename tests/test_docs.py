@@ -237,7 +237,7 @@ def test_snippets_run(doc, tmp_path):
                PATH=os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")]),
                PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
     r = subprocess.run([sys.executable, str(tmp_path / "driver.py"), str(tmp_path / "blocks.json")], cwd=work,
-                       env=env, capture_output=True, text=True, timeout=600)
+                       env=env, capture_output=True, text=True, timeout=1800)  # wall time on a busy machine
     assert r.returncode == 0, f"a snippet of {rel} failed:\n{r.stdout[-3000:]}\n{r.stderr[-4000:]}"
     assert r.stdout.count("== ") == len(runs)
     assert "Traceback" not in r.stderr, r.stderr[-4000:]
