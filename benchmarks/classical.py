@@ -303,12 +303,14 @@ def markdown(results: list[dict], speed: dict | None, meta: dict) -> str:
         f"filter (GJF) on {len(gnf_vs_gjf)} of {len(results)} cases. Like the original it can take the "
         "facets of a coarse, curved tessellation, or strong noise, for features and flatten them into "
         "larger planar pieces; GuidedDenoising's per-mesh parameter choice (which the paper's runs may have "
-        "used) is not reproduced here."
+        "used) is not reproduced here. Its largest gap to the paper is on `rockerarm_n3`, whose "
+        "tessellation differs from the paper's (below) and where BNF is behind by a similar margin."
     )
     L.append(
         "- **GJF** (the paper's Eq 4-5 filter) takes its guidance from a mean normal that is itself "
         "averaged across a crease, so its range weights do not separate the two sides: it blurs sharp CAD "
-        "edges (fandisk, trim-star) but is robust to strong noise and on par with BNF on organic meshes."
+        "edges (fandisk, trim-star), is more robust than BNF to strong noise and is on par with BNF on "
+        "organic meshes."
     )
     L.append(
         "- **Not all noisy inputs are the paper's.** The noise of `gargoyle_n2`, `fandisk_n2`, `fandisk_n9` "
