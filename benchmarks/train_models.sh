@@ -23,18 +23,20 @@ CAD='{"descriptor": {"frame_axis": "feature"}}'
 ORGANIC_INFER='{"vertex_update": "solve", "fidelity": 0.01, "light_below": 22.0, "light_stages": 1, "light_fidelity": 0.1}'
 CAD_INFER='{"vertex_update": "solve", "fidelity": 0.01}'
 
-build() {  # name noise levels...
-  local name=$1 noise=$2; shift 2
+build() {  # name noise router_levels levels...
+  local name=$1 noise=$2 router=$3; shift 3
   python $V train "$WORK/${name}_organic.npz" organic --noise "$noise" --levels "$@" --params "$ORGANIC" &
   python $V train "$WORK/${name}_cad.npz" cad --noise "$noise" --levels "$@" --params "$CAD" &
   wait
   python $V build "meshlab_rnn/models/${name}.npz" --organic "$WORK/${name}_organic.npz" --cad "$WORK/${name}_cad.npz" \
-    --organic-params "$ORGANIC_INFER" --cad-params "$CAD_INFER" --noise "$noise" --levels "$@"
+    --organic-params "$ORGANIC_INFER" --cad-params "$CAD_INFER" --noise "$noise" --levels "$@" \
+    ${router:+--router-levels $router}
 }
 
 if [[ $which == all || $which == default ]]; then
-  build default gaussian 0.1 0.2 0.3 0.5 0.7
+  # the router also learns from noise beyond the specialists' levels (0.9, 1.1; docs/ablation.md A.3)
+  build default gaussian "0.1 0.2 0.3 0.5 0.7 0.9 1.1" 0.1 0.2 0.3 0.5 0.7
 fi
 if [[ $which == all || $which == scan ]]; then
-  build scan scan 0.2 0.4 0.6 0.8 1.0
+  build scan scan "" 0.2 0.4 0.6 0.8 1.0
 fi

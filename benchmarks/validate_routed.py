@@ -218,7 +218,9 @@ def cmd_build(args):
         m._check_params()
         experts[name] = m
     tr, _ = real_split()
-    kw = dict(levels=tuple(args.levels), seeds=(0,), noise=args.noise)
+    # The router also sees noise beyond the specialists' levels: it must not send a very noisy
+    # CAD part to the organic specialist (measured on validation meshes at 0.8-1.0).
+    kw = dict(levels=tuple(args.router_levels or args.levels), seeds=(0,), noise=args.noise)
     cad = cad_split()[0]
     labelled = [(p, "organic") for p in synthesize_pairs([(V, F) for _, V, F in tr], random_state=7, **kw)]
     labelled += [(p, "organic") for p in synthesize_pairs(organic_train(args.organic_shapes), random_state=9, **kw)]
@@ -237,6 +239,7 @@ def cmd_build(args):
         "seed": 0,
         "noise": args.noise,
         "levels": list(args.levels),
+        "router_levels": list(args.router_levels or args.levels),
         "data": {
             "clean_meshes": [n for n, _, _ in tr],
             "held_out_for_validation": list(VAL_OBJECTS),
@@ -302,6 +305,8 @@ def main(argv=None):
     p.add_argument("--organic-shapes", type=int, default=12)
     p.add_argument("--noise", default="gaussian", choices=("gaussian", "scan"))
     p.add_argument("--levels", type=float, nargs="+", default=list(LEVELS))
+    p.add_argument("--router-levels", type=float, nargs="+", default=None,
+                   help="noise levels of the router's training meshes (default: --levels)")
     p.set_defaults(fn=cmd_build)
     p = sub.add_parser("score")
     p.add_argument("model")
