@@ -19,9 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import load_mesh
-from .noise import gaussian_noise
 from .validation import MeshValidationError, check_int, check_nonnegative
+
+# io (PyMeshLab) and noise (scipy) are imported where they are used: the CLI reads this
+# module's defaults for its --help text, which must stay fast.
 
 __all__ = ["NOISE_KINDS", "MESH_SUFFIXES", "find_meshes", "synthesize_pairs", "paired_folder", "train_from_folder"]
 
@@ -49,6 +50,8 @@ def find_meshes(folder, *, suffixes=MESH_SUFFIXES) -> list[Path]:
 
 
 def _noisy(V, F, kind: str, level: float, rng: np.random.Generator) -> np.ndarray:
+    from .noise import gaussian_noise
+
     if kind == "gaussian":
         return gaussian_noise(V, F, level=level, seed=rng)
     if kind == "mixed":
@@ -141,6 +144,8 @@ def paired_folder(clean_dir, noisy_dir) -> list:
     MeshValidationError
         If a folder is missing, nothing pairs up, or a pair's connectivity differs.
     """
+    from .io import load_mesh
+
     clean = {p.relative_to(clean_dir).with_suffix(""): p for p in find_meshes(clean_dir)}
     pairs = []
     for p in find_meshes(noisy_dir):
@@ -236,6 +241,7 @@ def train_from_folder(
         If a mesh cannot be read.
     """
     from .cascade import CascadeDenoiser
+    from .io import load_mesh
 
     t0 = time.perf_counter()
     started = datetime.now(timezone.utc)
