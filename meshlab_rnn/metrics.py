@@ -131,8 +131,8 @@ def surface_hausdorff(V, F, V_ref, F_ref, *, samples: int | None = None) -> floa
     surface measured, in both directions; the larger maximum is returned.
     Unreferenced vertices are not part of a surface and are left out (PyMeshLab
     would sample them as points, so a scan with stray points against itself
-    would not give 0). A distance under the rounding of PyMeshLab's
-    point-to-surface distance (``4 sqrt(eps)``, 6e-8, times the largest
+    would not give 0). A distance under the single-precision rounding of
+    PyMeshLab's samples (``4 x float32 eps``, 4.8e-7, times the largest
     coordinate magnitude) is returned as 0.
 
     Parameters
@@ -171,7 +171,7 @@ def surface_hausdorff(V, F, V_ref, F_ref, *, samples: int | None = None) -> floa
         )
         out.append(r["max"])
     h = float(max(out))
-    # A point-to-triangle distance is the root of a squared one: its rounding is about
-    # sqrt(eps) x the coordinates' magnitude. Below that it is no distance: a mesh against itself is 0.
+    # PyMeshLab's samples carry single-precision rounding (about 1e-7 x the coordinates'
+    # magnitude, seen up to 0.5 of that): below 4 of it there is no distance, a mesh against itself is 0.
     scale = float(np.abs(np.vstack([V, V_ref])).max())
-    return 0.0 if h <= max(1e-12 * diag, 4.0 * np.sqrt(np.finfo(float).eps) * scale) else h
+    return 0.0 if h <= max(1e-12 * diag, 4.0 * np.finfo(np.float32).eps * scale) else h

@@ -26,7 +26,7 @@ from meshlab_rnn.shapes import icosphere  # noqa: E402
 
 from conftest import box, grid  # noqa: E402
 
-SETTINGS = settings(max_examples=20, deadline=None, derandomize=True,
+SETTINGS = settings(max_examples=20, deadline=None, derandomize=True, database=None,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 EQUIVARIANCE_TOL = 1e-5  # x bounding-box diagonal
 
