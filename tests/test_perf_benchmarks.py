@@ -72,3 +72,17 @@ def test_scaling_benchmark(data, tmp_path, capsys):
     assert plot.stat().st_size > 1000
     assert r["training"]["wall_seconds"] > 0  # the shipped model's recorded training time
     assert "Growth exponent" in capsys.readouterr().out
+
+
+def test_scaling_train_option_runs_a_valid_train_command(monkeypatch):
+    from meshlab_rnn.cli import build_parser
+
+    mod = _load("scaling")
+    seen = []
+    monkeypatch.setattr(mod.subprocess, "run", lambda cmd, **kw: seen.append(cmd))
+    rec = mod.train_run()
+    assert rec["source"] == "measured here" and rec["wall_seconds"] >= 0
+    cmd = seen[0]
+    assert cmd[0] == "meshlab-rnn" and cmd[1] == "train"
+    args = build_parser().parse_args(cmd[1:])  # every option exists and parses
+    assert args.func.__name__ == "cmd_train"
