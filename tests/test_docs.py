@@ -39,7 +39,7 @@ DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 SHELL_LANGS = {"bash", "sh", "shell", "console"}
 COMMAND_WORDS = ("meshlab-rnn", "python", "pip", "bash", "apt-get", "sudo")
 SKIP = re.compile(r"^<!--\s*docs-test:\s*skip\b(.*?)-->\s*$")
-MAX_SKIPS = 8  # keep skips few: raising this needs a reason in the review
+MAX_SKIPS = 9  # keep skips few: raising this needs a reason in the review (9: the benchmark commands of docs/performance.md need the real bench data; tests/test_perf_benchmarks.py runs them on generated data)
 
 #: Installing: checked, not run (it needs the network; .ci/run installs the same).
 INSTALL = re.compile(r"^\s*(sudo\s+)?((python3?\s+-m\s+)?pip\s+install|apt-get\s+(install|update))\b")
