@@ -426,7 +426,9 @@ class CascadeDenoiser(BaseEstimator):
         """This model's final vertex update applied to given face normals (for example ground truth).
 
         With the true normals this bounds what the vertex update can reach
-        (the benchmark's oracle row).
+        (the benchmark's oracle row). It is the model's main final update
+        (``vertex_update``, ``fidelity``), also for a mesh that the
+        light-noise stop would finish with ``light_fidelity``.
 
         Parameters
         ----------
