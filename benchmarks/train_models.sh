@@ -22,21 +22,23 @@ ORGANIC='{"descriptor": {"frame_axis": "taubin", "taubin": [1, 3, 6, 10]}}'
 CAD='{"descriptor": {"frame_axis": "feature"}}'
 ORGANIC_INFER='{"vertex_update": "solve", "fidelity": 0.01, "light_below": 22.0, "light_stages": 1, "light_fidelity": 0.1}'
 CAD_INFER='{"vertex_update": "solve", "fidelity": 0.01}'
+# scan noise: one stage, no light-noise stop (chosen on scan-noise validation, docs/ablation.md A.6)
+SCAN_ORGANIC_INFER='{"vertex_update": "solve", "fidelity": 0.01, "active_stages": 1}'
 
-build() {  # name noise router_levels levels...
-  local name=$1 noise=$2 router=$3; shift 3
+build() {  # name noise router_levels organic_infer levels...
+  local name=$1 noise=$2 router=$3 organic_infer=$4; shift 4
   python $V train "$WORK/${name}_organic.npz" organic --noise "$noise" --levels "$@" --params "$ORGANIC" &
   python $V train "$WORK/${name}_cad.npz" cad --noise "$noise" --levels "$@" --params "$CAD" &
   wait
   python $V build "meshlab_rnn/models/${name}.npz" --organic "$WORK/${name}_organic.npz" --cad "$WORK/${name}_cad.npz" \
-    --organic-params "$ORGANIC_INFER" --cad-params "$CAD_INFER" --noise "$noise" --levels "$@" \
+    --organic-params "$organic_infer" --cad-params "$CAD_INFER" --noise "$noise" --levels "$@" \
     ${router:+--router-levels $router}
 }
 
 if [[ $which == all || $which == default ]]; then
   # the router also learns from noise beyond the specialists' levels (0.9, 1.1; docs/ablation.md A.3)
-  build default gaussian "0.1 0.2 0.3 0.5 0.7 0.9 1.1" 0.1 0.2 0.3 0.5 0.7
+  build default gaussian "0.1 0.2 0.3 0.5 0.7 0.9 1.1" "$ORGANIC_INFER" 0.1 0.2 0.3 0.5 0.7
 fi
 if [[ $which == all || $which == scan ]]; then
-  build scan scan "" 0.2 0.4 0.6 0.8 1.0
+  build scan scan "" "$SCAN_ORGANIC_INFER" 0.2 0.4 0.6 0.8 1.0
 fi
