@@ -686,22 +686,38 @@ class CascadeDenoiser(BaseEstimator):
         return est
 
 
+def smoothed_normals(V, ctx: MeshContext, checkpoints) -> tuple:
+    """Face normals and their Gaussian-smoothed versions: ``(N, ok, [N after each checkpoint])``.
+
+    One-step Gaussian normal smoothing (sigma_s 1, a 1-ring) repeated, read off
+    after each count in the increasing ``checkpoints``; an empty list when no
+    face is valid. The noise estimate and the router's features share it.
+    """
+    from .normal_filters import FilterBank
+
+    N, ok = _unit_face_normals(V, ctx.F)
+    if not ok.any():
+        return N, ok, []
+    bank = FilterBank(V, ctx, ring=1)
+    out, Ns, done = [], N, 0
+    for its in checkpoints:
+        for _ in range(its - done):
+            Ns = bank.smooth(Ns, 1.0)
+        done = its
+        out.append(Ns)
+    return N, ok, out
+
+
 def noise_angle(V, ctx: MeshContext, *, steps: int = 8) -> float:
     """Median angle (degrees) between the face normals and their Gaussian-smoothed version.
 
     A scale-free estimate of how noisy a mesh is (it also grows with the
     surface's own detail per triangle); the router reads the same quantity.
     """
-    from .normal_filters import FilterBank
-
-    N, ok = _unit_face_normals(V, ctx.F)
-    if not ok.any():
+    N, ok, smoothed = smoothed_normals(V, ctx, (steps,))
+    if not smoothed:
         return 0.0
-    bank = FilterBank(V, ctx, ring=1)
-    Ns = N
-    for _ in range(steps):
-        Ns = bank.smooth(Ns, 1.0)
-    return float(np.median(_angles(N[ok], Ns[ok])))
+    return float(np.median(_angles(N[ok], smoothed[0][ok])))
 
 
 def _json_array(obj) -> np.ndarray:

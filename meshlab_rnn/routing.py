@@ -30,9 +30,8 @@ from sklearn.base import BaseEstimator
 from sklearn.exceptions import NotFittedError
 
 from . import __version__
-from .cascade import CascadeDenoiser, ModelError, _json_array, _write_npz, read_model_file
+from .cascade import CascadeDenoiser, ModelError, _angles, _json_array, _write_npz, read_model_file, smoothed_normals
 from .geometry import MeshContext, _unit_face_normals
-from .normal_filters import FilterBank
 from .validation import MeshValidationError, check_mesh
 
 __all__ = ["route_features", "MeshRouter", "RoutedDenoiser", "ROUTED_FORMAT", "FEATURE_NAMES"]
@@ -52,26 +51,19 @@ FEATURE_NAMES = tuple(
 )
 
 
-def _angles(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", A, B), -1.0, 1.0)))
-
-
 def _features(V: np.ndarray, ctx: MeshContext) -> np.ndarray:
     # Chosen on the validation split (benchmarks/validate_routed.py router): the dihedral-angle
     # histograms after 8 and 32 Gaussian normal-smoothing steps separated CAD from organic meshes
     # on every validation mesh (light bilateral filtering read strong noise on CAD parts as curvature).
-    N, ok = _unit_face_normals(V, ctx.F)
+    ok = _unit_face_normals(V, ctx.F)[1]
     pairs = ctx.edge_adjacent_pairs
     if pairs.shape[0] == 0 or not ok.any():
         return np.zeros(len(FEATURE_NAMES))
     good = ok[pairs[:, 0]] & ok[pairs[:, 1]]
     pairs = pairs[good] if good.any() else pairs
-    bank = FilterBank(V, ctx, ring=1)
-    out, Ns, done = [], N, 0
-    for its in _SMOOTHING:
-        for _ in range(its - done):
-            Ns = bank.smooth(Ns, 1.0)
-        done = its
+    N, ok, smoothed = smoothed_normals(V, ctx, _SMOOTHING)
+    out = []
+    for Ns in smoothed:
         dihedral = _angles(Ns[pairs[:, 0]], Ns[pairs[:, 1]])
         out.append(np.histogram(dihedral, bins=_ANGLE_BINS)[0] / max(dihedral.size, 1))
         out.append([np.log1p(np.median(_angles(N[ok], Ns[ok])))])
