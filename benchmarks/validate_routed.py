@@ -98,18 +98,34 @@ def all_val(noise="gaussian"):
     return val_pairs(va, vc, organic_val(), noise=noise)
 
 
-def cmd_train(args):
-    from meshlab_rnn.cascade import CascadeDenoiser
+def training_part(groups, *, levels, noise="gaussian", organic_shapes=12) -> dict:
+    """Noisy/clean pairs of the training part: ``{"real": ..., "cad": ..., "organic": ...}`` for ``groups``.
+
+    ``real`` (the training meshes) is always there; each group has its own noise seed.
+    """
     from meshlab_rnn.training import synthesize_pairs
 
+    kw = dict(levels=tuple(levels), seeds=(0,), noise=noise)
     tr, _ = real_split()
-    levels = tuple(args.levels)
-    kw = dict(levels=levels, seeds=(0,), noise=args.noise)
-    pairs = synthesize_pairs([(V, F) for _, V, F in tr], random_state=7, **kw)
-    if args.kind in ("cad", "mixed"):
-        pairs += synthesize_pairs(cad_split()[0], random_state=8, **kw)
-    if args.kind in ("organic", "mixed") and args.organic_shapes:
-        pairs += synthesize_pairs(organic_train(args.organic_shapes), random_state=9, **kw)
+    out = {"real": synthesize_pairs([(V, F) for _, V, F in tr], random_state=7, **kw)}
+    if "cad" in groups:
+        out["cad"] = synthesize_pairs(cad_split()[0], random_state=8, **kw)
+    if "organic" in groups:
+        out["organic"] = synthesize_pairs(organic_train(organic_shapes), random_state=9, **kw) if organic_shapes else []
+    return out
+
+
+def _labelled(part: dict) -> list:
+    """Router training data: the training meshes and organic shapes are organic, the CAD shapes CAD."""
+    return [(p, "organic") for p in part["real"] + part["organic"]] + [(p, "cad") for p in part["cad"]]
+
+
+def cmd_train(args):
+    from meshlab_rnn.cascade import CascadeDenoiser
+
+    groups = {"cad": ("cad",), "organic": ("organic",), "mixed": ("cad", "organic")}[args.kind]
+    part = training_part(groups, levels=args.levels, noise=args.noise, organic_shapes=args.organic_shapes)
+    pairs = part["real"] + part.get("cad", []) + part.get("organic", [])
     t = time.perf_counter()
     params = {"descriptor": {"frame_axis": "feature"}, **json.loads(args.params)}
     CascadeDenoiser(random_state=0, **params).fit(pairs).save(args.out)
@@ -181,18 +197,9 @@ def cmd_baselines(args):
 
 
 def cmd_router(args):
-    from meshlab_rnn.routing import MeshRouter, route_features
-    from meshlab_rnn.training import synthesize_pairs
+    from meshlab_rnn.routing import fit_router
 
-    tr, _ = real_split()
-    labelled = [((V, F), "organic") for _, V, F in tr] + [(m, "organic") for m in organic_train()]
-    labelled += [(m, "cad") for m in cad_split()[0]]
-    X, y = [], []
-    for (V, F), lab in labelled:
-        for Vn, _, _ in synthesize_pairs([(V, F)], levels=LEVELS, seeds=(0,), random_state=7):
-            X.append(route_features(Vn, F))
-            y.append(lab)
-    router = MeshRouter().fit(X, y)
+    router, _ = fit_router(_labelled(training_part(("cad", "organic"), levels=LEVELS)))
     rows = {}
     for (Vn, _, F), name in all_val():
         rows[name] = router.predict_proba(Vn, F)
@@ -207,8 +214,7 @@ def cmd_build(args):
     from datetime import datetime, timezone
 
     from meshlab_rnn.cascade import CascadeDenoiser
-    from meshlab_rnn.routing import MeshRouter, RoutedDenoiser, route_features
-    from meshlab_rnn.training import synthesize_pairs
+    from meshlab_rnn.routing import RoutedDenoiser, fit_router
 
     t0 = time.perf_counter()
     experts = {}
@@ -220,18 +226,11 @@ def cmd_build(args):
     tr, _ = real_split()
     # The router also sees noise beyond the specialists' levels: it must not send a very noisy
     # CAD part to the organic specialist (measured on validation meshes at 0.8-1.0).
-    kw = dict(levels=tuple(args.router_levels or args.levels), seeds=(0,), noise=args.noise)
-    cad = cad_split()[0]
-    labelled = [(p, "organic") for p in synthesize_pairs([(V, F) for _, V, F in tr], random_state=7, **kw)]
-    labelled += [(p, "organic") for p in synthesize_pairs(organic_train(args.organic_shapes), random_state=9, **kw)]
-    labelled += [(p, "cad") for p in synthesize_pairs(cad, random_state=8, **kw)]
-    X = np.array([route_features(Vn, F) for (Vn, _, F), _ in labelled])
-    y = np.array([lab for _, lab in labelled])
-    router = MeshRouter().fit(X, y)
-    pred = np.array(router.classes_)[router.predict_proba_features(X).argmax(axis=1)]
+    part = training_part(("cad", "organic"), levels=args.router_levels or args.levels, noise=args.noise,
+                         organic_shapes=args.organic_shapes)
+    router, record = fit_router(_labelled(part))
     model = RoutedDenoiser(experts=experts, router=router)
-    model.router_record_ = {"training_meshes": {k: int((y == k).sum()) for k in ("organic", "cad")},
-                            "training_accuracy": round(float((pred == y).mean()), 4)}
+    model.router_record_ = record
     fit = {k: m.training_record_.get("fit_seconds") for k, m in experts.items()}
     model.training_info_ = {
         "command": "python benchmarks/validate_routed.py " + shlex.join(sys.argv[1:]),

@@ -489,10 +489,7 @@ class CascadeDenoiser(BaseEstimator):
                 Vd = self._final_update(V_s, Np, ctx, self._vertex_iterations(s, s + 1))
                 err[p, s] = _angles(_unit_face_normals(Vd, ctx.F)[0], gt)[ok].mean()
         means = err.mean(axis=0)
-        best = 0
-        for s in range(1, n):
-            if means[s] < means[best]:
-                best = s
+        best = int(np.argmin(means))  # the first minimum: a later stage must lower the mean to be kept
         self.active_stages = best + 1
         self.stage_selection_ = {"pairs": len(pairs), "mesh_mae_by_stages": [round(float(m), 4) for m in means], "active_stages": best + 1}
         log.info("stage selection: mesh MAE by stage count %s -> %d stages", self.stage_selection_["mesh_mae_by_stages"], best + 1)

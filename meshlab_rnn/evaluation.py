@@ -314,10 +314,9 @@ def build_methods(methods=None, models=None) -> list[Method]:
                 card.update(n_stages=len(model.stages_), params=model.model_card().get("params", {}))
             except Exception:  # noqa: BLE001 - the card is informative only
                 pass
-            oracle = getattr(model, "update_to", None)
             out.append(Method(key, label, "rnn", fn, {"model": str(spec)} | card,
                               "learned cascade (RNN normal regression stages + the model's vertex update)",
-                              oracle=(lambda V, F, N, _o=oracle: _o(V, F, N)) if oracle else None))
+                              oracle=getattr(model, "update_to", None)))
     classical = dict(sigma_s=1.0, sigma_r=0.35, normal_iterations=20, vertex_iterations=10, ring=1)
     if "bnf" in methods:
         out.append(Method("bnf", "BNF", "classical", lambda V, F: (denoise_bnf(V, F), None), classical,

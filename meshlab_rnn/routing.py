@@ -34,7 +34,7 @@ from .cascade import CascadeDenoiser, ModelError, _angles, _json_array, _write_n
 from .geometry import MeshContext, _unit_face_normals
 from .validation import MeshValidationError, check_mesh
 
-__all__ = ["route_features", "MeshRouter", "RoutedDenoiser", "ROUTED_FORMAT", "FEATURE_NAMES"]
+__all__ = ["route_features", "fit_router", "MeshRouter", "RoutedDenoiser", "ROUTED_FORMAT", "FEATURE_NAMES"]
 
 log = logging.getLogger(__name__)
 
@@ -197,6 +197,38 @@ class MeshRouter(BaseEstimator):
         if not all(np.isfinite(a).all() for a in (r.mean_, r.scale_, r.coef_, r.intercept_)):
             raise ModelError("router arrays hold NaN or inf")
         return r
+
+
+def fit_router(labelled, **params) -> tuple["MeshRouter", dict]:
+    """Fit a :class:`MeshRouter` on labelled noisy meshes.
+
+    Parameters
+    ----------
+    labelled : sequence of ((V_noisy, V_clean, F), str)
+        Training pairs and the specialist each belongs to.
+    **params
+        :class:`MeshRouter` parameters.
+
+    Returns
+    -------
+    router : MeshRouter
+    record : dict
+        ``training_meshes`` (count per specialist) and ``training_accuracy``.
+
+    Raises
+    ------
+    MeshValidationError
+        On invalid meshes or fewer than two specialists.
+    """
+    X = np.array([route_features(Vn, F) for (Vn, _, F), _ in labelled])
+    y = np.array([lab for _, lab in labelled])
+    router = MeshRouter(**params).fit(X, y)
+    predicted = np.array(router.classes_)[router.predict_proba_features(X).argmax(axis=1)]
+    record = {
+        "training_meshes": {lab: int((y == lab).sum()) for lab in dict.fromkeys(y.tolist())},
+        "training_accuracy": round(float((predicted == y).mean()), 4),
+    }
+    return router, record
 
 
 class RoutedDenoiser(BaseEstimator):

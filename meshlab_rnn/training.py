@@ -277,7 +277,7 @@ def train_from_folder(
         organic_pairs = synthesize_pairs(shapes, levels=levels, seeds=seeds, noise=noise, random_state=random_state + 2)
         data.append({"organic_shapes": organic, "faces": faces, "seed": random_state + 500})
     if routed:
-        from .routing import MeshRouter, RoutedDenoiser, route_features
+        from .routing import RoutedDenoiser, fit_router
 
         if not cad_pairs:
             raise MeshValidationError("routed training needs procedural CAD shapes (procedural > 0)")
@@ -289,15 +289,9 @@ def train_from_folder(
             params = {**estimator_params, **overrides.get(name, {})}
             experts[name] = CascadeDenoiser(random_state=random_state, **params).fit(subset, progress=progress)
         labelled = [(p, "organic") for p in pairs + organic_pairs] + [(p, "cad") for p in cad_pairs]
-        X = np.array([route_features(Vn, F) for (Vn, _, F), _ in labelled])
-        router = MeshRouter().fit(X, [lab for _, lab in labelled])
+        router, record = fit_router(labelled)
         model = RoutedDenoiser(experts=experts, router=router)
-        labels = np.array([lab for _, lab in labelled])
-        predicted = np.array(router.classes_)[router.predict_proba_features(X).argmax(axis=1)]
-        model.router_record_ = {
-            "training_meshes": {lab: int((labels == lab).sum()) for lab in ("organic", "cad")},
-            "training_accuracy": round(float((predicted == labels).mean()), 4),
-        }
+        model.router_record_ = record
         pairs = pairs + organic_pairs + cad_pairs
     else:
         pairs = pairs + organic_pairs + cad_pairs
