@@ -4,8 +4,9 @@
 A benchmark, not a test: it prints figures. For every bench case it times, as the
 median of ``--repeats`` runs in this one process:
 
-- the stage split of the learned cascade: load, descriptors per stage, clustering and
-  regression, vertex update (per stage), save;
+- the stage split of the learned cascade: load, the router (routed models), the noise
+  estimate of the light-noise stop, descriptors per stage, clustering and regression, the
+  Eq 13 steps between stages, the final vertex update, save;
 - the whole apply as the CLI does it (load a MeshSet, ``apply_coord_rnn_denoising``, save);
 - PyMeshLab's ``apply_coord_two_steps_smoothing`` on the same mesh (load, filter, save), in the
   same run, interleaved with the apply, and the ratio apply / two-step;
@@ -14,8 +15,9 @@ median of ``--repeats`` runs in this one process:
   start, imports and model loading included).
 
 The stage split follows whatever :meth:`CascadeDenoiser._run` does: it wraps the
-cascade's ``compute_descriptors``, ``_predict_stage`` and ``update_vertices`` with timers,
-so it stays right when the stage count or the vertex update change::
+cascade's ``compute_descriptors``, ``_predict_stage``, ``update_vertices``, ``_final_update``
+and ``noise_angle`` and the router with timers, so it stays right when the stage count or
+the vertex update change::
 
     python benchmarks/speed.py --data ../shared/data
     python benchmarks/speed.py --data ../shared/data --cases nicolo_n1,fandisk_n2 --repeats 5 --json speed.json
@@ -42,42 +44,63 @@ sys.path.insert(0, str(ROOT))
 
 from meshlab_rnn import cascade as _cascade  # noqa: E402
 from meshlab_rnn import meshset_filters as mf  # noqa: E402
+from meshlab_rnn import routing as _routing  # noqa: E402
 from meshlab_rnn.evaluation import SMOOTHER_DEFAULTS, machine_description  # noqa: E402
 from meshlab_rnn.io import load_meshset, save_meshset_current  # noqa: E402
 
 
 class StageTimer:
-    """Wraps the cascade's stage functions with timers; ``split`` holds the seconds of one denoise."""
+    """Wraps the denoiser's stage functions with timers; ``split`` holds the seconds of one denoise.
+
+    Keys: ``route`` (the routed model's router features), ``noise estimate`` (the light-noise
+    stop), ``stage k descriptors`` / ``cluster+regress`` / ``vertex update`` (the Eq 13
+    steps between stages) and ``final vertex update`` (the model's last update, e.g. the solve).
+    """
+
+    _TARGETS = [
+        (_cascade, "compute_descriptors", "descriptors"),
+        (_cascade.CascadeDenoiser, "_predict_stage", "cluster+regress"),
+        (_cascade, "update_vertices", "vertex update"),
+        (_cascade.CascadeDenoiser, "_final_update", "final vertex update"),
+        (_cascade, "noise_angle", "noise estimate"),
+        (_routing.RoutedDenoiser, "route", "route"),
+    ]
 
     def __init__(self):
         self.split: dict[str, float] = defaultdict(float)
         self._stage = 0
-        self._orig = (_cascade.compute_descriptors, _cascade.CascadeDenoiser._predict_stage, _cascade.update_vertices)
+        self._depth = 0
+        self._orig = [getattr(owner, name) for owner, name, _ in self._TARGETS]
 
     def _timed(self, fn, key):
         def wrapper(*args, **kw):
             if key == "descriptors":
                 self._stage += 1
+            self._depth += 1
             t = time.perf_counter()
             try:
                 return fn(*args, **kw)
             finally:
-                self.split[f"stage {self._stage} {key}"] += time.perf_counter() - t
+                self._depth -= 1
+                if key in ("route", "noise estimate", "final vertex update"):
+                    self.split[key] += time.perf_counter() - t
+                elif not (key == "vertex update" and self._depth > 0):  # Eq 13 inside the final update
+                    self.split[f"stage {self._stage} {key}"] += time.perf_counter() - t
         return wrapper
 
     def __enter__(self):
-        desc, pred, upd = self._orig
-        _cascade.compute_descriptors = self._timed(desc, "descriptors")
-        _cascade.CascadeDenoiser._predict_stage = self._timed(pred, "cluster+regress")
-        _cascade.update_vertices = self._timed(upd, "vertex update")
+        for (owner, name, key), fn in zip(self._TARGETS, self._orig):
+            setattr(owner, name, self._timed(fn, key))
         return self
 
     def __exit__(self, *exc):
-        _cascade.compute_descriptors, _cascade.CascadeDenoiser._predict_stage, _cascade.update_vertices = self._orig
+        for (owner, name, _), fn in zip(self._TARGETS, self._orig):
+            setattr(owner, name, fn)
 
     def reset(self):
         self.split = defaultdict(float)
         self._stage = 0
+        self._depth = 0
 
 
 def _apply_once(src: Path, dst: Path, model, timer: StageTimer) -> dict:
@@ -187,7 +210,9 @@ def markdown(results: list[dict], machine: str, repeats: int) -> str:
                      f"{_fmt(r['ratio_two_step'])} | {_fmt(m['apply_cpu'])} / {_fmt(m['two_step_cpu'])} = "
                      f"{_fmt(r['ratio_two_step_cpu'])} | {_fmt(r['paper_s'])} | {_fmt(r['ratio_paper'])} | "
                      f"{_fmt(r['cli_apply_s'])} |")
-    cols = ["load", *stage_keys, "save"]
+    extra = [k for k in ("route", "noise estimate") if any(k in r["median_s"] for r in results)]
+    final = ["final vertex update"] if any("final vertex update" in r["median_s"] for r in results) else []
+    cols = ["load", *extra, *stage_keys, *final, "save"]
     lines += ["", "Stage split (seconds):", "", "| case | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
     for r in results:
         lines.append(f"| {r['case']} | " + " | ".join(_fmt(r["median_s"].get(k), 3) for k in cols) + " |")

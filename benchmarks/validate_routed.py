@@ -138,8 +138,9 @@ FINALS = ("eq13", "solve0.01", "solve0.03", "solve0.1")
 def _final(key, V, F, N, ctx):
     from meshlab_rnn.vertex_update import solve_vertices, update_vertices
 
-    V_eq = update_vertices(V, F, N, iterations=40, context=ctx)
-    return V_eq if key == "eq13" else solve_vertices(V, F, N, fidelity=float(key[5:]), start=V_eq, context=ctx)
+    if key == "eq13":
+        return update_vertices(V, F, N, iterations=40, context=ctx)
+    return solve_vertices(V, F, N, fidelity=float(key[5:]), context=ctx)
 
 
 def _stagewise(model, V, F):

@@ -262,12 +262,14 @@ class CascadeDenoiser(BaseEstimator):
         return out
 
     def _predict_stage(self, stage: dict, desc) -> np.ndarray:
-        labels = stage["clusterer"].predict(desc.features)
-        local = np.zeros((desc.features.shape[0], 3))
+        # Descriptors of a validated mesh are finite by construction: no second validation here.
+        X = np.asarray(desc.features, dtype=np.float64)
+        labels = stage["clusterer"]._nearest(X)
+        local = np.zeros((X.shape[0], 3))
         for l, reg in enumerate(stage["regressors"]):
             sel = labels == l
             if sel.any():
-                local[sel] = reg.predict(desc.features[sel])
+                local[sel] = reg._predict_trusted(X[sel])
         return to_world(desc.frames, local)
 
     def fit(self, pairs, *, progress: bool = False) -> "CascadeDenoiser":
@@ -375,12 +377,12 @@ class CascadeDenoiser(BaseEstimator):
         return n if self.active_stages is None else min(int(self.active_stages), n)
 
     def _final_update(self, V, Np, ctx, its: int, *, fidelity: float | None = None) -> np.ndarray:
-        V_eq = update_vertices(V, ctx.F, Np, iterations=its, context=ctx) if its else V
         if self.vertex_update == "solve" or fidelity is not None:
-            # Anchored to the stage's input mesh; the Eq 13 steps only warm-start the solver.
+            # Anchored to the stage's input mesh. The block-preconditioned solver converges
+            # as fast from V as from Eq 13 steps, so it needs no warm start.
             fid = self.fidelity if fidelity is None else fidelity
-            return solve_vertices(V, ctx.F, Np, fidelity=fid, robust=self.robust, start=V_eq, context=ctx)
-        return V_eq
+            return solve_vertices(V, ctx.F, Np, fidelity=fid, robust=self.robust, context=ctx)
+        return update_vertices(V, ctx.F, Np, iterations=its, context=ctx) if its else V
 
     def _is_light(self, V, ctx) -> bool:
         if self.light_below is None:
@@ -688,21 +690,16 @@ def smoothed_normals(V, ctx: MeshContext, checkpoints) -> tuple:
 
     One-step Gaussian normal smoothing (sigma_s 1, a 1-ring) repeated, read off
     after each count in the increasing ``checkpoints``; an empty list when no
-    face is valid. The noise estimate and the router's features share it.
+    face is valid. The noise estimate, the router's features and the first
+    stage's descriptor share it (:meth:`FilterBank.gaussian`).
     """
     from .normal_filters import FilterBank
 
     N, ok = _unit_face_normals(V, ctx.F)
     if not ok.any():
         return N, ok, []
-    bank = FilterBank(V, ctx, ring=1)
-    out, Ns, done = [], N, 0
-    for its in checkpoints:
-        for _ in range(its - done):
-            Ns = bank.smooth(Ns, 1.0)
-        done = its
-        out.append(Ns)
-    return N, ok, out
+    bank = FilterBank.for_mesh(V, ctx, ring=1)  # shared with the first stage's descriptor
+    return N, ok, [bank.gaussian(its) for its in checkpoints]
 
 
 def noise_angle(V, ctx: MeshContext, *, steps: int = 8) -> float:

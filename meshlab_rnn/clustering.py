@@ -75,8 +75,11 @@ class FaceClusterer(BaseEstimator):
         """
         if not hasattr(self, "cluster_centers_"):
             raise NotFittedError("This FaceClusterer is not fitted yet; call fit first.")
+        return self._nearest(check_features(X, n_features=self.cluster_centers_.shape[1]))
+
+    def _nearest(self, X: np.ndarray) -> np.ndarray:
+        # Trusted (N, d) float64 rows (the cascade validates once, at its entry).
         C = self.cluster_centers_
-        X = check_features(X, n_features=C.shape[1])
         # |x - c|^2 = |x|^2 - 2 x.c + |c|^2; |x|^2 is the same for every centre.
         d = (C**2).sum(axis=1)[None, :] - 2.0 * X @ C.T
         return np.argmin(d, axis=1)

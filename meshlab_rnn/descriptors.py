@@ -204,12 +204,14 @@ def to_world(frames: np.ndarray, vectors: np.ndarray) -> np.ndarray:
 
 def _taubin_normals(V: np.ndarray, ctx: MeshContext, steps) -> list:
     """Unit face normals after each count in ``steps`` of Taubin smoothing (uniform weights)."""
-    n = ctx.n_vertices
-    e = ctx.edges
-    A = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n)).tocsr()
-    deg = np.asarray(A.sum(axis=1)).ravel()
-    inv = np.divide(1.0, deg, out=np.zeros(n), where=deg > 0)
-    P = sp.diags(inv) @ A  # umbrella operator: mean of the neighbours
+    if "umbrella" not in ctx.cache:  # topology only: built once per mesh, shared by the stages
+        n = ctx.n_vertices
+        e = ctx.edges
+        A = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n)).tocsr()
+        deg = np.asarray(A.sum(axis=1)).ravel()
+        inv = np.divide(1.0, deg, out=np.zeros(n), where=deg > 0)
+        ctx.cache["umbrella"] = (sp.diags(inv) @ A, deg)  # mean of the neighbours
+    P, deg = ctx.cache["umbrella"]
     X = np.array(V, dtype=np.float64, copy=True)
     out, done = [], 0
     for target in steps:
@@ -265,9 +267,13 @@ def compute_descriptors(
     if not isinstance(config, DescriptorConfig):
         raise MeshValidationError(f"config must be a DescriptorConfig, got {type(config).__name__}")
     ctx = MeshContext.ensure(V, F, context)
-    bank = FilterBank(V, ctx, ring=config.ring, scale=scale)
+    bank = FilterBank.for_mesh(V, ctx, ring=config.ring, scale=scale)
     N0 = bank.normals if normals is None else check_face_vectors(normals, ctx.n_faces, name="normals")
     N0 = normalize_rows(N0)[0]
+    # From the mesh's own normals, the Gaussian member is the bank's shared chain (same passes, same
+    # read-off points) when the checkpoints are powers of two.
+    shared_chain = (all(c & (c - 1) == 0 for c in config.checkpoints) and N0.shape == bank.unit_normals.shape
+                    and np.array_equal(N0, bank.unit_normals))
 
     # Members go straight into one float32 array (the features' type): at 1M faces a
     # float64 stack and its rotated copy would be ~0.8 GB of temporaries.
@@ -290,7 +296,8 @@ def compute_descriptors(
         for cp in config.checkpoints:
             steps = cp - done
             if math.isinf(sr):
-                N = bank.smooth_steps(N, sigma_s=config.sigma_s, iterations=steps)
+                N = (bank.gaussian(cp, sigma_s=config.sigma_s) if shared_chain
+                     else bank.smooth_steps(N, sigma_s=config.sigma_s, iterations=steps))
             elif kind == "bilateral":
                 N = bank.bilateral(N, sigma_s=config.sigma_s, sigma_r=sr, iterations=steps)
             else:

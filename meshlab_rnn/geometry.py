@@ -174,7 +174,12 @@ def vertex_normals(V, F) -> np.ndarray:
 def _unique_edges(F: np.ndarray) -> np.ndarray:
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     e.sort(axis=1)
-    return np.unique(e, axis=0)
+    if e.size == 0:
+        return e.reshape(0, 2)
+    # One int64 key per edge: np.unique over rows (axis=0) is several times slower; same lexicographic order.
+    n = np.int64(e.max()) + 1
+    key = np.unique(e[:, 0] * n + e[:, 1])
+    return np.stack(np.divmod(key, n), axis=1)
 
 
 def mean_edge_length(V, F) -> float:
@@ -260,6 +265,9 @@ class MeshContext:
         self.n_faces = self.F.shape[0]
         self._rings: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._ring_pairs: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray] | None] = {}
+        #: Derived data cached by the modules that use it: operators of the topology,
+        #: and the normal filters' last filter bank (checked against its vertices).
+        self.cache: dict = {}
 
     @classmethod
     def from_mesh(cls, V, F) -> "MeshContext":
@@ -308,6 +316,36 @@ class MeshContext:
     def vertex_face_count(self) -> np.ndarray:
         """Number of faces incident to each vertex, shape (n,)."""
         return np.bincount(self.F.ravel(), minlength=self.n_vertices)
+
+    @cached_property
+    def vertex_blocks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Block pattern of vertex-by-vertex systems over the faces (for example the vertex update's).
+
+        Returns
+        -------
+        indptr : numpy.ndarray, shape (n + 1,)
+        indices : numpy.ndarray, shape (b,)
+            CSR/BSR layout of the vertex pairs that share a face, each vertex with itself included.
+        diag : numpy.ndarray, shape (n,)
+            Slot of each vertex's diagonal entry.
+        slot : numpy.ndarray, shape (m, 9)
+            Slot of the corner pair ``(F[k, p], F[k, q])`` at column ``3 p + q``.
+        """
+        n = np.int64(self.n_vertices)
+        p, q = np.divmod(np.arange(9), 3)
+        key = (self.F[:, p] * n + self.F[:, q]).ravel()
+        uniq, slot = np.unique(key, return_inverse=True)
+        rows, cols = np.divmod(uniq, n)
+        indptr = np.searchsorted(rows, np.arange(n + 1))
+        # Every vertex gets a diagonal slot, also one without faces (kept by the fidelity term).
+        if uniq.size == 0 or not np.array_equal(np.unique(rows), np.arange(n)):
+            extra = np.setdiff1d(np.arange(n) * (n + 1), uniq)
+            uniq = np.union1d(uniq, extra)
+            slot = np.searchsorted(uniq, key)
+            rows, cols = np.divmod(uniq, n)
+            indptr = np.searchsorted(rows, np.arange(n + 1))
+        diag = np.searchsorted(uniq, np.arange(n) * (n + 1))
+        return indptr, cols, diag, slot.reshape(-1, 9)
 
     @cached_property
     def edges(self) -> np.ndarray:

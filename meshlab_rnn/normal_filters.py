@@ -23,6 +23,7 @@ from functools import cached_property
 import numpy as np
 import scipy.sparse as sp
 
+from . import _jit
 from .geometry import MeshContext, _unit_face_normals, mean_centroid_distance, normalize_rows
 from .validation import check_face_vectors, check_int, check_positive
 
@@ -31,6 +32,8 @@ __all__ = ["bilateral_normals", "guided_normals", "FilterBank"]
 
 #: Meshes with fewer neighbourhood entries than this are filtered in one thread (pool overhead).
 _THREAD_MIN_NNZ = 400_000
+#: The same for the compiled kernels, whose threads start much faster.
+_JIT_THREAD_MIN_NNZ = 50_000
 _pool_lock = threading.Lock()
 _pool: tuple[int, ThreadPoolExecutor] | None = None
 
@@ -116,6 +119,75 @@ class FilterBank:
         self._spatial: dict[float, np.ndarray] = {}
         self._spatial_matrices: dict[float, sp.csr_matrix] = {}
         self._block_cache: dict = {}
+        self._chains: dict[float, dict[int, np.ndarray]] = {}
+
+    @classmethod
+    def for_mesh(cls, V, context: MeshContext, *, ring: int = 1, scale: float | None = None) -> "FilterBank":
+        """The bank of this geometry: the context's cached one if it was built for the same ``V``.
+
+        The router, the noise estimate and a cascade's first stage all filter the
+        input mesh; sharing one bank builds its weights once and lets them share
+        the Gaussian chain (:meth:`gaussian`). One bank per context is kept.
+
+        Parameters
+        ----------
+        V, context, ring, scale
+            As for :class:`FilterBank`.
+
+        Returns
+        -------
+        FilterBank
+
+        Raises
+        ------
+        MeshValidationError
+            As :class:`FilterBank`.
+        """
+        V = context.check_vertices(V)
+        hit = context.cache.get("filter_bank")
+        if hit is not None:
+            V_old, bank = hit
+            if (bank.ring == ring and (scale is None or scale == bank.scale)
+                    and V_old.shape == V.shape and np.array_equal(V_old, V)):
+                return bank
+        bank = cls(V, context, ring=ring, scale=scale)
+        context.cache["filter_bank"] = (np.array(V, copy=True), bank)
+        return bank
+
+    @cached_property
+    def unit_normals(self) -> np.ndarray:
+        """The mesh's face normals as the filters read them (renormalised), shape (m, 3)."""
+        N = normalize_rows(self.normals)[0]
+        N.setflags(write=False)
+        return N
+
+    def gaussian(self, steps: int, *, sigma_s: float = 1.0) -> np.ndarray:
+        """:attr:`unit_normals` after ``steps`` passes of the Gaussian filter, memoised.
+
+        The passes run in float32 and are read off in float64 at every power of
+        two, exactly as a descriptor with checkpoints 1, 2, 4, 8, ... reads its
+        ``sigma_r = inf`` member; so the descriptor, the router and the noise
+        estimate of one mesh share one chain.
+
+        Returns
+        -------
+        numpy.ndarray, shape (m, 3), float64
+
+        Raises
+        ------
+        MeshValidationError
+            If ``steps`` is negative or ``sigma_s`` not positive.
+        """
+        steps = check_int(steps, "steps")
+        sigma_s = check_positive(sigma_s, "sigma_s")
+        chain = self._chains.setdefault(sigma_s, {0: self.unit_normals})
+        if steps not in chain:
+            base = 1 << (steps.bit_length() - 1)  # the largest power of two <= steps
+            start = base // 2 if base == steps else base
+            chain[steps] = self.smooth_steps(self.gaussian(start, sigma_s=sigma_s), sigma_s=sigma_s,
+                                             iterations=steps - start)
+            chain[steps].setflags(write=False)  # shared by every reader
+        return chain[steps]
 
     @cached_property
     def rows(self) -> np.ndarray:
@@ -169,6 +241,9 @@ class FilterBank:
         large meshes the faces are split into row blocks filtered by threads; each
         entry and row is computed exactly as in one thread.
         """
+        jit = _jit.kernels()
+        if jit is not None:
+            return self._filter_jit(jit, X, sigma_s, S, sigma_r)
         n = filter_threads() if self.indices.size >= _THREAD_MIN_NNZ else 1
         W = self._spatial_matrix(sigma_s) if S is None else self._matrix
         if n == 1:
@@ -194,6 +269,18 @@ class FilterBank:
                 list(pool.map(spread, blocks))
         parts = list(pool.map(lambda b: _normalize32(self._block_matrix(W, b) @ X), blocks))
         return np.concatenate(parts)
+
+    def _filter_jit(self, jit, X, sigma_s, S, sigma_r) -> np.ndarray:
+        # The compiled pass: one read of every entry, weights never stored (see meshlab_rnn._jit).
+        W = self._matrix  # its int32 index arrays
+        X = np.ascontiguousarray(X, dtype=np.float32)
+        out = np.empty((self.context.n_faces, 3), np.float32)
+        threads = filter_threads() if self.indices.size >= _JIT_THREAD_MIN_NNZ else 1
+        if S is None:
+            return jit.spatial_pass(W.indptr, W.indices, self.spatial(sigma_s), X, out, threads=threads)
+        S = np.ascontiguousarray(S, dtype=np.float32)
+        return jit.range_pass(W.indptr, W.indices, self.spatial(sigma_s), X, S, _neg_half_inv_sq(sigma_r), out,
+                              threads=threads)
 
     def _pair_weights(self, S: np.ndarray, sigma_r: float, blocks, pool) -> np.ndarray | None:
         """Range weight once per unordered pair (last slot: the diagonal's 1), by blocks; None if not symmetric."""

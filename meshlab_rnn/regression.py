@@ -85,8 +85,11 @@ def rnn_forward(
     X = np.asarray(X, dtype=np.float64)
     s1 = np.zeros((X.shape[0], U.shape[0]))
     s2 = np.zeros_like(s1)
-    for x in _sequence(X, reading, steps):
-        s = np.tanh(x @ U.T + (s1 + s2) @ W.T + b)
+    seq = _sequence(X, reading, steps)
+    # "full" reads the same descriptor at every step: its input term is computed once.
+    inputs = [seq[0] @ U.T] * len(seq) if reading == "full" else (x @ U.T for x in seq)
+    for xu in inputs:
+        s = np.tanh(xu + (s1 + s2) @ W.T + b)
         s2, s1 = s1, s
     out = s1 @ V.T
     if residual:
@@ -293,11 +296,19 @@ class RNNRegressor(BaseEstimator):
     def decision_function(self, X) -> np.ndarray:
         """``R(D)`` before normalisation, shape (N, 3)."""
         self._check_fitted()
-        X = check_features(X, n_features=self.n_features_in_, multiple_of=3)
+        return self._forward(check_features(X, n_features=self.n_features_in_, multiple_of=3))
+
+    def _forward(self, X: np.ndarray) -> np.ndarray:
+        # Trusted (N, d) float64 descriptors: the cascade validates its mesh once, at its entry.
         w = self.weights_
         return rnn_forward(
             X, w["U"], w["W"], w["b"], w["V"], reading=self.reading, steps=self.steps, residual=bool(self.residual)
         )
+
+    def _predict_trusted(self, X: np.ndarray) -> np.ndarray:
+        out, ok = normalize_rows(self._forward(X))
+        out[~ok] = (0.0, 0.0, 1.0)
+        return out
 
     def predict(self, X) -> np.ndarray:
         """Predicted unit normals ``norm(R(D))`` (Eq 12), shape (N, 3), numpy only.
@@ -309,9 +320,9 @@ class RNNRegressor(BaseEstimator):
         MeshValidationError
             On invalid descriptors.
         """
-        out, ok = normalize_rows(self.decision_function(X))
-        out[~ok] = (0.0, 0.0, 1.0)  # a zero output: fall back to the frame's z axis, never NaN
-        return out
+        self._check_fitted()
+        # A zero output falls back to the frame's z axis, never NaN.
+        return self._predict_trusted(check_features(X, n_features=self.n_features_in_, multiple_of=3))
 
     @classmethod
     def from_weights(cls, weights: dict, *, n_features_in: int, **params) -> "RNNRegressor":

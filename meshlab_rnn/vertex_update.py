@@ -17,7 +17,7 @@ converges in a few dozen iterations (low-frequency error decays slowly).
 ``fidelity * sum_i w_i |v_i - v0_i|^2`` (``w_i`` the vertex's number of incident
 faces, so the weight is relative to the local stiffness and the result is
 scale-invariant) as one sparse symmetric positive definite system, by
-conjugate gradients warm-started at the input. With ``robust`` it reweights
+block-Jacobi preconditioned conjugate gradients started at the input. With ``robust`` it reweights
 each face's term by how well the face can match its target normal (iteratively
 reweighted least squares), so that a wrong target normal pulls less.
 """
@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import cg
+from scipy.sparse.linalg import LinearOperator, cg
 
 from .geometry import MeshContext
 from .validation import check_face_vectors, check_int, check_positive
@@ -84,26 +84,28 @@ def update_vertices(V, F, normals, *, iterations: int = 10, context: MeshContext
     return X
 
 
-def _edge_system(ctx: MeshContext, Nt: np.ndarray, face_weight: np.ndarray) -> sp.csr_matrix:
-    """The (3n, 3n) matrix of ``sum_k w_k sum_{(i,j) in f_k} (n_k . (v_i - v_j))^2``, coordinate-major."""
-    F = ctx.F
-    n = ctx.n_vertices
-    I = F.ravel()  # edges (F[:,0],F[:,1]), (F[:,1],F[:,2]), (F[:,2],F[:,0]) of every face
-    J = F[:, [1, 2, 0]].ravel()
-    Ne = np.repeat(Nt * np.sqrt(face_weight)[:, None], 3, axis=0)  # one row per directed face edge
-    rows, cols, vals = [], [], []
+def _assemble(ctx: MeshContext, Nt: np.ndarray, face_weight: np.ndarray, fid: np.ndarray):
+    """The system of ``sum_k w_k sum_{(i,j) in f_k} (n_k . (v_i - v_j))^2 + sum_i fid_i |v_i|^2``.
+
+    Returns the (3n, 3n) matrix in 3x3 vertex blocks (vertex-major, BSR) and
+    its diagonal blocks (n, 3, 3). Face ``k`` adds ``2 W_k`` to the diagonal
+    block of each of its corners and ``-W_k`` to the block of each ordered
+    corner pair, ``W_k = w_k n_k n_k^T``; the block pattern is cached topology.
+    """
+    indptr, indices, diag, slot = ctx.vertex_blocks
+    W = (Nt * np.sqrt(face_weight)[:, None]).astype(np.float64)
+    coef = np.tile(np.array([2.0, -1.0, -1.0, -1.0, 2.0, -1.0, -1.0, -1.0, 2.0]), ctx.n_faces)
+    flat = slot.ravel()
+    data = np.empty((indices.size, 3, 3))
     for a in range(3):
-        for b in range(3):
-            w = Ne[:, a] * Ne[:, b]
-            # Block (a, b) is the graph Laplacian of the edge weights w (D - W, symmetrised).
-            rows += [a * n + I, a * n + J, a * n + I, a * n + J]
-            cols += [b * n + I, b * n + J, b * n + J, b * n + I]
-            vals += [w, w, -w, -w]
-    H = sp.coo_matrix(
-        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(3 * n, 3 * n)
-    ).tocsr()
-    H.sum_duplicates()
-    return H
+        for b in range(a, 3):
+            # One scatter-add per unique entry of the symmetric 3x3 blocks.
+            data[:, a, b] = np.bincount(flat, weights=coef * np.repeat(W[:, a] * W[:, b], 9), minlength=indices.size)
+            data[:, b, a] = data[:, a, b]
+    d = np.arange(3)
+    data[diag[:, None], d, d] += fid[:, None]
+    H = sp.bsr_matrix((data, indices, indptr), shape=(3 * ctx.n_vertices,) * 2)
+    return H, data[diag]
 
 
 def solve_vertices(
@@ -174,24 +176,27 @@ def solve_vertices(
     # the CG tolerance means the same at any scale and position.
     centre = X0.mean(axis=0)
     size = float(np.abs(X0 - centre).max()) or 1.0
-    Y0 = ((X0 - centre) / size).T.ravel()  # coordinate-major (x..., y..., z...)
-    Ystart = Y0 if start is None else ((ctx.check_vertices(start, name="start") - centre) / size).T.ravel()
+    Y0 = (X0 - centre) / size  # (n, 3), flattened vertex-major like the system's 3x3 blocks
+    Ystart = Y0 if start is None else (ctx.check_vertices(start, name="start") - centre) / size
     count = ctx.vertex_face_count.astype(np.float64)
-    fid = fidelity * np.tile(np.maximum(count, 1.0), 3)
+    fid = fidelity * np.maximum(count, 1.0)
+    rhs = (fid[:, None] * Y0).ravel()
     weight = np.ones(ctx.n_faces)
-    Y = np.array(Ystart, copy=True)
+    Y = np.array(Ystart, dtype=np.float64).ravel()
     for _ in range(robust + 1):
-        H = _edge_system(ctx, Nt, weight) + sp.diags(fid)
-        diag = H.diagonal()
-        M = sp.diags(1.0 / np.where(diag > 0, diag, 1.0))
-        Y, _info = cg(H, fid * Y0, x0=Y, rtol=tol, atol=0.0, maxiter=max_iterations, M=M)
+        H, blocks = _assemble(ctx, Nt, weight, fid)
+        # Block-Jacobi preconditioner: each vertex's 3x3 block couples its coordinates
+        # (the normals mix them), so inverting the block converges several times faster than the diagonal.
+        inv = np.linalg.inv(blocks)
+        M = LinearOperator(H.shape, matvec=lambda r: np.matmul(inv, r.reshape(-1, 3, 1)).ravel(), dtype=np.float64)
+        Y, _info = cg(H, rhs, x0=Y, rtol=tol, atol=0.0, maxiter=max_iterations, M=M)
         if robust:
-            P = Y.reshape(3, n).T
+            P = Y.reshape(n, 3)
             E = P[ctx.F[:, [1, 2, 0]]] - P[ctx.F]  # (m, 3 edges, 3)
             misfit = np.abs(np.einsum("mej,mj->me", E, Nt)).sum(axis=1)
             scale = np.median(misfit[misfit > 0]) if np.any(misfit > 0) else 1.0
             weight = 1.0 / (1.0 + (misfit / scale) ** 2)
-    X = Y.reshape(3, n).T * size + centre
+    X = Y.reshape(n, 3) * size + centre
     X[count == 0] = X0[count == 0]
     if not np.isfinite(X).all():  # cannot happen for an SPD system; never hand out NaN
         return X0

@@ -51,7 +51,9 @@ def test_ring_pairs_spread_a_symmetric_value_to_both_entries(noisy):
 
 
 @pytest.mark.parametrize("kind", ["bilateral", "guided", "smooth"])
-def test_float32_filters_match_the_float64_formula(noisy, kind):
+@pytest.mark.parametrize("jit", ["1", "0"])
+def test_float32_filters_match_the_float64_formula(noisy, kind, jit, monkeypatch):
+    monkeypatch.setenv("MESHLAB_RNN_JIT", jit)  # the compiled kernels and the numpy path
     V, F = noisy
     ctx = MeshContext(F, len(V))
     bank = FilterBank(V, ctx)
@@ -149,6 +151,7 @@ def test_threaded_face_blocks_give_identical_results(noisy, kind, monkeypatch):
             return bank.smooth_steps(N, sigma_s=1.0, iterations=3)
         return getattr(bank, kind)(N, sigma_s=1.0, sigma_r=0.3, iterations=3)
 
+    monkeypatch.setenv("MESHLAB_RNN_JIT", "0")  # the numpy path's face blocks
     monkeypatch.setenv("MESHLAB_RNN_THREADS", "1")
     one = run()
     monkeypatch.setattr(nf, "_THREAD_MIN_NNZ", 0)
@@ -163,9 +166,146 @@ def test_general_pattern_path_matches_the_pair_path(noisy, threads, monkeypatch)
 
     V, F = noisy
     N = face_normals(V, F)
+    monkeypatch.setenv("MESHLAB_RNN_JIT", "0")  # the numpy path's pair weights
     monkeypatch.setattr(nf, "_THREAD_MIN_NNZ", 0)
     monkeypatch.setenv("MESHLAB_RNN_THREADS", threads)
     pairs = FilterBank(V, MeshContext(F, len(V))).bilateral(N, sigma_s=1.0, sigma_r=0.3, iterations=3)
     monkeypatch.setattr(MeshContext, "ring_pairs", lambda self, k=1: None)  # as for a non-symmetric neighbourhood
     general = FilterBank(V, MeshContext(F, len(V))).bilateral(N, sigma_s=1.0, sigma_r=0.3, iterations=3)
     np.testing.assert_allclose(general, pairs, atol=1e-6)
+
+
+# --- compiled kernels, shared banks, the block solver (issue 9, second round) --------------------
+
+
+def _filtered(V, F, kind, N):
+    bank = FilterBank(V, MeshContext(F, len(V)))
+    if kind == "smooth":
+        return bank.smooth_steps(N, sigma_s=1.0, iterations=3)
+    return getattr(bank, kind)(N, sigma_s=1.0, sigma_r=0.3, iterations=3)
+
+
+@pytest.mark.parametrize("kind", ["bilateral", "guided", "smooth"])
+@pytest.mark.parametrize("threads", ["1", "2"])
+def test_compiled_filters_match_the_numpy_path(noisy, kind, threads, monkeypatch):
+    from meshlab_rnn import _jit
+    import meshlab_rnn.normal_filters as nf
+
+    if _jit.kernels() is None:
+        pytest.skip("numba is not installed: only the numpy path exists")
+    V, F = noisy
+    N = face_normals(V, F)
+    monkeypatch.setattr(nf, "_JIT_THREAD_MIN_NNZ", 0)
+    monkeypatch.setenv("MESHLAB_RNN_THREADS", threads)
+    compiled = _filtered(V, F, kind, N)
+    monkeypatch.setenv("MESHLAB_RNN_JIT", "0")
+    assert _jit.kernels() is None
+    np.testing.assert_allclose(compiled, _filtered(V, F, kind, N), atol=1e-6)
+
+
+def test_compiled_filter_gives_zero_for_a_face_without_weight(monkeypatch):
+    from meshlab_rnn import _jit
+
+    k = _jit.kernels()
+    if k is None:
+        pytest.skip("numba is not installed")
+    indptr = np.array([0, 1, 2], np.int32)
+    indices = np.array([0, 1], np.int32)
+    ws = np.array([1.0, 0.0], np.float32)  # face 1 has no weight at all
+    X = np.array([[0, 0, 2], [0, 3, 0]], np.float32)
+    out = np.full_like(X, np.nan)
+    k.spatial_pass(indptr, indices, ws, X, out, threads=1)
+    np.testing.assert_array_equal(out, [[0, 0, 1], [0, 0, 0]])
+    k.range_pass(indptr, indices, ws, X, X, np.float32(-1.0), out, threads=1)
+    np.testing.assert_array_equal(out, [[0, 0, 1], [0, 0, 0]])
+
+
+@pytest.mark.parametrize("failure", [ImportError("no numba"), RuntimeError("compile failed")])
+def test_kernels_fall_back_to_numpy(failure, monkeypatch, caplog):
+    from meshlab_rnn import _jit
+
+    def broken():
+        raise failure
+
+    monkeypatch.setattr(_jit, "_state", {})
+    monkeypatch.setattr(_jit, "_build", broken)
+    with caplog.at_level("WARNING", logger="meshlab_rnn._jit"):
+        assert _jit.kernels() is None
+    # A missing numba is normal (an optional speed-up); a failed compile is worth a warning.
+    assert ("compile failed" in caplog.text) == isinstance(failure, RuntimeError)
+
+
+def test_gaussian_chain_is_the_descriptors_sigma_inf_member(noisy):
+    from meshlab_rnn.descriptors import DescriptorConfig, compute_descriptors
+
+    V, F = noisy
+    ctx = MeshContext(F, len(V))
+    bank = FilterBank.for_mesh(V, ctx)
+    N = bank.unit_normals
+    # The chain read at powers of two equals the filter run checkpoint by checkpoint.
+    ref, done = N, 0
+    for cp in (1, 2, 4, 8, 16):
+        ref = bank.smooth_steps(ref, sigma_s=1.0, iterations=cp - done)
+        done = cp
+        np.testing.assert_array_equal(bank.gaussian(cp), ref)
+    np.testing.assert_array_equal(bank.gaussian(12), bank.smooth_steps(bank.gaussian(8), sigma_s=1.0, iterations=4))
+    assert bank.gaussian(0) is N and not bank.gaussian(4).flags.writeable
+    # The descriptor built on a fresh context (own bank, own loop) equals the one sharing the chain.
+    cfg = DescriptorConfig(local_frame=False)
+    shared = compute_descriptors(V, F, context=ctx, config=cfg).features
+    fresh = compute_descriptors(V, F, config=cfg).features
+    np.testing.assert_array_equal(shared, fresh)
+
+
+def test_filter_bank_is_shared_only_for_the_same_vertices(noisy):
+    V, F = noisy
+    ctx = MeshContext(F, len(V))
+    bank = FilterBank.for_mesh(V, ctx)
+    assert FilterBank.for_mesh(V.copy(), ctx) is bank  # same values, another array
+    assert FilterBank.for_mesh(V, ctx, scale=bank.scale) is bank
+    assert FilterBank.for_mesh(V, ctx, scale=2 * bank.scale) is not bank
+    moved = V.copy()
+    moved[0, 0] += 1e-9
+    other = FilterBank.for_mesh(moved, ctx)
+    assert other is not bank and FilterBank.for_mesh(moved, ctx) is other
+    V_before = V.copy()
+    moved[:] = 0.0  # the cache holds its own copy: changing the caller's array cannot fake a hit
+    assert FilterBank.for_mesh(2 * V, ctx) is not other
+    np.testing.assert_array_equal(V, V_before)
+
+
+def test_block_solver_matches_a_dense_least_squares_solve():
+    from meshlab_rnn.vertex_update import solve_vertices
+
+    V, F = icosphere(2)
+    rng = np.random.default_rng(3)
+    Vn = V + 0.02 * rng.standard_normal(V.shape)
+    N = face_normals(V, F)
+    fid = 0.05
+    # Dense normal equations of sum_k sum_(i,j in f_k) (n_k . (v_i - v_j))^2 + fid sum_i |F_i| |v_i - Vn_i|^2.
+    n = len(V)
+    rows = []
+    for k, f in enumerate(F):
+        for a, b in ((0, 1), (1, 2), (2, 0)):
+            r = np.zeros(3 * n)
+            r[3 * f[a] : 3 * f[a] + 3] = N[k]
+            r[3 * f[b] : 3 * f[b] + 3] = -N[k]
+            rows.append(r)
+    A = np.array(rows)
+    w = fid * np.repeat(np.bincount(F.ravel(), minlength=n), 3)
+    x = np.linalg.solve(A.T @ A + np.diag(w), w * Vn.ravel()).reshape(n, 3)
+    np.testing.assert_allclose(solve_vertices(Vn, F, N, fidelity=fid, tol=1e-12), x, atol=1e-8)
+
+
+def test_vertex_blocks_pattern():
+    F = np.array([[0, 1, 2], [0, 2, 3]])
+    ctx = MeshContext(F, 5)  # vertex 4 has no face
+    indptr, indices, diag, slot = ctx.vertex_blocks
+    pairs = {(i, int(j)) for i in range(5) for j in indices[indptr[i] : indptr[i + 1]]}
+    assert pairs == {(i, i) for i in range(5)} | {(a, b) for f in F for a in f for b in f if a != b}
+    assert [int(indices[d]) for d in diag] == list(range(5))
+    for k, f in enumerate(F):
+        for c in range(9):
+            p, q = divmod(c, 3)
+            row = int(np.searchsorted(indptr, slot[k, c], side="right") - 1)
+            assert (row, int(indices[slot[k, c]])) == (f[p], f[q])

@@ -1,0 +1,61 @@
+"""numba kernels of one normal-filter pass; imported only through :mod:`meshlab_rnn._jit`.
+
+Each kernel computes, per face ``i`` of a CSR neighbourhood, the float32 sum
+``sum_j w_ij x_j`` in entry order and normalises it, exactly the expression
+and order of the numpy path in :mod:`meshlab_rnn.normal_filters`.
+"""
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+# Safe when several Python threads (a Dask worker's) filter at once; set before the first parallel call.
+numba.config.THREADING_LAYER = "threadsafe"
+
+_OPTS = dict(parallel=True, cache=True, nogil=True, fastmath=False, error_model="numpy")
+
+
+@njit(inline="always", cache=True, nogil=True)
+def _store(out, i, a0, a1, a2):  # pragma: no cover - compiled
+    n2 = (a0 * a0 + a1 * a1) + a2 * a2
+    if n2 > 0:
+        inv = np.float32(1.0) / np.sqrt(n2)
+        out[i, 0] = a0 * inv
+        out[i, 1] = a1 * inv
+        out[i, 2] = a2 * inv
+    else:  # no weight at all (an isolated degenerate face): zero, as the numpy path
+        out[i, 0] = 0.0
+        out[i, 1] = 0.0
+        out[i, 2] = 0.0
+
+
+@njit(**_OPTS)
+def range_pass(indptr, indices, ws, X, S, coef, out):  # pragma: no cover - compiled
+    """``out_i = norm(sum_j ws_ij exp(coef |S_i - S_j|^2) X_j)``; float32 arrays, ``coef`` float32."""
+    for i in prange(indptr.size - 1):
+        s0, s1, s2 = S[i, 0], S[i, 1], S[i, 2]
+        a0 = a1 = a2 = np.float32(0.0)
+        for e in range(indptr[i], indptr[i + 1]):
+            j = indices[e]
+            d0 = s0 - S[j, 0]
+            d1 = s1 - S[j, 1]
+            d2 = s2 - S[j, 2]
+            w = np.exp(((d0 * d0 + d1 * d1) + d2 * d2) * coef) * ws[e]
+            a0 += w * X[j, 0]
+            a1 += w * X[j, 1]
+            a2 += w * X[j, 2]
+        _store(out, i, a0, a1, a2)
+
+
+@njit(**_OPTS)
+def spatial_pass(indptr, indices, ws, X, out):  # pragma: no cover - compiled
+    """``out_i = norm(sum_j ws_ij X_j)``; float32 arrays."""
+    for i in prange(indptr.size - 1):
+        a0 = a1 = a2 = np.float32(0.0)
+        for e in range(indptr[i], indptr[i + 1]):
+            j = indices[e]
+            w = ws[e]
+            a0 += w * X[j, 0]
+            a1 += w * X[j, 1]
+            a2 += w * X[j, 2]
+        _store(out, i, a0, a1, a2)

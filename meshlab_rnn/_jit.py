@@ -1,0 +1,103 @@
+"""Compiled kernels for the normal filters' inner loop (numba), with a numpy fallback.
+
+One filter pass over a face neighbourhood (CSR) is, per face ``i``::
+
+    n_i' = norm( sum_j ws_ij exp(coef |s_i - s_j|^2) x_j )
+
+numpy needs ~8 full passes over the neighbourhood entries for it (two gathers,
+a subtraction, squares, ``exp``, a scatter into the sparse matrix, the product,
+the normalisation); the kernel below reads each entry once and keeps the
+partial sums in registers, and splits the faces over threads. It computes the
+same float32 expression in the same order as the numpy path, so the two agree
+to float32 rounding (``exp`` may differ in the last bit).
+
+numba is optional: without it (or with ``MESHLAB_RNN_JIT=0``, or if the first
+compile fails) :func:`kernels` returns ``None`` and the filters use numpy.
+Compiled code is cached on disk (numba's ``cache=True``), so only the first
+run on a machine pays the compile (a second or two).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+import warnings
+
+__all__ = ["kernels", "jit_enabled"]
+
+log = logging.getLogger(__name__)
+
+_lock = threading.Lock()
+_state: dict = {}
+
+
+def jit_enabled() -> bool:
+    """Whether ``MESHLAB_RNN_JIT`` allows the compiled kernels (default yes)."""
+    return os.environ.get("MESHLAB_RNN_JIT", "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+def _build():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # e.g. numba's notice about an old TBB it will not use
+        import numba
+
+        from . import _filter_kernels as fk
+    return numba, fk.range_pass, fk.spatial_pass
+
+
+class _Kernels:
+    """The compiled filter passes; call with float32 C-contiguous arrays."""
+
+    def __init__(self, numba, range_pass, spatial_pass):
+        self._numba = numba
+        self._range = range_pass
+        self._spatial = spatial_pass
+
+    def _threads(self, n: int) -> None:
+        self._numba.set_num_threads(max(1, min(int(n), self._numba.config.NUMBA_NUM_THREADS)))
+
+    def range_pass(self, indptr, indices, ws, X, S, coef, out, *, threads: int):
+        self._threads(threads)
+        self._range(indptr, indices, ws, X, S, coef, out)
+        return out
+
+    def spatial_pass(self, indptr, indices, ws, X, out, *, threads: int):
+        self._threads(threads)
+        self._spatial(indptr, indices, ws, X, out)
+        return out
+
+
+def _smoke(k: _Kernels) -> None:
+    # Compile (or load from the cache) now, on a 2-face problem, so that a failure falls back cleanly.
+    import numpy as np
+
+    indptr = np.array([0, 2, 4], np.int32)  # the filters pass scipy's int32 CSR index arrays
+    indices = np.array([0, 1, 0, 1], np.int32)
+    ws = np.ones(4, np.float32)
+    X = np.array([[0, 0, 1], [0, 1, 0]], np.float32)
+    out = np.empty_like(X)
+    k.range_pass(indptr, indices, ws, X, X, np.float32(-1.0), out, threads=1)
+    k.spatial_pass(indptr, indices, ws, X, out, threads=1)
+    if not np.all(np.isfinite(out)):
+        raise RuntimeError("compiled filter pass gave non-finite values")
+
+
+def kernels() -> _Kernels | None:
+    """The compiled kernels, or ``None`` when numba is missing, disabled or failed to compile."""
+    if not jit_enabled():
+        return None
+    with _lock:
+        if "kernels" not in _state:
+            try:
+                k = _Kernels(*_build())
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    _smoke(k)
+            except ImportError:
+                k = None
+            except Exception as exc:  # any compile or threading-layer failure: the numpy path still works
+                log.warning("compiled filters unavailable (%s: %s); using numpy", type(exc).__name__, exc)
+                k = None
+            _state["kernels"] = k
+        return _state["kernels"]
