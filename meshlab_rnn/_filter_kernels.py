@@ -59,3 +59,19 @@ def spatial_pass(indptr, indices, ws, X, out):  # pragma: no cover - compiled
             a1 += w * X[j, 1]
             a2 += w * X[j, 2]
         _store(out, i, a0, a1, a2)
+
+
+@njit(**_OPTS)
+def centroid_dist2(indptr, indices, C, scale2, out):  # pragma: no cover - compiled
+    """``out_e = float32(|C_i - C_j|^2 / scale2)`` for every CSR entry ``e = (i, j)``; ``C`` float64.
+
+    The same float64 sum, coordinate by coordinate, as the numpy path's per-pair distances.
+    """
+    for i in prange(indptr.size - 1):
+        for e in range(indptr[i], indptr[i + 1]):
+            j = indices[e]
+            d = 0.0
+            for k in range(3):
+                t = C[i, k] - C[j, k]
+                d += t * t
+            out[e] = d / scale2

@@ -43,16 +43,17 @@ def _build():
         import numba
 
         from . import _filter_kernels as fk
-    return numba, fk.range_pass, fk.spatial_pass
+    return numba, fk.range_pass, fk.spatial_pass, fk.centroid_dist2
 
 
 class _Kernels:
     """The compiled filter passes; call with float32 C-contiguous arrays."""
 
-    def __init__(self, numba, range_pass, spatial_pass):
+    def __init__(self, numba, range_pass, spatial_pass, centroid_dist2):
         self._numba = numba
         self._range = range_pass
         self._spatial = spatial_pass
+        self._dist2 = centroid_dist2
 
     def _threads(self, n: int) -> None:
         self._numba.set_num_threads(max(1, min(int(n), self._numba.config.NUMBA_NUM_THREADS)))
@@ -67,6 +68,11 @@ class _Kernels:
         self._spatial(indptr, indices, ws, X, out)
         return out
 
+    def centroid_dist2(self, indptr, indices, C, scale2, out, *, threads: int):
+        self._threads(threads)
+        self._dist2(indptr, indices, C, float(scale2), out)
+        return out
+
 
 def _smoke(k: _Kernels) -> None:
     # Compile (or load from the cache) now, on a 2-face problem, so that a failure falls back cleanly.
@@ -79,7 +85,9 @@ def _smoke(k: _Kernels) -> None:
     out = np.empty_like(X)
     k.range_pass(indptr, indices, ws, X, X, np.float32(-1.0), out, threads=1)
     k.spatial_pass(indptr, indices, ws, X, out, threads=1)
-    if not np.all(np.isfinite(out)):
+    d2 = np.empty(4, np.float32)
+    k.centroid_dist2(indptr, indices, X.astype(np.float64), 1.0, d2, threads=1)
+    if not (np.all(np.isfinite(out)) and np.all(np.isfinite(d2))):
         raise RuntimeError("compiled filter pass gave non-finite values")
 
 

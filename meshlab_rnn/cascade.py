@@ -37,6 +37,9 @@ __all__ = ["CascadeDenoiser", "ModelError", "FORMAT_VERSION", "PRESETS"]
 
 log = logging.getLogger(__name__)
 
+#: Faces per block of the regression at inference (bounds its float64 copy of the descriptors).
+_PREDICT_CHUNK = 1 << 17
+
 FORMAT_VERSION = 1
 STAGE_INPUTS = ("predicted", "mesh")
 
@@ -263,13 +266,15 @@ class CascadeDenoiser(BaseEstimator):
 
     def _predict_stage(self, stage: dict, desc) -> np.ndarray:
         # Descriptors of a validated mesh are finite by construction: no second validation here.
-        X = np.asarray(desc.features, dtype=np.float64)
-        labels = stage["clusterer"]._nearest(X)
-        local = np.zeros((X.shape[0], 3))
-        for l, reg in enumerate(stage["regressors"]):
-            sel = labels == l
-            if sel.any():
-                local[sel] = reg._predict_trusted(X[sel])
+        # Row chunks bound the float64 copy (a 1M-face descriptor is 0.5 GB in float64).
+        local = np.zeros((desc.features.shape[0], 3))
+        for a in range(0, desc.features.shape[0], _PREDICT_CHUNK):
+            X = desc.features[a : a + _PREDICT_CHUNK].astype(np.float64)
+            labels = stage["clusterer"]._nearest(X)
+            for l, reg in enumerate(stage["regressors"]):
+                sel = np.flatnonzero(labels == l)
+                if sel.size:
+                    local[a + sel] = reg._predict_trusted(X[sel])
         return to_world(desc.frames, local)
 
     def fit(self, pairs, *, progress: bool = False) -> "CascadeDenoiser":

@@ -60,9 +60,12 @@ def _raw_face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
 
 
 def _unit_face_normals(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    cross = _raw_face_normals(V, F)
-    e = np.stack([V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 1]], V[F[:, 0]] - V[F[:, 2]]], axis=1)
-    longest2 = np.einsum("mki,mki->mk", e, e).max(axis=1)
+    v0, v1, v2 = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    a, b = v1 - v0, v2 - v0
+    cross = np.cross(a, b)
+    # The longest squared edge, from (m, 3) arrays (no (m, 3, 3) stack): the same values.
+    longest2 = np.maximum(np.maximum(np.einsum("ij,ij->i", a, a), np.einsum("ij,ij->i", b, b)),
+                          np.einsum("ij,ij->i", v2 - v1, v2 - v1))
     cross_norm = np.linalg.norm(cross, axis=1)
     valid = cross_norm > _DEGENERATE_RTOL * np.maximum(longest2, 1e-300)
     N = np.zeros_like(cross)
@@ -171,6 +174,38 @@ def vertex_normals(V, F) -> np.ndarray:
     return _vertex_normals(V, F)
 
 
+def _argsort_keys(a: np.ndarray) -> np.ndarray:
+    """Stable argsort of non-negative int64 keys.
+
+    When key and position fit together in 63 bits, they are packed into one
+    int64 and sorted as values: numpy's value sort is vectorised and ~8x faster
+    than its argsort on large meshes. Otherwise a plain stable argsort.
+    """
+    if a.size == 0:
+        return np.zeros(0, dtype=np.intp)
+    shift = max(int(a.size - 1).bit_length(), 1)
+    if int(a.max()).bit_length() + shift <= 63 and int(a.min()) >= 0:
+        packed = (a.astype(np.int64) << shift) | np.arange(a.size, dtype=np.int64)
+        packed.sort()
+        return (packed & ((1 << shift) - 1)).astype(np.intp)
+    return np.argsort(a, kind="stable")
+
+
+def _sorted_unique(a: np.ndarray, *, return_inverse: bool = False):
+    """``np.unique`` of a 1-d integer array by one sort (numpy's hash-based unique is slower on large meshes)."""
+    order = _argsort_keys(a) if return_inverse else None
+    s = a[order] if return_inverse else np.sort(a)
+    first = np.empty(s.size, dtype=bool)
+    first[:1] = True
+    np.not_equal(s[1:], s[:-1], out=first[1:])
+    uniq = s[first]
+    if not return_inverse:
+        return uniq
+    inverse = np.empty(a.size, dtype=np.intp)
+    inverse[order] = np.cumsum(first) - 1
+    return uniq, inverse
+
+
 def _unique_edges(F: np.ndarray) -> np.ndarray:
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     e.sort(axis=1)
@@ -178,7 +213,7 @@ def _unique_edges(F: np.ndarray) -> np.ndarray:
         return e.reshape(0, 2)
     # One int64 key per edge: np.unique over rows (axis=0) is several times slower; same lexicographic order.
     n = np.int64(e.max()) + 1
-    key = np.unique(e[:, 0] * n + e[:, 1])
+    key = _sorted_unique(e[:, 0] * n + e[:, 1])
     return np.stack(np.divmod(key, n), axis=1)
 
 
@@ -318,7 +353,7 @@ class MeshContext:
         return np.bincount(self.F.ravel(), minlength=self.n_vertices)
 
     @cached_property
-    def vertex_blocks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def vertex_blocks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, sp.csr_matrix]:
         """Block pattern of vertex-by-vertex systems over the faces (for example the vertex update's).
 
         Returns
@@ -328,24 +363,34 @@ class MeshContext:
             CSR/BSR layout of the vertex pairs that share a face, each vertex with itself included.
         diag : numpy.ndarray, shape (n,)
             Slot of each vertex's diagonal entry.
-        slot : numpy.ndarray, shape (m, 9)
-            Slot of the corner pair ``(F[k, p], F[k, q])`` at column ``3 p + q``.
+        assembly : scipy.sparse.csr_matrix, shape (b, m)
+            Adds per-face values into the slots with the pattern of an edge Laplacian:
+            ``assembly @ w`` puts ``2 w_k`` into the diagonal slot of each corner of
+            face ``k`` and ``-w_k`` into the slot of each ordered pair of its corners.
         """
         n = np.int64(self.n_vertices)
         p, q = np.divmod(np.arange(9), 3)
         key = (self.F[:, p] * n + self.F[:, q]).ravel()
-        uniq, slot = np.unique(key, return_inverse=True)
+        # Every vertex gets a diagonal slot, also one without faces (kept by a fidelity term).
+        key_all = np.concatenate([key, np.arange(n) * (n + 1)])
+        order = _argsort_keys(key_all)  # one sort gives the pattern and the assembly
+        sorted_keys = key_all[order]
+        first = np.r_[True, sorted_keys[1:] != sorted_keys[:-1]]
+        uniq = sorted_keys[first]
+        slot_sorted = np.cumsum(first) - 1
         rows, cols = np.divmod(uniq, n)
         indptr = np.searchsorted(rows, np.arange(n + 1))
-        # Every vertex gets a diagonal slot, also one without faces (kept by the fidelity term).
-        if uniq.size == 0 or not np.array_equal(np.unique(rows), np.arange(n)):
-            extra = np.setdiff1d(np.arange(n) * (n + 1), uniq)
-            uniq = np.union1d(uniq, extra)
-            slot = np.searchsorted(uniq, key)
-            rows, cols = np.divmod(uniq, n)
-            indptr = np.searchsorted(rows, np.arange(n + 1))
-        diag = np.searchsorted(uniq, np.arange(n) * (n + 1))
-        return indptr, cols, diag, slot.reshape(-1, 9)
+        diag = np.empty(self.n_vertices, dtype=np.intp)
+        extra = order >= key.size
+        diag[order[extra] - key.size] = slot_sorted[extra]
+        corner = order[~extra]  # corner pairs in slot order
+        face, pair = np.divmod(corner, 9)
+        itype = np.int32 if max(corner.size, self.n_faces) < 2**31 else np.int64  # what scipy would pick
+        a_indptr = np.zeros(uniq.size + 1, dtype=itype)
+        np.cumsum(np.bincount(slot_sorted[~extra], minlength=uniq.size), out=a_indptr[1:])
+        assembly = sp.csr_matrix((np.where(pair // 3 == pair % 3, 2.0, -1.0), face.astype(itype), a_indptr),
+                                 shape=(uniq.size, self.n_faces))
+        return indptr, cols, diag, assembly
 
     @cached_property
     def edges(self) -> np.ndarray:

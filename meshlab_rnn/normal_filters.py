@@ -34,6 +34,10 @@ __all__ = ["bilateral_normals", "guided_normals", "FilterBank"]
 _THREAD_MIN_NNZ = 400_000
 #: The same for the compiled kernels, whose threads start much faster.
 _JIT_THREAD_MIN_NNZ = 50_000
+#: Meshes with fewer entries (about 22k faces) use the numpy path: there, loading numba and its
+#: cached kernels (~0.4 s once per process) costs more than the kernels save in one denoise.
+#: A threshold on the mesh alone keeps a mesh's result independent of what ran before it.
+_JIT_MIN_NNZ = 300_000
 _pool_lock = threading.Lock()
 _pool: tuple[int, ThreadPoolExecutor] | None = None
 
@@ -113,13 +117,23 @@ class FilterBank:
         )
         # Squared centroid distance in units of the mesh scale, float32: the
         # filters are gather-bound, and single precision halves the traffic.
-        self.dist2 = (_sq_centroid_dist(C, self.indptr, self.indices, context.ring_pairs(self.ring))
-                      / self.scale**2).astype(np.float32)
+        jit = self._jit()
+        if jit is not None:  # per entry, no pair table (its build costs more than the filters save)
+            W = self._matrix
+            self.dist2 = jit.centroid_dist2(W.indptr, W.indices, np.ascontiguousarray(C), self.scale**2,
+                                            np.empty(self.indices.size, np.float32), threads=filter_threads())
+        else:
+            self.dist2 = (_sq_centroid_dist(C, self.indptr, self.indices, context.ring_pairs(self.ring))
+                          / self.scale**2).astype(np.float32)
         self.area_j = np.take((self.areas / max(self.areas.mean(), 1e-300)).astype(np.float32), self.indices)
         self._spatial: dict[float, np.ndarray] = {}
         self._spatial_matrices: dict[float, sp.csr_matrix] = {}
         self._block_cache: dict = {}
         self._chains: dict[float, dict[int, np.ndarray]] = {}
+
+    def _jit(self):
+        # The compiled kernels for meshes where they pay (decided by the mesh alone), else None.
+        return _jit.kernels() if self.indices.size >= _JIT_MIN_NNZ else None
 
     @classmethod
     def for_mesh(cls, V, context: MeshContext, *, ring: int = 1, scale: float | None = None) -> "FilterBank":
@@ -241,7 +255,7 @@ class FilterBank:
         large meshes the faces are split into row blocks filtered by threads; each
         entry and row is computed exactly as in one thread.
         """
-        jit = _jit.kernels()
+        jit = self._jit()
         if jit is not None:
             return self._filter_jit(jit, X, sigma_s, S, sigma_r)
         n = filter_threads() if self.indices.size >= _THREAD_MIN_NNZ else 1

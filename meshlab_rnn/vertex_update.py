@@ -92,16 +92,14 @@ def _assemble(ctx: MeshContext, Nt: np.ndarray, face_weight: np.ndarray, fid: np
     block of each of its corners and ``-W_k`` to the block of each ordered
     corner pair, ``W_k = w_k n_k n_k^T``; the block pattern is cached topology.
     """
-    indptr, indices, diag, slot = ctx.vertex_blocks
+    indptr, indices, diag, assembly = ctx.vertex_blocks
     W = (Nt * np.sqrt(face_weight)[:, None]).astype(np.float64)
-    coef = np.tile(np.array([2.0, -1.0, -1.0, -1.0, 2.0, -1.0, -1.0, -1.0, 2.0]), ctx.n_faces)
-    flat = slot.ravel()
+    a, b = np.triu_indices(3)
+    # One sparse product for the 6 unique entries of the symmetric 3x3 blocks.
+    six = np.asarray(assembly @ (W[:, a] * W[:, b]))
     data = np.empty((indices.size, 3, 3))
-    for a in range(3):
-        for b in range(a, 3):
-            # One scatter-add per unique entry of the symmetric 3x3 blocks.
-            data[:, a, b] = np.bincount(flat, weights=coef * np.repeat(W[:, a] * W[:, b], 9), minlength=indices.size)
-            data[:, b, a] = data[:, a, b]
+    data[:, a, b] = six
+    data[:, b, a] = six
     d = np.arange(3)
     data[diag[:, None], d, d] += fid[:, None]
     H = sp.bsr_matrix((data, indices, indptr), shape=(3 * ctx.n_vertices,) * 2)

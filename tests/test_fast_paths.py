@@ -53,7 +53,10 @@ def test_ring_pairs_spread_a_symmetric_value_to_both_entries(noisy):
 @pytest.mark.parametrize("kind", ["bilateral", "guided", "smooth"])
 @pytest.mark.parametrize("jit", ["1", "0"])
 def test_float32_filters_match_the_float64_formula(noisy, kind, jit, monkeypatch):
+    import meshlab_rnn.normal_filters as nf
+
     monkeypatch.setenv("MESHLAB_RNN_JIT", jit)  # the compiled kernels and the numpy path
+    monkeypatch.setattr(nf, "_JIT_MIN_NNZ", 0)
     V, F = noisy
     ctx = MeshContext(F, len(V))
     bank = FilterBank(V, ctx)
@@ -196,6 +199,7 @@ def test_compiled_filters_match_the_numpy_path(noisy, kind, threads, monkeypatch
     V, F = noisy
     N = face_normals(V, F)
     monkeypatch.setattr(nf, "_JIT_THREAD_MIN_NNZ", 0)
+    monkeypatch.setattr(nf, "_JIT_MIN_NNZ", 0)
     monkeypatch.setenv("MESHLAB_RNN_THREADS", threads)
     compiled = _filtered(V, F, kind, N)
     monkeypatch.setenv("MESHLAB_RNN_JIT", "0")
@@ -300,12 +304,16 @@ def test_block_solver_matches_a_dense_least_squares_solve():
 def test_vertex_blocks_pattern():
     F = np.array([[0, 1, 2], [0, 2, 3]])
     ctx = MeshContext(F, 5)  # vertex 4 has no face
-    indptr, indices, diag, slot = ctx.vertex_blocks
-    pairs = {(i, int(j)) for i in range(5) for j in indices[indptr[i] : indptr[i + 1]]}
-    assert pairs == {(i, i) for i in range(5)} | {(a, b) for f in F for a in f for b in f if a != b}
-    assert [int(indices[d]) for d in diag] == list(range(5))
+    indptr, indices, diag, assembly = ctx.vertex_blocks
+    pairs = [(i, int(j)) for i in range(5) for j in indices[indptr[i] : indptr[i + 1]]]
+    assert set(pairs) == {(i, i) for i in range(5)} | {(a, b) for f in F for a in f for b in f if a != b}
+    assert len(pairs) == len(set(pairs)) and [int(indices[d]) for d in diag] == list(range(5))
+    # assembly @ w: 2 w_k on each corner's diagonal, -w_k on each ordered corner pair of face k.
+    w = np.array([1.0, 10.0])
+    got = dict(zip(pairs, assembly @ w))
+    expect = {pr: 0.0 for pr in pairs}
     for k, f in enumerate(F):
-        for c in range(9):
-            p, q = divmod(c, 3)
-            row = int(np.searchsorted(indptr, slot[k, c], side="right") - 1)
-            assert (row, int(indices[slot[k, c]])) == (f[p], f[q])
+        for a in f:
+            for b in f:
+                expect[(a, b)] += 2 * w[k] if a == b else -w[k]
+    assert got == expect
