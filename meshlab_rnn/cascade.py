@@ -425,6 +425,7 @@ class CascadeDenoiser(BaseEstimator):
             n = min(n, int(self.light_stages))
         for s, V_s, Np in self._stages(V, ctx, n):
             pass
+        ctx.cache.pop("filter_bank", None)  # the filters are done: free their weights before the solve
         if not update_last:
             return V_s, Np
         return self._final_update(V_s, Np, ctx, its, fidelity=self.light_fidelity if light else None), Np
