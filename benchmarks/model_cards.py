@@ -57,8 +57,10 @@ def main():
                 f"- {p['n_stages']} stages × {p['n_clusters']} clusters, RNN N_r = {p['hidden']}, T = {p['steps']}, loss `{p['loss']}`,"
                 f" residual {p['residual']}, μ = {p['mu']}; {tr.get('n_pairs')} training pairs ({tr.get('n_faces', 0):,} faces),"
                 f" fit {tr.get('fit_seconds')} s",
-                f"- inference: final vertex update `{p.get('vertex_update', 'eq13')}` (fidelity {p.get('fidelity')}),"
-                f" {p['final_vertex_iterations']} Eq 13 steps first, {p['stage_vertex_iterations']} between stages; "
+                (f"- inference: final vertex update `solve` (fidelity {p.get('fidelity')}),"
+                 if p.get("vertex_update") == "solve" else
+                 f"- inference: final vertex update: {p['final_vertex_iterations']} Eq 13 steps,")
+                + f" {p['stage_vertex_iterations']} Eq 13 steps between stages; "
                 + (f"light-noise stop below {p['light_below']} deg: {p.get('light_stages')} stage(s), fidelity {p.get('light_fidelity')}"
                    if p.get("light_below") else "no light-noise stop"),
                 f"- descriptor: {p['descriptor']}",

@@ -13,8 +13,8 @@ of log(time) on log(faces) gives the growth exponent::
         --plot docs/images/scaling.png --json scaling.json
 
 ``--train`` also times training the default model (``benchmarks/train_models.sh default``
-into a temporary file, several minutes); without it the training table shows the wall time
-recorded in the shipped model's card.
+into a temporary folder, about half an hour on 2 cores); without it the training table shows
+the wall time recorded in the shipped model's card.
 """
 
 from __future__ import annotations
@@ -93,19 +93,18 @@ def growth_exponent(faces, seconds) -> float:
 
 
 def train_run() -> dict:
-    """Time ``benchmarks/train_models.sh default`` into a temporary model file (wall, peak RSS of the children)."""
+    """Time ``benchmarks/train_models.sh default`` into a scratch folder (never the shipped models).
+
+    Returns the wall time and the peak RSS of the largest process (``RUSAGE_CHILDREN``): the
+    script trains its two specialists side by side, so the machine needs about twice that.
+    """
     with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "default.npz"
         t = time.perf_counter()
         before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-        subprocess.run(["meshlab-rnn", "train", str(ROOT.parent / "shared" / "data" / "train"), "-o", str(out),
-                        "--noise", "gaussian", "--levels", "0.1", "0.2", "0.3", "0.5", "0.7",
-                        "--procedural", "40", "--procedural-faces", "8000", "--seed", "0",
-                        "--param", "loss=norm", "--param", "stage_input=mesh", "--param", "stage_vertex_iterations=5",
-                        "--param", "residual=true", "--param", "final_vertex_iterations=40",
-                        "--param", 'descriptor={"frame_axis": "feature"}', "-q"], check=True, cwd=ROOT)
+        subprocess.run(["bash", str(ROOT / "benchmarks" / "train_models.sh"), "default", str(Path(tmp) / "work"),
+                        str(Path(tmp) / "models")], check=True, cwd=ROOT)
         peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-        return {"source": "measured here", "wall_seconds": time.perf_counter() - t,
+        return {"source": "measured here (benchmarks/train_models.sh default)", "wall_seconds": time.perf_counter() - t,
                 "peak_rss_mb": peak / 1024 if peak > before else None}
 
 
@@ -113,10 +112,13 @@ def recorded_training(model: str | None) -> dict:
     from meshlab_rnn import meshset_filters as mf
 
     card = mf.resolve_model(model).model_card()
-    info, rec = card.get("training_info", {}), card.get("training", {})
+    info = card.get("training_info", {})
+    # A routed model's card has one training record per specialist; a plain cascade has one.
+    recs = [e.get("training", {}) for e in card.get("experts", {}).values()] or [card.get("training", {})]
     return {"source": "recorded in the model card (not rerun)", "wall_seconds": info.get("wall_seconds"),
-            "fit_seconds": rec.get("fit_seconds"), "peak_rss_mb": None, "n_pairs": rec.get("n_pairs"),
-            "n_faces": rec.get("n_faces"), "machine": info.get("machine")}
+            "fit_seconds": sum(r.get("fit_seconds") or 0 for r in recs) or None, "peak_rss_mb": None,
+            "n_pairs": sum(r.get("n_pairs") or 0 for r in recs) or None,
+            "n_faces": sum(r.get("n_faces") or 0 for r in recs) or None, "machine": info.get("machine")}
 
 
 def plot(rows: list[dict], exponent: float, path: Path) -> None:
@@ -151,12 +153,18 @@ def markdown(rows, exponent, training, machine) -> str:
     for r in rows:
         lines.append(f"| {r['case']} | {r['level']} | {r['faces']:,} | {r['seconds']:.2f} | {r['cpu_seconds']:.2f} | "
                      f"{r['peak_rss_mb']:.0f} | {r['startup_seconds']:.2f}, {r['startup_rss_mb']:.0f} |")
-    lines += ["", f"Growth exponent (least squares of log seconds on log faces, all sizes): **{exponent:.2f}**", ""]
+    lines += ["", f"Growth exponent (least squares of log seconds on log faces, all sizes): **{exponent:.2f}**"]
+    for case in dict.fromkeys(r["case"] for r in rows):
+        sub = [r for r in rows if r["case"] == case]
+        if len(sub) > 1:
+            e = growth_exponent([r["faces"] for r in sub], [r["seconds"] for r in sub])
+            lines.append(f"- {case} alone: {e:.2f}")
+    lines.append("")
     t = training
     peak = "not recorded" if t.get("peak_rss_mb") is None else f"{t['peak_rss_mb']:.0f} MB"
     wall = "-" if t.get("wall_seconds") is None else f"{t['wall_seconds']:.1f} s"
     lines += ["| training the default model | wall time | peak memory | source |", "|---|---|---|---|",
-              f"| {t.get('n_pairs', '-')} pairs, {t.get('n_faces') or '-'} faces | {wall} | {peak} | {t['source']} |"]
+              f"| {t.get('n_pairs') or '-'} pairs, {t.get('n_faces') or '-':,} faces | {wall} | {peak} | {t['source']} |"]
     return "\n".join(lines)
 
 

@@ -10,13 +10,19 @@
 # mesh or object is used. The inference settings (final vertex update, per-mesh light-noise stop)
 # were chosen on the validation part.
 #
-#   bash benchmarks/train_models.sh [default|scan|all] [WORK_DIR]
+#   bash benchmarks/train_models.sh [default|scan|all] [WORK_DIR] [MODEL_DIR]
+#
+# MODEL_DIR (default meshlab_rnn/models, the shipped files) is where the built models go;
+# name another folder to time or check a rebuild without touching the shipped models.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 which=${1:-all}
 WORK=${2:-build/models}
-mkdir -p "$WORK"
+MODELS=${3:-meshlab_rnn/models}
+mkdir -p "$WORK" "$MODELS"
+# The two specialists train side by side: one thread each (BLAS, torch and the filters).
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
+export MESHLAB_RNN_THREADS=${MESHLAB_RNN_THREADS:-1}
 V=benchmarks/validate_routed.py
 ORGANIC='{"descriptor": {"frame_axis": "taubin", "taubin": [1, 3, 6, 10]}}'
 CAD='{"descriptor": {"frame_axis": "feature"}}'
@@ -30,7 +36,7 @@ build() {  # name noise router_levels organic_infer levels...
   python $V train "$WORK/${name}_organic.npz" organic --noise "$noise" --levels "$@" --params "$ORGANIC" &
   python $V train "$WORK/${name}_cad.npz" cad --noise "$noise" --levels "$@" --params "$CAD" &
   wait
-  python $V build "meshlab_rnn/models/${name}.npz" --organic "$WORK/${name}_organic.npz" --cad "$WORK/${name}_cad.npz" \
+  python $V build "$MODELS/${name}.npz" --organic "$WORK/${name}_organic.npz" --cad "$WORK/${name}_cad.npz" \
     --organic-params "$organic_infer" --cad-params "$CAD_INFER" --noise "$noise" --levels "$@" \
     ${router:+--router-levels $router}
 }

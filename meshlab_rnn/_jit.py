@@ -1,4 +1,4 @@
-"""Compiled kernels for the normal filters' inner loop (numba), with a numpy fallback.
+"""Compiled kernels for the normal filters' inner loop and the vertex solve (numba), with a numpy fallback.
 
 One filter pass over a face neighbourhood (CSR) is, per face ``i``::
 
@@ -10,6 +10,8 @@ the normalisation); the kernel below reads each entry once and keeps the
 partial sums in registers, and splits the faces over threads. It computes the
 same float32 expression in the same order as the numpy path, so the two agree
 to float32 rounding (``exp`` may differ in the last bit).
+
+The vertex solve's 3x3-block matrix product has a kernel too (rows over threads).
 
 numba is optional: without it (or with ``MESHLAB_RNN_JIT=0``, or if the first
 compile fails) :func:`kernels` returns ``None`` and the filters use numpy.
@@ -42,35 +44,38 @@ def _build():
         warnings.simplefilter("ignore")  # e.g. numba's notice about an old TBB it will not use
         import numba
 
-        from . import _filter_kernels as fk
-    return numba, fk.range_pass, fk.spatial_pass, fk.centroid_dist2
+        from . import _filter_kernels
+    return numba, _filter_kernels
 
 
 class _Kernels:
-    """The compiled filter passes; call with float32 C-contiguous arrays."""
+    """The compiled kernels (see :mod:`meshlab_rnn._filter_kernels`); each call names its thread count."""
 
-    def __init__(self, numba, range_pass, spatial_pass, centroid_dist2):
+    def __init__(self, numba, module):
         self._numba = numba
-        self._range = range_pass
-        self._spatial = spatial_pass
-        self._dist2 = centroid_dist2
+        self._k = module
 
     def _threads(self, n: int) -> None:
         self._numba.set_num_threads(max(1, min(int(n), self._numba.config.NUMBA_NUM_THREADS)))
 
     def range_pass(self, indptr, indices, ws, X, S, coef, out, *, threads: int):
         self._threads(threads)
-        self._range(indptr, indices, ws, X, S, coef, out)
+        self._k.range_pass(indptr, indices, ws, X, S, coef, out)
         return out
 
     def spatial_pass(self, indptr, indices, ws, X, out, *, threads: int):
         self._threads(threads)
-        self._spatial(indptr, indices, ws, X, out)
+        self._k.spatial_pass(indptr, indices, ws, X, out)
         return out
 
     def centroid_dist2(self, indptr, indices, C, scale2, out, *, threads: int):
         self._threads(threads)
-        self._dist2(indptr, indices, C, float(scale2), out)
+        self._k.centroid_dist2(indptr, indices, C, float(scale2), out)
+        return out
+
+    def block3_matvec(self, indptr, indices, blocks, x, out, *, threads: int):
+        self._threads(threads)
+        self._k.block3_matvec(indptr, indices, blocks, x, out)
         return out
 
 
@@ -87,7 +92,9 @@ def _smoke(k: _Kernels) -> None:
     k.spatial_pass(indptr, indices, ws, X, out, threads=1)
     d2 = np.empty(4, np.float32)
     k.centroid_dist2(indptr, indices, X.astype(np.float64), 1.0, d2, threads=1)
-    if not (np.all(np.isfinite(out)) and np.all(np.isfinite(d2))):
+    y = np.empty(6)
+    k.block3_matvec(indptr.astype(np.int64), indices.astype(np.int64), np.ones((4, 3, 3)), np.ones(6), y, threads=1)
+    if not (np.all(np.isfinite(out)) and np.all(np.isfinite(d2)) and np.all(y == 6.0)):
         raise RuntimeError("compiled filter pass gave non-finite values")
 
 

@@ -111,7 +111,8 @@ class CascadeDenoiser(BaseEstimator):
     vertex_update : {"eq13", "solve"}
         The final vertex update: ``final_vertex_iterations`` steps of Eq 13
         (the paper's), or the converged least-squares fit of
-        :func:`~meshlab_rnn.vertex_update.solve_vertices` started from them.
+        :func:`~meshlab_rnn.vertex_update.solve_vertices` (which does not use
+        ``final_vertex_iterations``: it converges from the stage's mesh).
     fidelity : float
         Fidelity weight of ``vertex_update="solve"``.
     robust : int
@@ -409,13 +410,13 @@ class CascadeDenoiser(BaseEstimator):
             yield s, V, Np
             if s < n_stages - 1:
                 if self.stage_vertex_iterations:
-                    V = update_vertices(V, ctx.F, Np, iterations=self.stage_vertex_iterations, context=ctx)
+                    V = ctx.trust(update_vertices(V, ctx.F, Np, iterations=self.stage_vertex_iterations, context=ctx))
                 N = Np if self.stage_input == "predicted" else _unit_face_normals(V, ctx.F)[0]
 
     def _run(self, V, F, context, vertex_iterations, *, update_last: bool):
         self._check_fitted()
         ctx = MeshContext.ensure(V, F, context)
-        V = ctx.check_vertices(V)
+        V = ctx.trust(V)  # validated once; every stage's functions accept it as is
         n = self._n_active()
         its = self._vertex_iterations(n - 1, n)
         if vertex_iterations is not None:
@@ -561,8 +562,8 @@ class CascadeDenoiser(BaseEstimator):
             On invalid arrays.
         """
         V_new, N = self._run(V, F, context, vertex_iterations, update_last=True)
-        if V_new is V:
-            V_new = V.copy()
+        if V_new is V or not V_new.flags.writeable:  # never the caller's array or a read-only view of it
+            V_new = np.array(V_new, copy=True)
         return (V_new, N) if return_normals else V_new
 
     # ------------------------------------------------------------------

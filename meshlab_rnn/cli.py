@@ -483,7 +483,8 @@ def _cascade_lines(card: dict, width: int) -> list[str]:
     lines.append(f"cascade: {len(stages)} stages, {card.get('n_features', '?')} features, "
                  f"hidden {params.get('hidden', '?')}, steps {params.get('steps', '?')}, "
                  f"vertex update {params.get('stage_vertex_iterations', '?')} per stage / "
-                 f"{params.get('final_vertex_iterations', '?')} final")
+                 + ("solve" if params.get("vertex_update") == "solve"
+                    else f"{params.get('final_vertex_iterations', '?')}") + " final")
     by_stage = {s.get("stage"): s for s in rec.get("stages", [])}
     lines.append("stage  kind       clusters  MAE in -> out (deg)  cluster sizes / validation MAE (deg)")
     for i, st in enumerate(stages, start=1):

@@ -10,6 +10,7 @@ weight in every area-weighted sum of this package.
 
 from __future__ import annotations
 
+import weakref
 from functools import cached_property
 
 import numpy as np
@@ -303,6 +304,8 @@ class MeshContext:
         #: Derived data cached by the modules that use it: operators of the topology,
         #: and the normal filters' last filter bank (checked against its vertices).
         self.cache: dict = {}
+        # Vertex arrays validated once by :meth:`trust` (read-only views), by identity.
+        self._trusted: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
 
     @classmethod
     def from_mesh(cls, V, F) -> "MeshContext":
@@ -329,13 +332,35 @@ class MeshContext:
         return context
 
     def check_vertices(self, V, *, name: str = "V") -> np.ndarray:
-        """Validate ``V`` against this context's vertex count and return it as float64."""
+        """Validate ``V`` against this context's vertex count and return it as float64.
+
+        An array returned by :meth:`trust` passes as is: the pipeline validates its
+        vertices once, at its entry, however many stages read them.
+        """
+        if type(V) is np.ndarray and self._trusted.get(id(V)) is V:
+            return V
         V = check_vertices(V, name=name)
         if V.shape[0] != self.n_vertices:
             raise MeshValidationError(
                 f"{name} has {V.shape[0]} vertices but the mesh context expects {self.n_vertices}"
             )
         return V
+
+    def trust(self, V, *, name: str = "V") -> np.ndarray:
+        """Validate ``V`` (n, 3) once; return a read-only float64 view that this context's checks accept as is.
+
+        Raises
+        ------
+        MeshValidationError
+            As :meth:`check_vertices`.
+        """
+        V = self.check_vertices(V, name=name)
+        if self._trusted.get(id(V)) is V:
+            return V
+        view = V.view()
+        view.setflags(write=False)  # read-only: code that trusts it cannot change it either
+        self._trusted[id(view)] = view
+        return view
 
     # --- cached topology -------------------------------------------------
 

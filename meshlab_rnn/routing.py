@@ -32,7 +32,7 @@ from sklearn.exceptions import NotFittedError
 from . import __version__
 from .cascade import CascadeDenoiser, ModelError, _angles, _json_array, _write_npz, read_model_file, smoothed_normals
 from .geometry import MeshContext, _unit_face_normals
-from .validation import MeshValidationError, check_mesh
+from .validation import MeshValidationError
 
 __all__ = ["route_features", "fit_router", "MeshRouter", "RoutedDenoiser", "ROUTED_FORMAT", "FEATURE_NAMES"]
 
@@ -277,8 +277,8 @@ class RoutedDenoiser(BaseEstimator):
 
     def predict_normals(self, V, F, *, context: MeshContext | None = None) -> np.ndarray:
         """The routed specialist's denoised face normals, shape (m, 3) (see :meth:`CascadeDenoiser.predict_normals`)."""
-        V, F = check_mesh(V, F)
-        ctx = MeshContext.ensure(V, F, context)
+        ctx = MeshContext.ensure(V, F, context)  # validates V and F once for the whole pipeline
+        V = ctx.trust(V)
         name, _ = self.route(V, ctx.F, context=ctx)
         return self.experts[name].predict_normals(V, ctx.F, context=ctx)
 
@@ -292,8 +292,8 @@ class RoutedDenoiser(BaseEstimator):
         MeshValidationError
             On invalid arrays.
         """
-        V, F = check_mesh(V, F)
-        ctx = MeshContext.ensure(V, F, context)
+        ctx = MeshContext.ensure(V, F, context)  # validates V and F once for the whole pipeline
+        V = ctx.trust(V)
         name, _ = self.route(V, ctx.F, context=ctx)
         return self.experts[name].denoise(
             V, ctx.F, context=ctx, vertex_iterations=vertex_iterations, return_normals=return_normals
@@ -301,8 +301,8 @@ class RoutedDenoiser(BaseEstimator):
 
     def update_to(self, V, F, normals, *, context: MeshContext | None = None) -> np.ndarray:
         """The routed specialist's final vertex update applied to given normals (see :meth:`CascadeDenoiser.update_to`)."""
-        V, F = check_mesh(V, F)
-        ctx = MeshContext.ensure(V, F, context)
+        ctx = MeshContext.ensure(V, F, context)  # validates V and F once for the whole pipeline
+        V = ctx.trust(V)
         name, _ = self.route(V, ctx.F, context=ctx)
         return self.experts[name].update_to(V, ctx.F, normals, context=ctx)
 

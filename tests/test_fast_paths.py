@@ -317,3 +317,58 @@ def test_vertex_blocks_pattern():
             for b in f:
                 expect[(a, b)] += 2 * w[k] if a == b else -w[k]
     assert got == expect
+
+
+def test_compiled_block_product_matches_scipy_bsr(monkeypatch):
+    from meshlab_rnn import _jit
+    import meshlab_rnn.vertex_update as vu
+
+    if _jit.kernels() is None:
+        pytest.skip("numba is not installed")
+    V, F = icosphere(2)
+    rng = np.random.default_rng(4)
+    N = normalize_rows(face_normals(V, F) + 0.1 * rng.standard_normal((len(F), 3)))[0]
+    ctx = MeshContext(F, len(V))
+    fid = 0.05 * np.maximum(ctx.vertex_face_count, 1.0)
+    x = rng.standard_normal(3 * len(V))
+    monkeypatch.setattr(vu, "_JIT_MIN_BLOCKS", 0)
+    H_jit, blocks = vu._assemble(ctx, N, np.ones(len(F)), fid)
+    monkeypatch.setattr(vu, "_JIT_MIN_BLOCKS", 10**12)
+    H_bsr, blocks2 = vu._assemble(ctx, N, np.ones(len(F)), fid)
+    np.testing.assert_array_equal(blocks, blocks2)
+    np.testing.assert_allclose(H_jit @ x, H_bsr @ x, rtol=1e-12, atol=1e-12)
+    monkeypatch.setattr(vu, "_JIT_MIN_BLOCKS", 0)
+    solved = vu.solve_vertices(V, F, N, fidelity=0.05)
+    monkeypatch.setattr(vu, "_JIT_MIN_BLOCKS", 10**12)
+    np.testing.assert_allclose(solved, vu.solve_vertices(V, F, N, fidelity=0.05), atol=1e-9)
+
+
+def test_denoise_validates_the_vertices_once_per_array(noisy, monkeypatch):
+    import meshlab_rnn.geometry as geo
+    from meshlab_rnn.models import load_model
+
+    V, F = noisy
+    model = load_model()
+    expert = model.experts[model.route(V, F)[0]]
+    n_meshes = 1 + (expert.n_stages - 1 if expert.stage_vertex_iterations else 0)  # the input and each stage's mesh
+    seen = []
+    real = geo.check_vertices
+    monkeypatch.setattr(geo, "check_vertices", lambda X, **kw: seen.append(1) or real(X, **kw))
+    out = model.denoise(V, F)
+    # once per vertex array (check_mesh validates the input's V and F at the entry), not once per function
+    assert 1 <= len(seen) <= n_meshes
+    assert out.flags.writeable and not np.shares_memory(out, V)
+
+
+def test_trusted_view_is_read_only_and_checked_once():
+    V, F = box(3)
+    ctx = MeshContext(F, len(V))
+    T = ctx.trust(V)
+    assert not T.flags.writeable and ctx.check_vertices(T) is T and ctx.trust(T) is T
+    assert ctx.check_vertices(V) is not T  # the caller's own (writable) array is still checked
+    from meshlab_rnn.validation import MeshValidationError
+
+    bad = V.copy()
+    bad[0, 0] = np.nan
+    with pytest.raises(MeshValidationError):
+        ctx.trust(bad)

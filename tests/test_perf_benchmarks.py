@@ -49,9 +49,10 @@ def test_speed_benchmark(data, tmp_path, capsys):
     assert res["paper_s"] == 0.6 and res["cli_apply_s"] > 0
     m = res["median_s"]
     assert m["apply"] >= m["denoise"] > 0 and m["two_step"] > 0
-    # the stage split covers the denoise: descriptors, cluster+regress and vertex update of each stage
-    stages = sum(v for k, v in m.items() if k.startswith("stage "))
-    assert 0.5 * m["denoise"] < stages <= m["denoise"] * 1.01
+    # the stage split covers the denoise: router, noise estimate, each stage's parts, the final update
+    parts = sum(v for k, v in m.items() if k.startswith("stage ") or k in ("route", "noise estimate", "final vertex update"))
+    assert "route" in m and "final vertex update" in m
+    assert 0.5 * m["denoise"] < parts <= m["denoise"] * 1.01
     assert set(r["batch_s"]) == {"1", "2"}
 
 
@@ -74,15 +75,24 @@ def test_scaling_benchmark(data, tmp_path, capsys):
     assert "Growth exponent" in capsys.readouterr().out
 
 
-def test_scaling_train_option_runs_a_valid_train_command(monkeypatch):
-    from meshlab_rnn.cli import build_parser
-
+def test_scaling_train_option_runs_the_recipe_into_a_scratch_folder(monkeypatch):
     mod = _load("scaling")
     seen = []
     monkeypatch.setattr(mod.subprocess, "run", lambda cmd, **kw: seen.append(cmd))
     rec = mod.train_run()
-    assert rec["source"] == "measured here" and rec["wall_seconds"] >= 0
+    assert rec["source"].startswith("measured here") and rec["wall_seconds"] >= 0
     cmd = seen[0]
-    assert cmd[0] == "meshlab-rnn" and cmd[1] == "train"
-    args = build_parser().parse_args(cmd[1:])  # every option exists and parses
-    assert args.func.__name__ == "cmd_train"
+    assert cmd[0] == "bash" and cmd[1].endswith("benchmarks/train_models.sh") and cmd[2] == "default"
+    # the built models go to a temporary folder, never over the shipped ones
+    assert len(cmd) == 5 and "meshlab_rnn/models" not in cmd[4]
+    script = (ROOT / "benchmarks" / "train_models.sh").read_text()
+    assert 'MODELS=${3:-meshlab_rnn/models}' in script and '"$MODELS/${name}.npz"' in script
+
+
+def test_before_after_benchmark_compares_two_checkouts(data, tmp_path, capsys):
+    out = tmp_path / "ba.json"
+    # The same code on both sides: same MAE, identical vertices.
+    assert _load("before_after").main(["--old", str(ROOT), "--data", str(data), "--json", str(out)]) == 0
+    row = json.loads(out.read_text())[0]
+    assert row["case"] == "tiny" and row["mae_old"] == row["mae_new"] and row["max_dv_bbox"] == 0.0
+    assert row["cpu_old"] > 0 and "| tiny |" in capsys.readouterr().out
