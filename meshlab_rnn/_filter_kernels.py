@@ -76,27 +76,3 @@ def centroid_dist2(indptr, indices, C, scale2, out):  # pragma: no cover - compi
                 d += t * t
             out[e] = d / scale2
 
-
-@njit(**_OPTS)
-def block3_matvec(indptr, indices, blocks, x, out):  # pragma: no cover - compiled
-    """``out_i = sum_j B_ij x_j`` for a matrix of 3x3 blocks (BSR layout); float64, rows in order.
-
-    Each row accumulates its blocks in entry order, term by term, as scipy's BSR product does.
-    """
-    for i in prange(indptr.size - 1):
-        a0 = a1 = a2 = 0.0
-        for e in range(indptr[i], indptr[i + 1]):
-            j = indices[e]
-            x0, x1, x2 = x[3 * j], x[3 * j + 1], x[3 * j + 2]
-            a0 += blocks[e, 0, 0] * x0
-            a0 += blocks[e, 0, 1] * x1
-            a0 += blocks[e, 0, 2] * x2
-            a1 += blocks[e, 1, 0] * x0
-            a1 += blocks[e, 1, 1] * x1
-            a1 += blocks[e, 1, 2] * x2
-            a2 += blocks[e, 2, 0] * x0
-            a2 += blocks[e, 2, 1] * x1
-            a2 += blocks[e, 2, 2] * x2
-        out[3 * i] = a0
-        out[3 * i + 1] = a1
-        out[3 * i + 2] = a2

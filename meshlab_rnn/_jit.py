@@ -1,4 +1,4 @@
-"""Compiled kernels for the normal filters' inner loop and the vertex solve (numba), with a numpy fallback.
+"""Compiled kernels for the normal filters' inner loop (numba), with a numpy fallback.
 
 One filter pass over a face neighbourhood (CSR) is, per face ``i``::
 
@@ -10,8 +10,6 @@ the normalisation); the kernel below reads each entry once and keeps the
 partial sums in registers, and splits the faces over threads. It computes the
 same float32 expression in the same order as the numpy path, so the two agree
 to float32 rounding (``exp`` may differ in the last bit).
-
-The vertex solve's 3x3-block matrix product has a kernel too (rows over threads).
 
 numba is optional: without it (or with ``MESHLAB_RNN_JIT=0``, or if the first
 compile fails) :func:`kernels` returns ``None`` and the filters use numpy.
@@ -73,11 +71,6 @@ class _Kernels:
         self._k.centroid_dist2(indptr, indices, C, float(scale2), out)
         return out
 
-    def block3_matvec(self, indptr, indices, blocks, x, out, *, threads: int):
-        self._threads(threads)
-        self._k.block3_matvec(indptr, indices, blocks, x, out)
-        return out
-
 
 def _smoke(k: _Kernels) -> None:
     # Compile (or load from the cache) now, on a 2-face problem, so that a failure falls back cleanly.
@@ -92,9 +85,7 @@ def _smoke(k: _Kernels) -> None:
     k.spatial_pass(indptr, indices, ws, X, out, threads=1)
     d2 = np.empty(4, np.float32)
     k.centroid_dist2(indptr, indices, X.astype(np.float64), 1.0, d2, threads=1)
-    y = np.empty(6)
-    k.block3_matvec(indptr.astype(np.int64), indices.astype(np.int64), np.ones((4, 3, 3)), np.ones(6), y, threads=1)
-    if not (np.all(np.isfinite(out)) and np.all(np.isfinite(d2)) and np.all(y == 6.0)):
+    if not (np.all(np.isfinite(out)) and np.all(np.isfinite(d2))):
         raise RuntimeError("compiled filter pass gave non-finite values")
 
 

@@ -28,17 +28,13 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import LinearOperator, cg
 
-from . import _jit
 from .geometry import MeshContext
-from .normal_filters import filter_threads
 from .validation import check_face_vectors, check_int, check_positive
 
 __all__ = ["update_vertices", "solve_vertices", "VERTEX_UPDATES"]
 
 #: Vertex-update methods a model or filter can name.
 VERTEX_UPDATES = ("eq13", "solve")
-#: Systems with fewer 3x3 blocks (about 20k faces) use scipy's BSR product (see ``normal_filters._JIT_MIN_NNZ``).
-_JIT_MIN_BLOCKS = 75_000
 
 
 def update_vertices(V, F, normals, *, iterations: int = 10, context: MeshContext | None = None) -> np.ndarray:
@@ -106,15 +102,7 @@ def _assemble(ctx: MeshContext, Nt: np.ndarray, face_weight: np.ndarray, fid: np
     data[:, b, a] = six
     d = np.arange(3)
     data[diag[:, None], d, d] += fid[:, None]
-    shape = (3 * ctx.n_vertices,) * 2
-    jit = _jit.kernels() if indices.size >= _JIT_MIN_BLOCKS else None
-    if jit is not None:  # the compiled block product, rows over threads (scipy's BSR product is serial)
-        threads = filter_threads()
-        H = LinearOperator(shape, dtype=np.float64,
-                           matvec=lambda x: jit.block3_matvec(indptr, indices, data, np.ascontiguousarray(x).ravel(),
-                                                              np.empty(shape[0]), threads=threads))
-    else:
-        H = sp.bsr_matrix((data, indices, indptr), shape=shape)
+    H = sp.bsr_matrix((data, indices, indptr), shape=(3 * ctx.n_vertices,) * 2)
     return H, data[diag]
 
 

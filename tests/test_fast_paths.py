@@ -319,30 +319,6 @@ def test_vertex_blocks_pattern():
     assert got == expect
 
 
-def test_compiled_block_product_matches_scipy_bsr(monkeypatch):
-    from meshlab_rnn import _jit
-    import meshlab_rnn.vertex_update as vu
-
-    if _jit.kernels() is None:
-        pytest.skip("numba is not installed")
-    V, F = icosphere(2)
-    rng = np.random.default_rng(4)
-    N = normalize_rows(face_normals(V, F) + 0.1 * rng.standard_normal((len(F), 3)))[0]
-    ctx = MeshContext(F, len(V))
-    fid = 0.05 * np.maximum(ctx.vertex_face_count, 1.0)
-    x = rng.standard_normal(3 * len(V))
-    monkeypatch.setattr(vu, "_JIT_MIN_BLOCKS", 0)
-    H_jit, blocks = vu._assemble(ctx, N, np.ones(len(F)), fid)
-    monkeypatch.setattr(vu, "_JIT_MIN_BLOCKS", 10**12)
-    H_bsr, blocks2 = vu._assemble(ctx, N, np.ones(len(F)), fid)
-    np.testing.assert_array_equal(blocks, blocks2)
-    np.testing.assert_allclose(H_jit @ x, H_bsr @ x, rtol=1e-12, atol=1e-12)
-    monkeypatch.setattr(vu, "_JIT_MIN_BLOCKS", 0)
-    solved = vu.solve_vertices(V, F, N, fidelity=0.05)
-    monkeypatch.setattr(vu, "_JIT_MIN_BLOCKS", 10**12)
-    np.testing.assert_allclose(solved, vu.solve_vertices(V, F, N, fidelity=0.05), atol=1e-9)
-
-
 def test_denoise_validates_the_vertices_once_per_array(noisy, monkeypatch):
     import meshlab_rnn.geometry as geo
     from meshlab_rnn.models import load_model
