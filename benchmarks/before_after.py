@@ -76,7 +76,8 @@ def main(argv=None) -> int:
     from meshlab_rnn.geometry import _unit_face_normals
     from meshlab_rnn.io import load_mesh
 
-    data = Path(args.data)
+    data = Path(args.data).resolve()  # the children run in a scratch folder
+    model = str(Path(args.model).resolve()) if Path(args.model).exists() else args.model
     cases = json.loads((data / "manifest.json").read_text())["bench"]
     if args.cases:
         wanted = args.cases.split(",")
@@ -87,8 +88,8 @@ def main(argv=None) -> int:
             noisy, clean = data / c["noisy"], data / c["clean"]
             runs = {"old": [], "new": []}
             for _ in range(args.repeats):
-                for side, root in (("old", args.old), ("new", ROOT)):
-                    runs[side].append(_run(root, noisy, Path(tmp) / f"{side}.npy", args.model))
+                for side, root in (("old", args.old.resolve()), ("new", ROOT)):
+                    runs[side].append(_run(root, noisy, Path(tmp) / f"{side}.npy", model))
             V, F = load_mesh(noisy)
             gt = _unit_face_normals(load_mesh(clean)[0], F)[0]
             Xo, Xn = np.load(Path(tmp) / "old.npy"), np.load(Path(tmp) / "new.npy")

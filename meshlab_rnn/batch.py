@@ -518,7 +518,7 @@ def run_batch(
             for rec, task in tasks:
                 finish(rec, _worker(task))
         elif tasks:
-            _run_pool(tasks, jobs, tasks_per_worker, finish)
+            _run_pool(_largest_first(tasks) if jobs > 1 else tasks, jobs, tasks_per_worker, finish)
     except KeyboardInterrupt:
         report.interrupted = True
         for rec in report.files:
@@ -527,6 +527,22 @@ def run_batch(
         log.warning("interrupted: %d file(s) cancelled", report.counts()["cancelled"])
     report.seconds = time.perf_counter() - t0
     return report
+
+
+def _largest_first(tasks: list) -> list:
+    """The tasks by decreasing input file size (the report keeps the folder's order).
+
+    With several workers, a large mesh that starts last leaves the others idle
+    while it runs; starting the largest first (longest-processing-time order)
+    keeps them busy to the end.
+    """
+    def size(task) -> int:
+        try:
+            return os.path.getsize(task[1]["input"])
+        except OSError:
+            return 0
+
+    return sorted(tasks, key=size, reverse=True)
 
 
 def _make_pool(jobs: int, tasks_per_worker: int) -> cf.ProcessPoolExecutor:

@@ -152,3 +152,15 @@ def test_bad_options(scans):
         run_batch(scans / "in", scans / "out", method="bnf", fmt="doc")
     with pytest.raises(ValueError):
         run_batch(scans / "in", scans / "out", method="bnf", jobs=-1)
+
+
+def test_several_workers_start_with_the_largest_files(tmp_path):
+    from meshlab_rnn.batch import _largest_first
+
+    sizes = {"a.ply": 10, "b.ply": 3000, "c.ply": 200}
+    tasks = []
+    for name, n in sizes.items():
+        (tmp_path / name).write_bytes(b"x" * n)
+        tasks.append((name, {"input": str(tmp_path / name)}))
+    tasks.append(("gone.ply", {"input": str(tmp_path / "gone.ply")}))  # vanished: last, no error
+    assert [t[0] for t in _largest_first(tasks)] == ["b.ply", "c.ply", "a.ply", "gone.ply"]
