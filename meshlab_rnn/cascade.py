@@ -463,7 +463,8 @@ class CascadeDenoiser(BaseEstimator):
         N = check_face_vectors(normals, ctx.n_faces, name="normals")
         n = len(self.stages_) if hasattr(self, "stages_") else self.n_stages
         its = self._vertex_iterations(n - 1, n)
-        return self._final_update(V, N, ctx, its)
+        out = self._final_update(V, N, ctx, its)
+        return np.array(out, copy=True) if out is V or not out.flags.writeable else out  # never an alias of V
 
     def select_stages(self, pairs) -> "CascadeDenoiser":
         """Choose :attr:`active_stages` on validation pairs: the stage count with the lowest final-mesh MAE.

@@ -160,12 +160,14 @@ class FilterBank:
         V = context.check_vertices(V)
         hit = context.cache.get("filter_bank")
         if hit is not None:
-            V_old, bank = hit
-            if (bank.ring == ring and (scale is None or scale == bank.scale)
-                    and V_old.shape == V.shape and np.array_equal(V_old, V)):
+            V_old, default_scale, bank = hit
+            # A bank built for an explicit scale serves only that scale; the default one also
+            # serves callers that name its (default) scale.
+            same_scale = default_scale if scale is None else scale == bank.scale
+            if bank.ring == ring and same_scale and V_old.shape == V.shape and np.array_equal(V_old, V):
                 return bank
         bank = cls(V, context, ring=ring, scale=scale)
-        context.cache["filter_bank"] = (np.array(V, copy=True), bank)
+        context.cache["filter_bank"] = (np.array(V, copy=True), scale is None, bank)
         return bank
 
     @cached_property

@@ -268,6 +268,7 @@ def test_filter_bank_is_shared_only_for_the_same_vertices(noisy):
     assert FilterBank.for_mesh(V.copy(), ctx) is bank  # same values, another array
     assert FilterBank.for_mesh(V, ctx, scale=bank.scale) is bank
     assert FilterBank.for_mesh(V, ctx, scale=2 * bank.scale) is not bank
+    assert FilterBank.for_mesh(V, ctx).scale == bank.scale  # an explicit scale's bank never serves the default
     moved = V.copy()
     moved[0, 0] += 1e-9
     other = FilterBank.for_mesh(moved, ctx)
