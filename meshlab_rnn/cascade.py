@@ -29,6 +29,7 @@ from .clustering import FaceClusterer
 from .descriptors import DescriptorConfig, compute_descriptors, to_local, to_world
 from .geometry import MeshContext, _unit_face_normals, mean_centroid_distance
 from .io import atomic_path
+from .normal_filters import FilterBank
 from .regression import NETWORK_PARAMS, WEIGHT_NAMES, RNNRegressor
 from .validation import MeshValidationError, check_int, check_mesh, check_positive, check_vertices
 from .vertex_update import VERTEX_UPDATES, solve_vertices, update_vertices
@@ -426,7 +427,7 @@ class CascadeDenoiser(BaseEstimator):
             n = min(n, int(self.light_stages))
         for s, V_s, Np in self._stages(V, ctx, n):
             pass
-        ctx.cache.pop("filter_bank", None)  # the filters are done: free their weights before the solve
+        FilterBank.release(ctx)  # the filters are done: free their weights before the solve
         if not update_last:
             return V_s, Np
         return self._final_update(V_s, Np, ctx, its, fidelity=self.light_fidelity if light else None), Np
@@ -701,8 +702,6 @@ def smoothed_normals(V, ctx: MeshContext, checkpoints) -> tuple:
     face is valid. The noise estimate, the router's features and the first
     stage's descriptor share it (:meth:`FilterBank.gaussian`).
     """
-    from .normal_filters import FilterBank
-
     N, ok = _unit_face_normals(V, ctx.F)
     if not ok.any():
         return N, ok, []

@@ -272,8 +272,7 @@ def compute_descriptors(
     N0 = normalize_rows(N0)[0]
     # From the mesh's own normals, the Gaussian member is the bank's shared chain (same passes, same
     # read-off points) when the checkpoints are powers of two.
-    shared_chain = (all(c & (c - 1) == 0 for c in config.checkpoints) and N0.shape == bank.unit_normals.shape
-                    and np.array_equal(N0, bank.unit_normals))
+    shared_chain = all(c & (c - 1) == 0 for c in config.checkpoints) and np.array_equal(N0, bank.unit_normals)
 
     # Members go straight into one float32 array (the features' type): at 1M faces a
     # float64 stack and its rotated copy would be ~0.8 GB of temporaries.

@@ -192,18 +192,30 @@ def _argsort_keys(a: np.ndarray) -> np.ndarray:
     return np.argsort(a, kind="stable")
 
 
-def _sorted_unique(a: np.ndarray, *, return_inverse: bool = False):
-    """``np.unique`` of a 1-d integer array by one sort (numpy's hash-based unique is slower on large meshes)."""
-    order = _argsort_keys(a) if return_inverse else None
-    s = a[order] if return_inverse else np.sort(a)
+def _first_of_runs(s: np.ndarray) -> np.ndarray:
+    """True where a sorted 1-d array starts a run of equal values."""
     first = np.empty(s.size, dtype=bool)
     first[:1] = True
     np.not_equal(s[1:], s[:-1], out=first[1:])
-    uniq = s[first]
+    return first
+
+
+def _sort_groups(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(order, unique values, group of each sorted entry)`` of non-negative int64 keys, by one sort."""
+    order = _argsort_keys(a)
+    s = a[order]
+    first = _first_of_runs(s)
+    return order, s[first], np.cumsum(first) - 1
+
+
+def _sorted_unique(a: np.ndarray, *, return_inverse: bool = False):
+    """``np.unique`` of a 1-d integer array by one sort (numpy's hash-based unique is slower on large meshes)."""
     if not return_inverse:
-        return uniq
+        s = np.sort(a)
+        return s[_first_of_runs(s)]
+    order, uniq, group = _sort_groups(a)
     inverse = np.empty(a.size, dtype=np.intp)
-    inverse[order] = np.cumsum(first) - 1
+    inverse[order] = group
     return uniq, inverse
 
 
@@ -398,11 +410,7 @@ class MeshContext:
         key = (self.F[:, p] * n + self.F[:, q]).ravel()
         # Every vertex gets a diagonal slot, also one without faces (kept by a fidelity term).
         key_all = np.concatenate([key, np.arange(n) * (n + 1)])
-        order = _argsort_keys(key_all)  # one sort gives the pattern and the assembly
-        sorted_keys = key_all[order]
-        first = np.r_[True, sorted_keys[1:] != sorted_keys[:-1]]
-        uniq = sorted_keys[first]
-        slot_sorted = np.cumsum(first) - 1
+        order, uniq, slot_sorted = _sort_groups(key_all)  # one sort gives the pattern and the assembly
         rows, cols = np.divmod(uniq, n)
         indptr = np.searchsorted(rows, np.arange(n + 1))
         diag = np.empty(self.n_vertices, dtype=np.intp)

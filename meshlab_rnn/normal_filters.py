@@ -38,6 +38,8 @@ _JIT_THREAD_MIN_NNZ = 50_000
 #: cached kernels (~0.4 s once per process) costs more than the kernels save in one denoise.
 #: A threshold on the mesh alone keeps a mesh's result independent of what ran before it.
 _JIT_MIN_NNZ = 300_000
+#: Where :meth:`FilterBank.for_mesh` keeps its bank in ``MeshContext.cache``.
+_BANK_KEY = "filter_bank"
 _pool_lock = threading.Lock()
 _pool: tuple[int, ThreadPoolExecutor] | None = None
 
@@ -158,17 +160,22 @@ class FilterBank:
             As :class:`FilterBank`.
         """
         V = context.check_vertices(V)
-        hit = context.cache.get("filter_bank")
+        hit = context.cache.get(_BANK_KEY)
         if hit is not None:
             V_old, default_scale, bank = hit
             # A bank built for an explicit scale serves only that scale; the default one also
             # serves callers that name its (default) scale.
             same_scale = default_scale if scale is None else scale == bank.scale
-            if bank.ring == ring and same_scale and V_old.shape == V.shape and np.array_equal(V_old, V):
+            if bank.ring == ring and same_scale and np.array_equal(V_old, V):
                 return bank
         bank = cls(V, context, ring=ring, scale=scale)
-        context.cache["filter_bank"] = (np.array(V, copy=True), scale is None, bank)
+        context.cache[_BANK_KEY] = (np.array(V, copy=True), scale is None, bank)
         return bank
+
+    @staticmethod
+    def release(context: MeshContext) -> None:
+        """Drop the context's cached bank (its weights are the largest arrays of a filter run)."""
+        context.cache.pop(_BANK_KEY, None)
 
     @cached_property
     def unit_normals(self) -> np.ndarray:

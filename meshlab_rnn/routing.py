@@ -31,7 +31,7 @@ from sklearn.exceptions import NotFittedError
 
 from . import __version__
 from .cascade import CascadeDenoiser, ModelError, _angles, _json_array, _write_npz, read_model_file, smoothed_normals
-from .geometry import MeshContext, _unit_face_normals
+from .geometry import MeshContext
 from .validation import MeshValidationError
 
 __all__ = ["route_features", "fit_router", "MeshRouter", "RoutedDenoiser", "ROUTED_FORMAT", "FEATURE_NAMES"]
@@ -55,13 +55,14 @@ def _features(V: np.ndarray, ctx: MeshContext) -> np.ndarray:
     # Chosen on the validation split (benchmarks/validate_routed.py router): the dihedral-angle
     # histograms after 8 and 32 Gaussian normal-smoothing steps separated CAD from organic meshes
     # on every validation mesh (light bilateral filtering read strong noise on CAD parts as curvature).
-    ok = _unit_face_normals(V, ctx.F)[1]
     pairs = ctx.edge_adjacent_pairs
-    if pairs.shape[0] == 0 or not ok.any():
+    if pairs.shape[0] == 0:
+        return np.zeros(len(FEATURE_NAMES))
+    N, ok, smoothed = smoothed_normals(V, ctx, _SMOOTHING)  # its face normals serve the checks too
+    if not ok.any():
         return np.zeros(len(FEATURE_NAMES))
     good = ok[pairs[:, 0]] & ok[pairs[:, 1]]
     pairs = pairs[good] if good.any() else pairs
-    N, ok, smoothed = smoothed_normals(V, ctx, _SMOOTHING)
     out = []
     for Ns in smoothed:
         dihedral = _angles(Ns[pairs[:, 0]], Ns[pairs[:, 1]])
