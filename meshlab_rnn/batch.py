@@ -60,6 +60,8 @@ WRITE_ONLY_EXTENSIONS = ("u3d", "idtf", "json")
 """Formats PyMeshLab writes but cannot read back."""
 
 METHODS = ("rnn", "bnf", "gnf")
+#: Specialists of the shipped models (``--specialist``).
+SPECIALISTS = ("organic", "cad")
 
 REPORT_NAME = "meshlab-rnn-report.json"
 """Default report file, written into the output folder."""
@@ -79,6 +81,7 @@ class FileResult:
     mae: float | None = None
     mae_input: float | None = None
     reference: str | None = None
+    route: dict | None = None  # a model of specialists: mode, expert and share per specialist
 
 
 @dataclass
@@ -291,13 +294,16 @@ def process_file(
     V0 = np.array(mesh.vertex_matrix(), dtype=np.float64)
     F = np.array(mesh.face_matrix(), dtype=np.int64)
     if method == "rnn":
-        mf.apply_coord_rnn_denoising(ms, model, vertex_iterations=vertex_iterations)
+        route = mf.apply_coord_rnn_denoising(ms, model, vertex_iterations=vertex_iterations).get("route")
     else:
+        route = None
         fn = mf.apply_coord_bilateral_normal_denoising if method == "bnf" else mf.apply_coord_guided_normal_denoising
         kw = {} if vertex_iterations is None else {"vertex_iterations": vertex_iterations}
         fn(ms, **kw)
     V1 = np.array(ms.current_mesh().vertex_matrix(), dtype=np.float64)
     out = {"vertices": int(V1.shape[0]), "faces": int(F.shape[0])}
+    if route is not None:
+        out["route"] = route
     with mf.keep_cwd():
         save_meshset_current(ms, dst.resolve(), overwrite=overwrite)
     if reference_path is not None:
@@ -499,7 +505,7 @@ def run_batch(
     log.info("%d file(s) found, %d to process", len(rels), len(tasks))
 
     def finish(rec: FileResult, res: dict) -> None:
-        for k in ("status", "error", "vertices", "faces", "seconds", "mae", "mae_input"):
+        for k in ("status", "error", "vertices", "faces", "seconds", "mae", "mae_input", "route"):
             if k in res:
                 setattr(rec, k, res[k])
         if rec.status == "failed":
@@ -625,7 +631,7 @@ def write_report(report: BatchReport, path) -> Path:
         w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
         w.writeheader()
         for r in report.files:
-            w.writerow({k: ("" if v is None else v) for k, v in asdict(r).items()})
+            w.writerow({k: ("" if v is None else json.dumps(v) if isinstance(v, dict) else v) for k, v in asdict(r).items()})
         text = buf.getvalue()
     else:
         text = json.dumps(report.to_dict(), indent=2) + "\n"

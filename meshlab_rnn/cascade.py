@@ -422,15 +422,25 @@ class CascadeDenoiser(BaseEstimator):
         its = self._vertex_iterations(n - 1, n)
         if vertex_iterations is not None:
             its = check_int(vertex_iterations, "vertex_iterations")
+        V_s, Np, fidelity = self._last_stage(V, ctx)
+        FilterBank.release(ctx)  # the filters are done: free their weights before the solve
+        if not update_last:
+            return V_s, Np
+        return self._final_update(V_s, Np, ctx, its, fidelity=fidelity), Np
+
+    def _last_stage(self, V, ctx):
+        """The active stages on a trusted mesh: ``(V_s, Np, fidelity)``.
+
+        ``V_s`` is the last stage's input mesh, ``Np`` its normals, and ``fidelity``
+        the final update's fidelity override (the light-noise stop's), or None.
+        """
+        n = self._n_active()
         light = self._is_light(V, ctx)
         if light:
             n = min(n, int(self.light_stages))
         for s, V_s, Np in self._stages(V, ctx, n):
             pass
-        FilterBank.release(ctx)  # the filters are done: free their weights before the solve
-        if not update_last:
-            return V_s, Np
-        return self._final_update(V_s, Np, ctx, its, fidelity=self.light_fidelity if light else None), Np
+        return V_s, Np, (self.light_fidelity if light else None)
 
     def update_to(self, V, F, normals, *, context: MeshContext | None = None) -> np.ndarray:
         """This model's final vertex update applied to given face normals (for example ground truth).

@@ -120,15 +120,26 @@ def _progress(total: int | None, desc: str, args):
 # --------------------------------------------------------------------------------------
 
 
-def _denoise_ms(ms, method: str, model, vertex_iterations, vertex_update=None, fidelity=None):
+def _denoise_ms(ms, method: str, model, vertex_iterations, vertex_update=None, fidelity=None, specialist=None):
     from . import meshset_filters as mf
 
     if method == "rnn":
         return mf.apply_coord_rnn_denoising(ms, model, vertex_iterations=vertex_iterations,
-                                            vertex_update=vertex_update, fidelity=fidelity)
+                                            vertex_update=vertex_update, fidelity=fidelity, specialist=specialist)
+    if specialist is not None:
+        raise UsageError("--specialist applies to the learned method (--method rnn) only")
     fn = mf.apply_coord_bilateral_normal_denoising if method == "bnf" else mf.apply_coord_guided_normal_denoising
     kw = {} if vertex_iterations is None else {"vertex_iterations": vertex_iterations}
     return fn(ms, **kw)
+
+
+def _route_text(route) -> str:
+    """How a model of specialists handled the mesh, for the one-line summary."""
+    if not route:
+        return ""
+    if route["mode"] == "mixture":
+        return ": mixture " + ", ".join(f"{k} {100 * v:.0f}%" for k, v in sorted(route["share"].items(), key=lambda kv: -kv[1]))
+    return f": {route['expert']} specialist" + (" (forced)" if route["mode"] == "forced" else " (routed)")
 
 
 def cmd_apply(args) -> int:
@@ -142,7 +153,8 @@ def cmd_apply(args) -> int:
         raise UsageError(f"--fidelity must be > 0, got {args.fidelity}")
     t0 = time.perf_counter()
     ms = _load_meshset(src)
-    res = _denoise_ms(ms, args.method, args.model, args.vertex_iterations, args.vertex_update, args.fidelity)
+    res = _denoise_ms(ms, args.method, args.model, args.vertex_iterations, args.vertex_update, args.fidelity,
+                      args.specialist)
     save_meshset_current(ms, dst, overwrite=args.overwrite)
     m = ms.current_mesh()
     log.info(
@@ -150,8 +162,8 @@ def cmd_apply(args) -> int:
         src, dst, args.method, m.vertex_number(), m.face_number(), time.perf_counter() - t0,
     )
     if not args.quiet:
-        _out(f"wrote {dst} ({args.method}, {m.vertex_number()} vertices, {m.face_number()} faces, "
-             f"max displacement {res['max_displacement']:.4g}, {time.perf_counter() - t0:.2f} s)")
+        _out(f"wrote {dst} ({args.method}{_route_text(res.get('route'))}, {m.vertex_number()} vertices, "
+             f"{m.face_number()} faces, max displacement {res['max_displacement']:.4g}, {time.perf_counter() - t0:.2f} s)")
     return EXIT_OK
 
 
@@ -598,7 +610,7 @@ def _model_arg(p) -> None:
 def build_parser() -> argparse.ArgumentParser:
     """The ``meshlab-rnn`` argument parser."""
     from . import __version__
-    from .batch import DEFAULT_PATTERNS, METHODS
+    from .batch import DEFAULT_PATTERNS, METHODS, SPECIALISTS
 
     parser = _Parser(
         prog=PROG,
@@ -639,6 +651,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: the model's own, chosen on validation)")
     p.add_argument("--fidelity", type=float, default=None, metavar="W",
                    help="rnn with --vertex-update solve: weight that holds vertices near the input (default: the model's)")
+    p.add_argument("--specialist", choices=SPECIALISTS, default=None,
+                   help="rnn with a model of specialists (the shipped ones): use this specialist for the whole mesh "
+                        "(default: the model's per-face mixture of both)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
     _common(p)
     p.set_defaults(func=cmd_apply)

@@ -327,7 +327,7 @@ def resolve_model(model=None):
 
 
 def apply_coord_rnn_denoising(ms, model=None, *, vertex_iterations=None, vertex_update=None, fidelity=None,
-                              selected: bool = False) -> dict:
+                              selected: bool = False, specialist: str | None = None) -> dict:
     """Denoise the current mesh with the learned cascade, in place (same layer, label and id).
 
     Parameters
@@ -346,11 +346,16 @@ def apply_coord_rnn_denoising(ms, model=None, *, vertex_iterations=None, vertex_
         Fidelity weight of the ``"solve"`` update; None uses the model's own.
     selected : bool
         Only move the vertices of the selected faces.
+    specialist : str, optional
+        With a model of specialists (the shipped ones): use this one for the whole mesh
+        (``"organic"`` or ``"cad"``) instead of the model's own per-face mixture or route.
 
     Returns
     -------
     dict
-        ``moved_vertices``, ``max_displacement``, ``mean_displacement``, ``seconds``.
+        ``moved_vertices``, ``max_displacement``, ``mean_displacement``, ``seconds``; with
+        a model of specialists also ``route``: ``mode`` (mixture, routed or forced),
+        ``expert`` (the larger share) and ``share`` (fraction of the surface per specialist).
 
     Raises
     ------
@@ -368,8 +373,18 @@ def apply_coord_rnn_denoising(ms, model=None, *, vertex_iterations=None, vertex_
     from .routing import with_inference_params
 
     mdl = with_inference_params(resolve_model(model), vertex_update=vertex_update, fidelity=fidelity)
-    V_new = np.asarray(mdl.denoise(V, F, vertex_iterations=vertex_iterations), dtype=np.float64)
-    return _apply_moves(ms, V, V_new, mask, t0)
+    kw = {}
+    if specialist is not None:
+        if not hasattr(mdl, "experts"):
+            raise ValueError(f"specialist={specialist!r} needs a model of specialists; this model is a single cascade")
+        kw["specialist"] = specialist
+    V_new = np.asarray(mdl.denoise(V, F, vertex_iterations=vertex_iterations, **kw), dtype=np.float64)
+    out = _apply_moves(ms, V, V_new, mask, t0)
+    route = getattr(mdl, "last_route_", None)
+    if route is not None:
+        out["route"] = {"mode": route["mode"], "expert": route["expert"],
+                        "share": {k: round(float(v), 4) for k, v in route["share"].items()}}
+    return out
 
 
 def compute_normal_rnn_per_face(ms, model=None, *, selected: bool = False) -> dict:

@@ -32,9 +32,9 @@ from sklearn.exceptions import NotFittedError
 from . import __version__
 from .cascade import CascadeDenoiser, ModelError, _angles, _json_array, _write_npz, read_model_file, smoothed_normals
 from .geometry import MeshContext
-from .validation import MeshValidationError
+from .validation import MeshValidationError, check_int
 
-__all__ = ["route_features", "fit_router", "MeshRouter", "RoutedDenoiser", "ROUTED_FORMAT", "FEATURE_NAMES"]
+__all__ = ["route_features", "geometric_label", "fit_router", "MeshRouter", "RoutedDenoiser", "ROUTED_FORMAT", "FEATURE_NAMES"]
 
 log = logging.getLogger(__name__)
 
@@ -200,6 +200,30 @@ class MeshRouter(BaseEstimator):
         return r
 
 
+def geometric_label(V, F, *, flat: float = 1.0, crease: float = 30.0, min_flat: float = 0.5, min_crease: float = 0.005) -> str:
+    """``"cad"`` or ``"organic"`` from a clean mesh's geometry, not from where it comes from.
+
+    A CAD-like surface is mostly flat or gently curved between a few sharp creases:
+    at least ``min_flat`` of its edge-adjacent face pairs meet under ``flat`` degrees
+    and at least ``min_crease`` over ``crease`` degrees.
+
+    Raises
+    ------
+    MeshValidationError
+        On invalid arrays.
+    """
+    ctx = MeshContext.ensure(V, F, None)
+    V = ctx.check_vertices(V)
+    from .geometry import _unit_face_normals
+
+    N = _unit_face_normals(V, ctx.F)[0]
+    pairs = ctx.edge_adjacent_pairs
+    if pairs.shape[0] == 0:
+        return "organic"
+    a = _angles(N[pairs[:, 0]], N[pairs[:, 1]])
+    return "cad" if (a < flat).mean() >= min_flat and (a > crease).mean() >= min_crease else "organic"
+
+
 def fit_router(labelled, **params) -> tuple["MeshRouter", dict]:
     """Fit a :class:`MeshRouter` on labelled noisy meshes.
 
@@ -233,24 +257,34 @@ def fit_router(labelled, **params) -> tuple["MeshRouter", dict]:
 
 
 class RoutedDenoiser(BaseEstimator):
-    """Specialist cascades behind a per-mesh router; a drop-in for :class:`CascadeDenoiser`.
+    """Specialist cascades behind a per-mesh router or a per-face gate; a drop-in for :class:`CascadeDenoiser`.
+
+    With a ``gate`` (:class:`meshlab_rnn.mixture.FaceGate`) every mesh runs
+    both specialists and their normals are blended per face (the mixture,
+    :mod:`meshlab_rnn.mixture`); without one the router's most probable
+    specialist denoises the whole mesh.
 
     Parameters
     ----------
     experts : dict of str -> CascadeDenoiser
-        Fitted specialists by name (for example ``"organic"`` and ``"cad"``).
+        Fitted specialists by name (``"organic"`` and ``"cad"`` for a mixture).
     router : MeshRouter
-        Fitted router whose classes are the experts' names.
+        Fitted router whose classes are the experts' names (its features also feed the gate).
+    gate : FaceGate, optional
+        Fitted per-face gate; None routes per mesh.
 
     Attributes
     ----------
     last_route_ : dict
-        The name and probabilities of the last routed mesh (for logs and reports).
+        How the last mesh was handled, for logs and reports: ``mode`` (``"mixture"``,
+        ``"routed"`` or ``"forced"``), ``expert`` (the specialist with the larger share),
+        ``share`` ({name: fraction of the surface area}) and ``proba`` (the router's).
     """
 
-    def __init__(self, experts=None, router=None):
+    def __init__(self, experts=None, router=None, gate=None):
         self.experts = experts
         self.router = router
+        self.gate = gate
 
     def _check(self):
         if not self.experts or self.router is None:
@@ -258,9 +292,15 @@ class RoutedDenoiser(BaseEstimator):
         for name in getattr(self.router, "classes_", []):
             if name not in self.experts:
                 raise ModelError(f"router names specialist {name!r}, which the model does not hold")
+        if self.gate is not None and not {"organic", "cad"} <= set(self.experts):
+            raise ModelError("a gated model needs the specialists 'organic' and 'cad'")
+
+    def _check_specialist(self, specialist):
+        if specialist is not None and specialist not in self.experts:
+            raise MeshValidationError(f"specialist must be one of {sorted(self.experts)}, got {specialist!r}")
 
     def route(self, V, F, *, context: MeshContext | None = None) -> tuple[str, dict]:
-        """The specialist for a mesh: ``(name, {name: probability})``.
+        """The router's specialist for a mesh: ``(name, {name: probability})``.
 
         Raises
         ------
@@ -272,39 +312,128 @@ class RoutedDenoiser(BaseEstimator):
         self._check()
         proba = self.router.predict_proba(V, F, context=context)
         name = max(proba, key=proba.get)
-        self.last_route_ = {"expert": name, "proba": proba}
+        self.last_route_ = {"mode": "routed", "expert": name, "share": {name: 1.0}, "proba": proba}
         log.info("routed to %s (%s)", name, ", ".join(f"{k} {v:.2f}" for k, v in proba.items()))
         return name, proba
 
-    def predict_normals(self, V, F, *, context: MeshContext | None = None) -> np.ndarray:
-        """The routed specialist's denoised face normals, shape (m, 3) (see :meth:`CascadeDenoiser.predict_normals`)."""
-        ctx = MeshContext.ensure(V, F, context)  # validates V and F once for the whole pipeline
-        V = ctx.trust(V)
-        name, _ = self.route(V, ctx.F, context=ctx)
-        return self.experts[name].predict_normals(V, ctx.F, context=ctx)
+    def _specialists(self, V, ctx):
+        """Routing features and both specialists' last stages on a trusted mesh: ``(feats, proba, out)``."""
+        from .normal_filters import FilterBank
 
-    def denoise(self, V, F, *, context: MeshContext | None = None, vertex_iterations=None, return_normals: bool = False):
-        """Denoise with the routed specialist (see :meth:`CascadeDenoiser.denoise`).
+        feats = _features(V, ctx)
+        proba = {c: float(q) for c, q in zip(self.router.classes_, self.router.predict_proba_features(feats)[0])}
+        out = {name: self.experts[name]._last_stage(V, ctx) for name in ("organic", "cad")}
+        FilterBank.release(ctx)
+        return feats, proba, out
+
+    def _blend(self, V, ctx, out, p):
+        """Blend the specialists' normals with per-face CAD weights ``p``: ``(V_anchor, N, fidelity, share_cad)``."""
+        from .geometry import face_areas
+
+        (Vo, No, fo), (Vc, Nc, fc) = out["organic"], out["cad"]
+        N = p[:, None] * Nc + (1.0 - p[:, None]) * No
+        N /= np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
+        # each vertex's anchor mixes the specialists' meshes by the mean weight of its faces
+        pv = np.bincount(ctx.F.ravel(), weights=np.repeat(p, 3), minlength=V.shape[0])
+        pv /= np.maximum(np.bincount(ctx.F.ravel(), minlength=V.shape[0]), 1)
+        V_anchor = pv[:, None] * Vc + (1.0 - pv[:, None]) * Vo
+        area = face_areas(V, ctx.F)
+        share_cad = float((p * area).sum() / max(area.sum(), 1e-300))
+        fo, fc = (f if f is not None else (m.fidelity if m.vertex_update == "solve" else None)
+                  for f, m in ((fo, self.experts["organic"]), (fc, self.experts["cad"])))
+        if fo is not None and fc is not None:  # both solve: the fidelity in between, by surface share
+            fidelity = float(np.exp(share_cad * np.log(fc) + (1.0 - share_cad) * np.log(fo)))
+        else:  # the leading specialist's own update (None: its Eq 13 iterations)
+            fidelity = fc if share_cad >= 0.5 else fo
+        return ctx.trust(V_anchor), N, fidelity, share_cad
+
+    def _final(self, V_anchor, N, ctx, fidelity, share_cad, vertex_iterations=None):
+        lead = self.experts["cad" if share_cad >= 0.5 else "organic"]
+        n = lead._n_active()
+        its = lead._vertex_iterations(n - 1, n) if vertex_iterations is None else check_int(vertex_iterations, "vertex_iterations")
+        return np.array(lead._final_update(V_anchor, N, ctx, its, fidelity=fidelity), copy=True)
+
+    def _mix(self, V, ctx):
+        """The mixture's blend on a trusted mesh: ``(V_anchor, N, fidelity, share_cad)``; sets :attr:`last_route_`."""
+        from .geometry import _unit_face_normals
+        from .mixture import gate_features
+
+        feats, proba, out = self._specialists(V, ctx)
+        N0 = _unit_face_normals(V, ctx.F)[0]
+        p = self.gate.weights(gate_features(ctx, N0, out["organic"][1], out["cad"][1], feats), ctx)
+        V_anchor, N, fidelity, share_cad = self._blend(V, ctx, out, p)
+        share = {"organic": 1.0 - share_cad, "cad": share_cad}
+        self.last_route_ = {"mode": "mixture", "expert": max(share, key=share.get), "share": share, "proba": proba}
+        log.info("mixture: cad %.0f%% of the surface, organic %.0f%% (router: %s)", 100 * share_cad, 100 * (1 - share_cad),
+                 ", ".join(f"{k} {v:.2f}" for k, v in proba.items()))
+        return V_anchor, N, fidelity, share_cad
+
+    def _choose(self, V, ctx, specialist):
+        """The expert for a whole mesh, or None for the mixture."""
+        self._check()
+        self._check_specialist(specialist)
+        if specialist is not None:
+            self.last_route_ = {"mode": "forced", "expert": specialist, "share": {specialist: 1.0}, "proba": {}}
+            log.info("specialist %s (forced)", specialist)
+            return specialist
+        if self.gate is not None:
+            return None
+        return self.route(V, ctx.F, context=ctx)[0]
+
+    def predict_normals(self, V, F, *, context: MeshContext | None = None, specialist: str | None = None) -> np.ndarray:
+        """Denoised face normals, shape (m, 3): the mixture's blend, or the routed specialist's.
 
         Raises
         ------
         sklearn.exceptions.NotFittedError
             Without experts or router.
         MeshValidationError
-            On invalid arrays.
+            On invalid arrays or an unknown ``specialist``.
         """
         ctx = MeshContext.ensure(V, F, context)  # validates V and F once for the whole pipeline
         V = ctx.trust(V)
-        name, _ = self.route(V, ctx.F, context=ctx)
-        return self.experts[name].denoise(
-            V, ctx.F, context=ctx, vertex_iterations=vertex_iterations, return_normals=return_normals
-        )
+        name = self._choose(V, ctx, specialist)
+        if name is None:
+            return self._mix(V, ctx)[1]
+        return self.experts[name].predict_normals(V, ctx.F, context=ctx)
 
-    def update_to(self, V, F, normals, *, context: MeshContext | None = None) -> np.ndarray:
-        """The routed specialist's final vertex update applied to given normals (see :meth:`CascadeDenoiser.update_to`)."""
+    def denoise(self, V, F, *, context: MeshContext | None = None, vertex_iterations=None, return_normals: bool = False,
+                specialist: str | None = None):
+        """Denoise with the mixture, the routed specialist, or a forced one (see :meth:`CascadeDenoiser.denoise`).
+
+        Parameters
+        ----------
+        specialist : str, optional
+            Name of the specialist to use for the whole mesh (``meshlab-rnn info`` lists them);
+            default: the model's own choice (the per-face mixture when the model has a gate).
+
+        Raises
+        ------
+        sklearn.exceptions.NotFittedError
+            Without experts or router.
+        MeshValidationError
+            On invalid arrays or an unknown ``specialist``.
+        """
         ctx = MeshContext.ensure(V, F, context)  # validates V and F once for the whole pipeline
         V = ctx.trust(V)
-        name, _ = self.route(V, ctx.F, context=ctx)
+        name = self._choose(V, ctx, specialist)
+        if name is not None:
+            return self.experts[name].denoise(
+                V, ctx.F, context=ctx, vertex_iterations=vertex_iterations, return_normals=return_normals
+            )
+        V_anchor, N, fidelity, share_cad = self._mix(V, ctx)
+        V_new = self._final(V_anchor, N, ctx, fidelity, share_cad, vertex_iterations)
+        return (V_new, N) if return_normals else V_new
+
+    def update_to(self, V, F, normals, *, context: MeshContext | None = None) -> np.ndarray:
+        """The final vertex update applied to given normals (see :meth:`CascadeDenoiser.update_to`).
+
+        A gated model uses its CAD specialist's update settings (both specialists share
+        the converged solve); a routed one the routed specialist's.
+        """
+        ctx = MeshContext.ensure(V, F, context)  # validates V and F once for the whole pipeline
+        V = ctx.trust(V)
+        name = "cad" if self.gate is not None else self.route(V, ctx.F, context=ctx)[0]
         return self.experts[name].update_to(V, ctx.F, normals, context=ctx)
 
     # ------------------------------------------------------------------
@@ -323,7 +452,14 @@ class RoutedDenoiser(BaseEstimator):
             },
             "experts": {name: self.experts[name].model_card() for name in self.router.classes_},
             "training_info": getattr(self, "training_info_", {}),
+            **({"gate": self._gate_card()} if self.gate is not None else {}),
         }
+
+    def _gate_card(self) -> dict:
+        from .mixture import GATE_FEATURES
+
+        return {"weight_of": "cad", "C": self.gate.C, "rounds": int(self.gate.rounds),
+                "features": list(GATE_FEATURES) + list(FEATURE_NAMES), "record": getattr(self, "gate_record_", {})}
 
     def save(self, path):
         """Write router and specialists into one ``.npz`` (arrays plus JSON metadata; no pickle), atomically.
@@ -339,6 +475,8 @@ class RoutedDenoiser(BaseEstimator):
         arrays = {"metadata": _json_array(card), **self.router.to_arrays()}
         for i, name in enumerate(self.router.classes_):
             arrays.update(self.experts[name]._weight_arrays(prefix=f"e{i}_"))
+        if self.gate is not None:
+            arrays.update(self.gate.to_arrays())
         return _write_npz(path, arrays)
 
     @classmethod
@@ -368,11 +506,20 @@ class RoutedDenoiser(BaseEstimator):
                 ename: CascadeDenoiser._from_arrays(arrays, card["experts"][ename], name, prefix=f"e{i}_")
                 for i, ename in enumerate(router.classes_)
             }
+            gate = None
+            if "gate" in card:
+                from .mixture import GATE_FEATURES, FaceGate
+
+                gc = card["gate"]
+                gate = FaceGate.from_arrays(arrays, C=float(gc.get("C", 1.0)), rounds=int(gc["rounds"]),
+                                            n_features=len(GATE_FEATURES) + len(FEATURE_NAMES))
         except ModelError:
             raise
         except (KeyError, TypeError, ValueError, json.JSONDecodeError) as exc:
             raise ModelError(f"model {name} is corrupt or incompatible: {exc}") from None
-        model = cls(experts=experts, router=router)
+        model = cls(experts=experts, router=router, gate=gate)
+        if gate is not None:
+            model.gate_record_ = card["gate"].get("record", {})
         model.router_record_ = rc.get("record", {})
         model.training_info_ = card.get("training_info", {})
         model.package_version_ = card.get("package_version")

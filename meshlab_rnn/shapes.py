@@ -583,7 +583,8 @@ def _target_length(area: float, target_faces: int) -> float:
     return math.sqrt(4.0 * area / (math.sqrt(3.0) * target_faces))
 
 
-def _remesh(V: np.ndarray, F: np.ndarray, length: float, target_faces: int) -> tuple[np.ndarray, np.ndarray]:
+def _remesh(V: np.ndarray, F: np.ndarray, length: float, target_faces: int, *,
+            max_intersecting: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     import pymeshlab
 
     from .io import meshset_from_arrays
@@ -609,7 +610,7 @@ def _remesh(V: np.ndarray, F: np.ndarray, length: float, target_faces: int) -> t
     if abs(got - target_faces) > 0.1 * target_faces and got > 0:
         ms = run(length * math.sqrt(got / target_faces))
     ms.compute_selection_by_self_intersections_per_face()
-    if ms.current_mesh().selected_face_number() > 0:
+    if ms.current_mesh().selected_face_number() > max_intersecting * ms.current_mesh().face_number():
         raise _Retry("self-intersections after remeshing")
     m = ms.current_mesh()
     return np.array(m.vertex_matrix(), dtype=np.float64), np.array(m.face_matrix(), dtype=np.int64)

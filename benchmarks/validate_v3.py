@@ -1,0 +1,278 @@
+"""Validation split v3 and the per-face gate of the shipped mixture (issue 16). Never the benchmark.
+
+Six groups of equal weight, every mesh generated from training data or procedurally, with seeds and
+objects disjoint from the gate's training part (and no benchmark mesh or object anywhere):
+
+* ``poly``: polyhedral CAD (v2's 6 held-out ``cad_shapes``) at Gaussian levels 0.1, 0.3, 0.6;
+* ``curved``: mechanical parts from the OpenCascade kernel (:mod:`meshlab_rnn.cad_parts`, seed 2024),
+  both triangulations, at 0.1, 0.3;
+* ``organic``: v2's held-out objects homer, cheburashka, angel, rabbit and 4 procedural shapes at 0.1, 0.2, 0.3;
+* ``scan``: virtual depth scans (:mod:`meshlab_rnn.depth_scan`) of held-out objects and parts, levels 0.2, 0.4;
+* ``mixed``: organic blobs cut by planes and drilled (:func:`meshlab_rnn.cad_parts.mixed_object`), 0.1, 0.3;
+* ``lowpoly``: 1.5k-4k-face meshes of the groups above at 0.2.
+
+The gate's training part has the same six kinds from other seeds and the training objects.
+
+    python benchmarks/validate_v3.py fit-gate OUT_GATE.npz [--model default]   # gate on the training part
+    python benchmarks/validate_v3.py build OUT_MODEL.npz --gate GATE.npz [--model default]
+    python benchmarks/validate_v3.py score MODEL OUT.json                       # the validation table
+    python benchmarks/validate_v3.py summary OUT.json
+
+Cases are cached under ``build/v3/`` (keyed by name).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+CACHE = HERE.parent / "build" / "v3"
+GROUPS = ("poly", "curved", "organic", "scan", "mixed", "lowpoly")
+
+
+def _gauss(V, F, level, seed):
+    from meshlab_rnn.noise import gaussian_noise
+
+    return gaussian_noise(V, F, level=level, seed=seed)
+
+
+def _cases(part: str):
+    """Yield ``(name, thunk)``; the thunk makes ``(V_noisy, V_clean, F)``."""
+    from meshlab_rnn import cad_parts as cp
+    from meshlab_rnn import shapes as sh
+    from meshlab_rnn.depth_scan import virtual_scan
+    from validate_routed import VAL_OBJECTS, cad_split, organic_val, real_split
+
+    def gauss_cases(group, objs, levels, seed):
+        for i, (V, F) in enumerate(objs):
+            for j, lv in enumerate(levels):
+                yield f"{group}:{i}@{lv}", (lambda V=V, F=F, lv=lv, s=[seed, i, j]: (_gauss(V, F, lv, np.random.default_rng(s)), V, F))
+
+    def scan_cases(objs, levels, seed, faces):
+        for i, (V, F) in enumerate(objs):
+            for j, lv in enumerate(levels):
+                yield f"scan:{i}@{lv}", (lambda V=V, F=F, lv=lv, s=seed * 1000 + 10 * i + j: _scan(virtual_scan, V, F, s, lv, faces))
+
+    if part == "val":
+        tr, va = real_split()
+        real = {n: (V, F) for n, V, F in va}
+        poly = cad_split()[1]
+        curved = cp.mechanical_parts(8, seed=2024, target_faces=[5000, 9000])
+        organic = [real[n] for n in VAL_OBJECTS] + organic_val()
+        yield from gauss_cases("poly", poly, (0.1, 0.3, 0.6), 11)
+        yield from gauss_cases("curved", curved, (0.1, 0.3), 12)
+        yield from gauss_cases("organic", organic, (0.1, 0.2, 0.3), 13)
+        yield from scan_cases([real["homer"], real["cheburashka"], curved[0], curved[3], organic[4], organic[5], poly[0], poly[2]],
+                              (0.2, 0.4), 14, 10000)
+        yield from gauss_cases("mixed", cp.mixed_objects(6, seed=2025, target_faces=[6000, 12000]), (0.1, 0.3), 15)
+        low = (sh.cad_shapes(3, seed=77, target_faces=1500) + cp.mechanical_parts(3, seed=78, target_faces=[2000, 4000], triangulations=("cad",))
+               + sh.organic_shapes(3, seed=79, target_faces=[1500, 3000]))
+        yield from gauss_cases("lowpoly", low, (0.2,), 16)
+        for name, th in scan_cases([curved[1], organic[6]], (0.3,), 17, 2500):
+            yield "lowpoly:s" + name[5:], th
+    else:
+        tr, _ = real_split()
+        real = {n: (V, F) for n, V, F in tr}
+        poly = sh.cad_shapes(8, seed=4321, target_faces=6000)
+        curved = cp.mechanical_parts(16, seed=100, target_faces=[3000, 6000, 12000])
+        organic = sh.organic_shapes(6, seed=600, target_faces=[8000, 20000]) + [real["cow"], real["spot"]]
+        yield from gauss_cases("poly", poly, (0.1, 0.3, 0.5), 21)
+        yield from gauss_cases("curved", curved, (0.1, 0.2, 0.4), 22)
+        yield from gauss_cases("organic", organic, (0.1, 0.2, 0.3), 23)
+        yield from scan_cases([real["cow"], real["spot"], real["twelve"], curved[0], curved[2], curved[5], organic[0], organic[1], poly[1], poly[4]],
+                              (0.2, 0.4), 24, 10000)
+        yield from gauss_cases("mixed", cp.mixed_objects(6, seed=300, target_faces=[6000, 12000]), (0.1, 0.3), 25)
+        low = (sh.cad_shapes(3, seed=301, target_faces=1500) + cp.mechanical_parts(4, seed=302, target_faces=[1500, 3000])
+               + sh.organic_shapes(3, seed=303, target_faces=[1500, 3000]))
+        yield from gauss_cases("lowpoly", low, (0.1, 0.3), 26)
+
+
+def _scan(virtual_scan, V, F, seed, level, faces):
+    return virtual_scan(V, F, seed=seed, level=level, target_faces=faces)
+
+
+def load_cases(part: str) -> list:
+    """``[(name, (V_noisy, V_clean, F))]``, generated once and cached in build/v3/."""
+    CACHE.mkdir(parents=True, exist_ok=True)
+    index = CACHE / f"{part}.npz"
+    if index.exists():
+        z = np.load(index)
+        names = json.loads(str(z["names"]))
+        return [(n, (z[f"{i}_n"], z[f"{i}_c"], z[f"{i}_f"])) for i, n in enumerate(names)]
+    out = [(name, th()) for name, th in _cases(part)]
+    arrays = {"names": np.array(json.dumps([n for n, _ in out]))}
+    for i, (n, (Vn, Vc, F)) in enumerate(out):
+        arrays.update({f"{i}_n": Vn, f"{i}_c": Vc, f"{i}_f": F})
+    np.savez(index, **arrays)
+    return out
+
+
+def specialist_outputs(model, Vn, F):
+    """Per case: the context, routing features, both specialists' last stages and the gate features."""
+    from meshlab_rnn.geometry import MeshContext, _unit_face_normals
+    from meshlab_rnn.mixture import gate_features
+
+    ctx = MeshContext(F, Vn.shape[0])
+    V = ctx.trust(Vn)
+    feats, proba, out = model._specialists(V, ctx)
+    X = gate_features(ctx, _unit_face_normals(V, ctx.F)[0], out["organic"][1], out["cad"][1], feats)
+    return ctx, V, proba, out, X
+
+
+def _face_err(N, G, ok):
+    from meshlab_rnn.metrics import normal_angular_errors
+
+    e = normal_angular_errors(N, G)
+    return np.where(ok, e, 0.0)
+
+
+def cmd_fit_gate(args):
+    from meshlab_rnn.geometry import _unit_face_normals
+    from meshlab_rnn.mixture import FaceGate
+    from meshlab_rnn.models import load_model
+
+    model = load_model(args.model)
+    Xs, ys, ws = [], [], []
+    t0 = time.perf_counter()
+    for name, (Vn, Vc, F) in load_cases("train"):
+        ctx, V, _, out, X = specialist_outputs(model, Vn, F)
+        G, ok = _unit_face_normals(Vc, ctx.F)
+        eo, ec = _face_err(out["organic"][1], G, ok), _face_err(out["cad"][1], G, ok)
+        w = np.abs(eo - ec) * ok
+        if w.sum() <= 0:
+            continue
+        Xs.append(X)
+        ys.append((ec < eo).astype(int))
+        ws.append(w / w.sum())  # every mesh weighs the same
+        print(name, F.shape[0], f"cad better on {np.mean(ec < eo):.2f}", f"{time.perf_counter() - t0:.0f}s", flush=True)
+    gate = FaceGate(C=args.C, rounds=args.rounds).fit(np.vstack(Xs), np.concatenate(ys), np.concatenate(ws))
+    np.savez(args.out, **gate.to_arrays(), C=args.C, rounds=args.rounds,
+             record=json.dumps({"meshes": len(Xs), "faces": int(sum(x.shape[0] for x in Xs)), "seconds": round(time.perf_counter() - t0, 1)}))
+    print(args.out, "coef", np.round(gate.coef_, 2))
+
+
+def _load_gate(path):
+    from meshlab_rnn.mixture import GATE_FEATURES, FaceGate
+    from meshlab_rnn.routing import FEATURE_NAMES
+
+    z = np.load(path)
+    g = FaceGate.from_arrays(z, C=float(z["C"]), rounds=int(z["rounds"]), n_features=len(GATE_FEATURES) + len(FEATURE_NAMES))
+    return g, json.loads(str(z["record"]))
+
+
+def cmd_build(args):
+    import copy
+    import shlex
+
+    from meshlab_rnn.models import load_model
+
+    model = copy.copy(load_model(args.model))
+    model.gate, record = _load_gate(args.gate)
+    model.gate_record_ = {**record, "command": "python benchmarks/validate_v3.py fit-gate", "data": "validate_v3 training part (build/v3/train.npz)"}
+    info = dict(getattr(model, "training_info_", {}))
+    info["gate_command"] = "python benchmarks/validate_v3.py " + shlex.join(sys.argv[1:])
+    model.training_info_ = info
+    model.save(args.out)
+    print(args.out)
+
+
+def _taubin(Vn, F):
+    from meshlab_rnn.evaluation import SMOOTHER_DEFAULTS, _smoother
+
+    name, params = SMOOTHER_DEFAULTS["taubin"]
+    return _smoother(name, params)(Vn, F)[0]
+
+
+def cmd_score(args):
+    from meshlab_rnn.geometry import _unit_face_normals
+    from meshlab_rnn.metrics import mean_angular_error
+    from meshlab_rnn.models import load_model
+
+    model = load_model(args.model)
+    rows = {}
+    for name, (Vn, Vc, F) in load_cases("val"):
+        t = time.perf_counter()
+        ctx, V, proba, out, X = specialist_outputs(model, Vn, F)
+        G, ok = _unit_face_normals(Vc, ctx.F)
+        eo, ec = _face_err(out["organic"][1], G, ok), _face_err(out["cad"][1], G, ok)
+        r = {"noisy": mean_angular_error(Vn, F, Vc), "faces": int(F.shape[0]), "router_cad": proba.get("cad")}
+        for key, p in (("organic", np.zeros(len(eo))), ("cad", np.ones(len(eo))), ("face_oracle", (ec < eo).astype(float))):
+            Va, N, fid, share = model._blend(V, ctx, out, p)
+            r[key] = mean_angular_error(model._final(Va, N, ctx, fid, share), F, Vc)
+        if model.gate is not None:
+            p = model.gate.weights(X, ctx)
+            Va, N, fid, share = model._blend(V, ctx, out, p)
+            r["mixture"] = mean_angular_error(model._final(Va, N, ctx, fid, share), F, Vc)
+            r["share_cad"] = share
+        r["routed"] = r["cad"] if proba.get("cad", 0) >= 0.5 else r["organic"]
+        r["mesh_oracle"] = min(r["organic"], r["cad"])
+        r["taubin"] = mean_angular_error(_taubin(Vn, F), F, Vc)
+        rows[name] = r
+        print(name, {k: round(v, 2) if isinstance(v, float) else v for k, v in r.items()}, f"{time.perf_counter() - t:.1f}s", flush=True)
+    Path(args.out).write_text(json.dumps(rows, indent=0))
+    summary(rows)
+
+
+def summary(rows):
+    keys = ["noisy", "taubin", "organic", "cad", "routed", "mixture", "mesh_oracle", "face_oracle"]
+    keys = [k for k in keys if k in next(iter(rows.values()))]
+    print("| group | n | " + " | ".join(keys) + " |")
+    print("|---|---:|" + "---:|" * len(keys))
+    means = {}
+    for g in GROUPS:
+        sel = [r for n, r in rows.items() if n.split(":")[0] == g]
+        if sel:
+            means[g] = {k: float(np.mean([r[k] for r in sel])) for k in keys}
+            print(f"| {g} | {len(sel)} | " + " | ".join(f"{means[g][k]:.2f}" for k in keys) + " |")
+    eq = {k: float(np.mean([m[k] for m in means.values()])) for k in keys}
+    print("| equal weight | " + str(len(rows)) + " | " + " | ".join(f"{eq[k]:.2f}" for k in keys) + " |")
+    if "mixture" in keys:
+        worst = max(rows.items(), key=lambda kv: kv[1]["mixture"] - kv[1]["mesh_oracle"])
+        print("largest loss to the better specialist:", worst[0], round(worst[1]["mixture"] - worst[1]["mesh_oracle"], 2))
+        print("meshes > 1.0 deg worse than the better specialist:",
+              sum(r["mixture"] - r["mesh_oracle"] > 1.0 for r in rows.values()),
+              "; worse than the noisy input:", sum(r["mixture"] > r["noisy"] for r in rows.values()),
+              "; group means within 0.2 of the per-mesh oracle:",
+              sum(m["mixture"] - m["mesh_oracle"] <= 0.2 for m in means.values()), "of", len(means))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    p = sub.add_parser("fit-gate")
+    p.add_argument("out")
+    p.add_argument("--model", default="default")
+    p.add_argument("--C", type=float, default=1.0)
+    p.add_argument("--rounds", type=int, default=4)
+    p.set_defaults(fn=cmd_fit_gate)
+    p = sub.add_parser("build")
+    p.add_argument("out")
+    p.add_argument("--gate", required=True)
+    p.add_argument("--model", default="default")
+    p.set_defaults(fn=cmd_build)
+    p = sub.add_parser("score")
+    p.add_argument("model")
+    p.add_argument("out")
+    p.set_defaults(fn=cmd_score)
+    p = sub.add_parser("summary")
+    p.add_argument("file")
+    p.set_defaults(fn=lambda a: summary(json.loads(Path(a.file).read_text())))
+    args = ap.parse_args(argv)
+    from validate_routed import DATA
+
+    if not DATA.is_dir():
+        print(f"validate_v3: no training data at {DATA}", file=sys.stderr)
+        return 2
+    args.fn(args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

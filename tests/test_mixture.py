@@ -1,0 +1,144 @@
+"""The per-face mixture: the gate, the blend, forced specialists, and routing with distinct experts."""
+
+import numpy as np
+import pytest
+
+from meshlab_rnn import MeshValidationError
+from meshlab_rnn.cascade import CascadeDenoiser, ModelError
+from meshlab_rnn.geometry import MeshContext
+from meshlab_rnn.mixture import GATE_FEATURES, FaceGate, gate_features, smooth_on_faces
+from meshlab_rnn.routing import FEATURE_NAMES, MeshRouter, RoutedDenoiser, load_any, route_features
+
+from conftest import box, icosphere
+from model_fixtures import TINY_PARAMS, tiny_cascade, tiny_training_pairs, unseen_shape  # noqa: F401
+
+K = len(GATE_FEATURES) + len(FEATURE_NAMES)
+
+
+@pytest.fixture(scope="module")
+def other_cascade():
+    """A second tiny specialist, unlike ``tiny_cascade``: one stage, other seed, the converged solve."""
+    pytest.importorskip("torch")
+    return CascadeDenoiser(**{**TINY_PARAMS, "n_stages": 1, "random_state": 3, "vertex_update": "solve",
+                              "fidelity": 0.05}).fit(tiny_training_pairs())
+
+
+@pytest.fixture(scope="module")
+def router():
+    X = [route_features(*box(8)), route_features(*box(10))] + [route_features(*icosphere(s)) for s in (2, 3)]
+    return MeshRouter().fit(X, ["cad", "cad", "organic", "organic"])
+
+
+def _gate(intercept):
+    g = FaceGate()
+    g.mean_, g.scale_, g.coef_, g.intercept_ = np.zeros(K), np.ones(K), np.zeros(K), float(intercept)
+    return g
+
+
+@pytest.fixture(scope="module")
+def experts(tiny_cascade, other_cascade):
+    return {"cad": tiny_cascade, "organic": other_cascade}
+
+
+def test_specialists_really_differ(experts):
+    Vn, _, F = unseen_shape()
+    assert np.abs(experts["cad"].denoise(Vn, F) - experts["organic"].denoise(Vn, F)).max() > 1e-4
+
+
+def test_routed_model_sends_a_box_to_the_cad_expert_not_the_other(experts, router):
+    model = RoutedDenoiser(experts=experts, router=router)
+    Vn, _, F = unseen_shape()
+    out = model.denoise(Vn, F)
+    assert model.last_route_["mode"] == "routed" and model.last_route_["expert"] == "cad"
+    np.testing.assert_allclose(out, experts["cad"].denoise(Vn, F), atol=1e-12)
+    assert np.abs(out - experts["organic"].denoise(Vn, F)).max() > 1e-4
+
+
+@pytest.mark.parametrize("name", ["cad", "organic"])
+def test_forced_specialist_is_that_specialist(experts, router, name):
+    model = RoutedDenoiser(experts=experts, router=router, gate=_gate(0.0))
+    Vn, _, F = unseen_shape(seed=3)
+    np.testing.assert_allclose(model.denoise(Vn, F, specialist=name), experts[name].denoise(Vn, F), atol=1e-12)
+    assert model.last_route_ == {"mode": "forced", "expert": name, "share": {name: 1.0}, "proba": {}}
+    with pytest.raises(MeshValidationError, match="specialist must be one of"):
+        model.denoise(Vn, F, specialist="nope")
+
+
+@pytest.mark.parametrize("intercept, name", [(80.0, "cad"), (-80.0, "organic")])
+def test_a_saturated_gate_reduces_to_one_specialist(experts, router, intercept, name):
+    model = RoutedDenoiser(experts=experts, router=router, gate=_gate(intercept))
+    Vn, _, F = unseen_shape(seed=4)
+    V0 = Vn.copy()
+    out, N = model.denoise(Vn, F, return_normals=True)
+    ref, Nref = experts[name].denoise(Vn, F, return_normals=True)
+    np.testing.assert_allclose(N, Nref, atol=1e-12)
+    np.testing.assert_allclose(out, ref, atol=1e-9)
+    np.testing.assert_array_equal(Vn, V0)
+    assert model.last_route_["mode"] == "mixture" and model.last_route_["share"][name] == pytest.approx(1.0)
+
+
+def test_an_even_gate_blends_the_normals(experts, router):
+    model = RoutedDenoiser(experts=experts, router=router, gate=_gate(0.0))
+    Vn, _, F = unseen_shape(seed=6)
+    N = model.predict_normals(Vn, F)
+    Nc, No = experts["cad"].predict_normals(Vn, F), experts["organic"].predict_normals(Vn, F)
+    mid = (Nc + No) / np.linalg.norm(Nc + No, axis=1, keepdims=True)
+    np.testing.assert_allclose(N, mid, atol=1e-12)
+    assert model.last_route_["share"] == pytest.approx({"cad": 0.5, "organic": 0.5})
+    out = model.denoise(Vn, F)
+    assert np.isfinite(out).all() and out.shape == Vn.shape
+
+
+def test_gated_model_round_trip_keeps_experts_apart(experts, router, tmp_path):
+    model = RoutedDenoiser(experts=experts, router=router, gate=_gate(80.0))
+    loaded = load_any(model.save(tmp_path / "gated.npz"))
+    assert loaded.gate is not None and loaded.model_card()["gate"]["weight_of"] == "cad"
+    Vn, _, F = unseen_shape(seed=9)
+    for name in ("cad", "organic"):  # a swap of the experts' prefixes on save or load would fail here
+        np.testing.assert_allclose(loaded.denoise(Vn, F, specialist=name), experts[name].denoise(Vn, F), atol=1e-12)
+    np.testing.assert_allclose(loaded.denoise(Vn, F), model.denoise(Vn, F), atol=1e-12)
+    with np.load(tmp_path / "gated.npz", allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["gate_coef"] = arrays["gate_coef"][:3]
+    np.savez(tmp_path / "bad.npz", **arrays)
+    with pytest.raises(ModelError, match="gate"):
+        load_any(tmp_path / "bad.npz")
+
+
+def test_gate_learns_a_known_rule():
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(4000, K))
+    y = (X[:, 0] - 0.5 * X[:, 3] > 0).astype(int)
+    gate = FaceGate(C=10.0).fit(X, y)
+    V, F = icosphere(2)
+    ctx = MeshContext(F, V.shape[0])
+    Xt = rng.normal(size=(F.shape[0], K))
+    pred = (gate.logits(Xt) > 0).astype(int)
+    assert (pred == (Xt[:, 0] - 0.5 * Xt[:, 3] > 0)).mean() > 0.97
+    assert gate.coef_[0] > 0 and gate.coef_[3] < 0
+    g0 = FaceGate(C=10.0, rounds=0).fit(X, y)
+    np.testing.assert_allclose(g0.weights(Xt, ctx), 1.0 / (1.0 + np.exp(-g0.logits(Xt))), atol=1e-15)  # the sigmoid (clipped)
+    with pytest.raises(MeshValidationError, match="both classes"):
+        FaceGate().fit(X, np.zeros(len(X)))
+
+
+def test_smoothing_keeps_constants_and_spreads_a_spike():
+    V, F = icosphere(2)
+    ctx = MeshContext(F, V.shape[0])
+    np.testing.assert_allclose(smooth_on_faces(np.full(F.shape[0], 2.5), ctx), 2.5)
+    x = np.zeros(F.shape[0])
+    x[0] = 1.0
+    y = smooth_on_faces(x, ctx, rounds=2)
+    assert 0 < y[0] < 1 and (y > 0).sum() > 4 and y.max() == y[0]
+
+
+def test_gate_features_are_finite_and_named(experts):
+    Vn, _, F = unseen_shape()
+    ctx = MeshContext(F, Vn.shape[0])
+    from meshlab_rnn.geometry import face_normals
+
+    N0 = face_normals(Vn, F)
+    X = gate_features(ctx, N0, experts["organic"].predict_normals(Vn, F), experts["cad"].predict_normals(Vn, F),
+                      route_features(Vn, F))
+    assert X.shape == (F.shape[0], K) and np.isfinite(X).all()
+    assert X[:, 7].max() == 0.0  # a closed box has no boundary edge

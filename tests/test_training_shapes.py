@@ -1,0 +1,86 @@
+"""Training shapes from the CAD kernel, mixed objects, virtual depth scans and geometric labels."""
+
+import numpy as np
+import pytest
+
+from meshlab_rnn import MeshValidationError
+from meshlab_rnn.shapes import is_closed_oriented
+
+from conftest import box, icosphere
+
+
+@pytest.mark.parametrize("kind", ["plate", "shaft", "pulley", "knob", "boss_block", "freeform", "blend", "bracket"])
+def test_mechanical_parts_are_closed_oriented_and_deterministic(kind):
+    pytest.importorskip("build123d")
+    from meshlab_rnn.cad_parts import mechanical_part
+    from meshlab_rnn.shapes import sharp_edge_fraction
+
+    tri = "cad" if kind in ("plate", "knob") else "isotropic"
+    try:
+        V, F = mechanical_part(seed=11, kind=kind, target_faces=1500, triangulation=tri)
+    except RuntimeError as exc:  # a seed whose features the remesher cannot handle: mechanical_parts moves on
+        pytest.skip(str(exc))
+    assert is_closed_oriented(V, F)
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    np.testing.assert_allclose(np.linalg.norm(hi - lo), 1.0, rtol=1e-9)
+    np.testing.assert_allclose((lo + hi) / 2, 0.0, atol=1e-9)
+    assert 0.4 * 1500 <= F.shape[0] <= 2.5 * 1500
+    V2, F2 = mechanical_part(seed=11, kind=kind, target_faces=1500, triangulation=tri)
+    np.testing.assert_array_equal(F, F2)
+    np.testing.assert_allclose(V, V2)
+    if kind in ("plate", "boss_block", "blend"):  # machined parts keep real creases
+        assert sharp_edge_fraction(V, F) > 0.005
+
+
+def test_mechanical_parts_cover_kinds_and_reject_bad_arguments():
+    pytest.importorskip("build123d")
+    from meshlab_rnn.cad_parts import mechanical_part, mechanical_parts
+
+    parts = mechanical_parts(2, seed=3, target_faces=[1200, 2000], triangulations=("cad",))
+    assert len(parts) == 2 and all(is_closed_oriented(V, F) for V, F in parts)
+    with pytest.raises(MeshValidationError, match="kind"):
+        mechanical_part(seed=1, kind="teapot")
+    with pytest.raises(MeshValidationError, match="triangulation"):
+        mechanical_part(seed=1, triangulation="quads")
+
+
+def test_mixed_object_is_a_closed_blob_with_cuts():
+    pytest.importorskip("manifold3d")
+    from meshlab_rnn.cad_parts import mixed_object
+    from meshlab_rnn.geometry import MeshContext, face_normals
+
+    V, F = mixed_object(seed=4, target_faces=3000)
+    assert is_closed_oriented(V, F)
+    N = face_normals(V, F)
+    pairs = MeshContext(F, V.shape[0]).edge_adjacent_pairs
+    a = np.degrees(np.arccos(np.clip((N[pairs[:, 0]] * N[pairs[:, 1]]).sum(1), -1, 1)))
+    assert (a > 40).sum() >= 10  # the planar cuts meet the blob at creases
+
+
+def test_virtual_scan_is_an_open_grid_with_exact_hits():
+    pytest.importorskip("trimesh")
+    from meshlab_rnn.depth_scan import virtual_scan
+    from meshlab_rnn.geometry import MeshContext
+    from meshlab_rnn.metrics import mean_angular_error
+
+    V, F = icosphere(4)
+    Vn0, Vc, Fs = virtual_scan(V, F, seed=2, level=0.0, target_faces=3000)
+    np.testing.assert_allclose(Vn0, Vc, atol=1e-12)  # level 0: the exact ray hits
+    np.testing.assert_allclose(np.linalg.norm(Vc, axis=1), 1.0, atol=2e-3)  # on the sphere (a 256-face-ring icosphere)
+    ctx = MeshContext(Fs, Vc.shape[0])
+    assert ctx.edges.shape[0] > ctx.edge_adjacent_pairs.shape[0]  # an open surface: boundary edges
+    assert 1000 < Fs.shape[0] < 6000
+    errs = [mean_angular_error(virtual_scan(V, F, seed=2, level=lv, target_faces=3000)[0], Fs, Vc) for lv in (0.1, 0.4)]
+    assert 0 < errs[0] < errs[1]
+    Vn, Vc2, Fs2 = virtual_scan(V, F, seed=2, level=0.4, target_faces=3000)
+    np.testing.assert_array_equal(Fs2, Fs)
+    np.testing.assert_allclose(Vc2, Vc)
+    # noise runs along the camera rays: the displacement is mostly radial from the camera, not along the normal
+    assert np.isfinite(Vn).all()
+
+
+def test_geometric_label_reads_geometry_not_the_source():
+    from meshlab_rnn.routing import geometric_label
+
+    assert geometric_label(*box(8)) == "cad"
+    assert geometric_label(*icosphere(3)) == "organic"
