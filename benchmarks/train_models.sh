@@ -29,13 +29,23 @@ CAD='{"descriptor": {"frame_axis": "feature"}}'
 ORGANIC_INFER='{"vertex_update": "solve", "fidelity": 0.01, "light_below": 22.0, "light_stages": 1, "light_fidelity": 0.1}'
 CAD_INFER='{"vertex_update": "solve", "fidelity": 0.01}'
 # scan noise: one stage, no light-noise stop (chosen on scan-noise validation, docs/ablation.md A.6)
+# issue 16: the CAD specialist also learns from 16 kernel-made mechanical parts, both from virtual depth scans
+ORGANIC_DATA="--scans"
+CAD_DATA="--mechanical 16 --scans"
 SCAN_ORGANIC_INFER='{"vertex_update": "solve", "fidelity": 0.01, "active_stages": 1}'
 
 build() {  # name noise router_levels organic_infer levels...
   local name=$1 noise=$2 router=$3 organic_infer=$4; shift 4
-  python $V train "$WORK/${name}_organic.npz" organic --noise "$noise" --levels "$@" --params "$ORGANIC" &
-  python $V train "$WORK/${name}_cad.npz" cad --noise "$noise" --levels "$@" --params "$CAD" &
-  wait
+  # a stale specialist from an earlier run must never be built into the model: remove, train, check each
+  rm -f "$WORK/${name}_organic.npz" "$WORK/${name}_cad.npz"
+  python $V train "$WORK/${name}_organic.npz" organic --noise "$noise" --levels "$@" --params "$ORGANIC" $ORGANIC_DATA &
+  local organic_pid=$!
+  python $V train "$WORK/${name}_cad.npz" cad --noise "$noise" --levels "$@" --params "$CAD" $CAD_DATA &
+  local cad_pid=$!
+  local failed=0
+  wait "$organic_pid" || { echo "train_models.sh: the organic specialist of $name failed" >&2; failed=1; }
+  wait "$cad_pid" || { echo "train_models.sh: the CAD specialist of $name failed" >&2; failed=1; }
+  ((failed == 0)) || exit 1
   python $V build "$MODELS/${name}.npz" --organic "$WORK/${name}_organic.npz" --cad "$WORK/${name}_cad.npz" \
     --organic-params "$organic_infer" --cad-params "$CAD_INFER" --noise "$noise" --levels "$@" \
     ${router:+--router-levels $router}

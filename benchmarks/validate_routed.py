@@ -98,10 +98,38 @@ def all_val(noise="gaussian"):
     return val_pairs(va, vc, organic_val(), noise=noise)
 
 
-def training_part(groups, *, levels, noise="gaussian", organic_shapes=12) -> dict:
+#: Training meshes kept out of the specialists' virtual scans: their scans train the gate
+#: (benchmarks/validate_v3.py), which must see the specialists on meshes they were not fitted to.
+GATE_SCAN_OBJECTS = ("cow", "spot", "twelve")
+
+
+def mechanical_train(n=16):
+    """Mechanical parts from the CAD kernel for the CAD specialist (seed 1000; validation uses 2024)."""
+    from meshlab_rnn.cad_parts import mechanical_parts
+
+    return mechanical_parts(n, seed=1000, target_faces=[3000, 6000, 12000]) if n else []
+
+
+def scan_train(kind, *, levels=(0.2, 0.4), mechanical=16):
+    """Virtual depth scans for a specialist: of organic training meshes and shapes, or of CAD shapes and parts."""
+    from meshlab_rnn.depth_scan import virtual_scans
+    from meshlab_rnn.routing import geometric_label
+
+    if kind == "organic":
+        tr, _ = real_split()
+        objs = [(V, F) for n, V, F in tr if n not in GATE_SCAN_OBJECTS and geometric_label(V, F) == "organic"]
+        objs += organic_train()[:4]
+        return virtual_scans(objs, levels=levels, seed=31, target_faces=10000)
+    objs = cad_split()[0][:8] + mechanical_train(mechanical)[:8]
+    return virtual_scans(objs, levels=levels, seed=32, target_faces=10000)
+
+
+def training_part(groups, *, levels, noise="gaussian", organic_shapes=12, mechanical=0, scans=False) -> dict:
     """Noisy/clean pairs of the training part: ``{"real": ..., "cad": ..., "organic": ...}`` for ``groups``.
 
-    ``real`` (the training meshes) is always there; each group has its own noise seed.
+    ``real`` (the training meshes) is always there; each group has its own noise seed. With
+    ``mechanical`` the CAD group also gets that many kernel-made parts; with ``scans`` each group
+    also gets virtual depth scans of its kind of object (``"scan_cad"``, ``"scan_organic"``).
     """
     from meshlab_rnn.training import synthesize_pairs
 
@@ -110,22 +138,47 @@ def training_part(groups, *, levels, noise="gaussian", organic_shapes=12) -> dic
     out = {"real": synthesize_pairs([(V, F) for _, V, F in tr], random_state=7, **kw)}
     if "cad" in groups:
         out["cad"] = synthesize_pairs(cad_split()[0], random_state=8, **kw)
+        if mechanical:
+            out["cad"] += synthesize_pairs(mechanical_train(mechanical), random_state=10, **kw)
+        if scans:
+            out["scan_cad"] = scan_train("cad", mechanical=mechanical or 16)
     if "organic" in groups:
         out["organic"] = synthesize_pairs(organic_train(organic_shapes), random_state=9, **kw) if organic_shapes else []
+        if scans:
+            out["scan_organic"] = scan_train("organic")
     return out
 
 
 def _labelled(part: dict) -> list:
-    """Router training data: the training meshes and organic shapes are organic, the CAD shapes CAD."""
-    return [(p, "organic") for p in part["real"] + part["organic"]] + [(p, "cad") for p in part["cad"]]
+    """Router training data: a training mesh labelled by its clean geometry, a generated one by its kind.
+
+    Not by where a real mesh comes from: ``twelve`` and ``beetle-alt`` are CAD-like
+    (:func:`meshlab_rnn.routing.geometric_label`). A generated part is a CAD part by
+    construction, also where its coarse tessellation of a curved face looks organic.
+    """
+    from meshlab_rnn.routing import geometric_label
+
+    real = [(p, geometric_label(p[1], p[2])) for p in part["real"]]
+    return real + [(p, "organic") for k in ("organic", "scan_organic") for p in part.get(k, [])] \
+        + [(p, "cad") for k in ("cad", "scan_cad") for p in part.get(k, [])]
+
+
+def _real_for(kind, real_pairs) -> list:
+    """The training meshes a specialist learns from: every one for CAD, the organic-looking ones for organic."""
+    from meshlab_rnn.routing import geometric_label
+
+    if kind != "organic":
+        return list(real_pairs)
+    return [p for p in real_pairs if geometric_label(p[1], p[2]) == "organic"]
 
 
 def cmd_train(args):
     from meshlab_rnn.cascade import CascadeDenoiser
 
     groups = {"cad": ("cad",), "organic": ("organic",), "mixed": ("cad", "organic")}[args.kind]
-    part = training_part(groups, levels=args.levels, noise=args.noise, organic_shapes=args.organic_shapes)
-    pairs = part["real"] + part.get("cad", []) + part.get("organic", [])
+    part = training_part(groups, levels=args.levels, noise=args.noise, organic_shapes=args.organic_shapes,
+                         mechanical=args.mechanical, scans=args.scans)
+    pairs = _real_for(args.kind, part["real"]) + [p for k in ("cad", "organic", "scan_cad", "scan_organic") for p in part.get(k, [])]
     t = time.perf_counter()
     params = {"descriptor": {"frame_axis": "feature"}, **json.loads(args.params)}
     CascadeDenoiser(random_state=0, **params).fit(pairs).save(args.out)
@@ -295,6 +348,8 @@ def main(argv=None):
     p.add_argument("--organic-shapes", type=int, default=12)
     p.add_argument("--noise", default="gaussian", choices=("gaussian", "scan"))
     p.add_argument("--levels", type=float, nargs="+", default=list(LEVELS))
+    p.add_argument("--mechanical", type=int, default=0, help="kernel-made mechanical parts for the CAD specialist")
+    p.add_argument("--scans", action="store_true", help="add virtual depth scans of the specialist's kind of object")
     p.set_defaults(fn=cmd_train)
     p = sub.add_parser("build")
     p.add_argument("out")

@@ -200,28 +200,46 @@ class MeshRouter(BaseEstimator):
         return r
 
 
-def geometric_label(V, F, *, flat: float = 1.0, crease: float = 30.0, min_flat: float = 0.5, min_crease: float = 0.005) -> str:
-    """``"cad"`` or ``"organic"`` from a clean mesh's geometry, not from where it comes from.
+def geometric_label(V, F, *, crease: float = 30.0, smooth: float = 5.0, min_crease: float = 0.005,
+                    max_middle: float = 0.35) -> str:
+    """``"cad"`` or ``"organic"`` for a clean mesh of unknown origin, from its geometry.
 
-    A CAD-like surface is mostly flat or gently curved between a few sharp creases:
-    at least ``min_flat`` of its edge-adjacent face pairs meet under ``flat`` degrees
-    and at least ``min_crease`` over ``crease`` degrees.
+    A CAD-like surface is smooth (flat or gently curved) between sharp creases: at
+    least ``min_crease`` of its edge-adjacent face pairs meet over ``crease`` degrees,
+    and under ``max_middle`` of them in between, from ``smooth`` to ``crease``
+    degrees, where organic relief puts most of its pairs. For example the training
+    mesh ``twelve`` (96.5 % under 1 degree, 3.5 % over 30) is CAD-like; ``homer``
+    (58 % in between) is organic.
+
+    Parameters
+    ----------
+    V : array_like, shape (n, 3)
+    F : array_like, shape (m, 3)
+    crease, smooth : float
+        Dihedral angles (degrees) bounding the middle band.
+    min_crease, max_middle : float
+        Fractions of the face pairs.
+
+    Returns
+    -------
+    str
 
     Raises
     ------
     MeshValidationError
         On invalid arrays.
     """
-    ctx = MeshContext.ensure(V, F, None)
-    V = ctx.check_vertices(V)
     from .geometry import _unit_face_normals
 
+    ctx = MeshContext.ensure(V, F, None)
+    V = ctx.check_vertices(V)
     N = _unit_face_normals(V, ctx.F)[0]
     pairs = ctx.edge_adjacent_pairs
     if pairs.shape[0] == 0:
         return "organic"
     a = _angles(N[pairs[:, 0]], N[pairs[:, 1]])
-    return "cad" if (a < flat).mean() >= min_flat and (a > crease).mean() >= min_crease else "organic"
+    middle = ((a >= smooth) & (a <= crease)).mean()
+    return "cad" if (a > crease).mean() >= min_crease and middle < max_middle else "organic"
 
 
 def fit_router(labelled, **params) -> tuple["MeshRouter", dict]:

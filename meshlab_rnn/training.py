@@ -136,8 +136,10 @@ def subdivide_small(meshes, *, below: int) -> list:
     return out
 
 
-def paired_folder(clean_dir, noisy_dir) -> list:
+def paired_folder(clean_dir, noisy_dir, *, exclude=()) -> list:
     """Pairs from two folders whose meshes share relative paths (stem match, any extension).
+
+    Meshes whose file stem is in ``exclude`` are left out (for validation splits).
 
     Raises
     ------
@@ -148,7 +150,10 @@ def paired_folder(clean_dir, noisy_dir) -> list:
 
     clean = {p.relative_to(clean_dir).with_suffix(""): p for p in find_meshes(clean_dir)}
     pairs = []
+    exclude = set(exclude)
     for p in find_meshes(noisy_dir):
+        if p.stem in exclude:
+            continue
         key = p.relative_to(noisy_dir).with_suffix("")
         if key not in clean:
             log.warning("no clean mesh for %s; skipped", p)
@@ -209,8 +214,9 @@ def train_from_folder(
         Train two specialists and a router instead of one cascade
         (:class:`~meshlab_rnn.routing.RoutedDenoiser`): ``organic`` on the
         clean meshes and the organic shapes, ``cad`` on the clean meshes and
-        the CAD shapes; the router learns from every training pair whether it
-        comes from a CAD shape.
+        the CAD shapes; a clean mesh that is CAD-like by its geometry
+        (:func:`~meshlab_rnn.routing.geometric_label`) trains only the CAD
+        specialist, and the router learns each pair's geometric label.
     router_specialists : dict, optional
         Per-specialist CascadeDenoiser parameters that override
         ``estimator_params``, as ``{"organic": {...}, "cad": {...}}``.
@@ -249,7 +255,7 @@ def train_from_folder(
     files = [p for p in find_meshes(clean_dir) if p.stem not in set(exclude)]
     data = []
     if noisy_dir is not None:
-        pairs = paired_folder(clean_dir, noisy_dir)
+        pairs = paired_folder(clean_dir, noisy_dir, exclude=exclude)
         data = [{"source": str(noisy_dir), "kind": "paired", "pairs": len(pairs)}]
     else:
         meshes = []
@@ -281,14 +287,20 @@ def train_from_folder(
 
         if not cad_pairs:
             raise MeshValidationError("routed training needs procedural CAD shapes (procedural > 0)")
+        from .routing import geometric_label
+
         overrides = router_specialists or {}
-        sets = {"organic": pairs + organic_pairs, "cad": pairs + cad_pairs}
+        # a training mesh is CAD-like or organic by its geometry, not by where it comes from
+        labels = [geometric_label(Vc, F) for _, Vc, F in pairs]
+        sets = {"organic": [p for p, lab in zip(pairs, labels) if lab == "organic"] + organic_pairs, "cad": pairs + cad_pairs}
         experts = {}
         for name, subset in sets.items():
             log.info("training the %s specialist on %d pairs", name, len(subset))
             params = {**estimator_params, **overrides.get(name, {})}
             experts[name] = CascadeDenoiser(random_state=random_state, **params).fit(subset, progress=progress)
-        labelled = [(p, "organic") for p in pairs + organic_pairs] + [(p, "cad") for p in cad_pairs]
+        # real meshes by their geometry; generated shapes by their kind (a CAD part by construction)
+        labelled = ([(p, lab) for p, lab in zip(pairs, labels)] + [(p, "organic") for p in organic_pairs]
+                    + [(p, "cad") for p in cad_pairs])
         router, record = fit_router(labelled)
         model = RoutedDenoiser(experts=experts, router=router)
         model.router_record_ = record

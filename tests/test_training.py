@@ -85,6 +85,20 @@ def test_paired_folders(tmp_path):
         paired_folder(clean, noisy)
 
 
+def test_exclude_applies_to_paired_folders_too(tmp_path):
+    clean, noisy = tmp_path / "clean", tmp_path / "noisy"
+    clean.mkdir()
+    noisy.mkdir()
+    for name, (V, F) in (("keep", icosphere(2)), ("held_out", box(4))):
+        save_mesh(clean / f"{name}.ply", V, F)
+        save_mesh(noisy / f"{name}.ply", gaussian_noise(V, F, level=0.3, seed=1), F)
+    assert len(paired_folder(clean, noisy)) == 2
+    pairs = paired_folder(clean, noisy, exclude=("held_out",))
+    assert len(pairs) == 1 and pairs[0][2].shape == icosphere(2)[1].shape
+    model = train_from_folder(clean, tmp_path / "p.npz", noisy_dir=noisy, exclude=("held_out",), progress=False, **TINY)
+    assert model.training_info_["n_pairs"] == 1  # the excluded mesh was not trained on
+
+
 def test_find_meshes_errors(tmp_path):
     with pytest.raises(MeshValidationError, match="not a folder"):
         find_meshes(tmp_path / "missing")

@@ -83,4 +83,13 @@ def test_geometric_label_reads_geometry_not_the_source():
     from meshlab_rnn.routing import geometric_label
 
     assert geometric_label(*box(8)) == "cad"
-    assert geometric_label(*icosphere(3)) == "organic"
+    assert geometric_label(*icosphere(3)) == "organic"  # smooth everywhere: no crease
+
+
+def test_geometric_label_of_the_training_meshes(shared_dir):
+    from meshlab_rnn.io import load_mesh
+    from meshlab_rnn.routing import geometric_label
+
+    train = shared_dir / "data" / "train"
+    labels = {n: geometric_label(*load_mesh(train / f"{n}.ply")) for n in ("twelve", "beetle-alt", "homer", "cow", "rabbit")}
+    assert labels == {"twelve": "cad", "beetle-alt": "cad", "homer": "organic", "cow": "organic", "rabbit": "organic"}
