@@ -338,7 +338,7 @@ def cmd_train(args) -> int:
 
 def cmd_evaluate(args) -> int:
     from .meshset_filters import load_arrays as load_mesh
-    from .metrics import angular_errors, surface_hausdorff, vertex_hausdorff
+    from .metrics import angular_error_summary, surface_hausdorff, vertex_hausdorff
 
     clean, other = _input_file(args.clean), _input_file(args.other)
     Vc, Fc = load_mesh(clean)
@@ -351,8 +351,9 @@ def cmd_evaluate(args) -> int:
                 f"MAE needs the same connectivity: {clean} has {Vc.shape[0]} vertices / {Fc.shape[0]} faces, "
                 f"{other} has {Vo.shape[0]} / {Fo.shape[0]} (or another face order); pass --no-mae for Hausdorff only"
             )
-        e = angular_errors(Vo, Fo, Vc, Fc)
-        res.update(mae=float(e.mean()), median_angular_error=float(sorted(e)[len(e) // 2]), max_angular_error=float(e.max()))
+        e = angular_error_summary(Vo, Fo, Vc, Fc)
+        res.update(mae=e["mean"], median_angular_error=e["median"], max_angular_error=e["max"],
+                   degenerate_faces=e["degenerate_faces"])
     res["vertex_hausdorff"] = vertex_hausdorff(Vo, Vc)
     if not args.no_surface:
         res["surface_hausdorff"] = surface_hausdorff(Vo, Fo, Vc, Fc)
@@ -363,7 +364,8 @@ def cmd_evaluate(args) -> int:
         _print_json(res)
         return EXIT_OK
     if "mae" in res:
-        _out(f"MAE (deg):          {res['mae']:.4f}")
+        _out(f"MAE (deg):          {res['mae']:.4f}"
+             + (f" ({res['degenerate_faces']} zero-area reference face(s) left out)" if res["degenerate_faces"] else ""))
     _out(f"vertex Hausdorff:   {res['vertex_hausdorff']:.6g}")
     if "surface_hausdorff" in res:
         _out(f"surface Hausdorff:  {res['surface_hausdorff']:.6g}")

@@ -1024,7 +1024,8 @@ def render_comparison(V_clean, F, outputs: list[tuple[str, np.ndarray]], path: P
         img = render_mesh(V, F, view=view, up=up, size=size, bounds=bounds)
         axes[0, j].imshow(img)
         e = angular_errors(V, F, V_clean)
-        axes[0, j].set_title(name if name == "clean" else f"{name} ({e.mean():.2f}°)", fontsize=8)
+        axes[0, j].set_title(name if name == "clean" else f"{name} ({np.nanmean(e):.2f}°)", fontsize=8)
+        e = np.nan_to_num(e, nan=0.0)  # a face without a reference normal is drawn as error 0
         if name == "clean":
             axes[1, j].axis("off")
         else:
@@ -1288,6 +1289,7 @@ def evaluate(data, out, *, methods=None, models=None, cases=None, tables="auto",
 
             Vc, Fc, outs = kept[histogram_case]
             errs = {k: angular_errors(outs[k], Fc, Vc) for k in ["noisy"] + report["method_keys"] if k in outs}
+            errs = {k: e[np.isfinite(e)] for k, e in errs.items()}  # faces without a reference normal are not scored
             report["histogram_case"] = histogram_case
             imgs["error_histogram"] = plot_histogram(
                 errs, labels, histogram_case, img_dir / f"error_hist_{histogram_case}.png"

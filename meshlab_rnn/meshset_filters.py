@@ -646,15 +646,18 @@ def get_mean_angular_error(ms, *, reference_mesh: int) -> dict:
     Returns
     -------
     dict
-        ``mean``, ``median``, ``max`` (degrees) and ``faces``.
+        ``mean``, ``median``, ``max`` (degrees), ``faces`` (faces scored) and
+        ``degenerate_faces`` (faces left out: zero area in the reference, so no
+        ground-truth normal; see :func:`meshlab_rnn.metrics.angular_errors`).
 
     Raises
     ------
     ValueError
         On an unknown mesh id or different connectivity.
     """
-    e = _angular_errors_vs(ms, reference_mesh)
-    return {"mean": float(e.mean()), "median": float(np.median(e)), "max": float(e.max()), "faces": int(e.size)}
+    from .metrics import _summary
+
+    return _summary(_angular_errors_vs(ms, reference_mesh))
 
 
 def get_symmetric_hausdorff_distance(ms, *, reference_mesh: int, sampled: bool = True, samples=None) -> dict:
@@ -719,25 +722,23 @@ def compute_scalar_angular_error_per_face(
     Returns
     -------
     dict
-        ``mean``, ``median``, ``max`` (degrees), ``faces``, and ``max_angle`` used for colours.
+        ``mean``, ``median``, ``max`` (degrees), ``faces``, ``degenerate_faces`` (as for
+        :func:`get_mean_angular_error`; their quality is 0), and ``max_angle`` used for colours.
 
     Raises
     ------
     ValueError
         On an unknown mesh id or different connectivity.
     """
+    from .metrics import _summary
+
     e = _angular_errors_vs(ms, reference_mesh)
-    _write_face_quality(ms, e)
-    top = float(e.max()) if max_angle is None else check_nonnegative(max_angle, "max_angle")
+    out = _summary(e)
+    _write_face_quality(ms, np.nan_to_num(e, nan=0.0))  # a face without a reference normal: quality 0
+    top = out["max"] if max_angle is None else check_nonnegative(max_angle, "max_angle")
     if colorize:
         ms.compute_color_from_scalar_per_face(minval=0.0, maxval=max(top, 1e-9), colormap=colormap)
-    return {
-        "mean": float(e.mean()),
-        "median": float(np.median(e)),
-        "max": float(e.max()),
-        "faces": int(e.size),
-        "max_angle": top,
-    }
+    return {**out, "max_angle": top}
 
 
 FILTERS = {

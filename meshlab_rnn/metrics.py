@@ -10,6 +10,7 @@ from .validation import MeshValidationError, check_face_vectors, check_mesh, che
 
 __all__ = [
     "angular_errors",
+    "angular_error_summary",
     "normal_angular_errors",
     "mean_angular_error",
     "vertex_hausdorff",
@@ -51,6 +52,13 @@ def normal_angular_errors(N, N_ref) -> np.ndarray:
 def angular_errors(V, F, V_ref, F_ref=None) -> np.ndarray:
     """Per-face angle in degrees between face normals of two meshes with the same connectivity.
 
+    A face without a normal in the reference (zero area, or a sliver below the
+    degeneracy tolerance of :func:`meshlab_rnn.geometry.face_normals`) has no
+    ground-truth orientation: its error is undefined and returned as NaN; the
+    summaries leave it out and count it (:func:`angular_error_summary`). A face
+    with a reference normal but none in ``V`` (the scored mesh collapsed it)
+    scores 90 degrees, the mean angle of a direction that carries no information.
+
     Parameters
     ----------
     V : array_like, shape (n, 3)
@@ -64,6 +72,7 @@ def angular_errors(V, F, V_ref, F_ref=None) -> np.ndarray:
     Returns
     -------
     numpy.ndarray, shape (m,), float64
+        NaN exactly on the faces that are degenerate in the reference.
 
     Raises
     ------
@@ -78,18 +87,58 @@ def angular_errors(V, F, V_ref, F_ref=None) -> np.ndarray:
         F_ref = np.asarray(F_ref)
         if F_ref.shape != F.shape or not np.array_equal(F_ref, F):
             raise MeshValidationError(f"F_ref (shape {F_ref.shape}) differs from F (shape {F.shape})")
-    return normal_angular_errors(_unit_face_normals(V, F)[0], _unit_face_normals(V_ref, F)[0])
+    N_ref, ref_ok = _unit_face_normals(V_ref, F)
+    e = normal_angular_errors(_unit_face_normals(V, F)[0], N_ref)
+    e[~ref_ok] = np.nan
+    return e
 
 
-def mean_angular_error(V, F, V_ref, F_ref=None) -> float:
-    """Mean angular error in degrees (Eq 14); see :func:`angular_errors` for the arguments.
+def angular_error_summary(V, F, V_ref, F_ref=None) -> dict:
+    """Mean, median and max angular error over the faces that have a reference normal.
+
+    See :func:`angular_errors` for the arguments and the definition on degenerate faces.
+
+    Returns
+    -------
+    dict
+        ``mean``, ``median``, ``max`` (degrees), ``faces`` (faces scored) and
+        ``degenerate_faces`` (faces left out: no normal in the reference).
 
     Raises
     ------
     MeshValidationError
-        If the meshes are invalid or their connectivity differs.
+        If the meshes are invalid, their connectivity differs, or no face of the
+        reference has a normal.
     """
-    return float(angular_errors(V, F, V_ref, F_ref).mean())
+    return _summary(angular_errors(V, F, V_ref, F_ref))
+
+
+def _summary(e: np.ndarray) -> dict:
+    scored = e[np.isfinite(e)]
+    if scored.size == 0:
+        raise MeshValidationError(f"the reference mesh has no face with a normal (all {e.size} faces are degenerate)")
+    return {
+        "mean": float(scored.mean()),
+        "median": float(np.median(scored)),
+        "max": float(scored.max()),
+        "faces": int(scored.size),
+        "degenerate_faces": int(e.size - scored.size),
+    }
+
+
+def mean_angular_error(V, F, V_ref, F_ref=None) -> float:
+    """Mean angular error in degrees (Eq 14) over the faces with a reference normal.
+
+    See :func:`angular_errors` for the arguments and the definition on
+    degenerate faces; :func:`angular_error_summary` also says how many were left out.
+
+    Raises
+    ------
+    MeshValidationError
+        If the meshes are invalid, their connectivity differs, or no face of the
+        reference has a normal.
+    """
+    return angular_error_summary(V, F, V_ref, F_ref)["mean"]
 
 
 def vertex_hausdorff(V, V_ref) -> float:

@@ -5,6 +5,7 @@ import pytest
 
 from meshlab_rnn import MeshValidationError
 from meshlab_rnn.metrics import (
+    angular_error_summary,
     angular_errors,
     mean_angular_error,
     normal_angular_errors,
@@ -110,7 +111,35 @@ def test_degenerate_faces_no_nan():
     n = len(V)
     F = np.vstack([F, [[n - 3, n - 2, n - 1]]])
     errs = angular_errors(V, F, V)
-    assert np.isfinite(errs).all()
+    # the collinear last face has no reference normal: undefined (NaN), left out of the summaries
+    np.testing.assert_array_equal(np.isnan(errs), np.arange(len(F)) == len(F) - 1)
     np.testing.assert_allclose(errs[:-1], 0.0, atol=1e-6)
+    assert angular_error_summary(V, F, V) == {"mean": 0.0, "median": 0.0, "max": 0.0, "faces": len(F) - 1,
+                                              "degenerate_faces": 1}
     assert np.isfinite(mean_angular_error(V + 0.01, F, V))
     assert np.isfinite(surface_hausdorff(V, F, V, F, samples=500))
+
+
+def test_icosphere_with_a_collapsed_edge_scores_exactly_zero_against_itself():
+    # Issue 19: the two faces of a collapsed edge scored 90 degrees each, 0.14 deg for the mesh.
+    V, F = icosphere(3)
+    V = V.copy()
+    a, b = F[0, :2]
+    V[b] = V[a]
+    collapsed = ((F == a) | (F == b)).sum(axis=1) == 2
+    assert collapsed.sum() == 2
+    assert mean_angular_error(V, F, V) == 0.0
+    s = angular_error_summary(V, F, V)
+    assert (s["mean"], s["max"], s["faces"], s["degenerate_faces"]) == (0.0, 0.0, len(F) - 2, 2)
+    # Against the intact sphere, the collapsed faces are scored: they have lost their normal (90 deg).
+    V0, _ = icosphere(3)
+    e = angular_errors(V, F, V0)
+    np.testing.assert_array_equal(e[collapsed], 90.0)
+    assert np.isfinite(e).all()
+
+
+def test_a_reference_without_any_normal_is_refused():
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]])
+    with pytest.raises(MeshValidationError, match="no face with a normal"):
+        mean_angular_error(V, [[0, 1, 2]], V)
+

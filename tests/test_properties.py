@@ -20,7 +20,7 @@ from model_fixtures import tiny_cascade, tiny_model_path  # noqa: E402,F401
 from meshlab_rnn import meshset_filters as mf  # noqa: E402
 from meshlab_rnn.classical import denoise_bnf, denoise_gnf  # noqa: E402
 from meshlab_rnn.io import meshset_from_arrays  # noqa: E402
-from meshlab_rnn.metrics import mean_angular_error, surface_hausdorff, vertex_hausdorff  # noqa: E402
+from meshlab_rnn.metrics import angular_error_summary, mean_angular_error, surface_hausdorff, vertex_hausdorff  # noqa: E402
 from meshlab_rnn.noise import gaussian_noise  # noqa: E402
 from meshlab_rnn.shapes import icosphere  # noqa: E402
 
@@ -154,13 +154,20 @@ def test_no_nan_reaches_an_output_even_with_degenerate_faces(mesh, sim, degenera
 
 
 @SETTINGS
-@given(mesh=noisy_surfaces(), sim=similarities(), stray=st.integers(0, 3))
-def test_a_mesh_against_itself_scores_zero(mesh, sim, stray):
+@given(mesh=noisy_surfaces(), sim=similarities(), stray=st.integers(0, 3), degenerate=st.integers(0, 3))
+def test_a_mesh_against_itself_scores_zero(mesh, sim, stray, degenerate):
     V, F = mesh
     R, s, t = sim
     V = s * V @ R.T + t
+    V = V.copy()
+    for k in range(degenerate):  # collapsed edges: zero-area faces have no normal and are left out
+        a, b = F[(7 * k) % len(F), :2]
+        V[b] = V[a]
     if stray:  # unreferenced vertices do not belong to the surface
         V = np.vstack([V, V[:stray] + s])
     assert mean_angular_error(V, F, V, F) == 0.0
+    summary = angular_error_summary(V, F, V, F)
+    assert summary["max"] == 0.0 and summary["faces"] + summary["degenerate_faces"] == len(F)
+    assert (summary["degenerate_faces"] > 0) == (degenerate > 0)
     assert vertex_hausdorff(V, V) == 0.0
     assert surface_hausdorff(V, F, V, F, samples=2000) == 0.0
