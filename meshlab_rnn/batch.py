@@ -79,6 +79,8 @@ class FileResult:
     mae: float | None = None
     mae_input: float | None = None
     reference: str | None = None
+    solve_converged: bool | None = None  # None: no vertex solve ran (Eq 13 or a classical method)
+    warning: str | None = None
 
 
 @dataclass
@@ -114,6 +116,7 @@ class BatchReport:
         out = dict(c, seconds=round(self.seconds, 3), interrupted=self.interrupted)
         if maes:
             out["mean_mae"] = float(np.mean(maes))
+        out["not_converged"] = sum(1 for r in self.files if r.solve_converged is False)
         return out
 
     def to_dict(self) -> dict:
@@ -263,7 +266,8 @@ def process_file(
     Returns
     -------
     dict
-        ``vertices``, ``faces``, ``seconds``, and with a reference ``mae``, ``mae_input``.
+        ``vertices``, ``faces``, ``seconds``, with a reference ``mae``, ``mae_input``, and
+        after a vertex solve ``solve_converged`` (and ``warning`` when it did not converge or fell back).
 
     Raises
     ------
@@ -290,14 +294,22 @@ def process_file(
     mesh = ms.current_mesh()
     V0 = np.array(mesh.vertex_matrix(), dtype=np.float64)
     F = np.array(mesh.face_matrix(), dtype=np.int64)
+    out: dict = {}
     if method == "rnn":
-        mf.apply_coord_rnn_denoising(ms, model, vertex_iterations=vertex_iterations)
+        solve = mf.apply_coord_rnn_denoising(ms, model, vertex_iterations=vertex_iterations)["vertex_solve"]
+        if solve is not None:
+            out["solve_converged"] = bool(solve["converged"])
+            if solve["fallback"]:
+                out["warning"] = "the vertex solve gave non-finite positions: the output keeps the input's positions"
+            elif not solve["converged"]:
+                out["warning"] = (f"the vertex solve did not converge in {solve['max_iterations']} iterations "
+                                  f"(relative residual {solve['relative_residual']:.2g})")
     else:
         fn = mf.apply_coord_bilateral_normal_denoising if method == "bnf" else mf.apply_coord_guided_normal_denoising
         kw = {} if vertex_iterations is None else {"vertex_iterations": vertex_iterations}
         fn(ms, **kw)
     V1 = np.array(ms.current_mesh().vertex_matrix(), dtype=np.float64)
-    out = {"vertices": int(V1.shape[0]), "faces": int(F.shape[0])}
+    out.update(vertices=int(V1.shape[0]), faces=int(F.shape[0]))
     with mf.keep_cwd():
         save_meshset_current(ms, dst.resolve(), overwrite=overwrite)
     if reference_path is not None:
@@ -418,6 +430,8 @@ def run_batch(
     in_dir, out_dir = Path(in_dir), Path(out_dir)
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if model is not None and method != "rnn":
+        raise ValueError(f"model applies to method 'rnn' only, not {method!r}")
     jobs = check_int(jobs, "jobs", minimum=0)
     tasks_per_worker = check_int(tasks_per_worker, "tasks_per_worker", minimum=1)
     if vertex_iterations is not None:
@@ -499,7 +513,7 @@ def run_batch(
     log.info("%d file(s) found, %d to process", len(rels), len(tasks))
 
     def finish(rec: FileResult, res: dict) -> None:
-        for k in ("status", "error", "vertices", "faces", "seconds", "mae", "mae_input"):
+        for k in ("status", "error", "vertices", "faces", "seconds", "mae", "mae_input", "solve_converged", "warning"):
             if k in res:
                 setattr(rec, k, res[k])
         if rec.status == "failed":

@@ -383,12 +383,18 @@ class CascadeDenoiser(BaseEstimator):
         n = len(self.stages_)
         return n if self.active_stages is None else min(int(self.active_stages), n)
 
-    def _final_update(self, V, Np, ctx, its: int, *, fidelity: float | None = None) -> np.ndarray:
+    def _final_update(self, V, Np, ctx, its: int, *, fidelity: float | None = None, cap: int | None = None) -> np.ndarray:
+        # ``cap``: the caller's vertex_iterations (None: the model's own). Under the solve it caps
+        # the conjugate-gradient iterations; 0 skips the final update in both methods.
         if self.vertex_update == "solve" or fidelity is not None:
+            if cap == 0:
+                return V
             # Anchored to the stage's input mesh. The block-preconditioned solver converges
             # as fast from V as from Eq 13 steps, so it needs no warm start.
             fid = self.fidelity if fidelity is None else fidelity
-            return solve_vertices(V, ctx.F, Np, fidelity=fid, robust=self.robust, context=ctx)
+            kw = {} if cap is None else {"max_iterations": cap}
+            return solve_vertices(V, ctx.F, Np, fidelity=fid, robust=self.robust, context=ctx, **kw)
+        its = its if cap is None else cap
         return update_vertices(V, ctx.F, Np, iterations=its, context=ctx) if its else V
 
     def _is_light(self, V, ctx) -> bool:
@@ -421,7 +427,7 @@ class CascadeDenoiser(BaseEstimator):
         n = self._n_active()
         its = self._vertex_iterations(n - 1, n)
         if vertex_iterations is not None:
-            its = check_int(vertex_iterations, "vertex_iterations")
+            vertex_iterations = check_int(vertex_iterations, "vertex_iterations")
         light = self._is_light(V, ctx)
         if light:
             n = min(n, int(self.light_stages))
@@ -430,7 +436,8 @@ class CascadeDenoiser(BaseEstimator):
         FilterBank.release(ctx)  # the filters are done: free their weights before the solve
         if not update_last:
             return V_s, Np
-        return self._final_update(V_s, Np, ctx, its, fidelity=self.light_fidelity if light else None), Np
+        return self._final_update(V_s, Np, ctx, its, fidelity=self.light_fidelity if light else None,
+                                  cap=vertex_iterations), Np
 
     def update_to(self, V, F, normals, *, context: MeshContext | None = None) -> np.ndarray:
         """This model's final vertex update applied to given face normals (for example ground truth).
@@ -537,7 +544,7 @@ class CascadeDenoiser(BaseEstimator):
         vertex_iterations: int | None = None,
         return_normals: bool = False,
     ):
-        """Denoise a mesh: the cascade, then the Eq 13 vertex update.
+        """Denoise a mesh: the cascade, then the model's final vertex update (Eq 13 or the solve).
 
         Parameters
         ----------
@@ -545,7 +552,11 @@ class CascadeDenoiser(BaseEstimator):
         F : array_like, shape (m, 3)
         context : MeshContext, optional
         vertex_iterations : int, optional
-            Eq 13 iterations after the last stage; default the model's own.
+            The final vertex update's iterations; default the model's own. With
+            the Eq 13 update, the number of Eq 13 steps; with the solve (also a
+            lightly noisy mesh's), the cap on its conjugate-gradient iterations
+            (a solve stopped by the cap is reported as not converged). 0 skips
+            the final update in both.
         return_normals : bool
             Also return the last stage's predicted normals.
 

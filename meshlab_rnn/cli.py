@@ -131,6 +131,15 @@ def _denoise_ms(ms, method: str, model, vertex_iterations, vertex_update=None, f
     return fn(ms, **kw)
 
 
+def _refuse_unused(args, options) -> None:
+    """No silent no-op options: the learned model's options are refused with a classical method."""
+    if args.method == "rnn":
+        return
+    for name in options:
+        if getattr(args, name, None) is not None:
+            raise UsageError(f"--{name.replace('_', '-')} applies to --method rnn only, not {args.method}")
+
+
 def cmd_apply(args) -> int:
     from .io import save_meshset_current
 
@@ -138,6 +147,7 @@ def cmd_apply(args) -> int:
     dst = _output_file(args.output, inputs=(src,), overwrite=args.overwrite)
     if args.vertex_iterations is not None and args.vertex_iterations < 0:
         raise UsageError("--vertex-iterations must be >= 0")
+    _refuse_unused(args, ("model", "vertex_update", "fidelity"))
     if args.fidelity is not None and not args.fidelity > 0:
         raise UsageError(f"--fidelity must be > 0, got {args.fidelity}")
     t0 = time.perf_counter()
@@ -186,6 +196,7 @@ def cmd_batch(args) -> int:
         raise UsageError(f"input folder not found: {in_dir}")
     if args.jobs < 0:
         raise UsageError("--jobs must be >= 0")
+    _refuse_unused(args, ("model",))
     from .batch import check_dirs, find_inputs
 
     check_dirs(in_dir, out_dir, recursive=args.recursive)
@@ -257,6 +268,8 @@ def cmd_batch(args) -> int:
                 + f" in {s['seconds']:.1f} s")
         if "mean_mae" in s:
             line += f"; mean MAE {s['mean_mae']:.3f} deg"
+        if s.get("not_converged"):
+            line += f"; {s['not_converged']} vertex solve(s) did not converge (see the report)"
         _out(line)
         _out(f"report: {report_path}")
     if s["total"] == 0:

@@ -337,25 +337,32 @@ def apply_coord_rnn_denoising(ms, model=None, *, vertex_iterations=None, vertex_
         None: the shipped default model; a model name (``"scan"``); a path to a saved
         model; or a loaded model (anything with ``denoise``/``predict_normals``).
     vertex_iterations : int, optional
-        Iterations of the vertex update; None uses the model's own setting.
+        Iterations of the final vertex update; None uses the model's own
+        setting. Eq 13 steps, or with the solve the cap on its conjugate-gradient
+        iterations (see :meth:`meshlab_rnn.cascade.CascadeDenoiser.denoise`); 0 skips it.
     vertex_update : {"eq13", "solve"}, optional
         The final vertex update: the paper's Eq 13 iterations, or the converged
         least-squares fit (:func:`meshlab_rnn.vertex_update.solve_vertices`);
         None uses the model's own (validated) choice.
     fidelity : float, optional
         Fidelity weight of the ``"solve"`` update; None uses the model's own.
+        Refused when the final update is Eq 13 (it would have no effect).
     selected : bool
         Only move the vertices of the selected faces.
 
     Returns
     -------
     dict
-        ``moved_vertices``, ``max_displacement``, ``mean_displacement``, ``seconds``.
+        ``moved_vertices``, ``max_displacement``, ``mean_displacement``, ``seconds``,
+        and ``vertex_solve``: None when the final update was not the solve, else
+        its report (``converged``, ``iterations``, ``relative_residual``,
+        ``fallback``...; see :func:`meshlab_rnn.vertex_update.solve_vertices`).
 
     Raises
     ------
     ValueError
         Empty MeshSet, a mesh without triangles, an unknown model (``ModelError``),
+        an option the model's configuration would ignore,
         a mesh too large for the available memory (``MeshTooLargeError``, before any work).
     """
     t0 = time.perf_counter()
@@ -367,9 +374,14 @@ def apply_coord_rnn_denoising(ms, model=None, *, vertex_iterations=None, vertex_
     mask = _selection_mask(mesh, F, selected)
     from .routing import with_inference_params
 
+    from .vertex_update import solve_reports
+
     mdl = with_inference_params(resolve_model(model), vertex_update=vertex_update, fidelity=fidelity)
-    V_new = np.asarray(mdl.denoise(V, F, vertex_iterations=vertex_iterations), dtype=np.float64)
-    return _apply_moves(ms, V, V_new, mask, t0)
+    with solve_reports() as solves:
+        V_new = np.asarray(mdl.denoise(V, F, vertex_iterations=vertex_iterations), dtype=np.float64)
+    out = _apply_moves(ms, V, V_new, mask, t0)
+    out["vertex_solve"] = solves[-1] if solves else None
+    return out
 
 
 def compute_normal_rnn_per_face(ms, model=None, *, selected: bool = False) -> dict:

@@ -400,8 +400,30 @@ INFERENCE_PARAMS = ("vertex_update", "fidelity", "robust", "active_stages", "fin
                     "light_below", "light_stages", "light_fidelity")
 
 
+def _ignored(model, params: dict) -> dict:
+    """The settings of ``params`` that a cascade configured as ``model`` would not use, with the reason."""
+    solve = model.vertex_update == "solve"
+    light = model.light_below is not None
+    out = {}
+    if "fidelity" in params and not solve:
+        out["fidelity"] = "the final update is Eq 13 (it applies to vertex_update='solve')"
+    if "robust" in params and not solve and not light:
+        out["robust"] = "the final update is Eq 13 and there is no light-noise solve (it applies to vertex_update='solve')"
+    if "final_vertex_iterations" in params and solve:
+        out["final_vertex_iterations"] = ("the final update is the solve, which converges "
+                                          "(vertex_iterations caps its iterations)")
+    for k in ("light_stages", "light_fidelity"):
+        if k in params and not light:
+            out[k] = "the light-noise stop is off (light_below is None)"
+    return out
+
+
 def with_inference_params(model, **params):
     """A copy of a cascade or routed model with other inference settings; ``model`` is unchanged.
+
+    A setting that the resulting configuration would not use (for example
+    ``fidelity`` with the Eq 13 update) is refused rather than silently ignored;
+    for a routed model, one that no specialist would use.
 
     Parameters
     ----------
@@ -417,20 +439,30 @@ def with_inference_params(model, **params):
     Raises
     ------
     MeshValidationError
-        On an unknown or invalid setting.
+        On an unknown or invalid setting, or one the configuration ignores.
     """
-    import copy
-
     params = {k: v for k, v in params.items() if v is not None}
     unknown = sorted(set(params) - set(INFERENCE_PARAMS))
     if unknown:
         raise MeshValidationError(f"not an inference setting: {', '.join(unknown)} (one of {', '.join(INFERENCE_PARAMS)})")
     if not params:
         return model
+    out, ignored = _with_params(model, params)
+    if ignored:
+        raise MeshValidationError("; ".join(f"{k} has no effect on this model: {why}" for k, why in sorted(ignored.items())))
+    return out
+
+
+def _with_params(model, params: dict):
+    import copy
+
     out = copy.copy(model)
     if isinstance(model, RoutedDenoiser):
-        out.experts = {k: with_inference_params(m, **params) for k, m in model.experts.items()}
-        return out
+        parts = {k: _with_params(m, params) for k, m in model.experts.items()}
+        out.experts = {k: m for k, (m, _) in parts.items()}
+        ignored = [set(why) for _, why in parts.values()]
+        common = set.intersection(*ignored) if ignored else set()
+        return out, {k: next(why for _, why in parts.values() if k in why)[k] for k in common}
     out.set_params(**params)
     out._check_params()
-    return out
+    return out, _ignored(out, params)

@@ -24,6 +24,10 @@ reweighted least squares), so that a wrong target normal pulls less.
 
 from __future__ import annotations
 
+import contextlib
+import logging
+import threading
+
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import LinearOperator, cg
@@ -31,10 +35,42 @@ from scipy.sparse.linalg import LinearOperator, cg
 from .geometry import MeshContext
 from .validation import check_face_vectors, check_int, check_positive
 
-__all__ = ["update_vertices", "solve_vertices", "VERTEX_UPDATES"]
+__all__ = ["update_vertices", "solve_vertices", "solve_reports", "VERTEX_UPDATES"]
+
+log = logging.getLogger(__name__)
 
 #: Vertex-update methods a model or filter can name.
 VERTEX_UPDATES = ("eq13", "solve")
+
+_reports = threading.local()
+
+
+@contextlib.contextmanager
+def solve_reports():
+    """Collect the report of every :func:`solve_vertices` call made in this thread inside the block.
+
+    The filters and the batch use it to pass on what the solver said (converged
+    or not, a fallback) without changing what the models return.
+
+    Yields
+    ------
+    list of dict
+        Filled as the solves run; each entry as ``solve_vertices(..., return_info=True)`` returns.
+    """
+    outer = getattr(_reports, "stack", None)
+    _reports.stack = collected = []
+    try:
+        yield collected
+    finally:
+        _reports.stack = outer
+        if outer is not None:
+            outer.extend(collected)
+
+
+def _report(info: dict) -> None:
+    stack = getattr(_reports, "stack", None)
+    if stack is not None:
+        stack.append(info)
 
 
 def update_vertices(V, F, normals, *, iterations: int = 10, context: MeshContext | None = None) -> np.ndarray:
@@ -117,7 +153,8 @@ def solve_vertices(
     max_iterations: int = 500,
     start=None,
     context: MeshContext | None = None,
-) -> np.ndarray:
+    return_info: bool = False,
+):
     """Vertex positions that best match the target face normals (a converged Eq 13).
 
     Minimises ``sum_k r_k sum_{(i,j) in edges of f_k} (n_k . (v_i - v_j))^2
@@ -143,17 +180,30 @@ def solve_vertices(
     tol : float
         Relative residual at which conjugate gradients stop.
     max_iterations : int
-        Conjugate-gradient iterations per solve.
+        Cap on the conjugate-gradient iterations of each solve (each robust
+        round is one solve). Reaching it before ``tol`` is reported: a warning
+        in the log and ``converged=False`` in the info.
     start : array_like, shape (n, 3), optional
         Initial guess of the solver (for example a few Eq 13 steps from
         ``V``); default ``V``. It changes the speed, not the minimiser.
     context : MeshContext, optional
         Cached topology of ``F``.
+    return_info : bool
+        Also return the solver's report.
 
     Returns
     -------
-    numpy.ndarray, shape (n, 3), float64
+    X : numpy.ndarray, shape (n, 3), float64
         New vertex positions; ``V`` is not modified. Vertices without faces stay put.
+        If the solve gives non-finite positions (it cannot for this positive
+        definite system, barring overflow), ``X`` is a copy of ``V``: that
+        fallback is logged as a warning and reported as ``fallback="input"``.
+    info : dict
+        Only with ``return_info``: ``method`` ("solve"), ``converged`` (every
+        solve reached ``tol``), ``iterations`` (CG iterations, all rounds),
+        ``max_iterations``, ``relative_residual`` (of the last solve), ``tol``
+        and ``fallback`` (None, or "input" when the input was returned). The same
+        record goes to an enclosing :func:`solve_reports` block.
 
     Raises
     ------
@@ -168,8 +218,11 @@ def solve_vertices(
     tol = check_positive(tol, "tol")
     max_iterations = check_int(max_iterations, "max_iterations", minimum=1)
     n = ctx.n_vertices
+    info = {"method": "solve", "converged": True, "iterations": 0, "max_iterations": max_iterations,
+            "relative_residual": 0.0, "tol": tol, "fallback": None}
     if ctx.n_faces == 0 or n == 0:
-        return X0
+        _report(info)
+        return (X0, info) if return_info else X0
     # Solve in coordinates relative to the centroid and the mesh size, so that
     # the CG tolerance means the same at any scale and position.
     centre = X0.mean(axis=0)
@@ -187,7 +240,16 @@ def solve_vertices(
         # (the normals mix them), so inverting the block converges several times faster than the diagonal.
         inv = np.linalg.inv(blocks)
         M = LinearOperator(H.shape, matvec=lambda r: np.matmul(inv, r.reshape(-1, 3, 1)).ravel(), dtype=np.float64)
-        Y, _info = cg(H, rhs, x0=Y, rtol=tol, atol=0.0, maxiter=max_iterations, M=M)
+        its = [0]
+
+        def count(_xk, its=its):
+            its[0] += 1
+
+        Y, flag = cg(H, rhs, x0=Y, rtol=tol, atol=0.0, maxiter=max_iterations, M=M, callback=count)
+        info["iterations"] += its[0]
+        info["relative_residual"] = float(np.linalg.norm(H @ Y - rhs) / (np.linalg.norm(rhs) or 1.0))
+        if flag != 0:  # flag > 0: the iteration cap was reached before tol (< 0 cannot happen for SPD input)
+            info["converged"] = False
         if robust:
             P = Y.reshape(n, 3)
             E = P[ctx.F[:, [1, 2, 0]]] - P[ctx.F]  # (m, 3 edges, 3)
@@ -196,6 +258,13 @@ def solve_vertices(
             weight = 1.0 / (1.0 + (misfit / scale) ** 2)
     X = Y.reshape(n, 3) * size + centre
     X[count == 0] = X0[count == 0]
-    if not np.isfinite(X).all():  # cannot happen for an SPD system; never hand out NaN
-        return X0
-    return X
+    if not info["converged"]:
+        log.warning(
+            "vertex solve did not converge in %d conjugate-gradient iterations (relative residual %.2g, tol %.2g); "
+            "the result is the last iterate", max_iterations, info["relative_residual"], tol,
+        )
+    if not np.isfinite(X).all():  # should not happen for an SPD system; never hand out NaN, and say so
+        log.warning("vertex solve gave non-finite positions; returning the input positions unchanged")
+        X, info["fallback"], info["converged"] = X0, "input", False
+    _report(info)
+    return (X, info) if return_info else X

@@ -176,3 +176,39 @@ def test_solve_unreferenced_vertex_stays_put():
     out = solve_vertices(V, F, face_normals(V, F))
     np.testing.assert_array_equal(out[-1], V[-1])
     assert np.isfinite(out).all()
+
+
+def test_solve_reports_convergence_and_the_iteration_cap(caplog):
+    # Issue 19: CG's convergence flag was discarded.
+    from meshlab_rnn.noise import gaussian_noise
+    from meshlab_rnn.vertex_update import solve_reports
+
+    V, F = icosphere(3)
+    Vn = gaussian_noise(V, F, level=0.3, seed=1)
+    target = face_normals(V, F)
+    X, info = solve_vertices(Vn, F, target, return_info=True)
+    assert info["converged"] and info["fallback"] is None and 1 < info["iterations"] < 500
+    assert info["relative_residual"] <= info["tol"] == 1e-7
+    np.testing.assert_array_equal(X, solve_vertices(Vn, F, target))  # the info does not change the result
+    with caplog.at_level("WARNING", logger="meshlab_rnn.vertex_update"), solve_reports() as seen:
+        X2, capped = solve_vertices(Vn, F, target, max_iterations=2, return_info=True)
+    assert not capped["converged"] and capped["iterations"] == 2 and capped["relative_residual"] > 1e-7
+    assert seen == [capped]
+    assert "did not converge in 2 conjugate-gradient iterations" in caplog.text
+    assert np.abs(X2 - X).max() > 1e-6  # the cap changed the result: it is not a no-op
+
+
+def test_solve_says_when_it_falls_back_to_the_input(monkeypatch, caplog):
+    # Issue 19: a non-finite result quietly returned the unchanged input.
+    import meshlab_rnn.vertex_update as vu
+
+    def broken_cg(A, b, x0=None, **kw):
+        return np.full_like(b, np.nan), 0
+
+    monkeypatch.setattr(vu, "cg", broken_cg)
+    V, F = icosphere(1)
+    with caplog.at_level("WARNING", logger="meshlab_rnn.vertex_update"):
+        X, info = solve_vertices(V + 0.01, F, face_normals(V, F), return_info=True)
+    np.testing.assert_array_equal(X, V + 0.01)
+    assert info["fallback"] == "input" and info["converged"] is False
+    assert "returning the input positions unchanged" in caplog.text
