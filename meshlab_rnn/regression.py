@@ -332,8 +332,11 @@ class RNNRegressor(BaseEstimator):
         d_in = n_features_in if est.reading == "full" else 3
         expect = {"U": (est.hidden, d_in), "W": (est.hidden, est.hidden), "b": (est.hidden,), "V": (3, est.hidden)}
         for k, shape in expect.items():
-            if w[k].shape != shape or not np.isfinite(w[k]).all():
-                raise MeshValidationError(f"weight {k} has shape {w[k].shape}, expected {shape} (finite)")
+            if w[k].shape != shape:
+                raise MeshValidationError(f"weight {k} has shape {w[k].shape}, expected {shape}")
+            bad = int((~np.isfinite(w[k])).sum())
+            if bad:
+                raise MeshValidationError(f"weight {k} has {bad} NaN or inf value(s) of {w[k].size}")
         est.weights_ = w
         est.n_features_in_ = int(n_features_in)
         return est

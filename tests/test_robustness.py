@@ -538,7 +538,9 @@ def test_models_that_cannot_be_used(tmp_path, tiny_model, capsys):
         rc = main(["apply", str(src), str(out), "--model", str(tmp_path / name)])
         line = _one_error_line(capsys.readouterr().err)
         assert rc == 2 and not out.exists(), line
-        assert name in line or "NaN" in line, line
+        assert name in line, line
+        if name == "nan_weights.npz":  # the fault is named (it read "has shape (10, 10), expected (10, 10)")
+            assert "corrupt or incompatible: weight W has 100 NaN or inf value(s) of 100" in line, line
         if name == "wrong_version.npz":
             assert "format version 999" in line
 
