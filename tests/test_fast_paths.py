@@ -18,6 +18,35 @@ from meshlab_rnn.noise import gaussian_noise
 from meshlab_rnn.normal_filters import FilterBank
 
 
+def _kernels_or_fail():
+    """The compiled kernels; a test that needs them skips only where numba is absent or disabled.
+
+    numba is a required dependency: where it is installed and enabled, a failed
+    compile fails the test instead of passing as "numba is not installed".
+    """
+    import importlib.util
+
+    from meshlab_rnn import _jit
+
+    k = _jit.kernels()
+    if k is not None:
+        return k
+    if importlib.util.find_spec("numba") is None:
+        pytest.skip("numba is not installed: only the numpy path exists")
+    if not _jit.jit_enabled():
+        pytest.skip("MESHLAB_RNN_JIT disables the compiled kernels")
+    pytest.fail("numba is installed but the compiled filter kernels are unavailable: the compile failed "
+                "(see the warning of meshlab_rnn._jit)")
+
+
+def _count_kernel_calls(k, monkeypatch) -> list:
+    calls = []
+    for name in ("range_pass", "spatial_pass"):
+        real = getattr(k, name)
+        monkeypatch.setattr(k, name, lambda *a, _real=real, _name=name, **kw: calls.append(_name) or _real(*a, **kw))
+    return calls
+
+
 @pytest.fixture(scope="module")
 def noisy():
     V, F = box(7)
@@ -55,6 +84,7 @@ def test_ring_pairs_spread_a_symmetric_value_to_both_entries(noisy):
 def test_float32_filters_match_the_float64_formula(noisy, kind, jit, monkeypatch):
     import meshlab_rnn.normal_filters as nf
 
+    calls = _count_kernel_calls(_kernels_or_fail(), monkeypatch)
     monkeypatch.setenv("MESHLAB_RNN_JIT", jit)  # the compiled kernels and the numpy path
     monkeypatch.setattr(nf, "_JIT_MIN_NNZ", 0)
     V, F = noisy
@@ -78,6 +108,8 @@ def test_float32_filters_match_the_float64_formula(noisy, kind, jit, monkeypatch
     assert out.dtype == np.float64
     np.testing.assert_allclose(out, ref, atol=2e-6)
     np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1.0, atol=1e-12)
+    # [jit=1] ran the compiled passes (one per iteration and filter), [jit=0] never did
+    assert (len(calls) >= 4) if jit == "1" else calls == []
 
 
 def test_filter_does_not_modify_float32_input(noisy):
@@ -194,14 +226,14 @@ def test_compiled_filters_match_the_numpy_path(noisy, kind, threads, monkeypatch
     from meshlab_rnn import _jit
     import meshlab_rnn.normal_filters as nf
 
-    if _jit.kernels() is None:
-        pytest.skip("numba is not installed: only the numpy path exists")
+    calls = _count_kernel_calls(_kernels_or_fail(), monkeypatch)
     V, F = noisy
     N = face_normals(V, F)
     monkeypatch.setattr(nf, "_JIT_THREAD_MIN_NNZ", 0)
     monkeypatch.setattr(nf, "_JIT_MIN_NNZ", 0)
     monkeypatch.setenv("MESHLAB_RNN_THREADS", threads)
     compiled = _filtered(V, F, kind, N)
+    assert calls, "the compiled path did not run"
     monkeypatch.setenv("MESHLAB_RNN_JIT", "0")
     assert _jit.kernels() is None
     np.testing.assert_allclose(compiled, _filtered(V, F, kind, N), atol=1e-6)
@@ -210,9 +242,7 @@ def test_compiled_filters_match_the_numpy_path(noisy, kind, threads, monkeypatch
 def test_compiled_filter_gives_zero_for_a_face_without_weight(monkeypatch):
     from meshlab_rnn import _jit
 
-    k = _jit.kernels()
-    if k is None:
-        pytest.skip("numba is not installed")
+    k = _kernels_or_fail()
     indptr = np.array([0, 1, 2], np.int32)
     indices = np.array([0, 1], np.int32)
     ws = np.array([1.0, 0.0], np.float32)  # face 1 has no weight at all
@@ -237,6 +267,20 @@ def test_kernels_fall_back_to_numpy(failure, monkeypatch, caplog):
         assert _jit.kernels() is None
     # A missing numba is normal (an optional speed-up); a failed compile is worth a warning.
     assert ("compile failed" in caplog.text) == isinstance(failure, RuntimeError)
+
+
+def test_a_failed_compile_fails_the_fast_path_tests(monkeypatch):
+    # Issue 19: a broken build passed as "numba is not installed" (numba is a required dependency).
+    from meshlab_rnn import _jit
+
+    def broken():
+        raise RuntimeError("compile failed")
+
+    monkeypatch.setenv("MESHLAB_RNN_JIT", "1")
+    monkeypatch.setattr(_jit, "_state", {})
+    monkeypatch.setattr(_jit, "_build", broken)
+    with pytest.raises(pytest.fail.Exception, match="the compile failed"):
+        _kernels_or_fail()
 
 
 def test_gaussian_chain_is_the_descriptors_sigma_inf_member(noisy):
