@@ -139,12 +139,26 @@ def _ensure_compact(mesh) -> None:
         mesh.compact()
 
 
-def _mesh_arrays(mesh, what: str = "mesh") -> tuple[np.ndarray, np.ndarray]:
-    """(V float64, F int64) of a pymeshlab.Mesh, raising ValueError for meshes without triangles."""
+def _mesh_arrays(mesh, what: str = "mesh", *, read_only: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(V float64, F int64) of a pymeshlab.Mesh, raising ValueError for meshes without triangles.
+
+    A mesh holding deleted elements must be compacted to be read, which renumbers
+    its vertices: a filter that writes the mesh does that (documented); with
+    ``read_only`` (the ``get_*`` filters, a reference mesh) a copy in a scratch
+    MeshSet is compacted instead, and the caller's mesh and MeshSet stay as they were.
+    """
     if mesh.face_number() == 0:
         kind = "a point cloud" if mesh.vertex_number() else "empty"
         raise MeshValidationError(f"{what} {mesh.label()!r} (id {mesh.id()}) has no triangles: it is {kind}")
-    _ensure_compact(mesh)
+    scratch = None
+    if read_only:
+        if not mesh.is_compact():
+            scratch = _pymeshlab().MeshSet()  # kept alive until the arrays are copied out
+            scratch.add_mesh(mesh, "mrnn_readonly_copy")
+            mesh = scratch.current_mesh()
+            mesh.compact()
+    else:
+        _ensure_compact(mesh)
     V = np.array(mesh.vertex_matrix(), dtype=np.float64)
     F = np.array(mesh.face_matrix(), dtype=np.int64)
     if not np.isfinite(V).all():
@@ -630,13 +644,13 @@ def apply_coord_guided_normal_denoising(
     return _classical(ms, denoise_gnf, sigma_s, sigma_r, normal_iterations, vertex_iterations, selected)
 
 
-def _angular_errors_vs(ms, reference_mesh) -> np.ndarray:
+def _angular_errors_vs(ms, reference_mesh, *, write: bool = False) -> np.ndarray:
     from .metrics import angular_errors
 
     mesh = _check_meshset(ms)
     ref_id = _check_mesh_id(ms, reference_mesh)
-    V, F = _mesh_arrays(mesh)
-    Vr, Fr = _mesh_arrays(ms.mesh(ref_id), "reference mesh")
+    V, F = _mesh_arrays(mesh, read_only=not write)
+    Vr, Fr = _mesh_arrays(ms.mesh(ref_id), "reference mesh", read_only=True)
     if Vr.shape != V.shape or Fr.shape != F.shape or not np.array_equal(Fr, F):
         raise MeshValidationError(
             f"the angular error needs the same connectivity: current mesh has {V.shape[0]} vertices and "
@@ -700,8 +714,8 @@ def get_symmetric_hausdorff_distance(ms, *, reference_mesh: int, sampled: bool =
 
     mesh = _check_meshset(ms)
     ref_id = _check_mesh_id(ms, reference_mesh)
-    V, F = _mesh_arrays(mesh)
-    Vr, Fr = _mesh_arrays(ms.mesh(ref_id), "reference mesh")
+    V, F = _mesh_arrays(mesh, read_only=True)
+    Vr, Fr = _mesh_arrays(ms.mesh(ref_id), "reference mesh", read_only=True)
     out = {"vertex_hausdorff": vertex_hausdorff(V, Vr)}
     if sampled:
         out["surface_hausdorff"] = surface_hausdorff(V, F, Vr, Fr, samples=samples)
@@ -744,7 +758,7 @@ def compute_scalar_angular_error_per_face(
     """
     from .metrics import _summary
 
-    e = _angular_errors_vs(ms, reference_mesh)
+    e = _angular_errors_vs(ms, reference_mesh, write=True)
     out = _summary(e)
     _write_face_quality(ms, np.nan_to_num(e, nan=0.0))  # a face without a reference normal: quality 0
     top = out["max"] if max_angle is None else check_nonnegative(max_angle, "max_angle")

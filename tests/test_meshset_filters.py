@@ -10,7 +10,7 @@ from model_fixtures import tiny_cascade, tiny_model_path  # noqa: F401
 
 from meshlab_rnn import meshset_filters as mf
 from meshlab_rnn.geometry import face_normals
-from meshlab_rnn.metrics import angular_errors
+from meshlab_rnn.metrics import angular_errors, mean_angular_error, vertex_hausdorff
 from meshlab_rnn.noise import gaussian_noise
 from meshlab_rnn.shapes import icosphere
 
@@ -362,3 +362,32 @@ def test_vertex_writes_keep_mesh_count_and_current_id():
     assert ms.mesh_number() == 2 and ms.current_mesh_id() == 0
     assert ms.mesh_id_exists(1) and ms.mesh(1).label() == "noisy"
     np.testing.assert_array_equal(ms.mesh(1).vertex_matrix(), Vn)
+
+
+def test_get_filters_leave_the_meshset_as_it_was(monkeypatch):
+    # Issue 19: _ensure_compact compacted (renumbered) the current and the reference mesh in get_* filters.
+    ms, V, Vn, F = _noisy_meshset()  # current: the noisy mesh; 0 is the clean one
+    cid, n = ms.current_mesh_id(), ms.mesh_number()
+    before = {i: (ms.mesh(i).label(), np.array(ms.mesh(i).vertex_matrix())) for i in _ids(ms)}
+    compacted = []
+    real_compact = pymeshlab.Mesh.compact
+    # pretend every mesh holds deleted elements; record which meshes get compacted
+    monkeypatch.setattr(pymeshlab.Mesh, "is_compact", lambda self: False)
+    monkeypatch.setattr(pymeshlab.Mesh, "compact", lambda self: compacted.append(self.label()) or real_compact(self))
+    mae = mf.get_mean_angular_error(ms, reference_mesh=0)
+    h = mf.get_symmetric_hausdorff_distance(ms, reference_mesh=0, sampled=False)
+    assert set(compacted) == {"mrnn_readonly_copy"}  # only scratch copies, never the caller's meshes
+    assert mae["mean"] == pytest.approx(mean_angular_error(Vn, F, V), abs=1e-9)
+    assert h["vertex_hausdorff"] == pytest.approx(vertex_hausdorff(Vn, V), abs=1e-12)
+    assert (ms.current_mesh_id(), ms.mesh_number()) == (cid, n)
+    for i, (label, Vi) in before.items():
+        assert ms.mesh(i).label() == label
+        np.testing.assert_array_equal(ms.mesh(i).vertex_matrix(), Vi)
+    # a filter that writes the current mesh compacts it (documented), and leaves the reference alone
+    compacted.clear()
+    mf.compute_scalar_angular_error_per_face(ms, reference_mesh=0, colorize=False)
+    assert "noisy" in compacted and "clean" not in compacted and "mrnn_readonly_copy" in compacted
+
+
+def _ids(ms):
+    return [i for i in range(ms.mesh_number() + 8) if ms.mesh_id_exists(i)]
