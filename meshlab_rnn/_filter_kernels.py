@@ -5,12 +5,11 @@ Each kernel computes, per face ``i`` of a CSR neighbourhood, the float32 sum
 and order of the numpy path in :mod:`meshlab_rnn.normal_filters`.
 """
 
-import numba
 import numpy as np
 from numba import njit, prange
 
-# Safe when several Python threads (a Dask worker's) filter at once; set before the first parallel call.
-numba.config.THREADING_LAYER = "threadsafe"
+# numba's threading layer is left to the process (NUMBA_THREADING_LAYER, or numba's own choice):
+# meshlab_rnn._jit serialises the calls when numba picked the one layer that is not thread-safe.
 
 _OPTS = dict(parallel=True, cache=True, nogil=True, fastmath=False, error_model="numpy")
 

@@ -19,6 +19,7 @@ run on a machine pays the compile (a second or two).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import threading
@@ -37,9 +38,20 @@ def jit_enabled() -> bool:
     return os.environ.get("MESHLAB_RNN_JIT", "1").strip().lower() not in ("0", "false", "no", "off")
 
 
-def _build():
+#: numba's notice that it will not use an old TBB (it then picks OpenMP or workqueue): not ours to show.
+_TBB_NOTICE = r"The TBB threading layer requires TBB version"
+
+
+@contextlib.contextmanager
+def _quiet_tbb_notice():
+    """Hide numba's old-TBB notice, and only it: every other warning still reaches the user."""
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # e.g. numba's notice about an old TBB it will not use
+        warnings.filterwarnings("ignore", message=_TBB_NOTICE)
+        yield
+
+
+def _build():
+    with _quiet_tbb_notice():
         import numba
 
         from . import _filter_kernels
@@ -52,23 +64,33 @@ class _Kernels:
     def __init__(self, numba, module):
         self._numba = numba
         self._k = module
+        self._guard = contextlib.nullcontext()
+
+    def _after_first_call(self) -> None:
+        # numba's "workqueue" layer (chosen when neither TBB nor OpenMP loads) aborts on
+        # concurrent parallel calls from several Python threads (a Dask worker's): serialise then.
+        if self._numba.threading_layer() == "workqueue":
+            self._guard = threading.Lock()
 
     def _threads(self, n: int) -> None:
         self._numba.set_num_threads(max(1, min(int(n), self._numba.config.NUMBA_NUM_THREADS)))
 
     def range_pass(self, indptr, indices, ws, X, S, coef, out, *, threads: int):
-        self._threads(threads)
-        self._k.range_pass(indptr, indices, ws, X, S, coef, out)
+        with self._guard:
+            self._threads(threads)
+            self._k.range_pass(indptr, indices, ws, X, S, coef, out)
         return out
 
     def spatial_pass(self, indptr, indices, ws, X, out, *, threads: int):
-        self._threads(threads)
-        self._k.spatial_pass(indptr, indices, ws, X, out)
+        with self._guard:
+            self._threads(threads)
+            self._k.spatial_pass(indptr, indices, ws, X, out)
         return out
 
     def centroid_dist2(self, indptr, indices, C, scale2, out, *, threads: int):
-        self._threads(threads)
-        self._k.centroid_dist2(indptr, indices, C, float(scale2), out)
+        with self._guard:
+            self._threads(threads)
+            self._k.centroid_dist2(indptr, indices, C, float(scale2), out)
         return out
 
 
@@ -97,9 +119,9 @@ def kernels() -> _Kernels | None:
         if "kernels" not in _state:
             try:
                 k = _Kernels(*_build())
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
+                with _quiet_tbb_notice():  # the threading layer starts on the first parallel call
                     _smoke(k)
+                k._after_first_call()
             except ImportError:
                 k = None
             except Exception as exc:  # any compile or threading-layer failure: the numpy path still works

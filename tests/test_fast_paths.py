@@ -393,3 +393,70 @@ def test_trusted_view_is_read_only_and_checked_once():
     bad[0, 0] = np.nan
     with pytest.raises(MeshValidationError):
         ctx.trust(bad)
+
+
+_LAYER_SCRIPT = r"""
+import sys, threading
+import numba
+import numpy as np
+before = numba.config.THREADING_LAYER
+from meshlab_rnn import _jit
+import meshlab_rnn._filter_kernels  # noqa: F401
+assert numba.config.THREADING_LAYER == before, (before, numba.config.THREADING_LAYER)
+k = _jit.kernels()
+assert k is not None
+layer = numba.threading_layer()
+serial = not isinstance(k._guard, type(__import__("contextlib").nullcontext()))
+indptr = np.arange(0, 2001, 2, dtype=np.int32)
+indices = np.repeat(np.arange(1000, dtype=np.int32), 2)
+ws = np.ones(2000, np.float32)
+X = np.tile(np.float32([0, 0, 2]), (1000, 1))
+errors = []
+def work():
+    for _ in range(20):
+        out = np.zeros_like(X)
+        k.spatial_pass(indptr, indices, ws, X, out, threads=2)
+        if not np.array_equal(out, np.tile(np.float32([0, 0, 1]), (1000, 1))):
+            errors.append("wrong")
+ts = [threading.Thread(target=work) for _ in range(4)]
+[t.start() for t in ts]
+[t.join() for t in ts]
+print(before, layer, serial, len(errors))
+"""
+
+
+@pytest.mark.parametrize("layer", [None, "workqueue"])
+def test_importing_the_kernels_leaves_numbas_threading_layer_alone(layer):
+    # Issue 19: _filter_kernels set numba.config.THREADING_LAYER = "threadsafe" for the whole process.
+    _kernels_or_fail()
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_THREADING_LAYER"}
+    if layer:
+        env["NUMBA_THREADING_LAYER"] = layer
+    r = subprocess.run([sys.executable, "-c", _LAYER_SCRIPT], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    before, used, serial, errors = r.stdout.split()
+    assert before == (layer or "default") and errors == "0"
+    # the one layer that is not thread-safe is used one call at a time; the others run concurrently
+    assert serial == str(used == "workqueue")
+    if layer:
+        assert used == "workqueue"
+
+
+def test_only_numbas_tbb_notice_is_hidden(monkeypatch):
+    # Issue 19: _jit suppressed every warning around the import and the first compile.
+    import warnings
+
+    from meshlab_rnn import _jit
+
+    _kernels_or_fail()
+
+    def smoke(k):
+        warnings.warn("The TBB threading layer requires TBB version 2021 update 6 or later", UserWarning)
+        warnings.warn("something the user should see", UserWarning)
+
+    monkeypatch.setattr(_jit, "_state", {})
+    monkeypatch.setattr(_jit, "_smoke", smoke)
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        assert _jit.kernels() is not None
+    assert [str(w.message) for w in seen] == ["something the user should see"]
