@@ -22,6 +22,7 @@ torch is imported only inside :meth:`RNNRegressor.fit`.
 from __future__ import annotations
 
 import logging
+import math
 
 import numpy as np
 from sklearn.base import BaseEstimator
@@ -222,9 +223,10 @@ class RNNRegressor(BaseEstimator):
         n_test = int(round(self.test_fraction * n)) if n >= 10 else 0
         val, test, train = perm[:n_val], perm[n_val : n_val + n_test], perm[n_val + n_test :]
 
-        torch.manual_seed(int(rng.integers(2**31)))
+        # A local generator: the caller's global torch random state is neither reseeded nor advanced.
+        gen = torch.Generator().manual_seed(int(rng.integers(2**31)))
         d_in = X.shape[1] if self.reading == "full" else 3
-        model = _TorchRNN(d_in, self.hidden, self.reading, self.steps, bool(self.residual))
+        model = _TorchRNN(d_in, self.hidden, self.reading, self.steps, bool(self.residual), generator=gen)
         opt = torch.optim.Adam(model.parameters(), lr=self.learning_rate)
         sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.3, patience=1)
         Xt = torch.as_tensor(X, dtype=torch.float32)
@@ -348,13 +350,21 @@ def _torch_module():
     class TorchRNN(torch.nn.Module):
         """The same network as :func:`rnn_forward`, in torch, for training."""
 
-        def __init__(self, d_in: int, hidden: int, reading: str, steps: int, residual: bool = False):
+        def __init__(self, d_in: int, hidden: int, reading: str, steps: int, residual: bool = False, generator=None):
             super().__init__()
             self.reading, self.steps, self.residual = reading, steps, residual
-            self.U = torch.nn.Linear(d_in, hidden, bias=True)  # U x + b
-            self.W = torch.nn.Linear(hidden, hidden, bias=False)
-            self.V = torch.nn.Linear(hidden, 3, bias=False)
-            torch.nn.init.orthogonal_(self.W.weight, gain=0.5)
+            # Built on the meta device (no random draw), then initialised from ``generator``
+            # as torch.nn.Linear would be, with W orthogonal.
+            self.U = torch.nn.Linear(d_in, hidden, bias=True, device="meta")  # U x + b
+            self.W = torch.nn.Linear(hidden, hidden, bias=False, device="meta")
+            self.V = torch.nn.Linear(hidden, 3, bias=False, device="meta")
+            self.to_empty(device="cpu")
+            init = torch.nn.init
+            with torch.no_grad():
+                init.kaiming_uniform_(self.U.weight, a=math.sqrt(5), generator=generator)
+                init.uniform_(self.U.bias, -1 / math.sqrt(d_in), 1 / math.sqrt(d_in), generator=generator)
+                init.orthogonal_(self.W.weight, gain=0.5, generator=generator)
+                init.kaiming_uniform_(self.V.weight, a=math.sqrt(5), generator=generator)
 
         def forward(self, X):
             xs = [X] * self.steps if self.reading == "full" else list(X.split(3, dim=1))
@@ -382,5 +392,5 @@ def _torch_module():
     return TorchRNN
 
 
-def _TorchRNN(d_in, hidden, reading, steps, residual=False):  # noqa: N802 - a factory for the lazily built class
-    return _torch_module()(d_in, hidden, reading, steps, residual)
+def _TorchRNN(d_in, hidden, reading, steps, residual=False, generator=None):  # noqa: N802 - a factory for the lazily built class
+    return _torch_module()(d_in, hidden, reading, steps, residual, generator)

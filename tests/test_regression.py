@@ -99,3 +99,30 @@ def test_from_weights_checks_shapes():
     assert est.predict(np.ones((2, 6))).shape == (2, 3)  # zero output falls back to +z, never NaN
     with pytest.raises(MeshValidationError):
         RNNRegressor.from_weights({**w, "W": np.zeros((9, 9))}, n_features_in=6)
+
+
+def test_fit_leaves_torchs_global_generator_alone_and_is_deterministic_per_seed():
+    # Issue 19: fit reseeded torch's global random generator (torch.manual_seed).
+    X, y = _data(n=300)
+    torch.manual_seed(1234)
+    state = torch.get_rng_state()
+    a = RNNRegressor(hidden=6, max_epochs=3, random_state=7).fit(X, y)
+    assert torch.equal(torch.get_rng_state(), state)  # neither reseeded nor advanced
+    torch.manual_seed(99)  # another global state: the same seed still gives the same network
+    b = RNNRegressor(hidden=6, max_epochs=3, random_state=7).fit(X, y)
+    c = RNNRegressor(hidden=6, max_epochs=3, random_state=8).fit(X, y)
+    for k in a.weights_:
+        np.testing.assert_array_equal(a.weights_[k], b.weights_[k])
+    assert not np.array_equal(a.weights_["U"], c.weights_["U"])
+
+
+def test_network_initialisation_is_torchs_linear_with_an_orthogonal_feedback():
+    from meshlab_rnn.regression import _TorchRNN
+
+    g = torch.Generator().manual_seed(0)
+    net = _TorchRNN(12, 10, "full", 3, generator=g)
+    U, b, W, V = net.U.weight, net.U.bias, net.W.weight, net.V.weight
+    bound = 1 / np.sqrt(12)  # kaiming_uniform(a=sqrt 5) = U(-1/sqrt(fan_in), 1/sqrt(fan_in))
+    assert U.abs().max() <= bound and b.abs().max() <= bound and V.abs().max() <= 1 / np.sqrt(10)
+    assert U.std() > 0.4 * bound  # drawn, not zero (a uniform's std is 0.577 of its bound)
+    np.testing.assert_allclose((W @ W.T).detach().numpy(), 0.25 * np.eye(10), atol=1e-5)  # gain 0.5
