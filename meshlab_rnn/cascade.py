@@ -753,15 +753,22 @@ def read_model_file(path) -> tuple:
     ------
     ModelError
         If the file is missing, not an npz, or has no readable metadata.
+    OSError
+        If the file exists but cannot be read (for example ``PermissionError``).
     """
+    import zipfile
+    import zlib
+
     name = getattr(path, "name", path)
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
     except FileNotFoundError:
         raise ModelError(f"model file not found: {name}") from None
-    except Exception as exc:  # zipfile.BadZipFile, ValueError, EOFError, OSError ...
+    except (zipfile.BadZipFile, zlib.error, EOFError, ValueError) as exc:  # what a file that is not an npz raises
         raise ModelError(f"cannot read model {name}: not a valid model file ({type(exc).__name__})") from None
+    # Any other error (PermissionError and other OSErrors, MemoryError) is not about the file's
+    # content and propagates as it is.
     try:
         card = json.loads(bytes(arrays["metadata"].astype(np.uint8)).decode("utf-8"))
     except (KeyError, TypeError, ValueError, UnicodeDecodeError) as exc:

@@ -260,6 +260,21 @@ def default_models() -> list:
     return [n for n in ("default", "scan") if n in names]
 
 
+#: What a benchmark case may fail with and still let the others run: invalid or unreadable
+#: input (MeshValidationError and ModelError are ValueErrors), I/O, memory, a numerical failure.
+CASE_ERRORS = (ValueError, OSError, MemoryError, ArithmeticError, RuntimeError)
+
+
+def _card_summary(model) -> dict:
+    """Stage count and parameters of a cascade, per specialist for a routed model (for the report)."""
+    card = model.model_card() if hasattr(model, "model_card") else {}
+    if "experts" in card:
+        return {"experts": {k: {"n_stages": len(c["stages"]), "params": c["params"]} for k, c in card["experts"].items()}}
+    if "stages" in card:
+        return {"n_stages": len(card["stages"]), "params": card.get("params", {})}
+    return {}
+
+
 def build_methods(methods=None, models=None) -> list[Method]:
     """The denoisers to run, in table order.
 
@@ -310,10 +325,7 @@ def build_methods(methods=None, models=None) -> list[Method]:
             digest = _model_digest(spec)
             if digest:
                 card["sha256"] = digest
-            try:
-                card.update(n_stages=len(model.stages_), params=model.model_card().get("params", {}))
-            except Exception:  # noqa: BLE001 - the card is informative only
-                pass
+            card.update(_card_summary(model))
             out.append(Method(key, label, "rnn", fn, {"model": str(spec)} | card,
                               "learned cascade (RNN normal regression stages + the model's vertex update)",
                               oracle=getattr(model, "update_to", None)))
@@ -1228,17 +1240,15 @@ def evaluate(data, out, *, methods=None, models=None, cases=None, tables="auto",
                "paper_row": case.paper_row, "source": case.source}
         try:
             Vc, Fc, results, outs = _run_case(case, meth, report, labels, descriptions, samples, case.name in keep_for)
-        except Exception as exc:  # noqa: BLE001 - one broken case must not stop the benchmark
-            log.warning("case %s failed (%s); retrying once", case.name, " ".join(str(exc).split()))
-            try:
-                Vc, Fc, results, outs = _run_case(case, meth, report, labels, descriptions, samples,
-                                                  case.name in keep_for)
-            except Exception as exc2:  # noqa: BLE001
-                log.error("case %s failed: %s", case.name, exc2, exc_info=log.isEnabledFor(logging.DEBUG))
-                rec["error"] = " ".join(str(exc2).split()) or type(exc2).__name__
-                report["failed"].append({"case": case.name, "error": rec["error"]})
-                report["cases"].append(rec)
-                continue
+        except CASE_ERRORS as exc:
+            # One broken case (a bad file, a refused mesh, a failed solve) is recorded in the report and the
+            # benchmark goes on; it is not retried, which would hide a flaky failure and time a warmer
+            # second run. A programming error (TypeError, KeyError ...) stops the benchmark.
+            log.error("case %s failed: %s: %s", case.name, type(exc).__name__, exc, exc_info=log.isEnabledFor(logging.DEBUG))
+            rec["error"] = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+            report["failed"].append({"case": case.name, "error": rec["error"]})
+            report["cases"].append(rec)
+            continue
         rec.update(faces=int(Fc.shape[0]), vertices=int(Vc.shape[0]),
                    diag=float(np.linalg.norm(np.ptp(Vc, axis=0))), results=results)
         rec["paper"] = paper_columns(tab, case.paper_row)

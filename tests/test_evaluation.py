@@ -362,3 +362,37 @@ def test_markdown_leads_with_the_compact_table(bench):
     header = next(line for line in lead.splitlines() if line.startswith("| case |"))
     assert len(header.split("|")) - 2 <= 10
     assert "```bash\n" in md  # the regeneration command is a runnable shell block
+
+
+def test_a_failed_case_is_recorded_once_and_not_retried(tmp_path, monkeypatch):
+    # Issue 19: a failed case was retried once, silently (hiding a flaky failure, timing a warm run).
+    data = _write_cases(tmp_path)
+    calls = []
+    real = ev._run_case
+
+    def flaky(case, *a, **kw):
+        calls.append(case.name)
+        if case.name == "cube_n3" and calls.count("cube_n3") == 1:
+            raise RuntimeError("transient failure")
+        return real(case, *a, **kw)
+
+    monkeypatch.setattr(ev, "_run_case", flaky)
+    report = ev.evaluate(data, tmp_path / "out", methods=["bnf"], models=[], quick=True, images=False)
+    assert calls == ["cube_n3", "sphere_n2"]
+    assert report["failed"] == [{"case": "cube_n3", "error": "RuntimeError: transient failure"}]
+    # a programming error is not a broken case: it stops the benchmark
+    monkeypatch.setattr(ev, "_run_case", lambda *a, **kw: {}["missing"])
+    with pytest.raises(KeyError):
+        ev.evaluate(data, tmp_path / "out2", methods=["bnf"], models=[], quick=True, images=False)
+
+
+def test_routed_model_card_reaches_the_report():
+    # Issue 19: an `except Exception: pass` dropped the card of a routed model (it has no stages_).
+    from meshlab_rnn.models import load_model
+
+    (m,) = [x for x in ev.build_methods(["rnn"], models=["default"]) if x.kind == "rnn"]
+    experts = load_model(None).experts
+    assert set(m.params["experts"]) == set(experts)
+    for name, card in m.params["experts"].items():
+        assert card["n_stages"] == len(experts[name].stages_)
+        assert card["params"]["vertex_update"] == experts[name].vertex_update

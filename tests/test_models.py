@@ -65,3 +65,25 @@ def test_unknown_name_and_path():
 
     assert isinstance(load_model(None), RoutedDenoiser)
     assert all(isinstance(m, CascadeDenoiser) for m in load_model(None).experts.values())
+
+
+@pytest.mark.parametrize("error", [PermissionError(13, "Permission denied", "m.npz"), MemoryError("out of memory")])
+def test_an_unreadable_model_file_is_not_called_invalid(error, monkeypatch, tmp_path):
+    # Issue 19: a PermissionError or MemoryError became "not a valid model file".
+    import meshlab_rnn.cascade as cascade
+
+    def refuse(*a, **kw):
+        raise error
+
+    monkeypatch.setattr(cascade.np, "load", refuse)
+    with pytest.raises(type(error)) as info:
+        CascadeDenoiser.load(tmp_path / "m.npz")
+    assert not isinstance(info.value, ModelError)
+
+
+def test_a_file_that_is_not_an_npz_is_an_invalid_model(tmp_path):
+    for name, content in (("text.npz", b"hello, not a model\n" * 10), ("zip.npz", b"PK\x03\x04 garbage" * 20),
+                          ("empty.npz", b"")):
+        (tmp_path / name).write_bytes(content)
+        with pytest.raises(ModelError, match=f"cannot read model .*{name}: not a valid model file"):
+            CascadeDenoiser.load(tmp_path / name)
