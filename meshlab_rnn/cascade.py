@@ -30,6 +30,7 @@ from .descriptors import DescriptorConfig, compute_descriptors, to_local, to_wor
 from .geometry import MeshContext, _unit_face_normals, mean_centroid_distance
 from .io import atomic_path
 from .normal_filters import FilterBank
+from ._blas import single_thread_blas
 from .regression import NETWORK_PARAMS, WEIGHT_NAMES, RNNRegressor
 from .validation import MeshValidationError, check_int, check_mesh, check_positive, check_vertices
 from .vertex_update import VERTEX_UPDATES, solve_vertices, update_vertices
@@ -270,13 +271,14 @@ class CascadeDenoiser(BaseEstimator):
         # Descriptors of a validated mesh are finite by construction: no second validation here.
         # Row chunks bound the float64 copy (a 1M-face descriptor is 0.5 GB in float64).
         local = np.zeros((desc.features.shape[0], 3))
-        for a in range(0, desc.features.shape[0], _PREDICT_CHUNK):
-            X = desc.features[a : a + _PREDICT_CHUNK].astype(np.float64)
-            labels = stage["clusterer"]._nearest(X)
-            for l, reg in enumerate(stage["regressors"]):
-                sel = np.flatnonzero(labels == l)
-                if sel.size:
-                    local[a + sel] = reg._predict_trusted(X[sel])
+        with single_thread_blas():  # the same bits for any BLAS thread count (docs/cluster.md)
+            for a in range(0, desc.features.shape[0], _PREDICT_CHUNK):
+                X = desc.features[a : a + _PREDICT_CHUNK].astype(np.float64)
+                labels = stage["clusterer"]._nearest(X)
+                for l, reg in enumerate(stage["regressors"]):
+                    sel = np.flatnonzero(labels == l)
+                    if sel.size:
+                        local[a + sel] = reg._predict_trusted(X[sel])
         return to_world(desc.frames, local)
 
     def fit(self, pairs, *, progress: bool = False) -> "CascadeDenoiser":

@@ -32,6 +32,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import LinearOperator, cg
 
+from ._blas import single_thread_blas
 from .geometry import MeshContext
 from .validation import check_face_vectors, check_int, check_positive
 
@@ -234,6 +235,25 @@ def solve_vertices(
     rhs = (fid[:, None] * Y0).ravel()
     weight = np.ones(ctx.n_faces)
     Y = np.array(Ystart, dtype=np.float64).ravel()
+    with single_thread_blas():  # CG's inner products: the same bits for any BLAS thread count
+        Y = _solve_rounds(ctx, Nt, weight, fid, rhs, Y, robust, tol, max_iterations, info)
+    X = Y.reshape(n, 3) * size + centre
+    X[count == 0] = X0[count == 0]
+    if not info["converged"]:
+        log.warning(
+            "vertex solve did not converge in %d conjugate-gradient iterations (relative residual %.2g, tol %.2g); "
+            "the result is the last iterate", max_iterations, info["relative_residual"], tol,
+        )
+    if not np.isfinite(X).all():  # should not happen for an SPD system; never hand out NaN, and say so
+        log.warning("vertex solve gave non-finite positions; returning the input positions unchanged")
+        X, info["fallback"], info["converged"] = X0, "input", False
+    _report(info)
+    return (X, info) if return_info else X
+
+
+def _solve_rounds(ctx, Nt, weight, fid, rhs, Y, robust, tol, max_iterations, info):
+    """The (robust + 1) preconditioned CG solves of :func:`solve_vertices`; fills ``info``."""
+    n = ctx.n_vertices
     for _ in range(robust + 1):
         H, blocks = _assemble(ctx, Nt, weight, fid)
         # Block-Jacobi preconditioner: each vertex's 3x3 block couples its coordinates
@@ -256,15 +276,4 @@ def solve_vertices(
             misfit = np.abs(np.einsum("mej,mj->me", E, Nt)).sum(axis=1)
             scale = np.median(misfit[misfit > 0]) if np.any(misfit > 0) else 1.0
             weight = 1.0 / (1.0 + (misfit / scale) ** 2)
-    X = Y.reshape(n, 3) * size + centre
-    X[count == 0] = X0[count == 0]
-    if not info["converged"]:
-        log.warning(
-            "vertex solve did not converge in %d conjugate-gradient iterations (relative residual %.2g, tol %.2g); "
-            "the result is the last iterate", max_iterations, info["relative_residual"], tol,
-        )
-    if not np.isfinite(X).all():  # should not happen for an SPD system; never hand out NaN, and say so
-        log.warning("vertex solve gave non-finite positions; returning the input positions unchanged")
-        X, info["fallback"], info["converged"] = X0, "input", False
-    _report(info)
-    return (X, info) if return_info else X
+    return Y

@@ -460,3 +460,46 @@ def test_only_numbas_tbb_notice_is_hidden(monkeypatch):
         warnings.simplefilter("always")
         assert _jit.kernels() is not None
     assert [str(w.message) for w in seen] == ["something the user should see"]
+
+
+def test_output_is_bit_identical_for_any_blas_and_filter_thread_count(monkeypatch):
+    # Issue 19: the output moved with the BLAS thread count (3e-14 here, on 2 cores), so a local
+    # `--jobs 1` run and a cluster worker (one BLAS thread) differed in the last bits.
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from meshlab_rnn.models import load_model
+
+    model = load_model()
+    V, F = icosphere(5)  # 20k faces: large enough for BLAS to split its products over threads
+    Vn = gaussian_noise(V, F, level=0.3, seed=1)
+    outs = []
+    for blas, filters in ((1, "1"), (2, "2"), (None, "1")):
+        monkeypatch.setenv("MESHLAB_RNN_THREADS", filters)
+        if blas is None:
+            outs.append(model.denoise(Vn, F))
+            continue
+        with threadpool_limits(limits=blas, user_api="blas"):
+            before = [i["num_threads"] for i in threadpool_info()]
+            outs.append(model.denoise(Vn, F))
+            assert [i["num_threads"] for i in threadpool_info()] == before  # the caller's setting is restored
+    for out in outs[1:]:
+        np.testing.assert_array_equal(out, outs[0])
+
+
+def test_numba_on_and_off_agree_to_float32_rounding(monkeypatch):
+    # The guarantee across MESHLAB_RNN_JIT is float32 rounding of the filters, not identical bits
+    # (docs/cluster.md): exp may differ in the last bit between numba and numpy.
+    from meshlab_rnn.models import load_model
+
+    _kernels_or_fail()
+    import meshlab_rnn.normal_filters as nf
+
+    monkeypatch.setattr(nf, "_JIT_MIN_NNZ", 0)
+    model = load_model()
+    V, F = icosphere(3)
+    Vn = gaussian_noise(V, F, level=0.3, seed=1)
+    on = model.denoise(Vn, F)
+    monkeypatch.setenv("MESHLAB_RNN_JIT", "0")
+    off = model.denoise(Vn, F)
+    diag = np.linalg.norm(np.ptp(Vn, axis=0))
+    assert np.abs(on - off).max() <= 1e-7 * diag
