@@ -1,11 +1,14 @@
 """Write docs/models.md from the cards of the shipped models (command, seed, data, time, training record).
 
     python benchmarks/model_cards.py            # after benchmarks/train_models.sh
+    python benchmarks/model_cards.py --check    # exit 1 if docs/models.md differs (tests/test_docs.py)
 """
 
 from __future__ import annotations
 
+import argparse
 import hashlib
+import sys
 from pathlib import Path
 
 from meshlab_rnn.models import available_models, load_model, model_path
@@ -13,7 +16,8 @@ from meshlab_rnn.models import available_models, load_model, model_path
 OUT = Path(__file__).resolve().parent.parent / "docs" / "models.md"
 
 
-def main():
+def render() -> str:
+    """The text of docs/models.md from the shipped models' cards."""
     lines = [
         "# Shipped models",
         "",
@@ -62,7 +66,9 @@ def main():
                  f"- inference: final vertex update: {p['final_vertex_iterations']} Eq 13 steps,")
                 + f" {p['stage_vertex_iterations']} Eq 13 steps between stages; "
                 + (f"light-noise stop below {p['light_below']} deg: {p.get('light_stages')} stage(s), fidelity {p.get('light_fidelity')}"
-                   if p.get("light_below") else "no light-noise stop"),
+                   if p.get("light_below") else "no light-noise stop")
+                + (f"; runs {p['active_stages']} of its {p['n_stages']} stages (chosen on validation)"
+                   if p.get("active_stages") and p["active_stages"] < p["n_stages"] else f"; runs all {p['n_stages']} stages"),
                 f"- descriptor: {p['descriptor']}",
                 "",
                 "| stage | kind | samples | training MAE in → out (deg) | per-cluster validation MAE (deg) | epochs |",
@@ -75,9 +81,23 @@ def main():
                     f"| {st['stage']} | {st['kind']} | {st['n_samples']:,} | {st['input_mae_deg']:.2f} → {st['output_mae_deg']:.2f} | {vals} | {eps} |"
                 )
             lines.append("")
-    OUT.write_text("\n".join(lines) + "\n")
-    print(f"wrote {OUT}")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=OUT, help="file to write (default: %(default)s)")
+    ap.add_argument("--check", action="store_true", help="write nothing; exit 1 if the file differs from the cards")
+    args = ap.parse_args(argv)
+    text = render()
+    if args.check:
+        same = args.out.is_file() and args.out.read_text(encoding="utf-8") == text
+        print(f"{args.out} is {'up to date' if same else 'stale: run python benchmarks/model_cards.py'}")
+        return 0 if same else 1
+    args.out.write_text(text, encoding="utf-8")
+    print(f"wrote {args.out}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -15,6 +15,11 @@
 # MODEL_DIR (default meshlab_rnn/models, the shipped files) is where the built models go;
 # name another folder to time or check a rebuild without touching the shipped models.
 set -euo pipefail
+case ${1:-all} in
+  -h|--help) sed -n '2,/^$/{s/^# \{0,1\}//;p}' "$0"; exit 0 ;;
+  all|default|scan) ;;
+  *) echo "train_models.sh: unknown model '$1' (one of: default, scan, all; --help for the usage)" >&2; exit 2 ;;
+esac
 cd "$(dirname "$0")/.."
 which=${1:-all}
 WORK=${2:-build/models}

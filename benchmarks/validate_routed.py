@@ -18,6 +18,7 @@ Subcommands:
     python benchmarks/validate_routed.py score MODEL.npz OUT.json     # per stage, per final vertex update
     python benchmarks/validate_routed.py baselines OUT.json            # BNF, Laplacian, Taubin
     python benchmarks/validate_routed.py router OUT.json               # router features and accuracy
+    python benchmarks/validate_routed.py shipped docs/validation_shipped.json  # the figures the docs quote
     python benchmarks/validate_routed.py summary A.json [B.json ...]   # group means
 """
 
@@ -197,6 +198,32 @@ def cmd_baselines(args):
     Path(args.out).write_text(json.dumps(rows))
 
 
+def cmd_shipped(args):
+    """The shipped models' final-mesh MAE on the validation meshes, with Taubin's, as quoted in the docs.
+
+    Writes ``{model: {"noise": ..., "rows": {mesh: {"noisy", "shipped", "taubin"}}}}``;
+    ``benchmarks/doc_figures.py`` renders the README's and docs/ablation.md's figures from it.
+    """
+    from meshlab_rnn.evaluation import SMOOTHER_DEFAULTS, _smoother
+    from meshlab_rnn.metrics import mean_angular_error
+    from meshlab_rnn.models import load_model
+
+    name, params = SMOOTHER_DEFAULTS["taubin"]
+    taubin = _smoother(name, params)
+    out = {}
+    for spec in args.models:
+        model_name, _, noise = spec.partition(":")
+        model = load_model(None if model_name == "default" else model_name)
+        rows = {}
+        for (Vn, Vc, F), mesh in all_val(noise or "gaussian"):
+            rows[mesh] = {"noisy": mean_angular_error(Vn, F, Vc), "shipped": mean_angular_error(model.denoise(Vn, F), F, Vc),
+                          "taubin": mean_angular_error(taubin(Vn, F)[0], F, Vc)}
+            print(model_name, mesh, {k: round(v, 2) for k, v in rows[mesh].items()}, flush=True)
+        out[model_name] = {"noise": noise or "gaussian", "rows": rows, "means": group_means(rows, lambda r: r["shipped"]),
+                           "taubin_means": group_means(rows, lambda r: r["taubin"])}
+    Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
+
+
 def cmd_router(args):
     from meshlab_rnn.routing import fit_router
 
@@ -317,6 +344,10 @@ def main(argv=None):
     p.add_argument("out")
     p.add_argument("--noise", default="gaussian", choices=("gaussian", "scan"))
     p.set_defaults(fn=cmd_baselines)
+    p = sub.add_parser("shipped", help="the shipped models and Taubin on the validation meshes (the docs' figures)")
+    p.add_argument("out", help="JSON to write, e.g. docs/validation_shipped.json")
+    p.add_argument("--models", nargs="+", default=["default:gaussian", "scan:scan"], metavar="NAME:NOISE")
+    p.set_defaults(fn=cmd_shipped)
     p = sub.add_parser("router")
     p.add_argument("out")
     p.set_defaults(fn=cmd_router)

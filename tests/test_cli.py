@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 import os
 import subprocess
 import sys
@@ -269,7 +270,9 @@ def test_demo_prints_mae_and_writes_a_new_folder(tmp_path, monkeypatch, capsys):
     import re
 
     m = re.search(r"noisy ([0-9.]+) -> denoised ([0-9.]+)", text)
-    assert m and float(m.group(2)) < 0.5 * float(m.group(1)), text
+    # the known answer: what docs/demo.json records (and the README quotes, checked by test_docs)
+    demo = json.loads((Path(__file__).resolve().parents[1] / "docs" / "demo.json").read_text())
+    assert m and (float(m.group(1)), float(m.group(2))) == (demo["noisy_mae"], demo["denoised_mae"]), text
     assert "meshlab " in text and str(out) in text
     assert sorted(p.name for p in out.iterdir()) == ["clean.ply", "denoised.ply", "denoised_error.ply", "noisy.ply"]
     V0, F0 = load_mesh(out / "clean.ply")

@@ -301,3 +301,49 @@ def parse_blocks_text(text: str) -> list[dict]:
         p = Path(d) / "t.md"
         p.write_text(text)
         return parse_blocks(p)
+
+
+def _bench_module(name):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(f"bench_{name}", ROOT / "benchmarks" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_quoted_figures_match_their_sources():
+    # Issue 19: the README quoted 26 -> 6 for a demo printing 26.28 -> 4.73, and 1.54 / 5.11 where
+    # the scores had moved. Every figure quoted between <!-- fig:NAME --> markers is rendered from
+    # its JSON source (docs/demo.json, docs/validation_shipped.json) and must read what it gives.
+    figs = _bench_module("doc_figures")
+    assert figs.stale() == [], "run: python benchmarks/doc_figures.py write"
+    marked = {m["name"] for p in DOCS for m in figs.MARK.finditer(p.read_text(encoding="utf-8"))}
+    assert marked == set(figs.FIGURES)  # every figure is quoted somewhere, every quote has a source
+
+
+def test_figure_check_catches_a_stale_figure_and_write_fixes_it(tmp_path):
+    figs = _bench_module("doc_figures")
+    doc = tmp_path / "page.md"
+    doc.write_text("The demo prints <!-- fig:demo -->26 -> 6<!-- /fig --> degrees.\n<!-- fig:nope -->1<!-- /fig -->\n")
+    demo = json.loads((ROOT / "docs" / "demo.json").read_text())
+    problems = figs.stale([doc])
+    assert len(problems) == 2 and "'26 -> 6'" in problems[0] and "unknown figure 'nope'" in problems[1]
+    doc.write_text("The demo prints <!-- fig:demo -->26 -> 6<!-- /fig --> degrees.\n")
+    assert figs.write([doc]) == [doc] and figs.stale([doc]) == []
+    assert f"{demo['noisy_mae']:.2f} -> {demo['denoised_mae']:.2f}" in doc.read_text()
+
+
+def test_models_md_is_generated_from_the_model_cards():
+    # docs/models.md left out that the scan model's organic specialist runs one stage.
+    cards = _bench_module("model_cards")
+    text = cards.render()
+    assert (ROOT / "docs" / "models.md").read_text(encoding="utf-8") == text, "run: python benchmarks/model_cards.py"
+    from meshlab_rnn.models import load_model
+
+    for name in ("default", "scan"):
+        for ename, e in load_model(name).experts.items():
+            active = e.active_stages or len(e.stages_)
+            assert (f"runs {active} of its {len(e.stages_)} stages" if active < len(e.stages_)
+                    else f"runs all {len(e.stages_)} stages") in text
+    assert "runs 1 of its 3 stages" in text
