@@ -45,14 +45,16 @@ _PREDICT_CHUNK = 1 << 17
 FORMAT_VERSION = 1
 STAGE_INPUTS = ("predicted", "mesh")
 
-#: Named configurations. ``paper`` is the paper's own: 3 stages, 4 clusters,
-#: 10 tanh units with T = 3, Eq 8's squared loss with mu = 0.05, the plain
-#: Eq 9 output in global coordinates, the next stage filtering the predicted
-#: normals, and only the final Eq 13 vertex update. ``default`` is the
+#: Named configurations. ``paper`` is the paper's own: 4 clusters, 10 tanh
+#: units, Eq 8's squared loss with mu = 0.05, training stopped as soon as the
+#: validation error rises, the plain Eq 9 output in global coordinates, the
+#: guided descriptor first and the bilateral one after, the next stage
+#: filtering the predicted normals, and only the final Eq 13 vertex update;
+#: the paper does not state the stage count or T (3 and 3 here). ``default`` is the
 #: configuration chosen on the validation split (docs/ablation.md).
 PRESETS = {
     "paper": dict(
-        n_stages=3, n_clusters=4, hidden=10, steps=3, mu=0.05, loss="squared", residual=False,
+        n_stages=3, n_clusters=4, hidden=10, steps=3, mu=0.05, loss="squared", residual=False, patience=1,
         descriptor={"local_frame": False}, first_stage="guided", stage_vertex_iterations=0,
         final_vertex_iterations=20, stage_input="predicted", vertex_update="eq13",
     ),

@@ -72,6 +72,11 @@ class DescriptorConfig:
         PyMeshLab's default). A step beyond the paper: the normal filters
         smooth normals only, while low noise on finely detailed organic
         surfaces is removed best by a gentle low-pass on the positions.
+    frame_sigma_s : float
+        Spatial sigma (relative to the mesh scale) of the neighbourhood
+        weights that orient the local frame's x axis (the voting tensor and
+        the skewness sign). 1.0, what every model so far was trained with
+        (a model file without the key reads 1.0).
     """
 
     sigma_r: tuple = (0.2, 0.4, math.inf)
@@ -82,6 +87,7 @@ class DescriptorConfig:
     local_frame: bool = True
     frame_axis: str = "feature"
     taubin: tuple = ()
+    frame_sigma_s: float = 1.0
 
     def __post_init__(self):
         if not self.sigma_r or any((not isinstance(s, (int, float))) or s <= 0 for s in self.sigma_r):
@@ -89,8 +95,10 @@ class DescriptorConfig:
         cps = tuple(self.checkpoints)
         if not cps or any(int(c) != c or c < 1 for c in cps) or list(cps) != sorted(set(cps)):
             raise MeshValidationError(f"checkpoints must be increasing positive integers, got {self.checkpoints!r}")
-        if not isinstance(self.sigma_s, (int, float)) or self.sigma_s <= 0:
-            raise MeshValidationError(f"sigma_s must be > 0, got {self.sigma_s!r}")
+        for name in ("sigma_s", "frame_sigma_s"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0 or math.isinf(value):
+                raise MeshValidationError(f"{name} must be a finite number > 0, got {value!r}")
         if math.inf not in self.sigma_r and self.local_frame:
             raise MeshValidationError("the local frame needs math.inf among sigma_r (its x axis and default z axis)")
         if self.frame_axis not in ("smooth", "feature", "mild", "taubin"):
@@ -160,10 +168,11 @@ _TRIPLE_COUNT = np.array([6 / (math.factorial(t.count(0)) * math.factorial(t.cou
                           for t in _TRIPLES])
 
 
-def _local_frames(bank: FilterBank, z: np.ndarray, smooth: np.ndarray, raw: np.ndarray) -> np.ndarray:
+def _local_frames(bank: FilterBank, z: np.ndarray, smooth: np.ndarray, raw: np.ndarray, *,
+                  sigma_s: float = 1.0) -> np.ndarray:
     m = z.shape[0]
     # Neighbourhood sums sum_j w_ij f(n_j) as one sparse product each (no (nnz, k) temporaries).
-    S = bank._spatial_matrix(1.0)  # share its (int32) index arrays
+    S = bank._spatial_matrix(sigma_s)  # share its (int32) index arrays
     W = sp.csr_matrix((S.data.astype(np.float64), S.indices, S.indptr), shape=(m, m))
     # Normal voting tensor of (lightly smoothed) neighbouring normals; eigh reads its lower triangle.
     a, b = np.array(_PAIRS).T
@@ -324,7 +333,7 @@ def compute_descriptors(
         bad = np.linalg.norm(z, axis=1) < 0.5
         z[bad] = N0[bad]
         z[np.linalg.norm(z, axis=1) < 0.5] = (0.0, 0.0, 1.0)
-        frames = _local_frames(bank, z, smooth, N0)
+        frames = _local_frames(bank, z, smooth, N0, sigma_s=config.frame_sigma_s)
         for a in range(0, ctx.n_faces, _CHUNK):  # rotate in float64, by row chunks, in place
             D[a : a + _CHUNK] = to_local(frames[a : a + _CHUNK], D[a : a + _CHUNK].astype(np.float64))
     else:

@@ -363,20 +363,26 @@ class FilterBank:
         return normalize_rows(X.astype(np.float64))[0]
 
     def bilateral(self, N: np.ndarray, *, sigma_s: float, sigma_r: float, iterations: int) -> np.ndarray:
-        """Iterate Eq 3 starting from normals ``N`` (m, 3); returns new unit normals."""
+        """Iterate Eq 3 starting from normals ``N`` (m, 3); returns new unit normals.
+
+        ``iterations=0`` returns a float64 copy of ``N`` (never the caller's array).
+        """
         sigma_s = check_positive(sigma_s, "sigma_s")
         if iterations == 0:
-            return N
+            return np.array(N, dtype=np.float64, copy=True)
         X = np.asarray(N, dtype=np.float32)
         for _ in range(iterations):
             X = self._filter32(X, sigma_s, X, sigma_r)
         return normalize_rows(X.astype(np.float64))[0]
 
     def guided(self, N: np.ndarray, *, sigma_s: float, sigma_r: float, iterations: int) -> np.ndarray:
-        """Iterate Eq 4 with the guidance of Eq 5 recomputed from the current normals."""
+        """Iterate Eq 4 with the guidance of Eq 5 recomputed from the current normals.
+
+        ``iterations=0`` returns a float64 copy of ``N`` (never the caller's array).
+        """
         sigma_s = check_positive(sigma_s, "sigma_s")
         if iterations == 0:
-            return N
+            return np.array(N, dtype=np.float64, copy=True)
         X = np.asarray(N, dtype=np.float32)
         for _ in range(iterations):
             G = self._filter32(X, sigma_s)

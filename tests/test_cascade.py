@@ -70,20 +70,24 @@ def test_rotation_equivariance(tiny_cascade):
     N = tiny_cascade.predict_normals(Vn, F)
     Nr = tiny_cascade.predict_normals(Vn @ R.T, F)
     err = normal_angular_errors(Nr, N @ R.T)
-    # float32 descriptors: faces on a k-means boundary may switch cluster, so allow a few outliers.
-    assert np.median(err) < 1e-3
-    assert np.mean(err < 0.01) > 0.98
+    # float32 descriptors: rotated, they differ in the last float32 bits (measured: median 2e-6,
+    # max 3.5e-5 deg, no face switching cluster); was "98% under 0.01 deg" and 1% of the bbox.
+    assert np.median(err) < 1e-4
+    assert err.max() < 1e-3
     Vd = tiny_cascade.denoise(Vn, F)
     Vdr = tiny_cascade.denoise(Vn @ R.T, F)
-    assert np.abs(Vdr - Vd @ R.T).max() < 1e-2 * np.ptp(Vn, axis=0).max()
+    assert np.abs(Vdr - Vd @ R.T).max() < 1e-6 * np.ptp(Vn, axis=0).max()  # measured 1.7e-8
 
 
 def test_scale_and_translation_invariance(tiny_cascade):
     Vn, _, F = unseen_shape()
     N = tiny_cascade.predict_normals(Vn, F)
-    N2 = tiny_cascade.predict_normals(Vn * 37.0 + np.array([5.0, -2.0, 1.0]), F)
+    t = np.array([5.0, -2.0, 1.0])
+    N2 = tiny_cascade.predict_normals(Vn * 37.0 + t, F)
     err = normal_angular_errors(N2, N)
-    assert np.mean(err < 0.01) > 0.98
+    assert err.max() < 1e-6  # the descriptors are scale-free: measured exactly 0
+    Vd, Vd2 = tiny_cascade.denoise(Vn, F), tiny_cascade.denoise(Vn * 37.0 + t, F)
+    assert np.abs((Vd2 - t) / 37.0 - Vd).max() < 1e-12 * np.ptp(Vn, axis=0).max()  # measured 1.2e-15
 
 
 def test_save_load_round_trip(tiny_cascade, tiny_model_path):

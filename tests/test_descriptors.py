@@ -129,3 +129,40 @@ def test_taubin_members_and_frame_axes():
         DescriptorConfig(frame_axis="taubin")
     with pytest.raises(MeshValidationError, match="taubin"):
         DescriptorConfig(taubin=(5, 2))
+
+
+def test_local_frames_read_their_spatial_sigma_from_the_configuration():
+    # Issue 19: the local frames' neighbourhood weights used a hard-coded sigma_s=1.0.
+    from meshlab_rnn.descriptors import _local_frames
+    from meshlab_rnn.geometry import MeshContext
+    from meshlab_rnn.normal_filters import FilterBank
+
+    V, F = box(5)
+    Vn = gaussian_noise(V, F, level=0.3, seed=2)
+    ctx = MeshContext(F, len(Vn))
+    default = compute_descriptors(Vn, F, context=ctx)
+    wide = compute_descriptors(Vn, F, context=ctx, config=DescriptorConfig(frame_sigma_s=3.0))
+    assert DescriptorConfig().frame_sigma_s == 1.0
+    assert not np.allclose(wide.frames, default.frames)
+    # the z axes (the feature member) are the same; only the x axes' neighbourhood weights changed
+    np.testing.assert_array_equal(wide.frames[:, 2], default.frames[:, 2])
+    bank = FilterBank.for_mesh(Vn, ctx)
+    z = default.frames[:, 2]
+    smooth = bank.gaussian(1)
+    ref = _local_frames(bank, z, smooth, bank.unit_normals, sigma_s=3.0)
+    np.testing.assert_array_equal(wide.frames, ref)
+    # the setting round-trips through a model card; a card written before it existed reads 1.0
+    cfg = DescriptorConfig(frame_sigma_s=3.0)
+    assert DescriptorConfig.from_dict(cfg.to_dict()) == cfg
+    old = {k: v for k, v in DescriptorConfig().to_dict().items() if k != "frame_sigma_s"}
+    assert DescriptorConfig.from_dict(old).frame_sigma_s == 1.0
+    with pytest.raises(MeshValidationError, match="frame_sigma_s"):
+        DescriptorConfig(frame_sigma_s=0)
+
+
+def test_shipped_models_keep_the_frame_sigma_they_were_trained_with():
+    from meshlab_rnn.models import load_model
+
+    for name in ("default", "scan"):
+        for expert in load_model(name).experts.values():
+            assert expert.descriptor_config_.frame_sigma_s == 1.0

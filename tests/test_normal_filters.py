@@ -195,3 +195,16 @@ def test_filter_bank_shared_across_sigmas():
     assert bank.spatial(1.0) is bank.spatial(1.0)
     sm = bank.smooth(N, 1.0)
     np.testing.assert_allclose(np.linalg.norm(sm, axis=1), 1.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("kind", ["bilateral", "guided"])
+def test_zero_iterations_return_a_copy_not_the_callers_array(kind):
+    # Issue 19: FilterBank.bilateral(iterations=0) returned the caller's own array (an alias).
+    V, F = icosphere(1)
+    bank = FilterBank(V, MeshContext(F, len(V)))
+    N = face_normals(V, F)
+    out = getattr(bank, kind)(N, sigma_s=1.0, sigma_r=0.3, iterations=0)
+    assert out is not N and not np.shares_memory(out, N) and out.dtype == np.float64
+    np.testing.assert_array_equal(out, N)
+    out[:] = 0.0
+    assert np.abs(N).max() > 0  # writing the result leaves the input alone

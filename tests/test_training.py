@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import box, icosphere
+from conftest import SHARED, box, icosphere
 
 from meshlab_rnn.cascade import CascadeDenoiser
 from meshlab_rnn.io import save_mesh
@@ -119,9 +119,35 @@ def test_routed_training_writes_a_routed_model(tmp_path):
         train_from_folder(clean, tmp_path / "x.npz", levels=(0.2,), routed=True, progress=False, **TINY)
 
 
+#: What the paper states (shared/paper/mesh-denoising-rnn.txt), with the sentence it says it in.
+PAPER = {
+    "n_clusters": (4, "divide the training data into four clusters"),
+    "mu": (0.05, "μ is set as 0.05"),
+    "hidden": (10, "N_r is set to 10"),
+    "loss": ("squared", r"\|norm(R_l(D_i)) - \overline{n_i}\|^2"),  # Eq 8
+    "residual": (False, r"R_l(D) = g(s_{T,l}V)"),  # Eq 9: no offset
+    "patience": (1, "iteratively trained until the approximation error on the validation set increases"),
+    "first_stage": ("guided", "$D_{g,i}$ is used in the first cascaded regression and D_i in the remaining"),
+    "stage_input": ("predicted", "the denoised normals will be used to calculate the new feature descriptors"),
+    "vertex_update": ("eq13", "We adopt the iterative scheme from [23] for the vertex update"),
+    "stage_vertex_iterations": (0, "Finally, the normals obtained from the trained regression model are used to update"),
+}
+
+
 def test_paper_preset_is_the_papers_configuration():
+    # Issue 19: the test compared the preset with the dict it was built from. It checks the
+    # paper's stated values now; the paper's text, when present, must contain each sentence quoted.
     from meshlab_rnn.cascade import PRESETS
 
     m = CascadeDenoiser(**PRESETS["paper"])
-    assert (m.n_stages, m.n_clusters, m.hidden, m.steps, m.mu, m.loss, m.residual) == (3, 4, 10, 3, 0.05, "squared", False)
     m._check_params()
+    for name, (value, _) in PAPER.items():
+        assert getattr(m, name) == value, name
+    assert m.descriptor == {"local_frame": False}  # Eq 9 predicts the normal itself, in world coordinates
+    assert m.final_vertex_iterations > 0  # the vertex update of section 4 runs once, after the last stage
+    paper = SHARED / "paper" / "mesh-denoising-rnn.txt"
+    if not paper.is_file():
+        pytest.skip(f"the paper's text is not at {paper}: the values are checked, not their sources")
+    text = " ".join(paper.read_text(encoding="utf-8").split())
+    for name, (_, quote) in PAPER.items():
+        assert quote in text, f"{name}: {quote!r} is not in the paper"
