@@ -507,7 +507,8 @@ def _cascade_lines(card: dict, width: int) -> list[str]:
         mae = (f"{r['input_mae_deg']:6.2f} -> {r['output_mae_deg']:5.2f}"
                if "input_mae_deg" in r and "output_mae_deg" in r else "")
         cl = r.get("clusters") or []
-        sizes = " ".join(f"{_short(c.get('size'))}/{c['validation_mae_deg']:.1f}" if "validation_mae_deg" in c
+        # a cluster too small for a validation split (under 10 samples) has no validation MAE (None)
+        sizes = " ".join(f"{_short(c.get('size'))}/{c['validation_mae_deg']:.1f}" if c.get("validation_mae_deg") is not None
                          else _short(c.get("size")) for c in cl)
         lines.append(f"{i:<6} {st.get('kind', '?'):<10} {st.get('n_clusters', '?'):<9} {mae:<20} {sizes}"[:width])
     light = params.get("light_below")

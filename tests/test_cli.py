@@ -212,6 +212,20 @@ def test_info(tiny_model, capsys):
     assert "stage  kind" in out and "sha256: " in out
 
 
+def test_info_on_a_cluster_too_small_for_validation(tiny_model, tmp_path, capsys):
+    # A cluster under 10 samples has no validation split: validation_mae_deg None crashed `info`
+    # ("unsupported format string passed to NoneType"), first seen on the README's tiny training.
+    from meshlab_rnn.cascade import CascadeDenoiser
+
+    m = CascadeDenoiser.load(tiny_model)
+    c = m.training_record_["stages"][0]["clusters"][0]
+    c["validation_mae_deg"], c["size"] = None, 7
+    path = m.save(tmp_path / "small.npz")
+    assert main(["info", "--model", str(path)]) == 0
+    row = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("1 "))
+    assert row.split()[-2] == "7"  # the size alone, no validation MAE
+
+
 @pytest.mark.parametrize("name", ["default", "scan"])
 def test_info_card_is_short_and_human(name, capsys):
     import hashlib
