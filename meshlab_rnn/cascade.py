@@ -30,6 +30,7 @@ from .descriptors import DescriptorConfig, compute_descriptors, to_local, to_wor
 from .geometry import MeshContext, _unit_face_normals, mean_centroid_distance
 from .io import atomic_path
 from .normal_filters import FilterBank
+from ._blas import single_thread_blas
 from .regression import NETWORK_PARAMS, WEIGHT_NAMES, RNNRegressor
 from .validation import MeshValidationError, check_int, check_mesh, check_positive, check_vertices
 from .vertex_update import VERTEX_UPDATES, solve_vertices, update_vertices
@@ -44,14 +45,16 @@ _PREDICT_CHUNK = 1 << 17
 FORMAT_VERSION = 1
 STAGE_INPUTS = ("predicted", "mesh")
 
-#: Named configurations. ``paper`` is the paper's own: 3 stages, 4 clusters,
-#: 10 tanh units with T = 3, Eq 8's squared loss with mu = 0.05, the plain
-#: Eq 9 output in global coordinates, the next stage filtering the predicted
-#: normals, and only the final Eq 13 vertex update. ``default`` is the
+#: Named configurations. ``paper`` is the paper's own: 4 clusters, 10 tanh
+#: units, Eq 8's squared loss with mu = 0.05, training stopped as soon as the
+#: validation error rises, the plain Eq 9 output in global coordinates, the
+#: guided descriptor first and the bilateral one after, the next stage
+#: filtering the predicted normals, and only the final Eq 13 vertex update;
+#: the paper does not state the stage count or T (3 and 3 here). ``default`` is the
 #: configuration chosen on the validation split (docs/ablation.md).
 PRESETS = {
     "paper": dict(
-        n_stages=3, n_clusters=4, hidden=10, steps=3, mu=0.05, loss="squared", residual=False,
+        n_stages=3, n_clusters=4, hidden=10, steps=3, mu=0.05, loss="squared", residual=False, patience=1,
         descriptor={"local_frame": False}, first_stage="guided", stage_vertex_iterations=0,
         final_vertex_iterations=20, stage_input="predicted", vertex_update="eq13",
     ),
@@ -270,13 +273,14 @@ class CascadeDenoiser(BaseEstimator):
         # Descriptors of a validated mesh are finite by construction: no second validation here.
         # Row chunks bound the float64 copy (a 1M-face descriptor is 0.5 GB in float64).
         local = np.zeros((desc.features.shape[0], 3))
-        for a in range(0, desc.features.shape[0], _PREDICT_CHUNK):
-            X = desc.features[a : a + _PREDICT_CHUNK].astype(np.float64)
-            labels = stage["clusterer"]._nearest(X)
-            for l, reg in enumerate(stage["regressors"]):
-                sel = np.flatnonzero(labels == l)
-                if sel.size:
-                    local[a + sel] = reg._predict_trusted(X[sel])
+        with single_thread_blas():  # the same bits for any BLAS thread count (docs/cluster.md)
+            for a in range(0, desc.features.shape[0], _PREDICT_CHUNK):
+                X = desc.features[a : a + _PREDICT_CHUNK].astype(np.float64)
+                labels = stage["clusterer"]._nearest(X)
+                for l, reg in enumerate(stage["regressors"]):
+                    sel = np.flatnonzero(labels == l)
+                    if sel.size:
+                        local[a + sel] = reg._predict_trusted(X[sel])
         return to_world(desc.frames, local)
 
     def fit(self, pairs, *, progress: bool = False) -> "CascadeDenoiser":
@@ -383,12 +387,18 @@ class CascadeDenoiser(BaseEstimator):
         n = len(self.stages_)
         return n if self.active_stages is None else min(int(self.active_stages), n)
 
-    def _final_update(self, V, Np, ctx, its: int, *, fidelity: float | None = None) -> np.ndarray:
+    def _final_update(self, V, Np, ctx, its: int, *, fidelity: float | None = None, cap: int | None = None) -> np.ndarray:
+        # ``cap``: the caller's vertex_iterations (None: the model's own). Under the solve it caps
+        # the conjugate-gradient iterations; 0 skips the final update in both methods.
         if self.vertex_update == "solve" or fidelity is not None:
+            if cap == 0:
+                return V
             # Anchored to the stage's input mesh. The block-preconditioned solver converges
             # as fast from V as from Eq 13 steps, so it needs no warm start.
             fid = self.fidelity if fidelity is None else fidelity
-            return solve_vertices(V, ctx.F, Np, fidelity=fid, robust=self.robust, context=ctx)
+            kw = {} if cap is None else {"max_iterations": cap}
+            return solve_vertices(V, ctx.F, Np, fidelity=fid, robust=self.robust, context=ctx, **kw)
+        its = its if cap is None else cap
         return update_vertices(V, ctx.F, Np, iterations=its, context=ctx) if its else V
 
     def _is_light(self, V, ctx) -> bool:
@@ -421,12 +431,12 @@ class CascadeDenoiser(BaseEstimator):
         n = self._n_active()
         its = self._vertex_iterations(n - 1, n)
         if vertex_iterations is not None:
-            its = check_int(vertex_iterations, "vertex_iterations")
+            vertex_iterations = check_int(vertex_iterations, "vertex_iterations")
         V_s, Np, fidelity = self._last_stage(V, ctx)
         FilterBank.release(ctx)  # the filters are done: free their weights before the solve
         if not update_last:
             return V_s, Np
-        return self._final_update(V_s, Np, ctx, its, fidelity=fidelity), Np
+        return self._final_update(V_s, Np, ctx, its, fidelity=fidelity, cap=vertex_iterations), Np
 
     def _last_stage(self, V, ctx):
         """The active stages on a trusted mesh: ``(V_s, Np, fidelity)``.
@@ -547,7 +557,7 @@ class CascadeDenoiser(BaseEstimator):
         vertex_iterations: int | None = None,
         return_normals: bool = False,
     ):
-        """Denoise a mesh: the cascade, then the Eq 13 vertex update.
+        """Denoise a mesh: the cascade, then the model's final vertex update (Eq 13 or the solve).
 
         Parameters
         ----------
@@ -555,7 +565,11 @@ class CascadeDenoiser(BaseEstimator):
         F : array_like, shape (m, 3)
         context : MeshContext, optional
         vertex_iterations : int, optional
-            Eq 13 iterations after the last stage; default the model's own.
+            The final vertex update's iterations; default the model's own. With
+            the Eq 13 update, the number of Eq 13 steps; with the solve (also a
+            lightly noisy mesh's), the cap on its conjugate-gradient iterations
+            (a solve stopped by the cap is reported as not converged). 0 skips
+            the final update in both.
         return_normals : bool
             Also return the last stage's predicted normals.
 
@@ -752,15 +766,22 @@ def read_model_file(path) -> tuple:
     ------
     ModelError
         If the file is missing, not an npz, or has no readable metadata.
+    OSError
+        If the file exists but cannot be read (for example ``PermissionError``).
     """
+    import zipfile
+    import zlib
+
     name = getattr(path, "name", path)
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
     except FileNotFoundError:
         raise ModelError(f"model file not found: {name}") from None
-    except Exception as exc:  # zipfile.BadZipFile, ValueError, EOFError, OSError ...
+    except (zipfile.BadZipFile, zlib.error, EOFError, ValueError) as exc:  # what a file that is not an npz raises
         raise ModelError(f"cannot read model {name}: not a valid model file ({type(exc).__name__})") from None
+    # Any other error (PermissionError and other OSErrors, MemoryError) is not about the file's
+    # content and propagates as it is.
     try:
         card = json.loads(bytes(arrays["metadata"].astype(np.uint8)).decode("utf-8"))
     except (KeyError, TypeError, ValueError, UnicodeDecodeError) as exc:

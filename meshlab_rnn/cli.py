@@ -142,6 +142,15 @@ def _route_text(route) -> str:
     return f": {route['expert']} specialist" + (" (forced)" if route["mode"] == "forced" else " (routed)")
 
 
+def _refuse_unused(args, options) -> None:
+    """No silent no-op options: the learned model's options are refused with a classical method."""
+    if args.method == "rnn":
+        return
+    for name in options:
+        if getattr(args, name, None) is not None:
+            raise UsageError(f"--{name.replace('_', '-')} applies to --method rnn only, not {args.method}")
+
+
 def cmd_apply(args) -> int:
     from .io import save_meshset_current
 
@@ -149,6 +158,7 @@ def cmd_apply(args) -> int:
     dst = _output_file(args.output, inputs=(src,), overwrite=args.overwrite)
     if args.vertex_iterations is not None and args.vertex_iterations < 0:
         raise UsageError("--vertex-iterations must be >= 0")
+    _refuse_unused(args, ("model", "vertex_update", "fidelity"))
     if args.fidelity is not None and not args.fidelity > 0:
         raise UsageError(f"--fidelity must be > 0, got {args.fidelity}")
     t0 = time.perf_counter()
@@ -198,6 +208,7 @@ def cmd_batch(args) -> int:
         raise UsageError(f"input folder not found: {in_dir}")
     if args.jobs < 0:
         raise UsageError("--jobs must be >= 0")
+    _refuse_unused(args, ("model",))
     from .batch import check_dirs, find_inputs
 
     check_dirs(in_dir, out_dir, recursive=args.recursive)
@@ -269,6 +280,8 @@ def cmd_batch(args) -> int:
                 + f" in {s['seconds']:.1f} s")
         if "mean_mae" in s:
             line += f"; mean MAE {s['mean_mae']:.3f} deg"
+        if s.get("not_converged"):
+            line += f"; {s['not_converged']} vertex solve(s) did not converge (see the report)"
         _out(line)
         _out(f"report: {report_path}")
     if s["total"] == 0:
@@ -350,7 +363,7 @@ def cmd_train(args) -> int:
 
 def cmd_evaluate(args) -> int:
     from .meshset_filters import load_arrays as load_mesh
-    from .metrics import angular_errors, surface_hausdorff, vertex_hausdorff
+    from .metrics import angular_error_summary, surface_hausdorff, vertex_hausdorff
 
     clean, other = _input_file(args.clean), _input_file(args.other)
     Vc, Fc = load_mesh(clean)
@@ -363,8 +376,9 @@ def cmd_evaluate(args) -> int:
                 f"MAE needs the same connectivity: {clean} has {Vc.shape[0]} vertices / {Fc.shape[0]} faces, "
                 f"{other} has {Vo.shape[0]} / {Fo.shape[0]} (or another face order); pass --no-mae for Hausdorff only"
             )
-        e = angular_errors(Vo, Fo, Vc, Fc)
-        res.update(mae=float(e.mean()), median_angular_error=float(sorted(e)[len(e) // 2]), max_angular_error=float(e.max()))
+        e = angular_error_summary(Vo, Fo, Vc, Fc)
+        res.update(mae=e["mean"], median_angular_error=e["median"], max_angular_error=e["max"],
+                   degenerate_faces=e["degenerate_faces"])
     res["vertex_hausdorff"] = vertex_hausdorff(Vo, Vc)
     if not args.no_surface:
         res["surface_hausdorff"] = surface_hausdorff(Vo, Fo, Vc, Fc)
@@ -375,7 +389,8 @@ def cmd_evaluate(args) -> int:
         _print_json(res)
         return EXIT_OK
     if "mae" in res:
-        _out(f"MAE (deg):          {res['mae']:.4f}")
+        _out(f"MAE (deg):          {res['mae']:.4f}"
+             + (f" ({res['degenerate_faces']} zero-area reference face(s) left out)" if res["degenerate_faces"] else ""))
     _out(f"vertex Hausdorff:   {res['vertex_hausdorff']:.6g}")
     if "surface_hausdorff" in res:
         _out(f"surface Hausdorff:  {res['surface_hausdorff']:.6g}")
@@ -504,7 +519,8 @@ def _cascade_lines(card: dict, width: int) -> list[str]:
         mae = (f"{r['input_mae_deg']:6.2f} -> {r['output_mae_deg']:5.2f}"
                if "input_mae_deg" in r and "output_mae_deg" in r else "")
         cl = r.get("clusters") or []
-        sizes = " ".join(f"{_short(c.get('size'))}/{c['validation_mae_deg']:.1f}" if "validation_mae_deg" in c
+        # a cluster too small for a validation split (under 10 samples) has no validation MAE (None)
+        sizes = " ".join(f"{_short(c.get('size'))}/{c['validation_mae_deg']:.1f}" if c.get("validation_mae_deg") is not None
                          else _short(c.get("size")) for c in cl)
         lines.append(f"{i:<6} {st.get('kind', '?'):<10} {st.get('n_clusters', '?'):<9} {mae:<20} {sizes}"[:width])
     light = params.get("light_below")

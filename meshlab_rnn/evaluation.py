@@ -260,6 +260,21 @@ def default_models() -> list:
     return [n for n in ("default", "scan") if n in names]
 
 
+#: What a benchmark case may fail with and still let the others run: invalid or unreadable
+#: input (MeshValidationError and ModelError are ValueErrors), I/O, memory, a numerical failure.
+CASE_ERRORS = (ValueError, OSError, MemoryError, ArithmeticError, RuntimeError)
+
+
+def _card_summary(model) -> dict:
+    """Stage count and parameters of a cascade, per specialist for a routed model (for the report)."""
+    card = model.model_card() if hasattr(model, "model_card") else {}
+    if "experts" in card:
+        return {"experts": {k: {"n_stages": len(c["stages"]), "params": c["params"]} for k, c in card["experts"].items()}}
+    if "stages" in card:
+        return {"n_stages": len(card["stages"]), "params": card.get("params", {})}
+    return {}
+
+
 def build_methods(methods=None, models=None) -> list[Method]:
     """The denoisers to run, in table order.
 
@@ -310,10 +325,7 @@ def build_methods(methods=None, models=None) -> list[Method]:
             digest = _model_digest(spec)
             if digest:
                 card["sha256"] = digest
-            try:
-                card.update(n_stages=len(model.stages_), params=model.model_card().get("params", {}))
-            except Exception:  # noqa: BLE001 - the card is informative only
-                pass
+            card.update(_card_summary(model))
             out.append(Method(key, label, "rnn", fn, {"model": str(spec)} | card,
                               "learned cascade (RNN normal regression stages + the model's vertex update)",
                               oracle=getattr(model, "update_to", None)))
@@ -1024,7 +1036,8 @@ def render_comparison(V_clean, F, outputs: list[tuple[str, np.ndarray]], path: P
         img = render_mesh(V, F, view=view, up=up, size=size, bounds=bounds)
         axes[0, j].imshow(img)
         e = angular_errors(V, F, V_clean)
-        axes[0, j].set_title(name if name == "clean" else f"{name} ({e.mean():.2f}°)", fontsize=8)
+        axes[0, j].set_title(name if name == "clean" else f"{name} ({np.nanmean(e):.2f}°)", fontsize=8)
+        e = np.nan_to_num(e, nan=0.0)  # a face without a reference normal is drawn as error 0
         if name == "clean":
             axes[1, j].axis("off")
         else:
@@ -1227,17 +1240,15 @@ def evaluate(data, out, *, methods=None, models=None, cases=None, tables="auto",
                "paper_row": case.paper_row, "source": case.source}
         try:
             Vc, Fc, results, outs = _run_case(case, meth, report, labels, descriptions, samples, case.name in keep_for)
-        except Exception as exc:  # noqa: BLE001 - one broken case must not stop the benchmark
-            log.warning("case %s failed (%s); retrying once", case.name, " ".join(str(exc).split()))
-            try:
-                Vc, Fc, results, outs = _run_case(case, meth, report, labels, descriptions, samples,
-                                                  case.name in keep_for)
-            except Exception as exc2:  # noqa: BLE001
-                log.error("case %s failed: %s", case.name, exc2, exc_info=log.isEnabledFor(logging.DEBUG))
-                rec["error"] = " ".join(str(exc2).split()) or type(exc2).__name__
-                report["failed"].append({"case": case.name, "error": rec["error"]})
-                report["cases"].append(rec)
-                continue
+        except CASE_ERRORS as exc:
+            # One broken case (a bad file, a refused mesh, a failed solve) is recorded in the report and the
+            # benchmark goes on; it is not retried, which would hide a flaky failure and time a warmer
+            # second run. A programming error (TypeError, KeyError ...) stops the benchmark.
+            log.error("case %s failed: %s: %s", case.name, type(exc).__name__, exc, exc_info=log.isEnabledFor(logging.DEBUG))
+            rec["error"] = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+            report["failed"].append({"case": case.name, "error": rec["error"]})
+            report["cases"].append(rec)
+            continue
         rec.update(faces=int(Fc.shape[0]), vertices=int(Vc.shape[0]),
                    diag=float(np.linalg.norm(np.ptp(Vc, axis=0))), results=results)
         rec["paper"] = paper_columns(tab, case.paper_row)
@@ -1288,6 +1299,7 @@ def evaluate(data, out, *, methods=None, models=None, cases=None, tables="auto",
 
             Vc, Fc, outs = kept[histogram_case]
             errs = {k: angular_errors(outs[k], Fc, Vc) for k in ["noisy"] + report["method_keys"] if k in outs}
+            errs = {k: e[np.isfinite(e)] for k, e in errs.items()}  # faces without a reference normal are not scored
             report["histogram_case"] = histogram_case
             imgs["error_histogram"] = plot_histogram(
                 errs, labels, histogram_case, img_dir / f"error_hist_{histogram_case}.png"

@@ -139,12 +139,26 @@ def _ensure_compact(mesh) -> None:
         mesh.compact()
 
 
-def _mesh_arrays(mesh, what: str = "mesh") -> tuple[np.ndarray, np.ndarray]:
-    """(V float64, F int64) of a pymeshlab.Mesh, raising ValueError for meshes without triangles."""
+def _mesh_arrays(mesh, what: str = "mesh", *, read_only: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(V float64, F int64) of a pymeshlab.Mesh, raising ValueError for meshes without triangles.
+
+    A mesh holding deleted elements must be compacted to be read, which renumbers
+    its vertices: a filter that writes the mesh does that (documented); with
+    ``read_only`` (the ``get_*`` filters, a reference mesh) a copy in a scratch
+    MeshSet is compacted instead, and the caller's mesh and MeshSet stay as they were.
+    """
     if mesh.face_number() == 0:
         kind = "a point cloud" if mesh.vertex_number() else "empty"
         raise MeshValidationError(f"{what} {mesh.label()!r} (id {mesh.id()}) has no triangles: it is {kind}")
-    _ensure_compact(mesh)
+    scratch = None
+    if read_only:
+        if not mesh.is_compact():
+            scratch = _pymeshlab().MeshSet()  # kept alive until the arrays are copied out
+            scratch.add_mesh(mesh, "mrnn_readonly_copy")
+            mesh = scratch.current_mesh()
+            mesh.compact()
+    else:
+        _ensure_compact(mesh)
     V = np.array(mesh.vertex_matrix(), dtype=np.float64)
     F = np.array(mesh.face_matrix(), dtype=np.int64)
     if not np.isfinite(V).all():
@@ -337,13 +351,16 @@ def apply_coord_rnn_denoising(ms, model=None, *, vertex_iterations=None, vertex_
         None: the shipped default model; a model name (``"scan"``); a path to a saved
         model; or a loaded model (anything with ``denoise``/``predict_normals``).
     vertex_iterations : int, optional
-        Iterations of the vertex update; None uses the model's own setting.
+        Iterations of the final vertex update; None uses the model's own
+        setting. Eq 13 steps, or with the solve the cap on its conjugate-gradient
+        iterations (see :meth:`meshlab_rnn.cascade.CascadeDenoiser.denoise`); 0 skips it.
     vertex_update : {"eq13", "solve"}, optional
         The final vertex update: the paper's Eq 13 iterations, or the converged
         least-squares fit (:func:`meshlab_rnn.vertex_update.solve_vertices`);
         None uses the model's own (validated) choice.
     fidelity : float, optional
         Fidelity weight of the ``"solve"`` update; None uses the model's own.
+        Refused when the final update is Eq 13 (it would have no effect).
     selected : bool
         Only move the vertices of the selected faces.
     specialist : str, optional
@@ -353,14 +370,18 @@ def apply_coord_rnn_denoising(ms, model=None, *, vertex_iterations=None, vertex_
     Returns
     -------
     dict
-        ``moved_vertices``, ``max_displacement``, ``mean_displacement``, ``seconds``; with
-        a model of specialists also ``route``: ``mode`` (mixture, routed or forced),
+        ``moved_vertices``, ``max_displacement``, ``mean_displacement``, ``seconds``,
+        ``vertex_solve``: None when the final update was not the solve, else
+        its report (``converged``, ``iterations``, ``relative_residual``,
+        ``fallback``...; see :func:`meshlab_rnn.vertex_update.solve_vertices`);
+        with a model of specialists also ``route``: ``mode`` (mixture, routed or forced),
         ``expert`` (the larger share) and ``share`` (fraction of the surface per specialist).
 
     Raises
     ------
     ValueError
         Empty MeshSet, a mesh without triangles, an unknown model (``ModelError``),
+        an option the model's configuration would ignore,
         a mesh too large for the available memory (``MeshTooLargeError``, before any work).
     """
     t0 = time.perf_counter()
@@ -372,14 +393,18 @@ def apply_coord_rnn_denoising(ms, model=None, *, vertex_iterations=None, vertex_
     mask = _selection_mask(mesh, F, selected)
     from .routing import with_inference_params
 
+    from .vertex_update import solve_reports
+
     mdl = with_inference_params(resolve_model(model), vertex_update=vertex_update, fidelity=fidelity)
     kw = {}
     if specialist is not None:
         if not hasattr(mdl, "experts"):
             raise ValueError(f"specialist={specialist!r} needs a model of specialists; this model is a single cascade")
         kw["specialist"] = specialist
-    V_new = np.asarray(mdl.denoise(V, F, vertex_iterations=vertex_iterations, **kw), dtype=np.float64)
+    with solve_reports() as solves:
+        V_new = np.asarray(mdl.denoise(V, F, vertex_iterations=vertex_iterations, **kw), dtype=np.float64)
     out = _apply_moves(ms, V, V_new, mask, t0)
+    out["vertex_solve"] = solves[-1] if solves else None
     route = getattr(mdl, "last_route_", None)
     if route is not None:
         out["route"] = {"mode": route["mode"], "expert": route["expert"],
@@ -633,13 +658,13 @@ def apply_coord_guided_normal_denoising(
     return _classical(ms, denoise_gnf, sigma_s, sigma_r, normal_iterations, vertex_iterations, selected)
 
 
-def _angular_errors_vs(ms, reference_mesh) -> np.ndarray:
+def _angular_errors_vs(ms, reference_mesh, *, write: bool = False) -> np.ndarray:
     from .metrics import angular_errors
 
     mesh = _check_meshset(ms)
     ref_id = _check_mesh_id(ms, reference_mesh)
-    V, F = _mesh_arrays(mesh)
-    Vr, Fr = _mesh_arrays(ms.mesh(ref_id), "reference mesh")
+    V, F = _mesh_arrays(mesh, read_only=not write)
+    Vr, Fr = _mesh_arrays(ms.mesh(ref_id), "reference mesh", read_only=True)
     if Vr.shape != V.shape or Fr.shape != F.shape or not np.array_equal(Fr, F):
         raise MeshValidationError(
             f"the angular error needs the same connectivity: current mesh has {V.shape[0]} vertices and "
@@ -661,15 +686,18 @@ def get_mean_angular_error(ms, *, reference_mesh: int) -> dict:
     Returns
     -------
     dict
-        ``mean``, ``median``, ``max`` (degrees) and ``faces``.
+        ``mean``, ``median``, ``max`` (degrees), ``faces`` (faces scored) and
+        ``degenerate_faces`` (faces left out: zero area in the reference, so no
+        ground-truth normal; see :func:`meshlab_rnn.metrics.angular_errors`).
 
     Raises
     ------
     ValueError
         On an unknown mesh id or different connectivity.
     """
-    e = _angular_errors_vs(ms, reference_mesh)
-    return {"mean": float(e.mean()), "median": float(np.median(e)), "max": float(e.max()), "faces": int(e.size)}
+    from .metrics import _summary
+
+    return _summary(_angular_errors_vs(ms, reference_mesh))
 
 
 def get_symmetric_hausdorff_distance(ms, *, reference_mesh: int, sampled: bool = True, samples=None) -> dict:
@@ -700,8 +728,8 @@ def get_symmetric_hausdorff_distance(ms, *, reference_mesh: int, sampled: bool =
 
     mesh = _check_meshset(ms)
     ref_id = _check_mesh_id(ms, reference_mesh)
-    V, F = _mesh_arrays(mesh)
-    Vr, Fr = _mesh_arrays(ms.mesh(ref_id), "reference mesh")
+    V, F = _mesh_arrays(mesh, read_only=True)
+    Vr, Fr = _mesh_arrays(ms.mesh(ref_id), "reference mesh", read_only=True)
     out = {"vertex_hausdorff": vertex_hausdorff(V, Vr)}
     if sampled:
         out["surface_hausdorff"] = surface_hausdorff(V, F, Vr, Fr, samples=samples)
@@ -734,25 +762,23 @@ def compute_scalar_angular_error_per_face(
     Returns
     -------
     dict
-        ``mean``, ``median``, ``max`` (degrees), ``faces``, and ``max_angle`` used for colours.
+        ``mean``, ``median``, ``max`` (degrees), ``faces``, ``degenerate_faces`` (as for
+        :func:`get_mean_angular_error`; their quality is 0), and ``max_angle`` used for colours.
 
     Raises
     ------
     ValueError
         On an unknown mesh id or different connectivity.
     """
-    e = _angular_errors_vs(ms, reference_mesh)
-    _write_face_quality(ms, e)
-    top = float(e.max()) if max_angle is None else check_nonnegative(max_angle, "max_angle")
+    from .metrics import _summary
+
+    e = _angular_errors_vs(ms, reference_mesh, write=True)
+    out = _summary(e)
+    _write_face_quality(ms, np.nan_to_num(e, nan=0.0))  # a face without a reference normal: quality 0
+    top = out["max"] if max_angle is None else check_nonnegative(max_angle, "max_angle")
     if colorize:
         ms.compute_color_from_scalar_per_face(minval=0.0, maxval=max(top, 1e-9), colormap=colormap)
-    return {
-        "mean": float(e.mean()),
-        "median": float(np.median(e)),
-        "max": float(e.max()),
-        "faces": int(e.size),
-        "max_angle": top,
-    }
+    return {**out, "max_angle": top}
 
 
 FILTERS = {

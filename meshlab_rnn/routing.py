@@ -368,8 +368,9 @@ class RoutedDenoiser(BaseEstimator):
     def _final(self, V_anchor, N, ctx, fidelity, share_cad, vertex_iterations=None):
         lead = self.experts["cad" if share_cad >= 0.5 else "organic"]
         n = lead._n_active()
-        its = lead._vertex_iterations(n - 1, n) if vertex_iterations is None else check_int(vertex_iterations, "vertex_iterations")
-        return np.array(lead._final_update(V_anchor, N, ctx, its, fidelity=fidelity), copy=True)
+        cap = None if vertex_iterations is None else check_int(vertex_iterations, "vertex_iterations")
+        out = lead._final_update(V_anchor, N, ctx, lead._vertex_iterations(n - 1, n), fidelity=fidelity, cap=cap)
+        return np.array(out, copy=True)
 
     def _mix(self, V, ctx):
         """The mixture's blend on a trusted mesh: ``(V_anchor, N, fidelity, share_cad)``; sets :attr:`last_route_`."""
@@ -565,8 +566,30 @@ INFERENCE_PARAMS = ("vertex_update", "fidelity", "robust", "active_stages", "fin
                     "light_below", "light_stages", "light_fidelity")
 
 
+def _ignored(model, params: dict) -> dict:
+    """The settings of ``params`` that a cascade configured as ``model`` would not use, with the reason."""
+    solve = model.vertex_update == "solve"
+    light = model.light_below is not None
+    out = {}
+    if "fidelity" in params and not solve:
+        out["fidelity"] = "the final update is Eq 13 (it applies to vertex_update='solve')"
+    if "robust" in params and not solve and not light:
+        out["robust"] = "the final update is Eq 13 and there is no light-noise solve (it applies to vertex_update='solve')"
+    if "final_vertex_iterations" in params and solve:
+        out["final_vertex_iterations"] = ("the final update is the solve, which converges "
+                                          "(vertex_iterations caps its iterations)")
+    for k in ("light_stages", "light_fidelity"):
+        if k in params and not light:
+            out[k] = "the light-noise stop is off (light_below is None)"
+    return out
+
+
 def with_inference_params(model, **params):
     """A copy of a cascade or routed model with other inference settings; ``model`` is unchanged.
+
+    A setting that the resulting configuration would not use (for example
+    ``fidelity`` with the Eq 13 update) is refused rather than silently ignored;
+    for a routed model, one that no specialist would use.
 
     Parameters
     ----------
@@ -582,20 +605,30 @@ def with_inference_params(model, **params):
     Raises
     ------
     MeshValidationError
-        On an unknown or invalid setting.
+        On an unknown or invalid setting, or one the configuration ignores.
     """
-    import copy
-
     params = {k: v for k, v in params.items() if v is not None}
     unknown = sorted(set(params) - set(INFERENCE_PARAMS))
     if unknown:
         raise MeshValidationError(f"not an inference setting: {', '.join(unknown)} (one of {', '.join(INFERENCE_PARAMS)})")
     if not params:
         return model
+    out, ignored = _with_params(model, params)
+    if ignored:
+        raise MeshValidationError("; ".join(f"{k} has no effect on this model: {why}" for k, why in sorted(ignored.items())))
+    return out
+
+
+def _with_params(model, params: dict):
+    import copy
+
     out = copy.copy(model)
     if isinstance(model, RoutedDenoiser):
-        out.experts = {k: with_inference_params(m, **params) for k, m in model.experts.items()}
-        return out
+        parts = {k: _with_params(m, params) for k, m in model.experts.items()}
+        out.experts = {k: m for k, (m, _) in parts.items()}
+        ignored = [set(why) for _, why in parts.values()]
+        common = set.intersection(*ignored) if ignored else set()
+        return out, {k: next(why for _, why in parts.values() if k in why)[k] for k in common}
     out.set_params(**params)
     out._check_params()
-    return out
+    return out, _ignored(out, params)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 import os
 import subprocess
 import sys
@@ -211,6 +212,20 @@ def test_info(tiny_model, capsys):
     assert "stage  kind" in out and "sha256: " in out
 
 
+def test_info_on_a_cluster_too_small_for_validation(tiny_model, tmp_path, capsys):
+    # A cluster under 10 samples has no validation split: validation_mae_deg None crashed `info`
+    # ("unsupported format string passed to NoneType"), first seen on the README's tiny training.
+    from meshlab_rnn.cascade import CascadeDenoiser
+
+    m = CascadeDenoiser.load(tiny_model)
+    c = m.training_record_["stages"][0]["clusters"][0]
+    c["validation_mae_deg"], c["size"] = None, 7
+    path = m.save(tmp_path / "small.npz")
+    assert main(["info", "--model", str(path)]) == 0
+    row = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("1 "))
+    assert row.split()[-2] == "7"  # the size alone, no validation MAE
+
+
 @pytest.mark.parametrize("name", ["default", "scan"])
 def test_info_card_is_short_and_human(name, capsys):
     import hashlib
@@ -269,7 +284,9 @@ def test_demo_prints_mae_and_writes_a_new_folder(tmp_path, monkeypatch, capsys):
     import re
 
     m = re.search(r"noisy ([0-9.]+) -> denoised ([0-9.]+)", text)
-    assert m and float(m.group(2)) < 0.5 * float(m.group(1)), text
+    # the known answer: what docs/demo.json records (and the README quotes, checked by test_docs)
+    demo = json.loads((Path(__file__).resolve().parents[1] / "docs" / "demo.json").read_text())
+    assert m and (float(m.group(1)), float(m.group(2))) == (demo["noisy_mae"], demo["denoised_mae"]), text
     assert "meshlab " in text and str(out) in text
     assert sorted(p.name for p in out.iterdir()) == ["clean.ply", "denoised.ply", "denoised_error.ply", "noisy.ply"]
     V0, F0 = load_mesh(out / "clean.ply")

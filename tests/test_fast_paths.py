@@ -18,6 +18,35 @@ from meshlab_rnn.noise import gaussian_noise
 from meshlab_rnn.normal_filters import FilterBank
 
 
+def _kernels_or_fail():
+    """The compiled kernels; a test that needs them skips only where numba is absent or disabled.
+
+    numba is a required dependency: where it is installed and enabled, a failed
+    compile fails the test instead of passing as "numba is not installed".
+    """
+    import importlib.util
+
+    from meshlab_rnn import _jit
+
+    k = _jit.kernels()
+    if k is not None:
+        return k
+    if importlib.util.find_spec("numba") is None:
+        pytest.skip("numba is not installed: only the numpy path exists")
+    if not _jit.jit_enabled():
+        pytest.skip("MESHLAB_RNN_JIT disables the compiled kernels")
+    pytest.fail("numba is installed but the compiled filter kernels are unavailable: the compile failed "
+                "(see the warning of meshlab_rnn._jit)")
+
+
+def _count_kernel_calls(k, monkeypatch) -> list:
+    calls = []
+    for name in ("range_pass", "spatial_pass"):
+        real = getattr(k, name)
+        monkeypatch.setattr(k, name, lambda *a, _real=real, _name=name, **kw: calls.append(_name) or _real(*a, **kw))
+    return calls
+
+
 @pytest.fixture(scope="module")
 def noisy():
     V, F = box(7)
@@ -55,6 +84,7 @@ def test_ring_pairs_spread_a_symmetric_value_to_both_entries(noisy):
 def test_float32_filters_match_the_float64_formula(noisy, kind, jit, monkeypatch):
     import meshlab_rnn.normal_filters as nf
 
+    calls = _count_kernel_calls(_kernels_or_fail(), monkeypatch)
     monkeypatch.setenv("MESHLAB_RNN_JIT", jit)  # the compiled kernels and the numpy path
     monkeypatch.setattr(nf, "_JIT_MIN_NNZ", 0)
     V, F = noisy
@@ -78,6 +108,8 @@ def test_float32_filters_match_the_float64_formula(noisy, kind, jit, monkeypatch
     assert out.dtype == np.float64
     np.testing.assert_allclose(out, ref, atol=2e-6)
     np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1.0, atol=1e-12)
+    # [jit=1] ran the compiled passes (one per iteration and filter), [jit=0] never did
+    assert (len(calls) >= 4) if jit == "1" else calls == []
 
 
 def test_filter_does_not_modify_float32_input(noisy):
@@ -194,14 +226,14 @@ def test_compiled_filters_match_the_numpy_path(noisy, kind, threads, monkeypatch
     from meshlab_rnn import _jit
     import meshlab_rnn.normal_filters as nf
 
-    if _jit.kernels() is None:
-        pytest.skip("numba is not installed: only the numpy path exists")
+    calls = _count_kernel_calls(_kernels_or_fail(), monkeypatch)
     V, F = noisy
     N = face_normals(V, F)
     monkeypatch.setattr(nf, "_JIT_THREAD_MIN_NNZ", 0)
     monkeypatch.setattr(nf, "_JIT_MIN_NNZ", 0)
     monkeypatch.setenv("MESHLAB_RNN_THREADS", threads)
     compiled = _filtered(V, F, kind, N)
+    assert calls, "the compiled path did not run"
     monkeypatch.setenv("MESHLAB_RNN_JIT", "0")
     assert _jit.kernels() is None
     np.testing.assert_allclose(compiled, _filtered(V, F, kind, N), atol=1e-6)
@@ -210,9 +242,7 @@ def test_compiled_filters_match_the_numpy_path(noisy, kind, threads, monkeypatch
 def test_compiled_filter_gives_zero_for_a_face_without_weight(monkeypatch):
     from meshlab_rnn import _jit
 
-    k = _jit.kernels()
-    if k is None:
-        pytest.skip("numba is not installed")
+    k = _kernels_or_fail()
     indptr = np.array([0, 1, 2], np.int32)
     indices = np.array([0, 1], np.int32)
     ws = np.array([1.0, 0.0], np.float32)  # face 1 has no weight at all
@@ -237,6 +267,20 @@ def test_kernels_fall_back_to_numpy(failure, monkeypatch, caplog):
         assert _jit.kernels() is None
     # A missing numba is normal (an optional speed-up); a failed compile is worth a warning.
     assert ("compile failed" in caplog.text) == isinstance(failure, RuntimeError)
+
+
+def test_a_failed_compile_fails_the_fast_path_tests(monkeypatch):
+    # Issue 19: a broken build passed as "numba is not installed" (numba is a required dependency).
+    from meshlab_rnn import _jit
+
+    def broken():
+        raise RuntimeError("compile failed")
+
+    monkeypatch.setenv("MESHLAB_RNN_JIT", "1")
+    monkeypatch.setattr(_jit, "_state", {})
+    monkeypatch.setattr(_jit, "_build", broken)
+    with pytest.raises(pytest.fail.Exception, match="the compile failed"):
+        _kernels_or_fail()
 
 
 def test_gaussian_chain_is_the_descriptors_sigma_inf_member(noisy):
@@ -349,3 +393,113 @@ def test_trusted_view_is_read_only_and_checked_once():
     bad[0, 0] = np.nan
     with pytest.raises(MeshValidationError):
         ctx.trust(bad)
+
+
+_LAYER_SCRIPT = r"""
+import sys, threading
+import numba
+import numpy as np
+before = numba.config.THREADING_LAYER
+from meshlab_rnn import _jit
+import meshlab_rnn._filter_kernels  # noqa: F401
+assert numba.config.THREADING_LAYER == before, (before, numba.config.THREADING_LAYER)
+k = _jit.kernels()
+assert k is not None
+layer = numba.threading_layer()
+serial = not isinstance(k._guard, type(__import__("contextlib").nullcontext()))
+indptr = np.arange(0, 2001, 2, dtype=np.int32)
+indices = np.repeat(np.arange(1000, dtype=np.int32), 2)
+ws = np.ones(2000, np.float32)
+X = np.tile(np.float32([0, 0, 2]), (1000, 1))
+errors = []
+def work():
+    for _ in range(20):
+        out = np.zeros_like(X)
+        k.spatial_pass(indptr, indices, ws, X, out, threads=2)
+        if not np.array_equal(out, np.tile(np.float32([0, 0, 1]), (1000, 1))):
+            errors.append("wrong")
+ts = [threading.Thread(target=work) for _ in range(4)]
+[t.start() for t in ts]
+[t.join() for t in ts]
+print(before, layer, serial, len(errors))
+"""
+
+
+@pytest.mark.parametrize("layer", [None, "workqueue"])
+def test_importing_the_kernels_leaves_numbas_threading_layer_alone(layer):
+    # Issue 19: _filter_kernels set numba.config.THREADING_LAYER = "threadsafe" for the whole process.
+    _kernels_or_fail()
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_THREADING_LAYER"}
+    if layer:
+        env["NUMBA_THREADING_LAYER"] = layer
+    r = subprocess.run([sys.executable, "-c", _LAYER_SCRIPT], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    before, used, serial, errors = r.stdout.split()
+    assert before == (layer or "default") and errors == "0"
+    # the one layer that is not thread-safe is used one call at a time; the others run concurrently
+    assert serial == str(used == "workqueue")
+    if layer:
+        assert used == "workqueue"
+
+
+def test_only_numbas_tbb_notice_is_hidden(monkeypatch):
+    # Issue 19: _jit suppressed every warning around the import and the first compile.
+    import warnings
+
+    from meshlab_rnn import _jit
+
+    _kernels_or_fail()
+
+    def smoke(k):
+        warnings.warn("The TBB threading layer requires TBB version 2021 update 6 or later", UserWarning)
+        warnings.warn("something the user should see", UserWarning)
+
+    monkeypatch.setattr(_jit, "_state", {})
+    monkeypatch.setattr(_jit, "_smoke", smoke)
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        assert _jit.kernels() is not None
+    assert [str(w.message) for w in seen] == ["something the user should see"]
+
+
+def test_output_is_bit_identical_for_any_blas_and_filter_thread_count(monkeypatch):
+    # Issue 19: the output moved with the BLAS thread count (3e-14 here, on 2 cores), so a local
+    # `--jobs 1` run and a cluster worker (one BLAS thread) differed in the last bits.
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from meshlab_rnn.models import load_model
+
+    model = load_model()
+    V, F = icosphere(5)  # 20k faces: large enough for BLAS to split its products over threads
+    Vn = gaussian_noise(V, F, level=0.3, seed=1)
+    outs = []
+    for blas, filters in ((1, "1"), (2, "2"), (None, "1")):
+        monkeypatch.setenv("MESHLAB_RNN_THREADS", filters)
+        if blas is None:
+            outs.append(model.denoise(Vn, F))
+            continue
+        with threadpool_limits(limits=blas, user_api="blas"):
+            before = [i["num_threads"] for i in threadpool_info()]
+            outs.append(model.denoise(Vn, F))
+            assert [i["num_threads"] for i in threadpool_info()] == before  # the caller's setting is restored
+    for out in outs[1:]:
+        np.testing.assert_array_equal(out, outs[0])
+
+
+def test_numba_on_and_off_agree_to_float32_rounding(monkeypatch):
+    # The guarantee across MESHLAB_RNN_JIT is float32 rounding of the filters, not identical bits
+    # (docs/cluster.md): exp may differ in the last bit between numba and numpy.
+    from meshlab_rnn.models import load_model
+
+    _kernels_or_fail()
+    import meshlab_rnn.normal_filters as nf
+
+    monkeypatch.setattr(nf, "_JIT_MIN_NNZ", 0)
+    model = load_model()
+    V, F = icosphere(3)
+    Vn = gaussian_noise(V, F, level=0.3, seed=1)
+    on = model.denoise(Vn, F)
+    monkeypatch.setenv("MESHLAB_RNN_JIT", "0")
+    off = model.denoise(Vn, F)
+    diag = np.linalg.norm(np.ptp(Vn, axis=0))
+    assert np.abs(on - off).max() <= 1e-7 * diag
