@@ -46,9 +46,12 @@ build() {  # name noise router_levels organic_infer levels...
   wait "$organic_pid" || { echo "train_models.sh: the organic specialist of $name failed" >&2; failed=1; }
   wait "$cad_pid" || { echo "train_models.sh: the CAD specialist of $name failed" >&2; failed=1; }
   ((failed == 0)) || exit 1
-  python $V build "$MODELS/${name}.npz" --organic "$WORK/${name}_organic.npz" --cad "$WORK/${name}_cad.npz" \
+  python $V build "$WORK/${name}_routed.npz" --organic "$WORK/${name}_organic.npz" --cad "$WORK/${name}_cad.npz" \
     --organic-params "$organic_infer" --cad-params "$CAD_INFER" --noise "$noise" --levels "$@" \
-    ${router:+--router-levels $router}
+    ${router:+--router-levels $router} $CAD_DATA
+  # the per-face gate between the two specialists, fitted on validation split v3's training part
+  python benchmarks/validate_v3.py fit-gate "$WORK/${name}_gate.npz" --model "$WORK/${name}_routed.npz"
+  python benchmarks/validate_v3.py build "$MODELS/${name}.npz" --gate "$WORK/${name}_gate.npz" --model "$WORK/${name}_routed.npz"
 }
 
 if [[ $which == all || $which == default ]]; then

@@ -281,7 +281,7 @@ def cmd_build(args):
     # The router also sees noise beyond the specialists' levels: it must not send a very noisy
     # CAD part to the organic specialist (measured on validation meshes at 0.8-1.0).
     part = training_part(("cad", "organic"), levels=args.router_levels or args.levels, noise=args.noise,
-                         organic_shapes=args.organic_shapes)
+                         organic_shapes=args.organic_shapes, mechanical=args.mechanical, scans=args.scans)
     router, record = fit_router(_labelled(part))
     model = RoutedDenoiser(experts=experts, router=router)
     model.router_record_ = record
@@ -298,6 +298,9 @@ def cmd_build(args):
             "held_out_for_validation": list(VAL_OBJECTS),
             "organic_shapes": {"n": args.organic_shapes, "seed": 500, "faces": [8000, 20000, 50000]},
             "cad_shapes": {"n": 24, "seed": 1234, "faces": 6000, "first": 24},
+            "mechanical_parts": {"n": args.mechanical, "seed": 1000, "faces": [3000, 6000, 12000]},
+            "virtual_scans": bool(args.scans),
+            "labels": "training meshes by geometry (meshlab_rnn.routing.geometric_label), generated shapes by kind",
         },
         "specialist_fit_seconds": fit,
         "router_seconds": round(time.perf_counter() - t0, 1),
@@ -362,6 +365,8 @@ def main(argv=None):
     p.add_argument("--levels", type=float, nargs="+", default=list(LEVELS))
     p.add_argument("--router-levels", type=float, nargs="+", default=None,
                    help="noise levels of the router's training meshes (default: --levels)")
+    p.add_argument("--mechanical", type=int, default=0, help="kernel-made mechanical parts in the router's data")
+    p.add_argument("--scans", action="store_true", help="virtual depth scans in the router's data")
     p.set_defaults(fn=cmd_build)
     p = sub.add_parser("score")
     p.add_argument("model")

@@ -15,7 +15,7 @@ The gate's training part has the same six kinds from other seeds and the trainin
 
     python benchmarks/validate_v3.py fit-gate OUT_GATE.npz [--model default]   # gate on the training part
     python benchmarks/validate_v3.py build OUT_MODEL.npz --gate GATE.npz [--model default]
-    python benchmarks/validate_v3.py score MODEL OUT.json                       # the validation table
+    python benchmarks/validate_v3.py score MODEL OUT.json [--gate GATE.npz]     # the validation table
     python benchmarks/validate_v3.py summary OUT.json
 
 Cases are cached under ``build/v3/`` (keyed by name).
@@ -126,6 +126,44 @@ def specialist_outputs(model, Vn, F):
     return ctx, V, proba, out, X
 
 
+def outputs(model_path, part: str) -> list:
+    """Both specialists' outputs on every case of ``part``, cached in build/v3/ by the model file's hash.
+
+    Each item: ``name``, the case's arrays, ``proba``, ``out`` ({name: (V_s, N, fidelity)}), ``X``.
+    """
+    import hashlib
+
+    from meshlab_rnn.models import available_models, load_model
+    from meshlab_rnn.models import model_path as shipped
+
+    path = model_path
+    data = shipped(path).read_bytes() if path in available_models() else Path(path).read_bytes()
+    key = hashlib.sha256(data).hexdigest()[:12]
+    cache = CACHE / f"out_{part}_{key}.npz"
+    cases = load_cases(part)
+    if cache.exists():
+        z = np.load(cache, allow_pickle=False)
+        meta = json.loads(str(z["meta"]))
+        items = []
+        for i, (name, arrs) in enumerate(cases):
+            out = {e: (z[f"{i}_{e}_V"], z[f"{i}_{e}_N"], meta[i]["fid"][e]) for e in ("organic", "cad")}
+            items.append({"name": name, "case": arrs, "proba": meta[i]["proba"], "out": out, "X": z[f"{i}_X"]})
+        return items
+    model = load_model(path)
+    items, arrays, meta = [], {}, []
+    t0 = time.perf_counter()
+    for i, (name, (Vn, Vc, F)) in enumerate(cases):
+        _, _, proba, out, X = specialist_outputs(model, Vn, F)
+        items.append({"name": name, "case": (Vn, Vc, F), "proba": proba, "out": out, "X": X})
+        for e in ("organic", "cad"):
+            arrays[f"{i}_{e}_V"], arrays[f"{i}_{e}_N"] = np.asarray(out[e][0]), out[e][1]
+        arrays[f"{i}_X"] = X
+        meta.append({"proba": proba, "fid": {e: out[e][2] for e in ("organic", "cad")}})
+        print(part, name, F.shape[0], f"{time.perf_counter() - t0:.0f}s", flush=True)
+    np.savez(cache, meta=np.array(json.dumps(meta)), **arrays)
+    return items
+
+
 def _face_err(N, G, ok):
     from meshlab_rnn.metrics import normal_angular_errors
 
@@ -134,28 +172,21 @@ def _face_err(N, G, ok):
 
 
 def cmd_fit_gate(args):
-    from meshlab_rnn.geometry import _unit_face_normals
+    from meshlab_rnn.geometry import MeshContext, _unit_face_normals
     from meshlab_rnn.mixture import FaceGate
-    from meshlab_rnn.models import load_model
 
-    model = load_model(args.model)
-    Xs, ys, ws = [], [], []
     t0 = time.perf_counter()
-    for name, (Vn, Vc, F) in load_cases("train"):
-        ctx, V, _, out, X = specialist_outputs(model, Vn, F)
+    meshes = []
+    for it in outputs(args.model, "train"):
+        Vn, Vc, F = it["case"]
+        ctx = MeshContext(F, Vn.shape[0])
         G, ok = _unit_face_normals(Vc, ctx.F)
-        eo, ec = _face_err(out["organic"][1], G, ok), _face_err(out["cad"][1], G, ok)
-        w = np.abs(eo - ec) * ok
-        if w.sum() <= 0:
-            continue
-        Xs.append(X)
-        ys.append((ec < eo).astype(int))
-        ws.append(w / w.sum())  # every mesh weighs the same
-        print(name, F.shape[0], f"cad better on {np.mean(ec < eo):.2f}", f"{time.perf_counter() - t0:.0f}s", flush=True)
-    gate = FaceGate(C=args.C, rounds=args.rounds).fit(np.vstack(Xs), np.concatenate(ys), np.concatenate(ws))
-    np.savez(args.out, **gate.to_arrays(), C=args.C, rounds=args.rounds,
-             record=json.dumps({"meshes": len(Xs), "faces": int(sum(x.shape[0] for x in Xs)), "seconds": round(time.perf_counter() - t0, 1)}))
-    print(args.out, "coef", np.round(gate.coef_, 2))
+        meshes.append({"X": it["X"], "organic": it["out"]["organic"][1], "cad": it["out"]["cad"][1],
+                       "truth": G, "valid": ok, "context": ctx})
+    gate = FaceGate(hidden=args.hidden, rounds=args.rounds, random_state=0).fit(meshes)
+    record = {**gate.fit_record_, "seconds": round(time.perf_counter() - t0, 1)}
+    np.savez(args.out, **gate.to_arrays(), rounds=args.rounds, record=json.dumps(record))
+    print(args.out, record)
 
 
 def _load_gate(path):
@@ -163,7 +194,7 @@ def _load_gate(path):
     from meshlab_rnn.routing import FEATURE_NAMES
 
     z = np.load(path)
-    g = FaceGate.from_arrays(z, C=float(z["C"]), rounds=int(z["rounds"]), n_features=len(GATE_FEATURES) + len(FEATURE_NAMES))
+    g = FaceGate.from_arrays(z, rounds=int(z["rounds"]), n_features=len(GATE_FEATURES) + len(FEATURE_NAMES))
     return g, json.loads(str(z["record"]))
 
 
@@ -191,27 +222,31 @@ def _taubin(Vn, F):
 
 
 def cmd_score(args):
-    from meshlab_rnn.geometry import _unit_face_normals
+    from meshlab_rnn.geometry import MeshContext, _unit_face_normals
     from meshlab_rnn.metrics import mean_angular_error
     from meshlab_rnn.models import load_model
 
     model = load_model(args.model)
+    gate = _load_gate(args.gate)[0] if args.gate else model.gate
     rows = {}
-    for name, (Vn, Vc, F) in load_cases("val"):
+    base = args.base or args.model
+    for it in outputs(base, "val"):
+        name, (Vn, Vc, F), out = it["name"], it["case"], it["out"]
         t = time.perf_counter()
-        ctx, V, proba, out, X = specialist_outputs(model, Vn, F)
+        ctx = MeshContext(F, Vn.shape[0])
+        V = ctx.trust(Vn)
         G, ok = _unit_face_normals(Vc, ctx.F)
         eo, ec = _face_err(out["organic"][1], G, ok), _face_err(out["cad"][1], G, ok)
-        r = {"noisy": mean_angular_error(Vn, F, Vc), "faces": int(F.shape[0]), "router_cad": proba.get("cad")}
-        for key, p in (("organic", np.zeros(len(eo))), ("cad", np.ones(len(eo))), ("face_oracle", (ec < eo).astype(float))):
+        r = {"noisy": mean_angular_error(Vn, F, Vc), "faces": int(F.shape[0]), "router_cad": it["proba"].get("cad")}
+        weights = {"organic": np.zeros(len(eo)), "cad": np.ones(len(eo)), "face_oracle": (ec < eo).astype(float)}
+        if gate is not None:
+            weights["mixture"] = gate.weights(it["X"], ctx)
+        for key, p in weights.items():
             Va, N, fid, share = model._blend(V, ctx, out, p)
             r[key] = mean_angular_error(model._final(Va, N, ctx, fid, share), F, Vc)
-        if model.gate is not None:
-            p = model.gate.weights(X, ctx)
-            Va, N, fid, share = model._blend(V, ctx, out, p)
-            r["mixture"] = mean_angular_error(model._final(Va, N, ctx, fid, share), F, Vc)
-            r["share_cad"] = share
-        r["routed"] = r["cad"] if proba.get("cad", 0) >= 0.5 else r["organic"]
+            if key == "mixture":
+                r["share_cad"] = share
+        r["routed"] = r["cad"] if it["proba"].get("cad", 0) >= 0.5 else r["organic"]
         r["mesh_oracle"] = min(r["organic"], r["cad"])
         r["taubin"] = mean_angular_error(_taubin(Vn, F), F, Vc)
         rows[name] = r
@@ -249,7 +284,7 @@ def main(argv=None):
     p = sub.add_parser("fit-gate")
     p.add_argument("out")
     p.add_argument("--model", default="default")
-    p.add_argument("--C", type=float, default=1.0)
+    p.add_argument("--hidden", type=int, default=16)
     p.add_argument("--rounds", type=int, default=4)
     p.set_defaults(fn=cmd_fit_gate)
     p = sub.add_parser("build")
@@ -260,6 +295,8 @@ def main(argv=None):
     p = sub.add_parser("score")
     p.add_argument("model")
     p.add_argument("out")
+    p.add_argument("--gate", default=None, help="score this gate (from fit-gate) instead of the model's own")
+    p.add_argument("--base", default=None, help="model whose cached specialist outputs to use (default MODEL)")
     p.set_defaults(fn=cmd_score)
     p = sub.add_parser("summary")
     p.add_argument("file")

@@ -13,9 +13,8 @@ per-triangle coin toss), the normals are blended,
 ``n = normalise(p n_cad + (1 - p) n_organic)``, and one vertex update makes
 the mesh.
 
-The gate is a scikit-learn ``LogisticRegression`` fitted on faces of training
-meshes, each face labelled by which specialist is closer to the truth and
-weighted by how much closer (so the faces where the choice matters decide),
+The gate is a small network (one layer of tanh units) fitted with torch to
+minimise the blended normals' mean angle to the truth on training meshes,
 every mesh weighing the same. It is stored as plain arrays: inference needs
 numpy and scipy only.
 """
@@ -129,35 +128,62 @@ def smooth_on_faces(x: np.ndarray, ctx: MeshContext, rounds: int = SMOOTHING_ROU
 
 
 class FaceGate(BaseEstimator):
-    """Per-face weight of the CAD specialist in the mixture (logistic regression, numpy inference).
+    """Per-face weight of the CAD specialist in the mixture: a small network, numpy inference.
+
+    ``p = sigmoid(S^r (tanh(Z W1 + b1) w2 + b2))`` with ``Z`` the standardised
+    :func:`gate_features` and ``S`` one round of neighbour averaging
+    (:func:`smooth_on_faces`). It is fitted with torch (the ``train`` extra) to
+    minimise what the mixture is for: the mean angle between the blended
+    normals and the true ones, every training mesh weighing the same.
 
     Parameters
     ----------
-    C : float
-        Inverse regularisation strength.
+    hidden : int
+        Hidden tanh units.
     rounds : int
-        Rounds of neighbour averaging of the logits at inference.
+        Rounds of neighbour averaging of the logits.
+    epochs : int
+        Full-batch Adam steps at most.
+    lr : float
+        Adam's learning rate.
+    weight_decay : float
+        L2 penalty on the weights.
+    patience : int
+        Steps without improvement on the held-out meshes before stopping.
+    random_state : int
+        Seed of the initialisation and of the held-out split.
 
     Attributes
     ----------
     mean_, scale_ : numpy.ndarray, shape (k,)
         Feature standardisation.
-    coef_ : numpy.ndarray, shape (k,)
-    intercept_ : float
+    W1_ : numpy.ndarray, shape (k, hidden)
+    b1_ : numpy.ndarray, shape (hidden,)
+    w2_ : numpy.ndarray, shape (hidden,)
+    b2_ : float
+    fit_record_ : dict
+        Training and held-out losses (degrees), steps, meshes.
     """
 
-    def __init__(self, *, C: float = 1.0, rounds: int = SMOOTHING_ROUNDS):
-        self.C = C
+    def __init__(self, *, hidden: int = 16, rounds: int = SMOOTHING_ROUNDS, epochs: int = 400, lr: float = 0.02,
+                 weight_decay: float = 1e-4, patience: int = 40, random_state: int = 0):
+        self.hidden = hidden
         self.rounds = rounds
+        self.epochs = epochs
+        self.lr = lr
+        self.weight_decay = weight_decay
+        self.patience = patience
+        self.random_state = random_state
 
-    def fit(self, X, y, sample_weight=None) -> "FaceGate":
-        """Fit on per-face features, labels (1: the CAD specialist is closer) and weights.
+    def fit(self, meshes) -> "FaceGate":
+        """Fit on training meshes with both specialists' normals and the truth.
 
         Parameters
         ----------
-        X : array_like, shape (n_faces, k)
-        y : array_like of {0, 1}, shape (n_faces,)
-        sample_weight : array_like, shape (n_faces,), optional
+        meshes : sequence of dict
+            Each with ``X`` (m, k) gate features, ``organic``, ``cad``, ``truth`` (m, 3)
+            unit normals, ``valid`` (m,) bool (faces with a defined true normal) and
+            ``context`` (the mesh's :class:`MeshContext`).
 
         Returns
         -------
@@ -166,34 +192,89 @@ class FaceGate(BaseEstimator):
         Raises
         ------
         MeshValidationError
-            On mismatched shapes, non-finite values or a single class.
+            On fewer than two meshes, mismatched shapes or non-finite features.
         """
-        from sklearn.linear_model import LogisticRegression
+        import torch
 
-        X = np.asarray(X, dtype=np.float64)
-        y = np.asarray(y).astype(int)
-        if X.ndim != 2 or X.shape[0] != y.shape[0]:
-            raise MeshValidationError(f"X must have shape (len(y), k), got {X.shape} for {y.shape[0]} labels")
-        if not np.isfinite(X).all():
-            raise MeshValidationError("X has NaN or inf values")
-        if np.unique(y).size < 2:
-            raise MeshValidationError("y must hold both classes")
-        self.mean_ = X.mean(axis=0)
-        sd = X.std(axis=0)
+        if len(meshes) < 2:
+            raise MeshValidationError("the gate needs at least two training meshes")
+        k = meshes[0]["X"].shape[1]
+        for d in meshes:
+            m = d["X"].shape[0]
+            if d["X"].shape != (m, k) or any(d[key].shape != (m, 3) for key in ("organic", "cad", "truth")):
+                raise MeshValidationError("every mesh needs X (m, k) and organic/cad/truth normals (m, 3)")
+            if not np.isfinite(d["X"]).all():
+                raise MeshValidationError("X has NaN or inf values")
+        allX = np.vstack([d["X"] for d in meshes])
+        self.mean_ = allX.mean(axis=0)
+        sd = allX.std(axis=0)
         self.scale_ = np.where(sd > 1e-12, sd, 1.0)
-        clf = LogisticRegression(C=self.C, max_iter=2000).fit((X - self.mean_) / self.scale_, y, sample_weight=sample_weight)
-        self.coef_ = clf.coef_[0].astype(np.float64)
-        self.intercept_ = float(clf.intercept_[0])
+        g = torch.Generator().manual_seed(int(self.random_state))
+        rng = np.random.default_rng(self.random_state)
+        held = set(rng.choice(len(meshes), size=max(1, len(meshes) // 5), replace=False).tolist())
+
+        def tensors(d):
+            A = _adjacency(d["context"]) + sp.identity(d["X"].shape[0], format="csr")
+            A = sp.diags(1.0 / np.asarray(A.sum(axis=1)).ravel()) @ A
+            A = A.tocoo()
+            S = torch.sparse_coo_tensor(np.vstack([A.row, A.col]), A.data, A.shape, dtype=torch.float64,
+                                        check_invariants=True).coalesce()
+            t = {key: torch.as_tensor(np.ascontiguousarray(d[key]), dtype=torch.float64) for key in ("organic", "cad", "truth")}
+            return (torch.as_tensor((d["X"] - self.mean_) / self.scale_, dtype=torch.float64), S, t,
+                    torch.as_tensor(np.asarray(d["valid"], bool)))
+
+        data = [tensors(d) for d in meshes]
+        h = int(self.hidden)
+        W1 = (torch.randn(k, h, generator=g, dtype=torch.float64) / np.sqrt(k)).requires_grad_()
+        b1 = torch.zeros(h, dtype=torch.float64, requires_grad=True)
+        w2 = (torch.randn(h, generator=g, dtype=torch.float64) / np.sqrt(h)).requires_grad_()
+        b2 = torch.zeros((), dtype=torch.float64, requires_grad=True)
+        params = [W1, b1, w2, b2]
+        opt = torch.optim.Adam(params, lr=self.lr)
+
+        def loss_of(i):
+            Z, S, t, ok = data[i]
+            z = torch.tanh(Z @ W1 + b1) @ w2 + b2
+            for _ in range(int(self.rounds)):
+                z = torch.sparse.mm(S, z[:, None])[:, 0]
+            p = torch.sigmoid(z)[:, None]
+            N = p * t["cad"] + (1 - p) * t["organic"]
+            N = N / N.norm(dim=1, keepdim=True).clamp_min(1e-12)
+            c = (N * t["truth"]).sum(dim=1).clamp(-1 + 1e-7, 1 - 1e-7)
+            return torch.rad2deg(torch.acos(c))[ok].mean()
+
+        train = [i for i in range(len(data)) if i not in held]
+        best, best_state, since, history = np.inf, None, 0, []
+        for step in range(int(self.epochs)):
+            opt.zero_grad()
+            loss = sum(loss_of(i) for i in train) / len(train)
+            (loss + self.weight_decay * (W1.square().sum() + w2.square().sum())).backward()
+            opt.step()
+            with torch.no_grad():
+                val = float(sum(loss_of(i) for i in held) / len(held))
+            history.append((float(loss.detach()), val))
+            if val < best - 1e-4:
+                best, since = val, 0
+                best_state = [q.detach().clone() for q in params]
+            else:
+                since += 1
+                if since >= self.patience:
+                    break
+        W1v, b1v, w2v, b2v = (q.numpy() for q in best_state)
+        self.W1_, self.b1_, self.w2_, self.b2_ = W1v.copy(), b1v.copy(), w2v.copy(), float(b2v)
+        self.fit_record_ = {"meshes": len(meshes), "held_out": len(held), "steps": len(history),
+                            "train_loss_deg": round(history[-1][0], 4), "held_out_loss_deg": round(best, 4)}
         return self
 
     def _check_fitted(self):
-        if not hasattr(self, "coef_"):
+        if not hasattr(self, "W1_"):
             raise NotFittedError("This FaceGate is not fitted yet.")
 
     def logits(self, X) -> np.ndarray:
-        """Raw per-face logits, shape (n,), numpy only."""
+        """Raw per-face logits before the smoothing, shape (n,), numpy only."""
         self._check_fitted()
-        return ((np.asarray(X, dtype=np.float64) - self.mean_) / self.scale_) @ self.coef_ + self.intercept_
+        Z = (np.asarray(X, dtype=np.float64) - self.mean_) / self.scale_
+        return np.tanh(Z @ self.W1_ + self.b1_) @ self.w2_ + self.b2_
 
     def weights(self, X, ctx: MeshContext) -> np.ndarray:
         """Per-face CAD weights in [0, 1], shape (m,): the logits smoothed over the surface, then the sigmoid."""
@@ -202,21 +283,32 @@ class FaceGate(BaseEstimator):
 
     def to_arrays(self, prefix: str = "gate_") -> dict:
         self._check_fitted()
-        return {f"{prefix}mean": self.mean_, f"{prefix}scale": self.scale_, f"{prefix}coef": self.coef_,
-                f"{prefix}intercept": np.array([self.intercept_])}
+        return {f"{prefix}mean": self.mean_, f"{prefix}scale": self.scale_, f"{prefix}W1": self.W1_,
+                f"{prefix}b1": self.b1_, f"{prefix}w2": self.w2_, f"{prefix}b2": np.array([self.b2_])}
 
     @classmethod
-    def from_arrays(cls, arrays: dict, *, C: float = 1.0, rounds: int = SMOOTHING_ROUNDS, n_features: int,
-                    prefix: str = "gate_") -> "FaceGate":
+    def from_arrays(cls, arrays: dict, *, n_features: int, prefix: str = "gate_", **params) -> "FaceGate":
+        """A fitted gate from :meth:`to_arrays`' arrays.
+
+        Raises
+        ------
+        ModelError
+            On arrays of the wrong shapes or with NaN/inf.
+        """
         from .cascade import ModelError
 
-        g = cls(C=C, rounds=rounds)
-        g.mean_ = np.asarray(arrays[f"{prefix}mean"], dtype=np.float64)
-        g.scale_ = np.asarray(arrays[f"{prefix}scale"], dtype=np.float64)
-        g.coef_ = np.asarray(arrays[f"{prefix}coef"], dtype=np.float64)
-        g.intercept_ = float(np.asarray(arrays[f"{prefix}intercept"]).ravel()[0])
-        if any(a.shape != (n_features,) for a in (g.mean_, g.scale_, g.coef_)):
+        g = cls(**params)
+        try:
+            g.mean_, g.scale_, g.W1_, g.b1_, g.w2_ = (np.asarray(arrays[f"{prefix}{n}"], dtype=np.float64)
+                                                      for n in ("mean", "scale", "W1", "b1", "w2"))
+            g.b2_ = float(np.asarray(arrays[f"{prefix}b2"], dtype=np.float64).ravel()[0])
+        except KeyError as exc:
+            raise ModelError(f"gate array {exc} is missing") from None
+        h = g.W1_.shape[1] if g.W1_.ndim == 2 else -1
+        if (g.mean_.shape != (n_features,) or g.scale_.shape != (n_features,) or g.W1_.shape != (n_features, h)
+                or g.b1_.shape != (h,) or g.w2_.shape != (h,)):
             raise ModelError("gate arrays do not match the gate's feature count")
-        if not all(np.isfinite(a).all() for a in (g.mean_, g.scale_, g.coef_)) or not np.isfinite(g.intercept_):
+        if not all(np.isfinite(a).all() for a in (g.mean_, g.scale_, g.W1_, g.b1_, g.w2_)) or not np.isfinite(g.b2_):
             raise ModelError("gate arrays hold NaN or inf")
+        g.hidden = h
         return g

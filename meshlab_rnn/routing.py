@@ -476,8 +476,9 @@ class RoutedDenoiser(BaseEstimator):
     def _gate_card(self) -> dict:
         from .mixture import GATE_FEATURES
 
-        return {"weight_of": "cad", "C": self.gate.C, "rounds": int(self.gate.rounds),
-                "features": list(GATE_FEATURES) + list(FEATURE_NAMES), "record": getattr(self, "gate_record_", {})}
+        return {"weight_of": "cad", "hidden": int(self.gate.hidden), "rounds": int(self.gate.rounds),
+                "features": list(GATE_FEATURES) + list(FEATURE_NAMES),
+                "record": {**getattr(self.gate, "fit_record_", {}), **getattr(self, "gate_record_", {})}}
 
     def save(self, path):
         """Write router and specialists into one ``.npz`` (arrays plus JSON metadata; no pickle), atomically.
@@ -529,7 +530,7 @@ class RoutedDenoiser(BaseEstimator):
                 from .mixture import GATE_FEATURES, FaceGate
 
                 gc = card["gate"]
-                gate = FaceGate.from_arrays(arrays, C=float(gc.get("C", 1.0)), rounds=int(gc["rounds"]),
+                gate = FaceGate.from_arrays(arrays, rounds=int(gc["rounds"]),
                                             n_features=len(GATE_FEATURES) + len(FEATURE_NAMES))
         except ModelError:
             raise

@@ -29,9 +29,10 @@ def router():
     return MeshRouter().fit(X, ["cad", "cad", "organic", "organic"])
 
 
-def _gate(intercept):
-    g = FaceGate()
-    g.mean_, g.scale_, g.coef_, g.intercept_ = np.zeros(K), np.ones(K), np.zeros(K), float(intercept)
+def _gate(bias):
+    """A gate that gives every face the same weight, sigmoid(bias)."""
+    g = FaceGate(hidden=2)
+    g.mean_, g.scale_, g.W1_, g.b1_, g.w2_, g.b2_ = np.zeros(K), np.ones(K), np.zeros((K, 2)), np.zeros(2), np.zeros(2), float(bias)
     return g
 
 
@@ -99,27 +100,50 @@ def test_gated_model_round_trip_keeps_experts_apart(experts, router, tmp_path):
     np.testing.assert_allclose(loaded.denoise(Vn, F), model.denoise(Vn, F), atol=1e-12)
     with np.load(tmp_path / "gated.npz", allow_pickle=False) as z:
         arrays = {k: z[k] for k in z.files}
-    arrays["gate_coef"] = arrays["gate_coef"][:3]
+    arrays["gate_W1"] = arrays["gate_W1"][:3]
     np.savez(tmp_path / "bad.npz", **arrays)
     with pytest.raises(ModelError, match="gate"):
         load_any(tmp_path / "bad.npz")
 
 
-def test_gate_learns_a_known_rule():
-    rng = np.random.default_rng(0)
-    X = rng.normal(size=(4000, K))
-    y = (X[:, 0] - 0.5 * X[:, 3] > 0).astype(int)
-    gate = FaceGate(C=10.0).fit(X, y)
+def _synthetic_meshes(n, seed):
+    """Spheres whose true normals are the CAD candidate's where feature 0 > 0, the organic one's elsewhere."""
+    from meshlab_rnn.geometry import face_normals
+
+    rng = np.random.default_rng(seed)
     V, F = icosphere(2)
     ctx = MeshContext(F, V.shape[0])
-    Xt = rng.normal(size=(F.shape[0], K))
-    pred = (gate.logits(Xt) > 0).astype(int)
-    assert (pred == (Xt[:, 0] - 0.5 * Xt[:, 3] > 0)).mean() > 0.97
-    assert gate.coef_[0] > 0 and gate.coef_[3] < 0
-    g0 = FaceGate(C=10.0, rounds=0).fit(X, y)
-    np.testing.assert_allclose(g0.weights(Xt, ctx), 1.0 / (1.0 + np.exp(-g0.logits(Xt))), atol=1e-15)  # the sigmoid (clipped)
-    with pytest.raises(MeshValidationError, match="both classes"):
-        FaceGate().fit(X, np.zeros(len(X)))
+    G = face_normals(V, F)
+    out = []
+    for _ in range(n):
+        X = rng.normal(size=(F.shape[0], K))
+        X[:, 0] = np.sign(G[:, 0]) * rng.uniform(0.2, 2.0, F.shape[0])  # regional, as the regimes are
+        tilt = lambda s: face_normals(V + s * rng.normal(size=V.shape), F)  # noqa: E731
+        cad = np.where((X[:, 0] > 0)[:, None], G, tilt(0.2))
+        organic = np.where((X[:, 0] > 0)[:, None], tilt(0.2), G)
+        out.append({"X": X, "organic": organic, "cad": cad, "truth": G, "valid": np.ones(F.shape[0], bool), "context": ctx})
+    return out
+
+
+def test_gate_learns_a_known_rule():
+    pytest.importorskip("torch")
+    from meshlab_rnn.mixture import _angle
+
+    train, test = _synthetic_meshes(6, 0), _synthetic_meshes(2, 1)
+    gate = FaceGate(hidden=4, rounds=1, epochs=300, lr=0.05).fit(train)
+    assert gate.fit_record_["meshes"] == 6 and gate.fit_record_["steps"] > 10
+    for d in test:
+        p = gate.weights(d["X"], d["context"])
+        assert (p[d["X"][:, 0] > 0.5] > 0.8).mean() > 0.9 and (p[d["X"][:, 0] < -0.5] < 0.2).mean() > 0.9
+        N = p[:, None] * d["cad"] + (1 - p[:, None]) * d["organic"]
+        N /= np.linalg.norm(N, axis=1, keepdims=True)
+        blended, either = _angle(N, d["truth"]).mean(), min(_angle(d[k], d["truth"]).mean() for k in ("cad", "organic"))
+        assert blended < 0.5 * either  # far better than either candidate alone
+    g0 = FaceGate(hidden=4, rounds=0, epochs=5).fit(train)
+    np.testing.assert_allclose(g0.weights(test[0]["X"], test[0]["context"]),
+                               1.0 / (1.0 + np.exp(-g0.logits(test[0]["X"]))), atol=1e-15)  # no smoothing: the sigmoid
+    with pytest.raises(MeshValidationError, match="two training meshes"):
+        FaceGate().fit(train[:1])
 
 
 def test_smoothing_keeps_constants_and_spreads_a_spike():
