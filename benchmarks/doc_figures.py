@@ -4,7 +4,8 @@ A quoted figure in README.md or docs/*.md sits between two markers::
 
     <!-- fig:NAME -->about 26.28 -> 4.73<!-- /fig -->
 
-and :data:`FIGURES` says how NAME is rendered from its JSON source. After the
+and :data:`FIGURES` says how NAME (lowercase letters, digits and hyphens) is rendered
+from its JSON source. After the
 sources change (new models, a new benchmark run), regenerate the sources, then
 the sentences::
 
@@ -27,7 +28,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
-MARK = re.compile(r"<!-- fig:(?P<name>[\w.-]+) -->(?P<text>.*?)<!-- /fig -->", re.S)
+MARK = re.compile(r"<!-- fig:(?P<name>[a-z0-9-]+) -->(?P<text>.*?)<!-- /fig -->", re.S)
 
 
 def _load(name: str) -> dict:
