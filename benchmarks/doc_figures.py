@@ -14,7 +14,9 @@ the sentences::
     python benchmarks/doc_figures.py write              # re-render every marked figure
     python benchmarks/doc_figures.py check              # what tests/test_docs.py runs
 
-``check`` exits 1 and names every stale figure; it writes nothing.
+``check`` exits 1 and names every stale figure, and every source made with another
+model file than the one shipped (each source records the sha256 of the model it ran); it
+writes nothing.
 """
 
 from __future__ import annotations
@@ -74,6 +76,28 @@ FIGURES = {
 }
 
 
+def model_sha256(name: str) -> str:
+    """sha256 of a shipped model file (the sources record the model they were made with)."""
+    import hashlib
+
+    from meshlab_rnn.models import model_path
+
+    return hashlib.sha256(model_path(name).read_bytes()).hexdigest()
+
+
+def stale_sources() -> list[str]:
+    """One line per JSON source made with another model file than the one shipped now."""
+    out = []
+    used = {"demo.json": {"default": _load("demo.json").get("model_sha256")}}
+    used["validation_shipped.json"] = {k: v.get("model_sha256") for k, v in _load("validation_shipped.json").items()}
+    for source, models in used.items():
+        for name, sha in models.items():
+            if sha != model_sha256(name):
+                out.append(f"docs/{source}: made with another `{name}` model file than the shipped one "
+                           f"(regenerate it: see benchmarks/doc_figures.py --help)")
+    return out
+
+
 def render(name: str) -> str:
     """The text of figure ``name`` from its source; KeyError for an unknown name."""
     source, fn = FIGURES[name]
@@ -120,7 +144,8 @@ def run_demo() -> dict:
     m = re.search(r"noisy ([0-9.]+) -> denoised ([0-9.]+)", buf.getvalue())
     if rc != 0 or not m:
         raise RuntimeError(f"the demo failed (exit {rc}) or printed no MAE line:\n{buf.getvalue()}")
-    return {"command": "meshlab-rnn demo", "noisy_mae": float(m[1]), "denoised_mae": float(m[2])}
+    return {"command": "meshlab-rnn demo", "model_sha256": model_sha256("default"),
+            "noisy_mae": float(m[1]), "denoised_mae": float(m[2])}
 
 
 def main(argv=None) -> int:
@@ -131,7 +156,7 @@ def main(argv=None) -> int:
     sub.add_parser("demo", help="run `meshlab-rnn demo` and write docs/demo.json")
     args = ap.parse_args(argv)
     if args.cmd == "check":
-        bad = stale()
+        bad = stale_sources() + stale()
         for line in bad:
             print(line)
         return 1 if bad else 0

@@ -198,6 +198,14 @@ def cmd_baselines(args):
     Path(args.out).write_text(json.dumps(rows))
 
 
+def _model_sha256(name: str) -> str:
+    import hashlib
+
+    from meshlab_rnn.models import model_path
+
+    return hashlib.sha256(model_path(name).read_bytes()).hexdigest()
+
+
 def cmd_shipped(args):
     """The shipped models' final-mesh MAE on the validation meshes, with Taubin's, as quoted in the docs.
 
@@ -219,7 +227,8 @@ def cmd_shipped(args):
             rows[mesh] = {"noisy": mean_angular_error(Vn, F, Vc), "shipped": mean_angular_error(model.denoise(Vn, F), F, Vc),
                           "taubin": mean_angular_error(taubin(Vn, F)[0], F, Vc)}
             print(model_name, mesh, {k: round(v, 2) for k, v in rows[mesh].items()}, flush=True)
-        out[model_name] = {"noise": noise or "gaussian", "rows": rows, "means": group_means(rows, lambda r: r["shipped"]),
+        out[model_name] = {"noise": noise or "gaussian", "model_sha256": _model_sha256(model_name), "rows": rows,
+                           "means": group_means(rows, lambda r: r["shipped"]),
                            "taubin_means": group_means(rows, lambda r: r["taubin"])}
     Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
 

@@ -317,6 +317,7 @@ def test_quoted_figures_match_their_sources():
     # the scores had moved. Every figure quoted between <!-- fig:NAME --> markers is rendered from
     # its JSON source (docs/demo.json, docs/validation_shipped.json) and must read what it gives.
     figs = _bench_module("doc_figures")
+    assert figs.stale_sources() == []  # the JSON was made with the models shipped now
     assert figs.stale() == [], "run: python benchmarks/doc_figures.py write"
     marked = {m["name"] for p in DOCS for m in figs.MARK.finditer(p.read_text(encoding="utf-8"))}
     assert marked == set(figs.FIGURES)  # every figure is quoted somewhere, every quote has a source
@@ -347,3 +348,12 @@ def test_models_md_is_generated_from_the_model_cards():
             assert (f"runs {active} of its {len(e.stages_)} stages" if active < len(e.stages_)
                     else f"runs all {len(e.stages_)} stages") in text
     assert "runs 1 of its 3 stages" in text
+
+
+def test_a_retrained_model_makes_its_figures_stale(monkeypatch):
+    # After the models are retrained, the sources (and so the sentences) must be regenerated.
+    figs = _bench_module("doc_figures")
+    real = figs.model_sha256
+    monkeypatch.setattr(figs, "model_sha256", lambda name: "0" * 64 if name == "scan" else real(name))
+    problems = figs.stale_sources()
+    assert len(problems) == 1 and "validation_shipped.json" in problems[0] and "`scan`" in problems[0]
