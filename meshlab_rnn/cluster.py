@@ -323,8 +323,8 @@ def _job(task: dict, plugin: str, fresh: bool) -> dict:
         try:
             V, F = load_mesh(out)
             rec.update(vertices=int(V.shape[0]), faces=int(F.shape[0]))
-        except Exception:  # noqa: BLE001 - a write-only format (u3d, json): no counts then
-            pass
+        except (OSError, ValueError):  # a write-only format (u3d, json): no counts then
+            log.debug("cannot read back %s for its counts", out, exc_info=True)
         return rec
     try:
         model = get_worker().plugins[plugin].model()
