@@ -38,4 +38,5 @@ def test_help_has_no_side_effects(script, tmp_path):
 
 
 def test_every_benchmark_script_is_covered():
-    assert "model_cards.py" in SCRIPTS and "train_models.sh" in SCRIPTS and len(SCRIPTS) >= 13
+    # the list is read from the folder: a new script is covered without editing this test
+    assert {"model_cards.py", "doc_figures.py", "train_models.sh"} <= set(SCRIPTS)
