@@ -4,7 +4,8 @@ A quoted figure in README.md or docs/*.md sits between two markers::
 
     <!-- fig:NAME -->about 26.28 -> 4.73<!-- /fig -->
 
-and :data:`FIGURES` says how NAME is rendered from its JSON source. After the
+and :data:`FIGURES` says how NAME (lowercase letters, digits and hyphens) is rendered
+from its JSON source. After the
 sources change (new models, a new benchmark run), regenerate the sources, then
 the sentences::
 
@@ -13,7 +14,9 @@ the sentences::
     python benchmarks/doc_figures.py write              # re-render every marked figure
     python benchmarks/doc_figures.py check              # what tests/test_docs.py runs
 
-``check`` exits 1 and names every stale figure; it writes nothing.
+``check`` exits 1 and names every stale figure, and every source made with another
+model file than the one shipped (each source records the sha256 of the model it ran); it
+writes nothing.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
-MARK = re.compile(r"<!-- fig:(?P<name>[\w.-]+) -->(?P<text>.*?)<!-- /fig -->", re.S)
+MARK = re.compile(r"<!-- fig:(?P<name>[a-z0-9-]+) -->(?P<text>.*?)<!-- /fig -->", re.S)
 
 
 def _load(name: str) -> dict:
@@ -71,6 +74,28 @@ FIGURES = {
     "shipped-default": ("validation_shipped.json", _shipped_row("default")),
     "shipped-scan": ("validation_shipped.json", _shipped_row("scan")),
 }
+
+
+def model_sha256(name: str) -> str:
+    """sha256 of a shipped model file (the sources record the model they were made with)."""
+    import hashlib
+
+    from meshlab_rnn.models import model_path
+
+    return hashlib.sha256(model_path(name).read_bytes()).hexdigest()
+
+
+def stale_sources() -> list[str]:
+    """One line per JSON source made with another model file than the one shipped now."""
+    out = []
+    used = {"demo.json": {"default": _load("demo.json").get("model_sha256")}}
+    used["validation_shipped.json"] = {k: v.get("model_sha256") for k, v in _load("validation_shipped.json").items()}
+    for source, models in used.items():
+        for name, sha in models.items():
+            if sha != model_sha256(name):
+                out.append(f"docs/{source}: made with another `{name}` model file than the shipped one "
+                           f"(regenerate it: see benchmarks/doc_figures.py --help)")
+    return out
 
 
 def render(name: str) -> str:
@@ -119,7 +144,8 @@ def run_demo() -> dict:
     m = re.search(r"noisy ([0-9.]+) -> denoised ([0-9.]+)", buf.getvalue())
     if rc != 0 or not m:
         raise RuntimeError(f"the demo failed (exit {rc}) or printed no MAE line:\n{buf.getvalue()}")
-    return {"command": "meshlab-rnn demo", "noisy_mae": float(m[1]), "denoised_mae": float(m[2])}
+    return {"command": "meshlab-rnn demo", "model_sha256": model_sha256("default"),
+            "noisy_mae": float(m[1]), "denoised_mae": float(m[2])}
 
 
 def main(argv=None) -> int:
@@ -130,7 +156,7 @@ def main(argv=None) -> int:
     sub.add_parser("demo", help="run `meshlab-rnn demo` and write docs/demo.json")
     args = ap.parse_args(argv)
     if args.cmd == "check":
-        bad = stale()
+        bad = stale_sources() + stale()
         for line in bad:
             print(line)
         return 1 if bad else 0
