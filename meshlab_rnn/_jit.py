@@ -14,17 +14,24 @@ to float32 rounding (``exp`` may differ in the last bit).
 numba is optional: without it (or with ``MESHLAB_RNN_JIT=0``, or if the first
 compile fails) :func:`kernels` returns ``None`` and the filters use numpy.
 Compiled code is cached on disk (numba's ``cache=True``), so only the first
-run on a machine pays the compile (a second or two).
+run on a machine pays the compile (a second or two). The cache lives in a
+per-user folder (:func:`cache_dir`), never inside the installed package:
+numba's own default, the package's ``__pycache__``, leaves files that pip
+does not remove, and the folder they keep then shadows a later editable
+install of the package. ``NUMBA_CACHE_DIR``, when set, wins.
 """
 
 from __future__ import annotations
 
 import logging
 import os
+import sys
+import tempfile
 import threading
 import warnings
+from pathlib import Path
 
-__all__ = ["kernels", "jit_enabled"]
+__all__ = ["kernels", "jit_enabled", "cache_dir"]
 
 log = logging.getLogger(__name__)
 
@@ -37,10 +44,45 @@ def jit_enabled() -> bool:
     return os.environ.get("MESHLAB_RNN_JIT", "1").strip().lower() not in ("0", "false", "no", "off")
 
 
+def cache_dir() -> Path:
+    """The per-user folder of the compiled kernels' cache.
+
+    ``NUMBA_CACHE_DIR`` when set; else the platform's cache folder:
+    ``$XDG_CACHE_HOME/meshlab-rnn/numba`` (default ``~/.cache/...``) on Linux,
+    ``~/Library/Caches/meshlab-rnn/numba`` on macOS,
+    ``%LOCALAPPDATA%\\meshlab-rnn\\Cache\\numba`` on Windows.
+
+    Returns
+    -------
+    pathlib.Path
+        Not created here (numba creates it on the first compile).
+    """
+    user = os.environ.get("NUMBA_CACHE_DIR")
+    if user:
+        return Path(user)
+    if sys.platform == "win32":
+        base = Path(os.environ.get("LOCALAPPDATA") or Path.home() / "AppData" / "Local")
+        return base / "meshlab-rnn" / "Cache" / "numba"
+    if sys.platform == "darwin":
+        return Path.home() / "Library" / "Caches" / "meshlab-rnn" / "numba"
+    base = os.environ.get("XDG_CACHE_HOME")
+    return Path(base if base and os.path.isabs(base) else Path.home() / ".cache") / "meshlab-rnn" / "numba"
+
+
 def _build():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # e.g. numba's notice about an old TBB it will not use
         import numba
+
+        if not os.environ.get("NUMBA_CACHE_DIR"):
+            # numba reads its cache folder when a cached function is defined (the import
+            # below), so setting it here works even when numba was imported before us.
+            folder = cache_dir()
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+            except OSError:  # an unwritable home: numba would fall back to the package folder
+                folder = Path(tempfile.gettempdir()) / f"meshlab-rnn-{getattr(os, 'getuid', lambda: 'user')()}" / "numba"
+            numba.config.CACHE_DIR = str(folder)
 
         from . import _filter_kernels
     return numba, _filter_kernels
