@@ -457,9 +457,17 @@ def _pid_alive(pid: int) -> bool:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except PermissionError:  # someone else's live process
+    except PermissionError:  # someone else's process: alive unless a zombie (below)
+        pass
+    # A killed writer stays a zombie until its parent (or, orphaned, init) reaps it,
+    # which can take a while after a process group was killed: it writes nothing more.
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:  # gone meanwhile, or no /proc (macOS, Windows)
+        return not os.path.isdir("/proc/self")
+    except (OSError, IndexError):
         return True
-    return True
+    return state not in ("Z", "X")
 
 
 def remove_stale_temporaries(folder, *, recursive: bool = True) -> list[Path]:

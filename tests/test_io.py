@@ -1,6 +1,7 @@
 """PyMeshLab I/O: round trips, atomic non-overwriting writes, clear errors."""
 
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -143,3 +144,30 @@ def test_saved_files_get_normal_permissions(tmp_path):
         os.umask(old)
     assert (p.stat().st_mode & 0o777) == 0o644
     assert sorted(x.name for x in tmp_path.iterdir()) == ["t.ply"]
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc to see a zombie")
+def test_temporaries_of_a_killed_but_unreaped_writer_are_removed(tmp_path):
+    # A writer killed with its process group stays a zombie until it is reaped; it writes
+    # nothing more, so its temporary files are stale (the race of test_sigkill_partway_then_resume).
+    import subprocess
+    import sys
+    import time
+
+    from meshlab_rnn.io import TEMP_MARK, remove_stale_temporaries
+
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:  # exited, not reaped: a zombie (no wait() yet)
+            if Path(f"/proc/{child.pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z":
+                break
+            time.sleep(0.01)
+        stale = tmp_path / f".scan_02.ply{TEMP_MARK}{child.pid}-abc"
+        stale.mkdir()
+        live = tmp_path / f".scan_03.ply{TEMP_MARK}{os.getpid()}-def.ply"
+        live.write_bytes(b"")
+        assert remove_stale_temporaries(tmp_path) == [stale]
+        assert not stale.exists() and live.exists()
+    finally:
+        child.wait()
