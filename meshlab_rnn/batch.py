@@ -24,6 +24,7 @@ import json
 import logging
 import multiprocessing
 import os
+import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -44,6 +45,8 @@ __all__ = [
     "check_dirs",
     "find_inputs",
     "process_file",
+    "read_report",
+    "keep_previous_report",
     "run_batch",
     "write_report",
 ]
@@ -110,7 +113,8 @@ class BatchReport:
 
     def summary(self) -> dict:
         c = self.counts()
-        maes = [r.mae for r in self.files if r.status == "ok" and r.mae is not None]
+        # a file skipped on --resume counts with the result carried over from the earlier run
+        maes = [r.mae for r in self.files if r.status in ("ok", "skipped") and r.mae is not None]
         out = dict(c, seconds=round(self.seconds, 3), interrupted=self.interrupted)
         if maes:
             out["mean_mae"] = float(np.mean(maes))
@@ -366,6 +370,9 @@ def run_batch(
     tasks_per_worker: int = 20,
     callback: Callable[[FileResult], None] | None = None,
     client=None,
+    previous: dict | None = None,
+    report_path=None,
+    report_every: float = 2.0,
 ) -> BatchReport:
     """Denoise every mesh of a folder into another folder.
 
@@ -399,6 +406,15 @@ def run_batch(
     client : distributed.Client, optional
         Run the files on this Dask cluster instead of a local pool (``jobs`` and
         ``tasks_per_worker`` then do not apply); see :mod:`meshlab_rnn.cluster`.
+    previous : dict, optional
+        An earlier run's report (:func:`read_report`): with ``resume``, a skipped
+        file keeps the result that run recorded for it (MAE, seconds, ...).
+    report_path : str or os.PathLike, optional
+        Write the report there while the batch runs (atomically, at most every
+        ``report_every`` seconds), so that a killed run leaves the results of the
+        files it finished for ``resume``; the caller writes the final one.
+    report_every : float
+        Seconds between two of those writes.
 
     Returns
     -------
@@ -452,6 +468,7 @@ def run_batch(
 
         plugin = prepare(client, in_dir, out_dir, model=model_arg if jobs > 0 else model, reference_dir=ref_dir)
     report = BatchReport(in_dir=str(in_dir), out_dir=str(out_dir), options=options)
+    earlier = _earlier_results(previous, out_dir) if resume else {}
     stale = remove_stale_temporaries(out_dir)
     if stale:
         log.warning("removed %d temporary file(s) left in %s by a killed run", len(stale), out_dir)
@@ -471,6 +488,7 @@ def run_batch(
             rec.status, rec.error = "failed", f"output clash: {seen_outputs[key]} writes the same output"
         elif resume and dst.exists():
             rec.status = "skipped"
+            _carry(rec, earlier.get(_result_key(dst, out_dir)))
         if rec.status != "pending":
             if rec.status == "failed":
                 log.warning("failed: %s: %s", src, rec.error)
@@ -497,6 +515,19 @@ def run_batch(
             )
         )
     log.info("%d file(s) found, %d to process", len(rels), len(tasks))
+    last_write = [-float("inf")]
+
+    def progress_report(force: bool = False) -> None:
+        if report_path is None or (not force and time.perf_counter() - last_write[0] < report_every):
+            return
+        try:
+            report.seconds = time.perf_counter() - t0
+            write_report(report, report_path)
+        except OSError as exc:  # the final write reports it; the batch goes on
+            log.debug("cannot write the progress report %s: %s", report_path, exc)
+        last_write[0] = time.perf_counter()
+
+    progress_report(force=True)
 
     def finish(rec: FileResult, res: dict) -> None:
         for k in ("status", "error", "vertices", "faces", "seconds", "mae", "mae_input"):
@@ -508,6 +539,7 @@ def run_batch(
             log.info("%s -> %s (%.2f s)", rec.input, rec.output, rec.seconds or 0.0)
         if callback:
             callback(rec)
+        progress_report()
 
     try:
         if client is not None:
@@ -527,6 +559,113 @@ def run_batch(
         log.warning("interrupted: %d file(s) cancelled", report.counts()["cancelled"])
     report.seconds = time.perf_counter() - t0
     return report
+
+
+#: Fields of a record that are a file's result (carried over by ``resume``), not its identity or status.
+_RESULT_FIELDS = tuple(f for f in FileResult.__dataclass_fields__ if f not in ("input", "output", "status", "error"))
+
+
+def _result_key(output, out_dir) -> str:
+    """A report row's output, relative to the output folder when it lies in it (runs may differ in cwd)."""
+    p, root = Path(output), Path(out_dir)
+    try:
+        return p.relative_to(root).as_posix()
+    except ValueError:
+        try:
+            return p.resolve().relative_to(root.resolve()).as_posix()
+        except ValueError:
+            return str(p.resolve())
+
+
+def _earlier_results(previous: dict | None, out_dir: Path) -> dict:
+    """Finished rows of an earlier report (:func:`read_report`), by :func:`_result_key`."""
+    if not previous:
+        return {}
+    root = previous.get("out_dir") or out_dir
+    return {_result_key(r["output"], root): r for r in previous.get("files", [])
+            if r.get("output") and r.get("status") in ("ok", "skipped")}
+
+
+def _carry(rec: FileResult, earlier: dict | None) -> None:
+    if not earlier:
+        return
+    for k in _RESULT_FIELDS:
+        if earlier.get(k) is not None:
+            setattr(rec, k, earlier[k])
+
+
+def _csv_value(text: str):
+    if text == "":
+        return None
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def read_report(path) -> dict:
+    """An earlier report (JSON or CSV, as :func:`write_report` writes them) as a dict.
+
+    Returns
+    -------
+    dict
+        ``files`` (one dict per row; CSV values as numbers where they are), and
+        for JSON everything else the report holds (``out_dir``, ``summary``, ...).
+
+    Raises
+    ------
+    OSError
+        If the file cannot be read.
+    ValueError
+        If it is not a report.
+    """
+    path = Path(path)
+    text = path.read_text(encoding="utf-8")
+    if path.suffix.lower() == ".csv":
+        rows = list(csv.DictReader(_io.StringIO(text)))
+        if rows and not {"input", "output", "status"} <= set(rows[0]):
+            raise ValueError(f"{path} is not a meshlab-rnn batch report")
+        return {"files": [{k: _csv_value(v or "") for k, v in r.items()} for r in rows]}
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path} is not a meshlab-rnn batch report ({exc})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("files"), list):
+        raise ValueError(f"{path} is not a meshlab-rnn batch report")
+    return data
+
+
+def keep_previous_report(path) -> Path | None:
+    """Copy an existing report to a new name beside it, before a new run replaces it.
+
+    The copy is named after the old report's time, ``NAME.YYYYmmddTHHMMSS.EXT``
+    (with ``-2``, ``-3``, ... if that is taken); an existing file is never replaced.
+
+    Returns
+    -------
+    pathlib.Path or None
+        The copy, or None when there was no report.
+
+    Raises
+    ------
+    OSError
+        If the copy cannot be written.
+    """
+    path = Path(path)
+    if not path.is_file():
+        return None
+    stamp = time.strftime("%Y%m%dT%H%M%S", time.localtime(path.stat().st_mtime))
+    n = 1
+    while True:
+        dst = path.with_name(f"{path.stem}.{stamp}{'' if n == 1 else f'-{n}'}{path.suffix}")
+        try:
+            with open(path, "rb") as src, open(dst, "xb") as out:  # "x": never replace a file
+                shutil.copyfileobj(src, out)
+            return dst
+        except FileExistsError:
+            n += 1
 
 
 def _largest_first(tasks: list) -> list:

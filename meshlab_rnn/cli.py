@@ -191,6 +191,9 @@ def cmd_batch(args) -> int:
     check_dirs(in_dir, out_dir, recursive=args.recursive)
     if args.reference_dir and not Path(args.reference_dir).is_dir():
         raise UsageError(f"reference folder not found: {args.reference_dir}")
+    report_path = Path(args.report) if args.report else out_dir / REPORT_NAME
+    previous, kept = _previous_report(report_path, out_dir / REPORT_NAME, resume=args.resume,
+                                      overwrite=args.overwrite)
     client = None
     if args.scheduler:
         from .cluster import ClusterUnavailableError, connect
@@ -242,13 +245,14 @@ def cmd_batch(args) -> int:
             tasks_per_worker=args.tasks_per_worker,
             callback=on_result,
             client=client,
+            previous=previous,
+            report_path=report_path,
             )
     finally:
         if bar is not None:
             bar.close()
         if client is not None:
             client.close()
-    report_path = Path(args.report) if args.report else out_dir / REPORT_NAME
     write_report(report, report_path)
     s = report.summary()
     if not args.quiet:
@@ -259,6 +263,8 @@ def cmd_batch(args) -> int:
             line += f"; mean MAE {s['mean_mae']:.3f} deg"
         _out(line)
         _out(f"report: {report_path}")
+        if kept is not None:
+            _out(f"previous report kept as {kept}")
     if s["total"] == 0:
         log.warning("no input files matched in %s", in_dir)
     if report.failed:
@@ -267,6 +273,31 @@ def cmd_batch(args) -> int:
     if report.interrupted:
         return EXIT_INTERRUPTED
     return EXIT_OK if report.ok else EXIT_FAILURE
+
+
+def _previous_report(path: Path, default: Path, *, resume: bool, overwrite: bool):
+    """The earlier report to carry results from (``--resume``), and where an earlier report was kept.
+
+    With ``--resume`` a readable earlier report (at ``path``, else the default one in
+    OUT_DIR) is merged into the new one, which then replaces it. Otherwise an existing
+    report at ``path`` is copied beside it first, unless ``--overwrite``: nothing the
+    user has is replaced without being asked.
+    """
+    from .batch import keep_previous_report, read_report
+
+    previous, source = None, None
+    if resume:
+        for cand in dict.fromkeys((path, default)):
+            if cand.is_file():
+                try:
+                    previous, source = read_report(cand), cand
+                    break
+                except (OSError, ValueError) as exc:
+                    log.warning("cannot read the earlier report %s (%s); its results are not carried over", cand, exc)
+    kept = None
+    if path.is_file() and not overwrite and source != path:
+        kept = keep_previous_report(path)
+    return previous, kept
 
 
 def cmd_train(args) -> int:

@@ -164,3 +164,87 @@ def test_several_workers_start_with_the_largest_files(tmp_path):
         tasks.append((name, {"input": str(tmp_path / name)}))
     tasks.append(("gone.ply", {"input": str(tmp_path / "gone.ply")}))  # vanished: last, no error
     assert [t[0] for t in _largest_first(tasks)] == ["b.ply", "c.ply", "a.ply", "gone.ply"]
+
+
+def _report(path):
+    return json.loads(path.read_text())
+
+
+def test_resume_carries_the_earlier_results(scans, capsys):
+    (scans / "in" / "broken.ply").unlink()
+    out = scans / "out"
+    args = ["batch", str(scans / "in"), str(out), "--method", "bnf", "--jobs", "0", "--reference-dir", str(scans / "ref")]
+    assert main(args) == 0
+    first = _report(out / "meshlab-rnn-report.json")
+    a1 = {r["output"]: r for r in first["files"]}
+    assert a1[str(out / "a.ply")]["mae"] is not None and "mean_mae" in first["summary"]
+    capsys.readouterr()
+    assert main([*args, "--resume"]) == 0
+    assert "previous report kept" not in capsys.readouterr().out  # merged, so replaced in place
+    second = _report(out / "meshlab-rnn-report.json")
+    assert [r["status"] for r in second["files"]] == ["skipped", "skipped"]
+    for r in second["files"]:
+        before = a1[r["output"]]
+        for k in ("mae", "mae_input", "seconds", "vertices", "faces", "reference"):
+            assert r[k] == before[k], k
+    assert second["summary"]["mean_mae"] == pytest.approx(first["summary"]["mean_mae"])
+    assert sorted(p.name for p in out.iterdir()) == ["a.ply", "b.obj", "meshlab-rnn-report.json"]
+
+
+def test_resume_reads_a_csv_report(scans):
+    (scans / "in" / "broken.ply").unlink()
+    out, rep = scans / "out", scans / "run.csv"
+    args = ["batch", str(scans / "in"), str(out), "--method", "bnf", "--jobs", "0", "--reference-dir",
+            str(scans / "ref"), "--report", str(rep), "-q"]
+    assert main(args) == 0
+    mae = {r["output"]: r["mae"] for r in csv.DictReader(rep.open())}
+    assert main([*args, "--resume"]) == 0
+    rows = list(csv.DictReader(rep.open()))
+    assert [r["status"] for r in rows] == ["skipped", "skipped"]
+    assert {r["output"]: r["mae"] for r in rows} == mae and mae[str(out / "a.ply")] != ""
+
+
+def test_a_plain_rerun_keeps_the_previous_report(scans, capsys):
+    out = scans / "out"
+    args = ["batch", str(scans / "in"), str(out), "--method", "bnf", "--jobs", "0"]
+    assert main(args) == 1  # broken.ply
+    old = (out / "meshlab-rnn-report.json").read_bytes()
+    capsys.readouterr()
+    assert main(args) == 1  # every output exists now: all fail
+    kept = sorted(out.glob("meshlab-rnn-report.*.json"))
+    assert len(kept) == 1 and kept[0].read_bytes() == old
+    assert f"previous report kept as {kept[0]}" in capsys.readouterr().out
+    assert {r["status"] for r in _report(out / "meshlab-rnn-report.json")["files"]} == {"failed"}
+    assert main(args) == 1  # a second rerun keeps the first rerun's report under another name
+    assert len(list(out.glob("meshlab-rnn-report.*.json"))) == 2
+    assert main([*args, "--overwrite"]) == 1  # asked for: replaced, no copy
+    assert len(list(out.glob("meshlab-rnn-report.*.json"))) == 2
+
+
+def test_the_report_is_written_while_the_batch_runs(scans):
+    out, path = scans / "out", scans / "progress.json"
+    seen = []
+
+    def look(rec):  # the report on disk, as a kill at this moment would leave it
+        seen.append(json.loads(path.read_text()) if path.exists() else None)
+
+    run_batch(scans / "in", out, method="bnf", jobs=0, callback=look, report_path=path, report_every=0.0)
+    assert seen[0] is not None and {r["status"] for r in seen[0]["files"]} == {"pending"}
+    assert [r["status"] for r in seen[2]["files"]] == ["ok", "ok", "pending"]
+    assert seen[2]["files"][0]["seconds"] > 0
+
+
+def test_a_failed_report_write_leaves_the_old_report(scans, tmp_path, monkeypatch):
+    import meshlab_rnn.io as mio
+
+    rep = run_batch(scans / "in", scans / "out", method="bnf", jobs=0, patterns=["a.*"])
+    path = write_report(rep, tmp_path / "reports" / "r.json")
+    old = path.read_bytes()
+
+    def boom(a, b):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(mio.os, "replace", boom)
+    with pytest.raises(OSError, match="disk full"):
+        write_report(rep, path)
+    assert path.read_bytes() == old and sorted(p.name for p in path.parent.iterdir()) == ["r.json"]

@@ -116,6 +116,11 @@ def test_sigkill_partway_then_resume(tmp_path, victim, capsys):
     (out / f".{names[-1]}{TEMP_MARK}{dead.pid}-abc.ply").write_bytes(b"ply\nformat ascii 1.0\n")
     (out / f".{names[-2]}{TEMP_MARK}{dead.pid}-xyz").mkdir()
     mtimes = {n: (out / n).stat().st_mtime_ns for n in done}
+    # the killed run wrote its report as it went: what it finished is there, to be carried over
+    progress = json.loads((out / "meshlab-rnn-report.json").read_text())
+    assert [Path(r["input"]).name for r in progress["files"]] == names
+    finished = {Path(r["input"]).name: r for r in progress["files"] if r["status"] == "ok"}
+    assert set(finished) <= set(done)
 
     rc = main(["batch", str(src), str(out), "--method", "bnf", "--jobs", "1", "--resume", "-q"])
     assert rc == 0, capsys.readouterr().err
@@ -125,6 +130,9 @@ def test_sigkill_partway_then_resume(tmp_path, victim, capsys):
     assert {status[n] for n in done} == {"skipped"}  # no file is done twice
     assert {status[n] for n in names if n not in done} == {"ok"}
     assert {n: (out / n).stat().st_mtime_ns for n in done} == mtimes
+    carried = {Path(r["input"]).name: r for r in report["files"]}
+    for n, r in finished.items():
+        assert (carried[n]["seconds"], carried[n]["faces"]) == (r["seconds"], r["faces"])
     _check_outputs(src, out, names)
     assert sorted(p.name for p in out.iterdir()) == sorted(names + ["meshlab-rnn-report.json"])  # no temp files
 
