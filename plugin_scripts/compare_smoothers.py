@@ -58,7 +58,10 @@ def main(argv=None) -> int:
         ms = load_meshset(args.clean)  # refuses NaN/Inf vertices, which PyMeshLab would drop silently
         ms.current_mesh().set_label("clean")
         if args.noisy:
-            ms.add_mesh(load_meshset(args.noisy).current_mesh(), "noisy")
+            # keep the loaded MeshSet alive: its mesh is a reference into it, and add_mesh
+            # would otherwise copy from a freed MeshSet (an empty mesh)
+            noisy_ms = load_meshset(args.noisy)
+            ms.add_mesh(noisy_ms.current_mesh(), "noisy")
         else:
             ms.add_mesh(ms.current_mesh(), "noisy")
             ms.apply_coord_gaussian_noise(level=args.noise_level, seed=args.seed)

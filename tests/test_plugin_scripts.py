@@ -136,3 +136,22 @@ def test_batch_folder_demo(tiny_model, cwd):
     assert "2 file(s): 2 ok, 0 failed" in out
     report = json.loads(Path(out.split("report: ")[1].split()[0]).read_text())
     assert all(r["mae"] < r["mae_input"] for r in report["files"])
+
+
+def test_compare_smoothers_with_a_noisy_file(tmp_path):
+    """Issue 17 #3: --noisy kept a mesh of a freed MeshSet, so every method found it empty."""
+    from meshlab_rnn.io import save_mesh
+    from meshlab_rnn.metrics import mean_angular_error
+
+    V, F = icosphere(2)
+    Vn = gaussian_noise(V, F, level=0.3, seed=4)
+    clean, noisy = save_mesh(tmp_path / "c.ply", V, F), save_mesh(tmp_path / "n.ply", Vn, F)
+    out = _run("compare_smoothers.py", "--clean", clean, "--noisy", noisy, "--skip-rnn",
+               "--save-dir", tmp_path / "results", cwd=tmp_path)
+    rows = {ln.split("  ")[0].strip(): ln for ln in out.splitlines()[1:-1]}
+    for name in ("noisy input", "BNF", "GNF", "Laplacian (PyMeshLab)", "Taubin (PyMeshLab)"):
+        assert name in rows and "failed" not in rows[name], out
+    # the noisy row scores the given noisy file, not fresh noise
+    assert float(rows["noisy input"].split()[-4]) == pytest.approx(mean_angular_error(Vn, F, V, F), abs=2e-3)
+    assert float(rows["GNF"].split()[-4]) < float(rows["noisy input"].split()[-4])
+    assert len(list((tmp_path / "results").glob("*.ply"))) == 6
