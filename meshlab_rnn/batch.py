@@ -245,6 +245,10 @@ def process_file(
     vertex_iterations: int | None = None,
     reference_path=None,
     overwrite: bool = False,
+    vertex_update: str | None = None,
+    fidelity: float | None = None,
+    float64: bool = False,
+    filter_params: dict | None = None,
 ) -> dict:
     """Denoise one mesh file into another (the work of one batch item).
 
@@ -263,6 +267,16 @@ def process_file(
         A clean mesh: the result records the MAE of input and output against it.
     overwrite : bool
         Replace an existing output.
+    vertex_update : {"eq13", "solve"}, optional
+        For ``rnn``: the final vertex update (None: the model's own).
+    fidelity : float, optional
+        For ``rnn`` with the ``"solve"`` update: its fidelity weight (None: the model's).
+    float64 : bool
+        Write a PLY output's coordinates as double; by default they keep the
+        input's precision (:func:`meshlab_rnn.io.coordinate_precision`).
+    filter_params : dict, optional
+        For ``bnf``/``gnf``: ``sigma_s``, ``sigma_r``, ``normal_iterations``
+        (see :func:`meshlab_rnn.meshset_filters.apply_coord_bilateral_normal_denoising`).
 
     Returns
     -------
@@ -277,7 +291,7 @@ def process_file(
         Unreadable input, unwritable output (``meshlab_rnn.io.MeshIOError``).
     """
     from . import meshset_filters as mf
-    from .io import MeshIOError, save_meshset_current
+    from .io import MeshIOError, coordinate_precision, save_meshset_current
     from .metrics import mean_angular_error
 
     t0 = time.perf_counter()
@@ -295,15 +309,17 @@ def process_file(
     V0 = np.array(mesh.vertex_matrix(), dtype=np.float64)
     F = np.array(mesh.face_matrix(), dtype=np.int64)
     if method == "rnn":
-        mf.apply_coord_rnn_denoising(ms, model, vertex_iterations=vertex_iterations)
+        mf.apply_coord_rnn_denoising(ms, model, vertex_iterations=vertex_iterations, vertex_update=vertex_update,
+                                     fidelity=fidelity)
     else:
         fn = mf.apply_coord_bilateral_normal_denoising if method == "bnf" else mf.apply_coord_guided_normal_denoising
         kw = {} if vertex_iterations is None else {"vertex_iterations": vertex_iterations}
-        fn(ms, **kw)
+        fn(ms, **kw, **(filter_params or {}))
     V1 = np.array(ms.current_mesh().vertex_matrix(), dtype=np.float64)
     out = {"vertices": int(V1.shape[0]), "faces": int(F.shape[0])}
     with mf.keep_cwd():
-        save_meshset_current(ms, dst.resolve(), overwrite=overwrite)
+        save_meshset_current(ms, dst.resolve(), overwrite=overwrite,
+                             precision="float64" if float64 else coordinate_precision(src))
     if reference_path is not None:
         Vr, Fr = mf.load_arrays(reference_path)
         if Vr.shape == V1.shape and Fr.shape == F.shape and np.array_equal(Fr, F):
@@ -328,6 +344,10 @@ def _worker(task: dict) -> dict:
             vertex_iterations=task["vertex_iterations"],
             reference_path=task.get("reference"),
             overwrite=task.get("overwrite", False),
+            vertex_update=task.get("vertex_update"),
+            fidelity=task.get("fidelity"),
+            float64=task.get("float64", False),
+            filter_params=task.get("filter_params"),
         )
         rec.update(res, status="ok")
     except KeyboardInterrupt:
@@ -366,6 +386,10 @@ def run_batch(
     model=None,
     method: str = "rnn",
     vertex_iterations: int | None = None,
+    vertex_update: str | None = None,
+    fidelity: float | None = None,
+    float64: bool = False,
+    filter_params: dict | None = None,
     fmt: str | None = None,
     tasks_per_worker: int = 20,
     callback: Callable[[FileResult], None] | None = None,
@@ -397,6 +421,13 @@ def run_batch(
         Model for ``rnn`` (a name or path, so that workers can load it).
     method : {"rnn", "bnf", "gnf"}
     vertex_iterations : int, optional
+    vertex_update : {"eq13", "solve"}, optional
+    fidelity : float, optional
+        As for :func:`process_file`.
+    float64 : bool
+        Write PLY coordinates as double (default: each input's precision).
+    filter_params : dict, optional
+        For ``bnf``/``gnf``, as for :func:`process_file`.
     fmt : str, optional
         Output format (extension); default: the input's.
     tasks_per_worker : int
@@ -438,6 +469,10 @@ def run_batch(
     tasks_per_worker = check_int(tasks_per_worker, "tasks_per_worker", minimum=1)
     if vertex_iterations is not None:
         vertex_iterations = check_int(vertex_iterations, "vertex_iterations")
+    if vertex_update not in (None, "eq13", "solve"):
+        raise ValueError(f"vertex_update must be 'eq13' or 'solve', got {vertex_update!r}")
+    if fidelity is not None and not (isinstance(fidelity, (int, float)) and fidelity > 0):
+        raise ValueError(f"fidelity must be > 0, got {fidelity!r}")
     fmt = _check_format(fmt)
     if not in_dir.is_dir():
         raise NotADirectoryError(f"input folder not found: {in_dir}")
@@ -459,6 +494,10 @@ def run_batch(
         "method": method,
         "model": None if model_arg is None else (model_arg if isinstance(model_arg, str) else type(model).__name__),
         "vertex_iterations": vertex_iterations,
+        "vertex_update": vertex_update,
+        "fidelity": fidelity,
+        "float64": float64,
+        "filter_params": dict(filter_params or {}),
         "format": fmt,
         "reference_dir": None if ref_dir is None else str(ref_dir),
         "scheduler": None if client is None else str(client.scheduler.address),
@@ -509,6 +548,10 @@ def run_batch(
                     "method": method,
                     "model": model_arg if jobs > 0 else model,
                     "vertex_iterations": vertex_iterations,
+                    "vertex_update": vertex_update,
+                    "fidelity": fidelity,
+                    "float64": float64,
+                    "filter_params": dict(filter_params or {}),
                     "reference": rec.reference,
                     "overwrite": overwrite,
                 },

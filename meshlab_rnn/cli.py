@@ -120,7 +120,7 @@ def _progress(total: int | None, desc: str, args):
 # --------------------------------------------------------------------------------------
 
 
-def _denoise_ms(ms, method: str, model, vertex_iterations, vertex_update=None, fidelity=None):
+def _denoise_ms(ms, method: str, model, vertex_iterations, vertex_update=None, fidelity=None, filter_params=None):
     from . import meshset_filters as mf
 
     if method == "rnn":
@@ -128,7 +128,21 @@ def _denoise_ms(ms, method: str, model, vertex_iterations, vertex_update=None, f
                                             vertex_update=vertex_update, fidelity=fidelity)
     fn = mf.apply_coord_bilateral_normal_denoising if method == "bnf" else mf.apply_coord_guided_normal_denoising
     kw = {} if vertex_iterations is None else {"vertex_iterations": vertex_iterations}
-    return fn(ms, **kw)
+    return fn(ms, **kw, **(filter_params or {}))
+
+
+def _filter_params(args) -> dict:
+    """--sigma-s/--sigma-r/--normal-iterations of bnf and gnf, checked; {} when none is given."""
+    kw = {k: getattr(args, k) for k in ("sigma_s", "sigma_r", "normal_iterations") if getattr(args, k) is not None}
+    if kw and args.method == "rnn":
+        raise UsageError("--sigma-s, --sigma-r and --normal-iterations set the bnf/gnf filters; "
+                         "pass --method bnf or --method gnf")
+    for k in ("sigma_s", "sigma_r"):
+        if k in kw and not kw[k] > 0:
+            raise UsageError(f"--{k.replace('_', '-')} must be > 0, got {kw[k]}")
+    if kw.get("normal_iterations", 1) < 1:
+        raise UsageError("--normal-iterations must be >= 1")
+    return kw
 
 
 def cmd_apply(args) -> int:
@@ -140,10 +154,11 @@ def cmd_apply(args) -> int:
         raise UsageError("--vertex-iterations must be >= 0")
     if args.fidelity is not None and not args.fidelity > 0:
         raise UsageError(f"--fidelity must be > 0, got {args.fidelity}")
+    params = _filter_params(args)
     t0 = time.perf_counter()
     ms = _load_meshset(src)
-    res = _denoise_ms(ms, args.method, args.model, args.vertex_iterations, args.vertex_update, args.fidelity)
-    save_meshset_current(ms, dst, overwrite=args.overwrite)
+    res = _denoise_ms(ms, args.method, args.model, args.vertex_iterations, args.vertex_update, args.fidelity, params)
+    save_meshset_current(ms, dst, overwrite=args.overwrite, precision=_precision(args, src))
     m = ms.current_mesh()
     log.info(
         "%s -> %s: %s, %d vertices, %d faces, %.2f s",
@@ -153,6 +168,13 @@ def cmd_apply(args) -> int:
         _out(f"wrote {dst} ({args.method}, {m.vertex_number()} vertices, {m.face_number()} faces, "
              f"max displacement {res['max_displacement']:.4g}, {time.perf_counter() - t0:.2f} s)")
     return EXIT_OK
+
+
+def _precision(args, src: Path) -> str:
+    """PLY output precision: the input's, or float64 with --float64."""
+    from .io import coordinate_precision
+
+    return "float64" if args.float64 else coordinate_precision(src)
 
 
 def cmd_noise(args) -> int:
@@ -172,7 +194,7 @@ def cmd_noise(args) -> int:
         )
     else:
         mf.apply_coord_scan_noise(ms, level=args.level, seed=args.seed)
-    save_meshset_current(ms, dst, overwrite=args.overwrite)
+    save_meshset_current(ms, dst, overwrite=args.overwrite, precision=_precision(args, src))
     if not args.quiet:
         _out(f"wrote {dst} ({args.kind} noise, level {args.level:g})")
     return EXIT_OK
@@ -186,6 +208,9 @@ def cmd_batch(args) -> int:
         raise UsageError(f"input folder not found: {in_dir}")
     if args.jobs < 0:
         raise UsageError("--jobs must be >= 0")
+    if args.fidelity is not None and not args.fidelity > 0:
+        raise UsageError(f"--fidelity must be > 0, got {args.fidelity}")
+    params = _filter_params(args)
     from .batch import check_dirs, find_inputs
 
     check_dirs(in_dir, out_dir, recursive=args.recursive)
@@ -241,6 +266,10 @@ def cmd_batch(args) -> int:
             model=args.model,
             method=args.method,
             vertex_iterations=args.vertex_iterations,
+            vertex_update=args.vertex_update,
+            fidelity=args.fidelity,
+            float64=args.float64,
+            filter_params=params,
             fmt=args.format,
             tasks_per_worker=args.tasks_per_worker,
             callback=on_result,
@@ -621,6 +650,29 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="more log output (-vv: debug); tracebacks of internal errors")
 
 
+def _filter_args(p) -> None:
+    p.add_argument("--sigma-s", type=float, default=None, metavar="S",
+                   help="bnf/gnf: spatial sigma, a multiple of the mean adjacent-centroid distance (default: 1.0)")
+    p.add_argument("--sigma-r", type=float, default=None, metavar="R",
+                   help="bnf/gnf: range sigma on normal differences (default: 0.35)")
+    p.add_argument("--normal-iterations", type=int, default=None, metavar="N",
+                   help="bnf/gnf: normal-filter iterations (default: 20)")
+
+
+def _vertex_update_args(p) -> None:
+    p.add_argument("--vertex-update", choices=("eq13", "solve"), default=None,
+                   help="rnn: the final vertex update, Eq 13 iterations or the converged least-squares solve "
+                        "(default: the model's own, chosen on validation)")
+    p.add_argument("--fidelity", type=float, default=None, metavar="W",
+                   help="rnn with --vertex-update solve: weight that holds vertices near the input (default: the model's)")
+
+
+def _float64_arg(p) -> None:
+    p.add_argument("--float64", action="store_true",
+                   help="write PLY coordinates as float64 (default: the input's precision, float32 unless the "
+                        "input PLY stores doubles)")
+
+
 def _model_arg(p) -> None:
     p.add_argument("--model", metavar="NAME|PATH", default=None,
                    help="model name (e.g. 'scan') or path to a saved model (default: the shipped default model)")
@@ -665,11 +717,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "gnf: guided mesh normal filtering (Zhang et al. 2015)")
     p.add_argument("--vertex-iterations", type=int, default=None, metavar="N",
                    help="vertex-update iterations (default: the method's own)")
-    p.add_argument("--vertex-update", choices=("eq13", "solve"), default=None,
-                   help="rnn: the final vertex update, Eq 13 iterations or the converged least-squares solve "
-                        "(default: the model's own, chosen on validation)")
-    p.add_argument("--fidelity", type=float, default=None, metavar="W",
-                   help="rnn with --vertex-update solve: weight that holds vertices near the input (default: the model's)")
+    _vertex_update_args(p)
+    _filter_args(p)
+    _float64_arg(p)
     p.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
     _common(p)
     p.set_defaults(func=cmd_apply)
@@ -693,7 +743,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="clean meshes at the same relative paths: adds the MAE of each output to the report")
     _model_arg(p)
     p.add_argument("--method", choices=METHODS, default="rnn", help="as for apply")
-    p.add_argument("--vertex-iterations", type=int, default=None, metavar="N")
+    p.add_argument("--vertex-iterations", type=int, default=None, metavar="N", help="as for apply")
+    _vertex_update_args(p)
+    _filter_args(p)
+    _float64_arg(p)
     p.add_argument("--format", metavar="EXT", help="output format (extension), default: the input's")
     p.add_argument("--scheduler", metavar="ADDRESS", help="run on the Dask cluster of this scheduler, e.g. "
                    "tcp://host:8786, instead of local processes (needs meshlab-rnn[dask]; docs/cluster.md)")
@@ -714,6 +767,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="impulsive: fraction of displaced vertices (default: %(default)s)")
     p.add_argument("--seed", type=int, default=None,
                    help="random seed; the same seed gives the same noise (default: fresh noise each run)")
+    _float64_arg(p)
     p.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
     _common(p)
     p.set_defaults(func=cmd_noise)

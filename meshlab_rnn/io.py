@@ -36,6 +36,7 @@ __all__ = [
     "MeshIOError",
     "LOAD_BYTES_PER_FACE",
     "atomic_path",
+    "coordinate_precision",
     "declared_counts",
     "keep_cwd",
     "load_meshset",
@@ -517,7 +518,137 @@ def _same_bytes(a: Path, b: Path) -> bool:
                 return True
 
 
-def save_meshset_current(ms, path, *, overwrite: bool = False) -> Path:
+def coordinate_precision(path) -> str:
+    """The precision of a mesh file's vertex coordinates: ``"float64"`` or ``"float32"``.
+
+    ``"float64"`` only for a PLY file whose ``x`` is a ``double``; other formats
+    (OBJ/OFF text, STL) count as ``"float32"``. Unreadable files too.
+    """
+    path = Path(path)
+    if path.suffix.lower() != ".ply":
+        return "float32"
+    try:
+        types = _ply_vertex_types(path)
+    except OSError:
+        return "float32"
+    return "float64" if types.get("x") in ("double", "float64") else "float32"
+
+
+def _ply_vertex_types(path: Path) -> dict:
+    with open(path, "rb") as fh:
+        if fh.readline().strip() != b"ply":
+            return {}
+        types, current = {}, None
+        for _ in range(10000):
+            words = fh.readline().decode("latin-1").split()
+            if not words:
+                continue
+            if words[0] == "end_header":
+                break
+            if words[0] == "element":
+                current = words[1] if len(words) > 1 else None
+            elif words[0] == "property" and current == "vertex" and len(words) >= 3 and words[1] != "list":
+                types[words[-1]] = words[1]
+        return types
+
+
+_PLY_DTYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
+               "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+               "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
+_FLOAT32_PROPERTIES = ("x", "y", "z", "nx", "ny", "nz")
+
+
+def _ply_coordinates_to_float32(path: Path) -> None:
+    """Rewrite a binary PLY's double vertex coordinates and normals as float (PyMeshLab writes doubles).
+
+    Everything else (other vertex properties, faces, comments) is copied as it is;
+    a PLY this cannot read (ASCII, a list property on the vertices) is left unchanged.
+    """
+    data = path.read_bytes()
+    end = data.find(b"end_header")
+    if end < 0:
+        return
+    body = data.index(b"\n", end) + 1
+    lines = data[:body].decode("latin-1").splitlines()
+    fmt = next((ln.split()[1] for ln in lines if ln.startswith("format ")), "")
+    order = {"binary_little_endian": "<", "binary_big_endian": ">"}.get(fmt)
+    if order is None:
+        return
+    out_lines, fields, n_vertex, current, seen_vertex = [], [], None, None, False
+    for ln in lines:
+        w = ln.split()
+        if w and w[0] == "element":
+            current = w[1]
+            if current == "vertex":
+                if seen_vertex or fields:
+                    return
+                n_vertex, seen_vertex = int(w[2]), True
+            elif not seen_vertex:
+                return  # another element first: not the layout PyMeshLab writes
+        elif w and w[0] == "property" and current == "vertex":
+            if w[1] == "list" or w[1] not in _PLY_DTYPES:
+                return
+            name, kind = w[-1], _PLY_DTYPES[w[1]]
+            if name in _FLOAT32_PROPERTIES and kind == "f8":
+                ln, kind = f"property float {name}", "f4"
+                fields.append((name, order + "f8", order + "f4"))
+            else:
+                fields.append((name, order + kind, order + kind))
+        out_lines.append(ln)
+    if not n_vertex or all(a == b for _, a, b in fields):
+        return
+    src = np.frombuffer(data, dtype=np.dtype([(n, a) for n, a, _ in fields]), count=n_vertex, offset=body)
+    dst = np.empty(n_vertex, dtype=np.dtype([(n, b) for n, _, b in fields]))
+    for name, _, _ in fields:
+        dst[name] = src[name]
+    with open(path, "wb") as fh:
+        fh.write(("\n".join(out_lines) + "\n").encode("latin-1"))
+        fh.write(dst.tobytes())
+        fh.write(data[body + src.nbytes:])
+
+
+def _bad_obj_polygons(path: Path) -> int:
+    """OBJ faces that repeat a vertex (what PyMeshLab writes for polygons it cannot walk)."""
+    bad = 0
+    with open(path, "rb") as fh:
+        for line in fh:
+            if line.startswith(b"f ") and line.count(b" ") > 3:
+                idx = [t.split(b"/")[0] for t in line.split()[1:]]
+                bad += len(set(idx)) < len(idx)
+    return bad
+
+
+def _write(ms, tmp: Path, path: Path) -> None:
+    """PyMeshLab's save of the current mesh to ``tmp``; polygons that cannot be written become triangles.
+
+    OBJ and OFF outputs keep an input's polygons (PyMeshLab rebuilds them from the
+    triangulation it made on load). For some meshes (Blender's Suzanne) that
+    fails at the end of the work (``std::bad_alloc``) or writes polygons that
+    repeat vertices; then the triangles the denoiser worked on are written
+    instead, with a warning, rather than failing.
+    """
+    polygonal = tmp.suffix.lower() in (".obj", ".off")
+    try:
+        with keep_cwd():
+            ms.save_current_mesh(str(tmp))
+        bad = _bad_obj_polygons(tmp) if polygonal and tmp.suffix.lower() == ".obj" and tmp.is_file() else 0
+        if bad:
+            raise MeshIOError(f"PyMeshLab wrote {bad} polygon(s) that repeat a vertex")
+    except Exception as exc:
+        if not polygonal:
+            raise MeshIOError(f"cannot write mesh {path}: {_one_line(exc)}") from None
+        log.warning("%s: PyMeshLab cannot write this mesh's polygons back (%s); writing its triangles instead",
+                    path, _one_line(exc))
+        try:
+            with keep_cwd():
+                ms.save_current_mesh(str(tmp), save_polygonal=False)
+        except Exception as exc2:
+            raise MeshIOError(f"cannot write mesh {path}: {_one_line(exc2)}") from None
+    if not tmp.is_file():
+        raise MeshIOError(f"cannot write mesh {path}: PyMeshLab wrote no file")
+
+
+def save_meshset_current(ms, path, *, overwrite: bool = False, precision: str | None = None) -> Path:
     """Atomically save the current mesh of a MeshSet, with its side files (see :func:`save_mesh`).
 
     PyMeshLab writes the mesh into a hidden temporary folder beside ``path``,
@@ -527,12 +658,22 @@ def save_meshset_current(ms, path, *, overwrite: bool = False) -> Path:
     exists with other contents is only replaced with ``overwrite`` (an
     identical one, such as the input's own texture, is left as it is).
 
+    ``precision="float32"`` writes a PLY's vertex coordinates and normals as
+    float (as the input had them: :func:`coordinate_precision`), ``None`` or
+    ``"float64"`` as PyMeshLab does, as double. Other formats ignore it.
+    An OBJ/OFF mesh whose polygons PyMeshLab cannot write back is written as
+    its triangles, with a warning.
+
     Raises
     ------
     MeshIOError
         If the output (or one of its side files) exists and ``overwrite`` is
         False, ``path`` has no extension, or writing fails.
+    ValueError
+        If ``precision`` is not None, "float32" or "float64".
     """
+    if precision not in (None, "float32", "float64"):
+        raise ValueError(f"precision must be 'float32' or 'float64', got {precision!r}")
     path = Path(path)
     if path.exists() and not overwrite:
         raise MeshIOError(f"{path} exists; pass --overwrite (overwrite=True in Python) to replace it")
@@ -547,13 +688,9 @@ def save_meshset_current(ms, path, *, overwrite: bool = False) -> Path:
         raise MeshIOError(f"cannot write mesh {path}: {_one_line(exc)}") from None
     try:
         tmp = tmpdir / path.name
-        try:
-            with keep_cwd():
-                ms.save_current_mesh(str(tmp))
-        except Exception as exc:
-            raise MeshIOError(f"cannot write mesh {path}: {_one_line(exc)}") from None
-        if not tmp.is_file():
-            raise MeshIOError(f"cannot write mesh {path}: PyMeshLab wrote no file")
+        _write(ms, tmp, path)
+        if precision == "float32" and tmp.suffix.lower() == ".ply":
+            _ply_coordinates_to_float32(tmp)
         side = sorted(p for p in tmpdir.rglob("*") if p.is_file() and p != tmp)
         moves = []
         for p in side:
