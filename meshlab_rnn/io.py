@@ -124,6 +124,8 @@ _PLY_KEPT = {
                "confidence", "radius", "texture_u", "texture_v", "u", "v", "s", "t", "flags"},
     "face": {"vertex_indices", "vertex_index", "red", "green", "blue", "alpha", "r", "g", "b", "a",
              "quality", "texcoord", "texnumber", "flags", "nx", "ny", "nz"},
+    # triangle strips: PyMeshLab reads them as faces (only their indices)
+    "tristrips": {"vertex_indices", "vertex_index"},
 }
 
 

@@ -171,3 +171,30 @@ def test_temporaries_of_a_killed_but_unreaped_writer_are_removed(tmp_path):
         assert not stale.exists() and live.exists()
     finally:
         child.wait()
+
+
+def _strips_ply(path, extra=""):
+    """A 3 x 2 quad grid as two triangle strips (-1 restarts a strip): 12 triangles."""
+    n = 3
+    V = [(i, j, 0.0) for j in range(3) for i in range(n + 1)]
+    strips = []
+    for j in range(2):
+        strips += [k for i in range(n + 1) for k in (j * 4 + 4 + i, j * 4 + i)] + [-1]
+    strips = strips[:-1]
+    path.write_text(f"ply\nformat ascii 1.0\nelement vertex {len(V)}\nproperty float x\nproperty float y\n"
+                    f"property float z\nelement tristrips 1\nproperty list int int vertex_indices\n{extra}end_header\n"
+                    + "".join("%g %g %g\n" % v for v in V) + f"{len(strips)} " + " ".join(map(str, strips))
+                    + (" 7" if extra else "") + "\n")
+    return path
+
+
+def test_triangle_strips_load_without_a_false_warning(tmp_path, caplog):
+    """Issue 17 #7: PyMeshLab reads the strips' triangles; 'does not read element tristrips' was false."""
+    with caplog.at_level("WARNING", logger="meshlab_rnn"):
+        V, F = load_mesh(_strips_ply(tmp_path / "strips.ply"))
+    assert V.shape == (12, 3) and F.shape == (12, 3)
+    assert "does not read" not in caplog.text
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="meshlab_rnn"):  # what is really dropped is still named
+        load_mesh(_strips_ply(tmp_path / "strips2.ply", extra="property int material_id\n"))
+    assert "does not read tristrips 'material_id'" in caplog.text
