@@ -249,6 +249,7 @@ def process_file(
     fidelity: float | None = None,
     float64: bool = False,
     filter_params: dict | None = None,
+    weld: bool = False,
 ) -> dict:
     """Denoise one mesh file into another (the work of one batch item).
 
@@ -277,6 +278,9 @@ def process_file(
     filter_params : dict, optional
         For ``bnf``/``gnf``: ``sigma_s``, ``sigma_r``, ``normal_iterations``
         (see :func:`meshlab_rnn.meshset_filters.apply_coord_bilateral_normal_denoising`).
+    weld : bool
+        Merge vertices that share a position first (:func:`meshlab_rnn.seams.check_seams`;
+        this changes the vertex count). Without it such unwelded seams are logged.
 
     Returns
     -------
@@ -305,6 +309,9 @@ def process_file(
     if dst.exists() and not overwrite:
         raise MeshIOError(f"{dst} exists; pass --overwrite (overwrite=True in Python) to replace it, or --resume to skip it")
     ms = mf.load_meshset(src, bytes_per_face=mf.DENOISE_BYTES_PER_FACE)
+    from .seams import check_seams
+
+    check_seams(ms, src, weld=weld)
     mesh = ms.current_mesh()
     V0 = np.array(mesh.vertex_matrix(), dtype=np.float64)
     F = np.array(mesh.face_matrix(), dtype=np.int64)
@@ -348,6 +355,7 @@ def _worker(task: dict) -> dict:
             fidelity=task.get("fidelity"),
             float64=task.get("float64", False),
             filter_params=task.get("filter_params"),
+            weld=task.get("weld", False),
         )
         rec.update(res, status="ok")
     except KeyboardInterrupt:
@@ -390,6 +398,7 @@ def run_batch(
     fidelity: float | None = None,
     float64: bool = False,
     filter_params: dict | None = None,
+    weld: bool = False,
     fmt: str | None = None,
     tasks_per_worker: int = 20,
     callback: Callable[[FileResult], None] | None = None,
@@ -428,6 +437,8 @@ def run_batch(
         Write PLY coordinates as double (default: each input's precision).
     filter_params : dict, optional
         For ``bnf``/``gnf``, as for :func:`process_file`.
+    weld : bool
+        Weld unwelded seams first, as for :func:`process_file`.
     fmt : str, optional
         Output format (extension); default: the input's.
     tasks_per_worker : int
@@ -498,6 +509,7 @@ def run_batch(
         "fidelity": fidelity,
         "float64": float64,
         "filter_params": dict(filter_params or {}),
+        "weld": weld,
         "format": fmt,
         "reference_dir": None if ref_dir is None else str(ref_dir),
         "scheduler": None if client is None else str(client.scheduler.address),
@@ -552,6 +564,7 @@ def run_batch(
                     "fidelity": fidelity,
                     "float64": float64,
                     "filter_params": dict(filter_params or {}),
+                    "weld": weld,
                     "reference": rec.reference,
                     "overwrite": overwrite,
                 },

@@ -157,6 +157,9 @@ def cmd_apply(args) -> int:
     params = _filter_params(args)
     t0 = time.perf_counter()
     ms = _load_meshset(src)
+    from .seams import check_seams
+
+    check_seams(ms, src, weld=args.weld)
     res = _denoise_ms(ms, args.method, args.model, args.vertex_iterations, args.vertex_update, args.fidelity, params)
     save_meshset_current(ms, dst, overwrite=args.overwrite, precision=_precision(args, src))
     m = ms.current_mesh()
@@ -270,6 +273,7 @@ def cmd_batch(args) -> int:
             fidelity=args.fidelity,
             float64=args.float64,
             filter_params=params,
+            weld=args.weld,
             fmt=args.format,
             tasks_per_worker=args.tasks_per_worker,
             callback=on_result,
@@ -667,6 +671,12 @@ def _vertex_update_args(p) -> None:
                    help="rnn with --vertex-update solve: weight that holds vertices near the input (default: the model's)")
 
 
+def _weld_arg(p) -> None:
+    p.add_argument("--weld", action="store_true",
+                   help="merge vertices that share a position (unwelded seams) before denoising; this changes "
+                        "the vertex count (default: keep the input's vertices, warn about such seams)")
+
+
 def _float64_arg(p) -> None:
     p.add_argument("--float64", action="store_true",
                    help="write PLY coordinates as float64 (default: the input's precision, float32 unless the "
@@ -719,6 +729,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="vertex-update iterations (default: the method's own)")
     _vertex_update_args(p)
     _filter_args(p)
+    _weld_arg(p)
     _float64_arg(p)
     p.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
     _common(p)
@@ -746,6 +757,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vertex-iterations", type=int, default=None, metavar="N", help="as for apply")
     _vertex_update_args(p)
     _filter_args(p)
+    _weld_arg(p)
     _float64_arg(p)
     p.add_argument("--format", metavar="EXT", help="output format (extension), default: the input's")
     p.add_argument("--scheduler", metavar="ADDRESS", help="run on the Dask cluster of this scheduler, e.g. "

@@ -165,3 +165,54 @@ def test_filter_sigmas_are_checked(noisy_file, tmp_path, capsys):
     assert main(["apply", str(noisy_file), str(tmp_path / "a.ply"), "--method", "bnf", "--sigma-s", "0"]) == 2
     assert "--sigma-s must be > 0" in capsys.readouterr().err
     assert not (tmp_path / "a.ply").exists()
+
+
+def _seamed_sphere(path):
+    """An icosphere whose right half has its own copies of the vertices on the cut: an unwelded seam."""
+    V, F = icosphere(3)
+    right = V[F].mean(axis=1)[:, 0] > 0
+    shared = np.intersect1d(np.unique(F[right]), np.unique(F[~right]))
+    remap = np.arange(len(V))
+    remap[shared] = len(V) + np.arange(len(shared))
+    F2 = F.copy()
+    F2[right] = remap[F[right]]
+    V2 = np.vstack([V, V[shared]])
+    return save_mesh(path, V2, F2), len(V), len(V2), len(shared)
+
+
+def test_unwelded_seams_are_detected_and_named(tmp_path):
+    from meshlab_rnn.seams import coincident_boundary_vertices
+
+    path, n_distinct, n_vertices, n_cut = _seamed_sphere(tmp_path / "seam.obj")
+    V, F = load_mesh(path)
+    idx, n_pos = coincident_boundary_vertices(V, F)
+    assert (V.shape[0], n_pos) == (n_vertices, n_distinct)
+    assert idx.size == 2 * n_cut  # both copies of every cut vertex
+    Vc, Fc = icosphere(3)
+    assert coincident_boundary_vertices(Vc, Fc)[0].size == 0  # closed: nothing
+    from conftest import grid
+
+    Vg, Fg = grid(4)
+    assert coincident_boundary_vertices(Vg, Fg)[0].size == 0  # open, but welded: nothing
+
+
+def test_apply_warns_about_seams_and_welds_only_when_asked(tmp_path, caplog):
+    from meshlab_rnn.seams import coincident_boundary_vertices
+
+    path, n_distinct, n_vertices, _ = _seamed_sphere(tmp_path / "seam.obj")
+    with caplog.at_level(logging.WARNING, logger="meshlab_rnn"):
+        assert main(["apply", str(path), str(tmp_path / "kept.ply"), "--method", "bnf"]) == 0
+    assert "unwelded seams" in caplog.text and "--weld" in caplog.text and "Merge Close Vertices" in caplog.text
+    assert load_mesh(tmp_path / "kept.ply")[0].shape[0] == n_vertices  # the default keeps the vertices
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="meshlab_rnn"):
+        assert main(["apply", str(path), str(tmp_path / "welded.ply"), "--method", "bnf", "--weld"]) == 0
+        assert main(["batch", str(tmp_path), str(tmp_path / "b"), "--pattern", "seam.obj", "--method", "bnf",
+                     "--weld", "-j", "0", "-q"]) == 0
+    assert "unwelded" not in caplog.text
+    for out in (tmp_path / "welded.ply", tmp_path / "b" / "seam.obj"):
+        V, F = load_mesh(out)
+        assert V.shape[0] == n_distinct and F.shape[0] == 1280
+        assert coincident_boundary_vertices(V, F)[0].size == 0
+        E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+        assert (np.unique(E, axis=0, return_counts=True)[1] == 2).all()  # closed again: no seam left
