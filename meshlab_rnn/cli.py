@@ -402,7 +402,8 @@ def cmd_train(args) -> int:
 
 def cmd_evaluate(args) -> int:
     from .meshset_filters import load_arrays as load_mesh
-    from .metrics import angular_errors, surface_hausdorff, vertex_hausdorff
+    from .metrics import angular_errors, vertex_hausdorff
+    from .surface_distance import DEFAULT_SAMPLES, surface_distances  # noqa: F401
 
     clean, other = _input_file(args.clean), _input_file(args.other)
     Vc, Fc = load_mesh(clean)
@@ -417,21 +418,30 @@ def cmd_evaluate(args) -> int:
             )
         e = angular_errors(Vo, Fo, Vc, Fc)
         res.update(mae=float(e.mean()), median_angular_error=float(sorted(e)[len(e) // 2]), max_angular_error=float(e.max()))
-    res["vertex_hausdorff"] = vertex_hausdorff(Vo, Vc)
-    if not args.no_surface:
-        res["surface_hausdorff"] = surface_hausdorff(Vo, Fo, Vc, Fc)
     import numpy as np
 
     res["diag"] = float(np.linalg.norm(np.ptp(Vc, axis=0)))
+    res["vertex_hausdorff"] = vertex_hausdorff(Vo, Vc)
+    if args.samples < 1:
+        raise UsageError(f"--samples must be >= 1, got {args.samples}")
+    if not args.no_surface:
+        d = surface_distances(Vo, Fo, Vc, Fc, samples=args.samples)
+        res.update(surface_hausdorff=d["max"], surface_mean=d["mean"], surface_rms=d["rms"],
+                   surface_hausdorff_pct=d["max_pct"], surface_mean_pct=d["mean_pct"], surface_rms_pct=d["rms_pct"],
+                   surface_samples=d["samples"])
     if args.json:
         _print_json(res)
         return EXIT_OK
+    pct = (lambda v: f"  ({100.0 * v / res['diag']:.4f}% of the diagonal)") if res["diag"] > 0 else (lambda v: "")
     if "mae" in res:
-        _out(f"MAE (deg):          {res['mae']:.4f}")
-    _out(f"vertex Hausdorff:   {res['vertex_hausdorff']:.6g}")
+        _out(f"MAE (deg):             {res['mae']:.4f}")
+    _out(f"vertex Hausdorff:      {res['vertex_hausdorff']:.6g}{pct(res['vertex_hausdorff'])}")
     if "surface_hausdorff" in res:
-        _out(f"surface Hausdorff:  {res['surface_hausdorff']:.6g}")
-    _out(f"bbox diagonal:      {res['diag']:.6g}")
+        _out(f"surface distance mean: {res['surface_mean']:.6g}{pct(res['surface_mean'])}")
+        _out(f"surface distance RMS:  {res['surface_rms']:.6g}{pct(res['surface_rms'])}")
+        _out(f"surface Hausdorff:     {res['surface_hausdorff']:.6g}{pct(res['surface_hausdorff'])}"
+             f"  (max over {res['surface_samples']:,} surface samples)")
+    _out(f"bbox diagonal:         {res['diag']:.6g}")
     return EXIT_OK
 
 
@@ -824,13 +834,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="compare a mesh with its clean original",
-                       description="MAE (degrees; needs the same connectivity), vertex and surface Hausdorff "
-                       "of OTHER against CLEAN.")
+                       description="MAE (degrees; needs the same connectivity), vertex Hausdorff, and the "
+                       "surface distance of OTHER against CLEAN (mean, RMS and maximum, absolute and as a "
+                       "percentage of CLEAN's bounding-box diagonal, as PyMeshLab's get_hausdorff_distance).")
     p.add_argument("clean", metavar="CLEAN")
     p.add_argument("other", metavar="OTHER")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.add_argument("--no-mae", action="store_true", help="skip the MAE (for meshes of different connectivity)")
-    p.add_argument("--no-surface", action="store_true", help="skip the (slower) surface-sampled Hausdorff")
+    p.add_argument("--no-surface", action="store_true", help="skip the surface distances")
+    p.add_argument("--samples", type=int, default=20_000, metavar="N",
+                   help="vertices and face points sampled on each surface for the surface distances "
+                        "(default: %(default)s); more tighten the maximum, at ~15 us a sample")
     _common(p)
     p.set_defaults(func=cmd_evaluate)
 
