@@ -612,7 +612,7 @@ def cmd_demo(args) -> int:
     seconds = time.perf_counter() - t0
     before, after = mean_angular_error(Vn, F, V), mean_angular_error(Vd, F, V)
     paths = [save_mesh(out / names[0], V, F), save_mesh(out / names[1], Vn, F), save_mesh(out / names[2], Vd, F)]
-    # The error as face colour (and quality), for MeshLab: red small, blue large, 0..30 deg.
+    # The error as face colour (and quality), for MeshLab, on the pictures' scale: inferno over 0..30 deg.
     ms = meshset_from_arrays((V, F), (Vd, F))
     ms.set_current_mesh(1)
     mf.compute_scalar_angular_error_per_face(ms, reference_mesh=0, max_angle=30.0)
@@ -627,7 +627,8 @@ def cmd_demo(args) -> int:
             _out(f"  {p}")
         _out("open them in MeshLab (File > Import Mesh, or on the command line):")
         _out(f"  meshlab {paths[1]} {paths[2]}")
-        _out("  denoised_error.ply: per-face error as colour (Render > Color > Per Face; red small, blue >= 30 deg)")
+        _out("  denoised_error.ply: per-face error as colour (Render > Color > Per Face), the benchmark pictures' "
+             "scale: dark small, bright yellow >= 30 deg")
     return EXIT_OK
 
 

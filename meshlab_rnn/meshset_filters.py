@@ -222,6 +222,21 @@ def _write_face_quality(ms, q: np.ndarray) -> None:
     ms.compute_scalar_by_function_per_face(q=name, normalize=False, map=False, onselected=False)
 
 
+def _error_colors(e: np.ndarray, *, vmax: float) -> np.ndarray:
+    from .render import error_colors
+
+    return error_colors(e, vmax=vmax)
+
+
+def _write_face_colors(ms, rgb: np.ndarray) -> None:
+    """Set the current mesh's face colours (RGB in [0, 1]); PyMeshLab has no colour setter, but a colour function."""
+    mesh = ms.current_mesh()
+    names = _scratch_names("fc")
+    for k, name in enumerate(names):
+        mesh.add_face_custom_scalar_attribute(np.ascontiguousarray(np.round(rgb[:, k] * 255.0), dtype=np.float64), name)
+    ms.compute_color_by_function_per_face(r=names[0], g=names[1], b=names[2], a="255", onselected=False)
+
+
 def _selection_mask(mesh, F: np.ndarray, selected: bool) -> np.ndarray | None:
     """Vertices that may move: None (all) or a bool mask of the vertices of selected faces."""
     if not selected:
@@ -695,14 +710,15 @@ def get_symmetric_hausdorff_distance(ms, *, reference_mesh: int, sampled: bool =
 
 
 def compute_scalar_angular_error_per_face(
-    ms, *, reference_mesh: int, colorize: bool = True, max_angle=None, colormap: str = "RGB"
+    ms, *, reference_mesh: int, colorize: bool = True, max_angle=None, colormap: str = "inferno"
 ) -> dict:
     """Store the per-face angular error (degrees) against a reference as face quality.
 
     For viewing in MeshLab: the error becomes the face quality (scalar) of the
-    current mesh, and with ``colorize`` the face colour, through PyMeshLab's
-    ``compute_color_from_scalar_per_face`` (red = small error, blue = large, in
-    PyMeshLab's ``RGB`` ramp).
+    current mesh, and with ``colorize`` the face colour, on the package's one
+    error scale (:data:`meshlab_rnn.render.ERROR_CMAP`, inferno: dark = small,
+    bright yellow = large), the scale of the benchmark pictures; or on one of
+    PyMeshLab's own ramps (``compute_color_from_scalar_per_face``).
 
     Parameters
     ----------
@@ -714,7 +730,8 @@ def compute_scalar_angular_error_per_face(
     max_angle : float, optional
         Angle (degrees) at the top of the colour ramp; None: the largest error.
     colormap : str
-        Any colormap of ``compute_color_from_scalar_per_face`` (e.g. ``"RGB"``, ``"Viridis"``).
+        ``"inferno"`` (default, the package's scale), or any colormap of PyMeshLab's
+        ``compute_color_from_scalar_per_face`` (e.g. ``"RGB"``: red small, blue large; ``"Viridis"``).
 
     Returns
     -------
@@ -729,7 +746,9 @@ def compute_scalar_angular_error_per_face(
     e = _angular_errors_vs(ms, reference_mesh)
     _write_face_quality(ms, e)
     top = float(e.max()) if max_angle is None else check_nonnegative(max_angle, "max_angle")
-    if colorize:
+    if colorize and colormap == "inferno":
+        _write_face_colors(ms, _error_colors(e, vmax=max(top, 1e-9)))
+    elif colorize:
         ms.compute_color_from_scalar_per_face(minval=0.0, maxval=max(top, 1e-9), colormap=colormap)
     return {
         "mean": float(e.mean()),

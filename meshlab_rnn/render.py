@@ -21,7 +21,7 @@ from .geometry import _raw_face_normals
 from .validation import MeshValidationError, check_mesh
 
 __all__ = ["render_mesh", "save_png", "view_direction", "auto_view", "picture_bounds", "error_colors",
-           "zoom_windows", "BASE_COLOR"]
+           "zoom_windows", "BASE_COLOR", "ERROR_CMAP", "ERROR_VMAX"]
 
 log = logging.getLogger(__name__)
 
@@ -237,16 +237,78 @@ def zoom_windows(V, F, *, view=(25.0, -60.0), up=None, bounds=None, size=(300, 3
     return out
 
 
-def error_colors(errors, *, vmax: float = 30.0, cmap: str = "inferno") -> np.ndarray:
+#: The one error colour scale of the package (pictures, the demo's and the filters' meshes):
+#: matplotlib's "inferno", dark = small, bright yellow = ``ERROR_VMAX`` degrees or more.
+ERROR_CMAP = "inferno"
+ERROR_VMAX = 30.0
+
+# "inferno" at 33 evenly spaced points (from matplotlib), for error_colors without matplotlib
+# (the demo needs only the core install); linear interpolation is within 5/255 of matplotlib.
+_INFERNO = np.array([
+    (0.0015, 0.0005, 0.0139),
+    (0.0140, 0.0112, 0.0719),
+    (0.0423, 0.0281, 0.1411),
+    (0.0820, 0.0433, 0.2153),
+    (0.1293, 0.0473, 0.2908),
+    (0.1834, 0.0403, 0.3550),
+    (0.2383, 0.0366, 0.3964),
+    (0.2908, 0.0456, 0.4186),
+    (0.3415, 0.0623, 0.4294),
+    (0.3915, 0.0809, 0.4331),
+    (0.4412, 0.0993, 0.4316),
+    (0.4910, 0.1172, 0.4256),
+    (0.5409, 0.1347, 0.4151),
+    (0.5907, 0.1526, 0.4003),
+    (0.6401, 0.1714, 0.3811),
+    (0.6887, 0.1922, 0.3576),
+    (0.7357, 0.2159, 0.3302),
+    (0.7805, 0.2433, 0.2995),
+    (0.8224, 0.2752, 0.2661),
+    (0.8605, 0.3119, 0.2306),
+    (0.8943, 0.3534, 0.1936),
+    (0.9232, 0.3994, 0.1552),
+    (0.9470, 0.4492, 0.1153),
+    (0.9654, 0.5022, 0.0739),
+    (0.9784, 0.5579, 0.0349),
+    (0.9860, 0.6158, 0.0256),
+    (0.9879, 0.6753, 0.0653),
+    (0.9841, 0.7361, 0.1295),
+    (0.9746, 0.7977, 0.2063),
+    (0.9606, 0.8591, 0.2980),
+    (0.9476, 0.9174, 0.4107),
+    (0.9545, 0.9659, 0.5404),
+    (0.9884, 0.9984, 0.6449),
+])
+
+
+def error_colors(errors, *, vmax: float = ERROR_VMAX, cmap: str = ERROR_CMAP) -> np.ndarray:
     """Per-face RGB colours of angular errors (degrees), clipped at ``vmax``.
+
+    Parameters
+    ----------
+    errors : array_like, shape (m,)
+    vmax : float
+        Error at the top of the scale.
+    cmap : str
+        A matplotlib colormap; the default, ``"inferno"``, also works without matplotlib.
 
     Returns
     -------
     numpy.ndarray, shape (m, 3), float64 in [0, 1]
-    """
-    from matplotlib import colormaps
 
+    Raises
+    ------
+    ImportError
+        For another ``cmap`` when matplotlib is not installed.
+    """
     e = np.clip(np.asarray(errors, dtype=np.float64) / float(vmax), 0.0, 1.0)
+    try:
+        from matplotlib import colormaps
+    except ImportError:
+        if cmap != "inferno":
+            raise
+        x = np.linspace(0.0, 1.0, len(_INFERNO))
+        return np.stack([np.interp(e, x, _INFERNO[:, k]) for k in range(3)], axis=1)
     return colormaps[cmap](e)[:, :3]
 
 

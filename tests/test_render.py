@@ -93,3 +93,42 @@ def test_bad_arguments():
         render_mesh(V, F, size=(0, 10))
     with pytest.raises(ValueError, match="shape"):
         save_png("x.png", np.zeros((4, 4)))
+
+
+def test_one_error_scale_for_meshes_and_pictures(monkeypatch):
+    """Issue 17 #11: the demo's meshes ran red = small, blue = large; the pictures dark = small."""
+    import builtins
+
+    import pymeshlab
+
+    from meshlab_rnn import meshset_filters as mf
+    from meshlab_rnn.io import meshset_from_arrays
+    from meshlab_rnn.metrics import angular_errors
+    from meshlab_rnn.noise import gaussian_noise
+    from meshlab_rnn.render import ERROR_CMAP, ERROR_VMAX, error_colors
+    from meshlab_rnn.shapes import icosphere
+
+    assert (ERROR_CMAP, ERROR_VMAX) == ("inferno", 30.0)
+    V, F = icosphere(3)
+    Vn = gaussian_noise(V, F, level=0.5, seed=0)
+    ms = meshset_from_arrays((V, F), (Vn, F))
+    ms.set_current_mesh(1)
+    mf.compute_scalar_angular_error_per_face(ms, reference_mesh=0, max_angle=30.0)
+    got = ms.current_mesh().face_color_matrix()[:, :3]
+    e = angular_errors(Vn, F, V, F)
+    np.testing.assert_allclose(got, error_colors(e, vmax=30.0), atol=1 / 255 + 1e-9)  # the pictures' colours
+    small, large = np.argmin(e), np.argmax(e)
+    assert got[small].sum() < 0.5 and got[large].sum() > 2.0  # dark = small, bright = large
+    assert isinstance(ms, pymeshlab.MeshSet)
+
+    # the same scale without matplotlib (the demo needs only the core install)
+    real_import = builtins.__import__
+
+    def no_matplotlib(name, *args, **kw):
+        if name.startswith("matplotlib"):
+            raise ImportError(name)
+        return real_import(name, *args, **kw)
+
+    expected = error_colors(e, vmax=30.0)
+    monkeypatch.setattr(builtins, "__import__", no_matplotlib)
+    np.testing.assert_allclose(error_colors(e, vmax=30.0), expected, atol=5 / 255)
