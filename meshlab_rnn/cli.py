@@ -333,6 +333,37 @@ def _previous_report(path: Path, default: Path, *, resume: bool, overwrite: bool
     return previous, kept
 
 
+def cmd_preview(args) -> int:
+    """Render meshes side by side into one PNG (headless)."""
+    from .io import atomic_path
+    from .meshset_filters import load_arrays
+
+    _require(("matplotlib",), what="meshlab-rnn preview", extra="eval")
+    inputs = [_input_file(p) for p in args.inputs]
+    ref = _input_file(args.reference) if args.reference else None
+    out = Path(args.output)
+    if out.suffix.lower() != ".png":
+        raise UsageError(f"output {out} must be a .png file")
+    if out.exists() and not args.overwrite:
+        raise UsageError(f"output {out} exists; pass --overwrite to replace it")
+    if args.error and ref is None:
+        raise UsageError("--error needs --reference CLEAN (the error is measured against it)")
+    if args.size < 32:
+        raise UsageError(f"--size must be >= 32, got {args.size}")
+    from .preview import preview_image
+    from .render import save_png
+
+    meshes = [(p.name, *load_arrays(p)) for p in inputs]
+    reference = (ref.name, *load_arrays(ref)) if ref is not None else None
+    img = preview_image(meshes, reference=reference, error=args.error, zoom=args.zoom, size=args.size,
+                        vmax=args.max_angle, view=tuple(args.view) if args.view else None)
+    with atomic_path(out) as tmp:
+        save_png(tmp, img)
+    if not args.quiet:
+        _out(f"wrote {out} ({img.shape[1]} x {img.shape[0]} pixels, {len(meshes) + (ref is not None)} meshes)")
+    return EXIT_OK
+
+
 def cmd_train(args) -> int:
     _require(("torch",), what="meshlab-rnn train", extra="train")
     try:
@@ -848,6 +879,27 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: %(default)s); more tighten the maximum, at ~15 us a sample")
     _common(p)
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("preview", help="render meshes side by side into a PNG (headless)",
+                       description="Render IN meshes (e.g. noisy and denoised) side by side from one view and "
+                       "at one scale into a PNG, without a display; optionally with a reference, a row of "
+                       "per-face angular error with a colour bar, and a zoomed crop. Needs the eval extra "
+                       "(matplotlib): pip install \".[eval]\".")
+    p.add_argument("inputs", nargs="+", metavar="IN")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.png", help="the picture to write (.png)")
+    p.add_argument("--reference", metavar="CLEAN", help="the clean mesh: drawn last, sets the view and scale, "
+                   "and is what --error measures against")
+    p.add_argument("--error", action="store_true",
+                   help="add a row of per-face angular error against --reference (same connectivity), with a legend")
+    p.add_argument("--zoom", action="store_true", help="add a row of close-ups of the most detailed region")
+    p.add_argument("--max-angle", type=float, default=None, metavar="DEG",
+                   help="error at the top of the colour scale (default: 30)")
+    p.add_argument("--size", type=int, default=320, metavar="PX", help="pixels per panel side (default: %(default)s)")
+    p.add_argument("--view", type=float, nargs=2, metavar=("ELEV", "AZIM"),
+                   help="camera elevation and azimuth in degrees (default: a three-quarter view chosen on the mesh)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing OUT.png")
+    _common(p)
+    p.set_defaults(func=cmd_preview)
 
     p = sub.add_parser("info", help="show a model card", description="Print a model's card "
                        "(format, version, descriptor config, training record, metrics).")

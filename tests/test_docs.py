@@ -26,6 +26,7 @@ import json
 import os
 import re
 import shlex
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -241,6 +242,16 @@ def test_snippets_run(doc, tmp_path):
     assert r.returncode == 0, f"a snippet of {rel} failed:\n{r.stdout[-3000:]}\n{r.stderr[-4000:]}"
     assert r.stdout.count("== ") == len(runs)
     assert "Traceback" not in r.stderr, r.stderr[-4000:]
+    # the pictures the docs' preview commands write are there, and are PNGs; with
+    # MRNN_DOCS_PICTURES set they are kept there to look at
+    for run in runs:
+        for png in re.findall(r"meshlab-rnn preview [^\n]*?-o (\S+\.png)", run["code"]) if run["kind"] == "shell" else []:
+            pic = work / png
+            assert pic.is_file() and pic.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", f"{rel}: {png} was not written"
+            if os.environ.get("MRNN_DOCS_PICTURES"):
+                keep = Path(os.environ["MRNN_DOCS_PICTURES"]) / f"{doc.stem}-{pic.name}"
+                keep.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(pic, keep)
 
 
 def test_install_commands_match_pyproject_and_ci():
