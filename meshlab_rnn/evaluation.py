@@ -607,7 +607,9 @@ def lead_table(report: dict) -> str:
 
     Columns: case, noisy, the best classical method of the case (value and
     name), each RNN model, the paper's Ours, the best published peer output
-    (value and name), the RNN target and whether the first RNN model met it.
+    (value and name), the RNN target and whether the first RNN model met it,
+    and the seconds of the first RNN model against PyMeshLab's Taubin
+    smoothing, so that the speed cost is visible up front.
     **Bold**: the best of the row (not the noisy input nor the target). Then
     one mean row per group (CAD, organic) with the targets met.
 
@@ -620,8 +622,9 @@ def lead_table(report: dict) -> str:
     rnn, classical, peers = _rnn_keys(report), _classical_keys(report), report["peer_keys"]
     first = rnn[0] if rnn else None
     head = ["case", "noisy", "best classical", *(labels[k] for k in rnn), "paper's Ours", "peer (published)",
-            "target", f"{labels[first]} vs target" if first else "met"]
-    lines = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 3) + "---:|:---:|"]
+            "target", f"{labels[first]} vs target" if first else "met",
+            f"seconds: {labels[first] if first else 'RNN'} / Taubin"]
+    lines = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 4) + "---:|:---:|---:|"]
     sums: dict = {}
     for c in report["cases"]:
         if "results" not in c:
@@ -645,11 +648,15 @@ def lead_table(report: dict) -> str:
         t = c.get("target")
         row = [c["case"], f"{res['noisy']['mae']:.2f}", cell(bv, labels.get(bk)), *(cell(v) for v in ours),
                cell(paper), cell(pv, labels.get(pk, "").replace(" (published)", "") if pk else None),
-               f"{t['target']:.2f}" if t else DASH, ("met" if t["met"] else "missed") if t else DASH]
+               f"{t['target']:.2f}" if t else DASH, ("met" if t["met"] else "missed") if t else DASH,
+               _seconds_pair(res.get(first, {}).get("seconds") if first else None,
+                             res.get("taubin", {}).get("seconds"))]
         lines.append("| " + " | ".join(row) + " |")
         g = sums.setdefault(c.get("group", "organic"), {"n": 0, "noisy": [], "classical": [], "met": 0, "targets": 0,
                                                         **{k: [] for k in rnn}})
         g["n"] += 1
+        g.setdefault("sec_rnn", []).append(res.get(first, {}).get("seconds") if first else None)
+        g.setdefault("sec_taubin", []).append(res.get("taubin", {}).get("seconds"))
         g["noisy"].append(res["noisy"]["mae"])
         g["classical"].append(bv)
         for k, v in zip(rnn, ours):
@@ -666,9 +673,19 @@ def lead_table(report: dict) -> str:
             return DASH if not vals or any(v is None for v in vals) else f"{float(np.mean(vals)):.2f}"
 
         row = [f"*{title}* ({g['n']})", mean(g["noisy"]), mean(g["classical"]) + " (per-case best)",
-               *(mean(g[k]) for k in rnn), "", "", "", f"{g['met']} of {g['targets']} met" if g["targets"] else ""]
+               *(mean(g[k]) for k in rnn), "", "", "", f"{g['met']} of {g['targets']} met" if g["targets"] else "",
+               _seconds_pair(*(None if not v or any(x is None for x in v) else float(np.mean(v))
+                               for v in (g["sec_rnn"], g["sec_taubin"])))]
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
+
+
+def _seconds_pair(a, b) -> str:
+    """``"a / b"`` seconds with the ratio, for the lead table; a dash for what was not run."""
+    if a is None and b is None:
+        return DASH
+    txt = " / ".join(DASH if v is None else f"{v:.2f}" for v in (a, b))
+    return txt + (f" ({a / b:.0f}x)" if a is not None and b else "")
 
 
 def markdown_report(report: dict, *, command: str | None = None) -> str:
@@ -797,8 +814,9 @@ def markdown_report(report: dict, *, command: str | None = None) -> str:
         if renders:
             L.append("### Pictures (cf. the paper's Figures 3-8)")
             L.append("")
-            L.append("Flat-shaded, headless (`meshlab_rnn.render`, every face drawn). Columns: clean | noisy | BNF | "
-                     "GNF | RNN (| the published peer output, where the case ships one). Rows: the renders; the "
+            L.append("Flat-shaded, headless (`meshlab_rnn.render`, every face drawn). Columns: clean | noisy | "
+                     "Laplacian | Taubin (PyMeshLab's smoothers) | BNF | GNF | RNN (| the published peer output, where "
+                     "the case ships one), each method where it was run. Rows: the renders; the "
                      "per-face angular error against the clean mesh (degrees, clipped at the colour bar's top); "
                      "close-ups of a detailed region (red box on the clean render) and of a sharp edge (blue box), "
                      "chosen on the clean mesh, where the methods differ most visibly.")
@@ -807,7 +825,7 @@ def markdown_report(report: dict, *, command: str | None = None) -> str:
                 fig = FIGURE_CASES.get(case)
                 L.append(f"**{case}**" + (f" (the paper's {fig})" if fig else ""))
                 L.append("")
-                L.append(f"![{case}: clean, noisy, BNF, GNF, RNN]({path})")
+                L.append(f"![{case}: clean, noisy, Laplacian, Taubin, BNF, GNF, RNN]({path})")
                 L.append("")
     L.append("## Method parameters")
     L.append("")
@@ -1297,8 +1315,9 @@ def evaluate(data, out, *, methods=None, models=None, cases=None, tables="auto",
             if name not in kept:
                 continue
             Vc, Fc, outs = kept[name]
-            cols = [(labels[k], outs[k]) for k in ["noisy", "bnf", "gnf"] + rnn_keys[:1] + report["peer_keys"]
-                    if k in outs]
+            # Laplacian and Taubin first among the methods: what PyMeshLab users run today
+            cols = [(labels[k], outs[k]) for k in ["noisy", "laplacian", "taubin", "bnf", "gnf"] + rnn_keys[:1]
+                    + report["peer_keys"] if k in outs]
             log.info("rendering %s", name)
             p = render_comparison(Vc, Fc, cols, img_dir / f"render_{name}.png", case=name, panel=120 if quick else 190)
             imgs["renders"][name] = p.relative_to(out).as_posix()

@@ -242,10 +242,10 @@ def test_shared_manifest_cases():
 
 def _hand_report():
     """A two-case report with known numbers: a CAD case with a paper row and target, an organic one with a peer."""
-    res_cad = {"noisy": {"mae": 20.0}, "rnn": {"mae": 1.5}, "rnn_scan": {"mae": 1.9}, "bnf": {"mae": 2.2},
-               "taubin": {"mae": 8.0}}
-    res_org = {"noisy": {"mae": 24.0}, "rnn": {"mae": 7.0}, "rnn_scan": {"mae": 6.5}, "bnf": {"mae": 6.9},
-               "taubin": {"mae": 6.0}, "peer_gcn": {"mae": 5.5}}
+    res_cad = {"noisy": {"mae": 20.0}, "rnn": {"mae": 1.5, "seconds": 2.0}, "rnn_scan": {"mae": 1.9}, "bnf": {"mae": 2.2},
+               "taubin": {"mae": 8.0, "seconds": 0.1}}
+    res_org = {"noisy": {"mae": 24.0}, "rnn": {"mae": 7.0, "seconds": 6.0}, "rnn_scan": {"mae": 6.5}, "bnf": {"mae": 6.9},
+               "taubin": {"mae": 6.0, "seconds": 0.2}, "peer_gcn": {"mae": 5.5}}
     return {
         "labels": {"noisy": "noisy", "rnn": "RNN", "rnn_scan": "RNN (scan)", "bnf": "BNF", "taubin": "Taubin",
                    "peer_gcn": "GCN (published)"},
@@ -263,12 +263,12 @@ def test_lead_table_known_answers():
     md = ev.lead_table(_hand_report())
     head, align, cad, org, cad_mean, org_mean = md.splitlines()
     assert head == ("| case | noisy | best classical | RNN | RNN (scan) | paper's Ours | peer (published) | target "
-                    "| RNN vs target |")
-    assert len(head.split("|")) == len(align.split("|")) == 11  # 9 columns, not 24
-    assert cad == "| fandisk_n2 | 20.00 | 2.20 (BNF) | **1.50** | 1.90 | 1.74 | — | 1.64 | met |"
-    assert org == "| bunny_n3 | 24.00 | 6.00 (Taubin) | 7.00 | 6.50 | — | **5.50** (GCN) | — | — |"
+                    "| RNN vs target | seconds: RNN / Taubin |")
+    assert len(head.split("|")) == len(align.split("|")) == 12  # 10 columns, not 24
+    assert cad == "| fandisk_n2 | 20.00 | 2.20 (BNF) | **1.50** | 1.90 | 1.74 | — | 1.64 | met | 2.00 / 0.10 (20x) |"
+    assert org == "| bunny_n3 | 24.00 | 6.00 (Taubin) | 7.00 | 6.50 | — | **5.50** (GCN) | — | — | 6.00 / 0.20 (30x) |"
     assert cad_mean.startswith("| *CAD mean* (1) | 20.00 | 2.20 (per-case best) | 1.50 | 1.90 |")
-    assert cad_mean.endswith("| 1 of 1 met |")
+    assert cad_mean.endswith("| 1 of 1 met | 2.00 / 0.10 (20x) |")
     assert org_mean.startswith("| *organic mean* (1) | 24.00 | 6.00 (per-case best) | 7.00 | 6.50 |")
 
 
@@ -362,3 +362,25 @@ def test_markdown_leads_with_the_compact_table(bench):
     header = next(line for line in lead.splitlines() if line.startswith("| case |"))
     assert len(header.split("|")) - 2 <= 10
     assert "```bash\n" in md  # the regeneration command is a runnable shell block
+
+
+def test_pictures_show_pymeshlabs_smoothers(tmp_path, monkeypatch):
+    """Issue 17: the pictures show Laplacian and Taubin, what PyMeshLab users run, beside BNF/GNF."""
+    data = _write_cases(tmp_path)
+    seen = {}
+
+    def capture(V_clean, F, outputs, path, **kw):
+        seen[kw.get("case")] = [label for label, _ in outputs]
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(b"")
+        return path
+
+    monkeypatch.setattr(ev, "render_comparison", capture)
+    monkeypatch.setattr(ev, "plot_bars", lambda *a, **k: a[2])
+    monkeypatch.setattr(ev, "plot_sweep", lambda *a, **k: a[2])
+    monkeypatch.setattr(ev, "plot_histogram", lambda *a, **k: a[3])
+    ev.evaluate(data, tmp_path / "o", methods=["bnf", "gnf", "laplacian", "taubin"], models=[], cases=["sphere_n2"],
+                quick=True, render_cases=["sphere_n2"], sweep_case="sphere_n2", histogram_case="sphere_n2")
+    assert seen["sphere_n2"][:5] == ["noisy", "Laplacian", "Taubin", "BNF", "GNF"]
+    md = (tmp_path / "o" / "benchmarks.md").read_text()
+    assert "Laplacian | Taubin (PyMeshLab's smoothers)" in md
