@@ -24,6 +24,7 @@ import json
 import logging
 import multiprocessing
 import os
+import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -44,6 +45,8 @@ __all__ = [
     "check_dirs",
     "find_inputs",
     "process_file",
+    "read_report",
+    "keep_previous_report",
     "run_batch",
     "write_report",
 ]
@@ -115,7 +118,8 @@ class BatchReport:
 
     def summary(self) -> dict:
         c = self.counts()
-        maes = [r.mae for r in self.files if r.status == "ok" and r.mae is not None]
+        # a file skipped on --resume counts with the result carried over from the earlier run
+        maes = [r.mae for r in self.files if r.status in ("ok", "skipped") and r.mae is not None]
         out = dict(c, seconds=round(self.seconds, 3), interrupted=self.interrupted)
         if maes:
             out["mean_mae"] = float(np.mean(maes))
@@ -247,6 +251,12 @@ def process_file(
     vertex_iterations: int | None = None,
     reference_path=None,
     overwrite: bool = False,
+    vertex_update: str | None = None,
+    fidelity: float | None = None,
+    float64: bool = False,
+    filter_params: dict | None = None,
+    weld: bool = False,
+    specialist: str | None = None,
 ) -> dict:
     """Denoise one mesh file into another (the work of one batch item).
 
@@ -265,12 +275,29 @@ def process_file(
         A clean mesh: the result records the MAE of input and output against it.
     overwrite : bool
         Replace an existing output.
+    vertex_update : {"eq13", "solve"}, optional
+        For ``rnn``: the final vertex update (None: the model's own).
+    fidelity : float, optional
+        For ``rnn`` with the ``"solve"`` update: its fidelity weight (None: the model's).
+    float64 : bool
+        Write a PLY output's coordinates as double; by default they keep the
+        input's precision (:func:`meshlab_rnn.io.coordinate_precision`).
+    filter_params : dict, optional
+        For ``bnf``/``gnf``: ``sigma_s``, ``sigma_r``, ``normal_iterations``
+        (see :func:`meshlab_rnn.meshset_filters.apply_coord_bilateral_normal_denoising`).
+    weld : bool
+        Merge vertices that share a position first (:func:`meshlab_rnn.seams.check_seams`;
+        this changes the vertex count). Without it such unwelded seams are logged.
+    specialist : {"organic", "cad"}, optional
+        For ``rnn`` with a model of specialists: use this one for the whole mesh instead of
+        the model's per-face mixture.
 
     Returns
     -------
     dict
-        ``vertices``, ``faces``, ``seconds``, with a reference ``mae``, ``mae_input``, and
-        after a vertex solve ``solve_converged`` (and ``warning`` when it did not converge or fell back).
+        ``vertices``, ``faces``, ``seconds``, with a reference ``mae``, ``mae_input``,
+        after a vertex solve ``solve_converged`` (and ``warning`` when it did not converge or fell back),
+        and with a model of specialists ``route`` (mode, expert, share per specialist).
 
     Raises
     ------
@@ -280,7 +307,7 @@ def process_file(
         Unreadable input, unwritable output (``meshlab_rnn.io.MeshIOError``).
     """
     from . import meshset_filters as mf
-    from .io import MeshIOError, save_meshset_current
+    from .io import MeshIOError, coordinate_precision, save_meshset_current
     from .metrics import mean_angular_error
 
     t0 = time.perf_counter()
@@ -294,12 +321,16 @@ def process_file(
     if dst.exists() and not overwrite:
         raise MeshIOError(f"{dst} exists; pass --overwrite (overwrite=True in Python) to replace it, or --resume to skip it")
     ms = mf.load_meshset(src, bytes_per_face=mf.DENOISE_BYTES_PER_FACE)
+    from .seams import check_seams
+
+    check_seams(ms, src, weld=weld)
     mesh = ms.current_mesh()
     V0 = np.array(mesh.vertex_matrix(), dtype=np.float64)
     F = np.array(mesh.face_matrix(), dtype=np.int64)
     out: dict = {}
     if method == "rnn":
-        res = mf.apply_coord_rnn_denoising(ms, model, vertex_iterations=vertex_iterations)
+        res = mf.apply_coord_rnn_denoising(ms, model, vertex_iterations=vertex_iterations, vertex_update=vertex_update,
+                                           fidelity=fidelity, specialist=specialist)
         if res.get("route") is not None:
             out["route"] = res["route"]
         solve = res["vertex_solve"]
@@ -313,11 +344,12 @@ def process_file(
     else:
         fn = mf.apply_coord_bilateral_normal_denoising if method == "bnf" else mf.apply_coord_guided_normal_denoising
         kw = {} if vertex_iterations is None else {"vertex_iterations": vertex_iterations}
-        fn(ms, **kw)
+        fn(ms, **kw, **(filter_params or {}))
     V1 = np.array(ms.current_mesh().vertex_matrix(), dtype=np.float64)
     out.update(vertices=int(V1.shape[0]), faces=int(F.shape[0]))
     with mf.keep_cwd():
-        save_meshset_current(ms, dst.resolve(), overwrite=overwrite)
+        save_meshset_current(ms, dst.resolve(), overwrite=overwrite,
+                             precision="float64" if float64 else coordinate_precision(src))
     if reference_path is not None:
         Vr, Fr = mf.load_arrays(reference_path)
         if Vr.shape == V1.shape and Fr.shape == F.shape and np.array_equal(Fr, F):
@@ -342,6 +374,12 @@ def _worker(task: dict) -> dict:
             vertex_iterations=task["vertex_iterations"],
             reference_path=task.get("reference"),
             overwrite=task.get("overwrite", False),
+            vertex_update=task.get("vertex_update"),
+            fidelity=task.get("fidelity"),
+            float64=task.get("float64", False),
+            filter_params=task.get("filter_params"),
+            weld=task.get("weld", False),
+            specialist=task.get("specialist"),
         )
         rec.update(res, status="ok")
     except KeyboardInterrupt:
@@ -380,10 +418,19 @@ def run_batch(
     model=None,
     method: str = "rnn",
     vertex_iterations: int | None = None,
+    vertex_update: str | None = None,
+    fidelity: float | None = None,
+    float64: bool = False,
+    filter_params: dict | None = None,
+    weld: bool = False,
+    specialist: str | None = None,
     fmt: str | None = None,
     tasks_per_worker: int = 20,
     callback: Callable[[FileResult], None] | None = None,
     client=None,
+    previous: dict | None = None,
+    report_path=None,
+    report_every: float = 2.0,
 ) -> BatchReport:
     """Denoise every mesh of a folder into another folder.
 
@@ -408,6 +455,17 @@ def run_batch(
         Model for ``rnn`` (a name or path, so that workers can load it).
     method : {"rnn", "bnf", "gnf"}
     vertex_iterations : int, optional
+    vertex_update : {"eq13", "solve"}, optional
+    fidelity : float, optional
+        As for :func:`process_file`.
+    float64 : bool
+        Write PLY coordinates as double (default: each input's precision).
+    filter_params : dict, optional
+        For ``bnf``/``gnf``, as for :func:`process_file`.
+    weld : bool
+        Weld unwelded seams first, as for :func:`process_file`.
+    specialist : {"organic", "cad"}, optional
+        Force one specialist, as for :func:`process_file`.
     fmt : str, optional
         Output format (extension); default: the input's.
     tasks_per_worker : int
@@ -417,6 +475,15 @@ def run_batch(
     client : distributed.Client, optional
         Run the files on this Dask cluster instead of a local pool (``jobs`` and
         ``tasks_per_worker`` then do not apply); see :mod:`meshlab_rnn.cluster`.
+    previous : dict, optional
+        An earlier run's report (:func:`read_report`): with ``resume``, a skipped
+        file keeps the result that run recorded for it (MAE, seconds, ...).
+    report_path : str or os.PathLike, optional
+        Write the report there while the batch runs (atomically, at most every
+        ``report_every`` seconds), so that a killed run leaves the results of the
+        files it finished for ``resume``; the caller writes the final one.
+    report_every : float
+        Seconds between two of those writes.
 
     Returns
     -------
@@ -442,6 +509,14 @@ def run_batch(
     tasks_per_worker = check_int(tasks_per_worker, "tasks_per_worker", minimum=1)
     if vertex_iterations is not None:
         vertex_iterations = check_int(vertex_iterations, "vertex_iterations")
+    if vertex_update not in (None, "eq13", "solve"):
+        raise ValueError(f"vertex_update must be 'eq13' or 'solve', got {vertex_update!r}")
+    if fidelity is not None and not (isinstance(fidelity, (int, float)) and fidelity > 0):
+        raise ValueError(f"fidelity must be > 0, got {fidelity!r}")
+    if specialist is not None and specialist not in SPECIALISTS:
+        raise ValueError(f"specialist must be one of {SPECIALISTS}, got {specialist!r}")
+    if specialist is not None and method != "rnn":
+        raise ValueError(f"specialist applies to method 'rnn' only, not {method!r}")
     fmt = _check_format(fmt)
     if not in_dir.is_dir():
         raise NotADirectoryError(f"input folder not found: {in_dir}")
@@ -463,6 +538,12 @@ def run_batch(
         "method": method,
         "model": None if model_arg is None else (model_arg if isinstance(model_arg, str) else type(model).__name__),
         "vertex_iterations": vertex_iterations,
+        "vertex_update": vertex_update,
+        "fidelity": fidelity,
+        "float64": float64,
+        "filter_params": dict(filter_params or {}),
+        "weld": weld,
+        "specialist": specialist,
         "format": fmt,
         "reference_dir": None if ref_dir is None else str(ref_dir),
         "scheduler": None if client is None else str(client.scheduler.address),
@@ -472,6 +553,7 @@ def run_batch(
 
         plugin = prepare(client, in_dir, out_dir, model=model_arg if jobs > 0 else model, reference_dir=ref_dir)
     report = BatchReport(in_dir=str(in_dir), out_dir=str(out_dir), options=options)
+    earlier = _earlier_results(previous, out_dir) if resume else {}
     stale = remove_stale_temporaries(out_dir)
     if stale:
         log.warning("removed %d temporary file(s) left in %s by a killed run", len(stale), out_dir)
@@ -491,6 +573,7 @@ def run_batch(
             rec.status, rec.error = "failed", f"output clash: {seen_outputs[key]} writes the same output"
         elif resume and dst.exists():
             rec.status = "skipped"
+            _carry(rec, earlier.get(_result_key(dst, out_dir)))
         if rec.status != "pending":
             if rec.status == "failed":
                 log.warning("failed: %s: %s", src, rec.error)
@@ -511,12 +594,31 @@ def run_batch(
                     "method": method,
                     "model": model_arg if jobs > 0 else model,
                     "vertex_iterations": vertex_iterations,
+                    "vertex_update": vertex_update,
+                    "fidelity": fidelity,
+                    "float64": float64,
+                    "filter_params": dict(filter_params or {}),
+                    "weld": weld,
+                    "specialist": specialist,
                     "reference": rec.reference,
                     "overwrite": overwrite,
                 },
             )
         )
     log.info("%d file(s) found, %d to process", len(rels), len(tasks))
+    last_write = [-float("inf")]
+
+    def progress_report(force: bool = False) -> None:
+        if report_path is None or (not force and time.perf_counter() - last_write[0] < report_every):
+            return
+        try:
+            report.seconds = time.perf_counter() - t0
+            write_report(report, report_path)
+        except OSError as exc:  # the final write reports it; the batch goes on
+            log.debug("cannot write the progress report %s: %s", report_path, exc)
+        last_write[0] = time.perf_counter()
+
+    progress_report(force=True)
 
     def finish(rec: FileResult, res: dict) -> None:
         for k in ("status", "error", "vertices", "faces", "seconds", "mae", "mae_input", "route", "solve_converged", "warning"):
@@ -528,6 +630,7 @@ def run_batch(
             log.info("%s -> %s (%.2f s)", rec.input, rec.output, rec.seconds or 0.0)
         if callback:
             callback(rec)
+        progress_report()
 
     try:
         if client is not None:
@@ -547,6 +650,113 @@ def run_batch(
         log.warning("interrupted: %d file(s) cancelled", report.counts()["cancelled"])
     report.seconds = time.perf_counter() - t0
     return report
+
+
+#: Fields of a record that are a file's result (carried over by ``resume``), not its identity or status.
+_RESULT_FIELDS = tuple(f for f in FileResult.__dataclass_fields__ if f not in ("input", "output", "status", "error"))
+
+
+def _result_key(output, out_dir) -> str:
+    """A report row's output, relative to the output folder when it lies in it (runs may differ in cwd)."""
+    p, root = Path(output), Path(out_dir)
+    try:
+        return p.relative_to(root).as_posix()
+    except ValueError:
+        try:
+            return p.resolve().relative_to(root.resolve()).as_posix()
+        except ValueError:
+            return str(p.resolve())
+
+
+def _earlier_results(previous: dict | None, out_dir: Path) -> dict:
+    """Finished rows of an earlier report (:func:`read_report`), by :func:`_result_key`."""
+    if not previous:
+        return {}
+    root = previous.get("out_dir") or out_dir
+    return {_result_key(r["output"], root): r for r in previous.get("files", [])
+            if r.get("output") and r.get("status") in ("ok", "skipped")}
+
+
+def _carry(rec: FileResult, earlier: dict | None) -> None:
+    if not earlier:
+        return
+    for k in _RESULT_FIELDS:
+        if earlier.get(k) is not None:
+            setattr(rec, k, earlier[k])
+
+
+def _csv_value(text: str):
+    if text == "":
+        return None
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def read_report(path) -> dict:
+    """An earlier report (JSON or CSV, as :func:`write_report` writes them) as a dict.
+
+    Returns
+    -------
+    dict
+        ``files`` (one dict per row; CSV values as numbers where they are), and
+        for JSON everything else the report holds (``out_dir``, ``summary``, ...).
+
+    Raises
+    ------
+    OSError
+        If the file cannot be read.
+    ValueError
+        If it is not a report.
+    """
+    path = Path(path)
+    text = path.read_text(encoding="utf-8")
+    if path.suffix.lower() == ".csv":
+        rows = list(csv.DictReader(_io.StringIO(text)))
+        if rows and not {"input", "output", "status"} <= set(rows[0]):
+            raise ValueError(f"{path} is not a meshlab-rnn batch report")
+        return {"files": [{k: _csv_value(v or "") for k, v in r.items()} for r in rows]}
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path} is not a meshlab-rnn batch report ({exc})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("files"), list):
+        raise ValueError(f"{path} is not a meshlab-rnn batch report")
+    return data
+
+
+def keep_previous_report(path) -> Path | None:
+    """Copy an existing report to a new name beside it, before a new run replaces it.
+
+    The copy is named after the old report's time, ``NAME.YYYYmmddTHHMMSS.EXT``
+    (with ``-2``, ``-3``, ... if that is taken); an existing file is never replaced.
+
+    Returns
+    -------
+    pathlib.Path or None
+        The copy, or None when there was no report.
+
+    Raises
+    ------
+    OSError
+        If the copy cannot be written.
+    """
+    path = Path(path)
+    if not path.is_file():
+        return None
+    stamp = time.strftime("%Y%m%dT%H%M%S", time.localtime(path.stat().st_mtime))
+    n = 1
+    while True:
+        dst = path.with_name(f"{path.stem}.{stamp}{'' if n == 1 else f'-{n}'}{path.suffix}")
+        try:
+            with open(path, "rb") as src, open(dst, "xb") as out:  # "x": never replace a file
+                shutil.copyfileobj(src, out)
+            return dst
+        except FileExistsError:
+            n += 1
 
 
 def _largest_first(tasks: list) -> list:

@@ -120,17 +120,30 @@ def _progress(total: int | None, desc: str, args):
 # --------------------------------------------------------------------------------------
 
 
-def _denoise_ms(ms, method: str, model, vertex_iterations, vertex_update=None, fidelity=None, specialist=None):
+def _denoise_ms(ms, method: str, model, vertex_iterations, vertex_update=None, fidelity=None, filter_params=None,
+                specialist=None):
     from . import meshset_filters as mf
 
     if method == "rnn":
         return mf.apply_coord_rnn_denoising(ms, model, vertex_iterations=vertex_iterations,
                                             vertex_update=vertex_update, fidelity=fidelity, specialist=specialist)
-    if specialist is not None:
-        raise UsageError("--specialist applies to the learned method (--method rnn) only")
     fn = mf.apply_coord_bilateral_normal_denoising if method == "bnf" else mf.apply_coord_guided_normal_denoising
     kw = {} if vertex_iterations is None else {"vertex_iterations": vertex_iterations}
-    return fn(ms, **kw)
+    return fn(ms, **kw, **(filter_params or {}))
+
+
+def _filter_params(args) -> dict:
+    """--sigma-s/--sigma-r/--normal-iterations of bnf and gnf, checked; {} when none is given."""
+    kw = {k: getattr(args, k) for k in ("sigma_s", "sigma_r", "normal_iterations") if getattr(args, k) is not None}
+    if kw and args.method == "rnn":
+        raise UsageError("--sigma-s, --sigma-r and --normal-iterations set the bnf/gnf filters; "
+                         "pass --method bnf or --method gnf")
+    for k in ("sigma_s", "sigma_r"):
+        if k in kw and not kw[k] > 0:
+            raise UsageError(f"--{k.replace('_', '-')} must be > 0, got {kw[k]}")
+    if kw.get("normal_iterations", 1) < 1:
+        raise UsageError("--normal-iterations must be >= 1")
+    return kw
 
 
 def _route_text(route) -> str:
@@ -158,14 +171,18 @@ def cmd_apply(args) -> int:
     dst = _output_file(args.output, inputs=(src,), overwrite=args.overwrite)
     if args.vertex_iterations is not None and args.vertex_iterations < 0:
         raise UsageError("--vertex-iterations must be >= 0")
-    _refuse_unused(args, ("model", "vertex_update", "fidelity"))
+    _refuse_unused(args, ("model", "vertex_update", "fidelity", "specialist"))
     if args.fidelity is not None and not args.fidelity > 0:
         raise UsageError(f"--fidelity must be > 0, got {args.fidelity}")
+    params = _filter_params(args)
     t0 = time.perf_counter()
     ms = _load_meshset(src)
-    res = _denoise_ms(ms, args.method, args.model, args.vertex_iterations, args.vertex_update, args.fidelity,
+    from .seams import check_seams
+
+    check_seams(ms, src, weld=args.weld)
+    res = _denoise_ms(ms, args.method, args.model, args.vertex_iterations, args.vertex_update, args.fidelity, params,
                       args.specialist)
-    save_meshset_current(ms, dst, overwrite=args.overwrite)
+    save_meshset_current(ms, dst, overwrite=args.overwrite, precision=_precision(args, src))
     m = ms.current_mesh()
     log.info(
         "%s -> %s: %s, %d vertices, %d faces, %.2f s",
@@ -175,6 +192,13 @@ def cmd_apply(args) -> int:
         _out(f"wrote {dst} ({args.method}{_route_text(res.get('route'))}, {m.vertex_number()} vertices, "
              f"{m.face_number()} faces, max displacement {res['max_displacement']:.4g}, {time.perf_counter() - t0:.2f} s)")
     return EXIT_OK
+
+
+def _precision(args, src: Path) -> str:
+    """PLY output precision: the input's, or float64 with --float64."""
+    from .io import coordinate_precision
+
+    return "float64" if args.float64 else coordinate_precision(src)
 
 
 def cmd_noise(args) -> int:
@@ -194,7 +218,7 @@ def cmd_noise(args) -> int:
         )
     else:
         mf.apply_coord_scan_noise(ms, level=args.level, seed=args.seed)
-    save_meshset_current(ms, dst, overwrite=args.overwrite)
+    save_meshset_current(ms, dst, overwrite=args.overwrite, precision=_precision(args, src))
     if not args.quiet:
         _out(f"wrote {dst} ({args.kind} noise, level {args.level:g})")
     return EXIT_OK
@@ -208,12 +232,18 @@ def cmd_batch(args) -> int:
         raise UsageError(f"input folder not found: {in_dir}")
     if args.jobs < 0:
         raise UsageError("--jobs must be >= 0")
-    _refuse_unused(args, ("model",))
+    _refuse_unused(args, ("model", "vertex_update", "fidelity", "specialist"))
+    if args.fidelity is not None and not args.fidelity > 0:
+        raise UsageError(f"--fidelity must be > 0, got {args.fidelity}")
+    params = _filter_params(args)
     from .batch import check_dirs, find_inputs
 
     check_dirs(in_dir, out_dir, recursive=args.recursive)
     if args.reference_dir and not Path(args.reference_dir).is_dir():
         raise UsageError(f"reference folder not found: {args.reference_dir}")
+    report_path = Path(args.report) if args.report else out_dir / REPORT_NAME
+    previous, kept = _previous_report(report_path, out_dir / REPORT_NAME, resume=args.resume,
+                                      overwrite=args.overwrite)
     client = None
     if args.scheduler:
         from .cluster import ClusterUnavailableError, connect
@@ -261,17 +291,24 @@ def cmd_batch(args) -> int:
             model=args.model,
             method=args.method,
             vertex_iterations=args.vertex_iterations,
+            vertex_update=args.vertex_update,
+            fidelity=args.fidelity,
+            float64=args.float64,
+            filter_params=params,
+            weld=args.weld,
+            specialist=args.specialist,
             fmt=args.format,
             tasks_per_worker=args.tasks_per_worker,
             callback=on_result,
             client=client,
+            previous=previous,
+            report_path=report_path,
             )
     finally:
         if bar is not None:
             bar.close()
         if client is not None:
             client.close()
-    report_path = Path(args.report) if args.report else out_dir / REPORT_NAME
     write_report(report, report_path)
     s = report.summary()
     if not args.quiet:
@@ -284,6 +321,8 @@ def cmd_batch(args) -> int:
             line += f"; {s['not_converged']} vertex solve(s) did not converge (see the report)"
         _out(line)
         _out(f"report: {report_path}")
+        if kept is not None:
+            _out(f"previous report kept as {kept}")
     if s["total"] == 0:
         log.warning("no input files matched in %s", in_dir)
     if report.failed:
@@ -292,6 +331,62 @@ def cmd_batch(args) -> int:
     if report.interrupted:
         return EXIT_INTERRUPTED
     return EXIT_OK if report.ok else EXIT_FAILURE
+
+
+def _previous_report(path: Path, default: Path, *, resume: bool, overwrite: bool):
+    """The earlier report to carry results from (``--resume``), and where an earlier report was kept.
+
+    With ``--resume`` a readable earlier report (at ``path``, else the default one in
+    OUT_DIR) is merged into the new one, which then replaces it. Otherwise an existing
+    report at ``path`` is copied beside it first, unless ``--overwrite``: nothing the
+    user has is replaced without being asked.
+    """
+    from .batch import keep_previous_report, read_report
+
+    previous, source = None, None
+    if resume:
+        for cand in dict.fromkeys((path, default)):
+            if cand.is_file():
+                try:
+                    previous, source = read_report(cand), cand
+                    break
+                except (OSError, ValueError) as exc:
+                    log.warning("cannot read the earlier report %s (%s); its results are not carried over", cand, exc)
+    kept = None
+    if path.is_file() and not overwrite and source != path:
+        kept = keep_previous_report(path)
+    return previous, kept
+
+
+def cmd_preview(args) -> int:
+    """Render meshes side by side into one PNG (headless)."""
+    from .io import atomic_path
+    from .meshset_filters import load_arrays
+
+    _require(("matplotlib",), what="meshlab-rnn preview", extra="eval")
+    inputs = [_input_file(p) for p in args.inputs]
+    ref = _input_file(args.reference) if args.reference else None
+    out = Path(args.output)
+    if out.suffix.lower() != ".png":
+        raise UsageError(f"output {out} must be a .png file")
+    if out.exists() and not args.overwrite:
+        raise UsageError(f"output {out} exists; pass --overwrite to replace it")
+    if args.error and ref is None:
+        raise UsageError("--error needs --reference CLEAN (the error is measured against it)")
+    if args.size < 32:
+        raise UsageError(f"--size must be >= 32, got {args.size}")
+    from .preview import preview_image
+    from .render import save_png
+
+    meshes = [(p.name, *load_arrays(p)) for p in inputs]
+    reference = (ref.name, *load_arrays(ref)) if ref is not None else None
+    img = preview_image(meshes, reference=reference, error=args.error, zoom=args.zoom, size=args.size,
+                        vmax=args.max_angle, view=tuple(args.view) if args.view else None)
+    with atomic_path(out) as tmp:
+        save_png(tmp, img)
+    if not args.quiet:
+        _out(f"wrote {out} ({img.shape[1]} x {img.shape[0]} pixels, {len(meshes) + (ref is not None)} meshes)")
+    return EXIT_OK
 
 
 def cmd_train(args) -> int:
@@ -363,7 +458,8 @@ def cmd_train(args) -> int:
 
 def cmd_evaluate(args) -> int:
     from .meshset_filters import load_arrays as load_mesh
-    from .metrics import angular_error_summary, surface_hausdorff, vertex_hausdorff
+    from .metrics import angular_error_summary, vertex_hausdorff
+    from .surface_distance import surface_distances
 
     clean, other = _input_file(args.clean), _input_file(args.other)
     Vc, Fc = load_mesh(clean)
@@ -379,22 +475,31 @@ def cmd_evaluate(args) -> int:
         e = angular_error_summary(Vo, Fo, Vc, Fc)
         res.update(mae=e["mean"], median_angular_error=e["median"], max_angular_error=e["max"],
                    degenerate_faces=e["degenerate_faces"])
-    res["vertex_hausdorff"] = vertex_hausdorff(Vo, Vc)
-    if not args.no_surface:
-        res["surface_hausdorff"] = surface_hausdorff(Vo, Fo, Vc, Fc)
     import numpy as np
 
     res["diag"] = float(np.linalg.norm(np.ptp(Vc, axis=0)))
+    res["vertex_hausdorff"] = vertex_hausdorff(Vo, Vc)
+    if args.samples < 1:
+        raise UsageError(f"--samples must be >= 1, got {args.samples}")
+    if not args.no_surface:
+        d = surface_distances(Vo, Fo, Vc, Fc, samples=args.samples)
+        res.update(surface_hausdorff=d["max"], surface_mean=d["mean"], surface_rms=d["rms"],
+                   surface_hausdorff_pct=d["max_pct"], surface_mean_pct=d["mean_pct"], surface_rms_pct=d["rms_pct"],
+                   surface_samples=d["samples"])
     if args.json:
         _print_json(res)
         return EXIT_OK
+    pct = (lambda v: f"  ({100.0 * v / res['diag']:.4f}% of the diagonal)") if res["diag"] > 0 else (lambda v: "")
     if "mae" in res:
-        _out(f"MAE (deg):          {res['mae']:.4f}"
+        _out(f"MAE (deg):             {res['mae']:.4f}"
              + (f" ({res['degenerate_faces']} zero-area reference face(s) left out)" if res["degenerate_faces"] else ""))
-    _out(f"vertex Hausdorff:   {res['vertex_hausdorff']:.6g}")
+    _out(f"vertex Hausdorff:      {res['vertex_hausdorff']:.6g}{pct(res['vertex_hausdorff'])}")
     if "surface_hausdorff" in res:
-        _out(f"surface Hausdorff:  {res['surface_hausdorff']:.6g}")
-    _out(f"bbox diagonal:      {res['diag']:.6g}")
+        _out(f"surface distance mean: {res['surface_mean']:.6g}{pct(res['surface_mean'])}")
+        _out(f"surface distance RMS:  {res['surface_rms']:.6g}{pct(res['surface_rms'])}")
+        _out(f"surface Hausdorff:     {res['surface_hausdorff']:.6g}{pct(res['surface_hausdorff'])}"
+             f"  (max over {res['surface_samples']:,} surface samples)")
+    _out(f"bbox diagonal:         {res['diag']:.6g}")
     return EXIT_OK
 
 
@@ -566,7 +671,7 @@ def cmd_demo(args) -> int:
     seconds = time.perf_counter() - t0
     before, after = mean_angular_error(Vn, F, V), mean_angular_error(Vd, F, V)
     paths = [save_mesh(out / names[0], V, F), save_mesh(out / names[1], Vn, F), save_mesh(out / names[2], Vd, F)]
-    # The error as face colour (and quality), for MeshLab: red small, blue large, 0..30 deg.
+    # The error as face colour (and quality), for MeshLab, on the pictures' scale: inferno over 0..30 deg.
     ms = meshset_from_arrays((V, F), (Vd, F))
     ms.set_current_mesh(1)
     mf.compute_scalar_angular_error_per_face(ms, reference_mesh=0, max_angle=30.0)
@@ -581,7 +686,8 @@ def cmd_demo(args) -> int:
             _out(f"  {p}")
         _out("open them in MeshLab (File > Import Mesh, or on the command line):")
         _out(f"  meshlab {paths[1]} {paths[2]}")
-        _out("  denoised_error.ply: per-face error as colour (Render > Color > Per Face; red small, blue >= 30 deg)")
+        _out("  denoised_error.ply: per-face error as colour (Render > Color > Per Face), the benchmark pictures' "
+             "scale: dark small, bright yellow >= 30 deg")
     return EXIT_OK
 
 
@@ -616,6 +722,40 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="only errors; no progress bars")
     g.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
                    help="more log output (-vv: debug); tracebacks of internal errors")
+
+
+def _filter_args(p) -> None:
+    p.add_argument("--sigma-s", type=float, default=None, metavar="S",
+                   help="bnf/gnf: spatial sigma, a multiple of the mean adjacent-centroid distance (default: 1.0)")
+    p.add_argument("--sigma-r", type=float, default=None, metavar="R",
+                   help="bnf/gnf: range sigma on normal differences (default: 0.35)")
+    p.add_argument("--normal-iterations", type=int, default=None, metavar="N",
+                   help="bnf/gnf: normal-filter iterations (default: 20)")
+
+
+def _vertex_update_args(p) -> None:
+    from .batch import SPECIALISTS
+
+    p.add_argument("--vertex-update", choices=("eq13", "solve"), default=None,
+                   help="rnn: the final vertex update, Eq 13 iterations or the converged least-squares solve "
+                        "(default: the model's own, chosen on validation)")
+    p.add_argument("--fidelity", type=float, default=None, metavar="W",
+                   help="rnn with --vertex-update solve: weight that holds vertices near the input (default: the model's)")
+    p.add_argument("--specialist", choices=SPECIALISTS, default=None,
+                   help="rnn with a model of specialists (the shipped ones): use this specialist for the whole mesh "
+                        "(default: the model's per-face mixture of both)")
+
+
+def _weld_arg(p) -> None:
+    p.add_argument("--weld", action="store_true",
+                   help="merge vertices that share a position (unwelded seams) before denoising; this changes "
+                        "the vertex count (default: keep the input's vertices, warn about such seams)")
+
+
+def _float64_arg(p) -> None:
+    p.add_argument("--float64", action="store_true",
+                   help="write PLY coordinates as float64 (default: the input's precision, float32 unless the "
+                        "input PLY stores doubles)")
 
 
 def _model_arg(p) -> None:
@@ -662,14 +802,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "gnf: guided mesh normal filtering (Zhang et al. 2015)")
     p.add_argument("--vertex-iterations", type=int, default=None, metavar="N",
                    help="vertex-update iterations (default: the method's own)")
-    p.add_argument("--vertex-update", choices=("eq13", "solve"), default=None,
-                   help="rnn: the final vertex update, Eq 13 iterations or the converged least-squares solve "
-                        "(default: the model's own, chosen on validation)")
-    p.add_argument("--fidelity", type=float, default=None, metavar="W",
-                   help="rnn with --vertex-update solve: weight that holds vertices near the input (default: the model's)")
-    p.add_argument("--specialist", choices=SPECIALISTS, default=None,
-                   help="rnn with a model of specialists (the shipped ones): use this specialist for the whole mesh "
-                        "(default: the model's per-face mixture of both)")
+    _vertex_update_args(p)
+    _filter_args(p)
+    _weld_arg(p)
+    _float64_arg(p)
     p.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
     _common(p)
     p.set_defaults(func=cmd_apply)
@@ -693,7 +829,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="clean meshes at the same relative paths: adds the MAE of each output to the report")
     _model_arg(p)
     p.add_argument("--method", choices=METHODS, default="rnn", help="as for apply")
-    p.add_argument("--vertex-iterations", type=int, default=None, metavar="N")
+    p.add_argument("--vertex-iterations", type=int, default=None, metavar="N", help="as for apply")
+    _vertex_update_args(p)
+    _filter_args(p)
+    _weld_arg(p)
+    _float64_arg(p)
     p.add_argument("--format", metavar="EXT", help="output format (extension), default: the input's")
     p.add_argument("--scheduler", metavar="ADDRESS", help="run on the Dask cluster of this scheduler, e.g. "
                    "tcp://host:8786, instead of local processes (needs meshlab-rnn[dask]; docs/cluster.md)")
@@ -714,6 +854,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="impulsive: fraction of displaced vertices (default: %(default)s)")
     p.add_argument("--seed", type=int, default=None,
                    help="random seed; the same seed gives the same noise (default: fresh noise each run)")
+    _float64_arg(p)
     p.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
     _common(p)
     p.set_defaults(func=cmd_noise)
@@ -758,15 +899,40 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="compare a mesh with its clean original",
-                       description="MAE (degrees; needs the same connectivity), vertex and surface Hausdorff "
-                       "of OTHER against CLEAN.")
+                       description="MAE (degrees; needs the same connectivity), vertex Hausdorff, and the "
+                       "surface distance of OTHER against CLEAN (mean, RMS and maximum, absolute and as a "
+                       "percentage of CLEAN's bounding-box diagonal, as PyMeshLab's get_hausdorff_distance).")
     p.add_argument("clean", metavar="CLEAN")
     p.add_argument("other", metavar="OTHER")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.add_argument("--no-mae", action="store_true", help="skip the MAE (for meshes of different connectivity)")
-    p.add_argument("--no-surface", action="store_true", help="skip the (slower) surface-sampled Hausdorff")
+    p.add_argument("--no-surface", action="store_true", help="skip the surface distances")
+    p.add_argument("--samples", type=int, default=20_000, metavar="N",
+                   help="vertices and face points sampled on each surface for the surface distances "
+                        "(default: %(default)s); more tighten the maximum, at ~15 us a sample")
     _common(p)
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("preview", help="render meshes side by side into a PNG (headless)",
+                       description="Render IN meshes (e.g. noisy and denoised) side by side from one view and "
+                       "at one scale into a PNG, without a display; optionally with a reference, a row of "
+                       "per-face angular error with a colour bar, and a zoomed crop. Needs the eval extra "
+                       "(matplotlib): pip install \".[eval]\".")
+    p.add_argument("inputs", nargs="+", metavar="IN")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.png", help="the picture to write (.png)")
+    p.add_argument("--reference", metavar="CLEAN", help="the clean mesh: drawn last, sets the view and scale, "
+                   "and is what --error measures against")
+    p.add_argument("--error", action="store_true",
+                   help="add a row of per-face angular error against --reference (same connectivity), with a legend")
+    p.add_argument("--zoom", action="store_true", help="add a row of close-ups of the most detailed region")
+    p.add_argument("--max-angle", type=float, default=None, metavar="DEG",
+                   help="error at the top of the colour scale (default: 30)")
+    p.add_argument("--size", type=int, default=320, metavar="PX", help="pixels per panel side (default: %(default)s)")
+    p.add_argument("--view", type=float, nargs=2, metavar=("ELEV", "AZIM"),
+                   help="camera elevation and azimuth in degrees (default: a three-quarter view chosen on the mesh)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing OUT.png")
+    _common(p)
+    p.set_defaults(func=cmd_preview)
 
     p = sub.add_parser("info", help="show a model card", description="Print a model's card "
                        "(format, version, descriptor config, training record, metrics).")

@@ -1,6 +1,7 @@
 """PyMeshLab I/O: round trips, atomic non-overwriting writes, clear errors."""
 
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -143,3 +144,57 @@ def test_saved_files_get_normal_permissions(tmp_path):
         os.umask(old)
     assert (p.stat().st_mode & 0o777) == 0o644
     assert sorted(x.name for x in tmp_path.iterdir()) == ["t.ply"]
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc to see a zombie")
+def test_temporaries_of_a_killed_but_unreaped_writer_are_removed(tmp_path):
+    # A writer killed with its process group stays a zombie until it is reaped; it writes
+    # nothing more, so its temporary files are stale (the race of test_sigkill_partway_then_resume).
+    import subprocess
+    import sys
+    import time
+
+    from meshlab_rnn.io import TEMP_MARK, remove_stale_temporaries
+
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:  # exited, not reaped: a zombie (no wait() yet)
+            if Path(f"/proc/{child.pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z":
+                break
+            time.sleep(0.01)
+        stale = tmp_path / f".scan_02.ply{TEMP_MARK}{child.pid}-abc"
+        stale.mkdir()
+        live = tmp_path / f".scan_03.ply{TEMP_MARK}{os.getpid()}-def.ply"
+        live.write_bytes(b"")
+        assert remove_stale_temporaries(tmp_path) == [stale]
+        assert not stale.exists() and live.exists()
+    finally:
+        child.wait()
+
+
+def _strips_ply(path, extra=""):
+    """A 3 x 2 quad grid as two triangle strips (-1 restarts a strip): 12 triangles."""
+    n = 3
+    V = [(i, j, 0.0) for j in range(3) for i in range(n + 1)]
+    strips = []
+    for j in range(2):
+        strips += [k for i in range(n + 1) for k in (j * 4 + 4 + i, j * 4 + i)] + [-1]
+    strips = strips[:-1]
+    path.write_text(f"ply\nformat ascii 1.0\nelement vertex {len(V)}\nproperty float x\nproperty float y\n"
+                    f"property float z\nelement tristrips 1\nproperty list int int vertex_indices\n{extra}end_header\n"
+                    + "".join("%g %g %g\n" % v for v in V) + f"{len(strips)} " + " ".join(map(str, strips))
+                    + (" 7" if extra else "") + "\n")
+    return path
+
+
+def test_triangle_strips_load_without_a_false_warning(tmp_path, caplog):
+    """Issue 17 #7: PyMeshLab reads the strips' triangles; 'does not read element tristrips' was false."""
+    with caplog.at_level("WARNING", logger="meshlab_rnn"):
+        V, F = load_mesh(_strips_ply(tmp_path / "strips.ply"))
+    assert V.shape == (12, 3) and F.shape == (12, 3)
+    assert "does not read" not in caplog.text
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="meshlab_rnn"):  # what is really dropped is still named
+        load_mesh(_strips_ply(tmp_path / "strips2.ply", extra="property int material_id\n"))
+    assert "does not read tristrips 'material_id'" in caplog.text
