@@ -211,19 +211,27 @@ class FaceGate(BaseEstimator):
         self.scale_ = np.where(sd > 1e-12, sd, 1.0)
         g = torch.Generator().manual_seed(int(self.random_state))
         rng = np.random.default_rng(self.random_state)
-        held = set(rng.choice(len(meshes), size=max(1, len(meshes) // 5), replace=False).tolist())
+        held = np.zeros(len(meshes), bool)
+        held[rng.choice(len(meshes), size=max(1, len(meshes) // 5), replace=False)] = True
 
-        def tensors(d):
+        # all meshes as one block-diagonal system: one product per step instead of a loop over meshes
+        blocks = []
+        for d in meshes:
             A = _adjacency(d["context"]) + sp.identity(d["X"].shape[0], format="csr")
-            A = sp.diags(1.0 / np.asarray(A.sum(axis=1)).ravel()) @ A
-            A = A.tocoo()
-            S = torch.sparse_coo_tensor(np.vstack([A.row, A.col]), A.data, A.shape, dtype=torch.float64,
-                                        check_invariants=True).coalesce()
-            t = {key: torch.as_tensor(np.ascontiguousarray(d[key]), dtype=torch.float64) for key in ("organic", "cad", "truth")}
-            return (torch.as_tensor((d["X"] - self.mean_) / self.scale_, dtype=torch.float64), S, t,
-                    torch.as_tensor(np.asarray(d["valid"], bool)))
+            blocks.append(sp.diags(1.0 / np.asarray(A.sum(axis=1)).ravel()) @ A)
+        A = sp.block_diag(blocks, format="coo")
+        S = torch.sparse_coo_tensor(np.vstack([A.row, A.col]), A.data, A.shape, dtype=torch.float64,
+                                    check_invariants=True).coalesce()
+        cat = lambda key: torch.as_tensor(np.vstack([d[key] for d in meshes]), dtype=torch.float64)  # noqa: E731
+        Z, Nc, No, G = torch.as_tensor((allX - self.mean_) / self.scale_, dtype=torch.float64), cat("cad"), cat("organic"), cat("truth")
+        ok = np.concatenate([np.asarray(d["valid"], bool) for d in meshes])
+        mesh_of = np.repeat(np.arange(len(meshes)), [d["X"].shape[0] for d in meshes])
+        # each mesh weighs the same: a face's weight is 1 / (valid faces of its mesh)
+        counts = np.bincount(mesh_of[ok], minlength=len(meshes)).astype(np.float64)
+        w = np.where(ok, 1.0 / np.maximum(counts[mesh_of], 1.0), 0.0)
+        w_train = torch.as_tensor(np.where(held[mesh_of], 0.0, w) / max((~held).sum(), 1))
+        w_held = torch.as_tensor(np.where(held[mesh_of], w, 0.0) / max(held.sum(), 1))
 
-        data = [tensors(d) for d in meshes]
         h = int(self.hidden)
         W1 = (torch.randn(k, h, generator=g, dtype=torch.float64) / np.sqrt(k)).requires_grad_()
         b1 = torch.zeros(h, dtype=torch.float64, requires_grad=True)
@@ -232,26 +240,21 @@ class FaceGate(BaseEstimator):
         params = [W1, b1, w2, b2]
         opt = torch.optim.Adam(params, lr=self.lr)
 
-        def loss_of(i):
-            Z, S, t, ok = data[i]
+        def face_errors():
             z = torch.tanh(Z @ W1 + b1) @ w2 + b2
             for _ in range(int(self.rounds)):
                 z = torch.sparse.mm(S, z[:, None])[:, 0]
             p = torch.sigmoid(z)[:, None]
-            N = p * t["cad"] + (1 - p) * t["organic"]
+            N = p * Nc + (1 - p) * No
             N = N / N.norm(dim=1, keepdim=True).clamp_min(1e-12)
-            c = (N * t["truth"]).sum(dim=1).clamp(-1 + 1e-7, 1 - 1e-7)
-            return torch.rad2deg(torch.acos(c))[ok].mean()
+            return torch.rad2deg(torch.acos((N * G).sum(dim=1).clamp(-1 + 1e-7, 1 - 1e-7)))
 
-        train = [i for i in range(len(data)) if i not in held]
         best, best_state, since, history = np.inf, None, 0, []
         for step in range(int(self.epochs)):
             opt.zero_grad()
-            loss = sum(loss_of(i) for i in train) / len(train)
-            (loss + self.weight_decay * (W1.square().sum() + w2.square().sum())).backward()
-            opt.step()
-            with torch.no_grad():
-                val = float(sum(loss_of(i) for i in held) / len(held))
+            e = face_errors()
+            loss = (e * w_train).sum()
+            val = float((e.detach() * w_held).sum())  # the held-out meshes' loss at these parameters
             history.append((float(loss.detach()), val))
             if val < best - 1e-4:
                 best, since = val, 0
@@ -260,9 +263,11 @@ class FaceGate(BaseEstimator):
                 since += 1
                 if since >= self.patience:
                     break
+            (loss + self.weight_decay * (W1.square().sum() + w2.square().sum())).backward()
+            opt.step()
         W1v, b1v, w2v, b2v = (q.numpy() for q in best_state)
         self.W1_, self.b1_, self.w2_, self.b2_ = W1v.copy(), b1v.copy(), w2v.copy(), float(b2v)
-        self.fit_record_ = {"meshes": len(meshes), "held_out": len(held), "steps": len(history),
+        self.fit_record_ = {"meshes": len(meshes), "held_out": int(held.sum()), "steps": len(history),
                             "train_loss_deg": round(history[-1][0], 4), "held_out_loss_deg": round(best, 4)}
         return self
 
