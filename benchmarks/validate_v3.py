@@ -279,6 +279,10 @@ def summary(rows):
 
 
 def main(argv=None):
+    import logging
+
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s: %(message)s", stream=sys.stderr)
+    logging.getLogger("meshlab_rnn.mixture").setLevel(logging.INFO)  # the gate's training progress
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
     p = sub.add_parser("fit-gate")

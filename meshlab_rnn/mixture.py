@@ -21,6 +21,8 @@ numpy and scipy only.
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import scipy.sparse as sp
 from sklearn.base import BaseEstimator
@@ -28,6 +30,8 @@ from sklearn.exceptions import NotFittedError
 
 from .geometry import MeshContext
 from .validation import MeshValidationError
+
+log = logging.getLogger(__name__)
 
 __all__ = ["GATE_FEATURES", "gate_features", "smooth_on_faces", "FaceGate"]
 
@@ -165,8 +169,8 @@ class FaceGate(BaseEstimator):
         Training and held-out losses (degrees), steps, meshes.
     """
 
-    def __init__(self, *, hidden: int = 16, rounds: int = SMOOTHING_ROUNDS, epochs: int = 400, lr: float = 0.02,
-                 weight_decay: float = 1e-4, patience: int = 40, random_state: int = 0):
+    def __init__(self, *, hidden: int = 16, rounds: int = SMOOTHING_ROUNDS, epochs: int = 300, lr: float = 0.03,
+                 weight_decay: float = 1e-4, patience: int = 25, random_state: int = 0):
         self.hidden = hidden
         self.rounds = rounds
         self.epochs = epochs
@@ -256,6 +260,8 @@ class FaceGate(BaseEstimator):
             loss = (e * w_train).sum()
             val = float((e.detach() * w_held).sum())  # the held-out meshes' loss at these parameters
             history.append((float(loss.detach()), val))
+            if step % 25 == 0:
+                log.info("gate step %d: training %.4f deg, held-out %.4f deg", step, history[-1][0], val)
             if val < best - 1e-4:
                 best, since = val, 0
                 best_state = [q.detach().clone() for q in params]
