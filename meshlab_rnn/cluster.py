@@ -3,8 +3,9 @@
 :func:`meshlab_rnn.batch.run_batch` calls into this module when it is given a
 ``distributed.Client``: it plans the batch as usual (inputs, outputs, resume,
 clashes), then :func:`prepare` checks the cluster and :func:`run_tasks` runs
-the batch module's own per-file job on the workers, so a file is denoised the
-same way, byte for byte, as by the local process pool.
+the per-file job of :mod:`meshlab_rnn.jobs` on the workers, the same job the
+local process pool runs, so a file is denoised the same way, byte for byte.
+This module does not import :mod:`meshlab_rnn.batch`.
 
 - **Shared storage.** Inputs and outputs must be on a path every worker sees.
   :func:`prepare` writes a probe file into the output folder; every worker
@@ -35,6 +36,8 @@ import threading
 import uuid
 from pathlib import Path
 from typing import Callable
+
+from .jobs import _worker
 
 __all__ = [
     "INSTALL_HINT",
@@ -307,10 +310,8 @@ def prepare(client, in_dir, out_dir, *, model=None, reference_dir=None, timeout:
 
 
 def _job(task: dict, plugin: str, fresh: bool) -> dict:
-    """One file on a worker: the batch module's own job, with the worker's loaded model."""
+    """One file on a worker: the job of :mod:`meshlab_rnn.jobs`, with the worker's loaded model."""
     from distributed import get_worker
-
-    from .batch import _worker
 
     out = Path(task["output"])
     if fresh and out.exists():

@@ -264,7 +264,7 @@ def test_a_poisoned_file_is_given_up_on_and_reported(client, tmp_path, capsys):
         """A file named poison*.ply kills the worker process that opens it (every worker, new ones too)."""
 
         def setup(self, worker):
-            import meshlab_rnn.batch as b
+            import meshlab_rnn.jobs as b
 
             self.orig = orig = b.process_file
 
@@ -276,7 +276,7 @@ def test_a_poisoned_file_is_given_up_on_and_reported(client, tmp_path, capsys):
             b.process_file = process_file
 
         def teardown(self, worker):
-            import meshlab_rnn.batch as b
+            import meshlab_rnn.jobs as b
 
             b.process_file = self.orig
 

@@ -2,7 +2,7 @@
 
 The batch runs in a subprocess whose main script is this file: worker processes
 (spawned) import it too, and with ``MRNN_TEST_HOOK`` set it wraps
-``meshlab_rnn.batch.process_file`` there, to make each file slow (so the kill
+``meshlab_rnn.jobs.process_file`` (the job every executor runs) there, to make each file slow (so the kill
 lands partway) or to make the worker die by a real SIGSEGV on chosen files.
 """
 
@@ -19,9 +19,9 @@ _HOOK = os.environ.get("MRNN_TEST_HOOK", "")
 
 
 def _install_hook() -> None:
-    import meshlab_rnn.batch as batch
+    import meshlab_rnn.jobs as jobs
 
-    real = batch.process_file
+    real = jobs.process_file
 
     def hooked(input_path, output_path, **kw):
         for part in _HOOK.split(","):
@@ -32,7 +32,7 @@ def _install_hook() -> None:
                 os.kill(os.getpid(), signal.SIGSEGV)  # what a crash inside PyMeshLab does
         return real(input_path, output_path, **kw)
 
-    batch.process_file = hooked
+    jobs.process_file = hooked
 
 
 if _HOOK:

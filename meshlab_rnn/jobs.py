@@ -1,0 +1,178 @@
+"""The per-file job of a batch: one mesh file in, one result record out.
+
+:func:`process_file` denoises one file into another (atomically written);
+:func:`_worker` is the task form that every executor runs, the local process
+pool of :mod:`meshlab_rnn.batch` and the Dask workers of
+:mod:`meshlab_rnn.cluster` alike: it takes a planned task (a dict of paths and
+options) and never raises for a bad file, returning a record with its error
+instead. A file is therefore denoised the same way, byte for byte, whichever
+executor runs it. This module imports neither executor.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["METHODS", "process_file"]
+
+log = logging.getLogger(__name__)
+
+METHODS = ("rnn", "bnf", "gnf")
+"""Denoising methods of a batch: the learned cascade, bilateral and guided normal filtering."""
+
+
+def _one_line(exc: BaseException) -> str:
+    msg = " ".join(str(exc).split()) or type(exc).__name__
+    return msg
+
+
+def process_file(
+    input_path,
+    output_path,
+    *,
+    method: str = "rnn",
+    model=None,
+    vertex_iterations: int | None = None,
+    reference_path=None,
+    overwrite: bool = False,
+    vertex_update: str | None = None,
+    fidelity: float | None = None,
+    float64: bool = False,
+    filter_params: dict | None = None,
+    weld: bool = False,
+    specialist: str | None = None,
+) -> dict:
+    """Denoise one mesh file into another (the work of one batch item).
+
+    Parameters
+    ----------
+    input_path, output_path : str or os.PathLike
+        Any formats PyMeshLab reads / writes; the output's extension picks its format.
+        The output is written atomically.
+    method : {"rnn", "bnf", "gnf"}
+        The learned cascade, or the bilateral / guided normal filtering baselines.
+    model : None, str, os.PathLike or model
+        For ``rnn``: the model (see :func:`meshlab_rnn.meshset_filters.resolve_model`).
+    vertex_iterations : int, optional
+        Vertex-update iterations (None: the method's default).
+    reference_path : str or os.PathLike, optional
+        A clean mesh: the result records the MAE of input and output against it.
+    overwrite : bool
+        Replace an existing output.
+    vertex_update : {"eq13", "solve"}, optional
+        For ``rnn``: the final vertex update (None: the model's own).
+    fidelity : float, optional
+        For ``rnn`` with the ``"solve"`` update: its fidelity weight (None: the model's).
+    float64 : bool
+        Write a PLY output's coordinates as double; by default they keep the
+        input's precision (:func:`meshlab_rnn.io.coordinate_precision`).
+    filter_params : dict, optional
+        For ``bnf``/``gnf``: ``sigma_s``, ``sigma_r``, ``normal_iterations``
+        (see :func:`meshlab_rnn.meshset_filters.apply_coord_bilateral_normal_denoising`).
+    weld : bool
+        Merge vertices that share a position first (:func:`meshlab_rnn.seams.check_seams`;
+        this changes the vertex count). Without it such unwelded seams are logged.
+    specialist : {"organic", "cad"}, optional
+        For ``rnn`` with a model of specialists: use this one for the whole mesh instead of
+        the model's per-face mixture.
+
+    Returns
+    -------
+    dict
+        ``vertices``, ``faces``, ``seconds``, with a reference ``mae``, ``mae_input``,
+        after a vertex solve ``solve_converged`` (and ``warning`` when it did not converge or fell back),
+        and with a model of specialists ``route`` (mode, expert, share per specialist).
+
+    Raises
+    ------
+    ValueError
+        Bad method, bad mesh, model error, or output == input.
+    OSError
+        Unreadable input, unwritable output (``meshlab_rnn.io.MeshIOError``).
+    """
+    from . import meshset_filters as mf
+    from .io import MeshIOError, coordinate_precision, save_meshset_current
+    from .metrics import mean_angular_error
+
+    t0 = time.perf_counter()
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    src, dst = Path(input_path), Path(output_path)
+    if not src.is_file():
+        raise MeshIOError(f"no such mesh file: {src}")
+    if dst.exists() and dst.resolve() == src.resolve():
+        raise ValueError(f"output {dst} is the input file; refusing to overwrite an input")
+    if dst.exists() and not overwrite:
+        raise MeshIOError(f"{dst} exists; pass --overwrite (overwrite=True in Python) to replace it, or --resume to skip it")
+    ms = mf.load_meshset(src, bytes_per_face=mf.DENOISE_BYTES_PER_FACE)
+    from .seams import check_seams
+
+    check_seams(ms, src, weld=weld)
+    mesh = ms.current_mesh()
+    V0 = np.array(mesh.vertex_matrix(), dtype=np.float64)
+    F = np.array(mesh.face_matrix(), dtype=np.int64)
+    out: dict = {}
+    if method == "rnn":
+        res = mf.apply_coord_rnn_denoising(ms, model, vertex_iterations=vertex_iterations, vertex_update=vertex_update,
+                                           fidelity=fidelity, specialist=specialist)
+        if res.get("route") is not None:
+            out["route"] = res["route"]
+        solve = res["vertex_solve"]
+        if solve is not None:
+            out["solve_converged"] = bool(solve["converged"])
+            if solve["fallback"]:
+                out["warning"] = "the vertex solve gave non-finite positions: the output keeps the input's positions"
+            elif not solve["converged"]:
+                out["warning"] = (f"the vertex solve did not converge in {solve['max_iterations']} iterations "
+                                  f"(relative residual {solve['relative_residual']:.2g})")
+    else:
+        fn = mf.apply_coord_bilateral_normal_denoising if method == "bnf" else mf.apply_coord_guided_normal_denoising
+        kw = {} if vertex_iterations is None else {"vertex_iterations": vertex_iterations}
+        fn(ms, **kw, **(filter_params or {}))
+    V1 = np.array(ms.current_mesh().vertex_matrix(), dtype=np.float64)
+    out.update(vertices=int(V1.shape[0]), faces=int(F.shape[0]))
+    with mf.keep_cwd():
+        save_meshset_current(ms, dst.resolve(), overwrite=overwrite,
+                             precision="float64" if float64 else coordinate_precision(src))
+    if reference_path is not None:
+        Vr, Fr = mf.load_arrays(reference_path)
+        if Vr.shape == V1.shape and Fr.shape == F.shape and np.array_equal(Fr, F):
+            out["mae"] = mean_angular_error(V1, F, Vr, Fr)
+            out["mae_input"] = mean_angular_error(V0, F, Vr, Fr)
+        else:
+            log.warning("reference %s has another connectivity than %s: no MAE", reference_path, src)
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+def _worker(task: dict) -> dict:
+    """Pool entry point: never raises for a bad file, returns a result record instead."""
+    t0 = time.perf_counter()
+    rec = {"input": task["input"], "output": task["output"]}
+    try:
+        res = process_file(
+            task["input"],
+            task["output"],
+            method=task["method"],
+            model=task["model"],
+            vertex_iterations=task["vertex_iterations"],
+            reference_path=task.get("reference"),
+            overwrite=task.get("overwrite", False),
+            vertex_update=task.get("vertex_update"),
+            fidelity=task.get("fidelity"),
+            float64=task.get("float64", False),
+            filter_params=task.get("filter_params"),
+            weld=task.get("weld", False),
+            specialist=task.get("specialist"),
+        )
+        rec.update(res, status="ok")
+    except KeyboardInterrupt:
+        raise
+    except Exception as exc:  # one bad file must not stop the batch
+        log.debug("failed on %s", task["input"], exc_info=True)
+        rec.update(status="failed", error=f"{type(exc).__name__}: {_one_line(exc)}", seconds=time.perf_counter() - t0)
+    return rec
