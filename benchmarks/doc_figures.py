@@ -11,6 +11,7 @@ the sentences::
 
     python benchmarks/doc_figures.py demo               # docs/demo.json: run `meshlab-rnn demo`
     python benchmarks/validate_routed.py shipped docs/validation_shipped.json
+    python benchmarks/validate_v3.py score default build/v3/score.json --record docs/validation_v3.json
     python benchmarks/doc_figures.py write              # re-render every marked figure
     python benchmarks/doc_figures.py check              # what tests/test_docs.py runs
 
@@ -66,8 +67,36 @@ def _shipped_row(model: str):
     return render
 
 
+_V3_COLUMNS = (("noisy", "noisy"), ("taubin", "Taubin"), ("organic", "organic alone"), ("cad", "CAD alone"),
+               ("routed", "per-mesh router"), ("mixture", "**shipped mixture**"), ("mesh_oracle", "per-mesh oracle"),
+               ("face_oracle", "per-face oracle"))
+
+
+def _v3_table(key: str):
+    """A split v3 group table (benchmarks/validate_v3.py score --record, under ``key``)."""
+    return lambda d: _v3_rows(d[key]["groups"])
+
+
+def _v3_rows(g):
+    head = "| group | meshes | " + " | ".join(label for _, label in _V3_COLUMNS) + " |"
+    rows = [head, "|---|---:|" + "---:|" * len(_V3_COLUMNS)]
+    for name, m in g.items():
+        rows.append(f"| {name} | {m['n']} | " + " | ".join(f"{m[k]:.2f}" for k, _ in _V3_COLUMNS) + " |")
+    return "\n" + "\n".join(rows) + "\n"
+
+
+def _v3_checks(d):
+    c = d["default"]["checks"]
+    return (f"{c['within_0.2_of_mesh_oracle']} of {c['groups']} group means within 0.2° of the per-mesh oracle; "
+            f"{c['more_than_1_worse']} of {c['meshes']} meshes more than 1.0° worse than the better specialist "
+            f"(largest {c['largest_loss']:.2f}°, {c['largest_loss_case']}); {c['worse_than_noisy']} worse than the noisy input")
+
+
 #: name -> (JSON source under docs/, renderer)
 FIGURES = {
+    "v3-table": ("validation_v3.json", _v3_table("default")),
+    "v3-table-first-gate": ("validation_v3.json", _v3_table("first_gate")),
+    "v3-checks": ("validation_v3.json", _v3_checks),
     "demo": ("demo.json", _demo),
     "validation-default": ("validation_shipped.json", _validation("default")),
     "validation-scan": ("validation_shipped.json", _validation_scan),
@@ -90,6 +119,8 @@ def stale_sources() -> list[str]:
     out = []
     used = {"demo.json": {"default": _load("demo.json").get("model_sha256")}}
     used["validation_shipped.json"] = {k: v.get("model_sha256") for k, v in _load("validation_shipped.json").items()}
+    # only the shipped model's entry: the others record ablations (their model files are not shipped)
+    used["validation_v3.json"] = {"default": _load("validation_v3.json")["default"].get("model_sha256")}
     for source, models in used.items():
         for name, sha in models.items():
             if sha != model_sha256(name):

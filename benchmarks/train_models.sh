@@ -3,12 +3,19 @@
 # Run from the repository root with ../shared/data/train present and the "train" extra installed
 # (pip install torch==2.13.0 && pip install -e ".[train]").
 #
-# Each shipped model is a routed model: an organic and a CAD specialist cascade behind a per-mesh
-# router, all trained on the training part of validation split v2 (benchmarks/validate_routed.py):
-# the clean training meshes except the validation objects homer, cheburashka, angel and rabbit,
-# 12 procedural organic shapes (seed 500) and 24 procedural CAD shapes (seed 1234). No benchmark
-# mesh or object is used. The inference settings (final vertex update, per-mesh light-noise stop)
-# were chosen on the validation part.
+# `default` is a mixture of two specialist cascades, one for organic surfaces and one for CAD parts,
+# with a learned per-face gate that blends their normals before one vertex update (issue 16;
+# meshlab_rnn/mixture.py). The specialists train on the training part of validation split v2
+# (benchmarks/validate_routed.py): the clean training meshes except the validation objects homer,
+# cheburashka, angel and rabbit (the organic specialist only on those that are organic by their
+# geometry: not twelve or beetle-alt), 12 procedural organic shapes (seed 500) and 24 procedural CAD
+# shapes (seed 1234), plus for the CAD specialist 16 mechanical parts from the OpenCascade kernel
+# (seed 1000) and for both virtual depth scans of their kind of object. The gate is fitted on the
+# training part of validation split v3 (benchmarks/validate_v3.py), other objects and seeds than
+# the specialists'. No benchmark mesh or object is used. The inference settings (final vertex
+# update, light-noise stop) were chosen on validation (docs/ablation.md).
+#
+# `scan` (Kinect-like scan noise) is the earlier routed model without a gate; `all` rebuilds both.
 #
 #   bash benchmarks/train_models.sh [default|scan|all] [WORK_DIR] [MODEL_DIR]
 #
@@ -39,30 +46,35 @@ ORGANIC_DATA="--scans"
 CAD_DATA="--mechanical 16 --scans"
 SCAN_ORGANIC_INFER='{"vertex_update": "solve", "fidelity": 0.01, "active_stages": 1}'
 
-build() {  # name noise router_levels organic_infer levels...
-  local name=$1 noise=$2 router=$3 organic_infer=$4; shift 4
+build() {  # name noise router_levels organic_infer organic_data cad_data gate(yes|no) levels...
+  local name=$1 noise=$2 router=$3 organic_infer=$4 organic_data=$5 cad_data=$6 gate=$7; shift 7
   # a stale specialist from an earlier run must never be built into the model: remove, train, check each
   rm -f "$WORK/${name}_organic.npz" "$WORK/${name}_cad.npz"
-  python $V train "$WORK/${name}_organic.npz" organic --noise "$noise" --levels "$@" --params "$ORGANIC" $ORGANIC_DATA &
+  python $V train "$WORK/${name}_organic.npz" organic --noise "$noise" --levels "$@" --params "$ORGANIC" $organic_data &
   local organic_pid=$!
-  python $V train "$WORK/${name}_cad.npz" cad --noise "$noise" --levels "$@" --params "$CAD" $CAD_DATA &
+  python $V train "$WORK/${name}_cad.npz" cad --noise "$noise" --levels "$@" --params "$CAD" $cad_data &
   local cad_pid=$!
   local failed=0
   wait "$organic_pid" || { echo "train_models.sh: the organic specialist of $name failed" >&2; failed=1; }
   wait "$cad_pid" || { echo "train_models.sh: the CAD specialist of $name failed" >&2; failed=1; }
   ((failed == 0)) || exit 1
-  python $V build "$WORK/${name}_routed.npz" --organic "$WORK/${name}_organic.npz" --cad "$WORK/${name}_cad.npz" \
+  local routed="$MODELS/${name}.npz"
+  [[ $gate == yes ]] && routed="$WORK/${name}_routed.npz"
+  python $V build "$routed" --organic "$WORK/${name}_organic.npz" --cad "$WORK/${name}_cad.npz" \
     --organic-params "$organic_infer" --cad-params "$CAD_INFER" --noise "$noise" --levels "$@" \
-    ${router:+--router-levels $router} $CAD_DATA
-  # the per-face gate between the two specialists, fitted on validation split v3's training part
-  python benchmarks/validate_v3.py fit-gate "$WORK/${name}_gate.npz" --model "$WORK/${name}_routed.npz"
-  python benchmarks/validate_v3.py build "$MODELS/${name}.npz" --gate "$WORK/${name}_gate.npz" --model "$WORK/${name}_routed.npz"
+    ${router:+--router-levels $router} $cad_data
+  if [[ $gate == yes ]]; then
+    # the per-face gate between the two specialists, fitted on validation split v3's training part
+    python benchmarks/validate_v3.py fit-gate "$WORK/${name}_gate.npz" --model "$routed"
+    python benchmarks/validate_v3.py build "$MODELS/${name}.npz" --gate "$WORK/${name}_gate.npz" --model "$routed"
+  fi
 }
 
 if [[ $which == all || $which == default ]]; then
-  # the router also learns from noise beyond the specialists' levels (0.9, 1.1; docs/ablation.md A.3)
-  build default gaussian "0.1 0.2 0.3 0.5 0.7 0.9 1.1" "$ORGANIC_INFER" 0.1 0.2 0.3 0.5 0.7
+  # the router (whose features feed the gate) learns from the specialists' own noise levels: the earlier
+  # extra levels 0.9 and 1.1 had been chosen after a benchmark result (issue 16), so they are gone
+  build default gaussian "" "$ORGANIC_INFER" "$ORGANIC_DATA" "$CAD_DATA" yes 0.1 0.2 0.3 0.5 0.7
 fi
 if [[ $which == all || $which == scan ]]; then
-  build scan scan "" "$SCAN_ORGANIC_INFER" 0.2 0.4 0.6 0.8 1.0
+  build scan scan "" "$SCAN_ORGANIC_INFER" "" "" no 0.2 0.4 0.6 0.8 1.0
 fi

@@ -252,10 +252,24 @@ def cmd_score(args):
         rows[name] = r
         print(name, {k: round(v, 2) if isinstance(v, float) else v for k, v in r.items()}, f"{time.perf_counter() - t:.1f}s", flush=True)
     Path(args.out).write_text(json.dumps(rows, indent=0))
-    summary(rows)
+    means, checks = summary(rows)
+    if args.record:
+        import hashlib
+
+        from meshlab_rnn.models import available_models
+        from meshlab_rnn.models import model_path as shipped
+
+        data = shipped(args.model).read_bytes() if args.model in available_models() else Path(args.model).read_bytes()
+        rec = {"model_sha256": hashlib.sha256(data).hexdigest(), "groups": means, "checks": checks,
+               "command": "python benchmarks/validate_v3.py " + " ".join(sys.argv[1:])}
+        path = Path(args.record)
+        book = json.loads(path.read_text()) if path.exists() else {}
+        book[args.record_as] = rec
+        path.write_text(json.dumps(book, indent=1) + "\n")
 
 
 def summary(rows):
+    """Print the group table; return ``(group means, checks)`` (every group of equal weight)."""
     keys = ["noisy", "taubin", "organic", "cad", "routed", "mixture", "mesh_oracle", "face_oracle"]
     keys = [k for k in keys if k in next(iter(rows.values()))]
     print("| group | n | " + " | ".join(keys) + " |")
@@ -264,18 +278,33 @@ def summary(rows):
     for g in GROUPS:
         sel = [r for n, r in rows.items() if n.split(":")[0] == g]
         if sel:
-            means[g] = {k: float(np.mean([r[k] for r in sel])) for k in keys}
+            means[g] = {"n": len(sel), **{k: float(np.mean([r[k] for r in sel])) for k in keys}}
             print(f"| {g} | {len(sel)} | " + " | ".join(f"{means[g][k]:.2f}" for k in keys) + " |")
-    eq = {k: float(np.mean([m[k] for m in means.values()])) for k in keys}
+    eq = {"n": len(rows), **{k: float(np.mean([m[k] for m in means.values()])) for k in keys}}
     print("| equal weight | " + str(len(rows)) + " | " + " | ".join(f"{eq[k]:.2f}" for k in keys) + " |")
+    means["equal weight"] = eq
+    checks = {}
     if "mixture" in keys:
         worst = max(rows.items(), key=lambda kv: kv[1]["mixture"] - kv[1]["mesh_oracle"])
-        print("largest loss to the better specialist:", worst[0], round(worst[1]["mixture"] - worst[1]["mesh_oracle"], 2))
-        print("meshes > 1.0 deg worse than the better specialist:",
-              sum(r["mixture"] - r["mesh_oracle"] > 1.0 for r in rows.values()),
-              "; worse than the noisy input:", sum(r["mixture"] > r["noisy"] for r in rows.values()),
-              "; group means within 0.2 of the per-mesh oracle:",
-              sum(m["mixture"] - m["mesh_oracle"] <= 0.2 for m in means.values()), "of", len(means))
+        groups = [m for g, m in means.items() if g != "equal weight"]
+        checks = {
+            "groups": len(groups), "meshes": len(rows),
+            "within_0.2_of_mesh_oracle": sum(m["mixture"] - m["mesh_oracle"] <= 0.2 for m in groups),
+            "more_than_1_worse": sum(r["mixture"] - r["mesh_oracle"] > 1.0 for r in rows.values()),
+            "worse_than_noisy": sum(r["mixture"] > r["noisy"] for r in rows.values()),
+            "largest_loss": worst[1]["mixture"] - worst[1]["mesh_oracle"], "largest_loss_case": worst[0],
+        }
+        print(checks)
+    return means, checks
+
+
+def cmd_summary(args):
+    means, checks = summary(json.loads(Path(args.file).read_text()))
+    if args.record:
+        path = Path(args.record)
+        book = json.loads(path.read_text()) if path.exists() else {}
+        book[args.record_as] = {"groups": means, "checks": checks, "command": "python benchmarks/validate_v3.py " + " ".join(sys.argv[1:])}
+        path.write_text(json.dumps(book, indent=1) + "\n")
 
 
 def main(argv=None):
@@ -301,10 +330,15 @@ def main(argv=None):
     p.add_argument("out")
     p.add_argument("--gate", default=None, help="score this gate (from fit-gate) instead of the model's own")
     p.add_argument("--base", default=None, help="model whose cached specialist outputs to use (default MODEL)")
+    p.add_argument("--record", default=None, help="also write the group means and checks with the model's sha256 "
+                                                  "(docs/validation_v3.json, quoted by the docs)")
+    p.add_argument("--record-as", default="default", help="the entry of --record (default: default, the shipped model)")
     p.set_defaults(fn=cmd_score)
     p = sub.add_parser("summary")
     p.add_argument("file")
-    p.set_defaults(fn=lambda a: summary(json.loads(Path(a.file).read_text())))
+    p.add_argument("--record", default=None, help="also write the group means and checks into this JSON")
+    p.add_argument("--record-as", default="default")
+    p.set_defaults(fn=cmd_summary)
     args = ap.parse_args(argv)
     from validate_routed import DATA
 
