@@ -82,7 +82,7 @@ def _v3_rows(g):
     rows = [head, "|---|---:|" + "---:|" * len(_V3_COLUMNS)]
     for name, m in g.items():
         rows.append(f"| {name} | {m['n']} | " + " | ".join(f"{m[k]:.2f}" for k, _ in _V3_COLUMNS) + " |")
-    return "\n" + "\n".join(rows) + "\n"
+    return "\n\n" + "\n".join(rows) + "\n\n"  # blank lines around: a table is its own block
 
 
 def _v3_checks(d):
@@ -96,6 +96,7 @@ def _v3_checks(d):
 FIGURES = {
     "v3-table": ("validation_v3.json", _v3_table("default")),
     "v3-table-first-gate": ("validation_v3.json", _v3_table("first_gate")),
+    "v3-table-seed1": ("validation_v3.json", _v3_table("seed1")),
     "v3-checks": ("validation_v3.json", _v3_checks),
     "demo": ("demo.json", _demo),
     "validation-default": ("validation_shipped.json", _validation("default")),

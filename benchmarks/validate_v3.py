@@ -44,7 +44,13 @@ def _gauss(V, F, level, seed):
 
 
 def _cases(part: str):
-    """Yield ``(name, thunk)``; the thunk makes ``(V_noisy, V_clean, F)``."""
+    """Yield ``(name, thunk)``; the thunk makes ``(V_noisy, V_clean, F)``.
+
+    ``part`` is ``"train"``, ``"val"``, or ``"val+K"``: the validation meshes with the K-th other
+    set of noise seeds (for the seed spread of a decision).
+    """
+    part, _, k = part.partition("+")
+    offset = 1000 * int(k or 0)
     from meshlab_rnn import cad_parts as cp
     from meshlab_rnn import shapes as sh
     from meshlab_rnn.depth_scan import virtual_scan
@@ -53,12 +59,12 @@ def _cases(part: str):
     def gauss_cases(group, objs, levels, seed):
         for i, (V, F) in enumerate(objs):
             for j, lv in enumerate(levels):
-                yield f"{group}:{i}@{lv}", (lambda V=V, F=F, lv=lv, s=[seed, i, j]: (_gauss(V, F, lv, np.random.default_rng(s)), V, F))
+                yield f"{group}:{i}@{lv}", (lambda V=V, F=F, lv=lv, s=[seed + offset, i, j]: (_gauss(V, F, lv, np.random.default_rng(s)), V, F))
 
     def scan_cases(objs, levels, seed, faces):
         for i, (V, F) in enumerate(objs):
             for j, lv in enumerate(levels):
-                yield f"scan:{i}@{lv}", (lambda V=V, F=F, lv=lv, s=seed * 1000 + 10 * i + j: _scan(virtual_scan, V, F, s, lv, faces))
+                yield f"scan:{i}@{lv}", (lambda V=V, F=F, lv=lv, s=seed * 1000 + 10 * i + j + 7 * offset: _scan(virtual_scan, V, F, s, lv, faces))
 
     if part == "val":
         tr, va = real_split()
@@ -184,7 +190,8 @@ def cmd_fit_gate(args):
         meshes.append({"X": it["X"], "organic": it["out"]["organic"][1], "cad": it["out"]["cad"][1],
                        "truth": G, "valid": ok, "context": ctx})
     gate = FaceGate(hidden=args.hidden, rounds=args.rounds, random_state=0).fit(meshes)
-    record = {**gate.fit_record_, "seconds": round(time.perf_counter() - t0, 1)}
+    record = {**gate.fit_record_, "seconds": round(time.perf_counter() - t0, 1),
+              "command": "python benchmarks/validate_v3.py " + " ".join(sys.argv[1:])}
     np.savez(args.out, **gate.to_arrays(), rounds=args.rounds, record=json.dumps(record))
     print(args.out, record)
 
@@ -206,7 +213,8 @@ def cmd_build(args):
 
     model = copy.copy(load_model(args.model))
     model.gate, record = _load_gate(args.gate)
-    model.gate_record_ = {**record, "command": "python benchmarks/validate_v3.py fit-gate", "data": "validate_v3 training part (build/v3/train.npz)"}
+    model.gate_record_ = {"command": "python benchmarks/validate_v3.py fit-gate", **record,
+                          "data": "validate_v3 training part (build/v3/train.npz)"}
     info = dict(getattr(model, "training_info_", {}))
     info["gate_command"] = "python benchmarks/validate_v3.py " + shlex.join(sys.argv[1:])
     model.training_info_ = info
@@ -230,7 +238,7 @@ def cmd_score(args):
     gate = _load_gate(args.gate)[0] if args.gate else model.gate
     rows = {}
     base = args.base or args.model
-    for it in outputs(base, "val"):
+    for it in outputs(base, args.part):
         name, (Vn, Vc, F), out = it["name"], it["case"], it["out"]
         t = time.perf_counter()
         ctx = MeshContext(F, Vn.shape[0])
@@ -333,6 +341,7 @@ def main(argv=None):
     p.add_argument("--record", default=None, help="also write the group means and checks with the model's sha256 "
                                                   "(docs/validation_v3.json, quoted by the docs)")
     p.add_argument("--record-as", default="default", help="the entry of --record (default: default, the shipped model)")
+    p.add_argument("--part", default="val", help="val, or val+K for the K-th other set of noise seeds")
     p.set_defaults(fn=cmd_score)
     p = sub.add_parser("summary")
     p.add_argument("file")

@@ -166,3 +166,30 @@ def test_gate_features_are_finite_and_named(experts):
                       route_features(Vn, F))
     assert X.shape == (F.shape[0], K) and np.isfinite(X).all()
     assert X[:, 7].max() == 0.0  # a closed box has no boundary edge
+
+
+def test_the_shipped_default_is_a_mixture_and_reports_its_route(tmp_path):
+    import json
+
+    from meshlab_rnn.batch import run_batch, write_report
+    from meshlab_rnn.io import save_mesh
+    from meshlab_rnn.models import load_model
+    from meshlab_rnn.noise import gaussian_noise
+
+    model = load_model("default")
+    assert model.gate is not None and set(model.experts) == {"organic", "cad"}
+    src = tmp_path / "in"
+    src.mkdir()
+    V, F = box(8)
+    save_mesh(src / "part.ply", gaussian_noise(V, F, level=0.3, seed=2), F)
+    report = run_batch(src, tmp_path / "out", jobs=0)
+    (rec,) = report.files
+    assert rec.status == "ok" and rec.route["mode"] == "mixture"
+    assert sum(rec.route["share"].values()) == pytest.approx(1.0, abs=1e-3)
+    assert rec.route["expert"] == max(rec.route["share"], key=rec.route["share"].get)
+    write_report(report, tmp_path / "r.json")
+    assert json.loads((tmp_path / "r.json").read_text())["files"][0]["route"] == rec.route
+    forced = run_batch(src, tmp_path / "out2", jobs=0, specialist="organic").files[0]
+    assert forced.route == {"mode": "forced", "expert": "organic", "share": {"organic": 1.0}}
+    with pytest.raises(ValueError, match="specialist"):
+        run_batch(src, tmp_path / "out3", jobs=0, specialist="nope")
