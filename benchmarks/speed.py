@@ -44,6 +44,7 @@ sys.path.insert(0, str(ROOT))
 
 from meshlab_rnn import cascade as _cascade  # noqa: E402
 from meshlab_rnn import meshset_filters as mf  # noqa: E402
+from meshlab_rnn import mixture as _mixture  # noqa: E402
 from meshlab_rnn import routing as _routing  # noqa: E402
 from meshlab_rnn.evaluation import SMOOTHER_DEFAULTS, machine_description  # noqa: E402
 from meshlab_rnn.io import load_meshset, save_meshset_current  # noqa: E402
@@ -52,7 +53,7 @@ from meshlab_rnn.io import load_meshset, save_meshset_current  # noqa: E402
 class StageTimer:
     """Wraps the denoiser's stage functions with timers; ``split`` holds the seconds of one denoise.
 
-    Keys: ``route`` (the routed model's router features), ``noise estimate`` (the light-noise
+    Keys: ``route`` (the router's features), ``gate`` (the mixture's per-face gate), ``noise estimate`` (the light-noise
     stop), ``stage k descriptors`` / ``cluster+regress`` / ``vertex update`` (the Eq 13
     steps between stages) and ``final vertex update`` (the model's last update, e.g. the solve).
     """
@@ -63,7 +64,9 @@ class StageTimer:
         (_cascade, "update_vertices", "vertex update"),
         (_cascade.CascadeDenoiser, "_final_update", "final vertex update"),
         (_cascade, "noise_angle", "noise estimate"),
-        (_routing.RoutedDenoiser, "route", "route"),
+        (_routing, "_features", "route"),  # the router's features: the route, or the gate's mesh-level input
+        (_mixture.FaceGate, "weights", "gate"),
+        (_cascade.CascadeDenoiser, "_last_stage", "specialist"),  # not timed: each specialist counts its own stages
     ]
 
     def __init__(self):
@@ -74,6 +77,9 @@ class StageTimer:
 
     def _timed(self, fn, key):
         def wrapper(*args, **kw):
+            if key == "specialist":
+                self._stage = 0
+                return fn(*args, **kw)
             if key == "descriptors":
                 self._stage += 1
             self._depth += 1
@@ -82,7 +88,7 @@ class StageTimer:
                 return fn(*args, **kw)
             finally:
                 self._depth -= 1
-                if key in ("route", "noise estimate", "final vertex update"):
+                if key in ("route", "gate", "noise estimate", "final vertex update"):
                     self.split[key] += time.perf_counter() - t
                 elif not (key == "vertex update" and self._depth > 0):  # Eq 13 inside the final update
                     self.split[f"stage {self._stage} {key}"] += time.perf_counter() - t
@@ -210,7 +216,7 @@ def markdown(results: list[dict], machine: str, repeats: int) -> str:
                      f"{_fmt(r['ratio_two_step'])} | {_fmt(m['apply_cpu'])} / {_fmt(m['two_step_cpu'])} = "
                      f"{_fmt(r['ratio_two_step_cpu'])} | {_fmt(r['paper_s'])} | {_fmt(r['ratio_paper'])} | "
                      f"{_fmt(r['cli_apply_s'])} |")
-    extra = [k for k in ("route", "noise estimate") if any(k in r["median_s"] for r in results)]
+    extra = [k for k in ("route", "gate", "noise estimate") if any(k in r["median_s"] for r in results)]
     final = ["final vertex update"] if any("final vertex update" in r["median_s"] for r in results) else []
     cols = ["load", *extra, *stage_keys, *final, "save"]
     lines += ["", "Stage split (seconds):", "", "| case | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]

@@ -370,8 +370,9 @@ def test_denoise_validates_the_vertices_once_per_array(noisy, monkeypatch):
 
     V, F = noisy
     model = load_model()
-    expert = model.experts[model.route(V, F)[0]]
-    n_meshes = 1 + (expert.n_stages - 1 if expert.stage_vertex_iterations else 0)  # the input and each stage's mesh
+    # the input, each stage's mesh of every specialist that runs, and the mixture's blended anchor mesh
+    experts = list(model.experts.values()) if model.gate is not None else [model.experts[model.route(V, F)[0]]]
+    n_meshes = 1 + sum(e.n_stages - 1 if e.stage_vertex_iterations else 0 for e in experts) + (model.gate is not None)
     seen = []
     real = geo.check_vertices
     monkeypatch.setattr(geo, "check_vertices", lambda X, **kw: seen.append(1) or real(X, **kw))

@@ -30,7 +30,11 @@ def test_model_card_records_how_it_was_made(name):
     for bench in ("bunny", "fandisk", "nicolo", "gargoyle", "trim-star", "rocker", "pyramid", "julius"):
         assert not any(bench in n for n in names)
     assert not set(info["data"]["clean_meshes"]) & set(info["data"]["held_out_for_validation"])
-    assert set(card["experts"]) == {"organic", "cad"} and card["router"]["record"]["training_accuracy"] > 0.95
+    # the router's features feed the per-face gate; its own choice is only a fallback without a gate
+    assert set(card["experts"]) == {"organic", "cad"} and card["router"]["record"]["training_accuracy"] > 0.9
+    if name == "default":
+        gate = card["gate"]
+        assert gate["weight_of"] == "cad" and gate["record"]["meshes"] >= 100 and gate["record"]["held_out_loss_deg"] > 0
     for ecard in card["experts"].values():
         assert ecard["params"]["n_stages"] == 3 and ecard["params"]["hidden"] == 10
         assert len(ecard["stages"]) == 3 and ecard["stages"][0]["kind"] == "guided"

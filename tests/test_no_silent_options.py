@@ -36,15 +36,14 @@ def shipped():
 def test_vertex_iterations_caps_the_solve_of_the_shipped_model(noisy, shipped):
     # Before: 0 and 500 gave bit-identical output under the solve update, with no word.
     Vn, F = noisy
-    name, _ = shipped.route(Vn, F)
-    expert = shipped.experts[name]
-    assert expert.vertex_update == "solve"
+    assert shipped.gate is not None and all(e.vertex_update == "solve" for e in shipped.experts.values())
     ctx = MeshContext(F, len(Vn))
-    V_s, Np = expert._run(Vn, F, ctx, None, update_last=False)
+    # the mixture's blended normals and the mesh its final update starts from
+    V_s, Np, fid, share = shipped._mix(ctx.trust(Vn), ctx)
+    expert = shipped.experts["cad" if share >= 0.5 else "organic"]
     # 0 skips the final update: the mesh the last stage read
     np.testing.assert_array_equal(shipped.denoise(Vn, F, vertex_iterations=0), V_s)
     # n caps the conjugate-gradient iterations of the solve
-    fid = expert.light_fidelity if expert._is_light(Vn, ctx) else expert.fidelity
     three = solve_vertices(V_s, F, Np, fidelity=fid, robust=expert.robust, max_iterations=3)
     np.testing.assert_array_equal(shipped.denoise(Vn, F, vertex_iterations=3), three)
     # the default cap is the solver's own (500); a converged solve does not depend on a larger cap

@@ -49,9 +49,9 @@ def test_speed_benchmark(data, tmp_path, capsys):
     assert res["paper_s"] == 0.6 and res["cli_apply_s"] > 0
     m = res["median_s"]
     assert m["apply"] >= m["denoise"] > 0 and m["two_step"] > 0
-    # the stage split covers the denoise: router, noise estimate, each stage's parts, the final update
-    parts = sum(v for k, v in m.items() if k.startswith("stage ") or k in ("route", "noise estimate", "final vertex update"))
-    assert "route" in m and "final vertex update" in m
+    # the stage split covers the denoise: router features, gate, noise estimate, each stage's parts, the final update
+    parts = sum(v for k, v in m.items() if k.startswith("stage ") or k in ("route", "gate", "noise estimate", "final vertex update"))
+    assert "route" in m and "gate" in m and "final vertex update" in m
     assert 0.5 * m["denoise"] < parts <= m["denoise"] * 1.01
     assert set(r["batch_s"]) == {"1", "2"}
 
