@@ -268,12 +268,16 @@ def cmd_score(args):
         from meshlab_rnn.models import model_path as shipped
 
         data = shipped(args.model).read_bytes() if args.model in available_models() else Path(args.model).read_bytes()
-        rec = {"model_sha256": hashlib.sha256(data).hexdigest(), "groups": means, "checks": checks,
-               "command": "python benchmarks/validate_v3.py " + " ".join(sys.argv[1:])}
-        path = Path(args.record)
-        book = json.loads(path.read_text()) if path.exists() else {}
-        book[args.record_as] = rec
-        path.write_text(json.dumps(book, indent=1) + "\n")
+        _record(args, means, checks, model_sha256=hashlib.sha256(data).hexdigest())
+
+
+def _record(args, means, checks, **extra):
+    """Write ``means`` and ``checks`` under ``args.record_as`` into the JSON ``args.record`` (other entries kept)."""
+    path = Path(args.record)
+    book = json.loads(path.read_text()) if path.exists() else {}
+    book[args.record_as] = {**extra, "groups": means, "checks": checks,
+                            "command": "python benchmarks/validate_v3.py " + " ".join(sys.argv[1:])}
+    path.write_text(json.dumps(book, indent=1) + "\n")
 
 
 def summary(rows):
@@ -309,10 +313,7 @@ def summary(rows):
 def cmd_summary(args):
     means, checks = summary(json.loads(Path(args.file).read_text()))
     if args.record:
-        path = Path(args.record)
-        book = json.loads(path.read_text()) if path.exists() else {}
-        book[args.record_as] = {"groups": means, "checks": checks, "command": "python benchmarks/validate_v3.py " + " ".join(sys.argv[1:])}
-        path.write_text(json.dumps(book, indent=1) + "\n")
+        _record(args, means, checks)
 
 
 def main(argv=None):

@@ -39,7 +39,7 @@ import math
 
 import numpy as np
 
-from .shapes import _MAX_ATTEMPTS, _normalise, _remesh, _Retry, _rotation, _target_length, is_closed_oriented
+from .shapes import _MAX_ATTEMPTS, _face_targets, _normalise, _remesh, _Retry, _rotation, _target_length, is_closed_oriented
 from .validation import MeshValidationError, check_int
 
 __all__ = ["PART_KINDS", "TRIANGULATIONS", "mechanical_part", "mechanical_parts", "mixed_object", "mixed_objects"]
@@ -403,10 +403,10 @@ def mechanical_parts(n: int, *, seed: int = 0, target_faces=6000, triangulations
     """
     n = check_int(n, "n", minimum=0)
     seed = check_int(seed, "seed", minimum=0)
-    targets = [target_faces] if np.isscalar(target_faces) else list(target_faces)
+    targets = _face_targets(target_faces)
     tris = list(triangulations)
-    if not targets or not tris:
-        raise MeshValidationError("target_faces and triangulations must not be empty")
+    if not tris:
+        raise MeshValidationError("triangulations must not be empty")
     rng = np.random.default_rng(seed)
     order = rng.permutation(len(PART_KINDS))
     seeds = np.random.SeedSequence(seed).generate_state(max(n, 1), dtype=np.uint32)
@@ -498,6 +498,6 @@ def mixed_objects(n: int, *, seed: int = 0, target_faces=8000) -> list:
     """
     n = check_int(n, "n", minimum=0)
     seed = check_int(seed, "seed", minimum=0)
-    targets = [target_faces] if np.isscalar(target_faces) else list(target_faces)
+    targets = _face_targets(target_faces)
     seeds = np.random.SeedSequence(seed).generate_state(max(n, 1), dtype=np.uint32)
     return [mixed_object(seed=int(seeds[i]), target_faces=int(targets[i % len(targets)])) for i in range(n)]
