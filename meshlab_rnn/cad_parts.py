@@ -39,7 +39,7 @@ import math
 
 import numpy as np
 
-from .shapes import _MAX_ATTEMPTS, _face_targets, _normalise, _remesh, _Retry, _rotation, _target_length, is_closed_oriented
+from .shapes import _face_targets, _normalise, _remesh, _retrying, _Retry, _rotation, _target_length, is_closed_oriented
 from .validation import MeshValidationError, check_int
 
 __all__ = ["PART_KINDS", "TRIANGULATIONS", "mechanical_part", "mechanical_parts", "mixed_object", "mixed_objects"]
@@ -364,18 +364,14 @@ def mechanical_part(*, seed: int, target_faces: int = 6000, kind: str | None = N
     rng = np.random.default_rng(seed)
     if kind is None:
         kind = PART_KINDS[int(rng.integers(len(PART_KINDS)))]
-    last = None
-    for attempt in range(_MAX_ATTEMPTS):
-        try:
-            part = _BUILDERS[kind](bd, rng)
-            if not _valid(part):
-                raise _Retry("invalid solid")
-            V, F = _mesh_part(part, rng, target_faces, triangulation)
-            return _normalise(V @ _rotation(rng).T), F
-        except _Retry as exc:
-            last = exc
-            logger.debug("mechanical_part(seed=%d, kind=%s): attempt %d rejected: %s", seed, kind, attempt, exc)
-    raise RuntimeError(f"mechanical_part(seed={seed}, kind={kind!r}) failed {_MAX_ATTEMPTS} times: {last}")
+    def attempt():
+        part = _BUILDERS[kind](bd, rng)
+        if not _valid(part):
+            raise _Retry("invalid solid")
+        V, F = _mesh_part(part, rng, target_faces, triangulation)
+        return _normalise(V @ _rotation(rng).T), F
+
+    return _retrying(attempt, f"mechanical_part(seed={seed}, kind={kind!r})")
 
 
 def mechanical_parts(n: int, *, seed: int = 0, target_faces=6000, triangulations=TRIANGULATIONS) -> list:
@@ -455,37 +451,34 @@ def mixed_object(*, seed: int, target_faces: int = 8000) -> tuple[np.ndarray, np
     target_faces = check_int(target_faces, "target_faces", minimum=200)
     m3d = _m3d()
     rng = np.random.default_rng(seed)
-    last = None
-    for attempt in range(_MAX_ATTEMPTS):
-        try:
-            V, F = organic_shape(int(rng.integers(2**31)), target_faces=2 * target_faces)
-            man = m3d.Manifold(m3d.Mesh(vert_properties=np.ascontiguousarray(V, np.float32), tri_verts=np.ascontiguousarray(F, np.uint32)))
-            if man.status() != m3d.Error.NoError:
-                raise _Retry("blob is not a manifold")
-            for _ in range(int(rng.integers(1, 4))):  # planar cuts
-                n = _rotation(rng)[:, 0]
-                man = man.trim_by_plane(tuple(-n), float(-rng.uniform(0.05, 0.3)))
-            for _ in range(int(rng.integers(0, 3))):  # drilled holes
-                R = _rotation(rng)
-                cyl = m3d.Manifold.cylinder(2.0, float(rng.uniform(0.03, 0.09)), -1, 64, True)
-                A = np.hstack([R, rng.uniform(-0.1, 0.1, (3, 1))])
-                man = man - cyl.transform(A.tolist())
-            if man.is_empty():
-                raise _Retry("empty after cuts")
-            parts = man.decompose()
-            man = max(parts, key=lambda m: m.volume()) if len(parts) > 1 else man
-            mesh = man.to_mesh()
-            V = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3]
-            F = np.asarray(mesh.tri_verts, dtype=np.int64)
-            area = float(man.surface_area())
-            V, F = _remesh(V, F, _target_length(area, target_faces), target_faces)
-            if F.shape[0] < 0.5 * target_faces or not is_closed_oriented(V, F):
-                raise _Retry("remeshed object is not a closed oriented manifold of the requested size")
-            return _normalise(V @ _rotation(rng).T), F
-        except _Retry as exc:
-            last = exc
-            logger.debug("mixed_object(seed=%d): attempt %d rejected: %s", seed, attempt, exc)
-    raise RuntimeError(f"mixed_object(seed={seed}) failed {_MAX_ATTEMPTS} times: {last}")
+
+    def attempt():
+        V, F = organic_shape(int(rng.integers(2**31)), target_faces=2 * target_faces)
+        man = m3d.Manifold(m3d.Mesh(vert_properties=np.ascontiguousarray(V, np.float32), tri_verts=np.ascontiguousarray(F, np.uint32)))
+        if man.status() != m3d.Error.NoError:
+            raise _Retry("blob is not a manifold")
+        for _ in range(int(rng.integers(1, 4))):  # planar cuts
+            n = _rotation(rng)[:, 0]
+            man = man.trim_by_plane(tuple(-n), float(-rng.uniform(0.05, 0.3)))
+        for _ in range(int(rng.integers(0, 3))):  # drilled holes
+            R = _rotation(rng)
+            cyl = m3d.Manifold.cylinder(2.0, float(rng.uniform(0.03, 0.09)), -1, 64, True)
+            A = np.hstack([R, rng.uniform(-0.1, 0.1, (3, 1))])
+            man = man - cyl.transform(A.tolist())
+        if man.is_empty():
+            raise _Retry("empty after cuts")
+        parts = man.decompose()
+        man = max(parts, key=lambda m: m.volume()) if len(parts) > 1 else man
+        mesh = man.to_mesh()
+        V = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3]
+        F = np.asarray(mesh.tri_verts, dtype=np.int64)
+        area = float(man.surface_area())
+        V, F = _remesh(V, F, _target_length(area, target_faces), target_faces)
+        if F.shape[0] < 0.5 * target_faces or not is_closed_oriented(V, F):
+            raise _Retry("remeshed object is not a closed oriented manifold of the requested size")
+        return _normalise(V @ _rotation(rng).T), F
+
+    return _retrying(attempt, f"mixed_object(seed={seed})")
 
 
 def mixed_objects(n: int, *, seed: int = 0, target_faces=8000) -> list:

@@ -620,6 +620,24 @@ class _Retry(Exception):
     pass
 
 
+def _retrying(build, what: str):
+    """``build()``, called again (on the same random stream) while it raises :class:`_Retry`.
+
+    Raises
+    ------
+    RuntimeError
+        After :data:`_MAX_ATTEMPTS` rejected attempts, naming ``what`` and the last reason.
+    """
+    last = None
+    for attempt in range(_MAX_ATTEMPTS):
+        try:
+            return build()
+        except _Retry as exc:
+            last = exc
+            logger.debug("%s: attempt %d rejected: %s", what, attempt, exc)
+    raise RuntimeError(f"{what} failed {_MAX_ATTEMPTS} times: {last}")
+
+
 def _build(kind: str, rng: np.random.Generator, target_faces: int) -> tuple[np.ndarray, np.ndarray]:
     m3d = _m3d()
     man = _BUILDERS[kind](m3d, rng)
@@ -691,14 +709,7 @@ def cad_shape(*, seed: int, target_faces: int = 8000, kind: str | None = None) -
     rng = np.random.default_rng(seed)
     if kind is None:
         kind = SHAPE_KINDS[int(rng.integers(len(SHAPE_KINDS)))]
-    last = None
-    for attempt in range(_MAX_ATTEMPTS):
-        try:
-            return _build(kind, rng, target_faces)
-        except _Retry as exc:
-            last = exc
-            logger.debug("cad_shape(seed=%d, kind=%s): attempt %d rejected: %s", seed, kind, attempt, exc)
-    raise RuntimeError(f"cad_shape(seed={seed}, kind={kind!r}) failed {_MAX_ATTEMPTS} times: {last}")
+    return _retrying(lambda: _build(kind, rng, target_faces), f"cad_shape(seed={seed}, kind={kind!r})")
 
 
 def cad_shapes(n: int, *, seed: int = 0, target_faces: int = 8000) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -1037,14 +1048,7 @@ def organic_shape(seed: int, *, target_faces: int = 20000) -> tuple[np.ndarray, 
     seed = check_int(seed, "seed", minimum=0)
     target_faces = check_int(target_faces, "target_faces", minimum=200)
     rng = np.random.default_rng(seed)
-    last = None
-    for attempt in range(_MAX_ATTEMPTS):
-        try:
-            return _build_organic(rng, target_faces)
-        except _Retry as exc:
-            last = exc
-            logger.debug("organic_shape(seed=%d): attempt %d rejected: %s", seed, attempt, exc)
-    raise RuntimeError(f"organic_shape(seed={seed}) failed {_MAX_ATTEMPTS} times: {last}")
+    return _retrying(lambda: _build_organic(rng, target_faces), f"organic_shape(seed={seed})")
 
 
 def _face_targets(target_faces) -> tuple[int, ...]:
