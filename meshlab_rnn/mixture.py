@@ -28,6 +28,7 @@ import scipy.sparse as sp
 from sklearn.base import BaseEstimator
 from sklearn.exceptions import NotFittedError
 
+from .cascade import _angles
 from .geometry import MeshContext
 from .validation import MeshValidationError
 
@@ -50,10 +51,6 @@ GATE_FEATURES = (
 SMOOTHING_ROUNDS = 4
 
 
-def _angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", a, b), -1.0, 1.0)))
-
-
 def _adjacency(ctx: MeshContext) -> sp.csr_matrix:
     pairs = ctx.edge_adjacent_pairs
     m = ctx.n_faces
@@ -71,7 +68,7 @@ def _neighbour_stats(N: np.ndarray, ctx: MeshContext) -> tuple[np.ndarray, np.nd
     mean, mx = np.zeros(m), np.zeros(m)
     if pairs.shape[0] == 0:
         return mean, mx
-    a = _angle(N[pairs[:, 0]], N[pairs[:, 1]])
+    a = _angles(N[pairs[:, 0]], N[pairs[:, 1]])
     idx = np.concatenate([pairs[:, 0], pairs[:, 1]])
     aa = np.concatenate([a, a])
     cnt = np.bincount(idx, minlength=m)
@@ -101,12 +98,12 @@ def gate_features(ctx: MeshContext, N_noisy, N_organic, N_cad, route) -> np.ndar
     rough_o, _ = _neighbour_stats(N_organic, ctx)
     boundary = _boundary_fraction(ctx)
     local = np.stack([
-        np.log1p(_angle(N_cad, N_organic)),
+        np.log1p(_angles(N_cad, N_organic)),
         np.log1p(rough_c),
         np.log1p(rough_o),
         np.log1p(crease_c),
-        np.log1p(_angle(N_noisy, N_cad)),
-        np.log1p(_angle(N_noisy, N_organic)),
+        np.log1p(_angles(N_noisy, N_cad)),
+        np.log1p(_angles(N_noisy, N_organic)),
         np.full(m, np.log10(max(m, 1))),
         np.full(m, boundary),
     ], axis=1)
@@ -119,12 +116,17 @@ def _boundary_fraction(ctx: MeshContext) -> float:
     return float(max(n_edges - ctx.edge_adjacent_pairs.shape[0], 0) / max(n_edges, 1))
 
 
+def _averaging(ctx: MeshContext) -> tuple[sp.csr_matrix, np.ndarray]:
+    """The face adjacency with each face its own neighbour, and its row sums: one averaging round is ``(A @ x) / deg``."""
+    A = _adjacency(ctx) + sp.identity(ctx.n_faces, format="csr")
+    return A, np.asarray(A.sum(axis=1)).ravel()
+
+
 def smooth_on_faces(x: np.ndarray, ctx: MeshContext, rounds: int = SMOOTHING_ROUNDS) -> np.ndarray:
     """``x`` (m,) averaged with its edge neighbours ``rounds`` times (each face counts once itself)."""
     if rounds <= 0:
         return x
-    A = _adjacency(ctx) + sp.identity(ctx.n_faces, format="csr")
-    deg = np.asarray(A.sum(axis=1)).ravel()
+    A, deg = _averaging(ctx)
     out = x
     for _ in range(rounds):
         out = (A @ out) / deg
@@ -221,8 +223,8 @@ class FaceGate(BaseEstimator):
         # all meshes as one block-diagonal system: one product per step instead of a loop over meshes
         blocks = []
         for d in meshes:
-            A = _adjacency(d["context"]) + sp.identity(d["X"].shape[0], format="csr")
-            blocks.append(sp.diags(1.0 / np.asarray(A.sum(axis=1)).ravel()) @ A)
+            A, deg = _averaging(d["context"])
+            blocks.append(sp.diags(1.0 / deg) @ A)
         A = sp.block_diag(blocks, format="coo")
         S = torch.sparse_coo_tensor(np.vstack([A.row, A.col]), A.data, A.shape, dtype=torch.float64,
                                     check_invariants=True).coalesce()

@@ -127,7 +127,7 @@ def _synthetic_meshes(n, seed):
 
 def test_gate_learns_a_known_rule():
     pytest.importorskip("torch")
-    from meshlab_rnn.mixture import _angle
+    from meshlab_rnn.cascade import _angles as _angle
 
     train, test = _synthetic_meshes(6, 0), _synthetic_meshes(2, 1)
     gate = FaceGate(hidden=4, rounds=1, epochs=300, lr=0.05).fit(train)
