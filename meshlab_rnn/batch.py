@@ -375,13 +375,8 @@ def run_batch(
     if isinstance(model_arg, str) and Path(model_arg).is_file():
         model_arg = str(Path(model_arg).resolve())
 
-    options = {
-        "patterns": list(patterns or DEFAULT_PATTERNS),
-        "recursive": recursive,
-        "jobs": jobs,
-        "resume": resume,
-        "method": method,
-        "model": None if model_arg is None else (model_arg if isinstance(model_arg, str) else type(model).__name__),
+    # the per-file job's settings: recorded in the report's options and handed to every task
+    job = {
         "vertex_iterations": vertex_iterations,
         "vertex_update": vertex_update,
         "fidelity": fidelity,
@@ -389,6 +384,15 @@ def run_batch(
         "filter_params": dict(filter_params or {}),
         "weld": weld,
         "specialist": specialist,
+    }
+    options = {
+        "patterns": list(patterns or DEFAULT_PATTERNS),
+        "recursive": recursive,
+        "jobs": jobs,
+        "resume": resume,
+        "method": method,
+        "model": None if model_arg is None else (model_arg if isinstance(model_arg, str) else type(model).__name__),
+        **job,
         "format": fmt,
         "reference_dir": None if ref_dir is None else str(ref_dir),
         "scheduler": None if client is None else str(client.scheduler.address),
@@ -438,13 +442,7 @@ def run_batch(
                     "output": str(key),
                     "method": method,
                     "model": model_arg if jobs > 0 else model,
-                    "vertex_iterations": vertex_iterations,
-                    "vertex_update": vertex_update,
-                    "fidelity": fidelity,
-                    "float64": float64,
-                    "filter_params": dict(filter_params or {}),
-                    "weld": weld,
-                    "specialist": specialist,
+                    **job,
                     "reference": rec.reference,
                     "overwrite": overwrite,
                 },
