@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import time
 from pathlib import Path
 
@@ -407,6 +408,16 @@ class CascadeDenoiser(BaseEstimator):
         angle = noise_angle(V, ctx)
         log.info("noise estimate %.2f deg (light below %.2f)", angle, self.light_below)
         return angle < self.light_below
+
+    def _first_chains(self) -> tuple[int, list[tuple]]:
+        """The range-filter chains the first stage reads from the input's own normals: ``(ring, requests)``.
+
+        Requests as :meth:`~meshlab_rnn.normal_filters.FilterBank.prefetch_chains` takes them.
+        """
+        self._check_fitted()
+        cfg = self.descriptor_config_
+        kind = self.stages_[0]["kind"]
+        return cfg.ring, [(kind, cfg.checkpoints, cfg.sigma_s, sr) for sr in cfg.sigma_r if not math.isinf(sr)]
 
     def _stages(self, V, ctx, n_stages: int):
         """Run the first ``n_stages`` stages; yield ``(s, V, Np)``: the stage's input mesh and its normals."""

@@ -281,7 +281,8 @@ def compute_descriptors(
     N0 = normalize_rows(N0)[0]
     # From the mesh's own normals, the Gaussian member is the bank's shared chain (same passes, same
     # read-off points) when the checkpoints are powers of two.
-    shared_chain = all(c & (c - 1) == 0 for c in config.checkpoints) and np.array_equal(N0, bank.unit_normals)
+    own = np.array_equal(N0, bank.unit_normals)
+    shared_chain = own and all(c & (c - 1) == 0 for c in config.checkpoints)
 
     # Members go straight into one float32 array (the features' type): at 1M faces a
     # float64 stack and its rotated copy would be ~0.8 GB of temporaries.
@@ -301,9 +302,15 @@ def compute_descriptors(
     for sr in config.sigma_r:
         N = N0
         done = 0
-        for cp in config.checkpoints:
+        # From the mesh's own normals a range member is the bank's chain (kept there when several
+        # cascades read this mesh), computed by the same passes as below.
+        members = (bank.chain(kind, config.checkpoints, sigma_s=config.sigma_s, sigma_r=sr)
+                   if own and not math.isinf(sr) else None)
+        for c, cp in enumerate(config.checkpoints):
             steps = cp - done
-            if math.isinf(sr):
+            if members is not None:
+                N = members[c]
+            elif math.isinf(sr):
                 N = (bank.gaussian(cp, sigma_s=config.sigma_s) if shared_chain
                      else bank.smooth_steps(N, sigma_s=config.sigma_s, iterations=steps))
             elif kind == "bilateral":

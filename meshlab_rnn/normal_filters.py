@@ -15,6 +15,7 @@ the mesh. The same functions build the learned cascade's descriptors.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -25,7 +26,7 @@ import scipy.sparse as sp
 
 from . import _jit
 from .geometry import MeshContext, _unit_face_normals, mean_centroid_distance, normalize_rows
-from .validation import check_face_vectors, check_int, check_positive
+from .validation import MeshValidationError, check_face_vectors, check_int, check_positive
 
 __all__ = ["bilateral_normals", "guided_normals", "FilterBank"]
 
@@ -40,8 +41,14 @@ _JIT_THREAD_MIN_NNZ = 50_000
 _JIT_MIN_NNZ = 300_000
 #: Where :meth:`FilterBank.for_mesh` keeps its bank in ``MeshContext.cache``.
 _BANK_KEY = "filter_bank"
+#: Where :meth:`FilterBank.pin` keeps the banks that stay until :meth:`FilterBank.release`.
+_PINNED_KEY = "filter_banks_pinned"
 _pool_lock = threading.Lock()
 _pool: tuple[int, ThreadPoolExecutor] | None = None
+
+
+#: Per-thread share of the filter threads (see :func:`thread_share`).
+_share = threading.local()
 
 
 def filter_threads() -> int:
@@ -49,7 +56,32 @@ def filter_threads() -> int:
 
     numpy's gathers and ufuncs and scipy's sparse products release the GIL, so
     face blocks run in parallel. Batch workers set ``MESHLAB_RNN_THREADS=1``.
+    Inside :func:`thread_share` the calling thread gets its share of them.
     """
+    share = getattr(_share, "threads", None)
+    if share is not None:
+        return share
+    return _configured_threads()
+
+
+@contextlib.contextmanager
+def thread_share(threads: int):
+    """Let the filters of the calling thread use ``threads`` threads (for work that runs side by side).
+
+    Two specialist cascades that run in two threads each get half of
+    :func:`filter_threads`, so together they do not oversubscribe the cores.
+    The results do not depend on it: every thread count computes the same values.
+    """
+    old = getattr(_share, "threads", None)
+    _share.threads = max(1, int(threads))
+    try:
+        yield
+    finally:
+        _share.threads = old
+
+
+def _configured_threads() -> int:
+    # MESHLAB_RNN_THREADS, else the usable cores (at most 4).
     env = os.environ.get("MESHLAB_RNN_THREADS", "").strip()
     if env.isdigit() and int(env) >= 1:
         return int(env)
@@ -132,6 +164,12 @@ class FilterBank:
         self._spatial_matrices: dict[float, sp.csr_matrix] = {}
         self._block_cache: dict = {}
         self._chains: dict[float, dict[int, np.ndarray]] = {}
+        self._scratch_local = threading.local()
+        #: Keep the range-filter chains that start from the mesh's own normals (:meth:`chain`), for
+        #: cascades that read the same ones (the specialists' first stages); off: they are not stored.
+        self.keep_chains = False
+        self._range_chains: dict[tuple, list[np.ndarray]] = {}
+        self._memo_lock = threading.Lock()
 
     def _jit(self):
         # The compiled kernels for meshes where they pay (decided by the mesh alone), else None.
@@ -160,8 +198,9 @@ class FilterBank:
             As :class:`FilterBank`.
         """
         V = context.check_vertices(V)
-        hit = context.cache.get(_BANK_KEY)
-        if hit is not None:
+        for hit in (*context.cache.get(_PINNED_KEY, ()), context.cache.get(_BANK_KEY)):
+            if hit is None:
+                continue
             V_old, default_scale, bank = hit
             # A bank built for an explicit scale serves only that scale; the default one also
             # serves callers that name its (default) scale.
@@ -172,10 +211,30 @@ class FilterBank:
         context.cache[_BANK_KEY] = (np.array(V, copy=True), scale is None, bank)
         return bank
 
+    @classmethod
+    def pin(cls, V, context: MeshContext, *, ring: int = 1, scale: float | None = None) -> "FilterBank":
+        """:meth:`for_mesh`, and keep the bank until :meth:`release` even when other geometries' banks follow.
+
+        The specialists of a mixture filter the input mesh in their first stages
+        while, side by side, later stages filter other meshes: the pinned bank
+        (and the chains it keeps) serves all of them.
+
+        Raises
+        ------
+        MeshValidationError
+            As :class:`FilterBank`.
+        """
+        bank = cls.for_mesh(V, context, ring=ring, scale=scale)
+        pinned = context.cache.setdefault(_PINNED_KEY, [])
+        if not any(b is bank for _, _, b in pinned):
+            pinned.append((np.array(context.check_vertices(V), copy=True), scale is None, bank))
+        return bank
+
     @staticmethod
     def release(context: MeshContext) -> None:
-        """Drop the context's cached bank (its weights are the largest arrays of a filter run)."""
+        """Drop the context's cached and pinned banks (their weights are the largest arrays of a filter run)."""
         context.cache.pop(_BANK_KEY, None)
+        context.cache.pop(_PINNED_KEY, None)
 
     @cached_property
     def unit_normals(self) -> np.ndarray:
@@ -226,10 +285,22 @@ class FilterBank:
 
     @cached_property
     def _matrix(self) -> sp.csr_matrix:
-        # One CSR matrix whose data is overwritten per call: building a new one costs a validation pass.
+        # The neighbourhood as a CSR matrix; its (int32) index arrays are shared by every matrix of the bank.
         return sp.csr_matrix(
             (np.ones(self.indices.size, np.float32), self.indices, self.indptr), shape=(self.context.n_faces,) * 2
         )
+
+    def _scratch(self) -> sp.csr_matrix:
+        """This thread's CSR matrix of the neighbourhood, whose data the range passes overwrite.
+
+        One per thread, so that threads can filter with one bank side by side;
+        reusing it saves building (and validating) a new matrix per pass.
+        """
+        mats = self._scratch_local.__dict__
+        if "W" not in mats:
+            W = self._matrix
+            mats["W"] = sp.csr_matrix((np.empty(self.indices.size, np.float32), W.indices, W.indptr), shape=W.shape)
+        return mats["W"]
 
     def _spatial_matrix(self, sigma_s: float) -> sp.csr_matrix:
         if sigma_s not in self._spatial_matrices:
@@ -268,11 +339,11 @@ class FilterBank:
         if jit is not None:
             return self._filter_jit(jit, X, sigma_s, S, sigma_r)
         n = filter_threads() if self.indices.size >= _THREAD_MIN_NNZ else 1
-        W = self._spatial_matrix(sigma_s) if S is None else self._matrix
+        W = self._spatial_matrix(sigma_s) if S is None else self._scratch()
         if n == 1:
             if S is not None:
                 self._weights(self.spatial(sigma_s), S, sigma_r, out=W.data)
-            return _normalize32(W @ X)
+            return _normalize32(_product(W, X))
         blocks = self._blocks(n)
         pool = _executor(n)
         if S is not None:
@@ -290,7 +361,7 @@ class FilterBank:
                     np.multiply(out, ws[b[2] : b[3]], out=out)
 
                 list(pool.map(spread, blocks))
-        parts = list(pool.map(lambda b: _normalize32(self._block_matrix(W, b) @ X), blocks))
+        parts = list(pool.map(lambda b: _normalize32(_product(self._block_matrix(W, b), X)), blocks))
         return np.concatenate(parts)
 
     def _filter_jit(self, jit, X, sigma_s, S, sigma_r) -> np.ndarray:
@@ -375,6 +446,85 @@ class FilterBank:
             X = self._filter32(X, sigma_s, X, sigma_r)
         return normalize_rows(X.astype(np.float64))[0]
 
+    def chain(self, kind: str, checkpoints, *, sigma_s: float, sigma_r: float) -> list[np.ndarray]:
+        """:attr:`unit_normals` filtered by ``kind`` and read off after each checkpoint's total pass count.
+
+        Exactly what a descriptor computes from the mesh's own normals: every
+        checkpoint continues from the previous one's (float64) result. With
+        :attr:`keep_chains` the chains are kept, so that several cascades reading
+        the same mesh (the specialists' first stages) compute each one once.
+
+        Parameters
+        ----------
+        kind : {"bilateral", "guided"}
+        checkpoints : sequence of int
+            Increasing positive pass counts.
+        sigma_s, sigma_r : float
+
+        Returns
+        -------
+        list of numpy.ndarray, each (m, 3) float64, read-only
+            One array per checkpoint.
+
+        Raises
+        ------
+        MeshValidationError
+            On an unknown ``kind`` or invalid sigmas or checkpoints.
+        """
+        if kind not in ("bilateral", "guided"):
+            raise MeshValidationError(f"kind must be 'bilateral' or 'guided', got {kind!r}")
+        key = (kind, float(check_positive(sigma_s, "sigma_s")), float(check_positive(sigma_r, "sigma_r")),
+               tuple(int(c) for c in checkpoints))
+        hit = self._range_chains.get(key)
+        if hit is not None:
+            return hit
+        step = self.bilateral if kind == "bilateral" else self.guided
+        out, N, done = [], self.unit_normals, 0
+        for cp in key[3]:
+            if cp <= done:
+                raise MeshValidationError(f"checkpoints must be increasing positive counts, got {key[3]}")
+            N = step(N, sigma_s=sigma_s, sigma_r=sigma_r, iterations=cp - done)
+            N.setflags(write=False)  # may be shared by every reader
+            out.append(N)
+            done = cp
+        if self.keep_chains:
+            with self._memo_lock:
+                out = self._range_chains.setdefault(key, out)
+        return out
+
+    def prefetch_chains(self, requests, *, threads: int | None = None) -> None:
+        """Compute and keep the chains of :meth:`chain` for ``requests``, one chain per thread.
+
+        A chain is sequential, but different chains are independent: two threads
+        compute two of them side by side (each with one filter thread). Sets
+        :attr:`keep_chains`.
+
+        Parameters
+        ----------
+        requests : iterable of (kind, checkpoints, sigma_s, sigma_r)
+        threads : int, optional
+            Default :func:`filter_threads`.
+
+        Raises
+        ------
+        MeshValidationError
+            As :meth:`chain`.
+        """
+        self.keep_chains = True
+        todo = list(dict.fromkeys((k, tuple(c), float(s), float(r)) for k, c, s, r in requests))
+        n = max(1, min(filter_threads() if threads is None else int(threads), len(todo)))
+
+        def one(req):
+            with thread_share(1 if n > 1 else filter_threads()):
+                self.chain(req[0], req[1], sigma_s=req[2], sigma_r=req[3])
+
+        if n == 1:
+            for req in todo:
+                one(req)
+            return
+        with ThreadPoolExecutor(max_workers=n, thread_name_prefix="meshlab-rnn-chain") as pool:
+            list(pool.map(one, todo))
+
     def guided(self, N: np.ndarray, *, sigma_s: float, sigma_r: float, iterations: int) -> np.ndarray:
         """Iterate Eq 4 with the guidance of Eq 5 recomputed from the current normals.
 
@@ -424,6 +574,19 @@ def _sq_dist(di: np.ndarray, dj: np.ndarray, *, out: np.ndarray) -> np.ndarray:
     # Column adds: a reduction over a length-4 axis (sum, matmul, einsum) is several times slower.
     np.add(di[:, 0], di[:, 1], out=out)
     np.add(out, di[:, 2], out=out)
+    return out
+
+
+def _product(W: sp.csr_matrix, X: np.ndarray) -> np.ndarray:
+    """``W @ X`` for a float32 (m, 3) ``X``, column by column.
+
+    scipy's one-vector product is about 1.5x faster than its several-vector one,
+    and it adds the same terms in the same order: the result is the same to the bit.
+    """
+    Xt = np.ascontiguousarray(X.T)
+    out = np.empty((W.shape[0], X.shape[1]), np.result_type(W.dtype, X.dtype))
+    for k in range(X.shape[1]):
+        out[:, k] = W @ Xt[k]
     return out
 
 

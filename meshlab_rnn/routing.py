@@ -274,6 +274,11 @@ def fit_router(labelled, **params) -> tuple["MeshRouter", dict]:
     return router, record
 
 
+#: Meshes of up to this many faces run a mixture's two specialists side by side (two threads); larger
+#: ones one after the other, which holds one specialist's filter bank and stage data at a time, not two.
+SIDE_BY_SIDE_MAX_FACES = 400_000
+
+
 class RoutedDenoiser(BaseEstimator):
     """Specialist cascades behind a per-mesh router or a per-face gate; a drop-in for :class:`CascadeDenoiser`.
 
@@ -335,13 +340,50 @@ class RoutedDenoiser(BaseEstimator):
         return name, proba
 
     def _specialists(self, V, ctx):
-        """Routing features and both specialists' last stages on a trusted mesh: ``(feats, proba, out)``."""
-        from .normal_filters import FilterBank
+        """Routing features and both specialists' last stages on a trusted mesh: ``(feats, proba, out)``.
 
-        feats = _features(V, ctx)
-        proba = {c: float(q) for c, q in zip(self.router.classes_, self.router.predict_proba_features(feats)[0])}
-        out = {name: self.experts[name]._last_stage(V, ctx) for name in ("organic", "cad")}
-        FilterBank.release(ctx)
+        The specialists' first stages read the same filter chains of the input
+        mesh: they are computed once, two chains side by side. Then, with two or
+        more filter threads and up to :data:`SIDE_BY_SIDE_MAX_FACES` faces, the two
+        specialists run side by side in two threads, each with half of the filter
+        threads. Every BLAS product runs with one thread meanwhile, so the result
+        is the same, to the bit, whichever way they ran.
+        """
+        from concurrent.futures import ThreadPoolExecutor
+
+        from ._blas import single_thread_blas
+        from .geometry import mean_centroid_distance
+        from .normal_filters import FilterBank, filter_threads, thread_share
+
+        names = ("organic", "cad")
+        threads = filter_threads()
+        side_by_side = threads >= 2 and ctx.n_faces <= SIDE_BY_SIDE_MAX_FACES
+        try:
+            with single_thread_blas():
+                feats = _features(V, ctx)
+                proba = {c: float(q) for c, q in zip(self.router.classes_, self.router.predict_proba_features(feats)[0])}
+                scale = mean_centroid_distance(V, ctx.F, context=ctx)  # as the cascades' stages name it
+                chains: dict[int, list] = {}
+                for name in names:
+                    ring, requests = self.experts[name]._first_chains()
+                    chains.setdefault(ring, []).extend(requests)
+                for ring, requests in chains.items():
+                    FilterBank.pin(V, ctx, ring=ring, scale=scale).prefetch_chains(requests, threads=threads)
+                if not side_by_side:
+                    out = {name: self.experts[name]._last_stage(V, ctx) for name in names}
+                else:
+                    # the topology the stages read, built once here rather than raced for by the threads
+                    ctx.edges, ctx.edge_adjacent_pairs, ctx.vertex_blocks  # noqa: B018
+
+                    def run(name):
+                        with thread_share(max(1, threads // 2)):
+                            return self.experts[name]._last_stage(V, ctx)
+
+                    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="meshlab-rnn-specialist") as pool:
+                        futures = {name: pool.submit(run, name) for name in names}
+                        out = {name: futures[name].result() for name in names}
+        finally:
+            FilterBank.release(ctx)
         return feats, proba, out
 
     def _blend(self, V, ctx, out, p):

@@ -193,3 +193,34 @@ def test_the_shipped_default_is_a_mixture_and_reports_its_route(tmp_path):
     assert forced.route == {"mode": "forced", "expert": "organic", "share": {"organic": 1.0}}
     with pytest.raises(ValueError, match="specialist"):
         run_batch(src, tmp_path / "out3", jobs=0, specialist="nope")
+
+
+def test_side_by_side_specialists_give_the_sequential_result_and_share_the_first_stage(experts, router, monkeypatch):
+    from meshlab_rnn import routing
+    from meshlab_rnn.normal_filters import FilterBank
+
+    model = RoutedDenoiser(experts=experts, router=router, gate=_gate(0.3))
+    Vn, _, F = unseen_shape(seed=5)
+    computed = []
+    real_chain = FilterBank.chain
+
+    def counting_chain(self, kind, checkpoints, *, sigma_s, sigma_r):
+        key = (kind, float(sigma_s), float(sigma_r), tuple(checkpoints))
+        pinned = any(b is self for *_, b in self.context.cache.get("filter_banks_pinned", ()))
+        if pinned and key not in self._range_chains:  # a chain of the input mesh computed (not read) here
+            computed.append(key)
+        return real_chain(self, kind, checkpoints, sigma_s=sigma_s, sigma_r=sigma_r)
+
+    monkeypatch.setattr(FilterBank, "chain", counting_chain)
+    outs = {}
+    for label, threads, limit in (("one thread", "1", routing.SIDE_BY_SIDE_MAX_FACES), ("side by side", "2", 10**9),
+                                  ("large mesh", "2", 0)):
+        monkeypatch.setenv("MESHLAB_RNN_THREADS", threads)
+        monkeypatch.setattr(routing, "SIDE_BY_SIDE_MAX_FACES", limit)
+        computed.clear()
+        outs[label] = model.denoise(Vn, F, return_normals=True)
+        # both tiny specialists read the same first-stage chains: each is computed once
+        assert len(computed) == len(set(computed)) == len(experts["cad"]._first_chains()[1]) > 0
+    for label in ("side by side", "large mesh"):
+        np.testing.assert_array_equal(outs[label][0], outs["one thread"][0])
+        np.testing.assert_array_equal(outs[label][1], outs["one thread"][1])

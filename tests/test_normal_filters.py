@@ -208,3 +208,88 @@ def test_zero_iterations_return_a_copy_not_the_callers_array(kind):
     np.testing.assert_array_equal(out, N)
     out[:] = 0.0
     assert np.abs(N).max() > 0  # writing the result leaves the input alone
+
+
+@pytest.mark.parametrize("kind", ["bilateral", "guided"])
+def test_chain_is_the_stepwise_filter_and_is_kept_only_when_asked(kind):
+    V, F = noisy_normals_mesh()
+    ctx = MeshContext.from_mesh(V, F)
+    bank = FilterBank(V, ctx)
+    step = getattr(bank, kind)
+    N, done, expected = bank.unit_normals, 0, []
+    for cp in (1, 2, 4):
+        N = step(N, sigma_s=1.0, sigma_r=0.3, iterations=cp - done)
+        expected.append(N)
+        done = cp
+    first = bank.chain(kind, (1, 2, 4), sigma_s=1.0, sigma_r=0.3)
+    for a, b in zip(first, expected):
+        np.testing.assert_array_equal(a, b)  # the same passes: the same bits
+    assert bank.chain(kind, (1, 2, 4), sigma_s=1.0, sigma_r=0.3) is not first  # not kept by default
+    bank.keep_chains = True
+    kept = bank.chain(kind, (1, 2, 4), sigma_s=1.0, sigma_r=0.3)
+    assert bank.chain(kind, (1, 2, 4), sigma_s=1.0, sigma_r=0.3) is kept
+    assert all(not a.flags.writeable for a in kept)
+    with pytest.raises(MeshValidationError, match="increasing"):
+        bank.chain(kind, (2, 2), sigma_s=1.0, sigma_r=0.3)
+    with pytest.raises(MeshValidationError, match="kind"):
+        bank.chain("median", (1,), sigma_s=1.0, sigma_r=0.3)
+
+
+def test_chains_prefetched_side_by_side_equal_the_sequential_ones():
+    V, F = noisy_normals_mesh()
+    requests = [("guided", (1, 2, 4), 1.0, 0.2), ("guided", (1, 2, 4), 1.0, 0.4), ("bilateral", (1, 3), 1.0, 0.3),
+                ("guided", (1, 2, 4), 1.0, 0.2)]  # a repeated request is computed once
+    banks = []
+    for threads in (1, 2):
+        bank = FilterBank(V, MeshContext.from_mesh(V, F))
+        bank.prefetch_chains(requests, threads=threads)
+        assert bank.keep_chains and len(bank._range_chains) == 3
+        banks.append(bank)
+    for key, chain in banks[0]._range_chains.items():
+        for a, b in zip(chain, banks[1]._range_chains[key]):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_a_pinned_bank_outlives_other_geometries_until_released():
+    V, F = icosphere(2)
+    ctx = MeshContext.from_mesh(V, F)
+    pinned = FilterBank.pin(V, ctx)
+    V2 = V * 1.01
+    other = FilterBank.for_mesh(V2, ctx)  # replaces the context's one cached bank...
+    assert other is not pinned and FilterBank.for_mesh(V2, ctx) is other
+    assert FilterBank.for_mesh(V, ctx) is pinned  # ...but not the pinned one
+    FilterBank.release(ctx)
+    assert FilterBank.for_mesh(V, ctx) is not pinned
+
+
+def test_column_by_column_product_is_the_matrix_product_to_the_bit():
+    import scipy.sparse as sp
+
+    from meshlab_rnn.normal_filters import _product
+
+    rng = np.random.default_rng(0)
+    W = sp.random(300, 300, density=0.05, random_state=1, format="csr", dtype=np.float32)
+    X = rng.standard_normal((300, 3)).astype(np.float32)
+    np.testing.assert_array_equal(_product(W, X), W @ X)
+
+
+def test_thread_share_sets_the_calling_threads_filter_threads_only():
+    import threading
+
+    from meshlab_rnn.normal_filters import filter_threads, thread_share
+
+    outer = filter_threads()
+    seen = {}
+    with thread_share(1):
+        assert filter_threads() == 1
+        t = threading.Thread(target=lambda: seen.setdefault("other", filter_threads()))
+        t.start()
+        t.join()
+    assert seen["other"] == outer and filter_threads() == outer
+
+
+def noisy_normals_mesh():
+    """A noisy icosphere: filter chains on it differ from pass to pass."""
+    V, F = icosphere(3)
+    rng = np.random.default_rng(7)
+    return V + 0.01 * rng.standard_normal(V.shape), F
