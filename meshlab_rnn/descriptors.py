@@ -32,13 +32,15 @@ import numpy as np
 import scipy.sparse as sp
 
 from .geometry import MeshContext, normalize_rows
-from .normal_filters import FilterBank
+from .normal_filters import FilterBank, _executor, _product, filter_threads
 from .validation import MeshValidationError, check_face_vectors
 
 __all__ = ["DescriptorConfig", "Descriptors", "compute_descriptors", "to_world", "to_local"]
 
 KINDS = ("guided", "bilateral")
 _CHUNK = 1 << 16  # rows per chunk of the in-place rotation into the local frame
+#: Meshes with fewer neighbourhood entries (about 4k faces) build their local frames in one thread.
+_FRAME_THREAD_MIN_NNZ = 50_000
 
 
 @dataclass(frozen=True)
@@ -174,29 +176,48 @@ def _local_frames(bank: FilterBank, z: np.ndarray, smooth: np.ndarray, raw: np.n
     # Neighbourhood sums sum_j w_ij f(n_j) as one sparse product each (no (nnz, k) temporaries).
     S = bank._spatial_matrix(sigma_s)  # share its (int32) index arrays
     W = sp.csr_matrix((S.data.astype(np.float64), S.indices, S.indptr), shape=(m, m))
-    # Normal voting tensor of (lightly smoothed) neighbouring normals; eigh reads its lower triangle.
     a, b = np.array(_PAIRS).T
-    T6 = np.asarray(W @ (smooth[:, a] * smooth[:, b]))
-    T = np.empty((m, 3, 3))
-    T[:, a, b] = T6
-    T[:, b, a] = T6
-    _, vecs = np.linalg.eigh(T)
-    e = vecs[:, :, 1]  # middle eigenvector: across an edge
-    x = e - np.einsum("ij,ij->i", e, z)[:, None] * z
-    x, ok = normalize_rows(x)
-    # Degenerate tensors (flat, noise free): any in-plane axis will do; pick one deterministically.
-    if not ok.all():
-        helper = np.where(np.abs(z[:, [0]]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
-        alt = normalize_rows(np.cross(z, helper))[0]
-        x[~ok] = alt[~ok]
-    # Sign: the skewness sum_j w_ij (n_j . x_i)^3 of the raw neighbouring normals along x is
-    # positive; it is the (symmetric) third-moment tensor of the neighbours contracted three times with x_i.
-    a, b, c = np.array(_TRIPLES).T
-    M3 = np.asarray(W @ (raw[:, a] * raw[:, b] * raw[:, c]))
-    skew = (M3 * (x[:, a] * x[:, b] * x[:, c])) @ _TRIPLE_COUNT
-    x *= np.where(skew < 0, -1.0, 1.0)[:, None]
-    y = np.cross(z, x)
-    return np.stack([x, y, z], axis=1)
+    second = smooth[:, a] * smooth[:, b]
+    a3, b3, c3 = np.array(_TRIPLES).T
+    third = raw[:, a3] * raw[:, b3] * raw[:, c3]
+    frames = np.empty((m, 3, 3))
+
+    def rows(block):
+        # Every step is row by row, so face blocks run in threads (eigh and the sparse products
+        # release the GIL) and give the same values as one block.
+        r0, r1 = block[:2]
+        Wb = bank._block_matrix(W, block)
+        zb = z[r0:r1]
+        # Normal voting tensor of (lightly smoothed) neighbouring normals; eigh reads its lower triangle.
+        T6 = _product(Wb, second)
+        T = np.empty((r1 - r0, 3, 3))
+        T[:, a, b] = T6
+        T[:, b, a] = T6
+        _, vecs = np.linalg.eigh(T)
+        e = vecs[:, :, 1]  # middle eigenvector: across an edge
+        x = e - np.einsum("ij,ij->i", e, zb)[:, None] * zb
+        x, ok = normalize_rows(x)
+        # Degenerate tensors (flat, noise free): any in-plane axis will do; pick one deterministically.
+        if not ok.all():
+            helper = np.where(np.abs(zb[:, [0]]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+            alt = normalize_rows(np.cross(zb, helper))[0]
+            x[~ok] = alt[~ok]
+        # Sign: the skewness sum_j w_ij (n_j . x_i)^3 of the raw neighbouring normals along x is
+        # positive; it is the (symmetric) third-moment tensor of the neighbours contracted three times with x_i.
+        M3 = _product(Wb, third)
+        skew = (M3 * (x[:, a3] * x[:, b3] * x[:, c3])) @ _TRIPLE_COUNT
+        x *= np.where(skew < 0, -1.0, 1.0)[:, None]
+        frames[r0:r1, 0] = x
+        frames[r0:r1, 1] = np.cross(zb, x)
+        frames[r0:r1, 2] = zb
+
+    n = filter_threads() if bank.indices.size >= _FRAME_THREAD_MIN_NNZ else 1
+    blocks = bank._blocks(n)
+    if len(blocks) == 1:
+        rows(blocks[0])
+    else:
+        list(_executor(n).map(rows, blocks))
+    return frames
 
 
 def to_local(frames: np.ndarray, vectors: np.ndarray) -> np.ndarray:
