@@ -85,6 +85,58 @@ def _progress(iterable, enabled: bool, **kw):
     return tqdm(iterable, **kw)
 
 
+#: Meshes of at least this many faces are denoised in a local order (:func:`in_local_order`).
+LOCAL_ORDER_MIN_FACES = 250_000
+_LOCAL_KEY = "in_local_order"
+
+
+def in_local_order(V, F, context, run):
+    """``run(V, ctx)`` on a large mesh renumbered for locality; ``(V_new, N)`` in the caller's order.
+
+    From :data:`LOCAL_ORDER_MIN_FACES` faces on, the mesh is renumbered by
+    :func:`~meshlab_rnn.geometry.local_order` first, so that the filters'
+    gathers stay in cache, and the results are put back in the input's order.
+    The values are those of the input order to float rounding (sums run in
+    another order). Smaller meshes, and a mesh already renumbered, run as they
+    are.
+
+    Parameters
+    ----------
+    V : array_like, shape (n, 3)
+    F : array_like, shape (m, 3)
+    context : MeshContext or None
+    run : callable
+        ``run(V, ctx) -> (V_new (n, 3), N (m, 3))`` on a trusted mesh.
+
+    Returns
+    -------
+    V_new : numpy.ndarray, shape (n, 3)
+    N : numpy.ndarray, shape (m, 3)
+
+    Raises
+    ------
+    MeshValidationError
+        On invalid arrays (and whatever ``run`` raises).
+    """
+    from .geometry import local_order
+
+    ctx = MeshContext.ensure(V, F, context)
+    V = ctx.trust(V)
+    if ctx.n_faces < LOCAL_ORDER_MIN_FACES or ctx.cache.get(_LOCAL_KEY):
+        return run(V, ctx)
+    vertex_order, face_order = local_order(ctx.F, ctx.n_vertices)
+    rank = np.empty_like(vertex_order)
+    rank[vertex_order] = np.arange(vertex_order.size)
+    local = MeshContext(rank[ctx.F[face_order]], ctx.n_vertices)
+    local.cache[_LOCAL_KEY] = True
+    V_new, N = run(local.trust(V[vertex_order]), local)
+    out = np.empty_like(V_new)
+    out[vertex_order] = V_new
+    N_out = np.empty_like(N)
+    N_out[face_order] = N
+    return out, N_out
+
+
 class CascadeDenoiser(BaseEstimator):
     """Cascaded RNN normal regression (the paper's method).
 
@@ -598,7 +650,8 @@ class CascadeDenoiser(BaseEstimator):
         MeshValidationError
             On invalid arrays.
         """
-        V_new, N = self._run(V, F, context, vertex_iterations, update_last=True)
+        V_new, N = in_local_order(V, F, context, lambda V2, ctx2: self._run(V2, ctx2.F, ctx2, vertex_iterations,
+                                                                               update_last=True))
         if V_new is V or not V_new.flags.writeable:  # never the caller's array or a read-only view of it
             V_new = np.array(V_new, copy=True)
         return (V_new, N) if return_normals else V_new

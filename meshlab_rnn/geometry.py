@@ -576,3 +576,38 @@ class MeshContext:
     def rows_of(indptr: np.ndarray) -> np.ndarray:
         """Row index of every CSR entry, shape (nnz,)."""
         return np.repeat(np.arange(indptr.size - 1), np.diff(indptr))
+
+
+def local_order(F, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """Vertex and face orders that keep neighbours close in memory.
+
+    The filters gather every face's neighbours; in a mesh whose faces are
+    scattered through the arrays (midpoint subdivision appends the new faces,
+    some exporters shuffle them) each gather misses the cache. The vertices are
+    ordered by reverse Cuthill-McKee on the edge graph (scipy), which keeps
+    adjacent vertices close, and the faces by their first vertex in that order.
+
+    Parameters
+    ----------
+    F : array_like, shape (m, 3)
+        Validated triangle indices.
+    n_vertices : int
+
+    Returns
+    -------
+    vertex_order : numpy.ndarray, shape (n,), intp
+        New vertex ``k`` is old vertex ``vertex_order[k]``.
+    face_order : numpy.ndarray, shape (m,), intp
+        New face ``k`` is old face ``face_order[k]``.
+    """
+    from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+    F = np.asarray(F)
+    i = F.ravel()
+    j = F[:, [1, 2, 0]].ravel()
+    A = sp.csr_matrix((np.ones(i.size, np.int8), (i, j)), shape=(n_vertices, n_vertices))
+    vertex_order = reverse_cuthill_mckee((A + A.T).tocsr(), symmetric_mode=True).astype(np.intp)
+    rank = np.empty(n_vertices, np.intp)
+    rank[vertex_order] = np.arange(n_vertices)
+    face_order = np.argsort(rank[F].min(axis=1), kind="stable")
+    return vertex_order, face_order

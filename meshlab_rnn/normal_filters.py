@@ -44,7 +44,7 @@ _BANK_KEY = "filter_bank"
 #: Where :meth:`FilterBank.pin` keeps the banks that stay until :meth:`FilterBank.release`.
 _PINNED_KEY = "filter_banks_pinned"
 _pool_lock = threading.Lock()
-_pool: tuple[int, ThreadPoolExecutor] | None = None
+_pools: dict[int, ThreadPoolExecutor] = {}
 
 
 #: Per-thread share of the filter threads (see :func:`thread_share`).
@@ -60,20 +60,26 @@ def filter_threads() -> int:
     """
     share = getattr(_share, "threads", None)
     if share is not None:
-        return share
+        return max(1, int(share() if callable(share) else share))
     return _configured_threads()
 
 
 @contextlib.contextmanager
-def thread_share(threads: int):
+def thread_share(threads):
     """Let the filters of the calling thread use ``threads`` threads (for work that runs side by side).
 
     Two specialist cascades that run in two threads each get half of
     :func:`filter_threads`, so together they do not oversubscribe the cores.
     The results do not depend on it: every thread count computes the same values.
+
+    Parameters
+    ----------
+    threads : int or callable
+        The share, or a function giving it when asked (a share that grows when
+        the other work is done).
     """
     old = getattr(_share, "threads", None)
-    _share.threads = max(1, int(threads))
+    _share.threads = threads if callable(threads) else max(1, int(threads))
     try:
         yield
     finally:
@@ -93,13 +99,12 @@ def _configured_threads() -> int:
 
 
 def _executor(n: int) -> ThreadPoolExecutor:
-    global _pool
+    # One pool per size, kept: threads that filter side by side may ask for different sizes, and
+    # replacing a pool that another thread is using would refuse that thread's work.
     with _pool_lock:
-        if _pool is None or _pool[0] != n:
-            if _pool is not None:
-                _pool[1].shutdown(wait=False)
-            _pool = (n, ThreadPoolExecutor(max_workers=n, thread_name_prefix="meshlab-rnn-filter"))
-        return _pool[1]
+        if n not in _pools:
+            _pools[n] = ThreadPoolExecutor(max_workers=n, thread_name_prefix="meshlab-rnn-filter")
+        return _pools[n]
 
 
 def _neg_half_inv_sq(sigma: float) -> np.float32:

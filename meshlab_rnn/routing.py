@@ -30,7 +30,8 @@ from sklearn.base import BaseEstimator
 from sklearn.exceptions import NotFittedError
 
 from . import __version__
-from .cascade import CascadeDenoiser, ModelError, _angles, _json_array, _write_npz, read_model_file, smoothed_normals
+from .cascade import (CascadeDenoiser, ModelError, _angles, _json_array, _write_npz, in_local_order, read_model_file,
+                      smoothed_normals)
 from .geometry import MeshContext
 from .validation import MeshValidationError, check_int
 
@@ -346,8 +347,9 @@ class RoutedDenoiser(BaseEstimator):
         mesh: they are computed once, two chains side by side. Then, with two or
         more filter threads and up to :data:`SIDE_BY_SIDE_MAX_FACES` faces, the two
         specialists run side by side in two threads, each with half of the filter
-        threads. Every BLAS product runs with one thread meanwhile, so the result
-        is the same, to the bit, whichever way they ran.
+        threads (the one still running when the other is done gets them all). Every
+        BLAS product runs with one thread meanwhile, so the result is the same, to
+        the bit, whichever way they ran.
         """
         from concurrent.futures import ThreadPoolExecutor
 
@@ -375,9 +377,17 @@ class RoutedDenoiser(BaseEstimator):
                     # the topology the stages read, built once here rather than raced for by the threads
                     ctx.edges, ctx.edge_adjacent_pairs, ctx.vertex_blocks  # noqa: B018
 
+                    running = {name: True for name in names}
+
+                    def share():  # half the threads each; all of them to the one left running
+                        return max(1, threads // max(1, sum(running.values())))
+
                     def run(name):
-                        with thread_share(max(1, threads // 2)):
-                            return self.experts[name]._last_stage(V, ctx)
+                        try:
+                            with thread_share(share):
+                                return self.experts[name]._last_stage(V, ctx)
+                        finally:
+                            running[name] = False
 
                     with ThreadPoolExecutor(max_workers=2, thread_name_prefix="meshlab-rnn-specialist") as pool:
                         futures = {name: pool.submit(run, name) for name in names}
@@ -482,8 +492,12 @@ class RoutedDenoiser(BaseEstimator):
             return self.experts[name].denoise(
                 V, ctx.F, context=ctx, vertex_iterations=vertex_iterations, return_normals=return_normals
             )
-        V_anchor, N, fidelity, share_cad = self._mix(V, ctx)
-        V_new = self._final(V_anchor, N, ctx, fidelity, share_cad, vertex_iterations)
+
+        def mixture(V, ctx):
+            V_anchor, N, fidelity, share_cad = self._mix(V, ctx)
+            return self._final(V_anchor, N, ctx, fidelity, share_cad, vertex_iterations), N
+
+        V_new, N = in_local_order(V, ctx.F, ctx, mixture)
         return (V_new, N) if return_normals else V_new
 
     def update_to(self, V, F, normals, *, context: MeshContext | None = None) -> np.ndarray:

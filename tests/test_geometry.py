@@ -315,3 +315,51 @@ def test_edge_adjacent_pairs_none():
     ctx = MeshContext.from_mesh(V, np.array([[0, 1, 2]]))
     assert ctx.edge_adjacent_pairs.shape == (0, 2)
     assert mean_centroid_distance(V, np.array([[0, 1, 2]])) == pytest.approx(mean_edge_length(V, np.array([[0, 1, 2]])))
+
+
+def test_local_order_is_a_permutation_that_brings_a_shuffled_mesh_together():
+    from meshlab_rnn.geometry import local_order
+
+    V, F = icosphere(4)
+    rng = np.random.default_rng(0)
+    vp, fp = rng.permutation(len(V)), rng.permutation(len(F))  # scatter vertices and faces
+    rank = np.empty_like(vp)
+    rank[vp] = np.arange(len(vp))
+    Fs = rank[F[fp]]
+    vo, fo = local_order(Fs, len(V))
+    assert sorted(vo) == list(range(len(V))) and sorted(fo) == list(range(len(F)))
+    new_rank = np.empty_like(vo)
+    new_rank[vo] = np.arange(len(vo))
+    F_local = new_rank[Fs[fo]]
+
+    def spread(F_):  # mean index distance of faces that share an edge, as a fraction of the face count
+        pairs = MeshContext(F_, len(V)).edge_adjacent_pairs
+        return np.abs(pairs[:, 0] - pairs[:, 1]).mean() / len(F_)
+
+    assert spread(Fs) > 0.2 and spread(F_local) < 0.05
+
+
+def test_in_local_order_runs_on_the_renumbered_mesh_and_answers_in_the_callers_order(monkeypatch):
+    from meshlab_rnn import cascade
+    from meshlab_rnn.geometry import face_normals as fn
+
+    V, F = icosphere(3)
+    rng = np.random.default_rng(1)
+    V = V + 0.01 * rng.standard_normal(V.shape)
+    F = F[rng.permutation(len(F))]
+    seen = []
+
+    def run(V2, ctx2):  # a known answer that follows the numbering: shift every vertex, the faces' normals
+        seen.append(ctx2)
+        return V2 + 1.0, fn(V2, ctx2.F)
+
+    monkeypatch.setattr(cascade, "LOCAL_ORDER_MIN_FACES", 10**9)
+    V_a, N_a = cascade.in_local_order(V, F, None, run)
+    assert seen[-1].F is not F and np.array_equal(seen[-1].F, F)  # small: as it is
+    monkeypatch.setattr(cascade, "LOCAL_ORDER_MIN_FACES", 10)
+    V_b, N_b = cascade.in_local_order(V, F, None, run)
+    assert not np.array_equal(seen[-1].F, F)  # renumbered...
+    np.testing.assert_array_equal(V_b, V + 1.0)  # ...and put back
+    np.testing.assert_allclose(N_b, fn(V, F), atol=1e-15)
+    V_c, _ = cascade.in_local_order(V, seen[-1].F, seen[-1], run)  # already local: not renumbered again
+    assert seen[-1] is seen[-2]
