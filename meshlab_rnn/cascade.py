@@ -41,7 +41,7 @@ __all__ = ["CascadeDenoiser", "ModelError", "FORMAT_VERSION", "PRESETS"]
 log = logging.getLogger(__name__)
 
 #: Faces per block of the regression at inference (bounds its float64 copy of the descriptors).
-_PREDICT_CHUNK = 1 << 17
+_PREDICT_CHUNK = 1 << 15
 
 FORMAT_VERSION = 1
 STAGE_INPUTS = ("predicted", "mesh")
@@ -324,16 +324,30 @@ class CascadeDenoiser(BaseEstimator):
 
     def _predict_stage(self, stage: dict, desc) -> np.ndarray:
         # Descriptors of a validated mesh are finite by construction: no second validation here.
-        # Row chunks bound the float64 copy (a 1M-face descriptor is 0.5 GB in float64).
-        local = np.zeros((desc.features.shape[0], 3))
+        # Row chunks bound the float64 copy (a 1M-face descriptor is 0.5 GB in float64), and run in threads.
+        from .normal_filters import _executor, filter_threads
+
+        m = desc.features.shape[0]
+        local = np.zeros((m, 3))
+
+        def chunk(a):
+            X = desc.features[a : a + size].astype(np.float64)
+            labels = stage["clusterer"]._nearest(X)
+            for l, reg in enumerate(stage["regressors"]):
+                sel = np.flatnonzero(labels == l)
+                if sel.size:
+                    local[a + sel] = reg._predict_trusted(X[sel])
+
+        # Fixed chunks, whatever the thread count: a product's last bits follow its row count.
+        size = _PREDICT_CHUNK
+        starts = range(0, m, size)
+        n = min(filter_threads(), len(starts))
         with single_thread_blas():  # the same bits for any BLAS thread count (docs/cluster.md)
-            for a in range(0, desc.features.shape[0], _PREDICT_CHUNK):
-                X = desc.features[a : a + _PREDICT_CHUNK].astype(np.float64)
-                labels = stage["clusterer"]._nearest(X)
-                for l, reg in enumerate(stage["regressors"]):
-                    sel = np.flatnonzero(labels == l)
-                    if sel.size:
-                        local[a + sel] = reg._predict_trusted(X[sel])
+            if n > 1:  # chunks are independent: threads (numpy's products release the GIL)
+                list(_executor(n).map(chunk, starts))
+            else:
+                for a in starts:
+                    chunk(a)
         return to_world(desc.frames, local)
 
     def fit(self, pairs, *, progress: bool = False) -> "CascadeDenoiser":
