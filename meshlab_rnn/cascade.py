@@ -521,13 +521,18 @@ class CascadeDenoiser(BaseEstimator):
         ``V_s`` is the last stage's input mesh, ``Np`` its normals, and ``fidelity``
         the final update's fidelity override (the light-noise stop's), or None.
         """
+        stages, fidelity = self._stage_run(V, ctx)
+        for s, V_s, Np in stages:
+            pass
+        return V_s, Np, fidelity
+
+    def _stage_run(self, V, ctx):
+        """The active stages as a generator (see :meth:`_stages`) and the final update's fidelity override."""
         n = self._n_active()
         light = self._is_light(V, ctx)
         if light:
             n = min(n, int(self.light_stages))
-        for s, V_s, Np in self._stages(V, ctx, n):
-            pass
-        return V_s, Np, (self.light_fidelity if light else None)
+        return self._stages(V, ctx, n), (self.light_fidelity if light else None)
 
     def update_to(self, V, F, normals, *, context: MeshContext | None = None) -> np.ndarray:
         """This model's final vertex update applied to given face normals (for example ground truth).

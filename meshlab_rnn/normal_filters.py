@@ -497,6 +497,12 @@ class FilterBank:
                 out = self._range_chains.setdefault(key, out)
         return out
 
+    def drop_chains(self) -> None:
+        """Forget the kept chains and stop keeping new ones (they are the largest arrays a bank holds)."""
+        with self._memo_lock:
+            self.keep_chains = False
+            self._range_chains = {}
+
     def prefetch_chains(self, requests, *, threads: int | None = None) -> None:
         """Compute and keep the chains of :meth:`chain` for ``requests``, one chain per thread.
 

@@ -369,10 +369,22 @@ class RoutedDenoiser(BaseEstimator):
                 for name in names:
                     ring, requests = self.experts[name]._first_chains()
                     chains.setdefault(ring, []).extend(requests)
-                for ring, requests in chains.items():
-                    FilterBank.pin(V, ctx, ring=ring, scale=scale).prefetch_chains(requests, threads=threads)
+                banks = [FilterBank.pin(V, ctx, ring=ring, scale=scale) for ring in chains]
+                for bank, requests in zip(banks, chains.values()):
+                    bank.prefetch_chains(requests, threads=threads)
                 if not side_by_side:
-                    out = {name: self.experts[name]._last_stage(V, ctx) for name in names}
+                    # Both first stages, then the input's banks and chains go, then the later stages:
+                    # one specialist's later banks never sit beside the input's.
+                    runs = {name: self.experts[name]._stage_run(V, ctx) for name in names}
+                    last = {name: next(runs[name][0]) for name in names}
+                    FilterBank.release(ctx)
+                    for bank in banks:
+                        bank.drop_chains()
+                    del banks
+                    for name in names:
+                        for last[name] in runs[name][0]:
+                            pass
+                    out = {name: (last[name][1], last[name][2], runs[name][1]) for name in names}
                 else:
                     # the topology the stages read, built once here rather than raced for by the threads
                     ctx.edges, ctx.edge_adjacent_pairs, ctx.vertex_blocks  # noqa: B018

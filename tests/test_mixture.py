@@ -240,3 +240,24 @@ def test_a_large_mesh_renumbered_for_locality_gives_the_same_denoised_mesh(exper
         diag = np.linalg.norm(np.ptp(Vn, axis=0))
         assert np.abs(out - ref).max() < 1e-6 * diag  # float rounding only: the sums run in another order
         assert np.abs(N - N_ref).max() < 1e-5
+
+
+def test_one_after_the_other_the_input_bank_goes_before_the_later_stages(experts, router, monkeypatch):
+    from meshlab_rnn import cascade, routing
+
+    assert experts["cad"]._n_active() >= 2  # a later stage to look at
+    model = RoutedDenoiser(experts=experts, router=router, gate=_gate(0.3))
+    Vn, _, F = unseen_shape(seed=7)
+    seen = []
+    real = cascade.compute_descriptors
+
+    def recording(V, F, N, *, context, **kw):
+        seen.append((np.array_equal(V, Vn), len(context.cache.get("filter_banks_pinned", ()))))
+        return real(V, F, N, context=context, **kw)
+
+    monkeypatch.setattr(cascade, "compute_descriptors", recording)
+    monkeypatch.setattr(routing, "SIDE_BY_SIDE_MAX_FACES", 0)
+    model.denoise(Vn, F)
+    first = [pinned for is_input, pinned in seen if is_input]
+    later = [pinned for is_input, pinned in seen if not is_input]
+    assert first == [1, 1] and later and all(p == 0 for p in later)
