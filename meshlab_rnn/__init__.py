@@ -15,16 +15,20 @@ __version__ = "0.1.0"
 
 logging.getLogger(__name__).addHandler(logging.NullHandler())
 
-__all__ = ["__version__", "MeshValidationError"]
+__all__ = ["__version__", "MeshValidationError", "NotFittedError"]
 
 
 def __getattr__(name):
     # Lazy: ``import meshlab_rnn`` (and so ``meshlab-rnn --help``) must not pay for numpy,
-    # scipy or PyMeshLab; the names below load their module on first use.
+    # scipy, scikit-learn or PyMeshLab; the names below load their module on first use.
     if name == "MeshValidationError":
         from .validation import MeshValidationError
 
         return MeshValidationError
+    if name == "NotFittedError":
+        from ._estimator import NotFittedError
+
+        return NotFittedError
     if name == "register_pymeshlab_filters":
         from .meshset_filters import register
 

@@ -21,10 +21,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from sklearn.base import BaseEstimator
-from sklearn.exceptions import NotFittedError
 
 from . import __version__
+from ._estimator import Estimator, NotFittedError
 from .clustering import FaceClusterer
 from .descriptors import DescriptorConfig, compute_descriptors, to_local, to_world
 from .geometry import MeshContext, _unit_face_normals, mean_centroid_distance
@@ -84,7 +83,7 @@ def _progress(iterable, enabled: bool, **kw):
     return tqdm(iterable, **kw)
 
 
-class CascadeDenoiser(BaseEstimator):
+class CascadeDenoiser(Estimator):
     """Cascaded RNN normal regression (the paper's method).
 
     Parameters
@@ -504,7 +503,7 @@ class CascadeDenoiser(BaseEstimator):
 
         Raises
         ------
-        sklearn.exceptions.NotFittedError
+        meshlab_rnn.NotFittedError
             Before :meth:`fit` or :meth:`load`.
         MeshValidationError
             On invalid pairs.
@@ -541,7 +540,7 @@ class CascadeDenoiser(BaseEstimator):
 
         Raises
         ------
-        sklearn.exceptions.NotFittedError
+        meshlab_rnn.NotFittedError
             Before :meth:`fit` or :meth:`load`.
         MeshValidationError
             On invalid arrays.
@@ -582,7 +581,7 @@ class CascadeDenoiser(BaseEstimator):
 
         Raises
         ------
-        sklearn.exceptions.NotFittedError
+        meshlab_rnn.NotFittedError
             Before :meth:`fit` or :meth:`load`.
         MeshValidationError
             On invalid arrays.
@@ -604,7 +603,7 @@ class CascadeDenoiser(BaseEstimator):
 
         Raises
         ------
-        sklearn.exceptions.NotFittedError
+        meshlab_rnn.NotFittedError
             Before :meth:`fit` or :meth:`load`.
         """
         self._check_fitted()
@@ -635,7 +634,7 @@ class CascadeDenoiser(BaseEstimator):
 
         Raises
         ------
-        sklearn.exceptions.NotFittedError
+        meshlab_rnn.NotFittedError
             Before :meth:`fit`.
         OSError
             If the file cannot be written.

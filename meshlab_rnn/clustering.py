@@ -7,15 +7,14 @@ search in numpy, so a loaded model needs only its stored centres.
 from __future__ import annotations
 
 import numpy as np
-from sklearn.base import BaseEstimator
-from sklearn.exceptions import NotFittedError
 
+from ._estimator import Estimator, NotFittedError
 from .validation import MeshValidationError, check_features, check_int
 
 __all__ = ["FaceClusterer"]
 
 
-class FaceClusterer(BaseEstimator):
+class FaceClusterer(Estimator):
     """k-means over face descriptors.
 
     Parameters
@@ -68,7 +67,7 @@ class FaceClusterer(BaseEstimator):
 
         Raises
         ------
-        sklearn.exceptions.NotFittedError
+        meshlab_rnn.NotFittedError
             Before :meth:`fit`.
         MeshValidationError
             On invalid data or a feature count that differs from the fit.

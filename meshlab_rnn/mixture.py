@@ -25,9 +25,8 @@ import logging
 
 import numpy as np
 import scipy.sparse as sp
-from sklearn.base import BaseEstimator
-from sklearn.exceptions import NotFittedError
 
+from ._estimator import Estimator, NotFittedError
 from .cascade import _angles
 from .geometry import MeshContext
 from .validation import MeshValidationError
@@ -133,7 +132,7 @@ def smooth_on_faces(x: np.ndarray, ctx: MeshContext, rounds: int = SMOOTHING_ROU
     return out
 
 
-class FaceGate(BaseEstimator):
+class FaceGate(Estimator):
     """Per-face weight of the CAD specialist in the mixture: a small network, numpy inference.
 
     ``p = sigmoid(S^r (tanh(Z W1 + b1) w2 + b2))`` with ``Z`` the standardised

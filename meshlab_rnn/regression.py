@@ -25,9 +25,8 @@ import logging
 import math
 
 import numpy as np
-from sklearn.base import BaseEstimator
-from sklearn.exceptions import NotFittedError
 
+from ._estimator import Estimator, NotFittedError
 from .geometry import normalize_rows
 from .validation import MeshValidationError, check_features, check_int, check_nonnegative, check_positive
 
@@ -98,7 +97,7 @@ def rnn_forward(
     return out
 
 
-class RNNRegressor(BaseEstimator):
+class RNNRegressor(Estimator):
     """Recurrent normal regressor of one cluster (Eq 8-10).
 
     Parameters
@@ -317,7 +316,7 @@ class RNNRegressor(BaseEstimator):
 
         Raises
         ------
-        sklearn.exceptions.NotFittedError
+        meshlab_rnn.NotFittedError
             Before :meth:`fit`.
         MeshValidationError
             On invalid descriptors.

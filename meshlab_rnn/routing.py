@@ -26,10 +26,9 @@ import json
 import logging
 
 import numpy as np
-from sklearn.base import BaseEstimator
-from sklearn.exceptions import NotFittedError
 
 from . import __version__
+from ._estimator import Estimator, NotFittedError
 from .cascade import CascadeDenoiser, ModelError, _angles, _json_array, _write_npz, read_model_file, smoothed_normals
 from .geometry import MeshContext
 from .validation import MeshValidationError, check_int
@@ -95,7 +94,7 @@ def route_features(V, F, *, context: MeshContext | None = None) -> np.ndarray:
     return _features(ctx.check_vertices(V), ctx)
 
 
-class MeshRouter(BaseEstimator):
+class MeshRouter(Estimator):
     """Per-mesh classifier that names the specialist for a mesh.
 
     Parameters
@@ -173,7 +172,7 @@ class MeshRouter(BaseEstimator):
 
         Raises
         ------
-        sklearn.exceptions.NotFittedError
+        meshlab_rnn.NotFittedError
             Before :meth:`fit`.
         MeshValidationError
             On invalid arrays.
@@ -274,7 +273,7 @@ def fit_router(labelled, **params) -> tuple["MeshRouter", dict]:
     return router, record
 
 
-class RoutedDenoiser(BaseEstimator):
+class RoutedDenoiser(Estimator):
     """Specialist cascades behind a per-mesh router or a per-face gate; a drop-in for :class:`CascadeDenoiser`.
 
     With a ``gate`` (:class:`meshlab_rnn.mixture.FaceGate`) every mesh runs
@@ -322,7 +321,7 @@ class RoutedDenoiser(BaseEstimator):
 
         Raises
         ------
-        sklearn.exceptions.NotFittedError
+        meshlab_rnn.NotFittedError
             Without experts or router.
         MeshValidationError
             On invalid arrays.
@@ -404,7 +403,7 @@ class RoutedDenoiser(BaseEstimator):
 
         Raises
         ------
-        sklearn.exceptions.NotFittedError
+        meshlab_rnn.NotFittedError
             Without experts or router.
         MeshValidationError
             On invalid arrays or an unknown ``specialist``.
@@ -428,7 +427,7 @@ class RoutedDenoiser(BaseEstimator):
 
         Raises
         ------
-        sklearn.exceptions.NotFittedError
+        meshlab_rnn.NotFittedError
             Without experts or router.
         MeshValidationError
             On invalid arrays or an unknown ``specialist``.
@@ -486,7 +485,7 @@ class RoutedDenoiser(BaseEstimator):
 
         Raises
         ------
-        sklearn.exceptions.NotFittedError
+        meshlab_rnn.NotFittedError
             Without experts or router.
         OSError
             If the file cannot be written.

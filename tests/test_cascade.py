@@ -7,7 +7,7 @@ import zipfile
 
 import numpy as np
 import pytest
-from sklearn.exceptions import NotFittedError
+from meshlab_rnn import NotFittedError
 
 from conftest import rotation
 from model_fixtures import TINY_PARAMS, tiny_cascade, tiny_model_path, tiny_training_pairs, unseen_shape  # noqa: F401

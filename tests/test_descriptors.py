@@ -87,7 +87,7 @@ def test_clusterer_nearest_centre():
     assert len(set(lab[:200])) == 1 and len(set(lab[200:])) == 1 and lab[0] != lab[-1]
     c2 = FaceClusterer.from_centers(c.cluster_centers_)
     np.testing.assert_array_equal(c2.predict(X), lab)
-    from sklearn.exceptions import NotFittedError
+    from meshlab_rnn import NotFittedError
 
     with pytest.raises(NotFittedError):
         FaceClusterer().predict(X)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sklearn.exceptions import NotFittedError
+from meshlab_rnn import NotFittedError
 
 from meshlab_rnn.regression import RNNRegressor, rnn_forward
 from meshlab_rnn.validation import MeshValidationError

@@ -126,7 +126,7 @@ def test_routed_model_with_tampered_router_is_refused(routed, tmp_path):
 
 
 def test_unfitted_routed_model_raises():
-    from sklearn.exceptions import NotFittedError
+    from meshlab_rnn import NotFittedError
 
     V, F = icosphere(1)
     with pytest.raises(NotFittedError):
