@@ -15,7 +15,6 @@ from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.spatial import cKDTree
 
 from .validation import MeshValidationError, check_faces, check_int, check_mesh, check_positive, check_vertices
 
@@ -559,6 +558,8 @@ class MeshContext:
         """
         V = self.check_vertices(V)
         radius = check_positive(radius, "radius")
+        from scipy.spatial import cKDTree  # here: scipy.spatial costs every import ~0.3 s
+
         C = V[self.F].mean(axis=1)
         tree = cKDTree(C)
         pairs = tree.query_pairs(radius, output_type="ndarray")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .geometry import _unit_face_normals
 from .validation import MeshValidationError, check_face_vectors, check_mesh, check_vertices
@@ -160,6 +159,8 @@ def vertex_hausdorff(V, V_ref) -> float:
     """
     V = check_vertices(V, name="V")
     V_ref = check_vertices(V_ref, name="V_ref")
+    from scipy.spatial import cKDTree  # here: scipy.spatial costs every import ~0.3 s
+
     d1 = cKDTree(V_ref).query(V)[0].max()
     d2 = cKDTree(V).query(V_ref)[0].max()
     return float(max(d1, d2))
