@@ -35,9 +35,10 @@ from typing import Callable, Iterable
 
 import numpy as np
 
+from ._choices import DEFAULT_PATTERNS, MESH_EXTENSIONS, METHODS, REPORT_NAME, SPECIALISTS, WRITE_ONLY_EXTENSIONS
 from .io import atomic_path, remove_stale_temporaries
 # The per-file job, shared with the Dask executor (meshlab_rnn.cluster); re-exported for the public API.
-from .jobs import METHODS, _worker, process_file
+from .jobs import _worker, process_file
 
 __all__ = [
     "DEFAULT_PATTERNS",
@@ -56,21 +57,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-DEFAULT_PATTERNS = ("*.ply", "*.obj", "*.off", "*.stl")
-"""Files a batch picks up by default."""
-
-MESH_EXTENSIONS = ("ply", "obj", "off", "stl", "wrl", "dae", "ctm", "x3d", "3ds", "3mf")
-"""Triangle-mesh formats PyMeshLab both reads and writes."""
-
-WRITE_ONLY_EXTENSIONS = ("u3d", "idtf", "json")
-"""Formats PyMeshLab writes but cannot read back."""
-
-#: Specialists of the shipped models (``--specialist``).
-SPECIALISTS = ("organic", "cad")
-
-REPORT_NAME = "meshlab-rnn-report.json"
-"""Default report file, written into the output folder."""
 
 
 @dataclass

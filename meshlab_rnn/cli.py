@@ -40,6 +40,39 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{message} (see '{self.prog} --help')")
 
 
+class _LazyParser(_Parser):
+    """A subcommand's parser whose options, given as ``populate``, are added on its first use (parse or help).
+
+    Building the ``train`` and ``benchmark`` options imports the trainer and the
+    benchmark (numpy and more); every other command, ``--help`` and ``--version``
+    would pay for them at start-up. ``build_parser(); parser.parse_args([...])`` and
+    ``CMD --help`` see the complete parser all the same.
+    """
+
+    def __init__(self, *args, populate=None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._populate = populate
+
+    def populate(self) -> "_LazyParser":
+        """Add the options now (once); returns the parser."""
+        fill, self._populate = self._populate, None
+        if fill is not None:
+            fill(self)
+        return self
+
+    def parse_known_args(self, args=None, namespace=None):
+        self.populate()
+        return super().parse_known_args(args, namespace)
+
+    def format_usage(self):
+        self.populate()
+        return super().format_usage()
+
+    def format_help(self):
+        self.populate()
+        return super().format_help()
+
+
 def _err(msg: str) -> None:
     msg = " ".join(str(msg).split())
     print(f"{PROG}: error: {msg}", file=sys.stderr)
@@ -64,7 +97,7 @@ def _input_file(path: str) -> Path:
 
 
 def _output_file(path: str, *, inputs: tuple[Path, ...], overwrite: bool) -> Path:
-    from .batch import MESH_EXTENSIONS, WRITE_ONLY_EXTENSIONS
+    from ._choices import MESH_EXTENSIONS, WRITE_ONLY_EXTENSIONS
 
     p = Path(path)
     for i in inputs:
@@ -734,7 +767,7 @@ def _filter_args(p) -> None:
 
 
 def _vertex_update_args(p) -> None:
-    from .batch import SPECIALISTS
+    from ._choices import SPECIALISTS
 
     p.add_argument("--vertex-update", choices=("eq13", "solve"), default=None,
                    help="rnn: the final vertex update, Eq 13 iterations or the converged least-squares solve "
@@ -764,9 +797,13 @@ def _model_arg(p) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The ``meshlab-rnn`` argument parser."""
+    """The ``meshlab-rnn`` argument parser.
+
+    Cheap to build: it imports no numpy, scipy or PyMeshLab; the ``train`` and
+    ``benchmark`` options are added when those parsers are first used (:class:`_LazyParser`).
+    """
     from . import __version__
-    from .batch import DEFAULT_PATTERNS, METHODS, SPECIALISTS
+    from ._choices import DEFAULT_PATTERNS, METHODS
 
     parser = _Parser(
         prog=PROG,
@@ -775,7 +812,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     _common(parser)
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    # _LazyParser: ``train`` and ``benchmark`` add their options on first use (populate=)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_LazyParser)
 
     p = sub.add_parser("demo", help="denoise a noisy sample mesh and show the error before/after",
                        description="Add Gaussian noise to a clean sample mesh (PyMeshLab's bone.ply, or a "
@@ -859,43 +897,8 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p)
     p.set_defaults(func=cmd_noise)
 
-    p = sub.add_parser("train", help="train a model on a folder of clean meshes",
+    p = sub.add_parser("train", help="train a model on a folder of clean meshes", populate=_train_arguments,
                        description="Train a cascade on clean meshes (noise synthesised, or paired noisy meshes).")
-    p.add_argument("clean_dir", metavar="CLEAN_DIR")
-    p.add_argument("-o", "--output", required=True, metavar="MODEL", help="model file to write (.npz)")
-    p.add_argument("--noisy-dir", metavar="DIR", help="noisy meshes with the same names as the clean ones")
-    trainer = _train_defaults()
-    p.add_argument("--levels", type=float, nargs="+", metavar="L",
-                   help=f"noise levels, x mean edge length (default: {trainer.get('levels', '?')})")
-    p.add_argument("--seeds", type=int, nargs="+", metavar="S",
-                   help=f"noise seeds per level (default: {trainer.get('seeds', '?')})")
-    p.add_argument("--noise", choices=("gaussian", "mixed", "scan"), default="gaussian",
-                   help="synthetic noise: along vertex normals (default), mixed with random directions, "
-                        "or Kinect-like scan noise")
-    p.add_argument("--procedural", type=int, default=0, metavar="N",
-                   help="add N generated CAD-like shapes (default: %(default)s)")
-    p.add_argument("--procedural-faces", type=int, default=8000, metavar="M",
-                   help="faces per generated shape (default: %(default)s)")
-    p.add_argument("--organic", type=int, default=0, metavar="N",
-                   help="add N generated organic shapes (default: %(default)s)")
-    p.add_argument("--organic-faces", type=int, nargs="+", default=[8000, 30000, 100000], metavar="M",
-                   help="face counts of the generated organic shapes, cycled (default: 8000 30000 100000)")
-    p.add_argument("--routed", action="store_true",
-                   help="train an organic and a CAD specialist and a per-mesh router between them (needs --procedural)")
-    p.add_argument("--specialist-param", action="append", default=[], metavar="NAME:KEY=VALUE",
-                   help="with --routed: a parameter of one specialist (organic or cad), e.g. organic:active_stages=1")
-    p.add_argument("--preset", choices=("default", "paper"), default="default",
-                   help="default: the configuration chosen on validation; paper: the paper's own "
-                        "(3 stages, 4 clusters, 10 tanh units, Eq 8 squared loss, global coordinates); "
-                        "--param overrides either (default: %(default)s)")
-    p.add_argument("--exclude", nargs="+", default=(), metavar="STEM",
-                   help="leave these meshes (file stems) out (default: none)")
-    p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
-                   help="a CascadeDenoiser parameter, VALUE as JSON (e.g. n_stages=3, loss=\"norm\"); "
-                        "repeatable (default: the CascadeDenoiser defaults)")
-    p.add_argument("--seed", type=int, default=0, help="random state of the training (default: %(default)s)")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing MODEL")
-    _common(p)
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="compare a mesh with its clean original",
@@ -941,27 +944,67 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p)
     p.set_defaults(func=cmd_info)
 
-    try:
-        from . import evaluation  # noqa: F401
-    except ImportError:
-        evaluation = None
-    if evaluation is not None and hasattr(evaluation, "add_arguments") and hasattr(evaluation, "run"):
-        p = sub.add_parser("benchmark", help="run the benchmark (needs the eval extra)",
-                           description=_plain_text(evaluation.__doc__ or "") + " Needs the eval extra "
-                           "(matplotlib) for the figures: pip install \".[eval]\".")
-        evaluation.add_arguments(p)
-        _common(p)
-        p.set_defaults(func=_benchmark(evaluation.run))
+    p = sub.add_parser("benchmark", help="run the benchmark (needs the eval extra)", populate=_benchmark_arguments)
+    p.set_defaults(func=cmd_benchmark)
     return parser
 
 
-def _benchmark(run):
-    def cmd_benchmark(args) -> int:
-        if not getattr(args, "no_images", False):
-            _require(("matplotlib",), what="meshlab-rnn benchmark", extra="eval")
-        return run(args)
+def _train_arguments(p) -> None:
+    """The options of ``train`` (its help reads the trainer's defaults, so it imports the trainer)."""
+    p.add_argument("clean_dir", metavar="CLEAN_DIR")
+    p.add_argument("-o", "--output", required=True, metavar="MODEL", help="model file to write (.npz)")
+    p.add_argument("--noisy-dir", metavar="DIR", help="noisy meshes with the same names as the clean ones")
+    trainer = _train_defaults()
+    p.add_argument("--levels", type=float, nargs="+", metavar="L",
+                   help=f"noise levels, x mean edge length (default: {trainer.get('levels', '?')})")
+    p.add_argument("--seeds", type=int, nargs="+", metavar="S",
+                   help=f"noise seeds per level (default: {trainer.get('seeds', '?')})")
+    p.add_argument("--noise", choices=("gaussian", "mixed", "scan"), default="gaussian",
+                   help="synthetic noise: along vertex normals (default), mixed with random directions, "
+                        "or Kinect-like scan noise")
+    p.add_argument("--procedural", type=int, default=0, metavar="N",
+                   help="add N generated CAD-like shapes (default: %(default)s)")
+    p.add_argument("--procedural-faces", type=int, default=8000, metavar="M",
+                   help="faces per generated shape (default: %(default)s)")
+    p.add_argument("--organic", type=int, default=0, metavar="N",
+                   help="add N generated organic shapes (default: %(default)s)")
+    p.add_argument("--organic-faces", type=int, nargs="+", default=[8000, 30000, 100000], metavar="M",
+                   help="face counts of the generated organic shapes, cycled (default: 8000 30000 100000)")
+    p.add_argument("--routed", action="store_true",
+                   help="train an organic and a CAD specialist and a per-mesh router between them (needs --procedural)")
+    p.add_argument("--specialist-param", action="append", default=[], metavar="NAME:KEY=VALUE",
+                   help="with --routed: a parameter of one specialist (organic or cad), e.g. organic:active_stages=1")
+    p.add_argument("--preset", choices=("default", "paper"), default="default",
+                   help="default: the configuration chosen on validation; paper: the paper's own "
+                        "(3 stages, 4 clusters, 10 tanh units, Eq 8 squared loss, global coordinates); "
+                        "--param overrides either (default: %(default)s)")
+    p.add_argument("--exclude", nargs="+", default=(), metavar="STEM",
+                   help="leave these meshes (file stems) out (default: none)")
+    p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                   help="a CascadeDenoiser parameter, VALUE as JSON (e.g. n_stages=3, loss=\"norm\"); "
+                        "repeatable (default: the CascadeDenoiser defaults)")
+    p.add_argument("--seed", type=int, default=0, help="random state of the training (default: %(default)s)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing MODEL")
+    _common(p)
 
-    return cmd_benchmark
+
+def _benchmark_arguments(p) -> None:
+    """The options and description of ``benchmark`` (imports the benchmark module)."""
+    from . import evaluation
+
+    p.description = (_plain_text(evaluation.__doc__ or "") + " Needs the eval extra (matplotlib) for the "
+                     "figures: pip install \".[eval]\".")
+    evaluation.add_arguments(p)
+    _common(p)
+
+
+def cmd_benchmark(args) -> int:
+    """``meshlab-rnn benchmark``: the benchmark's own runner, once its extra is checked."""
+    from . import evaluation
+
+    if not getattr(args, "no_images", False):
+        _require(("matplotlib",), what="meshlab-rnn benchmark", extra="eval")
+    return evaluation.run(args)
 
 
 def _train_defaults() -> dict:

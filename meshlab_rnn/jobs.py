@@ -17,12 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ._choices import METHODS
+
 __all__ = ["METHODS", "process_file"]
 
 log = logging.getLogger(__name__)
-
-METHODS = ("rnn", "bnf", "gnf")
-"""Denoising methods of a batch: the learned cascade, bilateral and guided normal filtering."""
 
 
 def _one_line(exc: BaseException) -> str:

@@ -394,16 +394,15 @@ def test_keyboard_interrupt(meshes, monkeypatch, capsys):
     _one_error_line(capsys.readouterr().err)
 
 
-def test_benchmark_subcommand_only_when_evaluation_exists():
+def test_benchmark_and_train_options_are_built_on_first_use():
+    """The parser adds train's and benchmark's options (which import the trainer and the benchmark) lazily."""
     parser = build_parser()
     sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
-    try:
-        import meshlab_rnn.evaluation as ev  # noqa: F401
-
-        has = hasattr(ev, "add_arguments") and hasattr(ev, "run")
-    except ImportError:
-        has = False
-    assert ("benchmark" in sub.choices) == has
+    assert {"train", "benchmark"} <= set(sub.choices)
+    assert "--data" in sub.choices["benchmark"].format_help()
+    assert "--levels" in sub.choices["train"].format_help()
+    args = build_parser().parse_args(["benchmark", "--data", "d", "--quick"])
+    assert args.data == "d" and args.quick and args.out == "benchmark-results"
 
 
 def test_console_script_runs_as_a_process(meshes):
