@@ -1,0 +1,70 @@
+"""Start-up cost: a fresh ``meshlab-rnn`` process imports only what its command needs.
+
+Each check runs in a subprocess, so that the import state is fresh (this test
+process has imported scikit-learn, torch and more). The timings themselves are in
+``benchmarks/speed.py --fixed-cost``; these tests pin the imports that made them slow.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from meshlab_rnn.io import load_mesh, save_mesh
+from meshlab_rnn.shapes import icosphere
+
+# Never needed to denoise one mesh with the shipped model: scikit-learn (~1.2-1.9 s, with
+# scipy.stats) was imported by the estimators' base class; the rest by commands apply never runs.
+NOT_FOR_APPLY = ("sklearn", "torch", "scipy.stats", "scipy.spatial", "matplotlib", "dask", "distributed",
+                 "meshlab_rnn.batch", "meshlab_rnn.jobs", "meshlab_rnn.cluster", "meshlab_rnn.evaluation",
+                 "meshlab_rnn.render", "meshlab_rnn.preview", "meshlab_rnn.training", "meshlab_rnn.shapes")
+NOT_FOR_HELP = ("numpy", "scipy", "pymeshlab") + NOT_FOR_APPLY
+
+_RUN = """
+import json, sys
+from meshlab_rnn.cli import main
+rc = main(json.loads(sys.argv[1]))
+prefixes = tuple(json.loads(sys.argv[2]))
+loaded = sorted({p for p in prefixes for m in sys.modules if m == p or m.startswith(p + ".")})
+print("\\n" + json.dumps({"rc": rc, "loaded": loaded}))
+"""
+
+
+def _fresh(argv: list[str], prefixes) -> dict:
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    r = subprocess.run([sys.executable, "-c", _RUN, json.dumps(argv), json.dumps(list(prefixes))],
+                       capture_output=True, text=True, timeout=300, env=env)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_apply_imports_no_sklearn_torch_scipy_stats_spatial_or_other_commands(tmp_path):
+    V, F = icosphere(2)  # closed, 320 faces
+    src, dst = tmp_path / "ico.ply", tmp_path / "out.ply"
+    save_mesh(src, V, F)
+    res = _fresh(["apply", str(src), str(dst), "-q"], NOT_FOR_APPLY)
+    assert res["rc"] == 0
+    assert res["loaded"] == [], f"meshlab-rnn apply imported {res['loaded']}"
+    V2, F2 = load_mesh(dst)
+    assert V2.shape == V.shape and (F2 == F).all()  # it did denoise the mesh, vertex for vertex
+    assert 0 < abs(V2 - V).max() < 0.1
+
+
+@pytest.mark.parametrize("argv", [["--version"], ["--help"], ["apply", "--help"], ["info", "--help"]])
+def test_version_and_help_import_no_numpy_scipy_or_pymeshlab(argv):
+    res = _fresh(argv, NOT_FOR_HELP)
+    assert res["rc"] == 0
+    assert res["loaded"] == [], f"meshlab-rnn {' '.join(argv)} imported {res['loaded']}"
+
+
+def test_importing_the_package_and_its_estimators_imports_no_sklearn():
+    code = ("import sys, meshlab_rnn, meshlab_rnn.routing, meshlab_rnn.mixture\n"
+            "from meshlab_rnn import NotFittedError\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('sklearn', 'torch')))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"
