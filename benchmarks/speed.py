@@ -12,7 +12,18 @@ median of ``--repeats`` runs in this one process:
   same run, interleaved with the apply, and the ratio apply / two-step;
 - the paper's Table 3 time for the mesh (``../shared/paper/tables.json``) and the ratio;
 - once per case, the ``meshlab-rnn apply`` command itself in a fresh process (interpreter
-  start, imports and model loading included).
+  start, imports and model loading included);
+- the fixed cost of a fresh process (``--fixed-cost N``, default 5; 0 skips it): the median of
+  N fresh processes of ``meshlab-rnn apply`` on a 320-face icosphere (generated and written to
+  a temporary folder) and ``meshlab-rnn --version``, next to the floors they stand on, timed
+  the same way in the same run: ``python -c pass``, ``import numpy``, ``import pymeshlab``,
+  ``import numpy, scipy.sparse``, ``import meshlab_rnn.cli``, and the shipped model's load
+  (``resolve_model``, timed inside its own fresh process). ``--compare`` times the same
+  commands with another checkout, interleaved, and compares the outputs of both byte for byte:
+  a folder (e.g. ``git archive`` of the base commit) runs with this interpreter, an interpreter
+  (e.g. ``../main/.venv/bin/python``) with its own installation.
+  ``--cases`` adds a fresh-process ``apply`` row per case. ``--fixed-cost-only`` runs only
+  this section.
 
 The stage split follows whatever :meth:`CascadeDenoiser._run` does: it wraps the
 cascade's ``compute_descriptors``, ``_predict_stage``, ``update_vertices``, ``_final_update``
@@ -21,6 +32,8 @@ the vertex update change::
 
     python benchmarks/speed.py --data ../shared/data
     python benchmarks/speed.py --data ../shared/data --cases nicolo_n1,fandisk_n2 --repeats 5 --json speed.json
+    mkdir /tmp/base && git archive main | tar -x -C /tmp/base
+    python benchmarks/speed.py --fixed-cost-only --compare /tmp/base --data ../shared/data --cases fandisk_n2,trim-star_n2
 
 Timings on a shared machine are noisy: compare only ratios measured in the same run.
 """
@@ -135,8 +148,7 @@ def _two_step_once(src: Path, dst: Path) -> dict:
 
 
 def _cli_once(src: Path, dst: Path, model: str | None) -> float:
-    exe = shutil.which("meshlab-rnn")
-    cmd = [exe] if exe else [sys.executable, "-m", "meshlab_rnn.cli"]
+    cmd = _cli_command(sys.executable)
     cmd += ["apply", str(src), str(dst), "--overwrite", "--quiet"] + (["--model", model] if model else [])
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
@@ -147,8 +159,7 @@ def _cli_once(src: Path, dst: Path, model: str | None) -> float:
 
 def batch_throughput(cases: list[dict], data: Path, model: str | None, jobs=(1, 2)) -> dict:
     """Wall seconds of ``meshlab-rnn batch`` over the cases' noisy meshes for each ``--jobs``."""
-    exe = shutil.which("meshlab-rnn")
-    base = [exe] if exe else [sys.executable, "-m", "meshlab_rnn.cli"]
+    base = _cli_command(sys.executable)
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
     out = {}
@@ -164,6 +175,178 @@ def batch_throughput(cases: list[dict], data: Path, model: str | None, jobs=(1, 
             subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL)
             out[j] = time.perf_counter() - t
     return out
+
+
+def _cli_command(python) -> list[str]:
+    """``meshlab-rnn`` as a user runs it: the console script next to ``python``, else ``python -m meshlab_rnn.cli``."""
+    script = Path(python).with_name("meshlab-rnn")
+    if script.is_file():
+        return [str(script)]
+    exe = shutil.which("meshlab-rnn") if Path(python) == Path(sys.executable) else None
+    return [exe] if exe else [str(python), "-m", "meshlab_rnn.cli"]
+
+
+# --------------------------------------------------------------------------------------
+# The fixed cost of a fresh process
+# --------------------------------------------------------------------------------------
+
+#: The floors under ``meshlab-rnn apply``'s start-up, each timed as ``python -c CODE``.
+FLOORS = [
+    ("python -c pass", "pass"),
+    ('python -c "import numpy"', "import numpy"),
+    ('python -c "import pymeshlab"', "import pymeshlab"),
+    ('python -c "import numpy, scipy.sparse"', "import numpy, scipy.sparse"),
+    ('python -c "import meshlab_rnn.cli"', "import meshlab_rnn.cli"),
+]
+
+_MODEL_LOAD = """
+import sys, time
+from meshlab_rnn.meshset_filters import resolve_model
+t = time.perf_counter()
+resolve_model(sys.argv[1] or None)
+print(time.perf_counter() - t)
+"""
+
+_WHERE = "import meshlab_rnn, os; print(os.path.dirname(meshlab_rnn.__file__))"
+
+
+class _Side:
+    """An interpreter and a checkout whose fresh processes are timed.
+
+    ``root`` (a folder holding ``meshlab_rnn/``) goes first on ``PYTHONPATH``, so that its code
+    runs whatever the interpreter has installed; None runs the interpreter's own installation.
+    """
+
+    def __init__(self, python, *, root: Path | None, pycache: str | None, workdir: Path, name: str):
+        self.python = str(python)
+        self.cli = _cli_command(python)
+        self.env = dict(os.environ)
+        if root is not None:
+            self.env["PYTHONPATH"] = os.pathsep.join([str(root)] + ([self.env["PYTHONPATH"]] if self.env.get("PYTHONPATH") else []))
+        if pycache:
+            self.env.pop("PYTHONDONTWRITEBYTECODE", None)
+            self.env["PYTHONPYCACHEPREFIX"] = str(Path(pycache) / name)
+        # run in an empty folder: ``python -c`` puts the working directory first on sys.path,
+        # which would import the checkout there instead of the side's own
+        self.workdir = workdir
+        self.code = self.run([self.python, "-c", _WHERE]).strip()
+
+    def run(self, cmd: list[str]) -> str:
+        r = subprocess.run(cmd, env=self.env, cwd=self.workdir, capture_output=True, text=True)
+        if r.returncode != 0:
+            last = (r.stderr.strip().splitlines() or ["no output"])[-1]
+            raise RuntimeError(f"{' '.join(cmd)} exited with {r.returncode}: {last}")
+        return r.stdout
+
+    def timed(self, cmd: list[str]) -> float:
+        t = time.perf_counter()
+        self.run(cmd)
+        return time.perf_counter() - t
+
+
+def fixed_cost(repeats: int, *, model: str | None, compare: str | None = None, meshes=(), pycache: bool = False) -> dict:
+    """Median wall seconds of fresh processes: the floors, the model load, ``--version`` and ``apply``.
+
+    Parameters
+    ----------
+    repeats : int
+        Fresh processes per row (after one untimed warm-up round); the rows are interleaved.
+    model : str or None
+        ``--model`` of the apply rows and the model-load row (None: the shipped default).
+    compare : str, optional
+        What to time the same rows with: another interpreter (another checkout's environment,
+        its own installation), or another checkout's folder (run with this interpreter).
+    meshes : sequence of (name, Path)
+        Extra meshes for fresh-process ``apply`` rows (the 320-face icosphere always comes first).
+    pycache : bool
+        Give the processes a bytecode cache (a temporary ``PYTHONPYCACHEPREFIX``) even where
+        ``PYTHONDONTWRITEBYTECODE`` is set.
+
+    Returns
+    -------
+    dict
+        ``repeats``, ``bytecode_cache``, ``code`` (the package folder each side imports) and
+        ``rows``: ``what``, ``this_s`` / ``this_runs_s`` and, with ``compare``, ``other_s`` /
+        ``other_runs_s`` and ``identical`` (apply rows: the two outputs are byte-identical).
+    """
+    from meshlab_rnn.io import save_mesh
+    from meshlab_rnn.shapes import icosphere
+
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        (tmp / "cwd").mkdir()
+        cache = str(tmp / "pycache") if pycache else None
+        sides = {"this": _Side(sys.executable, root=ROOT, pycache=cache, workdir=tmp / "cwd", name="this")}
+        if compare and Path(compare).is_dir():
+            sides["other"] = _Side(sys.executable, root=Path(compare).resolve(), pycache=cache, workdir=tmp / "cwd",
+                                   name="other")
+        elif compare:
+            sides["other"] = _Side(compare, root=None, pycache=cache, workdir=tmp / "cwd", name="other")
+        V, F = icosphere(2)
+        sphere = save_mesh(tmp / "icosphere_320.ply", V, F)
+        if model and Path(model).is_file():  # the processes run in an empty folder
+            model = str(Path(model).resolve())
+        model_arg = ["--model", model] if model else []
+        rows = [(label, "floor", ["-c", code]) for label, code in FLOORS]
+        rows.append(("model load (resolve_model, in its own process)", "model", ["-c", _MODEL_LOAD, model or ""]))
+        rows.append(("meshlab-rnn --version", "cli", ["--version"]))
+        for name, path in [(f"icosphere ({len(F)} faces)", sphere), *meshes]:
+            rows.append((f"meshlab-rnn apply, {name}", "apply", Path(path).resolve()))
+
+        def command(k: str, i: int, kind: str, arg):
+            side = sides[k]
+            if kind in ("floor", "model"):
+                return [side.python, *arg]
+            if kind == "cli":
+                return [*side.cli, *arg]
+            out = tmp / f"{k}_{i}{Path(arg).suffix}"
+            return [*side.cli, "apply", str(arg), str(out), "--overwrite", "--quiet", *model_arg]
+
+        runs = {(k, i): [] for k in sides for i in range(len(rows))}
+        for rnd in range(repeats + 1):  # round 0: warm-up (page cache, numba's and the bytecode cache)
+            for i, (_, kind, arg) in enumerate(rows):
+                for k, side in sides.items():
+                    cmd = command(k, i, kind, arg)
+                    if kind == "model":
+                        t = float(side.run(cmd).strip().splitlines()[-1])
+                    else:
+                        t = side.timed(cmd)
+                    if rnd:
+                        runs[(k, i)].append(t)
+        out_rows = []
+        for i, (label, kind, arg) in enumerate(rows):
+            row = {"what": label}
+            for k in sides:
+                row[f"{k}_s"] = statistics.median(runs[(k, i)])
+                row[f"{k}_runs_s"] = runs[(k, i)]
+            if compare and kind == "apply":
+                a, b = (tmp / f"{k}_{i}{Path(arg).suffix}" for k in ("this", "other"))
+                row["identical"] = a.read_bytes() == b.read_bytes()
+            out_rows.append(row)
+        return {"repeats": repeats, "bytecode_cache": bool(pycache) or not os.environ.get("PYTHONDONTWRITEBYTECODE"),
+                "model": model or "default", "code": {k: s.code for k, s in sides.items()},
+                "python": {k: s.python for k, s in sides.items()}, "rows": out_rows}
+
+
+def fixed_cost_markdown(fc: dict) -> str:
+    other = "other" in fc["code"]
+    cache = ("on" if fc["bytecode_cache"] else
+             "off (PYTHONDONTWRITEBYTECODE is set: every process compiles meshlab_rnn from source)")
+    lines = [f"Fixed cost of a fresh process: median of {fc['repeats']} fresh processes per row, interleaved, "
+             f"wall-clock seconds; model {fc['model']}; bytecode cache of the package: {cache}.",
+             f"This checkout: {fc['code']['this']} ({fc['python']['this']})."]
+    if other:
+        lines.append(f"Other: {fc['code']['other']} ({fc['python']['other']}).")
+    lines.append("")
+    if other:
+        lines += ["| what | this | other | this / other | same output |", "|---|---|---|---|---|"]
+        for r in fc["rows"]:
+            same = {True: "yes", False: "**NO**"}.get(r.get("identical"), "")
+            lines.append(f"| {r['what']} | {r['this_s']:.3f} | {r['other_s']:.3f} | {r['this_s'] / r['other_s']:.2f} | {same} |")
+    else:
+        lines += ["| what | seconds |", "|---|---|"]
+        lines += [f"| {r['what']} | {r['this_s']:.3f} |" for r in fc["rows"]]
+    return "\n".join(lines)
 
 
 def paper_seconds(tables_path: Path | None, paper_row: str | None) -> float | None:
@@ -236,17 +419,38 @@ def main(argv=None) -> int:
     p.add_argument("--no-cli", action="store_true", help="skip the fresh-process `meshlab-rnn apply` run")
     p.add_argument("--batch", action="store_true",
                    help="also time `meshlab-rnn batch` over the cases with --jobs 1 and --jobs 2")
+    p.add_argument("--fixed-cost", type=int, default=5, metavar="N",
+                   help="fresh processes per row of the fixed-cost section (median; default 5; 0 skips it)")
+    p.add_argument("--fixed-cost-only", action="store_true",
+                   help="only the fixed-cost section (then --data is needed only with --cases)")
+    p.add_argument("--compare", metavar="CHECKOUT|PYTHON",
+                   help="fixed-cost section: also time another checkout (a folder, run with this interpreter) or "
+                        "another interpreter (e.g. ../main/.venv/bin/python, its own installation), and compare "
+                        "the outputs byte for byte (--cases adds an apply row per case)")
+    p.add_argument("--bytecode-cache", action="store_true",
+                   help="fixed-cost section: let the processes use a bytecode cache (a temporary PYTHONPYCACHEPREFIX) "
+                        "even where PYTHONDONTWRITEBYTECODE is set")
     p.add_argument("--json", help="also write the results to this JSON file")
     args = p.parse_args(argv)
-    data = Path(args.data)
-    manifest = data / "manifest.json"
-    if not manifest.is_file():
-        print(f"speed.py: error: no manifest.json in {data}", file=sys.stderr)
-        return 2
     if args.repeats < 1:
         print("speed.py: error: --repeats must be >= 1", file=sys.stderr)
         return 2
-    cases = json.loads(manifest.read_text())["bench"]
+    if args.fixed_cost < 0 or (args.fixed_cost_only and args.fixed_cost < 1):
+        print("speed.py: error: --fixed-cost must be >= 0 (>= 1 with --fixed-cost-only)", file=sys.stderr)
+        return 2
+    if args.compare and not (Path(args.compare).is_file() or (Path(args.compare) / "meshlab_rnn").is_dir()):
+        print(f"speed.py: error: --compare {args.compare}: neither an interpreter nor a checkout (a folder with "
+              "meshlab_rnn/)", file=sys.stderr)
+        return 2
+    data = Path(args.data)
+    manifest = data / "manifest.json"
+    if args.fixed_cost_only and not args.cases:
+        cases = []
+    elif not manifest.is_file():
+        print(f"speed.py: error: no manifest.json in {data}", file=sys.stderr)
+        return 2
+    else:
+        cases = json.loads(manifest.read_text())["bench"]
     if args.cases:
         wanted = args.cases.split(",")
         unknown = sorted(set(wanted) - {c["case"] for c in cases})
@@ -254,6 +458,20 @@ def main(argv=None) -> int:
             print(f"speed.py: error: unknown case(s): {', '.join(unknown)}", file=sys.stderr)
             return 2
         cases = [c for c in cases if c["case"] in wanted]
+    fc = None
+    if args.fixed_cost:
+        meshes = [(f"{c['case']} ({c.get('faces', '?')} faces)", data / c["noisy"]) for c in cases] if args.cases else []
+        try:
+            fc = fixed_cost(args.fixed_cost, model=args.model, compare=args.compare, meshes=meshes,
+                            pycache=args.bytecode_cache)
+        except RuntimeError as exc:
+            print(f"speed.py: error: {exc}", file=sys.stderr)
+            return 1
+    if args.fixed_cost_only:
+        print(fixed_cost_markdown(fc))
+        if args.json:
+            Path(args.json).write_text(json.dumps({"machine": machine_description(), "fixed_cost": fc}, indent=1))
+        return 0
     tables = Path(args.tables) if args.tables else data.parent / "paper" / "tables.json"
     t = time.perf_counter()
     model = mf.resolve_model(args.model)
@@ -269,6 +487,8 @@ def main(argv=None) -> int:
         results.append(r)
     print(markdown(results, machine, args.repeats))
     print(f"\nModel loading (once per process, not in `apply` above): {model_load:.3f} s")
+    if fc is not None:
+        print("\n" + fixed_cost_markdown(fc))
     batch = None
     if args.batch:
         batch = batch_throughput(cases, data, args.model)
@@ -276,7 +496,8 @@ def main(argv=None) -> int:
               f"throughput x{batch[1] / batch[2]:.2f}")
     if args.json:
         Path(args.json).write_text(json.dumps({"machine": machine, "model": args.model or "default",
-                                               "model_load_s": model_load, "results": results, "batch_s": batch},
+                                               "model_load_s": model_load, "results": results, "batch_s": batch,
+                                               "fixed_cost": fc},
                                               indent=1))
     return 0
 

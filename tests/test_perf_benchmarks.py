@@ -41,10 +41,18 @@ def data(tmp_path_factory):
 
 def test_speed_benchmark(data, tmp_path, capsys):
     out = tmp_path / "speed.json"
-    assert _load("speed").main(["--data", str(data), "--repeats", "1", "--json", str(out), "--batch"]) == 0
+    assert _load("speed").main(["--data", str(data), "--repeats", "1", "--json", str(out), "--batch",
+                                "--fixed-cost", "1"]) == 0
     text = capsys.readouterr().out
     assert "| tiny |" in text and "stage 3 descriptors" in text and "throughput" in text
     r = json.loads(out.read_text())
+    # the fixed-cost section: every floor, the model load, --version and the 320-face apply, timed
+    rows = {row["what"]: row for row in r["fixed_cost"]["rows"]}
+    assert list(rows) == FIXED_COST_ROWS
+    for what, row in rows.items():
+        assert f"| {what} | {row['this_s']:.3f} |" in text
+        assert row["this_s"] > 0 and len(row["this_runs_s"]) == 1
+    assert rows["python -c pass"]["this_s"] < rows["meshlab-rnn apply, icosphere (320 faces)"]["this_s"]
     res = r["results"][0]
     assert res["paper_s"] == 0.6 and res["cli_apply_s"] > 0
     m = res["median_s"]
@@ -54,6 +62,36 @@ def test_speed_benchmark(data, tmp_path, capsys):
     assert "route" in m and "gate" in m and "final vertex update" in m
     assert 0.5 * m["denoise"] < parts <= m["denoise"] * 1.01
     assert set(r["batch_s"]) == {"1", "2"}
+
+
+FIXED_COST_ROWS = ["python -c pass", 'python -c "import numpy"', 'python -c "import pymeshlab"',
+                   'python -c "import numpy, scipy.sparse"', 'python -c "import meshlab_rnn.cli"',
+                   "model load (resolve_model, in its own process)", "meshlab-rnn --version",
+                   "meshlab-rnn apply, icosphere (320 faces)"]
+
+
+def test_speed_fixed_cost_only_compares_another_checkout(data, tmp_path, capsys):
+    """--compare with this same checkout: both sides time every row and write byte-identical outputs."""
+    out = tmp_path / "fixed.json"
+    assert _load("speed").main(["--fixed-cost-only", "--fixed-cost", "1", "--compare", str(ROOT), "--data", str(data),
+                                "--cases", "tiny", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    fc = json.loads(out.read_text())["fixed_cost"]
+    assert [row["what"] for row in fc["rows"]] == FIXED_COST_ROWS + ["meshlab-rnn apply, tiny (300 faces)"]
+    assert fc["code"]["this"] == fc["code"]["other"] == str(ROOT / "meshlab_rnn")
+    for row in fc["rows"]:
+        assert row["this_s"] > 0 and row["other_s"] > 0
+        assert row.get("identical", True) is True
+        assert f"| {row['what']} | {row['this_s']:.3f} | {row['other_s']:.3f} |" in text
+    assert sum("identical" in row for row in fc["rows"]) == 2 and text.count("| yes |") == 2
+    assert "| tiny |" not in text  # no per-case section
+
+
+def test_speed_benchmark_rejects_bad_fixed_cost_options(data, tmp_path, capsys):
+    speed = _load("speed")
+    assert speed.main(["--fixed-cost-only", "--fixed-cost", "0"]) == 2
+    assert speed.main(["--fixed-cost-only", "--compare", str(tmp_path)]) == 2
+    assert "neither an interpreter nor a checkout" in capsys.readouterr().err
 
 
 def test_speed_benchmark_rejects_unknown_case(data, capsys):
