@@ -22,10 +22,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from sklearn.base import BaseEstimator
-from sklearn.exceptions import NotFittedError
 
 from . import __version__
+from ._estimator import Estimator, NotFittedError
 from .clustering import FaceClusterer
 from .descriptors import DescriptorConfig, compute_descriptors, to_local, to_world
 from .geometry import MeshContext, _unit_face_normals, mean_centroid_distance
@@ -137,7 +136,7 @@ def in_local_order(V, F, context, run):
     return out, N_out
 
 
-class CascadeDenoiser(BaseEstimator):
+class CascadeDenoiser(Estimator):
     """Cascaded RNN normal regression (the paper's method).
 
     Parameters
@@ -586,7 +585,7 @@ class CascadeDenoiser(BaseEstimator):
 
         Raises
         ------
-        sklearn.exceptions.NotFittedError
+        meshlab_rnn.NotFittedError
             Before :meth:`fit` or :meth:`load`.
         MeshValidationError
             On invalid pairs.
@@ -623,7 +622,7 @@ class CascadeDenoiser(BaseEstimator):
 
         Raises
         ------
-        sklearn.exceptions.NotFittedError
+        meshlab_rnn.NotFittedError
             Before :meth:`fit` or :meth:`load`.
         MeshValidationError
             On invalid arrays.
@@ -664,7 +663,7 @@ class CascadeDenoiser(BaseEstimator):
 
         Raises
         ------
-        sklearn.exceptions.NotFittedError
+        meshlab_rnn.NotFittedError
             Before :meth:`fit` or :meth:`load`.
         MeshValidationError
             On invalid arrays.
@@ -687,7 +686,7 @@ class CascadeDenoiser(BaseEstimator):
 
         Raises
         ------
-        sklearn.exceptions.NotFittedError
+        meshlab_rnn.NotFittedError
             Before :meth:`fit` or :meth:`load`.
         """
         self._check_fitted()
@@ -718,7 +717,7 @@ class CascadeDenoiser(BaseEstimator):
 
         Raises
         ------
-        sklearn.exceptions.NotFittedError
+        meshlab_rnn.NotFittedError
             Before :meth:`fit`.
         OSError
             If the file cannot be written.

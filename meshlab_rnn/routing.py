@@ -26,10 +26,9 @@ import json
 import logging
 
 import numpy as np
-from sklearn.base import BaseEstimator
-from sklearn.exceptions import NotFittedError
 
 from . import __version__
+from ._estimator import Estimator, NotFittedError
 from .cascade import (CascadeDenoiser, ModelError, _angles, _json_array, _write_npz, in_local_order, read_model_file,
                       smoothed_normals)
 from .geometry import MeshContext
@@ -96,7 +95,7 @@ def route_features(V, F, *, context: MeshContext | None = None) -> np.ndarray:
     return _features(ctx.check_vertices(V), ctx)
 
 
-class MeshRouter(BaseEstimator):
+class MeshRouter(Estimator):
     """Per-mesh classifier that names the specialist for a mesh.
 
     Parameters
@@ -174,7 +173,7 @@ class MeshRouter(BaseEstimator):
 
         Raises
         ------
-        sklearn.exceptions.NotFittedError
+        meshlab_rnn.NotFittedError
             Before :meth:`fit`.
         MeshValidationError
             On invalid arrays.
@@ -280,7 +279,7 @@ def fit_router(labelled, **params) -> tuple["MeshRouter", dict]:
 SIDE_BY_SIDE_MAX_FACES = 400_000
 
 
-class RoutedDenoiser(BaseEstimator):
+class RoutedDenoiser(Estimator):
     """Specialist cascades behind a per-mesh router or a per-face gate; a drop-in for :class:`CascadeDenoiser`.
 
     With a ``gate`` (:class:`meshlab_rnn.mixture.FaceGate`) every mesh runs
@@ -328,7 +327,7 @@ class RoutedDenoiser(BaseEstimator):
 
         Raises
         ------
-        sklearn.exceptions.NotFittedError
+        meshlab_rnn.NotFittedError
             Without experts or router.
         MeshValidationError
             On invalid arrays.
@@ -468,7 +467,7 @@ class RoutedDenoiser(BaseEstimator):
 
         Raises
         ------
-        sklearn.exceptions.NotFittedError
+        meshlab_rnn.NotFittedError
             Without experts or router.
         MeshValidationError
             On invalid arrays or an unknown ``specialist``.
@@ -492,7 +491,7 @@ class RoutedDenoiser(BaseEstimator):
 
         Raises
         ------
-        sklearn.exceptions.NotFittedError
+        meshlab_rnn.NotFittedError
             Without experts or router.
         MeshValidationError
             On invalid arrays or an unknown ``specialist``.
@@ -554,7 +553,7 @@ class RoutedDenoiser(BaseEstimator):
 
         Raises
         ------
-        sklearn.exceptions.NotFittedError
+        meshlab_rnn.NotFittedError
             Without experts or router.
         OSError
             If the file cannot be written.
