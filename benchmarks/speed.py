@@ -48,6 +48,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -69,6 +70,8 @@ class StageTimer:
     Keys: ``route`` (the router's features), ``gate`` (the mixture's per-face gate), ``noise estimate`` (the light-noise
     stop), ``stage k descriptors`` / ``cluster+regress`` / ``vertex update`` (the Eq 13
     steps between stages) and ``final vertex update`` (the model's last update, e.g. the solve).
+    A mixture's stage times are summed over its two specialists, which run side by side: their
+    sum can exceed the wall time of the denoise.
     """
 
     _TARGETS = [
@@ -79,32 +82,50 @@ class StageTimer:
         (_cascade, "noise_angle", "noise estimate"),
         (_routing, "_features", "route"),  # the router's features: the route, or the gate's mesh-level input
         (_mixture.FaceGate, "weights", "gate"),
-        (_cascade.CascadeDenoiser, "_last_stage", "specialist"),  # not timed: each specialist counts its own stages
+        (_cascade.CascadeDenoiser, "_stages", "stages"),  # not timed: each run of stages counts its own
     ]
 
     def __init__(self):
-        self.split: dict[str, float] = defaultdict(float)
-        self._stage = 0
-        self._depth = 0
         self._orig = [getattr(owner, name) for owner, name, _ in self._TARGETS]
+        self._lock = threading.Lock()
+        self.reset()
+
+    def _stages(self, fn):
+        # A mixture runs two specialists' stages side by side (threads) or interleaved (one thread):
+        # every run of stages keeps its own count, made current in its thread at each step.
+        def wrapper(*args, **kw):
+            gen, state = fn(*args, **kw), {"stage": 0, "depth": 0}
+            while True:
+                self._local.state = state
+                try:
+                    item = next(gen)
+                except StopIteration:
+                    return
+                finally:
+                    self._local.state = None
+                yield item
+        return wrapper
 
     def _timed(self, fn, key):
+        if key == "stages":
+            return self._stages(fn)
+
         def wrapper(*args, **kw):
-            if key == "specialist":
-                self._stage = 0
-                return fn(*args, **kw)
+            state = getattr(self._local, "state", None) or self._outside
             if key == "descriptors":
-                self._stage += 1
-            self._depth += 1
+                state["stage"] += 1
+            state["depth"] += 1
             t = time.perf_counter()
             try:
                 return fn(*args, **kw)
             finally:
-                self._depth -= 1
-                if key in ("route", "gate", "noise estimate", "final vertex update"):
-                    self.split[key] += time.perf_counter() - t
-                elif not (key == "vertex update" and self._depth > 0):  # Eq 13 inside the final update
-                    self.split[f"stage {self._stage} {key}"] += time.perf_counter() - t
+                state["depth"] -= 1
+                dt = time.perf_counter() - t
+                with self._lock:
+                    if key in ("route", "gate", "noise estimate", "final vertex update"):
+                        self.split[key] += dt
+                    elif not (key == "vertex update" and state["depth"] > 0):  # Eq 13 inside the final update
+                        self.split[f"stage {state['stage']} {key}"] += dt
         return wrapper
 
     def __enter__(self):
@@ -118,8 +139,8 @@ class StageTimer:
 
     def reset(self):
         self.split = defaultdict(float)
-        self._stage = 0
-        self._depth = 0
+        self._local = threading.local()
+        self._outside = {"stage": 0, "depth": 0}  # calls outside any run of stages (the final update)
 
 
 def _apply_once(src: Path, dst: Path, model, timer: StageTimer) -> dict:

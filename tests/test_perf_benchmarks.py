@@ -60,7 +60,8 @@ def test_speed_benchmark(data, tmp_path, capsys):
     # the stage split covers the denoise: router features, gate, noise estimate, each stage's parts, the final update
     parts = sum(v for k, v in m.items() if k.startswith("stage ") or k in ("route", "gate", "noise estimate", "final vertex update"))
     assert "route" in m and "gate" in m and "final vertex update" in m
-    assert 0.5 * m["denoise"] < parts <= m["denoise"] * 1.01
+    # (the mixture's two specialists may run side by side: their stage times add up to at most twice the wall time)
+    assert 0.5 * m["denoise"] < parts <= m["denoise"] * 2.02
     assert set(r["batch_s"]) == {"1", "2"}
 
 
