@@ -178,8 +178,12 @@ def _cli_once(src: Path, dst: Path, model: str | None) -> float:
     return time.perf_counter() - t
 
 
-def batch_throughput(cases: list[dict], data: Path, model: str | None, jobs=(1, 2)) -> dict:
-    """Wall seconds of ``meshlab-rnn batch`` over the cases' noisy meshes for each ``--jobs``."""
+def batch_throughput(cases: list[dict], data: Path, model: str | None, jobs=(1, 2), per_file: dict | None = None) -> dict:
+    """Wall seconds of ``meshlab-rnn batch`` over the cases' noisy meshes for each ``--jobs``.
+
+    ``per_file``, when given, receives ``{jobs: {case: seconds}}``: each file's own time in the
+    batch report (load, denoise, save in a warm worker).
+    """
     base = _cli_command(sys.executable)
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
@@ -195,6 +199,9 @@ def batch_throughput(cases: list[dict], data: Path, model: str | None, jobs=(1, 
             t = time.perf_counter()
             subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL)
             out[j] = time.perf_counter() - t
+            if per_file is not None:
+                report = json.loads((Path(tmp) / f"out{j}" / "meshlab-rnn-report.json").read_text())
+                per_file[j] = {Path(f["input"]).stem: f["seconds"] for f in report["files"]}
     return out
 
 
@@ -512,9 +519,18 @@ def main(argv=None) -> int:
         print("\n" + fixed_cost_markdown(fc))
     batch = None
     if args.batch:
-        batch = batch_throughput(cases, data, args.model)
+        per_file: dict = {}
+        batch = batch_throughput(cases, data, args.model, per_file=per_file)
         print(f"\nBatch over {len(cases)} meshes: --jobs 1 {batch[1]:.2f} s, --jobs 2 {batch[2]:.2f} s, "
               f"throughput x{batch[1] / batch[2]:.2f}")
+        print("\nPer file in the batch (`--jobs 1`, the report's seconds: load, denoise, save in a warm worker) "
+              "against the in-process apply above:\n")
+        print("| case | batch per file | in-process apply | batch / apply |\n|---|---|---|---|")
+        for r in results:
+            b, a = per_file[1].get(r["case"]), r["median_s"]["apply"]
+            if b is not None:
+                print(f"| {r['case']} | {b:.2f} | {a:.2f} | {b / a:.2f} |")
+        batch = {"wall_s": batch, "per_file_s": per_file}
     if args.json:
         Path(args.json).write_text(json.dumps({"machine": machine, "model": args.model or "default",
                                                "model_load_s": model_load, "results": results, "batch_s": batch,

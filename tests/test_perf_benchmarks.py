@@ -62,7 +62,9 @@ def test_speed_benchmark(data, tmp_path, capsys):
     assert "route" in m and "gate" in m and "final vertex update" in m
     # (the mixture's two specialists may run side by side: their stage times add up to at most twice the wall time)
     assert 0.5 * m["denoise"] < parts <= m["denoise"] * 2.02
-    assert set(r["batch_s"]) == {"1", "2"}
+    assert set(r["batch_s"]["wall_s"]) == {"1", "2"}
+    assert set(r["batch_s"]["per_file_s"]["1"]) == {"tiny"} and r["batch_s"]["per_file_s"]["1"]["tiny"] > 0
+    assert "| tiny |" in text.split("Per file in the batch")[1]
 
 
 FIXED_COST_ROWS = ["python -c pass", 'python -c "import numpy"', 'python -c "import pymeshlab"',
