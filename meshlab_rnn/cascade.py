@@ -494,6 +494,7 @@ class CascadeDenoiser(Estimator):
                 V, ctx.F, N, kind=stage["kind"], config=self.descriptor_config_, context=ctx, scale=scale
             )
             Np = self._predict_stage(stage, d)
+            del d  # not kept while the caller works (the mixture runs two cascades' stages in turn)
             yield s, V, Np
             if s < n_stages - 1:
                 if self.stage_vertex_iterations:

@@ -379,10 +379,11 @@ class RoutedDenoiser(Estimator):
                     FilterBank.release(ctx)
                     for bank in banks:
                         bank.drop_chains()
-                    del banks
+                    del banks, bank  # the loop variable too: it would keep the last bank's weights alive
                     for name in names:
                         for last[name] in runs[name][0]:
                             pass
+                        FilterBank.release(ctx)  # this specialist's last bank, before the other builds its own
                     out = {name: (last[name][1], last[name][2], runs[name][1]) for name in names}
                 else:
                     # the topology the stages read, built once here rather than raced for by the threads

@@ -1,5 +1,7 @@
 """The per-face mixture: the gate, the blend, forced specialists, and routing with distinct experts."""
 
+import weakref
+
 import numpy as np
 import pytest
 
@@ -248,16 +250,21 @@ def test_one_after_the_other_the_input_bank_goes_before_the_later_stages(experts
     assert experts["cad"]._n_active() >= 2  # a later stage to look at
     model = RoutedDenoiser(experts=experts, router=router, gate=_gate(0.3))
     Vn, _, F = unseen_shape(seed=7)
-    seen = []
+    seen, input_banks = [], []
     real = cascade.compute_descriptors
 
     def recording(V, F, N, *, context, **kw):
-        seen.append((np.array_equal(V, Vn), len(context.cache.get("filter_banks_pinned", ()))))
+        pinned = context.cache.get("filter_banks_pinned", ())
+        is_input = np.array_equal(V, Vn)
+        if is_input:
+            input_banks.extend(weakref.ref(bank) for _, _, bank in pinned)
+        # the input's banks are not only unlisted but freed (nothing else may hold their weights)
+        seen.append((is_input, len(pinned), sum(r() is not None for r in input_banks)))
         return real(V, F, N, context=context, **kw)
 
     monkeypatch.setattr(cascade, "compute_descriptors", recording)
     monkeypatch.setattr(routing, "SIDE_BY_SIDE_MAX_FACES", 0)
     model.denoise(Vn, F)
-    first = [pinned for is_input, pinned in seen if is_input]
-    later = [pinned for is_input, pinned in seen if not is_input]
-    assert first == [1, 1] and later and all(p == 0 for p in later)
+    first = [pinned for is_input, pinned, _ in seen if is_input]
+    later = [(pinned, alive) for is_input, pinned, alive in seen if not is_input]
+    assert first == [1, 1] and later and all(p == 0 and alive == 0 for p, alive in later)
