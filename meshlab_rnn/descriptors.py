@@ -32,7 +32,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .geometry import MeshContext, normalize_rows
-from .normal_filters import FilterBank, _executor, _product, filter_threads
+from .normal_filters import FilterBank, _executor, filter_threads
 from .validation import MeshValidationError, check_face_vectors
 
 __all__ = ["DescriptorConfig", "Descriptors", "compute_descriptors", "to_world", "to_local"]
@@ -41,6 +41,8 @@ KINDS = ("guided", "bilateral")
 _CHUNK = 1 << 16  # rows per chunk of the in-place rotation into the local frame
 #: Meshes with fewer neighbourhood entries (about 4k faces) build their local frames in one thread.
 _FRAME_THREAD_MIN_NNZ = 50_000
+#: Rows per sub-block of the local frames (bounds their float64 temporaries).
+_FRAME_ROWS = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -173,43 +175,62 @@ _TRIPLE_COUNT = np.array([6 / (math.factorial(t.count(0)) * math.factorial(t.cou
 def _local_frames(bank: FilterBank, z: np.ndarray, smooth: np.ndarray, raw: np.ndarray, *,
                   sigma_s: float = 1.0) -> np.ndarray:
     m = z.shape[0]
-    # Neighbourhood sums sum_j w_ij f(n_j) as one sparse product each (no (nnz, k) temporaries).
-    S = bank._spatial_matrix(sigma_s)  # share its (int32) index arrays
-    W = sp.csr_matrix((S.data.astype(np.float64), S.indices, S.indptr), shape=(m, m))
+    # Neighbourhood sums sum_j w_ij f(n_j), one sparse product per monomial column f (no (nnz, k)
+    # temporaries). The monomials are stored column-major, as the one-vector products read them.
+    S = bank._spatial_matrix(sigma_s)
     a, b = np.array(_PAIRS).T
-    second = smooth[:, a] * smooth[:, b]
     a3, b3, c3 = np.array(_TRIPLES).T
-    third = raw[:, a3] * raw[:, b3] * raw[:, c3]
+    smooth_t, raw_t = np.ascontiguousarray(smooth.T), np.ascontiguousarray(raw.T)
+    second = np.empty((len(_PAIRS), m))  # one row per monomial, written in place (no fancy-index copies)
+    for k, (i, j) in enumerate(_PAIRS):
+        np.multiply(smooth_t[i], smooth_t[j], out=second[k])
+    third = np.empty((len(_TRIPLES), m))
+    for k, (i, j, l) in enumerate(_TRIPLES):
+        np.multiply(raw_t[i], raw_t[j], out=third[k])
+        third[k] *= raw_t[l]
+    del smooth_t, raw_t
     frames = np.empty((m, 3, 3))
+
+    def sums(Wb, cols):
+        out = np.empty((Wb.shape[0], cols.shape[0]))
+        for k in range(cols.shape[0]):
+            out[:, k] = Wb @ cols[k]
+        return out
 
     def rows(block):
         # Every step is row by row, so face blocks run in threads (eigh and the sparse products
-        # release the GIL) and give the same values as one block.
-        r0, r1 = block[:2]
-        Wb = bank._block_matrix(W, block)
-        zb = z[r0:r1]
-        # Normal voting tensor of (lightly smoothed) neighbouring normals; eigh reads its lower triangle.
-        T6 = _product(Wb, second)
-        T = np.empty((r1 - r0, 3, 3))
-        T[:, a, b] = T6
-        T[:, b, a] = T6
-        _, vecs = np.linalg.eigh(T)
-        e = vecs[:, :, 1]  # middle eigenvector: across an edge
-        x = e - np.einsum("ij,ij->i", e, zb)[:, None] * zb
-        x, ok = normalize_rows(x)
-        # Degenerate tensors (flat, noise free): any in-plane axis will do; pick one deterministically.
-        if not ok.all():
-            helper = np.where(np.abs(zb[:, [0]]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
-            alt = normalize_rows(np.cross(zb, helper))[0]
-            x[~ok] = alt[~ok]
-        # Sign: the skewness sum_j w_ij (n_j . x_i)^3 of the raw neighbouring normals along x is
-        # positive; it is the (symmetric) third-moment tensor of the neighbours contracted three times with x_i.
-        M3 = _product(Wb, third)
-        skew = (M3 * (x[:, a3] * x[:, b3] * x[:, c3])) @ _TRIPLE_COUNT
-        x *= np.where(skew < 0, -1.0, 1.0)[:, None]
-        frames[r0:r1, 0] = x
-        frames[r0:r1, 1] = np.cross(zb, x)
-        frames[r0:r1, 2] = zb
+        # release the GIL) and sub-blocks bound the temporaries, with the same values as one block.
+        for r0 in range(block[0], block[1], _FRAME_ROWS):
+            r1 = min(r0 + _FRAME_ROWS, block[1])
+            e0, e1 = int(S.indptr[r0]), int(S.indptr[r1])
+            # these rows of the spatial weights in float64 (a whole float64 copy is 0.1 GB at 1M faces)
+            Wb = sp.csr_matrix((r1 - r0, m))
+            Wb.data, Wb.indices, Wb.indptr = (S.data[e0:e1].astype(np.float64), S.indices[e0:e1],
+                                              S.indptr[r0 : r1 + 1] - S.indptr.dtype.type(e0))
+            zb = z[r0:r1]
+            # Normal voting tensor of (lightly smoothed) neighbouring normals; eigh reads its lower triangle.
+            T6 = sums(Wb, second)
+            T = np.empty((r1 - r0, 3, 3))
+            T[:, a, b] = T6
+            T[:, b, a] = T6
+            del T6
+            _, vecs = np.linalg.eigh(T)
+            e = vecs[:, :, 1]  # middle eigenvector: across an edge
+            x = e - np.einsum("ij,ij->i", e, zb)[:, None] * zb
+            x, ok = normalize_rows(x)
+            # Degenerate tensors (flat, noise free): any in-plane axis will do; pick one deterministically.
+            if not ok.all():
+                helper = np.where(np.abs(zb[:, [0]]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+                alt = normalize_rows(np.cross(zb, helper))[0]
+                x[~ok] = alt[~ok]
+            # Sign: the skewness sum_j w_ij (n_j . x_i)^3 of the raw neighbouring normals along x is
+            # positive; it is the (symmetric) third-moment tensor of the neighbours contracted three times with x_i.
+            M3 = sums(Wb, third)
+            skew = (M3 * (x[:, a3] * x[:, b3] * x[:, c3])) @ _TRIPLE_COUNT
+            x *= np.where(skew < 0, -1.0, 1.0)[:, None]
+            frames[r0:r1, 0] = x
+            frames[r0:r1, 1] = np.cross(zb, x)
+            frames[r0:r1, 2] = zb
 
     n = filter_threads() if bank.indices.size >= _FRAME_THREAD_MIN_NNZ else 1
     blocks = bank._blocks(n)

@@ -313,12 +313,16 @@ class FilterBank:
             self._spatial_matrices[sigma_s] = sp.csr_matrix((self.spatial(sigma_s), W.indices, W.indptr), shape=W.shape)
         return self._spatial_matrices[sigma_s]
 
-    def _blocks(self, n: int) -> list[tuple[int, int, int, int, int, int]]:
-        """``n`` row blocks of about equal entry counts: (row0, row1, entry0, entry1, pair0, pair1)."""
+    def _blocks(self, n: int, *, pairs: bool = False) -> list[tuple[int, int, int, int, int, int]]:
+        """``n`` row blocks of about equal entry counts: (row0, row1, entry0, entry1, pair0, pair1).
+
+        The pair bounds only with ``pairs`` (else 0): they need the ring's pair
+        table, which only the numpy range weights read (0.5 GB at 1M faces).
+        """
         m, nnz = self.context.n_faces, self.indices.size
         cuts = np.searchsorted(self.indptr, np.linspace(0, nnz, n + 1)[1:-1])
         r = np.unique(np.r_[0, cuts, m])
-        sym = self.context.ring_pairs(self.ring)
+        sym = self.context.ring_pairs(self.ring) if pairs else None
         h = np.searchsorted(sym[0], r) if sym is not None else np.zeros_like(r)
         return [(int(r[b]), int(r[b + 1]), int(self.indptr[r[b]]), int(self.indptr[r[b + 1]]), int(h[b]), int(h[b + 1]))
                 for b in range(r.size - 1)]
@@ -349,7 +353,7 @@ class FilterBank:
             if S is not None:
                 self._weights(self.spatial(sigma_s), S, sigma_r, out=W.data)
             return _normalize32(_product(W, X))
-        blocks = self._blocks(n)
+        blocks = self._blocks(n, pairs=S is not None)
         pool = _executor(n)
         if S is not None:
             ws = self.spatial(sigma_s)

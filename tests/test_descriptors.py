@@ -166,3 +166,27 @@ def test_shipped_models_keep_the_frame_sigma_they_were_trained_with():
     for name in ("default", "scan"):
         for expert in load_model(name).experts.values():
             assert expert.descriptor_config_.frame_sigma_s == 1.0
+
+
+def test_local_frames_by_sub_blocks_and_threads_give_the_same_bits(monkeypatch):
+    # The frames are computed row by row: any split into thread blocks and sub-blocks gives the same values.
+    from meshlab_rnn import descriptors
+    from meshlab_rnn.geometry import MeshContext
+    from meshlab_rnn.normal_filters import FilterBank
+
+    V, F = box(6)
+    Vn = gaussian_noise(V, F, level=0.3, seed=5)
+    ctx = MeshContext(F, len(Vn))
+    bank = FilterBank.for_mesh(Vn, ctx)
+    z, smooth = bank.gaussian(2), bank.gaussian(1)
+    monkeypatch.setenv("MESHLAB_RNN_THREADS", "1")
+    ref = descriptors._local_frames(bank, z, smooth, bank.unit_normals)
+    monkeypatch.setattr(descriptors, "_FRAME_THREAD_MIN_NNZ", 0)
+    monkeypatch.setenv("MESHLAB_RNN_THREADS", "3")
+    for rows in (1, 7, 100):
+        monkeypatch.setattr(descriptors, "_FRAME_ROWS", rows)
+        np.testing.assert_array_equal(descriptors._local_frames(bank, z, smooth, bank.unit_normals), ref)
+    # orthonormal, right-handed frames whose z axis is the given one
+    np.testing.assert_allclose(ref @ ref.transpose(0, 2, 1), np.broadcast_to(np.eye(3), ref.shape), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(ref), 1.0, atol=1e-12)
+    np.testing.assert_array_equal(ref[:, 2], z)
