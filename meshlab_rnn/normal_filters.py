@@ -593,10 +593,11 @@ def _sq_dist(di: np.ndarray, dj: np.ndarray, *, out: np.ndarray) -> np.ndarray:
 
 
 def _product(W: sp.csr_matrix, X: np.ndarray) -> np.ndarray:
-    """``W @ X`` for a float32 (m, 3) ``X``, column by column.
+    """``W @ X`` for an (m, k) ``X``, column by column.
 
     scipy's one-vector product is about 1.5x faster than its several-vector one,
     and it adds the same terms in the same order: the result is the same to the bit.
+    ``X`` given as the transpose of a row-major (k, m) array is read without a copy.
     """
     Xt = np.ascontiguousarray(X.T)
     out = np.empty((W.shape[0], X.shape[1]), np.result_type(W.dtype, X.dtype))
