@@ -12,7 +12,7 @@ import numpy as np
 from .geometry import _vertex_normals, mean_edge_length
 from .validation import MeshValidationError, check_int, check_mesh, check_nonnegative, check_positive
 
-__all__ = ["gaussian_noise", "impulsive_noise", "scan_noise"]
+__all__ = ["gaussian_noise", "impulsive_noise", "scan_noise", "correlated_field"]
 
 _DIRECTIONS = ("normal", "random")
 
@@ -30,8 +30,97 @@ def _directions(V: np.ndarray, F: np.ndarray, direction: str, rng: np.random.Gen
     raise MeshValidationError(f"direction must be one of {_DIRECTIONS}, got {direction!r}")
 
 
-def gaussian_noise(V, F, *, level: float = 0.2, direction: str = "normal", seed=None) -> np.ndarray:
-    """Displace every vertex by zero-mean Gaussian noise.
+def _diffusion_steps(V: np.ndarray, F: np.ndarray, A, length: float) -> int:
+    """Rounds of ``x <- (A x + x) / (deg + 1)`` whose kernel has per-axis variance ``length**2 / 2`` edges^2.
+
+    One round moves a walker to a neighbour with probability ``deg / (deg + 1)``, so its
+    per-axis variance grows by about half the mean squared edge length times that share
+    (a surface walk has two tangent axes). The Gaussian kernel of per-axis variance
+    ``s**2`` smooths white noise into a field of correlation ``exp(-d**2 / (4 s**2))``,
+    which is ``exp(-d**2 / (2 length**2))`` for ``s**2 = length**2 / 2``.
+    """
+    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    h2 = float(np.mean(np.sum((V[E[:, 0]] - V[E[:, 1]]) ** 2, axis=1)))
+    deg = np.asarray(A.sum(axis=1)).ravel()
+    move = float(np.mean(deg / (deg + 1.0)))
+    h = mean_edge_length(V, F)
+    per_round = 0.5 * move * h2 / (h * h)  # per-axis variance of one round, in mean edges^2
+    return max(1, int(np.ceil(0.5 * length * length / per_round)))
+
+
+def correlated_field(V, F, *, length: float, seed=None, white_share: float = 0.0) -> np.ndarray:
+    """A zero-mean, unit-RMS random field over the vertices with spatial correlation ``length``.
+
+    White Gaussian noise smoothed over the mesh by rounds of neighbour averaging
+    (``x <- (A x + x) / (deg + 1)``, ``A`` the vertex adjacency), as many rounds as make
+    the smoothing kernel's per-axis variance ``length**2 / 2`` edges^2: the field's
+    correlation between two vertices at distance ``d`` along the surface is then about
+    ``exp(-d**2 / (2 length**2))`` (a squared-exponential covariance of length scale
+    ``length`` mean edge lengths). Smoothing follows the surface (its connectivity), not
+    the ambient space, so the two sides of a thin part are independent. A share
+    ``white_share`` of the variance stays white (per-vertex noise on top of the wobble).
+
+    Parameters
+    ----------
+    V : array_like, shape (n, 3)
+    F : array_like, shape (m, 3)
+    length : float
+        Correlation length in mean edge lengths, >= 0 (0: white noise).
+    seed : int, numpy.random.Generator or None
+    white_share : float
+        Share of the variance left white, in [0, 1].
+
+    Returns
+    -------
+    numpy.ndarray, shape (n,), float64
+        Root-mean-square 1 over the vertices (zero where the mesh has no edge).
+
+    Raises
+    ------
+    MeshValidationError
+        On invalid arrays or parameters.
+    """
+    V, F = check_mesh(V, F)
+    length = check_nonnegative(length, "length")
+    white_share = _share(white_share, "white_share")
+    return _correlated(V, F, _rng(seed), length, white_share)
+
+
+def _share(x, name: str) -> float:
+    x = check_nonnegative(x, name)
+    if x > 1:
+        raise MeshValidationError(f"{name} must be in [0, 1], got {x}")
+    return x
+
+
+def _rms_one(x: np.ndarray) -> np.ndarray:
+    rms = float(np.sqrt(np.mean(x * x))) if x.size else 0.0
+    return x / rms if rms > 1e-300 else np.zeros_like(x)
+
+
+def _correlated(V: np.ndarray, F: np.ndarray, rng: np.random.Generator, length: float, white_share: float) -> np.ndarray:
+    n = V.shape[0]
+    x = rng.standard_normal(n)  # drawn first: at length 0 the field is this draw, as gaussian_noise's white noise
+    if length == 0:
+        return x
+    import scipy.sparse as sp
+
+    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    A = sp.coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(n, n)).tocsr()
+    A = ((A + A.T) > 0).astype(np.float64).tocsr()
+    inv = 1.0 / (np.asarray(A.sum(axis=1)).ravel() + 1.0)
+    smooth = x.copy()
+    for _ in range(_diffusion_steps(V, F, A, length)):
+        smooth = (A @ smooth + smooth) * inv
+    field = _rms_one(smooth)
+    if white_share > 0:
+        field = np.sqrt(1.0 - white_share) * field + np.sqrt(white_share) * _rms_one(rng.standard_normal(n))
+    return _rms_one(field)
+
+
+def gaussian_noise(V, F, *, level: float = 0.2, direction: str = "normal", seed=None,
+                   correlation_length: float = 0.0, white_share: float = 0.0) -> np.ndarray:
+    """Displace every vertex by zero-mean Gaussian noise, white or spatially correlated.
 
     Parameters
     ----------
@@ -44,6 +133,15 @@ def gaussian_noise(V, F, *, level: float = 0.2, direction: str = "normal", seed=
         along an independent uniformly random unit direction per vertex.
     seed : int, numpy.random.Generator or None
         Source of randomness.
+    correlation_length : float
+        Spatial correlation length of the displacement's magnitude, in mean
+        edge lengths, >= 0 (:func:`correlated_field`). 0, the default, is white
+        noise (the benchmark's); a real scanner's error is correlated over
+        several edges (``docs/sensor.md``). The RMS displacement is ``level``
+        times the mean edge length at every correlation length.
+    white_share : float
+        With a correlation length: the share of the variance that stays white,
+        in [0, 1]. Refused without one (it would change nothing).
 
     Returns
     -------
@@ -53,14 +151,19 @@ def gaussian_noise(V, F, *, level: float = 0.2, direction: str = "normal", seed=
     Raises
     ------
     MeshValidationError
-        On invalid arrays, a negative level or an unknown direction.
+        On invalid arrays, a negative level or correlation length, an unknown
+        direction, or ``white_share`` out of range or without a correlation length.
     """
     V, F = check_mesh(V, F)
     level = check_nonnegative(level, "level")
+    correlation_length = check_nonnegative(correlation_length, "correlation_length")
+    white_share = _share(white_share, "white_share")
+    if white_share > 0 and correlation_length == 0:
+        raise MeshValidationError("white_share needs a correlation_length > 0 (white noise is all white)")
     rng = _rng(seed)
     D = _directions(V, F, direction, rng)
     sigma = level * mean_edge_length(V, F)
-    return V + D * (sigma * rng.standard_normal(V.shape[0]))[:, None]
+    return V + D * (sigma * _correlated(V, F, rng, correlation_length, white_share))[:, None]
 
 
 def impulsive_noise(
