@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))  # real_scans
 DATA = HERE.parent.parent / "shared" / "data" / "train"
 VAL_OBJECTS = ("homer", "cheburashka", "angel", "rabbit")
 LEVELS = (0.1, 0.2, 0.3, 0.5, 0.7)
@@ -125,29 +126,52 @@ def scan_train(kind, *, levels=(0.2, 0.4), mechanical=16):
     return virtual_scans(objs, levels=levels, seed=32, target_faces=10000)
 
 
-def training_part(groups, *, levels, noise="gaussian", organic_shapes=12, mechanical=0, scans=False) -> dict:
+def training_part(groups, *, levels, noise="gaussian", organic_shapes=12, mechanical=0, scans=False,
+                  correlated_levels=(), cone=False) -> dict:
     """Noisy/clean pairs of the training part: ``{"real": ..., "cad": ..., "organic": ...}`` for ``groups``.
 
     ``real`` (the training meshes) is always there; each group has its own noise seed. With
     ``mechanical`` the CAD group also gets that many kernel-made parts; with ``scans`` each group
-    also gets virtual depth scans of its kind of object (``"scan_cad"``, ``"scan_organic"``).
+    also gets virtual depth scans of its kind of object (``"scan_cad"``, ``"scan_organic"``). With
+    ``correlated_levels`` every group's meshes also get copies with spatially correlated noise at
+    those levels (``"corr_real"``, ``"corr_cad"``, ``"corr_organic"``; issue 23), each copy with its
+    own correlation length; with ``cone`` the CAD group gets the specialists' region of the real
+    Kinect cone (``"cone"``, ``benchmarks/real_scans.py``).
     """
     from meshlab_rnn.training import synthesize_pairs
 
     kw = dict(levels=tuple(levels), seeds=(0,), noise=noise)
+    ckw = dict(levels=tuple(correlated_levels), seeds=(0,), noise="correlated")
     tr, _ = real_split()
     out = {"real": synthesize_pairs([(V, F) for _, V, F in tr], random_state=7, **kw)}
+    if correlated_levels:
+        out["corr_real"] = synthesize_pairs([(V, F) for _, V, F in tr], random_state=17, **ckw)
     if "cad" in groups:
-        out["cad"] = synthesize_pairs(cad_split()[0], random_state=8, **kw)
-        if mechanical:
-            out["cad"] += synthesize_pairs(mechanical_train(mechanical), random_state=10, **kw)
+        shapes, parts = cad_split()[0], (mechanical_train(mechanical) if mechanical else [])
+        out["cad"] = synthesize_pairs(shapes, random_state=8, **kw)
+        if parts:
+            out["cad"] += synthesize_pairs(parts, random_state=10, **kw)
+        if correlated_levels:
+            out["corr_cad"] = synthesize_pairs(shapes + parts, random_state=18, **ckw)
         if scans:
             out["scan_cad"] = scan_train("cad", mechanical=mechanical or 16)
+        if cone:
+            from real_scans import cone as real_cone
+
+            out["cone"] = [real_cone("specialists")]
     if "organic" in groups:
-        out["organic"] = synthesize_pairs(organic_train(organic_shapes), random_state=9, **kw) if organic_shapes else []
+        org = organic_train(organic_shapes) if organic_shapes else []
+        out["organic"] = synthesize_pairs(org, random_state=9, **kw) if org else []
+        if correlated_levels and org:
+            out["corr_organic"] = synthesize_pairs(org, random_state=19, **ckw)
         if scans:
             out["scan_organic"] = scan_train("organic")
     return out
+
+
+#: The keys of :func:`training_part` whose pairs are of one kind by construction.
+ORGANIC_KEYS = ("organic", "scan_organic", "corr_organic")
+CAD_KEYS = ("cad", "scan_cad", "corr_cad", "cone")
 
 
 def _labelled(part: dict) -> list:
@@ -159,9 +183,9 @@ def _labelled(part: dict) -> list:
     """
     from meshlab_rnn.routing import geometric_label
 
-    real = [(p, geometric_label(p[1], p[2])) for p in part["real"]]
-    return real + [(p, "organic") for k in ("organic", "scan_organic") for p in part.get(k, [])] \
-        + [(p, "cad") for k in ("cad", "scan_cad") for p in part.get(k, [])]
+    real = [(p, geometric_label(p[1], p[2])) for k in ("real", "corr_real") for p in part.get(k, [])]
+    return real + [(p, "organic") for k in ORGANIC_KEYS for p in part.get(k, [])] \
+        + [(p, "cad") for k in CAD_KEYS for p in part.get(k, [])]
 
 
 def _real_for(kind, real_pairs) -> list:
@@ -178,8 +202,10 @@ def cmd_train(args):
 
     groups = {"cad": ("cad",), "organic": ("organic",), "mixed": ("cad", "organic")}[args.kind]
     part = training_part(groups, levels=args.levels, noise=args.noise, organic_shapes=args.organic_shapes,
-                         mechanical=args.mechanical, scans=args.scans)
-    pairs = _real_for(args.kind, part["real"]) + [p for k in ("cad", "organic", "scan_cad", "scan_organic") for p in part.get(k, [])]
+                         mechanical=args.mechanical, scans=args.scans, correlated_levels=args.correlated_levels,
+                         cone=args.cone)
+    real = part["real"] + part.get("corr_real", [])
+    pairs = _real_for(args.kind, real) + [p for k in CAD_KEYS + ORGANIC_KEYS for p in part.get(k, [])]
     t = time.perf_counter()
     params = {"descriptor": {"frame_axis": "feature"}, **json.loads(args.params)}
     CascadeDenoiser(random_state=0, **params).fit(pairs).save(args.out)
@@ -305,6 +331,7 @@ def cmd_build(args):
 
     from meshlab_rnn.cascade import CascadeDenoiser
     from meshlab_rnn.routing import RoutedDenoiser, fit_router
+    from meshlab_rnn.training import CORRELATION_LENGTHS, WHITE_SHARES
 
     t0 = time.perf_counter()
     experts = {}
@@ -317,7 +344,8 @@ def cmd_build(args):
     # The router also sees noise beyond the specialists' levels: it must not send a very noisy
     # CAD part to the organic specialist (measured on validation meshes at 0.8-1.0).
     part = training_part(("cad", "organic"), levels=args.router_levels or args.levels, noise=args.noise,
-                         organic_shapes=args.organic_shapes, mechanical=args.mechanical, scans=args.scans)
+                         organic_shapes=args.organic_shapes, mechanical=args.mechanical, scans=args.scans,
+                         correlated_levels=args.correlated_levels, cone=args.cone)
     router, record = fit_router(_labelled(part))
     model = RoutedDenoiser(experts=experts, router=router)
     model.router_record_ = record
@@ -336,6 +364,9 @@ def cmd_build(args):
             "cad_shapes": {"n": 24, "seed": 1234, "faces": 6000, "first": 24},
             "mechanical_parts": {"n": args.mechanical, "seed": 1000, "faces": [3000, 6000, 12000]},
             "virtual_scans": bool(args.scans),
+            "correlated_noise": {"levels": list(args.correlated_levels), "lengths_edges": list(CORRELATION_LENGTHS),
+                                 "white_shares": list(WHITE_SHARES)} if args.correlated_levels else None,
+            "real_scans": ["cone_kinect (specialists' region, benchmarks/real_scans.py)"] if args.cone else [],
             "labels": "training meshes by geometry (meshlab_rnn.routing.geometric_label), generated shapes by kind",
         },
         "specialist_fit_seconds": fit,
@@ -389,6 +420,9 @@ def main(argv=None):
     p.add_argument("--levels", type=float, nargs="+", default=list(LEVELS))
     p.add_argument("--mechanical", type=int, default=0, help="kernel-made mechanical parts for the CAD specialist")
     p.add_argument("--scans", action="store_true", help="add virtual depth scans of the specialist's kind of object")
+    p.add_argument("--correlated-levels", type=float, nargs="*", default=[],
+                   help="also copies with spatially correlated noise at these levels (issue 23)")
+    p.add_argument("--cone", action="store_true", help="the real Kinect cone's specialists' region (CAD group)")
     p.set_defaults(fn=cmd_train)
     p = sub.add_parser("build")
     p.add_argument("out")
@@ -403,6 +437,9 @@ def main(argv=None):
                    help="noise levels of the router's training meshes (default: --levels)")
     p.add_argument("--mechanical", type=int, default=0, help="kernel-made mechanical parts in the router's data")
     p.add_argument("--scans", action="store_true", help="virtual depth scans in the router's data")
+    p.add_argument("--correlated-levels", type=float, nargs="*", default=[],
+                   help="also copies with spatially correlated noise at these levels (issue 23)")
+    p.add_argument("--cone", action="store_true", help="the real Kinect cone's specialists' region (CAD group)")
     p.set_defaults(fn=cmd_build)
     p = sub.add_parser("score")
     p.add_argument("model")

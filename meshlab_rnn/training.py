@@ -28,7 +28,14 @@ __all__ = ["NOISE_KINDS", "MESH_SUFFIXES", "find_meshes", "synthesize_pairs", "p
 
 log = logging.getLogger(__name__)
 
-NOISE_KINDS = ("gaussian", "mixed", "scan")
+NOISE_KINDS = ("gaussian", "mixed", "scan", "correlated")
+
+#: The range the "correlated" training noise draws its correlation length from (mean edge lengths,
+#: log-uniform) and its white share from (uniform): from nearly white to tens of edges, around the
+#: real Kinect cone's (about 8-12 edges, docs/sensor.md). Domain randomisation over the sensor: a
+#: model fitted to one measured length would be fitted to one scan.
+CORRELATION_LENGTHS = (1.0, 32.0)
+WHITE_SHARES = (0.0, 0.3)
 MESH_SUFFIXES = (".ply", ".obj", ".off", ".stl")
 
 
@@ -54,6 +61,11 @@ def _noisy(V, F, kind: str, level: float, rng: np.random.Generator) -> np.ndarra
 
     if kind == "gaussian":
         return gaussian_noise(V, F, level=level, seed=rng)
+    if kind == "correlated":
+        lo, hi = np.log(CORRELATION_LENGTHS[0]), np.log(CORRELATION_LENGTHS[1])
+        length = float(np.exp(rng.uniform(lo, hi)))
+        return gaussian_noise(V, F, level=level, seed=rng, correlation_length=length,
+                              white_share=float(rng.uniform(*WHITE_SHARES)))
     if kind == "mixed":
         # Mostly the benchmark's normal-direction noise, some in random directions.
         direction = "random" if rng.random() < 0.3 else "normal"
@@ -74,8 +86,11 @@ def synthesize_pairs(meshes, *, levels=(0.1, 0.2, 0.3, 0.5, 0.7), seeds=(0,), no
         Noise levels (multiples of the mean edge length); one copy per level and seed.
     seeds : sequence of int
         Noise seeds; every (mesh, level, seed) gets an independent stream.
-    noise : {"gaussian", "mixed", "scan"}
-        Gaussian along vertex normals; a mix with random directions; or scan noise.
+    noise : {"gaussian", "mixed", "scan", "correlated"}
+        Gaussian along vertex normals; a mix with random directions; scan noise; or
+        Gaussian along the normals with a spatial correlation length drawn per copy
+        (log-uniform over :data:`CORRELATION_LENGTHS` edges, a white share uniform over
+        :data:`WHITE_SHARES`).
     random_state : int
         Base seed combined with ``seeds``.
 
