@@ -69,7 +69,10 @@ def _smooth_field(rng, h, w, n_modes=6):
 
 
 def virtual_scan(V, F, *, seed, level: float = 1.0, target_faces: int = 8000, fov: float = 40.0,
-                 max_incidence: float = 80.0, return_depth: bool = False):
+                 max_incidence: float = 80.0, return_depth: bool = False, correlation_length: float = 0.0,
+                 correlated_share: float = 0.0, depth_exponent: float = 2.0, incidence_exponent: float = 0.5,
+                 bias: float = 0.4, quantization: float = 0.5, flying_pixels: float = 0.5,
+                 lateral_jitter: float = 0.15):
     """One virtual depth scan of a clean mesh: ``(V_noisy, V_clean, F_scan)``.
 
     Parameters
@@ -88,6 +91,29 @@ def virtual_scan(V, F, *, seed, level: float = 1.0, target_faces: int = 8000, fo
         Horizontal field of view in degrees.
     max_incidence : float
         Faces seen at a steeper angle than this (degrees) are dropped, as a sensor loses them.
+    return_depth : bool
+        Also return the clean depth image, shape (h, w) (NaN where a ray misses).
+    correlation_length : float
+        Keyword-only sensor parameters follow; their defaults reproduce the scanner of issue 16
+        bit for bit, and :data:`KINECT` holds the values fitted on a real Kinect scan.
+        ``correlation_length`` is the std (in pixels; one pixel is about 0.9 mean edge) of the
+        Gaussian filter that smooths the correlated part of the axial noise over the image.
+    correlated_share : float
+        Share (0..1) of the axial noise variance that is correlated (the rest is white per pixel);
+        0 = all white. Its random numbers come from a separate generator seeded by ``seed``.
+    depth_exponent : float
+        The axial std grows with ``(z / z_mean)^depth_exponent``.
+    incidence_exponent : float
+        The axial std grows with ``cos(incidence)^-incidence_exponent`` (incidence capped at 75 degrees).
+    bias : float
+        Amplitude of the low-frequency bias field, as a multiple of ``level`` x the mean edge.
+    quantization : float
+        Depth quantisation step at the mean depth, as a multiple of ``level`` x the mean edge
+        (steps grow with ``z^2``); 0 = off.
+    flying_pixels : float
+        Probability (0..1) that a sample beside a silhouette is pulled towards the background.
+    lateral_jitter : float
+        Std of the lateral jitter of the sample positions, in pixels (times ``min(level, 1)``).
 
     Returns
     -------
@@ -108,6 +134,19 @@ def virtual_scan(V, F, *, seed, level: float = 1.0, target_faces: int = 8000, fo
     seed = check_int(seed, "seed", minimum=0)
     level = check_nonnegative(level, "level")
     target_faces = check_int(target_faces, "target_faces", minimum=200)
+    correlation_length = check_nonnegative(correlation_length, "correlation_length")
+    correlated_share = check_nonnegative(correlated_share, "correlated_share")
+    for name, val in (("depth_exponent", depth_exponent), ("incidence_exponent", incidence_exponent)):
+        if not np.isfinite(float(val)):
+            raise MeshValidationError(f"{name} must be finite, got {val!r}")
+    bias = check_nonnegative(bias, "bias")
+    quantization = check_nonnegative(quantization, "quantization")
+    flying_pixels = check_nonnegative(flying_pixels, "flying_pixels")
+    lateral_jitter = check_nonnegative(lateral_jitter, "lateral_jitter")
+    if correlated_share > 1 or flying_pixels > 1:
+        raise MeshValidationError("correlated_share and flying_pixels must lie in [0, 1]")
+    if correlated_share > 0 and correlation_length <= 0:
+        raise MeshValidationError("a correlated share needs a positive correlation_length")
     rng = np.random.default_rng(seed)
     caster = _intersector(V, F)
     lo, hi = V.min(axis=0), V.max(axis=0)
@@ -179,22 +218,35 @@ def virtual_scan(V, F, *, seed, level: float = 1.0, target_faces: int = 8000, fo
     zv_mean = float(np.mean(zv))
     used = np.unique(Fs)
     edge = np.linalg.norm(Vc[Fs[:, [1, 2, 0]]] - Vc[Fs], axis=2).mean()
-    sigma = level * edge * (zv / zv_mean) ** 2 / np.sqrt(cv)
-    z_noisy = zv + sigma * rng.standard_normal(zv.shape)
-    bias = _smooth_field(rng, h, w)[ok]
-    z_noisy += 0.4 * level * edge * bias
+    # (the default branches below keep the arithmetic of issue 16's scanner exactly)
+    grow = (zv / zv_mean) ** 2 if depth_exponent == 2.0 else (zv / zv_mean) ** float(depth_exponent)
+    slant = np.sqrt(cv) if incidence_exponent == 0.5 else cv ** float(incidence_exponent)
+    sigma = level * edge * grow / slant
+    white = rng.standard_normal(zv.shape)
+    if correlated_share > 0:
+        from scipy.ndimage import gaussian_filter
+
+        # a separate generator: the main stream (and so every default scan) is unchanged
+        field = gaussian_filter(np.random.default_rng([seed, 23]).standard_normal((h, w)), correlation_length,
+                                mode="reflect")
+        field = field[ok] / (field.std() + 1e-300)
+        white = np.sqrt(1.0 - correlated_share) * white + np.sqrt(correlated_share) * field
+    z_noisy = zv + sigma * white
+    bias_field = _smooth_field(rng, h, w)[ok]
+    z_noisy += bias * level * edge * bias_field
     if level > 0:
-        q = 0.5 * level * edge * (zv / zv_mean) ** 2  # disparity quantisation: steps grow with z^2
-        z_noisy = np.round(z_noisy / q) * q
+        if quantization > 0:
+            q = quantization * level * edge * (zv / zv_mean) ** 2  # disparity quantisation: steps grow with z^2
+            z_noisy = np.round(z_noisy / q) * q
         # flying pixels: samples beside a silhouette pulled towards the background
         sil = np.zeros((h, w), bool)
         for ax in (0, 1):
             for sh in (1, -1):
                 nb = np.roll(np.where(ok, z, np.inf), sh, axis=ax)
                 sil |= ok & (nb > z + jump)
-        sil_v = sil[ok] & (rng.random(zv.shape) < 0.5)
+        sil_v = sil[ok] & (rng.random(zv.shape) < flying_pixels)
         z_noisy[sil_v] += rng.uniform(0.5, 3.0, int(sil_v.sum())) * level * edge
-    jit = 0.15 * min(level, 1.0) * rng.standard_normal((zv.size, 2))
+    jit = lateral_jitter * min(level, 1.0) * rng.standard_normal((zv.size, 2))
     Dj = Dv + (jit[:, :1] * right + jit[:, 1:] * up) * 2 * half / w
     Dj /= np.linalg.norm(Dj, axis=1, keepdims=True)
     Vn = cam + Dj * (z_noisy / (Dj @ fwd))[:, None]
