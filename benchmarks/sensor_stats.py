@@ -541,3 +541,237 @@ def gaussian_stats(clean_V, F, *, level: float, seeds=SEEDS) -> dict:
         Vn = gaussian_noise(clean_V, F, level=level, seed=s)
         out.append(error_stats(Vn, clean_V, F, centre=np.zeros(3), axis=[0.0, 0.0, -1.0], seed=s))
     return mean_stats(out)
+
+
+# --------------------------------------------------------------------------- real cone and calibration
+
+
+def real_stats(which: str = "train", *, data: Path = CONE.parents[1]) -> dict:
+    """Statistic set of the real Kinect cone's error on one region (``train``, ``val`` or ``all``).
+
+    The cone's coordinates are camera space (millimetres, camera at the origin looking down
+    ``-z``); that camera is used for rays and depth.
+
+    Raises
+    ------
+    FileNotFoundError
+        When ``scans/cone_kinect`` is absent.
+    """
+    from meshlab_rnn.io import load_mesh
+
+    folder = Path(data) / "scans" / "cone_kinect"
+    Vc, F = load_mesh(str(folder / "clean.ply"))
+    Vn, _ = load_mesh(str(folder / "noisy.ply"))
+    mesh = (Vn, Vc, F) if which == "all" else cone_regions(Vc, Vn, F)[which]
+    return error_stats(*mesh, centre=np.zeros(3), axis=[0.0, 0.0, -1.0])
+
+
+GRIDS = {
+    "correlation_length": (3.0, 5.0, 8.0, 12.0, 16.0),
+    "correlated_share": (0.8, 0.9, 0.95, 0.99),
+    "bias": (0.0, 0.4, 1.0),
+    "incidence_exponent": (0.5, 1.0, 1.5, 2.0),
+    "depth_exponent": (2.0, 3.0, 4.0),
+}
+START = {"correlation_length": 6.0, "correlated_share": 0.9, "bias": 0.4, "incidence_exponent": 1.5,
+         "depth_exponent": 3.0, "quantization": 0.0}
+
+
+def calibrate(target: dict, *, start=START, grids=GRIDS, level: float = 0.8, rounds: int = 2,
+              seeds=(0, 1), log=None) -> tuple[dict, float, float, list]:
+    """Fit sensor parameters to a target statistic set by coordinate-wise grid search.
+
+    Each parameter in turn takes the value of its grid that minimises :func:`stat_distance`,
+    the others held; the level follows the RMS (``level <- level * rms_target / rms_scan``)
+    after every evaluation. Deterministic.
+
+    Parameters
+    ----------
+    target : dict
+        The statistic set to match (the real cone's training region).
+    start : dict
+        Initial sensor parameters.
+    grids : dict
+        Candidate values per parameter.
+    level : float
+        Initial noise level.
+    rounds : int
+        Passes over the parameters.
+    seeds : sequence of int
+        Number of side views per evaluation.
+    log : callable, optional
+        Called with one line per evaluation.
+
+    Returns
+    -------
+    sensor : dict
+    level : float
+    distance : float
+    history : list of dict
+
+    Raises
+    ------
+    MeshValidationError
+        On bad sensor parameters.
+    """
+    cone = virtual_cone()
+    best, lv = dict(start), float(level)
+    history = []
+
+    def evaluate(p, lv):
+        st = scan_stats(p, level=lv, seeds=seeds, cone=cone)
+        d = stat_distance(target, st)
+        history.append({"sensor": dict(p), "level": lv, "distance": d})
+        if log:
+            log(f"D={d:.4f} level={lv:.3f} {p}")
+        return d, lv * target["rms"] / st["rms"]
+
+    best_d, lv = evaluate(best, lv)
+    for _ in range(rounds):
+        for name, grid in grids.items():
+            for v in grid:
+                if v == best[name]:
+                    continue
+                p = dict(best, **{name: v})
+                d, lv_new = evaluate(p, lv)
+                if d < best_d:
+                    best, best_d, lv = p, d, lv_new
+    return best, lv, best_d, history
+
+
+# --------------------------------------------------------------------------- report
+
+ROWS = (
+    ("rms", "RMS normal error (mean edges)"),
+    ("share_normal", "share of the error along the normal"),
+    ("share_ray", "share along the rays"),
+    ("correlogram", "correlation at 1 / 2 / 4 / 8 / 16 edges"),
+    ("wobble_share", f"wobble share (variance left after a {WOBBLE_SIGMA:g}-edge Gaussian smoothing)"),
+    ("depth_exponent", "depth exponent p (rms ~ d^p)"),
+    ("incidence_exponent", "incidence exponent q (rms ~ cos^q)"),
+    ("kurtosis", "excess kurtosis"),
+    ("skewness", "skewness"),
+    ("quantiles", "quantiles 0.1% / 1% / 99% / 99.9% of s / rms"),
+    ("boundary_ratio", "RMS within 2 edges of a boundary / interior"),
+    ("quantisation", "best depth step (edges) / periodicity score (uniform ~ floor)"),
+)
+
+
+def _fmt(key, v) -> str:
+    if key == "correlogram":
+        return " / ".join(f"{x:.2f}" for x in v)
+    if key == "quantiles":
+        return " / ".join(f"{x:.2f}" for x in v.values())
+    if key == "quantisation":
+        return f"{v['step']:.2f} / {v['score']:.2f} ({v['floor']:.2f})"
+    return f"{v:.2f}"
+
+
+def table(columns: dict) -> str:
+    """A markdown table of statistic sets, one column each.
+
+    Raises
+    ------
+    KeyError
+        When a set lacks a statistic.
+    """
+    head = "| statistic | " + " | ".join(columns) + " |\n|---|" + "---:|" * len(columns) + "\n"
+    return head + "".join(
+        f"| {label} | " + " | ".join(_fmt(k, c[k]) for c in columns.values()) + " |\n" for k, label in ROWS
+    )
+
+
+def plots(columns: dict, folder: Path) -> list:
+    """The correlogram, RMS against depth and incidence, and the error histograms as PNGs.
+
+    Raises
+    ------
+    ImportError
+        Without matplotlib.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder.mkdir(parents=True, exist_ok=True)
+    out = []
+    fig, ax = plt.subplots(figsize=(8, 5), dpi=100)
+    for name, st in columns.items():
+        ax.plot(RADII, st["correlogram"], "o-", label=name)
+    ax.set_xscale("log", base=2)
+    ax.set_xticks(RADII, [str(r) for r in RADII])
+    ax.set_xlabel("distance (mean edges)")
+    ax.set_ylabel("correlation of the normal error")
+    ax.set_ylim(-0.1, 1.05)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title("Correlogram of the error along the normal")
+    fig.tight_layout()
+    out.append(folder / "sensor_correlogram.png")
+    fig.savefig(out[-1])
+    plt.close(fig)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(8, 5), dpi=100)
+    for name, st in columns.items():
+        a1.plot(st["depth"]["centre"], st["depth"]["rms"], "o-", label=name)
+        a2.plot(st["incidence"]["centre"], st["incidence"]["rms"], "o-", label=name)
+    a1.set_xlabel("depth / mean depth")
+    a2.set_xlabel("incidence angle (degrees)")
+    a1.set_ylabel("RMS normal error (mean edges)")
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+    a1.legend(fontsize=8)
+    fig.suptitle("Error against depth and incidence")
+    fig.tight_layout()
+    out.append(folder / "sensor_rms.png")
+    fig.savefig(out[-1])
+    plt.close(fig)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", default=str(CONE.parents[1]), help="the shared data folder (scans/cone_kinect is read)")
+    ap.add_argument("--out", default=None, help="write the statistics here as JSON (e.g. docs/sensor.json)")
+    ap.add_argument("--images", default=None, help="folder for sensor_*.png (e.g. docs/images)")
+    ap.add_argument("--calibrate", action="store_true", help="rerun the parameter search (minutes) and print it")
+    ap.add_argument("--seeds", type=int, default=len(SEEDS), help="virtual side views per statistic set")
+    args = ap.parse_args(argv)
+    from meshlab_rnn.depth_scan import KINECT, KINECT_LEVEL
+
+    t0 = time.time()
+    real = {w: real_stats(w, data=Path(args.data)) for w in ("train", "val", "all")}
+    seeds = tuple(range(args.seeds))
+    result = {"kinect": KINECT, "kinect_level": KINECT_LEVEL}
+    if args.calibrate:
+        best, lv, d, hist = calibrate(real["train"], log=print)
+        print(f"fitted: {best}, level {lv:.3f}, distance {d:.4f}")
+        result["search"] = {"sensor": best, "level": lv, "distance": d, "history": hist}
+    from meshlab_rnn.io import load_mesh
+
+    Vc, F = load_mesh(str(Path(args.data) / "scans" / "cone_kinect" / "clean.ply"))
+    Vn, _ = load_mesh(str(Path(args.data) / "scans" / "cone_kinect" / "noisy.ply"))
+    _, tc, tf = cone_regions(Vc, Vn, F)["train"]
+    columns = {
+        "real (train)": real["train"],
+        "real (val)": real["val"],
+        "virtual before": scan_stats({}, level=KINECT_LEVEL, seeds=seeds),
+        "virtual after": scan_stats(KINECT, level=KINECT_LEVEL, seeds=seeds),
+        "Gaussian": gaussian_stats(tc, tf, level=real["train"]["rms"], seeds=seeds),
+    }
+    dist = {k: stat_distance(real["train"], v) for k, v in columns.items()}
+    result.update({"stats": columns, "real_all": real["all"], "distance_to_real_train": dist,
+                   "seconds": time.time() - t0})
+    print(table(columns))
+    print("distance to the real training region: " + ", ".join(f"{k} {v:.3f}" for k, v in dist.items()))
+    if args.out:
+        Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
+    if args.images:
+        for p in plots({k: columns[k] for k in ("real (train)", "virtual before", "virtual after", "Gaussian")},
+                       Path(args.images)):
+            print("wrote", p)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

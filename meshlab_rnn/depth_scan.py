@@ -31,7 +31,28 @@ import numpy as np
 from .shapes import _rotation
 from .validation import MeshValidationError, check_int, check_mesh, check_nonnegative
 
-__all__ = ["virtual_scan", "virtual_scans"]
+__all__ = ["KINECT", "KINECT_LEVEL", "virtual_scan", "virtual_scans"]
+
+#: Sensor parameters fitted on the real Kinect cone (``scans/cone_kinect``, its training region
+#: only: faces with centroid x below the 60th percentile), for ``virtual_scan(V, F, seed=s,
+#: level=lv, **KINECT)``. Fitted by ``benchmarks/sensor_stats.py``'s coordinate-wise grid search
+#: (two passes over correlation_length, correlated_share, bias, incidence_exponent and
+#: depth_exponent; quantisation off: the real cone's depth has no disparity steps, its discrete
+#: levels are a 1.5625 mm voxel lattice of the fused surface) over side views of a generated cone
+#: at ~37k faces, minimising ``sensor_stats.stat_distance`` to the real statistics: 4.38 with the
+#: default sensor, 0.056 with these (docs/sensor.md). Flying pixels and jitter keep their defaults
+#: (not fitted). Randomise around it (e.g. correlation_length 0 to ~30 px) for training.
+KINECT = {
+    "correlation_length": 12.0,
+    "correlated_share": 0.9,
+    "bias": 0.0,
+    "incidence_exponent": 1.5,
+    "depth_exponent": 2.0,
+    "quantization": 0.0,
+}
+#: The ``level`` at which :data:`KINECT` scans match the real cone's error RMS (0.98 mean edge
+#: along the normal on the training region).
+KINECT_LEVEL = 0.79
 
 
 def _intersector(V, F):
@@ -83,8 +104,11 @@ def virtual_scan(V, F, *, seed, level: float = 1.0, target_faces: int = 8000, fo
     seed : int
         Seed (>= 0) of the viewpoint and the noise.
     level : float
-        Axial noise std at the mean depth, as a multiple of the scan's mean edge length
-        (0 gives the exact hits, quantised and flying pixels off).
+        Axial noise std at the mean depth and head-on incidence, as a multiple of the scan's mean
+        edge length (0 gives the exact hits, quantised and flying pixels off). The bias field and
+        quantisation add to it with the defaults. The real Kinect cone corresponds to
+        :data:`KINECT_LEVEL` = 0.79 with ``**KINECT`` (its RMS error along the normal is 0.98 mean
+        edge, larger than the level because the error grows at grazing incidence).
     target_faces : int
         Approximate triangle count of the scan (sets the image resolution).
     fov : float
