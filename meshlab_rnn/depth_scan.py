@@ -281,8 +281,11 @@ def virtual_scan(V, F, *, seed, level: float = 1.0, target_faces: int = 8000, fo
     return out + (z,) if return_depth else out
 
 
-def virtual_scans(meshes, *, levels=(0.5,), seed: int = 0, target_faces: int = 8000) -> list:
+def virtual_scans(meshes, *, levels=(0.5,), seed: int = 0, target_faces: int = 8000, sensor=None) -> list:
     """One scan per mesh and level, each from its own random viewpoint: ``[(V_noisy, V_clean, F)]``.
+
+    ``sensor`` is a dict of :func:`virtual_scan`'s sensor keywords (e.g. :data:`KINECT`), passed
+    through; None keeps the default sensor.
 
     Raises
     ------
@@ -296,7 +299,8 @@ def virtual_scans(meshes, *, levels=(0.5,), seed: int = 0, target_faces: int = 8
             s = int(np.random.SeedSequence([seed, i, j]).generate_state(1)[0])
             for attempt in range(8):
                 try:
-                    out.append(virtual_scan(V, F, seed=s + attempt, level=lv, target_faces=target_faces))
+                    out.append(virtual_scan(V, F, seed=s + attempt, level=lv, target_faces=target_faces,
+                                            **(sensor or {})))
                     break
                 except MeshValidationError:
                     continue

@@ -130,3 +130,17 @@ def test_calibrated_scans_are_closer_to_the_real_cone_than_the_default(real_trai
     after = ss.stat_distance(real_train, ss.scan_stats(KINECT, level=KINECT_LEVEL, seeds=(0,)))
     assert after < 0.5 * before
     assert real_train["correlogram"][0] > 0.9  # the measured error is correlated
+
+
+def test_virtual_scans_passes_the_sensor_through_and_keeps_its_default():
+    pytest.importorskip("trimesh")
+    from meshlab_rnn.depth_scan import KINECT, virtual_scan, virtual_scans
+
+    V, F = icosphere(3)
+    plain = virtual_scans([(V, F)], levels=(0.3,), target_faces=1500)
+    again = virtual_scans([(V, F)], levels=(0.3,), target_faces=1500, sensor=None)
+    kin = virtual_scans([(V, F)], levels=(0.3,), target_faces=1500, sensor=KINECT)
+    np.testing.assert_array_equal(plain[0][0], again[0][0])
+    s = int(np.random.SeedSequence([0, 0, 0]).generate_state(1)[0])
+    np.testing.assert_array_equal(kin[0][0], virtual_scan(V, F, seed=s, level=0.3, target_faces=1500, **KINECT)[0])
+    assert not np.array_equal(kin[0][0], plain[0][0])
