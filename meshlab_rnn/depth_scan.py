@@ -31,7 +31,28 @@ import numpy as np
 from .shapes import _rotation
 from .validation import MeshValidationError, check_int, check_mesh, check_nonnegative
 
-__all__ = ["virtual_scan", "virtual_scans"]
+__all__ = ["KINECT", "KINECT_LEVEL", "virtual_scan", "virtual_scans"]
+
+#: Sensor parameters fitted on the real Kinect cone (``scans/cone_kinect``, its training region
+#: only: faces with centroid x below the 60th percentile), for ``virtual_scan(V, F, seed=s,
+#: level=lv, **KINECT)``. Fitted by ``benchmarks/sensor_stats.py``'s coordinate-wise grid search
+#: (two passes over correlation_length, correlated_share, bias, incidence_exponent and
+#: depth_exponent; quantisation off: the real cone's depth has no disparity steps, its discrete
+#: levels are a 1.5625 mm voxel lattice of the fused surface) over side views of a generated cone
+#: at ~37k faces, minimising ``sensor_stats.stat_distance`` to the real statistics: 4.38 with the
+#: default sensor, 0.056 with these (docs/sensor.md). Flying pixels and jitter keep their defaults
+#: (not fitted). Randomise around it (e.g. correlation_length 0 to ~30 px) for training.
+KINECT = {
+    "correlation_length": 12.0,
+    "correlated_share": 0.9,
+    "bias": 0.0,
+    "incidence_exponent": 1.5,
+    "depth_exponent": 2.0,
+    "quantization": 0.0,
+}
+#: The ``level`` at which :data:`KINECT` scans match the real cone's error RMS (0.98 mean edge
+#: along the normal on the training region).
+KINECT_LEVEL = 0.79
 
 
 def _intersector(V, F):
@@ -69,7 +90,10 @@ def _smooth_field(rng, h, w, n_modes=6):
 
 
 def virtual_scan(V, F, *, seed, level: float = 1.0, target_faces: int = 8000, fov: float = 40.0,
-                 max_incidence: float = 80.0, return_depth: bool = False):
+                 max_incidence: float = 80.0, return_depth: bool = False, correlation_length: float = 0.0,
+                 correlated_share: float = 0.0, depth_exponent: float = 2.0, incidence_exponent: float = 0.5,
+                 bias: float = 0.4, quantization: float = 0.5, flying_pixels: float = 0.5,
+                 lateral_jitter: float = 0.15):
     """One virtual depth scan of a clean mesh: ``(V_noisy, V_clean, F_scan)``.
 
     Parameters
@@ -80,14 +104,40 @@ def virtual_scan(V, F, *, seed, level: float = 1.0, target_faces: int = 8000, fo
     seed : int
         Seed (>= 0) of the viewpoint and the noise.
     level : float
-        Axial noise std at the mean depth, as a multiple of the scan's mean edge length
-        (0 gives the exact hits, quantised and flying pixels off).
+        Axial noise std at the mean depth and head-on incidence, as a multiple of the scan's mean
+        edge length (0 gives the exact hits, quantised and flying pixels off). The bias field and
+        quantisation add to it with the defaults. The real Kinect cone corresponds to
+        :data:`KINECT_LEVEL` = 0.79 with ``**KINECT`` (its RMS error along the normal is 0.98 mean
+        edge, larger than the level because the error grows at grazing incidence).
     target_faces : int
         Approximate triangle count of the scan (sets the image resolution).
     fov : float
         Horizontal field of view in degrees.
     max_incidence : float
         Faces seen at a steeper angle than this (degrees) are dropped, as a sensor loses them.
+    return_depth : bool
+        Also return the clean depth image, shape (h, w) (NaN where a ray misses).
+    correlation_length : float
+        Keyword-only sensor parameters follow; their defaults reproduce the scanner of issue 16
+        bit for bit, and :data:`KINECT` holds the values fitted on a real Kinect scan.
+        ``correlation_length`` is the std (in pixels; one pixel is about 0.9 mean edge) of the
+        Gaussian filter that smooths the correlated part of the axial noise over the image.
+    correlated_share : float
+        Share (0..1) of the axial noise variance that is correlated (the rest is white per pixel);
+        0 = all white. Its random numbers come from a separate generator seeded by ``seed``.
+    depth_exponent : float
+        The axial std grows with ``(z / z_mean)^depth_exponent``.
+    incidence_exponent : float
+        The axial std grows with ``cos(incidence)^-incidence_exponent`` (incidence capped at 75 degrees).
+    bias : float
+        Amplitude of the low-frequency bias field, as a multiple of ``level`` x the mean edge.
+    quantization : float
+        Depth quantisation step at the mean depth, as a multiple of ``level`` x the mean edge
+        (steps grow with ``z^2``); 0 = off.
+    flying_pixels : float
+        Probability (0..1) that a sample beside a silhouette is pulled towards the background.
+    lateral_jitter : float
+        Std of the lateral jitter of the sample positions, in pixels (times ``min(level, 1)``).
 
     Returns
     -------
@@ -108,6 +158,19 @@ def virtual_scan(V, F, *, seed, level: float = 1.0, target_faces: int = 8000, fo
     seed = check_int(seed, "seed", minimum=0)
     level = check_nonnegative(level, "level")
     target_faces = check_int(target_faces, "target_faces", minimum=200)
+    correlation_length = check_nonnegative(correlation_length, "correlation_length")
+    correlated_share = check_nonnegative(correlated_share, "correlated_share")
+    for name, val in (("depth_exponent", depth_exponent), ("incidence_exponent", incidence_exponent)):
+        if not np.isfinite(float(val)):
+            raise MeshValidationError(f"{name} must be finite, got {val!r}")
+    bias = check_nonnegative(bias, "bias")
+    quantization = check_nonnegative(quantization, "quantization")
+    flying_pixels = check_nonnegative(flying_pixels, "flying_pixels")
+    lateral_jitter = check_nonnegative(lateral_jitter, "lateral_jitter")
+    if correlated_share > 1 or flying_pixels > 1:
+        raise MeshValidationError("correlated_share and flying_pixels must lie in [0, 1]")
+    if correlated_share > 0 and correlation_length <= 0:
+        raise MeshValidationError("a correlated share needs a positive correlation_length")
     rng = np.random.default_rng(seed)
     caster = _intersector(V, F)
     lo, hi = V.min(axis=0), V.max(axis=0)
@@ -179,22 +242,35 @@ def virtual_scan(V, F, *, seed, level: float = 1.0, target_faces: int = 8000, fo
     zv_mean = float(np.mean(zv))
     used = np.unique(Fs)
     edge = np.linalg.norm(Vc[Fs[:, [1, 2, 0]]] - Vc[Fs], axis=2).mean()
-    sigma = level * edge * (zv / zv_mean) ** 2 / np.sqrt(cv)
-    z_noisy = zv + sigma * rng.standard_normal(zv.shape)
-    bias = _smooth_field(rng, h, w)[ok]
-    z_noisy += 0.4 * level * edge * bias
+    # (the default branches below keep the arithmetic of issue 16's scanner exactly)
+    grow = (zv / zv_mean) ** 2 if depth_exponent == 2.0 else (zv / zv_mean) ** float(depth_exponent)
+    slant = np.sqrt(cv) if incidence_exponent == 0.5 else cv ** float(incidence_exponent)
+    sigma = level * edge * grow / slant
+    white = rng.standard_normal(zv.shape)
+    if correlated_share > 0:
+        from scipy.ndimage import gaussian_filter
+
+        # a separate generator: the main stream (and so every default scan) is unchanged
+        field = gaussian_filter(np.random.default_rng([seed, 23]).standard_normal((h, w)), correlation_length,
+                                mode="reflect")
+        field = field[ok] / (field.std() + 1e-300)
+        white = np.sqrt(1.0 - correlated_share) * white + np.sqrt(correlated_share) * field
+    z_noisy = zv + sigma * white
+    bias_field = _smooth_field(rng, h, w)[ok]
+    z_noisy += bias * level * edge * bias_field
     if level > 0:
-        q = 0.5 * level * edge * (zv / zv_mean) ** 2  # disparity quantisation: steps grow with z^2
-        z_noisy = np.round(z_noisy / q) * q
+        if quantization > 0:
+            q = quantization * level * edge * (zv / zv_mean) ** 2  # disparity quantisation: steps grow with z^2
+            z_noisy = np.round(z_noisy / q) * q
         # flying pixels: samples beside a silhouette pulled towards the background
         sil = np.zeros((h, w), bool)
         for ax in (0, 1):
             for sh in (1, -1):
                 nb = np.roll(np.where(ok, z, np.inf), sh, axis=ax)
                 sil |= ok & (nb > z + jump)
-        sil_v = sil[ok] & (rng.random(zv.shape) < 0.5)
+        sil_v = sil[ok] & (rng.random(zv.shape) < flying_pixels)
         z_noisy[sil_v] += rng.uniform(0.5, 3.0, int(sil_v.sum())) * level * edge
-    jit = 0.15 * min(level, 1.0) * rng.standard_normal((zv.size, 2))
+    jit = lateral_jitter * min(level, 1.0) * rng.standard_normal((zv.size, 2))
     Dj = Dv + (jit[:, :1] * right + jit[:, 1:] * up) * 2 * half / w
     Dj /= np.linalg.norm(Dj, axis=1, keepdims=True)
     Vn = cam + Dj * (z_noisy / (Dj @ fwd))[:, None]
@@ -205,8 +281,11 @@ def virtual_scan(V, F, *, seed, level: float = 1.0, target_faces: int = 8000, fo
     return out + (z,) if return_depth else out
 
 
-def virtual_scans(meshes, *, levels=(0.5,), seed: int = 0, target_faces: int = 8000) -> list:
+def virtual_scans(meshes, *, levels=(0.5,), seed: int = 0, target_faces: int = 8000, sensor=None) -> list:
     """One scan per mesh and level, each from its own random viewpoint: ``[(V_noisy, V_clean, F)]``.
+
+    ``sensor`` is a dict of :func:`virtual_scan`'s sensor keywords (e.g. :data:`KINECT`), passed
+    through; None keeps the default sensor.
 
     Raises
     ------
@@ -220,7 +299,8 @@ def virtual_scans(meshes, *, levels=(0.5,), seed: int = 0, target_faces: int = 8
             s = int(np.random.SeedSequence([seed, i, j]).generate_state(1)[0])
             for attempt in range(8):
                 try:
-                    out.append(virtual_scan(V, F, seed=s + attempt, level=lv, target_faces=target_faces))
+                    out.append(virtual_scan(V, F, seed=s + attempt, level=lv, target_faces=target_faces,
+                                            **(sensor or {})))
                     break
                 except MeshValidationError:
                     continue
