@@ -42,8 +42,11 @@ ORGANIC_INFER='{"vertex_update": "solve", "fidelity": 0.01, "light_below": 22.0,
 CAD_INFER='{"vertex_update": "solve", "fidelity": 0.01}'
 # scan noise: one stage, no light-noise stop (chosen on scan-noise validation, docs/ablation.md A.6)
 # issue 16: the CAD specialist also learns from 16 kernel-made mechanical parts, both from virtual depth scans
-ORGANIC_DATA="--scans"
-CAD_DATA="--mechanical 16 --scans"
+# issue 23: both also learn spatially correlated noise (copies at 0.5 and 1.0 with a correlation length
+# drawn per copy) and virtual scans through randomised sensors around the one calibrated on the real
+# Kinect cone; the CAD specialist also the cone's specialists' region (benchmarks/real_scans.py)
+ORGANIC_DATA="--scans --sensor kinect --correlated-levels 0.5 1.0"
+CAD_DATA="--mechanical 16 --scans --sensor kinect --correlated-levels 0.5 1.0 --cone"
 SCAN_ORGANIC_INFER='{"vertex_update": "solve", "fidelity": 0.01, "active_stages": 1}'
 
 build() {  # name noise router_levels organic_infer organic_data cad_data gate(yes|no) levels...
@@ -65,7 +68,7 @@ build() {  # name noise router_levels organic_infer organic_data cad_data gate(y
     ${router:+--router-levels $router} $cad_data
   if [[ $gate == yes ]]; then
     # the per-face gate between the two specialists, fitted on validation split v3's training part
-    python benchmarks/validate_v3.py fit-gate "$WORK/${name}_gate.npz" --model "$routed"
+    python benchmarks/validate_v3.py fit-gate "$WORK/${name}_gate.npz" --model "$routed" --part train4
     python benchmarks/validate_v3.py build "$MODELS/${name}.npz" --gate "$WORK/${name}_gate.npz" --model "$routed"
   fi
 }

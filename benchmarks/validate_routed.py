@@ -112,22 +112,46 @@ def mechanical_train(n=16):
     return mechanical_parts(n, seed=1000, target_faces=[3000, 6000, 12000]) if n else []
 
 
-def scan_train(kind, *, levels=(0.2, 0.4), mechanical=16):
-    """Virtual depth scans for a specialist: of organic training meshes and shapes, or of CAD shapes and parts."""
-    from meshlab_rnn.depth_scan import virtual_scans
+def scan_train(kind, *, levels=(0.2, 0.4), mechanical=16, sensor=None):
+    """Virtual depth scans for a specialist: of organic training meshes and shapes, or of CAD shapes and parts.
+
+    v3's sensor at ``levels``; ``sensor="kinect"`` adds as many scans through sensors drawn around
+    the one calibrated on the real cone (:func:`meshlab_rnn.depth_scan.random_sensor`, one per scan,
+    seed 33/34) at levels about the cone's (``KINECT_LEVEL`` 0.79): 0.5 and 0.9.
+    """
+    from meshlab_rnn.depth_scan import random_sensor, virtual_scan, virtual_scans
     from meshlab_rnn.routing import geometric_label
+    from meshlab_rnn.validation import MeshValidationError
 
     if kind == "organic":
         tr, _ = real_split()
         objs = [(V, F) for n, V, F in tr if n not in GATE_SCAN_OBJECTS and geometric_label(V, F) == "organic"]
         objs += organic_train()[:4]
-        return virtual_scans(objs, levels=levels, seed=31, target_faces=10000)
-    objs = cad_split()[0][:8] + mechanical_train(mechanical)[:8]
-    return virtual_scans(objs, levels=levels, seed=32, target_faces=10000)
+    else:
+        objs = cad_split()[0][:8] + mechanical_train(mechanical)[:8]
+    out = virtual_scans(objs, levels=levels, seed=31 if kind == "organic" else 32, target_faces=10000)
+    if sensor is None:
+        return out
+    dropped = 0
+    rng = np.random.default_rng(33 if kind == "organic" else 34)
+    for i, (V, F) in enumerate(objs):
+        for lv in (0.5, 0.9):
+            for attempt in range(8):
+                params = random_sensor(rng)
+                try:
+                    out.append(virtual_scan(V, F, seed=int(rng.integers(2**31)), level=lv, target_faces=10000, **params))
+                    break
+                except MeshValidationError:
+                    continue
+            else:
+                dropped += 1
+    if dropped:
+        print(f"scan_train({kind}): {dropped} scans dropped after 8 viewpoints each", file=sys.stderr, flush=True)
+    return out
 
 
 def training_part(groups, *, levels, noise="gaussian", organic_shapes=12, mechanical=0, scans=False,
-                  correlated_levels=(), cone=False) -> dict:
+                  correlated_levels=(), cone=False, sensor=None) -> dict:
     """Noisy/clean pairs of the training part: ``{"real": ..., "cad": ..., "organic": ...}`` for ``groups``.
 
     ``real`` (the training meshes) is always there; each group has its own noise seed. With
@@ -135,7 +159,8 @@ def training_part(groups, *, levels, noise="gaussian", organic_shapes=12, mechan
     also gets virtual depth scans of its kind of object (``"scan_cad"``, ``"scan_organic"``). With
     ``correlated_levels`` every group's meshes also get copies with spatially correlated noise at
     those levels (``"corr_real"``, ``"corr_cad"``, ``"corr_organic"``; issue 23), each copy with its
-    own correlation length; with ``cone`` the CAD group gets the specialists' region of the real
+    own correlation length; ``sensor="kinect"`` makes the scans through randomised calibrated sensors
+    (:func:`scan_train`); with ``cone`` the CAD group gets the specialists' region of the real
     Kinect cone (``"cone"``, ``benchmarks/real_scans.py``).
     """
     from meshlab_rnn.training import synthesize_pairs
@@ -154,7 +179,7 @@ def training_part(groups, *, levels, noise="gaussian", organic_shapes=12, mechan
         if correlated_levels:
             out["corr_cad"] = synthesize_pairs(shapes + parts, random_state=18, **ckw)
         if scans:
-            out["scan_cad"] = scan_train("cad", mechanical=mechanical or 16)
+            out["scan_cad"] = scan_train("cad", mechanical=mechanical or 16, sensor=sensor)
         if cone:
             from real_scans import cone as real_cone
 
@@ -165,7 +190,7 @@ def training_part(groups, *, levels, noise="gaussian", organic_shapes=12, mechan
         if correlated_levels and org:
             out["corr_organic"] = synthesize_pairs(org, random_state=19, **ckw)
         if scans:
-            out["scan_organic"] = scan_train("organic")
+            out["scan_organic"] = scan_train("organic", sensor=sensor)
     return out
 
 
@@ -203,7 +228,7 @@ def cmd_train(args):
     groups = {"cad": ("cad",), "organic": ("organic",), "mixed": ("cad", "organic")}[args.kind]
     part = training_part(groups, levels=args.levels, noise=args.noise, organic_shapes=args.organic_shapes,
                          mechanical=args.mechanical, scans=args.scans, correlated_levels=args.correlated_levels,
-                         cone=args.cone)
+                         cone=args.cone, sensor=args.sensor)
     real = part["real"] + part.get("corr_real", [])
     pairs = _real_for(args.kind, real) + [p for k in CAD_KEYS + ORGANIC_KEYS for p in part.get(k, [])]
     t = time.perf_counter()
@@ -345,7 +370,7 @@ def cmd_build(args):
     # CAD part to the organic specialist (measured on validation meshes at 0.8-1.0).
     part = training_part(("cad", "organic"), levels=args.router_levels or args.levels, noise=args.noise,
                          organic_shapes=args.organic_shapes, mechanical=args.mechanical, scans=args.scans,
-                         correlated_levels=args.correlated_levels, cone=args.cone)
+                         correlated_levels=args.correlated_levels, cone=args.cone, sensor=args.sensor)
     router, record = fit_router(_labelled(part))
     model = RoutedDenoiser(experts=experts, router=router)
     model.router_record_ = record
@@ -363,7 +388,7 @@ def cmd_build(args):
             "organic_shapes": {"n": args.organic_shapes, "seed": 500, "faces": [8000, 20000, 50000]},
             "cad_shapes": {"n": 24, "seed": 1234, "faces": 6000, "first": 24},
             "mechanical_parts": {"n": args.mechanical, "seed": 1000, "faces": [3000, 6000, 12000]},
-            "virtual_scans": bool(args.scans),
+            "virtual_scans": (args.sensor or "v3") if args.scans else False,
             "correlated_noise": {"levels": list(args.correlated_levels), "lengths_edges": list(CORRELATION_LENGTHS),
                                  "white_shares": list(WHITE_SHARES)} if args.correlated_levels else None,
             "real_scans": ["cone_kinect (specialists' region, benchmarks/real_scans.py)"] if args.cone else [],
@@ -423,6 +448,8 @@ def main(argv=None):
     p.add_argument("--correlated-levels", type=float, nargs="*", default=[],
                    help="also copies with spatially correlated noise at these levels (issue 23)")
     p.add_argument("--cone", action="store_true", help="the real Kinect cone's specialists' region (CAD group)")
+    p.add_argument("--sensor", default=None, choices=("kinect",),
+                   help="with --scans: randomised sensors around the one calibrated on the real cone (issue 23)")
     p.set_defaults(fn=cmd_train)
     p = sub.add_parser("build")
     p.add_argument("out")
@@ -440,6 +467,8 @@ def main(argv=None):
     p.add_argument("--correlated-levels", type=float, nargs="*", default=[],
                    help="also copies with spatially correlated noise at these levels (issue 23)")
     p.add_argument("--cone", action="store_true", help="the real Kinect cone's specialists' region (CAD group)")
+    p.add_argument("--sensor", default=None, choices=("kinect",),
+                   help="with --scans: randomised sensors around the one calibrated on the real cone (issue 23)")
     p.set_defaults(fn=cmd_build)
     p = sub.add_parser("score")
     p.add_argument("model")

@@ -34,7 +34,14 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 CACHE = HERE.parent / "build" / "v3"
-GROUPS = ("poly", "curved", "organic", "scan", "mixed", "lowpoly")
+GROUPS = ("poly", "curved", "organic", "scan", "mixed", "lowpoly", "real", "calibrated", "correlated")
+#: Validation v4 (issue 23): v3's six groups and three of real depth-camera error. ``real``: the
+#: held-out region of the real Kinect cone (benchmarks/real_scans.py); ``calibrated``: virtual scans
+#: through the sensor calibrated on the cone's training region (``depth_scan.KINECT``) of objects not
+#: trained on; ``correlated``: CAD, organic and mixed objects not trained on, Gaussian noise along the
+#: normals at RMS 0.4 mean edges with correlation lengths of 0, 2, 4, 8 and 16 edges.
+V4_GROUPS = ("real", "calibrated", "correlated")
+CORRELATED_LENGTHS = (0.0, 2.0, 4.0, 8.0, 16.0)
 
 
 def _gauss(V, F, level, seed):
@@ -47,8 +54,18 @@ def _cases(part: str):
     """Yield ``(name, thunk)``; the thunk makes ``(V_noisy, V_clean, F)``.
 
     ``part`` is ``"train"``, ``"val"``, or ``"val+K"``: the validation meshes with the K-th other
-    set of noise seeds (for the seed spread of a decision).
+    set of noise seeds (for the seed spread of a decision); ``"train4"`` and ``"val4"`` (``"val4+K"``)
+    are v4's: v3's part and the cases of :func:`_v4_cases`; ``"pyramid"`` is issue 23's square-pyramid
+    check (:func:`_pyramid_case`), never a group.
     """
+    if part == "pyramid":
+        yield "check:pyramid", _pyramid_case
+        return
+    if part.startswith(("train4", "val4")):
+        base = part.replace("4", "", 1)
+        yield from _cases(base)
+        yield from _v4_cases(base)
+        return
     part, _, k = part.partition("+")
     offset = 1000 * int(k or 0)
     from meshlab_rnn import cad_parts as cp
@@ -98,6 +115,93 @@ def _cases(part: str):
         low = (sh.cad_shapes(3, seed=301, target_faces=1500) + cp.mechanical_parts(4, seed=302, target_faces=[1500, 3000])
                + sh.organic_shapes(3, seed=303, target_faces=[1500, 3000]))
         yield from gauss_cases("lowpoly", low, (0.1, 0.3), 26)
+
+
+def _corr(V, F, level, length, seed):
+    from meshlab_rnn.noise import gaussian_noise
+
+    return gaussian_noise(V, F, level=level, seed=np.random.default_rng(seed), correlation_length=length)
+
+
+def _v4_cases(part: str):
+    """v4's cases of ``part`` (``"train"``, ``"val"`` or ``"val+K"``): ``(name, thunk)`` as :func:`_cases`.
+
+    Validation objects are v3's held-out ones; the gate's training part takes its objects from v3's
+    training part, its real scan from the cone's gate region, and draws the correlation length per
+    mesh (log-uniform over the training range) instead of the fixed grid.
+    """
+    part, _, k = part.partition("+")
+    offset = 1000 * int(k or 0)
+    from meshlab_rnn import cad_parts as cp
+    from meshlab_rnn import shapes as sh
+    from meshlab_rnn.depth_scan import KINECT, virtual_scan
+    from meshlab_rnn.training import CORRELATION_LENGTHS
+    from real_scans import cone
+    from validate_routed import VAL_OBJECTS, cad_split, organic_val, real_split
+
+    val = part == "val"
+    yield "real:cone", (lambda: cone("val" if val else "gate"))
+    if val:
+        real = {n: (V, F) for n, V, F in real_split()[1]}
+        poly, curved = cad_split()[1], cp.mechanical_parts(8, seed=2024, target_faces=[5000, 9000])
+        organic = [real[n] for n in VAL_OBJECTS] + organic_val()
+        mixed = cp.mixed_objects(6, seed=2025, target_faces=[6000, 12000])
+        scan_objs = [real["homer"], real["cheburashka"], curved[0], curved[3], organic[4], organic[5], poly[0], poly[2]]
+        corr_objs = [poly[1], poly[3], poly[5], curved[2], curved[5], organic[0], organic[2], organic[6], mixed[1], mixed[4]]
+        seed0 = 40
+    else:
+        real = {n: (V, F) for n, V, F in real_split()[0]}
+        poly, curved = sh.cad_shapes(8, seed=4321, target_faces=6000), cp.mechanical_parts(16, seed=100, target_faces=[3000, 6000, 12000])
+        organic = sh.organic_shapes(6, seed=600, target_faces=[8000, 20000])
+        mixed = cp.mixed_objects(6, seed=300, target_faces=[6000, 12000])
+        scan_objs = [real["cow"], real["spot"], curved[1], curved[4], organic[2], organic[3], poly[0], poly[5]]
+        corr_objs = [poly[2], poly[3], poly[6], curved[3], curved[6], curved[8], organic[4], organic[5], real["spot"],
+                     mixed[0], mixed[2], mixed[5]]
+        seed0 = 50
+    for i, (V, F) in enumerate(scan_objs):
+        for j, lv in enumerate((0.6, 1.0)):
+            s = seed0 * 1000 + 10 * i + j + 7 * offset
+            yield f"calibrated:{i}@{lv}", (lambda V=V, F=F, lv=lv, s=s: virtual_scan(V, F, seed=s, level=lv, target_faces=10000, **KINECT))
+    for i, (V, F) in enumerate(corr_objs):
+        if val:
+            for j, L in enumerate(CORRELATED_LENGTHS):
+                yield f"correlated:{i}@L{L:g}", (lambda V=V, F=F, L=L, s=[seed0 + 1 + offset, i, j]: (_corr(V, F, 0.4, L, s), V, F))
+        else:
+            for j in range(3):
+                rng = np.random.default_rng([seed0 + 1, i, j])
+                L = 0.0 if j == 0 else float(np.exp(rng.uniform(*np.log(CORRELATION_LENGTHS))))
+                lv = float(rng.uniform(0.2, 0.8))
+                yield f"correlated:{i}@L{L:.1f}", (lambda V=V, F=F, L=L, lv=lv, s=[seed0 + 2, i, j]: (_corr(V, F, lv, L, s), V, F))
+
+
+def _pyramid_case():
+    """Issue 23's experiment, reproduced without bench data: a virtual scan of a square pyramid
+    (remeshed, about 11k faces) at level 0.4, its error smoothed twice over the scan
+    (``e <- (A e + e) / (deg + 1)``) and rescaled to its RMS before smoothing."""
+    import scipy.sparse as sp
+
+    from meshlab_rnn.depth_scan import virtual_scan
+    from meshlab_rnn.shapes import _m3d, _normalise, _remesh, _target_length
+
+    m3d = _m3d()
+    man = m3d.Manifold.cylinder(0.6, 0.5, 0.0, 4, True)
+    length = _target_length(float(man.surface_area()), 11000)
+    mesh = man.refine_to_length(length).to_mesh()
+    V, F = _remesh(np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3], np.asarray(mesh.tri_verts, dtype=np.int64),
+                   length, 11000)
+    V = _normalise(V)
+    Vn, Vc, Fs = virtual_scan(V, F, seed=3, level=0.4, target_faces=11000)
+    e = Vn - Vc
+    n = Vc.shape[0]
+    E = np.concatenate([Fs[:, [0, 1]], Fs[:, [1, 2]], Fs[:, [2, 0]]])
+    A = sp.coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(n, n)).tocsr()
+    A = ((A + A.T) > 0).astype(np.float64)
+    deg = np.asarray(A.sum(axis=1)).ravel()
+    rms = np.sqrt(np.mean(np.sum(e * e, axis=1)))
+    for _ in range(2):
+        e = (A @ e + e) / (deg + 1.0)[:, None]
+    e *= rms / np.sqrt(np.mean(np.sum(e * e, axis=1)))
+    return Vc + e, Vc, Fs
 
 
 def _scan(virtual_scan, V, F, seed, level, faces):
@@ -183,7 +287,7 @@ def cmd_fit_gate(args):
 
     t0 = time.perf_counter()
     meshes = []
-    for it in outputs(args.model, "train"):
+    for it in outputs(args.model, args.part):
         Vn, Vc, F = it["case"]
         ctx = MeshContext(F, Vn.shape[0])
         G, ok = _unit_face_normals(Vc, ctx.F)
@@ -229,6 +333,31 @@ def _taubin(Vn, F):
     return _smoother(name, params)(Vn, F)[0]
 
 
+#: The classical filters of the benchmark (meshlab_rnn.evaluation.build_methods), for "best classical".
+CLASSICAL = ("bnf", "gnf", "laplacian", "taubin", "two_step")
+
+
+def classical_scores(part: str, cases) -> dict:
+    """``{case: {method: MAE}}`` of every classical filter, cached in build/v3/ (they need no model)."""
+    from meshlab_rnn.evaluation import build_methods
+    from meshlab_rnn.metrics import mean_angular_error
+
+    path = CACHE / f"classical_{part}.json"
+    book = json.loads(path.read_text()) if path.exists() else {}
+    todo = [(n, c) for n, c in cases if n not in book]
+    if todo:
+        methods = build_methods(list(CLASSICAL))
+        for name, (Vn, Vc, F) in todo:
+            r = {}
+            for m in methods:
+                out = m.fn(Vn, F)
+                r[m.key] = mean_angular_error(out[0] if isinstance(out, tuple) else out, F, Vc)
+            book[name] = r
+            print("classical", name, {k: round(v, 2) for k, v in r.items()}, flush=True)
+        path.write_text(json.dumps(book, indent=0))
+    return book
+
+
 def cmd_score(args):
     from meshlab_rnn.geometry import MeshContext, _unit_face_normals
     from meshlab_rnn.metrics import mean_angular_error
@@ -238,6 +367,7 @@ def cmd_score(args):
     gate = _load_gate(args.gate)[0] if args.gate else model.gate
     rows = {}
     base = args.base or args.model
+    classical = classical_scores(args.part, load_cases(args.part)) if args.classical else {}
     for it in outputs(base, args.part):
         name, (Vn, Vc, F), out = it["name"], it["case"], it["out"]
         t = time.perf_counter()
@@ -256,7 +386,11 @@ def cmd_score(args):
                 r["share_cad"] = share
         r["routed"] = r["cad"] if it["proba"].get("cad", 0) >= 0.5 else r["organic"]
         r["mesh_oracle"] = min(r["organic"], r["cad"])
-        r["taubin"] = mean_angular_error(_taubin(Vn, F), F, Vc)
+        if name in classical:
+            r.update(classical[name])
+            r["best_classical"] = min(classical[name].values())
+        else:
+            r["taubin"] = mean_angular_error(_taubin(Vn, F), F, Vc)
         rows[name] = r
         print(name, {k: round(v, 2) if isinstance(v, float) else v for k, v in r.items()}, f"{time.perf_counter() - t:.1f}s", flush=True)
     Path(args.out).write_text(json.dumps(rows, indent=0))
@@ -282,7 +416,7 @@ def _record(args, means, checks, **extra):
 
 def summary(rows):
     """Print the group table; return ``(group means, checks)`` (every group of equal weight)."""
-    keys = ["noisy", "taubin", "organic", "cad", "routed", "mixture", "mesh_oracle", "face_oracle"]
+    keys = ["noisy", "taubin", "best_classical", "organic", "cad", "routed", "mixture", "mesh_oracle", "face_oracle"]
     keys = [k for k in keys if k in next(iter(rows.values()))]
     print("| group | n | " + " | ".join(keys) + " |")
     print("|---|---:|" + "---:|" * len(keys))
@@ -306,6 +440,10 @@ def summary(rows):
             "worse_than_noisy": sum(r["mixture"] > r["noisy"] for r in rows.values()),
             "largest_loss": worst[1]["mixture"] - worst[1]["mesh_oracle"], "largest_loss_case": worst[0],
         }
+        if "best_classical" in keys:
+            checks["not_below_best_classical"] = {
+                g: sum(r["mixture"] >= r["best_classical"] for n, r in rows.items() if n.split(":")[0] == g)
+                for g in means if g != "equal weight"}
         print(checks)
     return means, checks
 
@@ -328,6 +466,7 @@ def main(argv=None):
     p.add_argument("--model", default="default")
     p.add_argument("--hidden", type=int, default=16)
     p.add_argument("--rounds", type=int, default=4)
+    p.add_argument("--part", default="train", help="the gate's training part: train (v3) or train4 (v4)")
     p.set_defaults(fn=cmd_fit_gate)
     p = sub.add_parser("build")
     p.add_argument("out")
@@ -342,7 +481,11 @@ def main(argv=None):
     p.add_argument("--record", default=None, help="also write the group means and checks with the model's sha256 "
                                                   "(docs/validation_v3.json, quoted by the docs)")
     p.add_argument("--record-as", default="default", help="the entry of --record (default: default, the shipped model)")
-    p.add_argument("--part", default="val", help="val, or val+K for the K-th other set of noise seeds")
+    p.add_argument("--part", default="val", help="val, or val+K for the K-th other set of noise seeds; "
+                                                 "val4 (val4+K) for validation v4, pyramid for issue 23's check")
+    p.add_argument("--classical", action="store_true",
+                   help="score every classical filter too (BNF, GNF, Laplacian, Taubin, two-step; cached) and "
+                        "the best of them per mesh")
     p.set_defaults(fn=cmd_score)
     p = sub.add_parser("summary")
     p.add_argument("file")

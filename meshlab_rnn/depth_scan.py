@@ -31,7 +31,7 @@ import numpy as np
 from .shapes import _rotation
 from .validation import MeshValidationError, check_int, check_mesh, check_nonnegative
 
-__all__ = ["KINECT", "KINECT_LEVEL", "virtual_scan", "virtual_scans"]
+__all__ = ["KINECT", "KINECT_LEVEL", "random_sensor", "virtual_scan", "virtual_scans"]
 
 #: Sensor parameters fitted on the real Kinect cone (``scans/cone_kinect``, its training region
 #: only: faces with centroid x below the 60th percentile), for ``virtual_scan(V, F, seed=s,
@@ -279,6 +279,35 @@ def virtual_scan(V, F, *, seed, level: float = 1.0, target_faces: int = 8000, fo
     remap[used] = np.arange(used.size)
     out = (Vn[used], Vc[used], remap[Fs])
     return out + (z,) if return_depth else out
+
+
+def random_sensor(rng: np.random.Generator) -> dict:
+    """Sensor keywords of :func:`virtual_scan` drawn around :data:`KINECT` (domain randomisation).
+
+    The real cone's two regions disagree on the depth and incidence exponents and on the
+    correlation at 16 edges (``docs/sensor.md``), and other depth cameras differ more: a
+    model fitted to one measured sensor would be fitted to one scan. So the correlation length
+    is drawn log-uniform over 3-40 pixels (about 3-37 mean edges), its share of the variance
+    uniform over 0.5-0.95, the depth exponent over 0-3, the incidence exponent over 0-2, the
+    bias over 0-0.3, and half of the sensors quantise (a step of 0.1-0.5 level).
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    dict
+        Keywords for :func:`virtual_scan` (the keys of :data:`KINECT`).
+    """
+    return {
+        "correlation_length": float(np.exp(rng.uniform(np.log(3.0), np.log(40.0)))),
+        "correlated_share": float(rng.uniform(0.5, 0.95)),
+        "depth_exponent": float(rng.uniform(0.0, 3.0)),
+        "incidence_exponent": float(rng.uniform(0.0, 2.0)),
+        "bias": float(rng.uniform(0.0, 0.3)),
+        "quantization": float(rng.uniform(0.1, 0.5)) if rng.random() < 0.5 else 0.0,
+    }
 
 
 def virtual_scans(meshes, *, levels=(0.5,), seed: int = 0, target_faces: int = 8000, sensor=None) -> list:
