@@ -168,7 +168,7 @@ def markdown(results: list[dict], speed: dict | None, meta: dict) -> str:
         "vertex 1-ring neighbourhood, 20 normal iterations, then 10 vertex iterations (Eq 13)."
     )
     L.append(
-        "- **GNF**: guided mesh normal filtering (Zhang et al. 2015, `meshlab_rnn.guided`) with the defaults "
+        "- **GNF**: guided mesh normal filtering (Zhang et al. 2015, `meshlab_rnn.gnf`) with the defaults "
         "of the authors' GuidedDenoising program: each face's guidance is the area-weighted mean normal of "
         "the most consistent vertex-1-ring patch containing it; joint bilateral filter over the faces within "
         "radius 2, sigma_s = 1 (of the current mesh), sigma_r = 0.35; 20 passes, each followed by 10 vertex "

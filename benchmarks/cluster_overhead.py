@@ -41,7 +41,7 @@ from meshlab_rnn.batch import run_batch  # noqa: E402
 from meshlab_rnn.evaluation import machine_description  # noqa: E402
 from meshlab_rnn.io import save_mesh  # noqa: E402
 from meshlab_rnn.noise import gaussian_noise  # noqa: E402
-from meshlab_rnn.shapes import icosphere  # noqa: E402
+from meshlab_rnn.synth.shapes import icosphere  # noqa: E402
 
 
 def _digest(folder: Path) -> dict:

@@ -33,7 +33,7 @@ def main() -> None:
     from meshlab_rnn.cli import main as cli
     from meshlab_rnn.io import save_mesh
     from meshlab_rnn.noise import gaussian_noise
-    from meshlab_rnn.shapes import box
+    from meshlab_rnn.synth.shapes import box
 
     V, F = box((1.0, 0.7, 0.5), target_faces=args.faces)
     d = Path(tempfile.mkdtemp(prefix="mrnn-eval-speed-"))

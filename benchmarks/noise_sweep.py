@@ -25,7 +25,7 @@ from meshlab_rnn.io import load_mesh
 from meshlab_rnn.metrics import mean_angular_error
 from meshlab_rnn.models import load_model
 from meshlab_rnn.noise import gaussian_noise
-from meshlab_rnn.shapes import cad_shapes
+from meshlab_rnn.synth.shapes import cad_shapes
 
 LEVELS = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
 

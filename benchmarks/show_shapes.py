@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from meshlab_rnn.shapes import SHAPE_KINDS, cad_shape, is_closed_oriented, organic_shape, sharp_edge_fraction
+from meshlab_rnn.synth.shapes import SHAPE_KINDS, cad_shape, is_closed_oriented, organic_shape, sharp_edge_fraction
 
 
 def render(shapes, path: str) -> None:

@@ -298,7 +298,7 @@ def fixed_cost(repeats: int, *, model: str | None, compare: str | None = None, m
         ``other_runs_s`` and ``identical`` (apply rows: the two outputs are byte-identical).
     """
     from meshlab_rnn.io import save_mesh
-    from meshlab_rnn.shapes import icosphere
+    from meshlab_rnn.synth.shapes import icosphere
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

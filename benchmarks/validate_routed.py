@@ -52,20 +52,20 @@ def real_split():
 
 
 def cad_split(n_train=24, n_val=6, faces=6000):
-    from meshlab_rnn.shapes import cad_shapes
+    from meshlab_rnn.synth.shapes import cad_shapes
 
     cad = cad_shapes(n_train + n_val, seed=1234, target_faces=faces)
     return cad[:n_train], cad[n_train:]
 
 
 def organic_train(n=12):
-    from meshlab_rnn.shapes import organic_shapes
+    from meshlab_rnn.synth.shapes import organic_shapes
 
     return organic_shapes(n, seed=500, target_faces=[8000, 20000, 50000]) if n else []
 
 
 def organic_val(n=4):
-    from meshlab_rnn.shapes import organic_shapes
+    from meshlab_rnn.synth.shapes import organic_shapes
 
     return organic_shapes(n, seed=900, target_faces=[20000, 60000]) if n else []
 
@@ -106,14 +106,14 @@ GATE_SCAN_OBJECTS = ("cow", "spot", "twelve")
 
 def mechanical_train(n=16):
     """Mechanical parts from the CAD kernel for the CAD specialist (seed 1000; validation uses 2024)."""
-    from meshlab_rnn.cad_parts import mechanical_parts
+    from meshlab_rnn.synth.cad_parts import mechanical_parts
 
     return mechanical_parts(n, seed=1000, target_faces=[3000, 6000, 12000]) if n else []
 
 
 def scan_train(kind, *, levels=(0.2, 0.4), mechanical=16):
     """Virtual depth scans for a specialist: of organic training meshes and shapes, or of CAD shapes and parts."""
-    from meshlab_rnn.depth_scan import virtual_scans
+    from meshlab_rnn.synth.depth_scan import virtual_scans
     from meshlab_rnn.routing import geometric_label
 
     if kind == "organic":

@@ -51,9 +51,9 @@ def _cases(part: str):
     """
     part, _, k = part.partition("+")
     offset = 1000 * int(k or 0)
-    from meshlab_rnn import cad_parts as cp
-    from meshlab_rnn import shapes as sh
-    from meshlab_rnn.depth_scan import virtual_scan
+    from meshlab_rnn.synth import cad_parts as cp
+    from meshlab_rnn.synth import shapes as sh
+    from meshlab_rnn.synth.depth_scan import virtual_scan
     from validate_routed import VAL_OBJECTS, cad_split, organic_val, real_split
 
     def gauss_cases(group, objs, levels, seed):

@@ -10,10 +10,15 @@ Modules: :mod:`.geometry` (normals, areas, cached topology), :mod:`.normal_filte
 """
 
 import logging
+import os as _os
 
 __version__ = "0.1.0"
 
 logging.getLogger(__name__).addHandler(logging.NullHandler())
+
+# The moved modules' old names (``meshlab_rnn.shapes``, ``.cad_parts``, ``.depth_scan``,
+# ``.guided``) resolve to deprecation shims in ``_moved/`` for one release; see its docstring.
+__path__.append(_os.path.join(__path__[0], "_moved"))  # noqa: F821 - the package's own __path__
 
 __all__ = ["__version__", "MeshValidationError", "NotFittedError"]
 

@@ -4,7 +4,7 @@ These are the toolkit's baselines:
 
 - **BNF**: bilateral normal filtering (Zheng et al. 2011, paper Eq 3).
 - **GNF**: guided mesh normal filtering (Zhang et al. 2015), the paper's GNF
-  column; see :mod:`meshlab_rnn.guided`. Defaults are those of the authors'
+  column; see :mod:`meshlab_rnn.gnf`. Defaults are those of the authors'
   GuidedDenoising program.
 - **GJF**: the guided joint filter of the paper's Eq 4-5, whose guidance is the
   plain spatially weighted mean normal; it builds the stage-1 descriptor.
@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from .geometry import MeshContext
-from .guided import denoise_guided_mesh
+from .gnf import denoise_guided_mesh
 from .normal_filters import bilateral_normals, guided_normals
 from .vertex_update import update_vertices
 
@@ -117,7 +117,7 @@ def denoise_gnf(
     Each of the ``normal_iterations`` passes takes every face's guidance from
     its most consistent vertex-1-ring patch, applies the joint bilateral filter
     and then ``vertex_iterations`` of Eq 13 (see
-    :func:`meshlab_rnn.guided.denoise_guided_mesh`, which has further options).
+    :func:`meshlab_rnn.gnf.denoise_guided_mesh`, which has further options).
 
     Parameters
     ----------

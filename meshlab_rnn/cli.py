@@ -739,7 +739,7 @@ def _demo_mesh(path):
         bone = None
     if bone is not None and bone.is_file():
         return load_arrays(bone), f"PyMeshLab's sample {bone.name}"
-    from .shapes import box
+    from .synth.primitives import box
 
     return box((1.0, 0.6, 0.4), target_faces=3000), "a generated box"
 

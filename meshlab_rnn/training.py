@@ -3,7 +3,7 @@
 Training pairs are synthesised from clean meshes: each clean mesh gets noisy
 copies at several noise levels and seeds (Gaussian along vertex normals, the
 benchmark's noise, by default; or Kinect-like scan noise), optionally joined
-by procedural CAD-like shapes with sharp edges (:mod:`meshlab_rnn.shapes`).
+by procedural CAD-like shapes with sharp edges (:mod:`meshlab_rnn.synth.shapes`).
 Real scans with ground truth come as paired folders of clean and noisy meshes
 with the same relative paths.
 """
@@ -207,7 +207,7 @@ def train_from_folder(
     procedural_faces : int
         Approximate face count of each procedural shape.
     organic : int
-        Number of procedural organic shapes to add (:func:`meshlab_rnn.shapes.organic_shapes`).
+        Number of procedural organic shapes to add (:func:`meshlab_rnn.synth.shapes.organic_shapes`).
     organic_faces : int or sequence of int
         Face counts of the organic shapes (cycled).
     routed : bool
@@ -269,14 +269,14 @@ def train_from_folder(
         pairs = synthesize_pairs(meshes + extra, levels=levels, seeds=seeds, noise=noise, random_state=random_state)
     cad_pairs, organic_pairs = [], []
     if procedural:
-        from .shapes import cad_shapes
+        from .synth.shapes import cad_shapes
 
         shapes = cad_shapes(procedural, seed=random_state, target_faces=procedural_faces)
         cad_pairs = synthesize_pairs(shapes, levels=levels, seeds=seeds, noise=noise, random_state=random_state + 1)
         data.append({"procedural_shapes": procedural, "faces_each": procedural_faces, "seed": random_state})
     organic = check_int(organic, "organic")
     if organic:
-        from .shapes import organic_shapes
+        from .synth.shapes import organic_shapes
 
         faces = [organic_faces] if np.isscalar(organic_faces) else list(organic_faces)
         shapes = organic_shapes(organic, seed=random_state + 500, target_faces=faces)

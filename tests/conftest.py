@@ -7,13 +7,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshlab_rnn import shapes
+from meshlab_rnn.synth import shapes
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 
 
 def icosphere(subdivisions: int = 2, radius: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`meshlab_rnn.shapes.icosphere` scaled to ``radius``; outward-facing triangles.
+    """:func:`meshlab_rnn.synth.shapes.icosphere` scaled to ``radius``; outward-facing triangles.
 
     Returns ``V (10*4**s + 2, 3)``, ``F (20*4**s, 3)``.
     """

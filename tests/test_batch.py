@@ -15,7 +15,7 @@ from meshlab_rnn.batch import find_inputs, process_file, run_batch, write_report
 from meshlab_rnn.cli import main
 from meshlab_rnn.io import load_mesh, save_mesh
 from meshlab_rnn.noise import gaussian_noise
-from meshlab_rnn.shapes import icosphere
+from meshlab_rnn.synth.shapes import icosphere
 
 
 @pytest.fixture(scope="module")

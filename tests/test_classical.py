@@ -8,7 +8,7 @@ import pytest
 from meshlab_rnn import MeshValidationError
 from meshlab_rnn.classical import denoise_bnf, denoise_gjf, denoise_gnf
 from meshlab_rnn.geometry import MeshContext, face_areas, face_centroids, face_normals
-from meshlab_rnn.guided import denoise_guided_mesh, guided_mesh_normals, patch_guidance_normals
+from meshlab_rnn.gnf import denoise_guided_mesh, guided_mesh_normals, patch_guidance_normals
 from meshlab_rnn.metrics import mean_angular_error
 from meshlab_rnn.noise import gaussian_noise
 from meshlab_rnn.normal_filters import FilterBank

@@ -16,7 +16,7 @@ from model_fixtures import tiny_cascade, tiny_model_path  # noqa: F401
 from meshlab_rnn.cli import build_parser, main
 from meshlab_rnn.io import load_mesh, save_mesh
 from meshlab_rnn.noise import gaussian_noise
-from meshlab_rnn.shapes import icosphere
+from meshlab_rnn.synth.shapes import icosphere
 
 SUBCOMMANDS = ["demo", "apply", "batch", "noise", "train", "evaluate", "info", "benchmark"]
 

@@ -25,7 +25,7 @@ from meshlab_rnn.batch import run_batch
 from meshlab_rnn.cli import main
 from meshlab_rnn.io import load_mesh, save_mesh
 from meshlab_rnn.noise import gaussian_noise
-from meshlab_rnn.shapes import icosphere
+from meshlab_rnn.synth.shapes import icosphere
 
 N_FILES = 6
 BROKEN = b"ply\nformat ascii 1.0\nelement vertex 3\nend_header\n1 2\n"

@@ -49,7 +49,7 @@ def _kernel_caches(folder: Path) -> list[str]:
 def mesh_30k(tmp_path_factory):
     from meshlab_rnn.io import save_mesh
     from meshlab_rnn.noise import gaussian_noise
-    from meshlab_rnn.shapes import box
+    from meshlab_rnn.synth.shapes import box
 
     V, F = box((1.0, 1.0, 1.0), target_faces=30000)
     assert F.shape[0] >= 22000  # large enough for the compiled filters

@@ -12,7 +12,7 @@ from meshlab_rnn import meshset_filters as mf
 from meshlab_rnn.geometry import face_normals
 from meshlab_rnn.metrics import angular_errors, mean_angular_error, vertex_hausdorff
 from meshlab_rnn.noise import gaussian_noise
-from meshlab_rnn.shapes import icosphere
+from meshlab_rnn.synth.shapes import icosphere
 
 
 @pytest.fixture(scope="module")

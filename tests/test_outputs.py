@@ -14,7 +14,7 @@ from meshlab_rnn import meshset_filters as mf
 from meshlab_rnn.cli import main
 from meshlab_rnn.io import coordinate_precision, load_mesh, load_meshset, save_mesh, save_meshset_current
 from meshlab_rnn.noise import gaussian_noise
-from meshlab_rnn.shapes import icosphere
+from meshlab_rnn.synth.shapes import icosphere
 
 
 def _ply_x_type(path) -> str:

@@ -14,7 +14,7 @@ import pytest
 from model_fixtures import tiny_cascade, tiny_model_path  # noqa: F401
 
 from meshlab_rnn.noise import gaussian_noise
-from meshlab_rnn.shapes import icosphere
+from meshlab_rnn.synth.shapes import icosphere
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "plugin_scripts"
 

@@ -22,7 +22,7 @@ from meshlab_rnn.classical import denoise_bnf, denoise_gnf  # noqa: E402
 from meshlab_rnn.io import meshset_from_arrays  # noqa: E402
 from meshlab_rnn.metrics import angular_error_summary, mean_angular_error, surface_hausdorff, vertex_hausdorff  # noqa: E402
 from meshlab_rnn.noise import gaussian_noise  # noqa: E402
-from meshlab_rnn.shapes import icosphere  # noqa: E402
+from meshlab_rnn.synth.shapes import icosphere  # noqa: E402
 
 from conftest import box, grid  # noqa: E402
 

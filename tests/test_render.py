@@ -106,7 +106,7 @@ def test_one_error_scale_for_meshes_and_pictures(monkeypatch):
     from meshlab_rnn.metrics import angular_errors
     from meshlab_rnn.noise import gaussian_noise
     from meshlab_rnn.render import ERROR_CMAP, ERROR_VMAX, error_colors
-    from meshlab_rnn.shapes import icosphere
+    from meshlab_rnn.synth.shapes import icosphere
 
     assert (ERROR_CMAP, ERROR_VMAX) == ("inferno", 30.0)
     V, F = icosphere(3)

@@ -21,7 +21,7 @@ from meshlab_rnn import meshset_filters as mf
 from meshlab_rnn.cli import main
 from meshlab_rnn.io import MeshIOError, declared_counts, load_mesh, load_meshset, meshset_from_arrays, save_mesh
 from meshlab_rnn.noise import gaussian_noise
-from meshlab_rnn.shapes import icosphere
+from meshlab_rnn.synth.shapes import icosphere
 
 
 @pytest.fixture(scope="module")

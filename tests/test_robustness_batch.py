@@ -52,7 +52,7 @@ import pytest  # noqa: E402
 from meshlab_rnn.cli import main  # noqa: E402
 from meshlab_rnn.io import TEMP_MARK, load_mesh, save_mesh  # noqa: E402
 from meshlab_rnn.noise import gaussian_noise  # noqa: E402
-from meshlab_rnn.shapes import icosphere  # noqa: E402
+from meshlab_rnn.synth.shapes import icosphere  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 

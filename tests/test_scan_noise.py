@@ -7,7 +7,7 @@ import pytest
 
 from meshlab_rnn.geometry import mean_edge_length
 from meshlab_rnn.noise import scan_noise
-from meshlab_rnn.shapes import icosphere, plane_grid
+from meshlab_rnn.synth.shapes import icosphere, plane_grid
 from meshlab_rnn.validation import MeshValidationError
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from meshlab_rnn.shapes import (
+from meshlab_rnn.synth.shapes import (
     ORGANIC_RESOLUTIONS,
     SHAPE_KINDS,
     _star_certificate,
@@ -393,7 +393,7 @@ def test_star_certificate_accepts_spheres_and_rejects_folds():
 def test_cad_shape_does_not_depend_on_earlier_remeshing():
     """PyMeshLab keeps a process's last remeshing options as defaults; cad_shape passes all of its own."""
     pytest.importorskip("manifold3d")
-    from meshlab_rnn import shapes
+    from meshlab_rnn.synth import shapes
 
     first = shapes.cad_shape(seed=5, target_faces=1500)
     shapes.organic_shape(3, target_faces=2000)  # remeshes without surface check or reprojection

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from meshlab_rnn import MeshValidationError
-from meshlab_rnn.shapes import is_closed_oriented
+from meshlab_rnn.synth.shapes import is_closed_oriented
 
 from conftest import box, icosphere
 
@@ -12,8 +12,8 @@ from conftest import box, icosphere
 @pytest.mark.parametrize("kind", ["plate", "shaft", "pulley", "knob", "boss_block", "freeform", "blend", "bracket"])
 def test_mechanical_parts_are_closed_oriented_and_deterministic(kind):
     pytest.importorskip("build123d")
-    from meshlab_rnn.cad_parts import mechanical_part
-    from meshlab_rnn.shapes import sharp_edge_fraction
+    from meshlab_rnn.synth.cad_parts import mechanical_part
+    from meshlab_rnn.synth.shapes import sharp_edge_fraction
 
     tri = "cad" if kind in ("plate", "knob") else "isotropic"
     try:
@@ -34,7 +34,7 @@ def test_mechanical_parts_are_closed_oriented_and_deterministic(kind):
 
 def test_mechanical_parts_cover_kinds_and_reject_bad_arguments():
     pytest.importorskip("build123d")
-    from meshlab_rnn.cad_parts import mechanical_part, mechanical_parts
+    from meshlab_rnn.synth.cad_parts import mechanical_part, mechanical_parts
 
     parts = mechanical_parts(2, seed=3, target_faces=[1200, 2000], triangulations=("cad",))
     assert len(parts) == 2 and all(is_closed_oriented(V, F) for V, F in parts)
@@ -46,7 +46,7 @@ def test_mechanical_parts_cover_kinds_and_reject_bad_arguments():
 
 def test_mixed_object_is_a_closed_blob_with_cuts():
     pytest.importorskip("manifold3d")
-    from meshlab_rnn.cad_parts import mixed_object
+    from meshlab_rnn.synth.cad_parts import mixed_object
     from meshlab_rnn.geometry import MeshContext, face_normals
 
     V, F = mixed_object(seed=4, target_faces=3000)
@@ -59,7 +59,7 @@ def test_mixed_object_is_a_closed_blob_with_cuts():
 
 def test_virtual_scan_is_an_open_grid_with_exact_hits():
     pytest.importorskip("trimesh")
-    from meshlab_rnn.depth_scan import virtual_scan
+    from meshlab_rnn.synth.depth_scan import virtual_scan
     from meshlab_rnn.geometry import MeshContext
     from meshlab_rnn.metrics import mean_angular_error
 

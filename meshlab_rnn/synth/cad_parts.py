@@ -1,6 +1,6 @@
 """Mechanical-part training shapes from a real CAD kernel (OpenCascade through build123d).
 
-:mod:`meshlab_rnn.shapes` builds CAD-like solids by CSG of primitives: boxes,
+:mod:`meshlab_rnn.synth.shapes` builds CAD-like solids by CSG of primitives: boxes,
 prisms and their unions, mostly polyhedral. Real mechanical parts are not:
 they are curved faces, fillets and blends meeting at creases, holes and
 bores, revolved profiles. A model (and a router) that has only seen polyhedra
@@ -19,12 +19,12 @@ optional ``train`` extra; inference never imports this module):
 
 Each part is tessellated by the kernel, then triangulated one of two ways:
 ``"isotropic"`` (PyMeshLab's isotropic explicit remeshing to near-equilateral
-triangles, as :func:`meshlab_rnn.shapes.cad_shape`) or ``"cad"`` (the kernel's
+triangles, as :func:`meshlab_rnn.synth.shapes.cad_shape`) or ``"cad"`` (the kernel's
 own anisotropic CAD-export triangulation, long slivers along flat faces and
 fans on the caps, as in an STL exported from a CAD program).
 
 :func:`mixed_object` makes objects that carry both regimes on one surface: a
-random organic blob (:func:`meshlab_rnn.shapes.organic_shape`) cut by planes
+random organic blob (:func:`meshlab_rnn.synth.shapes.organic_shape`) cut by planes
 and drilled, with ``manifold3d``.
 
 Every result is a closed, outwardly oriented two-manifold, normalised
@@ -39,8 +39,9 @@ import math
 
 import numpy as np
 
-from .shapes import _face_targets, _normalise, _remesh, _retrying, _Retry, _rotation, _target_length, is_closed_oriented
-from .validation import MeshValidationError, check_int
+from ._common import Retry, face_targets, normalise, remesh, retrying, rotation, target_length
+from .primitives import is_closed_oriented
+from ..validation import MeshValidationError, check_int
 
 __all__ = ["PART_KINDS", "TRIANGULATIONS", "mechanical_part", "mechanical_parts", "mixed_object", "mixed_objects"]
 
@@ -234,7 +235,7 @@ def _freeform(bd, rng):
     if choice == 0:  # a sphere cut by planes: curved patches meeting flat faces at creases
         part = bd.Sphere(1.0)
         for _ in range(int(rng.integers(2, 5))):
-            n = _rotation(rng)[:, 0]
+            n = rotation(rng)[:, 0]
             d = rng.uniform(0.3, 0.8)
             cut = bd.Box(4, 4, 4)
             loc = bd.Location(bd.Plane(origin=tuple(n * (d + 2)), z_dir=tuple(n)))
@@ -308,18 +309,18 @@ def _mesh_part(part, rng, target_faces: int, triangulation: str) -> tuple[np.nda
                 break
             tol *= (F.shape[0] / target_faces) ** 1.0
         if not 0.4 * target_faces <= F.shape[0] <= 2.5 * target_faces:
-            raise _Retry(f"CAD triangulation has {F.shape[0]} faces for a target of {target_faces}")
+            raise Retry(f"CAD triangulation has {F.shape[0]} faces for a target of {target_faces}")
     else:
         V, F = _tessellate(part, 1e-3 * diag, 0.2)
         # PyMeshLab's remesher folds a few triangles at some hole rims; a handful (at most 0.2 % of
         # the faces) of touching triangles does not change what a denoiser learns from the part
-        V, F = _remesh(V, F, _target_length(float(part.area), target_faces), target_faces,
+        V, F = remesh(V, F, target_length(float(part.area), target_faces), target_faces,
                        max_intersecting=0.002)
         if F.shape[0] < 0.5 * target_faces:
-            raise _Retry("remeshed part too small")
+            raise Retry("remeshed part too small")
     F = _oriented(V, F)
     if not is_closed_oriented(V, F):
-        raise _Retry("not a closed oriented manifold")
+        raise Retry("not a closed oriented manifold")
     return V, F
 
 
@@ -367,11 +368,11 @@ def mechanical_part(*, seed: int, target_faces: int = 6000, kind: str | None = N
     def attempt():
         part = _BUILDERS[kind](bd, rng)
         if not _valid(part):
-            raise _Retry("invalid solid")
+            raise Retry("invalid solid")
         V, F = _mesh_part(part, rng, target_faces, triangulation)
-        return _normalise(V @ _rotation(rng).T), F
+        return normalise(V @ rotation(rng).T), F
 
-    return _retrying(attempt, f"mechanical_part(seed={seed}, kind={kind!r})")
+    return retrying(attempt, f"mechanical_part(seed={seed}, kind={kind!r})")
 
 
 def mechanical_parts(n: int, *, seed: int = 0, target_faces=6000, triangulations=TRIANGULATIONS) -> list:
@@ -399,7 +400,7 @@ def mechanical_parts(n: int, *, seed: int = 0, target_faces=6000, triangulations
     """
     n = check_int(n, "n", minimum=0)
     seed = check_int(seed, "seed", minimum=0)
-    targets = _face_targets(target_faces)
+    targets = face_targets(target_faces)
     tris = list(triangulations)
     if not tris:
         raise MeshValidationError("triangulations must not be empty")
@@ -445,40 +446,41 @@ def mixed_object(*, seed: int, target_faces: int = 8000) -> tuple[np.ndarray, np
     RuntimeError
         If no valid object could be built.
     """
-    from .shapes import _m3d, organic_shape
+    from ._common import load_manifold3d
+    from .shapes import organic_shape
 
     seed = check_int(seed, "seed", minimum=0)
     target_faces = check_int(target_faces, "target_faces", minimum=200)
-    m3d = _m3d()
+    m3d = load_manifold3d()
     rng = np.random.default_rng(seed)
 
     def attempt():
         V, F = organic_shape(int(rng.integers(2**31)), target_faces=2 * target_faces)
         man = m3d.Manifold(m3d.Mesh(vert_properties=np.ascontiguousarray(V, np.float32), tri_verts=np.ascontiguousarray(F, np.uint32)))
         if man.status() != m3d.Error.NoError:
-            raise _Retry("blob is not a manifold")
+            raise Retry("blob is not a manifold")
         for _ in range(int(rng.integers(1, 4))):  # planar cuts
-            n = _rotation(rng)[:, 0]
+            n = rotation(rng)[:, 0]
             man = man.trim_by_plane(tuple(-n), float(-rng.uniform(0.05, 0.3)))
         for _ in range(int(rng.integers(0, 3))):  # drilled holes
-            R = _rotation(rng)
+            R = rotation(rng)
             cyl = m3d.Manifold.cylinder(2.0, float(rng.uniform(0.03, 0.09)), -1, 64, True)
             A = np.hstack([R, rng.uniform(-0.1, 0.1, (3, 1))])
             man = man - cyl.transform(A.tolist())
         if man.is_empty():
-            raise _Retry("empty after cuts")
+            raise Retry("empty after cuts")
         parts = man.decompose()
         man = max(parts, key=lambda m: m.volume()) if len(parts) > 1 else man
         mesh = man.to_mesh()
         V = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3]
         F = np.asarray(mesh.tri_verts, dtype=np.int64)
         area = float(man.surface_area())
-        V, F = _remesh(V, F, _target_length(area, target_faces), target_faces)
+        V, F = remesh(V, F, target_length(area, target_faces), target_faces)
         if F.shape[0] < 0.5 * target_faces or not is_closed_oriented(V, F):
-            raise _Retry("remeshed object is not a closed oriented manifold of the requested size")
-        return _normalise(V @ _rotation(rng).T), F
+            raise Retry("remeshed object is not a closed oriented manifold of the requested size")
+        return normalise(V @ rotation(rng).T), F
 
-    return _retrying(attempt, f"mixed_object(seed={seed})")
+    return retrying(attempt, f"mixed_object(seed={seed})")
 
 
 def mixed_objects(n: int, *, seed: int = 0, target_faces=8000) -> list:
@@ -491,6 +493,6 @@ def mixed_objects(n: int, *, seed: int = 0, target_faces=8000) -> list:
     """
     n = check_int(n, "n", minimum=0)
     seed = check_int(seed, "seed", minimum=0)
-    targets = _face_targets(target_faces)
+    targets = face_targets(target_faces)
     seeds = np.random.SeedSequence(seed).generate_state(max(n, 1), dtype=np.uint32)
     return [mixed_object(seed=int(seeds[i]), target_faces=int(targets[i % len(targets)])) for i in range(n)]

@@ -28,8 +28,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .shapes import _rotation
-from .validation import MeshValidationError, check_int, check_mesh, check_nonnegative
+from ._common import rotation as _rotation
+from ..validation import MeshValidationError, check_int, check_mesh, check_nonnegative
 
 __all__ = ["virtual_scan", "virtual_scans"]
 

@@ -38,8 +38,9 @@ import math
 
 import numpy as np
 
-from .geometry import MeshContext, face_normals
-from .validation import MeshValidationError, check_int, check_mesh, check_positive
+from ..validation import MeshValidationError, check_int
+from ._common import FEATURE_DEG, face_targets, load_manifold3d, normalise, remesh, retrying, Retry, rotation, target_length
+from .primitives import box, icosphere, is_closed_oriented, plane_grid, sharp_edge_fraction
 
 __all__ = [
     "SHAPE_KINDS",
@@ -75,250 +76,13 @@ SHAPE_KINDS: tuple[str, ...] = (
 )
 
 _SEGMENTS = 96  # circular segments of round primitives: 3.75 degrees between facets, far below featuredeg
-_FEATURE_DEG = 30.0
-_MAX_ATTEMPTS = 12
-
-
-# ---------------------------------------------------------------------------
-# plain-numpy primitives
-# ---------------------------------------------------------------------------
-
-
-def icosphere(subdivisions: int = 3) -> tuple[np.ndarray, np.ndarray]:
-    """A unit-radius geodesic sphere centred at the origin.
-
-    Parameters
-    ----------
-    subdivisions : int
-        Number of 1-to-4 midpoint subdivisions of the icosahedron, >= 0.
-
-    Returns
-    -------
-    V : numpy.ndarray, shape (10 * 4**s + 2, 3), float64
-        Vertices, all at distance 1 from the origin.
-    F : numpy.ndarray, shape (20 * 4**s, 3), int64
-        Outward (counter-clockwise seen from outside) triangles.
-
-    Raises
-    ------
-    MeshValidationError
-        If ``subdivisions`` is not an integer >= 0.
-    """
-    subdivisions = check_int(subdivisions, "subdivisions", minimum=0)
-    t = (1.0 + math.sqrt(5.0)) / 2.0
-    V = np.array(
-        [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0],
-         [0, -1, t], [0, 1, t], [0, -1, -t], [0, 1, -t],
-         [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]],
-        dtype=np.float64,
-    )
-    F = np.array(
-        [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11],
-         [1, 5, 9], [5, 11, 4], [11, 10, 2], [10, 7, 6], [7, 1, 8],
-         [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9],
-         [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]],
-        dtype=np.int64,
-    )
-    V /= np.linalg.norm(V, axis=1, keepdims=True)
-    for _ in range(subdivisions):
-        n = V.shape[0]
-        E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
-        uniq, inv = np.unique(E, axis=0, return_inverse=True)
-        inv = inv.reshape(-1)
-        mid = V[uniq[:, 0]] + V[uniq[:, 1]]
-        mid /= np.linalg.norm(mid, axis=1, keepdims=True)
-        m = F.shape[0]
-        a, b, c = F[:, 0], F[:, 1], F[:, 2]
-        ab, bc, ca = n + inv[:m], n + inv[m:2 * m], n + inv[2 * m:]
-        F = np.concatenate([
-            np.stack([a, ab, ca], 1), np.stack([b, bc, ab], 1),
-            np.stack([c, ca, bc], 1), np.stack([ab, bc, ca], 1),
-        ])
-        V = np.vstack([V, mid])
-    return V, F
-
-
-def box(size=(1.0, 1.0, 1.0), *, target_faces: int = 1200) -> tuple[np.ndarray, np.ndarray]:
-    """An axis-aligned box centred at the origin, each side a regular grid of right triangles.
-
-    Parameters
-    ----------
-    size : sequence of 3 floats
-        Edge lengths along x, y, z, each > 0.
-    target_faces : int
-        Approximate number of triangles (>= 12). Each axis is split into
-        ``max(1, round(size_i / h))`` segments, with ``h`` chosen so the total
-        is close to this number.
-
-    Returns
-    -------
-    V : numpy.ndarray, shape (n, 3), float64
-    F : numpy.ndarray, shape (m, 3), int64
-        A closed, outwardly oriented two-manifold; the 12 box edges are 90 degree creases.
-
-    Raises
-    ------
-    MeshValidationError
-        On a size that is not three positive numbers, or ``target_faces`` < 12.
-    """
-    s = np.asarray(size, dtype=np.float64) if not isinstance(size, str) else np.array([])
-    if s.shape != (3,) or not np.isfinite(s).all() or (s <= 0).any():
-        raise MeshValidationError(f"size must be three positive numbers, got {size!r}")
-    target_faces = check_int(target_faces, "target_faces", minimum=12)
-    area = 2.0 * (s[0] * s[1] + s[1] * s[2] + s[2] * s[0])
-    h = math.sqrt(2.0 * area / target_faces)
-    nseg = np.maximum(1, np.rint(s / h)).astype(np.int64)
-    keys, tris = [], []
-    for ax in range(3):
-        u, v = [a for a in range(3) if a != ax]
-        iu, iv = np.meshgrid(np.arange(nseg[u]), np.arange(nseg[v]), indexing="ij")
-        iu, iv = iu.ravel(), iv.ravel()
-        for side in (0, nseg[ax]):
-            quad = np.zeros((iu.size, 4, 3), dtype=np.int64)
-            quad[:, :, ax] = side
-            for k, (du, dv) in enumerate(((0, 0), (1, 0), (1, 1), (0, 1))):
-                quad[:, k, u] = iu + du
-                quad[:, k, v] = iv + dv
-            t = np.concatenate([quad[:, [0, 1, 2]], quad[:, [0, 2, 3]]])
-            # orient outward: the normal's ax-component must point away from the box
-            nrm = np.cross(t[0, 1] - t[0, 0], t[0, 2] - t[0, 0])[ax]
-            outward = 1 if side > 0 else -1
-            if nrm * outward < 0:
-                t = t[:, [0, 2, 1]]
-            tris.append(t.reshape(-1, 3))
-    allv = np.concatenate(tris)
-    keys, inv = np.unique(allv, axis=0, return_inverse=True)
-    V = keys / nseg * s - s / 2.0
-    F = inv.reshape(-1, 3).astype(np.int64)
-    return V.astype(np.float64), F
-
-
-def plane_grid(n: int = 20) -> tuple[np.ndarray, np.ndarray]:
-    """An open, flat ``n`` x ``n`` grid of squares on the unit square ``[0, 1]^2`` at z = 0.
-
-    Parameters
-    ----------
-    n : int
-        Squares per side, >= 1; each square is split into two triangles.
-
-    Returns
-    -------
-    V : numpy.ndarray, shape ((n + 1)**2, 3), float64
-    F : numpy.ndarray, shape (2 * n**2, 3), int64
-        Triangles with normal +z.
-
-    Raises
-    ------
-    MeshValidationError
-        If ``n`` is not an integer >= 1.
-    """
-    n = check_int(n, "n", minimum=1)
-    x, y = np.meshgrid(np.linspace(0.0, 1.0, n + 1), np.linspace(0.0, 1.0, n + 1), indexing="ij")
-    V = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
-    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
-    a = (i * (n + 1) + j).ravel()
-    b, c, d = a + (n + 1), a + (n + 2), a + 1
-    F = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]).astype(np.int64)
-    return V, F
-
-
-# ---------------------------------------------------------------------------
-# checks
-# ---------------------------------------------------------------------------
-
-
-def is_closed_oriented(V, F) -> bool:
-    """Whether a mesh is a closed, consistently and outwardly oriented two-manifold.
-
-    True when every directed edge occurs exactly once and its reverse occurs
-    too (so every undirected edge has exactly two faces, oriented coherently),
-    no face is degenerate in its indices, and the signed volume is positive.
-
-    Parameters
-    ----------
-    V : array_like, shape (n, 3)
-    F : array_like, shape (m, 3)
-
-    Returns
-    -------
-    bool
-
-    Raises
-    ------
-    MeshValidationError
-        If the arrays are invalid.
-    """
-    V, F = check_mesh(V, F)
-    if ((F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0])).any():
-        return False
-    n = np.int64(V.shape[0])
-    a = np.concatenate([F[:, 0], F[:, 1], F[:, 2]])
-    b = np.concatenate([F[:, 1], F[:, 2], F[:, 0]])
-    fwd = a * n + b
-    if np.unique(fwd).size != fwd.size:
-        return False
-    rev = np.sort(b * n + a)
-    if not np.array_equal(np.sort(fwd), rev):
-        return False
-    return _signed_volume(V, F) > 0
-
-
-def _signed_volume(V: np.ndarray, F: np.ndarray) -> float:
-    return float(np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])).sum() / 6.0)
-
-
-def sharp_edge_fraction(V, F, *, angle: float = 60.0) -> float:
-    """Fraction of interior edges whose dihedral angle (between face normals) exceeds ``angle``.
-
-    Parameters
-    ----------
-    V : array_like, shape (n, 3)
-    F : array_like, shape (m, 3)
-    angle : float
-        Threshold in degrees, > 0.
-
-    Returns
-    -------
-    float
-        In [0, 1]; 0 when the mesh has no edge shared by two faces.
-
-    Raises
-    ------
-    MeshValidationError
-        On invalid arrays or a non-positive angle.
-    """
-    angle = check_positive(angle, "angle")
-    ctx = MeshContext.from_mesh(V, F)
-    pairs = ctx.edge_adjacent_pairs
-    if len(pairs) == 0:
-        return 0.0
-    N = face_normals(V, ctx.F)
-    cos = np.clip(np.einsum("ij,ij->i", N[pairs[:, 0]], N[pairs[:, 1]]), -1.0, 1.0)
-    return float((cos < math.cos(math.radians(angle))).mean())
+FEATURE_DEG = 30.0
+MAX_ATTEMPTS = 12
 
 
 # ---------------------------------------------------------------------------
 # CSG building blocks (manifold3d, imported lazily)
 # ---------------------------------------------------------------------------
-
-
-def _m3d():
-    try:
-        import manifold3d
-    except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError(
-            "cad_shape needs the optional 'manifold3d' package: pip install 'meshlab-rnn[train]'"
-        ) from exc
-    return manifold3d
-
-
-def _rotation(rng: np.random.Generator) -> np.ndarray:
-    """A uniformly random 3-D rotation matrix (QR of a Gaussian matrix)."""
-    q, r = np.linalg.qr(rng.standard_normal((3, 3)))
-    q = q * np.sign(np.diag(r))
-    if np.linalg.det(q) < 0:
-        q[:, 0] = -q[:, 0]
-    return q
 
 
 def _place(man, R: np.ndarray, t) -> object:
@@ -518,7 +282,7 @@ def _boolean(m3d, rng):
     v0 = _volume(man)
     for _ in range(int(rng.integers(1, 4))):
         p = _PRIMITIVES[int(rng.integers(len(_PRIMITIVES)))](m3d, rng)
-        p = _place(p.scale(tuple(np.full(3, rng.uniform(0.5, 1.0)))), _rotation(rng), rng.normal(0, 0.22, 3))
+        p = _place(p.scale(tuple(np.full(3, rng.uniform(0.5, 1.0)))), rotation(rng), rng.normal(0, 0.22, 3))
         op = rng.choice(["union", "difference", "intersection"], p=[0.45, 0.4, 0.15])
         new = {"union": lambda: man + p, "difference": lambda: man - p, "intersection": lambda: man ^ p}[op]()
         if _volume(new) > 0.25 * v0:
@@ -573,95 +337,30 @@ def _largest_component(man):
     return max(parts, key=_volume)
 
 
-def _normalise(V: np.ndarray) -> np.ndarray:
-    lo, hi = V.min(axis=0), V.max(axis=0)
-    return (V - (lo + hi) / 2.0) / np.linalg.norm(hi - lo)
-
-
-def _target_length(area: float, target_faces: int) -> float:
-    # a near-equilateral triangle of side L has area sqrt(3)/4 L^2
-    return math.sqrt(4.0 * area / (math.sqrt(3.0) * target_faces))
-
-
-def _remesh(V: np.ndarray, F: np.ndarray, length: float, target_faces: int, *,
-            max_intersecting: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    import pymeshlab
-
-    from .io import meshset_from_arrays
-
-    def run(length: float):
-        ms = meshset_from_arrays((V, F))
-        # Every option explicit: PyMeshLab keeps the last values a process passed as the next
-        # call's defaults, so an earlier organic_shape (no surface check, no reprojection)
-        # would otherwise change these shapes. These are PyMeshLab's own defaults.
-        ms.meshing_isotropic_explicit_remeshing(
-            iterations=6, targetlen=pymeshlab.PureValue(length), featuredeg=_FEATURE_DEG,
-            adaptive=False, selectedonly=False, checksurfdist=True, maxsurfdist=pymeshlab.PercentageValue(1.0),
-            splitflag=True, collapseflag=True, swapflag=True, smoothflag=True, reprojectflag=True,
-        )
-        ms.meshing_remove_duplicate_vertices()
-        ms.meshing_remove_duplicate_faces()
-        ms.meshing_remove_null_faces()
-        ms.meshing_remove_unreferenced_vertices()
-        return ms
-
-    ms = run(length)
-    got = ms.current_mesh().face_number()
-    if abs(got - target_faces) > 0.1 * target_faces and got > 0:
-        ms = run(length * math.sqrt(got / target_faces))
-    ms.compute_selection_by_self_intersections_per_face()
-    if ms.current_mesh().selected_face_number() > max_intersecting * ms.current_mesh().face_number():
-        raise _Retry("self-intersections after remeshing")
-    m = ms.current_mesh()
-    return np.array(m.vertex_matrix(), dtype=np.float64), np.array(m.face_matrix(), dtype=np.int64)
-
-
-class _Retry(Exception):
-    pass
-
-
-def _retrying(build, what: str):
-    """``build()``, called again (on the same random stream) while it raises :class:`_Retry`.
-
-    Raises
-    ------
-    RuntimeError
-        After :data:`_MAX_ATTEMPTS` rejected attempts, naming ``what`` and the last reason.
-    """
-    last = None
-    for attempt in range(_MAX_ATTEMPTS):
-        try:
-            return build()
-        except _Retry as exc:
-            last = exc
-            logger.debug("%s: attempt %d rejected: %s", what, attempt, exc)
-    raise RuntimeError(f"{what} failed {_MAX_ATTEMPTS} times: {last}")
-
-
 def _build(kind: str, rng: np.random.Generator, target_faces: int) -> tuple[np.ndarray, np.ndarray]:
-    m3d = _m3d()
+    m3d = load_manifold3d()
     man = _BUILDERS[kind](m3d, rng)
     if man is None or man.is_empty() or man.status() != m3d.Error.NoError:
-        raise _Retry("empty or invalid solid")
+        raise Retry("empty or invalid solid")
     man = _largest_component(man)
     bb = np.asarray(man.bounding_box(), dtype=np.float64)
     lo, hi = bb[:3], bb[3:]
     if (hi - lo).min() < 0.05 * np.linalg.norm(hi - lo):
-        raise _Retry("too thin")
+        raise Retry("too thin")
     scale = 1.0 / np.linalg.norm(hi - lo)
     man = man.translate(tuple(-(lo + hi) / 2.0)).scale((scale, scale, scale))
     area = float(man.surface_area())
-    length = _target_length(area, target_faces)
+    length = target_length(area, target_faces)
     # Split long CSG triangles first: the remesher starts better and creates no folds.
     mesh = man.refine_to_length(length).to_mesh()
     V = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3]
     F = np.asarray(mesh.tri_verts, dtype=np.int64)
-    V, F = _remesh(V, F, length, target_faces)
+    V, F = remesh(V, F, length, target_faces)
     if F.shape[0] < 0.5 * target_faces or not is_closed_oriented(V, F):
-        raise _Retry("remeshed surface is not a closed oriented manifold of the requested size")
+        raise Retry("remeshed surface is not a closed oriented manifold of the requested size")
     # The random rotation is applied to the final vertices: exact, and the remesher
     # behaves best on the construction frame.
-    return _normalise(V @ _rotation(rng).T), F
+    return normalise(V @ rotation(rng).T), F
 
 
 def cad_shape(*, seed: int, target_faces: int = 8000, kind: str | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -709,7 +408,7 @@ def cad_shape(*, seed: int, target_faces: int = 8000, kind: str | None = None) -
     rng = np.random.default_rng(seed)
     if kind is None:
         kind = SHAPE_KINDS[int(rng.integers(len(SHAPE_KINDS)))]
-    return _retrying(lambda: _build(kind, rng, target_faces), f"cad_shape(seed={seed}, kind={kind!r})")
+    return retrying(lambda: _build(kind, rng, target_faces), f"cad_shape(seed={seed}, kind={kind!r})")
 
 
 def cad_shapes(n: int, *, seed: int = 0, target_faces: int = 8000) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -824,7 +523,7 @@ class _OrganicField:
     def __init__(self, rng: np.random.Generator):
         self.axes = np.sort(rng.uniform(0.45, 1.0, 3))
         self.axes[0] = min(self.axes[0], rng.uniform(0.35, 0.7))  # always somewhat elongated or flat
-        self.frame = _rotation(rng)
+        self.frame = rotation(rng)
         k = int(rng.integers(3, 9))
         self.lobe_c = _unit(rng.standard_normal((k, 3)))
         self.lobe_w = rng.uniform(0.18, 0.45, k)
@@ -965,13 +664,13 @@ def _area(V: np.ndarray, F: np.ndarray) -> float:
 def _build_organic(rng: np.random.Generator, target_faces: int) -> tuple[np.ndarray, np.ndarray]:
     import pymeshlab
 
-    from .io import meshset_from_arrays
+    from ..io import meshset_from_arrays
 
     field = _OrganicField(rng)
     U, F = _sphere_points(rng, target_faces // 2 + 2)
     V = field.surface(U)  # the base: ellipsoid and lobes, which set the triangle sizes
     area = _area(V, F)
-    length = _target_length(area, target_faces)
+    length = target_length(area, target_faces)
     field.add_detail(rng, length, math.sqrt(area / (4.0 * np.pi)))
     # One pass of isotropic remeshing of the base evens out the triangles that the lobes
     # stretched (the finer layers change the area by a few per cent only). No feature edges
@@ -990,8 +689,8 @@ def _build_organic(rng: np.random.Generator, target_faces: int) -> tuple[np.ndar
     V = field.surface(U)
     why = why or _star_certificate(V, F)
     if why is not None:
-        raise _Retry(why)
-    return _normalise(V @ _rotation(rng).T), F
+        raise Retry(why)
+    return normalise(V @ rotation(rng).T), F
 
 
 def organic_shape(seed: int, *, target_faces: int = 20000) -> tuple[np.ndarray, np.ndarray]:
@@ -1048,16 +747,7 @@ def organic_shape(seed: int, *, target_faces: int = 20000) -> tuple[np.ndarray, 
     seed = check_int(seed, "seed", minimum=0)
     target_faces = check_int(target_faces, "target_faces", minimum=200)
     rng = np.random.default_rng(seed)
-    return _retrying(lambda: _build_organic(rng, target_faces), f"organic_shape(seed={seed})")
-
-
-def _face_targets(target_faces) -> tuple[int, ...]:
-    if isinstance(target_faces, (str, bytes)) or not np.iterable(target_faces):
-        return (check_int(target_faces, "target_faces", minimum=200),)
-    targets = tuple(check_int(t, "target_faces", minimum=200) for t in target_faces)
-    if not targets:
-        raise MeshValidationError("target_faces must be an int or a non-empty sequence of ints")
-    return targets
+    return retrying(lambda: _build_organic(rng, target_faces), f"organic_shape(seed={seed})")
 
 
 def organic_shapes(n: int, *, seed: int = 0, target_faces=ORGANIC_RESOLUTIONS) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -1089,6 +779,6 @@ def organic_shapes(n: int, *, seed: int = 0, target_faces=ORGANIC_RESOLUTIONS) -
     """
     n = check_int(n, "n", minimum=0)
     seed = check_int(seed, "seed", minimum=0)
-    targets = _face_targets(target_faces)
+    targets = face_targets(target_faces)
     seeds = np.random.SeedSequence(seed).generate_state(max(n, 1), dtype=np.uint32)
     return [organic_shape(int(seeds[i]), target_faces=targets[i % len(targets)]) for i in range(n)]
