@@ -28,7 +28,8 @@ from ._estimator import Estimator, NotFittedError
 from .clustering import FaceClusterer
 from .descriptors import DescriptorConfig, compute_descriptors, to_local, to_world
 from .geometry import MeshContext, _unit_face_normals, mean_centroid_distance
-from .io import atomic_path
+from .metrics import unit_angles
+from .models.files import FORMAT, FORMAT_VERSION, ModelError, check_version, json_array, read_model_file, write_npz
 from .normal_filters import FilterBank
 from ._blas import single_thread_blas
 from .regression import NETWORK_PARAMS, WEIGHT_NAMES, RNNRegressor
@@ -42,7 +43,6 @@ log = logging.getLogger(__name__)
 #: Faces per block of the regression at inference (bounds its float64 copy of the descriptors).
 _PREDICT_CHUNK = 1 << 15
 
-FORMAT_VERSION = 1
 STAGE_INPUTS = ("predicted", "mesh")
 
 #: Named configurations. ``paper`` is the paper's own: 4 clusters, 10 tanh
@@ -60,10 +60,6 @@ PRESETS = {
     ),
     "default": {},
 }
-
-
-class ModelError(ValueError):
-    """A model file is missing, corrupt, truncated or incompatible."""
 
 
 def _as_config(descriptor) -> DescriptorConfig:
@@ -421,8 +417,8 @@ class CascadeDenoiser(Estimator):
             err_in, err_out = [], []
             for st, d in zip(states, descs):
                 Np = self._predict_stage(stage, d)
-                err_in.append(_angles(st["N"], st["gt"])[st["ok"]])
-                err_out.append(_angles(Np, st["gt"])[st["ok"]])
+                err_in.append(unit_angles(st["N"], st["gt"])[st["ok"]])
+                err_out.append(unit_angles(Np, st["gt"])[st["ok"]])
                 if s < self.n_stages - 1:
                     if its:
                         st["V"] = update_vertices(st["V"], st["ctx"].F, Np, iterations=its, context=st["ctx"])
@@ -600,7 +596,7 @@ class CascadeDenoiser(Estimator):
             gt, ok = _unit_face_normals(Vc, ctx.F)
             for s, V_s, Np in self._stages(Vn, ctx, n):
                 Vd = self._final_update(V_s, Np, ctx, self._vertex_iterations(s, s + 1))
-                err[p, s] = _angles(_unit_face_normals(Vd, ctx.F)[0], gt)[ok].mean()
+                err[p, s] = unit_angles(_unit_face_normals(Vd, ctx.F)[0], gt)[ok].mean()
         means = err.mean(axis=0)
         best = int(np.argmin(means))  # the first minimum: a later stage must lower the mean to be kept
         self.active_stages = best + 1
@@ -692,7 +688,7 @@ class CascadeDenoiser(Estimator):
         """
         self._check_fitted()
         return {
-            "format": "meshlab-rnn-model",
+            "format": FORMAT,
             "format_version": FORMAT_VERSION,
             "package_version": getattr(self, "package_version_", __version__),
             "params": self._params_json(),
@@ -723,8 +719,8 @@ class CascadeDenoiser(Estimator):
         OSError
             If the file cannot be written.
         """
-        arrays = {"metadata": _json_array(self.model_card()), **self._weight_arrays()}
-        return _write_npz(path, arrays)
+        arrays = {"metadata": json_array(self.model_card()), **self._weight_arrays()}
+        return write_npz(path, arrays)
 
     def _weight_arrays(self, prefix: str = "") -> dict:
         arrays = {}
@@ -755,17 +751,14 @@ class CascadeDenoiser(Estimator):
             incompatible format version.
         """
         name, arrays, card = read_model_file(path)
-        if card.get("format") != "meshlab-rnn-model":
+        if card.get("format") != FORMAT:
             raise ModelError(f"{name} is not a meshlab-rnn cascade model")
         return cls._from_arrays(arrays, card, name)
 
     @classmethod
     def _from_arrays(cls, arrays: dict, card: dict, name, prefix: str = "") -> "CascadeDenoiser":
         try:
-            if card.get("format_version") != FORMAT_VERSION:
-                raise ModelError(
-                    f"model {name} has format version {card.get('format_version')}, this meshlab-rnn reads {FORMAT_VERSION}"
-                )
+            check_version(card, name, FORMAT_VERSION)
             params = dict(card["params"])
             config = DescriptorConfig.from_dict(params["descriptor"])
             params["descriptor"] = config
@@ -825,54 +818,4 @@ def noise_angle(V, ctx: MeshContext, *, steps: int = 8) -> float:
     N, ok, smoothed = smoothed_normals(V, ctx, (steps,))
     if not smoothed:
         return 0.0
-    return float(np.median(_angles(N[ok], smoothed[0][ok])))
-
-
-def _json_array(obj) -> np.ndarray:
-    return np.frombuffer(json.dumps(obj).encode("utf-8"), dtype=np.uint8)
-
-
-def _write_npz(path, arrays: dict) -> Path:
-    path = Path(path)
-    if path.suffix != ".npz":
-        path = path.with_name(path.name + ".npz")
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-    return path
-
-
-def read_model_file(path) -> tuple:
-    """Read a model ``.npz`` without pickles: ``(name, arrays, metadata card)``.
-
-    Raises
-    ------
-    ModelError
-        If the file is missing, not an npz, or has no readable metadata.
-    OSError
-        If the file exists but cannot be read (for example ``PermissionError``).
-    """
-    import zipfile
-    import zlib
-
-    name = getattr(path, "name", path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise ModelError(f"model file not found: {name}") from None
-    except (zipfile.BadZipFile, zlib.error, EOFError, ValueError) as exc:  # what a file that is not an npz raises
-        raise ModelError(f"cannot read model {name}: not a valid model file ({type(exc).__name__})") from None
-    # Any other error (PermissionError and other OSErrors, MemoryError) is not about the file's
-    # content and propagates as it is.
-    try:
-        card = json.loads(bytes(arrays["metadata"].astype(np.uint8)).decode("utf-8"))
-    except (KeyError, TypeError, ValueError, UnicodeDecodeError) as exc:
-        raise ModelError(f"model {name} is corrupt or incompatible: {exc}") from None
-    if not isinstance(card, dict) or not str(card.get("format", "")).startswith("meshlab-rnn"):
-        raise ModelError(f"{name} is not a meshlab-rnn model")
-    return name, arrays, card
-
-
-def _angles(N: np.ndarray, G: np.ndarray) -> np.ndarray:
-    return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", N, G), -1.0, 1.0)))
+    return float(np.median(unit_angles(N[ok], smoothed[0][ok])))

@@ -17,6 +17,18 @@ __all__ = [
 ]
 
 
+def unit_angles(N: np.ndarray, G: np.ndarray) -> np.ndarray:
+    """Angle in degrees between corresponding rows of two trusted arrays of unit normals (package-internal kernel).
+
+    No checks and the plain ``arccos`` of the clipped dot product: the inner loops'
+    form (the cascade's training record and noise estimate, the gate's features,
+    which the shipped models were fitted on, to the bit). To score normals from
+    outside, use :func:`normal_angular_errors`, which validates, normalises and is
+    accurate near 0 and 180 degrees.
+    """
+    return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", N, G), -1.0, 1.0)))
+
+
 def normal_angular_errors(N, N_ref) -> np.ndarray:
     """Angle in degrees between corresponding unit vectors.
 

@@ -27,13 +27,14 @@ import numpy as np
 import scipy.sparse as sp
 
 from ._estimator import Estimator, NotFittedError
-from .cascade import _angles
+from .metrics import unit_angles
 from .geometry import MeshContext
-from .validation import MeshValidationError
+from .validation import MeshValidationError, check_int
 
 log = logging.getLogger(__name__)
 
-__all__ = ["GATE_FEATURES", "gate_features", "smooth_on_faces", "FaceGate"]
+__all__ = ["GATE_FEATURES", "gate_features", "smooth_on_faces", "FaceGate", "run_specialists", "blend_specialists",
+           "final_update", "mix", "SIDE_BY_SIDE_MAX_FACES"]
 
 #: Names of the per-face gate features (the mesh-level routing features follow them).
 GATE_FEATURES = (
@@ -67,7 +68,7 @@ def _neighbour_stats(N: np.ndarray, ctx: MeshContext) -> tuple[np.ndarray, np.nd
     mean, mx = np.zeros(m), np.zeros(m)
     if pairs.shape[0] == 0:
         return mean, mx
-    a = _angles(N[pairs[:, 0]], N[pairs[:, 1]])
+    a = unit_angles(N[pairs[:, 0]], N[pairs[:, 1]])
     idx = np.concatenate([pairs[:, 0], pairs[:, 1]])
     aa = np.concatenate([a, a])
     cnt = np.bincount(idx, minlength=m)
@@ -97,12 +98,12 @@ def gate_features(ctx: MeshContext, N_noisy, N_organic, N_cad, route) -> np.ndar
     rough_o, _ = _neighbour_stats(N_organic, ctx)
     boundary = _boundary_fraction(ctx)
     local = np.stack([
-        np.log1p(_angles(N_cad, N_organic)),
+        np.log1p(unit_angles(N_cad, N_organic)),
         np.log1p(rough_c),
         np.log1p(rough_o),
         np.log1p(crease_c),
-        np.log1p(_angles(N_noisy, N_cad)),
-        np.log1p(_angles(N_noisy, N_organic)),
+        np.log1p(unit_angles(N_noisy, N_cad)),
+        np.log1p(unit_angles(N_noisy, N_organic)),
         np.full(m, np.log10(max(m, 1))),
         np.full(m, boundary),
     ], axis=1)
@@ -324,3 +325,125 @@ class FaceGate(Estimator):
             raise ModelError("gate arrays hold NaN or inf")
         g.hidden = h
         return g
+
+
+# ---------------------------------------------------------------------------
+# the mixture's orchestration: both specialists on one trusted mesh, the blend, the final update
+# (a RoutedDenoiser's ``_specialists``, ``_blend``, ``_final`` and ``_mix`` call these)
+# ---------------------------------------------------------------------------
+
+#: Meshes of up to this many faces run a mixture's two specialists side by side (two threads); larger
+#: ones one after the other, which holds one specialist's filter bank and stage data at a time, not two.
+SIDE_BY_SIDE_MAX_FACES = 400_000
+
+
+def run_specialists(model, V, ctx, route_features):
+    """Routing features and both specialists' last stages on a trusted mesh: ``(feats, proba, out)``.
+
+    The specialists' first stages read the same filter chains of the input
+    mesh: they are computed once, two chains side by side. Then, with two or
+    more filter threads and up to :data:`SIDE_BY_SIDE_MAX_FACES` faces, the two
+    specialists run side by side in two threads, each with half of the filter
+    threads (the one still running when the other is done gets them all). Every
+    BLAS product runs with one thread meanwhile, so the result is the same, to
+    the bit, whichever way they ran.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ._blas import single_thread_blas
+    from .geometry import mean_centroid_distance
+    from .normal_filters import FilterBank, filter_threads, thread_share
+
+    names = ("organic", "cad")
+    threads = filter_threads()
+    side_by_side = threads >= 2 and ctx.n_faces <= SIDE_BY_SIDE_MAX_FACES
+    try:
+        with single_thread_blas():
+            feats = route_features(V, ctx)
+            proba = {c: float(q) for c, q in zip(model.router.classes_, model.router.predict_proba_features(feats)[0])}
+            scale = mean_centroid_distance(V, ctx.F, context=ctx)  # as the cascades' stages name it
+            chains: dict[int, list] = {}
+            for name in names:
+                ring, requests = model.experts[name]._first_chains()
+                chains.setdefault(ring, []).extend(requests)
+            banks = [FilterBank.pin(V, ctx, ring=ring, scale=scale) for ring in chains]
+            for bank, requests in zip(banks, chains.values()):
+                bank.prefetch_chains(requests, threads=threads)
+            if not side_by_side:
+                # Both first stages, then the input's banks and chains go, then the later stages:
+                # one specialist's later banks never sit beside the input's.
+                runs = {name: model.experts[name]._stage_run(V, ctx) for name in names}
+                last = {name: next(runs[name][0]) for name in names}
+                FilterBank.release(ctx)
+                for bank in banks:
+                    bank.drop_chains()
+                del banks, bank  # the loop variable too: it would keep the last bank's weights alive
+                for name in names:
+                    for last[name] in runs[name][0]:
+                        pass
+                    FilterBank.release(ctx)  # this specialist's last bank, before the other builds its own
+                out = {name: (last[name][1], last[name][2], runs[name][1]) for name in names}
+            else:
+                # the topology the stages read, built once here rather than raced for by the threads
+                ctx.edges, ctx.edge_adjacent_pairs, ctx.vertex_blocks  # noqa: B018
+
+                running = {name: True for name in names}
+
+                def share():  # half the threads each; all of them to the one left running
+                    return max(1, threads // max(1, sum(running.values())))
+
+                def run(name):
+                    try:
+                        with thread_share(share):
+                            return model.experts[name]._last_stage(V, ctx)
+                    finally:
+                        running[name] = False
+
+                with ThreadPoolExecutor(max_workers=2, thread_name_prefix="meshlab-rnn-specialist") as pool:
+                    futures = {name: pool.submit(run, name) for name in names}
+                    out = {name: futures[name].result() for name in names}
+    finally:
+        FilterBank.release(ctx)
+    return feats, proba, out
+
+def blend_specialists(model, V, ctx, out, p):
+    """Blend the specialists' normals with per-face CAD weights ``p``: ``(V_anchor, N, fidelity, share_cad)``."""
+    from .geometry import face_areas
+
+    (Vo, No, fo), (Vc, Nc, fc) = out["organic"], out["cad"]
+    N = p[:, None] * Nc + (1.0 - p[:, None]) * No
+    N /= np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
+    # each vertex's anchor mixes the specialists' meshes by the mean weight of its faces
+    pv = np.bincount(ctx.F.ravel(), weights=np.repeat(p, 3), minlength=V.shape[0])
+    pv /= np.maximum(np.bincount(ctx.F.ravel(), minlength=V.shape[0]), 1)
+    V_anchor = pv[:, None] * Vc + (1.0 - pv[:, None]) * Vo
+    area = face_areas(V, ctx.F)
+    share_cad = float((p * area).sum() / max(area.sum(), 1e-300))
+    fo, fc = (f if f is not None else (m.fidelity if m.vertex_update == "solve" else None)
+              for f, m in ((fo, model.experts["organic"]), (fc, model.experts["cad"])))
+    if fo is not None and fc is not None:  # both solve: the fidelity in between, by surface share
+        fidelity = float(np.exp(share_cad * np.log(fc) + (1.0 - share_cad) * np.log(fo)))
+    else:  # the leading specialist's own update (None: its Eq 13 iterations)
+        fidelity = fc if share_cad >= 0.5 else fo
+    return ctx.trust(V_anchor), N, fidelity, share_cad
+
+def final_update(model, V_anchor, N, ctx, fidelity, share_cad, vertex_iterations=None):
+    lead = model.experts["cad" if share_cad >= 0.5 else "organic"]
+    n = lead._n_active()
+    cap = None if vertex_iterations is None else check_int(vertex_iterations, "vertex_iterations")
+    out = lead._final_update(V_anchor, N, ctx, lead._vertex_iterations(n - 1, n), fidelity=fidelity, cap=cap)
+    return np.array(out, copy=True)
+
+def mix(model, V, ctx, route_features):
+    """The mixture's blend on a trusted mesh: ``(V_anchor, N, fidelity, share_cad)``; sets :attr:`last_route_`."""
+    from .geometry import _unit_face_normals
+    
+    feats, proba, out = run_specialists(model, V, ctx, route_features)
+    N0 = _unit_face_normals(V, ctx.F)[0]
+    p = model.gate.weights(gate_features(ctx, N0, out["organic"][1], out["cad"][1], feats), ctx)
+    V_anchor, N, fidelity, share_cad = blend_specialists(model, V, ctx, out, p)
+    share = {"organic": 1.0 - share_cad, "cad": share_cad}
+    model.last_route_ = {"mode": "mixture", "expert": max(share, key=share.get), "share": share, "proba": proba}
+    log.info("mixture: cad %.0f%% of the surface, organic %.0f%% (router: %s)", 100 * share_cad, 100 * (1 - share_cad),
+             ", ".join(f"{k} {v:.2f}" for k, v in proba.items()))
+    return V_anchor, N, fidelity, share_cad

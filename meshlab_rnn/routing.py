@@ -29,17 +29,17 @@ import numpy as np
 
 from . import __version__
 from ._estimator import Estimator, NotFittedError
-from .cascade import (CascadeDenoiser, ModelError, _angles, _json_array, _write_npz, in_local_order, read_model_file,
-                      smoothed_normals)
+from .cascade import CascadeDenoiser, in_local_order, smoothed_normals
+from .metrics import unit_angles
+from .mixture import blend_specialists, final_update, mix, run_specialists
+from .models.files import ROUTED_FORMAT, ROUTED_FORMAT_VERSION, ModelError, check_version, json_array, read_model_file, write_npz
 from .geometry import MeshContext
-from .validation import MeshValidationError, check_int
+from .validation import MeshValidationError
 
 __all__ = ["route_features", "geometric_label", "fit_router", "MeshRouter", "RoutedDenoiser", "ROUTED_FORMAT", "FEATURE_NAMES"]
 
 log = logging.getLogger(__name__)
 
-ROUTED_FORMAT = "meshlab-rnn-routed"
-ROUTED_FORMAT_VERSION = 1
 _ANGLE_BINS = (0.0, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 181.0)
 #: Gaussian-filter iteration counts at which the features are read off.
 _SMOOTHING = (8, 32)
@@ -65,9 +65,9 @@ def _features(V: np.ndarray, ctx: MeshContext) -> np.ndarray:
     pairs = pairs[good] if good.any() else pairs
     out = []
     for Ns in smoothed:
-        dihedral = _angles(Ns[pairs[:, 0]], Ns[pairs[:, 1]])
+        dihedral = unit_angles(Ns[pairs[:, 0]], Ns[pairs[:, 1]])
         out.append(np.histogram(dihedral, bins=_ANGLE_BINS)[0] / max(dihedral.size, 1))
-        out.append([np.log1p(np.median(_angles(N[ok], Ns[ok])))])
+        out.append([np.log1p(np.median(unit_angles(N[ok], Ns[ok])))])
     return np.concatenate(out)
 
 
@@ -237,7 +237,7 @@ def geometric_label(V, F, *, crease: float = 30.0, smooth: float = 5.0, min_crea
     pairs = ctx.edge_adjacent_pairs
     if pairs.shape[0] == 0:
         return "organic"
-    a = _angles(N[pairs[:, 0]], N[pairs[:, 1]])
+    a = unit_angles(N[pairs[:, 0]], N[pairs[:, 1]])
     middle = ((a >= smooth) & (a <= crease)).mean()
     return "cad" if (a > crease).mean() >= min_crease and middle < max_middle else "organic"
 
@@ -274,9 +274,6 @@ def fit_router(labelled, **params) -> tuple["MeshRouter", dict]:
     return router, record
 
 
-#: Meshes of up to this many faces run a mixture's two specialists side by side (two threads); larger
-#: ones one after the other, which holds one specialist's filter bank and stage data at a time, not two.
-SIDE_BY_SIDE_MAX_FACES = 400_000
 
 
 class RoutedDenoiser(Estimator):
@@ -340,116 +337,20 @@ class RoutedDenoiser(Estimator):
         return name, proba
 
     def _specialists(self, V, ctx):
-        """Routing features and both specialists' last stages on a trusted mesh: ``(feats, proba, out)``.
-
-        The specialists' first stages read the same filter chains of the input
-        mesh: they are computed once, two chains side by side. Then, with two or
-        more filter threads and up to :data:`SIDE_BY_SIDE_MAX_FACES` faces, the two
-        specialists run side by side in two threads, each with half of the filter
-        threads (the one still running when the other is done gets them all). Every
-        BLAS product runs with one thread meanwhile, so the result is the same, to
-        the bit, whichever way they ran.
-        """
-        from concurrent.futures import ThreadPoolExecutor
-
-        from ._blas import single_thread_blas
-        from .geometry import mean_centroid_distance
-        from .normal_filters import FilterBank, filter_threads, thread_share
-
-        names = ("organic", "cad")
-        threads = filter_threads()
-        side_by_side = threads >= 2 and ctx.n_faces <= SIDE_BY_SIDE_MAX_FACES
-        try:
-            with single_thread_blas():
-                feats = _features(V, ctx)
-                proba = {c: float(q) for c, q in zip(self.router.classes_, self.router.predict_proba_features(feats)[0])}
-                scale = mean_centroid_distance(V, ctx.F, context=ctx)  # as the cascades' stages name it
-                chains: dict[int, list] = {}
-                for name in names:
-                    ring, requests = self.experts[name]._first_chains()
-                    chains.setdefault(ring, []).extend(requests)
-                banks = [FilterBank.pin(V, ctx, ring=ring, scale=scale) for ring in chains]
-                for bank, requests in zip(banks, chains.values()):
-                    bank.prefetch_chains(requests, threads=threads)
-                if not side_by_side:
-                    # Both first stages, then the input's banks and chains go, then the later stages:
-                    # one specialist's later banks never sit beside the input's.
-                    runs = {name: self.experts[name]._stage_run(V, ctx) for name in names}
-                    last = {name: next(runs[name][0]) for name in names}
-                    FilterBank.release(ctx)
-                    for bank in banks:
-                        bank.drop_chains()
-                    del banks, bank  # the loop variable too: it would keep the last bank's weights alive
-                    for name in names:
-                        for last[name] in runs[name][0]:
-                            pass
-                        FilterBank.release(ctx)  # this specialist's last bank, before the other builds its own
-                    out = {name: (last[name][1], last[name][2], runs[name][1]) for name in names}
-                else:
-                    # the topology the stages read, built once here rather than raced for by the threads
-                    ctx.edges, ctx.edge_adjacent_pairs, ctx.vertex_blocks  # noqa: B018
-
-                    running = {name: True for name in names}
-
-                    def share():  # half the threads each; all of them to the one left running
-                        return max(1, threads // max(1, sum(running.values())))
-
-                    def run(name):
-                        try:
-                            with thread_share(share):
-                                return self.experts[name]._last_stage(V, ctx)
-                        finally:
-                            running[name] = False
-
-                    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="meshlab-rnn-specialist") as pool:
-                        futures = {name: pool.submit(run, name) for name in names}
-                        out = {name: futures[name].result() for name in names}
-        finally:
-            FilterBank.release(ctx)
-        return feats, proba, out
+        """Routing features and both specialists' last stages (:func:`meshlab_rnn.mixture.run_specialists`)."""
+        return run_specialists(self, V, ctx, _features)
 
     def _blend(self, V, ctx, out, p):
-        """Blend the specialists' normals with per-face CAD weights ``p``: ``(V_anchor, N, fidelity, share_cad)``."""
-        from .geometry import face_areas
-
-        (Vo, No, fo), (Vc, Nc, fc) = out["organic"], out["cad"]
-        N = p[:, None] * Nc + (1.0 - p[:, None]) * No
-        N /= np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
-        # each vertex's anchor mixes the specialists' meshes by the mean weight of its faces
-        pv = np.bincount(ctx.F.ravel(), weights=np.repeat(p, 3), minlength=V.shape[0])
-        pv /= np.maximum(np.bincount(ctx.F.ravel(), minlength=V.shape[0]), 1)
-        V_anchor = pv[:, None] * Vc + (1.0 - pv[:, None]) * Vo
-        area = face_areas(V, ctx.F)
-        share_cad = float((p * area).sum() / max(area.sum(), 1e-300))
-        fo, fc = (f if f is not None else (m.fidelity if m.vertex_update == "solve" else None)
-                  for f, m in ((fo, self.experts["organic"]), (fc, self.experts["cad"])))
-        if fo is not None and fc is not None:  # both solve: the fidelity in between, by surface share
-            fidelity = float(np.exp(share_cad * np.log(fc) + (1.0 - share_cad) * np.log(fo)))
-        else:  # the leading specialist's own update (None: its Eq 13 iterations)
-            fidelity = fc if share_cad >= 0.5 else fo
-        return ctx.trust(V_anchor), N, fidelity, share_cad
+        """The per-face blend (:func:`meshlab_rnn.mixture.blend_specialists`): ``(V_anchor, N, fidelity, share_cad)``."""
+        return blend_specialists(self, V, ctx, out, p)
 
     def _final(self, V_anchor, N, ctx, fidelity, share_cad, vertex_iterations=None):
-        lead = self.experts["cad" if share_cad >= 0.5 else "organic"]
-        n = lead._n_active()
-        cap = None if vertex_iterations is None else check_int(vertex_iterations, "vertex_iterations")
-        out = lead._final_update(V_anchor, N, ctx, lead._vertex_iterations(n - 1, n), fidelity=fidelity, cap=cap)
-        return np.array(out, copy=True)
+        """The leading specialist's final vertex update (:func:`meshlab_rnn.mixture.final_update`)."""
+        return final_update(self, V_anchor, N, ctx, fidelity, share_cad, vertex_iterations)
 
     def _mix(self, V, ctx):
-        """The mixture's blend on a trusted mesh: ``(V_anchor, N, fidelity, share_cad)``; sets :attr:`last_route_`."""
-        from .geometry import _unit_face_normals
-        from .mixture import gate_features
-
-        feats, proba, out = self._specialists(V, ctx)
-        N0 = _unit_face_normals(V, ctx.F)[0]
-        p = self.gate.weights(gate_features(ctx, N0, out["organic"][1], out["cad"][1], feats), ctx)
-        V_anchor, N, fidelity, share_cad = self._blend(V, ctx, out, p)
-        share = {"organic": 1.0 - share_cad, "cad": share_cad}
-        self.last_route_ = {"mode": "mixture", "expert": max(share, key=share.get), "share": share, "proba": proba}
-        log.info("mixture: cad %.0f%% of the surface, organic %.0f%% (router: %s)", 100 * share_cad, 100 * (1 - share_cad),
-                 ", ".join(f"{k} {v:.2f}" for k, v in proba.items()))
-        return V_anchor, N, fidelity, share_cad
+        """The mixture's blend on a trusted mesh (:func:`meshlab_rnn.mixture.mix`); sets :attr:`last_route_`."""
+        return mix(self, V, ctx, _features)
 
     def _choose(self, V, ctx, specialist):
         """The expert for a whole mesh, or None for the mixture."""
@@ -560,12 +461,12 @@ class RoutedDenoiser(Estimator):
             If the file cannot be written.
         """
         card = self.model_card()
-        arrays = {"metadata": _json_array(card), **self.router.to_arrays()}
+        arrays = {"metadata": json_array(card), **self.router.to_arrays()}
         for i, name in enumerate(self.router.classes_):
             arrays.update(self.experts[name]._weight_arrays(prefix=f"e{i}_"))
         if self.gate is not None:
             arrays.update(self.gate.to_arrays())
-        return _write_npz(path, arrays)
+        return write_npz(path, arrays)
 
     @classmethod
     def load(cls, path) -> "RoutedDenoiser":
@@ -583,10 +484,7 @@ class RoutedDenoiser(Estimator):
     def _from_card(cls, name, arrays, card) -> "RoutedDenoiser":
         if card.get("format") != ROUTED_FORMAT:
             raise ModelError(f"{name} is not a routed meshlab-rnn model")
-        if card.get("format_version") != ROUTED_FORMAT_VERSION:
-            raise ModelError(
-                f"model {name} has routed format version {card.get('format_version')}, this meshlab-rnn reads {ROUTED_FORMAT_VERSION}"
-            )
+        check_version(card, name, ROUTED_FORMAT_VERSION, "routed format")
         try:
             rc = card["router"]
             router = MeshRouter.from_arrays(arrays, rc["classes"], C=float(rc.get("C", 10.0)))
@@ -612,22 +510,6 @@ class RoutedDenoiser(Estimator):
         model.training_info_ = card.get("training_info", {})
         model.package_version_ = card.get("package_version")
         return model
-
-
-def load_any(path):
-    """Load a cascade or a routed model file, whichever it holds.
-
-    Raises
-    ------
-    ModelError
-        If the file is missing, corrupt, truncated or incompatible.
-    """
-    name, arrays, card = read_model_file(path)
-    if card.get("format") == ROUTED_FORMAT:
-        return RoutedDenoiser._from_card(name, arrays, card)
-    if card.get("format") != "meshlab-rnn-model":
-        raise ModelError(f"{name} is not a meshlab-rnn model")
-    return CascadeDenoiser._from_arrays(arrays, card, name)
 
 
 #: CascadeDenoiser parameters that change inference only (not the learned weights).
@@ -701,3 +583,16 @@ def _with_params(model, params: dict):
     out.set_params(**params)
     out._check_params()
     return out, _ignored(out, params)
+
+
+def __getattr__(name):
+    # Moved names, importable from here for one release.
+    if name == "load_any":
+        import warnings
+
+        warnings.warn("meshlab_rnn.routing.load_any is deprecated: it moved to meshlab_rnn.models.files.load_any",
+                      DeprecationWarning, stacklevel=2)
+        from .models.files import load_any
+
+        return load_any
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

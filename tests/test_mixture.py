@@ -9,7 +9,8 @@ from meshlab_rnn import MeshValidationError
 from meshlab_rnn.cascade import CascadeDenoiser, ModelError
 from meshlab_rnn.geometry import MeshContext
 from meshlab_rnn.mixture import GATE_FEATURES, FaceGate, gate_features, smooth_on_faces
-from meshlab_rnn.routing import FEATURE_NAMES, MeshRouter, RoutedDenoiser, load_any, route_features
+from meshlab_rnn.models.files import load_any
+from meshlab_rnn.routing import FEATURE_NAMES, MeshRouter, RoutedDenoiser, route_features
 
 from conftest import box, icosphere
 from model_fixtures import TINY_PARAMS, tiny_cascade, tiny_training_pairs, unseen_shape  # noqa: F401
@@ -129,7 +130,7 @@ def _synthetic_meshes(n, seed):
 
 def test_gate_learns_a_known_rule():
     pytest.importorskip("torch")
-    from meshlab_rnn.cascade import _angles as _angle
+    from meshlab_rnn.metrics import unit_angles as _angle
 
     train, test = _synthetic_meshes(6, 0), _synthetic_meshes(2, 1)
     gate = FaceGate(hidden=4, rounds=1, epochs=300, lr=0.05).fit(train)
@@ -198,7 +199,7 @@ def test_the_shipped_default_is_a_mixture_and_reports_its_route(tmp_path):
 
 
 def test_side_by_side_specialists_give_the_sequential_result_and_share_the_first_stage(experts, router, monkeypatch):
-    from meshlab_rnn import routing
+    from meshlab_rnn import mixture
     from meshlab_rnn.normal_filters import FilterBank
 
     model = RoutedDenoiser(experts=experts, router=router, gate=_gate(0.3))
@@ -215,10 +216,10 @@ def test_side_by_side_specialists_give_the_sequential_result_and_share_the_first
 
     monkeypatch.setattr(FilterBank, "chain", counting_chain)
     outs = {}
-    for label, threads, limit in (("one thread", "1", routing.SIDE_BY_SIDE_MAX_FACES), ("side by side", "2", 10**9),
+    for label, threads, limit in (("one thread", "1", mixture.SIDE_BY_SIDE_MAX_FACES), ("side by side", "2", 10**9),
                                   ("large mesh", "2", 0)):
         monkeypatch.setenv("MESHLAB_RNN_THREADS", threads)
-        monkeypatch.setattr(routing, "SIDE_BY_SIDE_MAX_FACES", limit)
+        monkeypatch.setattr(mixture, "SIDE_BY_SIDE_MAX_FACES", limit)
         computed.clear()
         outs[label] = model.denoise(Vn, F, return_normals=True)
         # both tiny specialists read the same first-stage chains: each is computed once
@@ -245,7 +246,7 @@ def test_a_large_mesh_renumbered_for_locality_gives_the_same_denoised_mesh(exper
 
 
 def test_one_after_the_other_the_input_bank_goes_before_the_later_stages(experts, router, monkeypatch):
-    from meshlab_rnn import cascade, routing
+    from meshlab_rnn import cascade, mixture
 
     assert experts["cad"]._n_active() >= 2  # a later stage to look at
     model = RoutedDenoiser(experts=experts, router=router, gate=_gate(0.3))
@@ -263,7 +264,7 @@ def test_one_after_the_other_the_input_bank_goes_before_the_later_stages(experts
         return real(V, F, N, context=context, **kw)
 
     monkeypatch.setattr(cascade, "compute_descriptors", recording)
-    monkeypatch.setattr(routing, "SIDE_BY_SIDE_MAX_FACES", 0)
+    monkeypatch.setattr(mixture, "SIDE_BY_SIDE_MAX_FACES", 0)
     model.denoise(Vn, F)
     first = [pinned for is_input, pinned, _ in seen if is_input]
     later = [(pinned, alive) for is_input, pinned, alive in seen if not is_input]

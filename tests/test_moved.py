@@ -19,3 +19,11 @@ def test_old_module_name_warns_and_reexports_the_new_one(old):
     assert shim.__all__ == list(new.__all__) and shim.__all__
     for name in new.__all__:
         assert getattr(shim, name) is getattr(new, name)
+
+
+def test_load_any_from_routing_warns_and_is_the_model_files_one():
+    from meshlab_rnn import routing
+    from meshlab_rnn.models.files import load_any
+
+    with pytest.warns(DeprecationWarning, match="moved to meshlab_rnn.models.files.load_any"):
+        assert routing.load_any is load_any

@@ -6,7 +6,8 @@ import pytest
 from meshlab_rnn import MeshValidationError
 from meshlab_rnn.cascade import ModelError
 from meshlab_rnn.noise import gaussian_noise
-from meshlab_rnn.routing import FEATURE_NAMES, MeshRouter, RoutedDenoiser, load_any, route_features
+from meshlab_rnn.models.files import load_any
+from meshlab_rnn.routing import FEATURE_NAMES, MeshRouter, RoutedDenoiser, route_features
 
 from conftest import box, icosphere, rotation
 from model_fixtures import tiny_cascade, tiny_model_path, unseen_shape  # noqa: F401

@@ -46,8 +46,9 @@ def load_model(name_or_path=None):
     ModelError
         If the name is unknown or the file is missing, corrupt or incompatible.
     """
-    from ..cascade import CascadeDenoiser, ModelError
-    from ..routing import RoutedDenoiser, load_any
+    from ..cascade import CascadeDenoiser
+    from ..routing import RoutedDenoiser
+    from .files import ModelError, load_any
 
     if isinstance(name_or_path, (CascadeDenoiser, RoutedDenoiser)):
         return name_or_path
