@@ -320,7 +320,7 @@ class CascadeDenoiser(Estimator):
     def _predict_stage(self, stage: dict, desc) -> np.ndarray:
         # Descriptors of a validated mesh are finite by construction: no second validation here.
         # Row chunks bound the float64 copy (a 1M-face descriptor is 0.5 GB in float64), and run in threads.
-        from .normal_filters import _executor, filter_threads
+        from .normal_filters import filter_pool, filter_threads
 
         m = desc.features.shape[0]
         local = np.zeros((m, 3))
@@ -339,7 +339,7 @@ class CascadeDenoiser(Estimator):
         n = min(filter_threads(), len(starts))
         with single_thread_blas():  # the same bits for any BLAS thread count (docs/cluster.md)
             if n > 1:  # chunks are independent: threads (numpy's products release the GIL)
-                list(_executor(n).map(chunk, starts))
+                list(filter_pool(n).map(chunk, starts))
             else:
                 for a in starts:
                     chunk(a)

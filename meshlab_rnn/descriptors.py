@@ -32,7 +32,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .geometry import MeshContext, normalize_rows
-from .normal_filters import FilterBank, _executor, _product, filter_threads
+from .normal_filters import FilterBank, columnwise_product, filter_pool, filter_threads
 from .validation import MeshValidationError, check_face_vectors
 
 __all__ = ["DescriptorConfig", "Descriptors", "compute_descriptors", "to_world", "to_local"]
@@ -176,7 +176,7 @@ def _local_frames(bank: FilterBank, z: np.ndarray, smooth: np.ndarray, raw: np.n
                   sigma_s: float = 1.0) -> np.ndarray:
     m = z.shape[0]
     # Neighbourhood sums sum_j w_ij f(n_j), one sparse product per monomial column f (no (nnz, k)
-    # temporaries). The monomials are stored one per row, as _product's one-vector products read them.
+    # temporaries). The monomials are stored one per row, as columnwise_product's one-vector products read them.
     S = bank._spatial_matrix(sigma_s)
     a, b = np.array(_PAIRS).T
     a3, b3, c3 = np.array(_TRIPLES).T
@@ -196,11 +196,11 @@ def _local_frames(bank: FilterBank, z: np.ndarray, smooth: np.ndarray, raw: np.n
         # release the GIL) and sub-blocks bound the temporaries, with the same values as one block.
         for r0 in range(block[0], block[1], _FRAME_ROWS):
             r1 = min(r0 + _FRAME_ROWS, block[1])
-            Wb = bank._block_matrix(S, (r0, r1, int(S.indptr[r0]), int(S.indptr[r1])))
+            Wb = bank.row_block(S, (r0, r1, int(S.indptr[r0]), int(S.indptr[r1])))
             Wb.data = Wb.data.astype(np.float64)  # these rows only: a whole float64 copy is 0.1 GB at 1M faces
             zb = z[r0:r1]
             # Normal voting tensor of (lightly smoothed) neighbouring normals; eigh reads its lower triangle.
-            T6 = _product(Wb, second.T)  # .T of a row-major array: no copy
+            T6 = columnwise_product(Wb, second.T)  # .T of a row-major array: no copy
             T = np.empty((r1 - r0, 3, 3))
             T[:, a, b] = T6
             T[:, b, a] = T6
@@ -216,7 +216,7 @@ def _local_frames(bank: FilterBank, z: np.ndarray, smooth: np.ndarray, raw: np.n
                 x[~ok] = alt[~ok]
             # Sign: the skewness sum_j w_ij (n_j . x_i)^3 of the raw neighbouring normals along x is
             # positive; it is the (symmetric) third-moment tensor of the neighbours contracted three times with x_i.
-            M3 = _product(Wb, third.T)
+            M3 = columnwise_product(Wb, third.T)
             skew = (M3 * (x[:, a3] * x[:, b3] * x[:, c3])) @ _TRIPLE_COUNT
             x *= np.where(skew < 0, -1.0, 1.0)[:, None]
             frames[r0:r1, 0] = x
@@ -228,7 +228,7 @@ def _local_frames(bank: FilterBank, z: np.ndarray, smooth: np.ndarray, raw: np.n
     if len(blocks) == 1:
         rows(blocks[0])
     else:
-        list(_executor(n).map(rows, blocks))
+        list(filter_pool(n).map(rows, blocks))
     return frames
 
 

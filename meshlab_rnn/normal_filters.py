@@ -11,6 +11,17 @@ over the iterations; only the normals are refined.
 ``sigma_s`` is given relative to the mesh scale (the mean distance between
 centroids of edge-adjacent faces), so results do not depend on the units of
 the mesh. The same functions build the learned cascade's descriptors.
+
+The guided filter here is the paper's (Eq 4-5: the guidance is a Gaussian-weighted
+mean normal, :meth:`FilterBank.guided`); Zhang et al.'s guided mesh normal
+filtering (GNF, patch-consistent guidance) is another method, in :mod:`meshlab_rnn.gnf`.
+
+Package-internal kernel API (no underscore, not in ``__all__``; for the package's own
+modules, not for users): :func:`filter_pool` (the shared filter threads),
+:func:`filter_threads` / :func:`thread_share` (how many of them a call uses),
+:func:`columnwise_product` (``W @ X`` column by column, to the bit) and
+:meth:`FilterBank.row_block` (a row block of a neighbourhood matrix, without a copy).
+The descriptors' local frames and the cascade's chunked prediction use them.
 """
 
 from __future__ import annotations
@@ -98,7 +109,8 @@ def _configured_threads() -> int:
     return max(1, min(4, cores))
 
 
-def _executor(n: int) -> ThreadPoolExecutor:
+def filter_pool(n: int) -> ThreadPoolExecutor:
+    """The package's shared pool of ``n`` filter threads (package-internal kernel API; see the module docstring)."""
     # One pool per size, kept: threads that filter side by side may ask for different sizes, and
     # replacing a pool that another thread is using would refuse that thread's work.
     with _pool_lock:
@@ -327,8 +339,12 @@ class FilterBank:
         return [(int(r[b]), int(r[b + 1]), int(self.indptr[r[b]]), int(self.indptr[r[b + 1]]), int(h[b]), int(h[b + 1]))
                 for b in range(r.size - 1)]
 
-    def _block_matrix(self, W: sp.csr_matrix, block) -> sp.csr_matrix:
-        # Rows row0:row1 of W as a CSR matrix whose data is a view of W.data (no copy).
+    def row_block(self, W: sp.csr_matrix, block) -> sp.csr_matrix:
+        """Rows ``row0:row1`` of ``W`` as a CSR matrix whose data is a view of ``W.data`` (no copy).
+
+        ``block`` is ``(row0, row1, entry0, entry1, ...)``, as :meth:`_blocks` makes them.
+        Package-internal kernel API (the local frames of :mod:`meshlab_rnn.descriptors` use it).
+        """
         r0, r1, e0, e1 = block[:4]
         key = ("indptr", r0, r1)
         if key not in self._block_cache:
@@ -352,9 +368,9 @@ class FilterBank:
         if n == 1:
             if S is not None:
                 self._weights(self.spatial(sigma_s), S, sigma_r, out=W.data)
-            return _normalize32(_product(W, X))
+            return _normalize32(columnwise_product(W, X))
         blocks = self._blocks(n, pairs=S is not None)
-        pool = _executor(n)
+        pool = filter_pool(n)
         if S is not None:
             ws = self.spatial(sigma_s)
             r = self._pair_weights(S, sigma_r, blocks, pool)
@@ -370,7 +386,7 @@ class FilterBank:
                     np.multiply(out, ws[b[2] : b[3]], out=out)
 
                 list(pool.map(spread, blocks))
-        parts = list(pool.map(lambda b: _normalize32(_product(self._block_matrix(W, b), X)), blocks))
+        parts = list(pool.map(lambda b: _normalize32(columnwise_product(self.row_block(W, b), X)), blocks))
         return np.concatenate(parts)
 
     def _filter_jit(self, jit, X, sigma_s, S, sigma_r) -> np.ndarray:
@@ -592,7 +608,7 @@ def _sq_dist(di: np.ndarray, dj: np.ndarray, *, out: np.ndarray) -> np.ndarray:
     return out
 
 
-def _product(W: sp.csr_matrix, X: np.ndarray) -> np.ndarray:
+def columnwise_product(W: sp.csr_matrix, X: np.ndarray) -> np.ndarray:
     """``W @ X`` for an (m, k) ``X``, column by column.
 
     scipy's one-vector product is about 1.5x faster than its several-vector one,

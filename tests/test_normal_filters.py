@@ -265,12 +265,12 @@ def test_a_pinned_bank_outlives_other_geometries_until_released():
 def test_column_by_column_product_is_the_matrix_product_to_the_bit():
     import scipy.sparse as sp
 
-    from meshlab_rnn.normal_filters import _product
+    from meshlab_rnn.normal_filters import columnwise_product
 
     rng = np.random.default_rng(0)
     W = sp.random(300, 300, density=0.05, random_state=1, format="csr", dtype=np.float32)
     X = rng.standard_normal((300, 3)).astype(np.float32)
-    np.testing.assert_array_equal(_product(W, X), W @ X)
+    np.testing.assert_array_equal(columnwise_product(W, X), W @ X)
 
 
 def test_thread_share_sets_the_calling_threads_filter_threads_only():
