@@ -32,76 +32,11 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
 CACHE = HERE.parent / "build" / "v3"
 GROUPS = ("poly", "curved", "organic", "scan", "mixed", "lowpoly")
 
 
-def _gauss(V, F, level, seed):
-    from meshlab_rnn.noise import gaussian_noise
-
-    return gaussian_noise(V, F, level=level, seed=seed)
-
-
-def _cases(part: str):
-    """Yield ``(name, thunk)``; the thunk makes ``(V_noisy, V_clean, F)``.
-
-    ``part`` is ``"train"``, ``"val"``, or ``"val+K"``: the validation meshes with the K-th other
-    set of noise seeds (for the seed spread of a decision).
-    """
-    part, _, k = part.partition("+")
-    offset = 1000 * int(k or 0)
-    from meshlab_rnn.synth import cad_parts as cp
-    from meshlab_rnn.synth import shapes as sh
-    from meshlab_rnn.synth.depth_scan import virtual_scan
-    from validate_routed import VAL_OBJECTS, cad_split, organic_val, real_split
-
-    def gauss_cases(group, objs, levels, seed):
-        for i, (V, F) in enumerate(objs):
-            for j, lv in enumerate(levels):
-                yield f"{group}:{i}@{lv}", (lambda V=V, F=F, lv=lv, s=[seed + offset, i, j]: (_gauss(V, F, lv, np.random.default_rng(s)), V, F))
-
-    def scan_cases(objs, levels, seed, faces):
-        for i, (V, F) in enumerate(objs):
-            for j, lv in enumerate(levels):
-                yield f"scan:{i}@{lv}", (lambda V=V, F=F, lv=lv, s=seed * 1000 + 10 * i + j + 7 * offset: _scan(virtual_scan, V, F, s, lv, faces))
-
-    if part == "val":
-        tr, va = real_split()
-        real = {n: (V, F) for n, V, F in va}
-        poly = cad_split()[1]
-        curved = cp.mechanical_parts(8, seed=2024, target_faces=[5000, 9000])
-        organic = [real[n] for n in VAL_OBJECTS] + organic_val()
-        yield from gauss_cases("poly", poly, (0.1, 0.3, 0.6), 11)
-        yield from gauss_cases("curved", curved, (0.1, 0.3), 12)
-        yield from gauss_cases("organic", organic, (0.1, 0.2, 0.3), 13)
-        yield from scan_cases([real["homer"], real["cheburashka"], curved[0], curved[3], organic[4], organic[5], poly[0], poly[2]],
-                              (0.2, 0.4), 14, 10000)
-        yield from gauss_cases("mixed", cp.mixed_objects(6, seed=2025, target_faces=[6000, 12000]), (0.1, 0.3), 15)
-        low = (sh.cad_shapes(3, seed=77, target_faces=1500) + cp.mechanical_parts(3, seed=78, target_faces=[2000, 4000], triangulations=("cad",))
-               + sh.organic_shapes(3, seed=79, target_faces=[1500, 3000]))
-        yield from gauss_cases("lowpoly", low, (0.2,), 16)
-        for name, th in scan_cases([curved[1], organic[6]], (0.3,), 17, 2500):
-            yield "lowpoly:s" + name[5:], th
-    else:
-        tr, _ = real_split()
-        real = {n: (V, F) for n, V, F in tr}
-        poly = sh.cad_shapes(8, seed=4321, target_faces=6000)
-        curved = cp.mechanical_parts(16, seed=100, target_faces=[3000, 6000, 12000])
-        organic = sh.organic_shapes(6, seed=600, target_faces=[8000, 20000]) + [real["cow"], real["spot"]]
-        yield from gauss_cases("poly", poly, (0.1, 0.3, 0.5), 21)
-        yield from gauss_cases("curved", curved, (0.1, 0.2, 0.4), 22)
-        yield from gauss_cases("organic", organic, (0.1, 0.2, 0.3), 23)
-        yield from scan_cases([real["cow"], real["spot"], real["twelve"], curved[0], curved[2], curved[5], organic[0], organic[1], poly[1], poly[4]],
-                              (0.2, 0.4), 24, 10000)
-        yield from gauss_cases("mixed", cp.mixed_objects(6, seed=300, target_faces=[6000, 12000]), (0.1, 0.3), 25)
-        low = (sh.cad_shapes(3, seed=301, target_faces=1500) + cp.mechanical_parts(4, seed=302, target_faces=[1500, 3000])
-               + sh.organic_shapes(3, seed=303, target_faces=[1500, 3000]))
-        yield from gauss_cases("lowpoly", low, (0.1, 0.3), 26)
-
-
-def _scan(virtual_scan, V, F, seed, level, faces):
-    return virtual_scan(V, F, seed=seed, level=level, target_faces=faces)
+from meshlab_rnn.synth.splits import v3_cases as _cases  # noqa: E402 - the split, in one module
 
 
 def load_cases(part: str) -> list:
@@ -350,7 +285,7 @@ def main(argv=None):
     p.add_argument("--record-as", default="default")
     p.set_defaults(fn=cmd_summary)
     args = ap.parse_args(argv)
-    from validate_routed import DATA
+    from meshlab_rnn.synth.splits import DATA
 
     if not DATA.is_dir():
         print(f"validate_v3: no training data at {DATA}", file=sys.stderr)

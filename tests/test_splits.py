@@ -1,0 +1,85 @@
+"""The validation splits (meshlab_rnn.synth.splits) are disjoint by object, not only by mesh.
+
+The split functions run as written, with every generator replaced by a stub that returns
+the object's identity instead of a mesh: a training mesh by its file stem, a procedural
+object by its generator and its own seed (each generator derives one per object from its
+``seed`` with ``numpy.random.SeedSequence``, as documented), and a noisy copy or a virtual
+scan of an object is that object. So the test follows the splits' own code paths, without
+generating a mesh.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from meshlab_rnn.synth import splits
+
+pytestmark = pytest.mark.skipif(not splits.DATA.is_dir(), reason=f"needs the training meshes at {splits.DATA}")
+
+#: The one known overlap, kept (the shipped models were trained so): these training meshes train the
+#: specialists with Gaussian noise and the gate too; they are only kept out of the specialists' scans.
+KNOWN_SPECIALIST_GATE_OVERLAP = {("mesh", name) for name in splits.GATE_SCAN_OBJECTS}
+
+
+def _seeds(n, seed):
+    return [int(s) for s in np.random.SeedSequence(seed).generate_state(max(n, 1), dtype=np.uint32)[:n]]
+
+
+@pytest.fixture
+def objects(monkeypatch):
+    """Stub the generators; return ``collect(thing) -> set of object identities``."""
+    from meshlab_rnn import io, noise, routing, training
+    from meshlab_rnn.synth import cad_parts, depth_scan, shapes
+
+    def obj(*key):
+        return (key, None)  # a (V, F) pair whose V is the identity
+
+    def mech(n, *, seed=0, **kw):  # a rejected kind takes the next seeds, up to 3 more: all of them are the part's
+        return [obj("mechanical_part", frozenset(range(s, s + 4))) for s in _seeds(n, seed)]
+
+    monkeypatch.setattr(io, "load_mesh", lambda p: obj("mesh", p.stem))
+    monkeypatch.setattr(shapes, "cad_shapes", lambda n, *, seed=0, **kw: [obj("cad_shape", s) for s in _seeds(n, seed)])
+    monkeypatch.setattr(shapes, "organic_shapes", lambda n, *, seed=0, **kw: [obj("organic_shape", s) for s in _seeds(n, seed)])
+    monkeypatch.setattr(cad_parts, "mechanical_parts", mech)
+    monkeypatch.setattr(cad_parts, "mixed_objects", lambda n, *, seed=0, **kw: [obj("mixed_object", s) for s in _seeds(n, seed)])
+    monkeypatch.setattr(depth_scan, "virtual_scans", lambda meshes, **kw: [(V, V, F) for V, F in meshes])
+    monkeypatch.setattr(depth_scan, "virtual_scan", lambda V, F, **kw: (V, V, F))
+    monkeypatch.setattr(noise, "gaussian_noise", lambda V, F, **kw: V)
+    monkeypatch.setattr(training, "synthesize_pairs", lambda meshes, **kw: [(V, V, F) for V, F in meshes])
+    # every training mesh counts as organic-looking: the organic specialist's scans then hold a superset
+    monkeypatch.setattr(routing, "geometric_label", lambda V, F, **kw: "organic")
+
+    def flatten(keys):
+        out = set()
+        for k in keys:
+            out |= {(k[0], s) for s in k[1]} if k[0] == "mechanical_part" else {k}
+        return out
+
+    return flatten
+
+
+def _specialists(flatten):
+    """The specialists' and the router's training part, with every option on (a superset of any run)."""
+    part = splits.training_part(("cad", "organic"), levels=splits.LEVELS, organic_shapes=12, mechanical=16, scans=True)
+    return flatten(V for pairs in part.values() for _, V, _ in pairs)
+
+
+def _v3(flatten, part):
+    return flatten(th()[1] for _, th in splits.v3_cases(part))
+
+
+def test_specialists_gate_and_validation_are_disjoint_by_object_but_for_the_named_exception(objects):
+    specialists = _specialists(objects)
+    gate = _v3(objects, "train")
+    validation = _v3(objects, "val") | objects(V for (_, V, _), _ in splits.all_val())
+    assert {k for k, _ in specialists} >= {"mesh", "cad_shape", "organic_shape", "mechanical_part"}
+    assert {k for k, _ in gate} >= {"mesh", "cad_shape", "organic_shape", "mechanical_part", "mixed_object"}
+    assert {("mesh", n) for n in splits.VAL_OBJECTS} <= validation
+    assert specialists & validation == set()
+    assert gate & validation == set()
+    assert specialists & gate == KNOWN_SPECIALIST_GATE_OVERLAP  # exactly cow, spot, twelve, nothing else
+
+
+def test_the_noise_seed_variants_validate_the_same_objects(objects):
+    assert _v3(objects, "val+1") == _v3(objects, "val")
