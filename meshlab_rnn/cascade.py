@@ -499,8 +499,7 @@ class CascadeDenoiser(Estimator):
 
     def _run(self, V, F, context, vertex_iterations, *, update_last: bool):
         self._check_fitted()
-        ctx = MeshContext.ensure(V, F, context)
-        V = ctx.trust(V)  # validated once; every stage's functions accept it as is
+        ctx, V = MeshContext.entry(V, F, context)  # validated once; every stage's functions accept it as is
         n = self._n_active()
         its = self._vertex_iterations(n - 1, n)
         if vertex_iterations is not None:

@@ -118,6 +118,11 @@ def face_areas(V, F) -> np.ndarray:
         If ``V`` or ``F`` is invalid.
     """
     V, F = check_mesh(V, F)
+    return _face_areas(V, F)
+
+
+def _face_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    # trusted arrays (a MeshContext's F, a trusted V): no checks
     return 0.5 * np.linalg.norm(_raw_face_normals(V, F), axis=1)
 
 
@@ -325,21 +330,47 @@ class MeshContext:
         return cls(F, V.shape[0])
 
     @classmethod
+    def entry(cls, V, F, context: "MeshContext | None" = None) -> tuple["MeshContext", np.ndarray]:
+        """A public entry's one validation of ``V`` and ``F``: ``(context, trusted V)``.
+
+        The same checks, in the same order, as :meth:`ensure` followed by :meth:`trust`,
+        each array validated once: the returned context and read-only ``V`` are handed
+        down the pipeline, whose functions accept them as they are.
+
+        Raises
+        ------
+        MeshValidationError
+            As :meth:`ensure`.
+        """
+        if context is None:
+            V = check_vertices(V)
+            ctx = cls(F, V.shape[0])  # validates F against V's vertex count, as check_mesh would
+        else:
+            ctx = cls._for_faces(F, context)
+            V = ctx.check_vertices(V)  # as is when trusted
+        return ctx, ctx._trusted_view(V)
+
+    @classmethod
     def ensure(cls, V, F, context: "MeshContext | None") -> "MeshContext":
         """Return ``context`` after checking it matches ``(V, F)``, or build a new one."""
         if context is None:
             return cls.from_mesh(V, F)
+        context = cls._for_faces(F, context)
+        context.check_vertices(V)
+        return context
+
+    @staticmethod
+    def _for_faces(F, context) -> "MeshContext":
+        # ``context`` after checking that it is one and was built for the faces F
         if not isinstance(context, MeshContext):
             raise MeshValidationError(f"context must be a MeshContext, got {type(context).__name__}")
         if F is context.F:  # the context's own (read-only, validated) faces: nothing to compare
-            context.check_vertices(V)
             return context
         Fa = np.asarray(F)
         if Fa.shape != context.F.shape or not np.array_equal(Fa, context.F):
             raise MeshValidationError(
                 f"context was built for faces of shape {context.F.shape}, which differ from F of shape {Fa.shape}"
             )
-        context.check_vertices(V)
         return context
 
     def check_vertices(self, V, *, name: str = "V") -> np.ndarray:
@@ -365,7 +396,10 @@ class MeshContext:
         MeshValidationError
             As :meth:`check_vertices`.
         """
-        V = self.check_vertices(V, name=name)
+        return self._trusted_view(self.check_vertices(V, name=name))
+
+    def _trusted_view(self, V: np.ndarray) -> np.ndarray:
+        # V already validated: itself if trusted, else a read-only view that this context trusts
         if self._trusted.get(id(V)) is V:
             return V
         view = V.view()

@@ -408,7 +408,7 @@ def run_specialists(model, V, ctx, route_features):
 
 def blend_specialists(model, V, ctx, out, p):
     """Blend the specialists' normals with per-face CAD weights ``p``: ``(V_anchor, N, fidelity, share_cad)``."""
-    from .geometry import face_areas
+    from .geometry import _face_areas
 
     (Vo, No, fo), (Vc, Nc, fc) = out["organic"], out["cad"]
     N = p[:, None] * Nc + (1.0 - p[:, None]) * No
@@ -417,7 +417,7 @@ def blend_specialists(model, V, ctx, out, p):
     pv = np.bincount(ctx.F.ravel(), weights=np.repeat(p, 3), minlength=V.shape[0])
     pv /= np.maximum(np.bincount(ctx.F.ravel(), minlength=V.shape[0]), 1)
     V_anchor = pv[:, None] * Vc + (1.0 - pv[:, None]) * Vo
-    area = face_areas(V, ctx.F)
+    area = _face_areas(V, ctx.F)  # trusted V and F
     share_cad = float((p * area).sum() / max(area.sum(), 1e-300))
     fo, fc = (f if f is not None else (m.fidelity if m.vertex_update == "solve" else None)
               for f, m in ((fo, model.experts["organic"]), (fc, model.experts["cad"])))

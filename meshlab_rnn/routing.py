@@ -374,8 +374,7 @@ class RoutedDenoiser(Estimator):
         MeshValidationError
             On invalid arrays or an unknown ``specialist``.
         """
-        ctx = MeshContext.ensure(V, F, context)  # validates V and F once for the whole pipeline
-        V = ctx.trust(V)
+        ctx, V = MeshContext.entry(V, F, context)  # validates V and F once for the whole pipeline
         name = self._choose(V, ctx, specialist)
         if name is None:
             return self._mix(V, ctx)[1]
@@ -398,8 +397,7 @@ class RoutedDenoiser(Estimator):
         MeshValidationError
             On invalid arrays or an unknown ``specialist``.
         """
-        ctx = MeshContext.ensure(V, F, context)  # validates V and F once for the whole pipeline
-        V = ctx.trust(V)
+        ctx, V = MeshContext.entry(V, F, context)  # validates V and F once for the whole pipeline
         name = self._choose(V, ctx, specialist)
         if name is not None:
             return self.experts[name].denoise(
@@ -419,8 +417,7 @@ class RoutedDenoiser(Estimator):
         A gated model uses its CAD specialist's update settings (both specialists share
         the converged solve); a routed one the routed specialist's.
         """
-        ctx = MeshContext.ensure(V, F, context)  # validates V and F once for the whole pipeline
-        V = ctx.trust(V)
+        ctx, V = MeshContext.entry(V, F, context)  # validates V and F once for the whole pipeline
         name = "cad" if self.gate is not None else self.route(V, ctx.F, context=ctx)[0]
         return self.experts[name].update_to(V, ctx.F, normals, context=ctx)
 
