@@ -583,13 +583,13 @@ def _with_params(model, params: dict):
 
 
 def __getattr__(name):
-    # Moved names, importable from here for one release.
+    # Moved names, importable from here for one release (through importlib: the deprecated alias
+    # is no import edge of routing's, which models/ imports).
     if name == "load_any":
+        import importlib
         import warnings
 
-        warnings.warn("meshlab_rnn.routing.load_any is deprecated: it moved to meshlab_rnn.models.files.load_any",
+        warnings.warn("meshlab_rnn.routing.load_any is deprecated: it moved to meshlab_rnn.models.load_any",
                       DeprecationWarning, stacklevel=2)
-        from .models.files import load_any
-
-        return load_any
+        return importlib.import_module("meshlab_rnn.models").load_any
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

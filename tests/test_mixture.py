@@ -9,7 +9,7 @@ from meshlab_rnn import MeshValidationError
 from meshlab_rnn.cascade import CascadeDenoiser, ModelError
 from meshlab_rnn.geometry import MeshContext
 from meshlab_rnn.mixture import GATE_FEATURES, FaceGate, gate_features, smooth_on_faces
-from meshlab_rnn.models.files import load_any
+from meshlab_rnn.models import load_any
 from meshlab_rnn.routing import FEATURE_NAMES, MeshRouter, RoutedDenoiser, route_features
 
 from conftest import box, icosphere

@@ -23,7 +23,7 @@ def test_old_module_name_warns_and_reexports_the_new_one(old):
 
 def test_load_any_from_routing_warns_and_is_the_model_files_one():
     from meshlab_rnn import routing
-    from meshlab_rnn.models.files import load_any
+    from meshlab_rnn.models import load_any
 
-    with pytest.warns(DeprecationWarning, match="moved to meshlab_rnn.models.files.load_any"):
+    with pytest.warns(DeprecationWarning, match="moved to meshlab_rnn.models.load_any"):
         assert routing.load_any is load_any

@@ -6,7 +6,7 @@ import pytest
 from meshlab_rnn import MeshValidationError
 from meshlab_rnn.cascade import ModelError
 from meshlab_rnn.noise import gaussian_noise
-from meshlab_rnn.models.files import load_any
+from meshlab_rnn.models import load_any
 from meshlab_rnn.routing import FEATURE_NAMES, MeshRouter, RoutedDenoiser, route_features
 
 from conftest import box, icosphere, rotation

@@ -10,7 +10,7 @@ from __future__ import annotations
 import importlib.resources as resources
 from pathlib import Path
 
-__all__ = ["available_models", "load_model", "model_path"]
+__all__ = ["available_models", "load_model", "model_path", "load_any"]
 
 DEFAULT = "default"
 
@@ -48,7 +48,7 @@ def load_model(name_or_path=None):
     """
     from ..cascade import CascadeDenoiser
     from ..routing import RoutedDenoiser
-    from .files import ModelError, load_any
+    from .files import ModelError
 
     if isinstance(name_or_path, (CascadeDenoiser, RoutedDenoiser)):
         return name_or_path
@@ -61,3 +61,23 @@ def load_model(name_or_path=None):
     if path.suffix != ".npz" and not path.exists() and isinstance(name_or_path, str) and "/" not in name_or_path:
         raise ModelError(f"unknown model {name_or_path!r}; shipped models: {', '.join(available_models()) or 'none'}")
     return load_any(path)
+
+
+def load_any(path):
+    """Load a cascade or a routed model file, whichever it holds.
+
+    Raises
+    ------
+    ModelError
+        If the file is missing, corrupt, truncated or incompatible.
+    """
+    from ..cascade import CascadeDenoiser
+    from ..routing import RoutedDenoiser
+    from .files import FORMAT, ROUTED_FORMAT, ModelError, read_model_file
+
+    name, arrays, card = read_model_file(path)
+    if card.get("format") == ROUTED_FORMAT:
+        return RoutedDenoiser._from_card(name, arrays, card)
+    if card.get("format") != FORMAT:
+        raise ModelError(f"{name} is not a meshlab-rnn model")
+    return CascadeDenoiser._from_arrays(arrays, card, name)

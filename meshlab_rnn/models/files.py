@@ -4,8 +4,10 @@ One home for what ``cascade.py`` and ``routing.py`` used to share: writing a mod
 atomically (:func:`write_npz`, :func:`json_array`), reading one without pickles
 (:func:`read_model_file`), the formats and their versions (:data:`FORMAT`,
 :data:`FORMAT_VERSION`, :data:`ROUTED_FORMAT`, :data:`ROUTED_FORMAT_VERSION`,
-:func:`check_version`) and :func:`load_any`, which returns whichever model a file
-holds. The estimators' own ``save`` / ``load`` build on these.
+:func:`check_version`). The estimators' own ``save`` / ``load`` build on these;
+:func:`meshlab_rnn.models.load_any`, which returns whichever model a file holds, sits
+beside :func:`~meshlab_rnn.models.load_model` (here it would close an import circle:
+this module is below ``cascade.py`` and ``routing.py``, ``load_any`` above them).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import numpy as np
 from ..io import atomic_path
 
 __all__ = ["ModelError", "FORMAT", "FORMAT_VERSION", "ROUTED_FORMAT", "ROUTED_FORMAT_VERSION", "check_version",
-           "json_array", "write_npz", "read_model_file", "load_any"]
+           "json_array", "write_npz", "read_model_file"]
 
 #: A single cascade's format name and version (:class:`meshlab_rnn.cascade.CascadeDenoiser`).
 FORMAT = "meshlab-rnn-model"
@@ -88,22 +90,3 @@ def read_model_file(path) -> tuple:
     if not isinstance(card, dict) or not str(card.get("format", "")).startswith("meshlab-rnn"):
         raise ModelError(f"{name} is not a meshlab-rnn model")
     return name, arrays, card
-
-
-def load_any(path):
-    """Load a cascade or a routed model file, whichever it holds.
-
-    Raises
-    ------
-    ModelError
-        If the file is missing, corrupt, truncated or incompatible.
-    """
-    from ..cascade import CascadeDenoiser
-    from ..routing import RoutedDenoiser
-
-    name, arrays, card = read_model_file(path)
-    if card.get("format") == ROUTED_FORMAT:
-        return RoutedDenoiser._from_card(name, arrays, card)
-    if card.get("format") != FORMAT:
-        raise ModelError(f"{name} is not a meshlab-rnn model")
-    return CascadeDenoiser._from_arrays(arrays, card, name)
