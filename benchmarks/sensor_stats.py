@@ -5,8 +5,8 @@ this measures the viewing direction, the error magnitude against depth and incid
 its spatial correlation (correlogram and the low-frequency "wobble" share), its distribution
 (kurtosis, tails, quantisation) and its behaviour at boundaries, and compares statistic sets
 with one number, :func:`stat_distance`. The same statistics are taken of
-:func:`meshlab_rnn.depth_scan.virtual_scan` scans of a generated cone (the default sensor =
-"before", :data:`meshlab_rnn.depth_scan.KINECT` = "after") and of Gaussian noise along the
+:func:`meshlab_rnn.synth.depth_scan.virtual_scan` scans of a generated cone (the default sensor =
+"before", :data:`meshlab_rnn.synth.depth_scan.KINECT` = "after") and of Gaussian noise along the
 normals, and the sensor parameters are fitted (``--calibrate``) on the cone's training region
 only (:func:`cone_regions`).
 
@@ -29,6 +29,7 @@ from scipy.spatial import cKDTree
 from scipy.stats import kurtosis, skew
 
 from meshlab_rnn.geometry import mean_edge_length, vertex_normals
+from meshlab_rnn.synth import splits
 from meshlab_rnn.validation import MeshValidationError, check_mesh
 
 RADII = (1, 2, 4, 8, 16)  # correlogram distances, in mean edge lengths
@@ -39,13 +40,6 @@ CONE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "scans" 
 
 
 # --------------------------------------------------------------------------- regions
-
-
-def _compact(V_a: np.ndarray, V_b: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    used = np.unique(F)
-    remap = -np.ones(V_a.shape[0], dtype=np.int64)
-    remap[used] = np.arange(used.size)
-    return V_a[used].copy(), V_b[used].copy(), remap[F]
 
 
 def cone_regions(clean_V, noisy_V, F) -> dict:
@@ -77,13 +71,8 @@ def cone_regions(clean_V, noisy_V, F) -> dict:
     Vn = np.asarray(noisy_V, dtype=np.float64)
     if Vn.shape != Vc.shape:
         raise MeshValidationError(f"noisy_V has shape {Vn.shape}, clean_V {Vc.shape}")
-    x = Vc[F].mean(axis=1)[:, 0]
-    p60, p70 = np.percentile(x, [60, 70])
-    out = {}
-    for name, sel in (("train", x < p60), ("val", x >= p70)):
-        vn, vc, f = _compact(Vn, Vc, F[sel])
-        out[name] = (vn, vc, f)
-    return out
+    regions = splits.cone_regions(Vn, Vc, F)  # the one rule, shared with training and validation
+    return {"train": regions["train"], "val": regions["val"]}
 
 
 # --------------------------------------------------------------------------- camera
@@ -479,8 +468,8 @@ def virtual_cone(sections: int = 720) -> tuple[np.ndarray, np.ndarray]:
 
 def _scan_seeds(V, F, seeds, target_faces, level, sensor) -> list:
     """Scans from seeds whose viewpoint sees mostly the cone's side (as the real scan does)."""
-    from meshlab_rnn.depth_scan import virtual_scan
-    from meshlab_rnn.shapes import _rotation
+    from meshlab_rnn.synth.depth_scan import virtual_scan
+    from meshlab_rnn.synth._common import rotation as _rotation
 
     out, s = [], 0
     while len(out) < len(seeds):
@@ -497,7 +486,7 @@ def scan_stats(sensor: dict, *, level: float, seeds=SEEDS, target_faces: int = S
     Parameters
     ----------
     sensor : dict
-        Keyword arguments of :func:`meshlab_rnn.depth_scan.virtual_scan` ({} = the defaults).
+        Keyword arguments of :func:`meshlab_rnn.synth.depth_scan.virtual_scan` ({} = the defaults).
     level : float
         The scans' noise level.
     seeds : sequence of int
@@ -516,7 +505,7 @@ def scan_stats(sensor: dict, *, level: float, seeds=SEEDS, target_faces: int = S
     MeshValidationError
         On bad sensor parameters.
     """
-    from meshlab_rnn.shapes import _rotation
+    from meshlab_rnn.synth._common import rotation as _rotation
 
     V, F = virtual_cone() if cone is None else cone
     stats = []
@@ -737,7 +726,7 @@ def main(argv=None) -> int:
     ap.add_argument("--calibrate", action="store_true", help="rerun the parameter search (minutes) and print it")
     ap.add_argument("--seeds", type=int, default=len(SEEDS), help="virtual side views per statistic set")
     args = ap.parse_args(argv)
-    from meshlab_rnn.depth_scan import KINECT, KINECT_LEVEL
+    from meshlab_rnn.synth.depth_scan import KINECT, KINECT_LEVEL
 
     t0 = time.time()
     real = {w: real_stats(w, data=Path(args.data)) for w in ("train", "val", "all")}

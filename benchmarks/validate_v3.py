@@ -4,18 +4,27 @@ Six groups of equal weight, every mesh generated from training data or procedura
 objects disjoint from the gate's training part (and no benchmark mesh or object anywhere):
 
 * ``poly``: polyhedral CAD (v2's 6 held-out ``cad_shapes``) at Gaussian levels 0.1, 0.3, 0.6;
-* ``curved``: mechanical parts from the OpenCascade kernel (:mod:`meshlab_rnn.cad_parts`, seed 2024),
+* ``curved``: mechanical parts from the OpenCascade kernel (:mod:`meshlab_rnn.synth.cad_parts`, seed 2024),
   both triangulations, at 0.1, 0.3;
 * ``organic``: v2's held-out objects homer, cheburashka, angel, rabbit and 4 procedural shapes at 0.1, 0.2, 0.3;
-* ``scan``: virtual depth scans (:mod:`meshlab_rnn.depth_scan`) of held-out objects and parts, levels 0.2, 0.4;
-* ``mixed``: organic blobs cut by planes and drilled (:func:`meshlab_rnn.cad_parts.mixed_object`), 0.1, 0.3;
+* ``scan``: virtual depth scans (:mod:`meshlab_rnn.synth.depth_scan`) of held-out objects and parts, levels 0.2, 0.4;
+* ``mixed``: organic blobs cut by planes and drilled (:func:`meshlab_rnn.synth.cad_parts.mixed_object`), 0.1, 0.3;
 * ``lowpoly``: 1.5k-4k-face meshes of the groups above at 0.2.
 
 The gate's training part has the same six kinds from other seeds and the training objects.
 
+**Validation v4** (issue 23; ``--part val4``, the gate's ``train4``) adds three groups of real
+depth-camera error: ``real`` (the held-out region of the real Kinect cone), ``calibrated`` (virtual
+scans through the sensor calibrated on the cone, ``depth_scan.KINECT``, of v3's held-out scan
+objects at levels 0.6 and 1.0) and ``correlated`` (10 held-out CAD, organic and mixed objects,
+Gaussian noise along the normals at RMS 0.4 mean edges with correlation lengths 0, 2, 4, 8, 16
+edges). ``--part pyramid`` is issue 23's square-pyramid check. ``--classical`` scores every
+classical filter and the best of them per mesh. The cases are in :mod:`meshlab_rnn.synth.splits`.
+
     python benchmarks/validate_v3.py fit-gate OUT_GATE.npz [--model default]   # gate on the training part
     python benchmarks/validate_v3.py build OUT_MODEL.npz --gate GATE.npz [--model default]
     python benchmarks/validate_v3.py score MODEL OUT.json [--gate GATE.npz]     # the validation table
+    python benchmarks/validate_v3.py score MODEL OUT.json --part val4 --classical  # validation v4
     python benchmarks/validate_v3.py summary OUT.json
 
 Cases are cached under ``build/v3/`` (keyed by name).
@@ -32,180 +41,11 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
 CACHE = HERE.parent / "build" / "v3"
-GROUPS = ("poly", "curved", "organic", "scan", "mixed", "lowpoly", "real", "calibrated", "correlated")
-#: Validation v4 (issue 23): v3's six groups and three of real depth-camera error. ``real``: the
-#: held-out region of the real Kinect cone (benchmarks/real_scans.py); ``calibrated``: virtual scans
-#: through the sensor calibrated on the cone's training region (``depth_scan.KINECT``) of objects not
-#: trained on; ``correlated``: CAD, organic and mixed objects not trained on, Gaussian noise along the
-#: normals at RMS 0.4 mean edges with correlation lengths of 0, 2, 4, 8 and 16 edges.
-V4_GROUPS = ("real", "calibrated", "correlated")
-CORRELATED_LENGTHS = (0.0, 2.0, 4.0, 8.0, 16.0)
+GROUPS = ("poly", "curved", "organic", "scan", "mixed", "lowpoly", "real", "calibrated", "correlated")  # v3, then v4's (synth.splits)
 
 
-def _gauss(V, F, level, seed):
-    from meshlab_rnn.noise import gaussian_noise
-
-    return gaussian_noise(V, F, level=level, seed=seed)
-
-
-def _cases(part: str):
-    """Yield ``(name, thunk)``; the thunk makes ``(V_noisy, V_clean, F)``.
-
-    ``part`` is ``"train"``, ``"val"``, or ``"val+K"``: the validation meshes with the K-th other
-    set of noise seeds (for the seed spread of a decision); ``"train4"`` and ``"val4"`` (``"val4+K"``)
-    are v4's: v3's part and the cases of :func:`_v4_cases`; ``"pyramid"`` is issue 23's square-pyramid
-    check (:func:`_pyramid_case`), never a group.
-    """
-    if part == "pyramid":
-        yield "check:pyramid", _pyramid_case
-        return
-    if part.startswith(("train4", "val4")):
-        base = part.replace("4", "", 1)
-        yield from _cases(base)
-        yield from _v4_cases(base)
-        return
-    part, _, k = part.partition("+")
-    offset = 1000 * int(k or 0)
-    from meshlab_rnn import cad_parts as cp
-    from meshlab_rnn import shapes as sh
-    from meshlab_rnn.depth_scan import virtual_scan
-    from validate_routed import VAL_OBJECTS, cad_split, organic_val, real_split
-
-    def gauss_cases(group, objs, levels, seed):
-        for i, (V, F) in enumerate(objs):
-            for j, lv in enumerate(levels):
-                yield f"{group}:{i}@{lv}", (lambda V=V, F=F, lv=lv, s=[seed + offset, i, j]: (_gauss(V, F, lv, np.random.default_rng(s)), V, F))
-
-    def scan_cases(objs, levels, seed, faces):
-        for i, (V, F) in enumerate(objs):
-            for j, lv in enumerate(levels):
-                yield f"scan:{i}@{lv}", (lambda V=V, F=F, lv=lv, s=seed * 1000 + 10 * i + j + 7 * offset: _scan(virtual_scan, V, F, s, lv, faces))
-
-    if part == "val":
-        tr, va = real_split()
-        real = {n: (V, F) for n, V, F in va}
-        poly = cad_split()[1]
-        curved = cp.mechanical_parts(8, seed=2024, target_faces=[5000, 9000])
-        organic = [real[n] for n in VAL_OBJECTS] + organic_val()
-        yield from gauss_cases("poly", poly, (0.1, 0.3, 0.6), 11)
-        yield from gauss_cases("curved", curved, (0.1, 0.3), 12)
-        yield from gauss_cases("organic", organic, (0.1, 0.2, 0.3), 13)
-        yield from scan_cases([real["homer"], real["cheburashka"], curved[0], curved[3], organic[4], organic[5], poly[0], poly[2]],
-                              (0.2, 0.4), 14, 10000)
-        yield from gauss_cases("mixed", cp.mixed_objects(6, seed=2025, target_faces=[6000, 12000]), (0.1, 0.3), 15)
-        low = (sh.cad_shapes(3, seed=77, target_faces=1500) + cp.mechanical_parts(3, seed=78, target_faces=[2000, 4000], triangulations=("cad",))
-               + sh.organic_shapes(3, seed=79, target_faces=[1500, 3000]))
-        yield from gauss_cases("lowpoly", low, (0.2,), 16)
-        for name, th in scan_cases([curved[1], organic[6]], (0.3,), 17, 2500):
-            yield "lowpoly:s" + name[5:], th
-    else:
-        tr, _ = real_split()
-        real = {n: (V, F) for n, V, F in tr}
-        poly = sh.cad_shapes(8, seed=4321, target_faces=6000)
-        curved = cp.mechanical_parts(16, seed=100, target_faces=[3000, 6000, 12000])
-        organic = sh.organic_shapes(6, seed=600, target_faces=[8000, 20000]) + [real["cow"], real["spot"]]
-        yield from gauss_cases("poly", poly, (0.1, 0.3, 0.5), 21)
-        yield from gauss_cases("curved", curved, (0.1, 0.2, 0.4), 22)
-        yield from gauss_cases("organic", organic, (0.1, 0.2, 0.3), 23)
-        yield from scan_cases([real["cow"], real["spot"], real["twelve"], curved[0], curved[2], curved[5], organic[0], organic[1], poly[1], poly[4]],
-                              (0.2, 0.4), 24, 10000)
-        yield from gauss_cases("mixed", cp.mixed_objects(6, seed=300, target_faces=[6000, 12000]), (0.1, 0.3), 25)
-        low = (sh.cad_shapes(3, seed=301, target_faces=1500) + cp.mechanical_parts(4, seed=302, target_faces=[1500, 3000])
-               + sh.organic_shapes(3, seed=303, target_faces=[1500, 3000]))
-        yield from gauss_cases("lowpoly", low, (0.1, 0.3), 26)
-
-
-def _corr(V, F, level, length, seed):
-    from meshlab_rnn.noise import gaussian_noise
-
-    return gaussian_noise(V, F, level=level, seed=np.random.default_rng(seed), correlation_length=length)
-
-
-def _v4_cases(part: str):
-    """v4's cases of ``part`` (``"train"``, ``"val"`` or ``"val+K"``): ``(name, thunk)`` as :func:`_cases`.
-
-    Validation objects are v3's held-out ones; the gate's training part takes its objects from v3's
-    training part, its real scan from the cone's gate region, and draws the correlation length per
-    mesh (log-uniform over the training range) instead of the fixed grid.
-    """
-    part, _, k = part.partition("+")
-    offset = 1000 * int(k or 0)
-    from meshlab_rnn import cad_parts as cp
-    from meshlab_rnn import shapes as sh
-    from meshlab_rnn.depth_scan import KINECT, virtual_scan
-    from meshlab_rnn.training import CORRELATION_LENGTHS
-    from real_scans import cone
-    from validate_routed import VAL_OBJECTS, cad_split, organic_val, real_split
-
-    val = part == "val"
-    yield "real:cone", (lambda: cone("val" if val else "gate"))
-    if val:
-        real = {n: (V, F) for n, V, F in real_split()[1]}
-        poly, curved = cad_split()[1], cp.mechanical_parts(8, seed=2024, target_faces=[5000, 9000])
-        organic = [real[n] for n in VAL_OBJECTS] + organic_val()
-        mixed = cp.mixed_objects(6, seed=2025, target_faces=[6000, 12000])
-        scan_objs = [real["homer"], real["cheburashka"], curved[0], curved[3], organic[4], organic[5], poly[0], poly[2]]
-        corr_objs = [poly[1], poly[3], poly[5], curved[2], curved[5], organic[0], organic[2], organic[6], mixed[1], mixed[4]]
-        seed0 = 40
-    else:
-        real = {n: (V, F) for n, V, F in real_split()[0]}
-        poly, curved = sh.cad_shapes(8, seed=4321, target_faces=6000), cp.mechanical_parts(16, seed=100, target_faces=[3000, 6000, 12000])
-        organic = sh.organic_shapes(6, seed=600, target_faces=[8000, 20000])
-        mixed = cp.mixed_objects(6, seed=300, target_faces=[6000, 12000])
-        scan_objs = [real["cow"], real["spot"], curved[1], curved[4], organic[2], organic[3], poly[0], poly[5]]
-        corr_objs = [poly[2], poly[3], poly[6], curved[3], curved[6], curved[8], organic[4], organic[5], real["spot"],
-                     mixed[0], mixed[2], mixed[5]]
-        seed0 = 50
-    for i, (V, F) in enumerate(scan_objs):
-        for j, lv in enumerate((0.6, 1.0)):
-            s = seed0 * 1000 + 10 * i + j + 7 * offset
-            yield f"calibrated:{i}@{lv}", (lambda V=V, F=F, lv=lv, s=s: virtual_scan(V, F, seed=s, level=lv, target_faces=10000, **KINECT))
-    for i, (V, F) in enumerate(corr_objs):
-        if val:
-            for j, L in enumerate(CORRELATED_LENGTHS):
-                yield f"correlated:{i}@L{L:g}", (lambda V=V, F=F, L=L, s=[seed0 + 1 + offset, i, j]: (_corr(V, F, 0.4, L, s), V, F))
-        else:
-            for j in range(3):
-                rng = np.random.default_rng([seed0 + 1, i, j])
-                L = 0.0 if j == 0 else float(np.exp(rng.uniform(*np.log(CORRELATION_LENGTHS))))
-                lv = float(rng.uniform(0.2, 0.8))
-                yield f"correlated:{i}@L{L:.1f}", (lambda V=V, F=F, L=L, lv=lv, s=[seed0 + 2, i, j]: (_corr(V, F, lv, L, s), V, F))
-
-
-def _pyramid_case():
-    """Issue 23's experiment, reproduced without bench data: a virtual scan of a square pyramid
-    (remeshed, about 11k faces) at level 0.4, its error smoothed twice over the scan
-    (``e <- (A e + e) / (deg + 1)``) and rescaled to its RMS before smoothing."""
-    import scipy.sparse as sp
-
-    from meshlab_rnn.depth_scan import virtual_scan
-    from meshlab_rnn.shapes import _m3d, _normalise, _remesh, _target_length
-
-    m3d = _m3d()
-    man = m3d.Manifold.cylinder(0.6, 0.5, 0.0, 4, True)
-    length = _target_length(float(man.surface_area()), 11000)
-    mesh = man.refine_to_length(length).to_mesh()
-    V, F = _remesh(np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3], np.asarray(mesh.tri_verts, dtype=np.int64),
-                   length, 11000)
-    V = _normalise(V)
-    Vn, Vc, Fs = virtual_scan(V, F, seed=3, level=0.4, target_faces=11000)
-    e = Vn - Vc
-    n = Vc.shape[0]
-    E = np.concatenate([Fs[:, [0, 1]], Fs[:, [1, 2]], Fs[:, [2, 0]]])
-    A = sp.coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(n, n)).tocsr()
-    A = ((A + A.T) > 0).astype(np.float64)
-    deg = np.asarray(A.sum(axis=1)).ravel()
-    rms = np.sqrt(np.mean(np.sum(e * e, axis=1)))
-    for _ in range(2):
-        e = (A @ e + e) / (deg + 1.0)[:, None]
-    e *= rms / np.sqrt(np.mean(np.sum(e * e, axis=1)))
-    return Vc + e, Vc, Fs
-
-
-def _scan(virtual_scan, V, F, seed, level, faces):
-    return virtual_scan(V, F, seed=seed, level=level, target_faces=faces)
+from meshlab_rnn.synth.splits import v3_cases as _cases  # noqa: E402 - the split, in one module
 
 
 def load_cases(part: str) -> list:
@@ -493,7 +333,7 @@ def main(argv=None):
     p.add_argument("--record-as", default="default")
     p.set_defaults(fn=cmd_summary)
     args = ap.parse_args(argv)
-    from validate_routed import DATA
+    from meshlab_rnn.synth.splits import DATA
 
     if not DATA.is_dir():
         print(f"validate_v3: no training data at {DATA}", file=sys.stderr)

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from meshlab_rnn.shapes import _rotation
+from meshlab_rnn.synth._common import rotation as _rotation
 from meshlab_rnn.validation import MeshValidationError, check_int, check_mesh, check_nonnegative
 
 __all__ = ["virtual_scan", "virtual_scans"]

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshlab_rnn.shapes import icosphere
+from meshlab_rnn.synth.primitives import icosphere
 from meshlab_rnn.validation import MeshValidationError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -90,7 +90,7 @@ def test_default_virtual_scan_is_bit_for_bit_the_scanner_of_issue_16():
     pytest.importorskip("trimesh")
     import _depth_scan_reference as ref
 
-    from meshlab_rnn.depth_scan import virtual_scan
+    from meshlab_rnn.synth.depth_scan import virtual_scan
 
     V, F = icosphere(3)
     for seed, level in ((0, 0.4), (3, 0.2), (5, 0.0)):
@@ -102,7 +102,7 @@ def test_default_virtual_scan_is_bit_for_bit_the_scanner_of_issue_16():
 
 def test_kinect_parameters_are_accepted_and_checked():
     pytest.importorskip("trimesh")
-    from meshlab_rnn.depth_scan import KINECT, virtual_scan
+    from meshlab_rnn.synth.depth_scan import KINECT, virtual_scan
 
     V, F = icosphere(3)
     a = virtual_scan(V, F, seed=1, level=0.5, target_faces=1500, **KINECT)
@@ -124,7 +124,7 @@ def real_train(shared_dir):
 
 def test_calibrated_scans_are_closer_to_the_real_cone_than_the_default(real_train):
     pytest.importorskip("trimesh")
-    from meshlab_rnn.depth_scan import KINECT, KINECT_LEVEL
+    from meshlab_rnn.synth.depth_scan import KINECT, KINECT_LEVEL
 
     before = ss.stat_distance(real_train, ss.scan_stats({}, level=KINECT_LEVEL, seeds=(0,)))
     after = ss.stat_distance(real_train, ss.scan_stats(KINECT, level=KINECT_LEVEL, seeds=(0,)))
@@ -134,7 +134,7 @@ def test_calibrated_scans_are_closer_to_the_real_cone_than_the_default(real_trai
 
 def test_virtual_scans_passes_the_sensor_through_and_keeps_its_default():
     pytest.importorskip("trimesh")
-    from meshlab_rnn.depth_scan import KINECT, virtual_scan, virtual_scans
+    from meshlab_rnn.synth.depth_scan import KINECT, virtual_scan, virtual_scans
 
     V, F = icosphere(3)
     plain = virtual_scans([(V, F)], levels=(0.3,), target_faces=1500)

@@ -1,0 +1,414 @@
+"""The validation splits, in one module: what the specialists, the router and the gate train on, and what validates them.
+
+Moved unchanged from ``benchmarks/validate_routed.py`` (split v2: the specialists' and the
+router's training part, :func:`training_part`, and v2's validation part, :func:`all_val`) and
+``benchmarks/validate_v3.py`` (split v3: the gate's training part and the validation table,
+:func:`v3_cases`), which import them from here. Every object is a training mesh (by file stem,
+under :data:`DATA`) or a procedural one (by generator and seed); none is a benchmark mesh or object.
+
+The three parts are disjoint by object with one known, named exception
+(``tests/test_splits.py``): the training meshes :data:`GATE_SCAN_OBJECTS` (cow, spot, twelve)
+train the specialists with Gaussian noise and also the gate (Gaussian noise and virtual scans);
+they are only kept out of the specialists' virtual scans. The shipped models were trained so;
+changing it would change them.
+
+Issue 23 adds the real Kinect cone's fixed regions (:func:`cone_regions`), spatially correlated
+noise and calibrated virtual scans to the specialists' training part (:func:`training_part`), and
+validation v4 (:func:`v3_cases` with ``"val4"``; the gate's ``"train4"``): v3 and three groups of
+real depth-camera error, on objects none of the models trains on.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import logging
+
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+#: The clean training meshes: the checkout's ``../shared/data/train``.
+DATA = Path(__file__).resolve().parents[3] / "shared" / "data" / "train"
+#: The real scans with ground truth: ``../shared/data/scans`` (issue 23).
+SCANS = DATA.parent / "scans"
+VAL_OBJECTS = ("homer", "cheburashka", "angel", "rabbit")
+LEVELS = (0.1, 0.2, 0.3, 0.5, 0.7)
+ORG_LEVELS = (0.1, 0.2, 0.3)
+CAD_LEVELS = (0.1, 0.3, 0.6)
+
+
+def real_split():
+    from ..io import load_mesh
+
+    tr, va = [], []
+    for p in sorted(DATA.glob("*.ply")):
+        V, F = load_mesh(p)
+        (va if p.stem in VAL_OBJECTS else tr).append((p.stem, V, F))
+    return tr, va
+
+
+def cad_split(n_train=24, n_val=6, faces=6000):
+    from .shapes import cad_shapes
+
+    cad = cad_shapes(n_train + n_val, seed=1234, target_faces=faces)
+    return cad[:n_train], cad[n_train:]
+
+
+def organic_train(n=12):
+    from .shapes import organic_shapes
+
+    return organic_shapes(n, seed=500, target_faces=[8000, 20000, 50000]) if n else []
+
+
+def organic_val(n=4):
+    from .shapes import organic_shapes
+
+    return organic_shapes(n, seed=900, target_faces=[20000, 60000]) if n else []
+
+
+#: Validation levels of scan noise (the scan model trains on 0.2-1.0), both groups.
+SCAN_LEVELS = (0.2, 0.4, 0.6)
+
+
+def val_pairs(va_real, va_cad, va_org=(), *, noise="gaussian"):
+    """Validation pairs ``((V_noisy, V_clean, F), "group:name@level")``."""
+    from ..training import synthesize_pairs
+
+    org_levels, cad_levels = (ORG_LEVELS, CAD_LEVELS) if noise == "gaussian" else (SCAN_LEVELS, SCAN_LEVELS)
+    kw = dict(seeds=(99,), noise=noise)
+    out = []
+    for name, V, F in va_real:
+        for lv in org_levels:
+            out.append((synthesize_pairs([(V, F)], levels=(lv,), random_state=11, **kw)[0], f"org:{name}@{lv}"))
+    for i, (V, F) in enumerate(va_org):
+        for lv in org_levels:
+            out.append((synthesize_pairs([(V, F)], levels=(lv,), random_state=13, **kw)[0], f"org:proc{i}@{lv}"))
+    for i, (V, F) in enumerate(va_cad):
+        for lv in cad_levels:
+            out.append((synthesize_pairs([(V, F)], levels=(lv,), random_state=11, **kw)[0], f"cad:cad{i}@{lv}"))
+    return out
+
+
+def all_val(noise="gaussian"):
+    _, va = real_split()
+    _, vc = cad_split()
+    return val_pairs(va, vc, organic_val(), noise=noise)
+
+
+#: Training meshes kept out of the specialists' virtual scans: their scans train the gate
+#: (benchmarks/validate_v3.py), which must see the specialists on meshes they were not fitted to.
+GATE_SCAN_OBJECTS = ("cow", "spot", "twelve")
+
+
+def mechanical_train(n=16):
+    """Mechanical parts from the CAD kernel for the CAD specialist (seed 1000; validation uses 2024)."""
+    from .cad_parts import mechanical_parts
+
+    return mechanical_parts(n, seed=1000, target_faces=[3000, 6000, 12000]) if n else []
+
+
+def scan_train(kind, *, levels=(0.2, 0.4), mechanical=16, sensor=None):
+    """Virtual depth scans for a specialist: of organic training meshes and shapes, or of CAD shapes and parts.
+
+    v3's sensor at ``levels``; ``sensor="kinect"`` adds as many scans through sensors drawn around
+    the one calibrated on the real cone (:func:`meshlab_rnn.synth.depth_scan.random_sensor`, one per scan,
+    seed 33/34) at levels about the cone's (``KINECT_LEVEL`` 0.79): 0.5 and 0.9.
+    """
+    from .depth_scan import random_sensor, virtual_scan, virtual_scans
+    from ..routing import geometric_label
+    from ..validation import MeshValidationError
+
+    if kind == "organic":
+        tr, _ = real_split()
+        objs = [(V, F) for n, V, F in tr if n not in GATE_SCAN_OBJECTS and geometric_label(V, F) == "organic"]
+        objs += organic_train()[:4]
+    else:
+        objs = cad_split()[0][:8] + mechanical_train(mechanical)[:8]
+    out = virtual_scans(objs, levels=levels, seed=31 if kind == "organic" else 32, target_faces=10000)
+    if sensor is None:
+        return out
+    dropped = 0
+    rng = np.random.default_rng(33 if kind == "organic" else 34)
+    for i, (V, F) in enumerate(objs):
+        for lv in (0.5, 0.9):
+            for attempt in range(8):
+                params = random_sensor(rng)
+                try:
+                    out.append(virtual_scan(V, F, seed=int(rng.integers(2**31)), level=lv, target_faces=10000, **params))
+                    break
+                except MeshValidationError:
+                    continue
+            else:
+                dropped += 1
+    if dropped:
+        logger.warning("scan_train(%s): %d scans dropped after 8 viewpoints each", kind, dropped)
+    return out
+
+
+def training_part(groups, *, levels, noise="gaussian", organic_shapes=12, mechanical=0, scans=False,
+                  correlated_levels=(), cone=False, sensor=None) -> dict:
+    """Noisy/clean pairs of the training part: ``{"real": ..., "cad": ..., "organic": ...}`` for ``groups``.
+
+    ``real`` (the training meshes) is always there; each group has its own noise seed. With
+    ``mechanical`` the CAD group also gets that many kernel-made parts; with ``scans`` each group
+    also gets virtual depth scans of its kind of object (``"scan_cad"``, ``"scan_organic"``). With
+    ``correlated_levels`` every group's meshes also get copies with spatially correlated noise at
+    those levels (``"corr_real"``, ``"corr_cad"``, ``"corr_organic"``; issue 23), each copy with its
+    own correlation length; ``sensor="kinect"`` makes the scans through randomised calibrated sensors
+    (:func:`scan_train`); with ``cone`` the CAD group gets the specialists' region of the real
+    Kinect cone (``"cone"``, ``cone_region``).
+    """
+    from ..training import synthesize_pairs
+
+    kw = dict(levels=tuple(levels), seeds=(0,), noise=noise)
+    ckw = dict(levels=tuple(correlated_levels), seeds=(0,), noise="correlated")
+    tr, _ = real_split()
+    out = {"real": synthesize_pairs([(V, F) for _, V, F in tr], random_state=7, **kw)}
+    if correlated_levels:
+        out["corr_real"] = synthesize_pairs([(V, F) for _, V, F in tr], random_state=17, **ckw)
+    if "cad" in groups:
+        shapes, parts = cad_split()[0], (mechanical_train(mechanical) if mechanical else [])
+        out["cad"] = synthesize_pairs(shapes, random_state=8, **kw)
+        if parts:
+            out["cad"] += synthesize_pairs(parts, random_state=10, **kw)
+        if correlated_levels:
+            out["corr_cad"] = synthesize_pairs(shapes + parts, random_state=18, **ckw)
+        if scans:
+            out["scan_cad"] = scan_train("cad", mechanical=mechanical or 16, sensor=sensor)
+        if cone:
+            out["cone"] = [cone_region("specialists")]
+    if "organic" in groups:
+        org = organic_train(organic_shapes) if organic_shapes else []
+        out["organic"] = synthesize_pairs(org, random_state=9, **kw) if org else []
+        if correlated_levels and org:
+            out["corr_organic"] = synthesize_pairs(org, random_state=19, **ckw)
+        if scans:
+            out["scan_organic"] = scan_train("organic", sensor=sensor)
+    return out
+
+
+#: The keys of :func:`training_part` whose pairs are of one kind by construction.
+ORGANIC_KEYS = ("organic", "scan_organic", "corr_organic")
+CAD_KEYS = ("cad", "scan_cad", "corr_cad", "cone")
+
+
+#: Validation v4 (issue 23): v3's six groups and three of real depth-camera error. ``real``: the
+#: held-out region of the real Kinect cone (:func:`cone_regions`); ``calibrated``: virtual scans
+#: through the sensor calibrated on the cone's training region (``depth_scan.KINECT``) of objects not
+#: trained on; ``correlated``: CAD, organic and mixed objects not trained on, Gaussian noise along the
+#: normals at RMS 0.4 mean edges with correlation lengths of 0, 2, 4, 8 and 16 edges.
+V4_GROUPS = ("real", "calibrated", "correlated")
+CORRELATED_LENGTHS = (0.0, 2.0, 4.0, 8.0, 16.0)
+
+
+# The real Kinect cone (``../shared/data/scans/cone_kinect``, issue 23). One rule splits it, used by
+# the specialists, the gate and validation alike: on the clean mesh, the faces whose centroid x is at
+# or above the 70th percentile of the centroids' x are the validation region; those below the 60th
+# percentile the training region; the band between is a gap, since the sensor's error is correlated
+# over several edges (docs/sensor.md). The training region is cut once more at its median centroid y:
+# the lower half trains the specialists, the upper half the gate, so that the gate sees the
+# specialists on real scan data they were not fitted to.
+
+
+def submesh(Vn, Vc, F, keep):
+    """The faces ``keep`` (bool, shape (m,)) of a noisy/clean pair, unused vertices dropped: ``(Vn, Vc, F)``."""
+    Fk = F[keep]
+    used, inv = np.unique(Fk, return_inverse=True)
+    return Vn[used], Vc[used], inv.reshape(Fk.shape).astype(np.int64)
+
+
+def cone_regions(Vn, Vc, F) -> dict:
+    """``{"val", "train", "specialists", "gate"}``: each ``(V_noisy, V_clean, F)`` of the rule above."""
+    c = Vc[F].mean(axis=1)
+    x = c[:, 0]
+    lo, hi = np.percentile(x, [60, 70])
+    train = x < lo
+    y_mid = np.median(c[train, 1])
+    return {"val": submesh(Vn, Vc, F, x >= hi), "train": submesh(Vn, Vc, F, train),
+            "specialists": submesh(Vn, Vc, F, train & (c[:, 1] < y_mid)),
+            "gate": submesh(Vn, Vc, F, train & (c[:, 1] >= y_mid))}
+
+
+def cone_region(region: str):
+    """One region of ``cone_kinect`` (see :func:`cone_regions`): ``(V_noisy, V_clean, F)``.
+
+    Raises
+    ------
+    FileNotFoundError
+        Without ``../shared/data/scans/cone_kinect``.
+    """
+    from ..io import load_mesh
+
+    folder = SCANS / "cone_kinect"
+    if not folder.is_dir():
+        raise FileNotFoundError(f"no real scan at {folder}")
+    Vc, F = load_mesh(folder / "clean.ply")
+    Vn, Fn = load_mesh(folder / "noisy.ply")
+    if not np.array_equal(F, Fn):
+        raise ValueError("cone_kinect: clean and noisy connectivity differ")
+    return cone_regions(Vn, Vc, F)[region]
+
+
+# split v3: the gate's training part ("train") and the validation table ("val", "val+K"), benchmarks/validate_v3.py
+
+
+def _gauss(V, F, level, seed):
+    from ..noise import gaussian_noise
+
+    return gaussian_noise(V, F, level=level, seed=seed)
+
+
+def v3_cases(part: str):
+    """Yield ``(name, thunk)``; the thunk makes ``(V_noisy, V_clean, F)``.
+
+    ``part`` is ``"train"``, ``"val"``, or ``"val+K"``: the validation meshes with the K-th other
+    set of noise seeds (for the seed spread of a decision); ``"train4"`` and ``"val4"`` (``"val4+K"``)
+    are v4's: v3's part and the cases of :func:`_v4_cases`; ``"pyramid"`` is issue 23's square-pyramid
+    check (:func:`_pyramid_case`), never a group.
+    """
+    if part == "pyramid":
+        yield "check:pyramid", _pyramid_case
+        return
+    if part.startswith(("train4", "val4")):
+        base = part.replace("4", "", 1)
+        yield from v3_cases(base)
+        yield from _v4_cases(base)
+        return
+    part, _, k = part.partition("+")
+    offset = 1000 * int(k or 0)
+    from . import cad_parts as cp
+    from . import shapes as sh
+    from .depth_scan import virtual_scan
+
+    def gauss_cases(group, objs, levels, seed):
+        for i, (V, F) in enumerate(objs):
+            for j, lv in enumerate(levels):
+                yield f"{group}:{i}@{lv}", (lambda V=V, F=F, lv=lv, s=[seed + offset, i, j]: (_gauss(V, F, lv, np.random.default_rng(s)), V, F))
+
+    def scan_cases(objs, levels, seed, faces):
+        for i, (V, F) in enumerate(objs):
+            for j, lv in enumerate(levels):
+                yield f"scan:{i}@{lv}", (lambda V=V, F=F, lv=lv, s=seed * 1000 + 10 * i + j + 7 * offset: _scan(virtual_scan, V, F, s, lv, faces))
+
+    if part == "val":
+        tr, va = real_split()
+        real = {n: (V, F) for n, V, F in va}
+        poly = cad_split()[1]
+        curved = cp.mechanical_parts(8, seed=2024, target_faces=[5000, 9000])
+        organic = [real[n] for n in VAL_OBJECTS] + organic_val()
+        yield from gauss_cases("poly", poly, (0.1, 0.3, 0.6), 11)
+        yield from gauss_cases("curved", curved, (0.1, 0.3), 12)
+        yield from gauss_cases("organic", organic, (0.1, 0.2, 0.3), 13)
+        yield from scan_cases([real["homer"], real["cheburashka"], curved[0], curved[3], organic[4], organic[5], poly[0], poly[2]],
+                              (0.2, 0.4), 14, 10000)
+        yield from gauss_cases("mixed", cp.mixed_objects(6, seed=2025, target_faces=[6000, 12000]), (0.1, 0.3), 15)
+        low = (sh.cad_shapes(3, seed=77, target_faces=1500) + cp.mechanical_parts(3, seed=78, target_faces=[2000, 4000], triangulations=("cad",))
+               + sh.organic_shapes(3, seed=79, target_faces=[1500, 3000]))
+        yield from gauss_cases("lowpoly", low, (0.2,), 16)
+        for name, th in scan_cases([curved[1], organic[6]], (0.3,), 17, 2500):
+            yield "lowpoly:s" + name[5:], th
+    else:
+        tr, _ = real_split()
+        real = {n: (V, F) for n, V, F in tr}
+        poly = sh.cad_shapes(8, seed=4321, target_faces=6000)
+        curved = cp.mechanical_parts(16, seed=100, target_faces=[3000, 6000, 12000])
+        organic = sh.organic_shapes(6, seed=600, target_faces=[8000, 20000]) + [real["cow"], real["spot"]]
+        yield from gauss_cases("poly", poly, (0.1, 0.3, 0.5), 21)
+        yield from gauss_cases("curved", curved, (0.1, 0.2, 0.4), 22)
+        yield from gauss_cases("organic", organic, (0.1, 0.2, 0.3), 23)
+        yield from scan_cases([real["cow"], real["spot"], real["twelve"], curved[0], curved[2], curved[5], organic[0], organic[1], poly[1], poly[4]],
+                              (0.2, 0.4), 24, 10000)
+        yield from gauss_cases("mixed", cp.mixed_objects(6, seed=300, target_faces=[6000, 12000]), (0.1, 0.3), 25)
+        low = (sh.cad_shapes(3, seed=301, target_faces=1500) + cp.mechanical_parts(4, seed=302, target_faces=[1500, 3000])
+               + sh.organic_shapes(3, seed=303, target_faces=[1500, 3000]))
+        yield from gauss_cases("lowpoly", low, (0.1, 0.3), 26)
+
+
+def _corr(V, F, level, length, seed):
+    from ..noise import gaussian_noise
+
+    return gaussian_noise(V, F, level=level, seed=np.random.default_rng(seed), correlation_length=length)
+
+
+def _v4_cases(part: str):
+    """v4's cases of ``part`` (``"train"``, ``"val"`` or ``"val+K"``): ``(name, thunk)`` as :func:`_cases`.
+
+    Validation objects are v3's held-out ones; the gate's training part takes its objects from v3's
+    training part, its real scan from the cone's gate region, and draws the correlation length per
+    mesh (log-uniform over the training range) instead of the fixed grid.
+    """
+    part, _, k = part.partition("+")
+    offset = 1000 * int(k or 0)
+    from . import cad_parts as cp
+    from . import shapes as sh
+    from .depth_scan import KINECT, virtual_scan
+    from ..training import CORRELATION_LENGTHS
+
+    val = part == "val"
+    yield "real:cone", (lambda: cone_region("val" if val else "gate"))
+    if val:
+        real = {n: (V, F) for n, V, F in real_split()[1]}
+        poly, curved = cad_split()[1], cp.mechanical_parts(8, seed=2024, target_faces=[5000, 9000])
+        organic = [real[n] for n in VAL_OBJECTS] + organic_val()
+        mixed = cp.mixed_objects(6, seed=2025, target_faces=[6000, 12000])
+        scan_objs = [real["homer"], real["cheburashka"], curved[0], curved[3], organic[4], organic[5], poly[0], poly[2]]
+        corr_objs = [poly[1], poly[3], poly[5], curved[2], curved[5], organic[0], organic[2], organic[6], mixed[1], mixed[4]]
+        seed0 = 40
+    else:
+        real = {n: (V, F) for n, V, F in real_split()[0]}
+        poly, curved = sh.cad_shapes(8, seed=4321, target_faces=6000), cp.mechanical_parts(16, seed=100, target_faces=[3000, 6000, 12000])
+        organic = sh.organic_shapes(6, seed=600, target_faces=[8000, 20000])
+        mixed = cp.mixed_objects(6, seed=300, target_faces=[6000, 12000])
+        scan_objs = [real["cow"], real["spot"], curved[1], curved[4], organic[2], organic[3], poly[0], poly[5]]
+        corr_objs = [poly[2], poly[3], poly[6], curved[3], curved[6], curved[8], organic[4], organic[5], real["spot"],
+                     mixed[0], mixed[2], mixed[5]]
+        seed0 = 50
+    for i, (V, F) in enumerate(scan_objs):
+        for j, lv in enumerate((0.6, 1.0)):
+            s = seed0 * 1000 + 10 * i + j + 7 * offset
+            yield f"calibrated:{i}@{lv}", (lambda V=V, F=F, lv=lv, s=s: virtual_scan(V, F, seed=s, level=lv, target_faces=10000, **KINECT))
+    for i, (V, F) in enumerate(corr_objs):
+        if val:
+            for j, L in enumerate(CORRELATED_LENGTHS):
+                yield f"correlated:{i}@L{L:g}", (lambda V=V, F=F, L=L, s=[seed0 + 1 + offset, i, j]: (_corr(V, F, 0.4, L, s), V, F))
+        else:
+            for j in range(3):
+                rng = np.random.default_rng([seed0 + 1, i, j])
+                L = 0.0 if j == 0 else float(np.exp(rng.uniform(*np.log(CORRELATION_LENGTHS))))
+                lv = float(rng.uniform(0.2, 0.8))
+                yield f"correlated:{i}@L{L:.1f}", (lambda V=V, F=F, L=L, lv=lv, s=[seed0 + 2, i, j]: (_corr(V, F, lv, L, s), V, F))
+
+
+def _pyramid_case():
+    """Issue 23's experiment, reproduced without bench data: a virtual scan of a square pyramid
+    (remeshed, about 11k faces) at level 0.4, its error smoothed twice over the scan
+    (``e <- (A e + e) / (deg + 1)``) and rescaled to its RMS before smoothing."""
+    import scipy.sparse as sp
+
+    from .depth_scan import virtual_scan
+    from ._common import load_manifold3d, normalise, remesh, target_length
+
+    m3d = load_manifold3d()
+    man = m3d.Manifold.cylinder(0.6, 0.5, 0.0, 4, True)
+    length = target_length(float(man.surface_area()), 11000)
+    mesh = man.refine_to_length(length).to_mesh()
+    V, F = remesh(np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3], np.asarray(mesh.tri_verts, dtype=np.int64),
+                   length, 11000)
+    V = normalise(V)
+    Vn, Vc, Fs = virtual_scan(V, F, seed=3, level=0.4, target_faces=11000)
+    e = Vn - Vc
+    n = Vc.shape[0]
+    E = np.concatenate([Fs[:, [0, 1]], Fs[:, [1, 2]], Fs[:, [2, 0]]])
+    A = sp.coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(n, n)).tocsr()
+    A = ((A + A.T) > 0).astype(np.float64)
+    deg = np.asarray(A.sum(axis=1)).ravel()
+    rms = np.sqrt(np.mean(np.sum(e * e, axis=1)))
+    for _ in range(2):
+        e = (A @ e + e) / (deg + 1.0)[:, None]
+    e *= rms / np.sqrt(np.mean(np.sum(e * e, axis=1)))
+    return Vc + e, Vc, Fs
+
+
+def _scan(virtual_scan, V, F, seed, level, faces):
+    return virtual_scan(V, F, seed=seed, level=level, target_faces=faces)
