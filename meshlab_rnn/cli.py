@@ -242,9 +242,12 @@ def cmd_noise(args) -> int:
     dst = _output_file(args.output, inputs=(src,), overwrite=args.overwrite)
     if args.level < 0:
         raise UsageError("--level must be >= 0")
+    if args.correlation_length and args.kind != "gaussian":
+        raise UsageError("--correlation-length is for --kind gaussian")
     ms = _load_meshset(src)
     if args.kind == "gaussian":
-        mf.apply_coord_gaussian_noise(ms, level=args.level, seed=args.seed, direction=args.direction)
+        mf.apply_coord_gaussian_noise(ms, level=args.level, seed=args.seed, direction=args.direction,
+                                      correlation_length=args.correlation_length)
     elif args.kind == "impulsive":
         mf.apply_coord_impulsive_noise(
             ms, level=args.level, fraction=args.fraction, seed=args.seed, direction=args.direction
@@ -890,6 +893,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="gaussian/impulsive displacement along the vertex normals (default) or in random directions")
     p.add_argument("--fraction", type=float, default=0.1,
                    help="impulsive: fraction of displaced vertices (default: %(default)s)")
+    p.add_argument("--correlation-length", type=float, default=0.0, metavar="C",
+                   help="gaussian: spatial correlation length of the noise, in mean edge lengths (default 0: "
+                        "white noise; a real depth camera's error is correlated over several edges)")
     p.add_argument("--seed", type=int, default=None,
                    help="random seed; the same seed gives the same noise (default: fresh noise each run)")
     _float64_arg(p)
@@ -959,9 +965,10 @@ def _train_arguments(p) -> None:
                    help=f"noise levels, x mean edge length (default: {trainer.get('levels', '?')})")
     p.add_argument("--seeds", type=int, nargs="+", metavar="S",
                    help=f"noise seeds per level (default: {trainer.get('seeds', '?')})")
-    p.add_argument("--noise", choices=("gaussian", "mixed", "scan"), default="gaussian",
+    p.add_argument("--noise", choices=("gaussian", "mixed", "scan", "correlated"), default="gaussian",
                    help="synthetic noise: along vertex normals (default), mixed with random directions, "
-                        "or Kinect-like scan noise")
+                        "Kinect-like scan noise, or along the normals with a spatial correlation length drawn "
+                        "per copy (1-32 mean edges, as real scanners' error)")
     p.add_argument("--procedural", type=int, default=0, metavar="N",
                    help="add N generated CAD-like shapes (default: %(default)s)")
     p.add_argument("--procedural-faces", type=int, default=8000, metavar="M",

@@ -484,7 +484,7 @@ def _noise_level(V, F, level):
 
 
 def apply_coord_gaussian_noise(
-    ms, *, level=0.2, seed=None, direction: str = "normal", selected: bool = False
+    ms, *, level=0.2, seed=None, direction: str = "normal", selected: bool = False, correlation_length: float = 0.0
 ) -> dict:
     """Add zero-mean Gaussian noise to the current mesh (see :func:`meshlab_rnn.noise.gaussian_noise`).
 
@@ -501,6 +501,9 @@ def apply_coord_gaussian_noise(
         Along the vertex normals, or in random directions.
     selected : bool
         Only displace the vertices of the selected faces.
+    correlation_length : float
+        Spatial correlation length of the noise in mean edge lengths (0: white noise, the
+        default); a real depth camera's error is correlated over several edges.
 
     Returns
     -------
@@ -517,7 +520,8 @@ def apply_coord_gaussian_noise(
     mesh = _check_meshset(ms)
     V, F = _mesh_arrays(mesh)
     lvl = _noise_level(V, F, level)
-    return _noise_common(ms, gaussian_noise, selected=selected, level=lvl, direction=direction, seed=seed)
+    return _noise_common(ms, gaussian_noise, selected=selected, level=lvl, direction=direction, seed=seed,
+                         correlation_length=correlation_length)
 
 
 def apply_coord_impulsive_noise(

@@ -89,3 +89,59 @@ def test_bad_correlation_arguments(kwargs, name):
     V, F = icosphere(1)
     with pytest.raises(MeshValidationError, match=name):
         gaussian_noise(V, F, **kwargs)
+
+
+def test_cli_noise_correlation_length_writes_the_library_s_noise(tmp_path, capsys):
+    from meshlab_rnn.cli import main
+    from meshlab_rnn.io import load_mesh, save_mesh
+
+    V, F = icosphere(3)
+    save_mesh(tmp_path / "c.ply", V, F)
+    args = ["noise", str(tmp_path / "c.ply"), str(tmp_path / "n.ply"), "--level", "0.3", "--seed", "4",
+            "--correlation-length", "3", "--float64"]
+    assert main(args) == 0
+    got, F2 = load_mesh(tmp_path / "n.ply")
+    C, _ = load_mesh(tmp_path / "c.ply")  # the file's own precision, as the command read it
+    np.testing.assert_array_equal(F2, F)
+    np.testing.assert_allclose(got, gaussian_noise(C, F, level=0.3, seed=4, correlation_length=3.0), atol=1e-9)
+    # refused with a kind that has no correlation length: one line, exit 2, nothing written
+    assert main(["noise", str(tmp_path / "c.ply"), str(tmp_path / "i.ply"), "--level", "0.3", "--kind", "impulsive",
+                 "--correlation-length", "3"]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert not (tmp_path / "i.ply").exists()
+
+
+def test_filter_correlation_length_changes_the_noise():
+    import pymeshlab
+
+    from meshlab_rnn import meshset_filters as mf
+    from meshlab_rnn.io import meshset_from_arrays
+
+    V, F = icosphere(3)
+    out = {}
+    for length in (0.0, 4.0):
+        ms = meshset_from_arrays((V, F))
+        mf.apply_coord_gaussian_noise(ms, level=0.3, seed=2, correlation_length=length)
+        out[length] = np.asarray(ms.current_mesh().vertex_matrix())
+    assert isinstance(ms, pymeshlab.MeshSet)
+    r = [_neighbour_correlation(V, F, np.linalg.norm(out[L] - V, axis=1) * np.sign(np.einsum("ij,ij->i", out[L] - V, V)), 1.0)
+         for L in (0.0, 4.0)]
+    assert abs(r[0]) < 0.1 and r[1] > 0.8
+
+
+def test_training_pairs_with_correlated_noise_are_correlated_and_seeded():
+    from meshlab_rnn.training import synthesize_pairs
+
+    V, F = icosphere(4)
+    pairs = synthesize_pairs([(V, F)], levels=(0.3, 0.6), seeds=(0, 1), noise="correlated", random_state=3)
+    again = synthesize_pairs([(V, F)], levels=(0.3, 0.6), seeds=(0, 1), noise="correlated", random_state=3)
+    assert len(pairs) == 4
+    N = vertex_normals(V, F)
+    h = mean_edge_length(V, F)
+    for (Vn, Vc, Fp), (Vn2, _, _), level in zip(pairs, again, (0.3, 0.3, 0.6, 0.6)):
+        np.testing.assert_array_equal(Vn, Vn2)
+        assert Vc is V and Fp is F
+        along = np.einsum("ij,ij->i", Vn - V, N)
+        assert np.sqrt(np.mean(along**2)) / h == pytest.approx(level, rel=1e-9)
+        # every copy is correlated (the shortest drawn length is one edge, the white share at most 0.3)
+        assert _neighbour_correlation(V, F, along, 1.0) > 0.25
