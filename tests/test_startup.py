@@ -21,6 +21,7 @@ from meshlab_rnn.synth.shapes import icosphere
 # scipy.stats) was imported by the estimators' base class; the rest by commands apply never runs.
 NOT_FOR_APPLY = ("sklearn", "torch", "scipy.stats", "scipy.spatial", "matplotlib", "dask", "distributed",
                  "meshlab_rnn.batch", "meshlab_rnn.jobs", "meshlab_rnn.cluster", "meshlab_rnn.evaluation",
+                 "meshlab_rnn.report",
                  "meshlab_rnn.render", "meshlab_rnn.preview", "meshlab_rnn.training", "meshlab_rnn.shapes",
                  "meshlab_rnn.synth", "meshlab_rnn._moved")
 NOT_FOR_HELP = ("numpy", "scipy", "pymeshlab") + NOT_FOR_APPLY
