@@ -38,7 +38,18 @@ class Estimator:
 
     Subclasses list every parameter as a keyword of ``__init__`` (no ``*args``) and
     store it unchanged under the same attribute name; fitted state ends in ``_``.
+    A subclass names the attribute its ``fit`` sets (``_fitted_attribute``) and the
+    message of the :class:`NotFittedError` raised without it (``_not_fitted_message``);
+    :meth:`_check_fitted` is the one check.
     """
+
+    _fitted_attribute: str | None = None
+    _not_fitted_message: str = ""
+
+    def _check_fitted(self) -> None:
+        """Raise :class:`NotFittedError` unless ``fit`` (or a load) has set ``_fitted_attribute``."""
+        if not hasattr(self, self._fitted_attribute):
+            raise NotFittedError(self._not_fitted_message)
 
     @classmethod
     def _get_param_names(cls) -> list[str]:

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from ._estimator import Estimator, NotFittedError
+from ._estimator import Estimator
 from .clustering import FaceClusterer
 from .descriptors import DescriptorConfig, compute_descriptors, to_local, to_world
 from .geometry import MeshContext, _unit_face_normals, mean_centroid_distance
@@ -199,6 +199,9 @@ class CascadeDenoiser(Estimator):
         What :meth:`fit` saw and measured.
     """
 
+    _fitted_attribute = "stages_"
+    _not_fitted_message = "This CascadeDenoiser is not fitted yet; call fit or load a model first."
+
     def __init__(
         self,
         *,
@@ -294,10 +297,6 @@ class CascadeDenoiser(Estimator):
         if s == n_stages - 1:
             return self.stage_vertex_iterations if self.final_vertex_iterations is None else self.final_vertex_iterations
         return self.stage_vertex_iterations
-
-    def _check_fitted(self):
-        if not hasattr(self, "stages_"):
-            raise NotFittedError("This CascadeDenoiser is not fitted yet; call fit or load a model first.")
 
     # ------------------------------------------------------------------
     @staticmethod

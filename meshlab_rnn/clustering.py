@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._estimator import Estimator, NotFittedError
+from ._estimator import Estimator
 from .validation import MeshValidationError, check_features, check_int
 
 __all__ = ["FaceClusterer"]
@@ -32,6 +32,9 @@ class FaceClusterer(Estimator):
     ----------
     cluster_centers_ : numpy.ndarray, shape (n_clusters, d)
     """
+
+    _fitted_attribute = "cluster_centers_"
+    _not_fitted_message = "This FaceClusterer is not fitted yet; call fit first."
 
     def __init__(self, *, n_clusters: int = 4, max_samples: int = 200_000, n_init: int = 3, random_state=None):
         self.n_clusters = n_clusters
@@ -72,8 +75,7 @@ class FaceClusterer(Estimator):
         MeshValidationError
             On invalid data or a feature count that differs from the fit.
         """
-        if not hasattr(self, "cluster_centers_"):
-            raise NotFittedError("This FaceClusterer is not fitted yet; call fit first.")
+        self._check_fitted()
         return self._nearest(check_features(X, n_features=self.cluster_centers_.shape[1]))
 
     def _nearest(self, X: np.ndarray) -> np.ndarray:

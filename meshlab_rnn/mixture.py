@@ -26,7 +26,7 @@ import logging
 import numpy as np
 import scipy.sparse as sp
 
-from ._estimator import Estimator, NotFittedError
+from ._estimator import Estimator
 from .metrics import unit_angles
 from .geometry import MeshContext
 from .validation import MeshValidationError, check_int
@@ -171,6 +171,9 @@ class FaceGate(Estimator):
         Training and held-out losses (degrees), steps, meshes.
     """
 
+    _fitted_attribute = "W1_"
+    _not_fitted_message = "This FaceGate is not fitted yet."
+
     def __init__(self, *, hidden: int = 16, rounds: int = SMOOTHING_ROUNDS, epochs: int = 300, lr: float = 0.03,
                  weight_decay: float = 1e-4, patience: int = 25, random_state: int = 0):
         self.hidden = hidden
@@ -278,10 +281,6 @@ class FaceGate(Estimator):
         self.fit_record_ = {"meshes": len(meshes), "held_out": int(held.sum()), "steps": len(history),
                             "train_loss_deg": round(history[-1][0], 4), "held_out_loss_deg": round(best, 4)}
         return self
-
-    def _check_fitted(self):
-        if not hasattr(self, "W1_"):
-            raise NotFittedError("This FaceGate is not fitted yet.")
 
     def logits(self, X) -> np.ndarray:
         """Raw per-face logits before the smoothing, shape (n,), numpy only."""

@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from ._estimator import Estimator, NotFittedError
+from ._estimator import Estimator
 from .geometry import normalize_rows
 from .validation import MeshValidationError, check_features, check_int, check_nonnegative, check_positive
 
@@ -142,6 +142,9 @@ class RNNRegressor(Estimator):
     training_record_ : dict
         Epochs run, best epoch, train/validation/test mean angular error (deg), sample counts.
     """
+
+    _fitted_attribute = "weights_"
+    _not_fitted_message = "This RNNRegressor is not fitted yet; call fit or load a model first."
 
     def __init__(
         self,
@@ -290,10 +293,6 @@ class RNNRegressor(Estimator):
         return self
 
     # -- inference -------------------------------------------------------
-    def _check_fitted(self):
-        if not hasattr(self, "weights_"):
-            raise NotFittedError("This RNNRegressor is not fitted yet; call fit or load a model first.")
-
     def decision_function(self, X) -> np.ndarray:
         """``R(D)`` before normalisation, shape (N, 3)."""
         self._check_fitted()

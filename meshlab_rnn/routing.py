@@ -113,6 +113,9 @@ class MeshRouter(Estimator):
     intercept_ : numpy.ndarray, shape (n_classes or 1,)
     """
 
+    _fitted_attribute = "coef_"
+    _not_fitted_message = "This MeshRouter is not fitted yet."
+
     def __init__(self, *, C: float = 10.0):
         self.C = C
 
@@ -152,10 +155,6 @@ class MeshRouter(Estimator):
         self.coef_ = clf.coef_.astype(np.float64)
         self.intercept_ = clf.intercept_.astype(np.float64)
         return self
-
-    def _check_fitted(self):
-        if not hasattr(self, "coef_"):
-            raise NotFittedError("This MeshRouter is not fitted yet.")
 
     def predict_proba_features(self, X) -> np.ndarray:
         """Class probabilities, shape (n, n_classes), from route features (numpy only)."""
