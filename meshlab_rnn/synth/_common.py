@@ -105,6 +105,17 @@ def retrying(build, what: str):
     raise RuntimeError(f"{what} failed {MAX_ATTEMPTS} times: {last}")
 
 
+def object_seeds(n, seed) -> tuple[int, int, np.ndarray]:
+    """The checked ``n`` and ``seed`` of a ``things(n, seed=...)`` family, and its per-object seeds.
+
+    Object ``i`` of the family draws from ``seeds[i]`` (``numpy.random.SeedSequence(seed)``'s
+    first ``max(n, 1)`` 32-bit words), so that object ``i`` does not depend on ``n``.
+    """
+    n = check_int(n, "n", minimum=0)
+    seed = check_int(seed, "seed", minimum=0)
+    return n, seed, np.random.SeedSequence(seed).generate_state(max(n, 1), dtype=np.uint32)
+
+
 def face_targets(target_faces) -> tuple[int, ...]:
     if isinstance(target_faces, (str, bytes)) or not np.iterable(target_faces):
         return (check_int(target_faces, "target_faces", minimum=200),)

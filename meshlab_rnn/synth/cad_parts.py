@@ -39,7 +39,7 @@ import math
 
 import numpy as np
 
-from ._common import Retry, face_targets, normalise, remesh, retrying, rotation, target_length
+from ._common import Retry, face_targets, normalise, object_seeds, remesh, retrying, rotation, target_length
 from .primitives import is_closed_oriented
 from ..validation import MeshValidationError, check_int
 
@@ -398,15 +398,13 @@ def mechanical_parts(n: int, *, seed: int = 0, target_faces=6000, triangulations
     MeshValidationError
         On bad arguments.
     """
-    n = check_int(n, "n", minimum=0)
-    seed = check_int(seed, "seed", minimum=0)
+    n, seed, seeds = object_seeds(n, seed)
     targets = face_targets(target_faces)
     tris = list(triangulations)
     if not tris:
         raise MeshValidationError("triangulations must not be empty")
     rng = np.random.default_rng(seed)
     order = rng.permutation(len(PART_KINDS))
-    seeds = np.random.SeedSequence(seed).generate_state(max(n, 1), dtype=np.uint32)
     out = []
     for i in range(n):
         kw = dict(target_faces=int(targets[i % len(targets)]), kind=PART_KINDS[order[i % len(order)]],
@@ -491,8 +489,6 @@ def mixed_objects(n: int, *, seed: int = 0, target_faces=8000) -> list:
     MeshValidationError
         On bad arguments.
     """
-    n = check_int(n, "n", minimum=0)
-    seed = check_int(seed, "seed", minimum=0)
+    n, seed, seeds = object_seeds(n, seed)
     targets = face_targets(target_faces)
-    seeds = np.random.SeedSequence(seed).generate_state(max(n, 1), dtype=np.uint32)
     return [mixed_object(seed=int(seeds[i]), target_faces=int(targets[i % len(targets)])) for i in range(n)]

@@ -39,7 +39,7 @@ import math
 import numpy as np
 
 from ..validation import MeshValidationError, check_int
-from ._common import FEATURE_DEG, face_targets, load_manifold3d, normalise, remesh, retrying, Retry, rotation, target_length
+from ._common import FEATURE_DEG, face_targets, load_manifold3d, normalise, object_seeds, remesh, retrying, Retry, rotation, target_length
 from .primitives import box, icosphere, is_closed_oriented, plane_grid, sharp_edge_fraction
 
 __all__ = [
@@ -437,12 +437,10 @@ def cad_shapes(n: int, *, seed: int = 0, target_faces: int = 8000) -> list[tuple
     MeshValidationError
         On bad arguments.
     """
-    n = check_int(n, "n", minimum=0)
-    seed = check_int(seed, "seed", minimum=0)
+    n, seed, seeds = object_seeds(n, seed)
     target_faces = check_int(target_faces, "target_faces", minimum=200)
     rng = np.random.default_rng(seed)
     order = rng.permutation(len(SHAPE_KINDS))
-    seeds = np.random.SeedSequence(seed).generate_state(max(n, 1), dtype=np.uint32)
     return [
         cad_shape(seed=int(seeds[i]), target_faces=target_faces, kind=SHAPE_KINDS[order[i % len(order)]])
         for i in range(n)
@@ -777,8 +775,6 @@ def organic_shapes(n: int, *, seed: int = 0, target_faces=ORGANIC_RESOLUTIONS) -
     MeshValidationError
         On bad arguments.
     """
-    n = check_int(n, "n", minimum=0)
-    seed = check_int(seed, "seed", minimum=0)
+    n, seed, seeds = object_seeds(n, seed)
     targets = face_targets(target_faces)
-    seeds = np.random.SeedSequence(seed).generate_state(max(n, 1), dtype=np.uint32)
     return [organic_shape(int(seeds[i]), target_faces=targets[i % len(targets)]) for i in range(n)]
