@@ -29,6 +29,7 @@ from scipy.spatial import cKDTree
 from scipy.stats import kurtosis, skew
 
 from meshlab_rnn.geometry import mean_edge_length, vertex_normals
+from meshlab_rnn.metrics import mean_angular_error
 from meshlab_rnn.synth import splits
 from meshlab_rnn.validation import MeshValidationError, check_mesh
 
@@ -382,6 +383,7 @@ def error_stats(noisy_V, clean_V, F, *, centre=None, axis=None, seed: int = 0) -
         "mean_bias": float(np.mean(sh) / rms) if rms > 0 else 0.0,
         "boundary_ratio": b_ratio,
         "quantisation": quantisation_score(measured_depth, h),
+        "normal_mae": mean_angular_error(Vn, F, Vc),
     }
 
 
@@ -389,11 +391,13 @@ def stat_distance(a: dict, b: dict) -> float:
     """One number between two statistic sets (0 for identical ones).
 
     ``D = sum_r (rho_a(r) - rho_b(r))^2 + (w_a - w_b)^2 + ln(rms_a / rms_b)^2
-    + ((p_a - p_b) / 2)^2 + ((q_a - q_b) / 2)^2 + ((k_a - k_b) / 4)^2``
+    + ((p_a - p_b) / 2)^2 + ((q_a - q_b) / 2)^2 + ((k_a - k_b) / 4)^2 + ln(mae_a / mae_b)^2``
 
     with ``rho`` the correlogram at 1, 2, 4, 8 and 16 mean edges, ``w`` the wobble share, ``rms``
     the RMS normal error in mean edges, ``p`` and ``q`` the depth and incidence exponents of the
-    joint fit ``rms ~ (d / d_mean)^p cos^q`` and ``k`` the excess kurtosis.
+    joint fit ``rms ~ (d / d_mean)^p cos^q``, ``k`` the excess kurtosis and ``mae`` the noisy
+    mesh's mean angular face-normal error (what a denoiser has to remove: the displacement
+    statistics alone leave the white share, which dominates it, loosely fixed).
 
     Parameters
     ----------
@@ -411,8 +415,10 @@ def stat_distance(a: dict, b: dict) -> float:
     """
     ra, rb = np.asarray(a["correlogram"], float), np.asarray(b["correlogram"], float)
     ok = np.isfinite(ra) & np.isfinite(rb)
+    mae = np.log(a["normal_mae"] / b["normal_mae"]) ** 2 if "normal_mae" in a and "normal_mae" in b else 0.0
     return float(
-        np.sum((ra[ok] - rb[ok]) ** 2)
+        mae
+        + np.sum((ra[ok] - rb[ok]) ** 2)
         + (a["wobble_share"] - b["wobble_share"]) ** 2
         + np.log(a["rms"] / b["rms"]) ** 2
         + ((a["depth_exponent"] - b["depth_exponent"]) / 2) ** 2
@@ -557,13 +563,16 @@ def real_stats(which: str = "train", *, data: Path = CONE.parents[1]) -> dict:
 
 GRIDS = {
     "correlation_length": (3.0, 5.0, 8.0, 12.0, 16.0),
-    "correlated_share": (0.8, 0.9, 0.95, 0.99),
+    "correlated_share": (0.8, 0.9, 0.95, 0.98, 0.99, 0.995),
+    "lateral_jitter": (0.0, 0.05, 0.15),
+    "flying_pixels": (0.0, 0.5),
     "bias": (0.0, 0.4, 1.0),
     "incidence_exponent": (0.5, 1.0, 1.5, 2.0),
     "depth_exponent": (2.0, 3.0, 4.0),
 }
-START = {"correlation_length": 6.0, "correlated_share": 0.9, "bias": 0.4, "incidence_exponent": 1.5,
-         "depth_exponent": 3.0, "quantization": 0.0}
+#: The search's start: the first fit (without the MAE term), flying pixels and jitter at the defaults.
+START = {"correlation_length": 12.0, "correlated_share": 0.9, "bias": 0.0, "incidence_exponent": 1.5,
+         "depth_exponent": 2.0, "quantization": 0.0, "flying_pixels": 0.5, "lateral_jitter": 0.15}
 
 
 def calibrate(target: dict, *, start=START, grids=GRIDS, level: float = 0.8, rounds: int = 2,

@@ -36,19 +36,24 @@ __all__ = ["KINECT", "KINECT_LEVEL", "random_sensor", "virtual_scan", "virtual_s
 #: Sensor parameters fitted on the real Kinect cone (``scans/cone_kinect``, its training region
 #: only: faces with centroid x below the 60th percentile), for ``virtual_scan(V, F, seed=s,
 #: level=lv, **KINECT)``. Fitted by ``benchmarks/sensor_stats.py``'s coordinate-wise grid search
-#: (two passes over correlation_length, correlated_share, bias, incidence_exponent and
-#: depth_exponent; quantisation off: the real cone's depth has no disparity steps, its discrete
-#: levels are a 1.5625 mm voxel lattice of the fused surface) over side views of a generated cone
-#: at ~37k faces, minimising ``sensor_stats.stat_distance`` to the real statistics: 4.38 with the
-#: default sensor, 0.056 with these (docs/sensor.md). Flying pixels and jitter keep their defaults
-#: (not fitted). Randomise around it (e.g. correlation_length 0 to ~30 px) for training.
+#: (two passes over correlation_length, correlated_share, lateral_jitter, flying_pixels, bias,
+#: incidence_exponent and depth_exponent; quantisation off: the real cone's depth has no disparity
+#: steps, its discrete levels are a 1.5625 mm voxel lattice of the fused surface) over side views of
+#: a generated cone at ~37k faces, minimising ``sensor_stats.stat_distance`` to the real statistics,
+#: whose terms include the noisy mesh's face-normal error: 4.53 with the default sensor, 0.089 with
+#: these (docs/sensor.md). A first fit without the normal-error term (correlated share 0.9, length
+#: 12 px) matched the displacements but made scans with 34 deg of normal error where the real cone
+#: has 14: its white share was ten times too large. Randomise around it for training
+#: (:func:`random_sensor`).
 KINECT = {
-    "correlation_length": 12.0,
-    "correlated_share": 0.9,
+    "correlation_length": 8.0,
+    "correlated_share": 0.995,
     "bias": 0.0,
     "incidence_exponent": 1.5,
     "depth_exponent": 2.0,
     "quantization": 0.0,
+    "flying_pixels": 0.5,
+    "lateral_jitter": 0.15,
 }
 #: The ``level`` at which :data:`KINECT` scans match the real cone's error RMS (0.98 mean edge
 #: along the normal on the training region).
@@ -285,11 +290,13 @@ def random_sensor(rng: np.random.Generator) -> dict:
     """Sensor keywords of :func:`virtual_scan` drawn around :data:`KINECT` (domain randomisation).
 
     The real cone's two regions disagree on the depth and incidence exponents and on the
-    correlation at 16 edges (``docs/sensor.md``), and other depth cameras differ more: a
-    model fitted to one measured sensor would be fitted to one scan. So the correlation length
-    is drawn log-uniform over 3-40 pixels (about 3-37 mean edges), its share of the variance
-    uniform over 0.5-0.95, the depth exponent over 0-3, the incidence exponent over 0-2, the
-    bias over 0-0.3, and half of the sensors quantise (a step of 0.1-0.5 level).
+    correlation at 16 edges (``docs/sensor.md``), and other depth cameras differ more (a raw
+    depth frame keeps the per-pixel noise that the cone's fused surface averaged away): a model
+    fitted to one measured sensor would be fitted to one scan. So the correlation length is drawn
+    log-uniform over 3-40 pixels (about 3-37 mean edges), the white share of the variance
+    (``1 - correlated_share``) log-uniform over 0.002-0.2 (the cone's is 0.005), the depth
+    exponent uniform over 0-3, the incidence exponent over 0-2, the bias over 0-0.3, the lateral
+    jitter over 0.05-0.25 pixel, and half of the sensors quantise (a step of 0.1-0.5 level).
 
     Parameters
     ----------
@@ -298,14 +305,16 @@ def random_sensor(rng: np.random.Generator) -> dict:
     Returns
     -------
     dict
-        Keywords for :func:`virtual_scan` (the keys of :data:`KINECT`).
+        Keywords for :func:`virtual_scan` (the keys of :data:`KINECT` but flying pixels, which
+        keep :data:`KINECT`'s).
     """
     return {
         "correlation_length": float(np.exp(rng.uniform(np.log(3.0), np.log(40.0)))),
-        "correlated_share": float(rng.uniform(0.5, 0.95)),
+        "correlated_share": float(1.0 - np.exp(rng.uniform(np.log(0.002), np.log(0.2)))),
         "depth_exponent": float(rng.uniform(0.0, 3.0)),
         "incidence_exponent": float(rng.uniform(0.0, 2.0)),
         "bias": float(rng.uniform(0.0, 0.3)),
+        "lateral_jitter": float(rng.uniform(0.05, 0.25)),
         "quantization": float(rng.uniform(0.1, 0.5)) if rng.random() < 0.5 else 0.0,
     }
 
