@@ -570,6 +570,10 @@ GRIDS = {
     "incidence_exponent": (0.5, 1.0, 1.5, 2.0),
     "depth_exponent": (2.0, 3.0, 4.0),
 }
+#: The first fit, before the distance had the normal-error term: it matched the displacement
+#: statistics with ten times the real white share (34 deg of normal error against 14).
+FIRST_FIT = {"correlation_length": 12.0, "correlated_share": 0.9, "bias": 0.0, "incidence_exponent": 1.5,
+             "depth_exponent": 2.0, "quantization": 0.0}
 #: The search's start: the first fit (without the MAE term), flying pixels and jitter at the defaults.
 START = {"correlation_length": 12.0, "correlated_share": 0.9, "bias": 0.0, "incidence_exponent": 1.5,
          "depth_exponent": 2.0, "quantization": 0.0, "flying_pixels": 0.5, "lateral_jitter": 0.15}
@@ -640,6 +644,7 @@ def calibrate(target: dict, *, start=START, grids=GRIDS, level: float = 0.8, rou
 # --------------------------------------------------------------------------- report
 
 ROWS = (
+    ("normal_mae", "noisy face-normal error, MAE (deg)"),
     ("rms", "RMS normal error (mean edges)"),
     ("share_normal", "share of the error along the normal"),
     ("share_ray", "share along the rays"),
@@ -754,6 +759,7 @@ def main(argv=None) -> int:
         "real (train)": real["train"],
         "real (val)": real["val"],
         "virtual before": scan_stats({}, level=KINECT_LEVEL, seeds=seeds),
+        "virtual first fit": scan_stats(FIRST_FIT, level=KINECT_LEVEL, seeds=seeds),
         "virtual after": scan_stats(KINECT, level=KINECT_LEVEL, seeds=seeds),
         "Gaussian": gaussian_stats(tc, tf, level=real["train"]["rms"], seeds=seeds),
     }
