@@ -429,7 +429,8 @@ def run_batch(
                     "method": method,
                     "model": model_arg if jobs > 0 else model,
                     **job,
-                    "reference": rec.reference,
+                    # absolute like the input and output: a Dask worker runs in another folder
+                    "reference": None if ref is None else str(ref.resolve()),
                     "overwrite": overwrite,
                 },
             )

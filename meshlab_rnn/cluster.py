@@ -138,12 +138,17 @@ class ModelPlugin(_worker_plugin_base()):
         The plugin's name on the cluster (unique per run).
     model : None, str or bytes
         None (the shipped default model), a shipped model's name, or a model
-        file's contents (the client reads the file, so workers need not see it).
+        file's contents (the client reads the file, so workers need not see it):
+        any model kind :func:`meshlab_rnn.models.load_any` reads (a cascade or a
+        mixture of specialists).
+    label : str, optional
+        The model file's name, for messages (default: the plugin's name).
     """
 
-    def __init__(self, name: str, model=None):
+    def __init__(self, name: str, model=None, label: str | None = None):
         self.name = name
         self.model_spec = model
+        self.label = label
 
     def setup(self, worker=None) -> None:
         # Load now, not on the first file; a failure shows in the probe and, for a
@@ -170,9 +175,11 @@ class ModelPlugin(_worker_plugin_base()):
                 if isinstance(self.model_spec, bytes):
                     import io
 
-                    from .cascade import CascadeDenoiser
+                    from .models import load_any
 
-                    _MODELS[self.name] = CascadeDenoiser.load(io.BytesIO(self.model_spec))
+                    fh = io.BytesIO(self.model_spec)
+                    fh.name = getattr(self, "label", None) or self.name  # for the loader's messages
+                    _MODELS[self.name] = load_any(fh)
                 else:
                     from .meshset_filters import resolve_model
 
@@ -221,7 +228,11 @@ def _probe(in_dir: str, out_dir: str, token: str, plugin: str, ref_dir: str | No
             raise OSError(f"{out_dir} did not read back what was written")
         res["file"] = str(mine)
         if dask_worker is not None:
-            dask_worker.plugins[plugin].model()
+            try:
+                dask_worker.plugins[plugin].model()
+            except Exception as exc:  # noqa: BLE001 - reported to the client, per worker
+                res["model_error"] = True
+                raise
     except Exception as exc:  # noqa: BLE001 - reported to the client, per worker
         res["error"] = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
     res["worker"] = me
@@ -256,7 +267,10 @@ def prepare(client, in_dir, out_dir, *, model=None, reference_dir=None, timeout:
     Raises
     ------
     SharedStorageError
-        If a worker cannot see the folders or load the model (the message names it).
+        If a worker cannot see the folders (the message names it).
+    meshlab_rnn.models.files.ModelError
+        If no failing worker has any other problem than loading the model (a
+        ``ValueError``; the message names the model and the loader's reason).
     TimeoutError
         If no worker joins within ``timeout``.
     ValueError
@@ -271,8 +285,10 @@ def prepare(client, in_dir, out_dir, *, model=None, reference_dir=None, timeout:
         raise TimeoutError(f"no Dask worker joined the scheduler {client.scheduler.address} within {timeout:g} s") from None
     token = uuid.uuid4().hex
     name = f"meshlab-rnn-model-{token[:12]}"
-    client.register_plugin(ModelPlugin(name, spec), name=name)
+    label = str(model) if isinstance(spec, bytes) else None
+    client.register_plugin(ModelPlugin(name, spec, label), name=name)
     bad: list[str] = ["the check did not finish"]
+    model_bad: list[str] = []
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / f"{PROBE_PREFIX}{token}").write_text(token, encoding="utf-8")
@@ -287,6 +303,8 @@ def prepare(client, in_dir, out_dir, *, model=None, reference_dir=None, timeout:
                     res["error"] = f"its probe file is not visible here in {out_dir} (not shared storage?)"
             if res["error"] is not None:
                 bad.append(f"{addr}: {res['error']}")
+                if res.get("model_error"):
+                    model_bad.append(f"{addr}: {res['error']}")
             if (res.get("nthreads") or 1) > 1:
                 log.warning("worker %s runs %d threads; PyMeshLab is safest with one (dask worker --nthreads 1)",
                             addr, res["nthreads"])
@@ -295,6 +313,13 @@ def prepare(client, in_dir, out_dir, *, model=None, reference_dir=None, timeout:
             p.unlink(missing_ok=True)
         if bad:
             client.unregister_worker_plugin(name)
+    if bad and len(model_bad) == len(bad):
+        from .models.files import ModelError
+
+        what = "the default model" if model is None else f"the model {model}"
+        first = model_bad[0].split(": ", 1)[1]
+        raise ModelError(f"{len(bad)} of {len(results)} Dask worker(s) cannot load {what}: {first}"
+                         + ("" if len(bad) == 1 else f" (the first of {len(bad)})"))
     if bad:
         raise SharedStorageError(
             f"{len(bad)} of {len(results)} Dask worker(s) cannot run this batch (inputs and outputs must be on "

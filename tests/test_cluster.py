@@ -405,3 +405,62 @@ def test_interrupt_cancels_the_cluster_tasks_and_resume_finishes(client, tmp_pat
     rest = run_batch(src, tmp_path / "out", model=tiny_model, client=client, resume=True)
     assert rest.ok and rest.counts()["ok"] + rest.counts()["skipped"] == 8
     assert len(list((tmp_path / "out").glob("*.ply"))) == 8 and _hidden(tmp_path / "out") == []
+
+
+# --------------------------------------------------------------------------------------
+# Issue 25: defect A (relative --reference-dir) and review item 1 (a mixture model file)
+# --------------------------------------------------------------------------------------
+
+
+def test_relative_reference_dir_scores_on_workers_elsewhere(client, tmp_path, tiny_model, monkeypatch):
+    """Defect A: the workers run in another folder; a relative reference folder must still be found."""
+    src, ref = _make_folder(tmp_path, n=2, broken=False)
+    monkeypatch.chdir(tmp_path)  # the workers were started in another folder
+    cwds = client.run(os.getcwd)
+    assert all(c != str(tmp_path) for c in cwds.values())
+    rep = run_batch("in", "out", model=tiny_model, reference_dir="ref", client=client)
+    assert [r.status for r in rep.files] == ["ok", "ok"], [r.error for r in rep.files]
+    s0 = rep.files[0]
+    local = run_batch("in", "local", model=tiny_model, reference_dir="ref", jobs=0)
+    assert s0.mae is not None and s0.mae == pytest.approx(local.files[0].mae) and s0.mae < s0.mae_input
+
+
+def test_plugin_loads_a_mixture_model_file():
+    """Review item 1: the plugin loads any model kind the CLI loads, from the file's bytes."""
+    from meshlab_rnn.models import load_model, model_path
+    from meshlab_rnn.routing import RoutedDenoiser
+
+    data = model_path("default").read_bytes()
+    m = cluster.ModelPlugin("test-mixture", data).model()
+    try:
+        assert isinstance(m, RoutedDenoiser)
+        assert type(m) is type(load_model()) and m.get_params().keys() == load_model().get_params().keys()
+    finally:
+        cluster.ModelPlugin("test-mixture").teardown()
+
+
+def test_batch_on_dask_with_the_shipped_mixture_file(client, tmp_path):
+    """Review item 1 end to end: `--model default.npz` (a mixture) on Dask equals the local run."""
+    from meshlab_rnn.models import model_path
+
+    src, _ = _make_folder(tmp_path, n=1, subdivisions=1, broken=False)
+    model = tmp_path / "my_model.npz"
+    model.write_bytes(model_path("default").read_bytes())
+    local = run_batch(src, tmp_path / "local", model=str(model), jobs=0)
+    rep = run_batch(src, tmp_path / "dask", model=str(model), client=client)
+    assert [r.status for r in rep.files] == ["ok"], [r.error for r in rep.files]
+    assert rep.files[0].route == local.files[0].route
+    assert _digest(tmp_path / "dask") == _digest(tmp_path / "local")
+
+
+def test_a_model_no_worker_can_load_is_one_line(client, tmp_path, capsys):
+    """Review item 1: the worker probe's failure is the batch's one-line error, naming the model."""
+    src, _ = _make_folder(tmp_path, n=1, subdivisions=1, broken=False)
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a model")
+    rc = main(["batch", str(src), str(tmp_path / "out"), "--model", str(bad), "--scheduler", client.scheduler.address])
+    assert rc == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and err.startswith("meshlab-rnn: error:"), err
+    assert "cannot load the model" in err and "bad.npz" in err and "shared" not in err.lower()
+    assert not any((tmp_path / "out").glob("*.ply"))
