@@ -38,7 +38,7 @@ import numpy as np
 from ._choices import DEFAULT_PATTERNS, MESH_EXTENSIONS, METHODS, REPORT_NAME, SPECIALISTS, WRITE_ONLY_EXTENSIONS
 from .io import atomic_path, remove_stale_temporaries
 # The per-file job, shared with the Dask executor (meshlab_rnn.cluster); re-exported for the public API.
-from .jobs import _worker, process_file
+from .jobs import _worker, check_method_options, process_file
 
 __all__ = [
     "DEFAULT_PATTERNS",
@@ -323,7 +323,8 @@ def run_batch(
     Raises
     ------
     ValueError
-        Bad options, output folder equal to (or, recursive, inside) the input folder.
+        Bad options (one the method would ignore: :func:`meshlab_rnn.jobs.check_method_options`),
+        output folder equal to (or, recursive, inside) the input folder.
     OSError
         Input folder missing; with ``client``, a worker that cannot see the folders
         (:class:`meshlab_rnn.cluster.SharedStorageError`).
@@ -332,10 +333,8 @@ def run_batch(
 
     t0 = time.perf_counter()
     in_dir, out_dir = Path(in_dir), Path(out_dir)
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    if model is not None and method != "rnn":
-        raise ValueError(f"model applies to method 'rnn' only, not {method!r}")
+    check_method_options(method, model=model, vertex_update=vertex_update, fidelity=fidelity, specialist=specialist,
+                         filter_params=filter_params)
     jobs = check_int(jobs, "jobs", minimum=0)
     tasks_per_worker = check_int(tasks_per_worker, "tasks_per_worker", minimum=1)
     if vertex_iterations is not None:
@@ -346,8 +345,6 @@ def run_batch(
         raise ValueError(f"fidelity must be > 0, got {fidelity!r}")
     if specialist is not None and specialist not in SPECIALISTS:
         raise ValueError(f"specialist must be one of {SPECIALISTS}, got {specialist!r}")
-    if specialist is not None and method != "rnn":
-        raise ValueError(f"specialist applies to method 'rnn' only, not {method!r}")
     fmt = _check_format(fmt)
     if not in_dir.is_dir():
         raise NotADirectoryError(f"input folder not found: {in_dir}")

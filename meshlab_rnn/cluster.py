@@ -352,6 +352,8 @@ def _job(task: dict, plugin: str, fresh: bool) -> dict:
         except (OSError, ValueError):  # a write-only format (u3d, json): no counts then
             log.debug("cannot read back %s for its counts", out, exc_info=True)
         return rec
+    if task.get("method", "rnn") != "rnn":  # a classical method takes no model
+        return _worker(task)
     try:
         model = get_worker().plugins[plugin].model()
     except Exception as exc:  # noqa: BLE001 - the file fails, the batch goes on

@@ -19,7 +19,7 @@ import numpy as np
 
 from ._choices import METHODS
 
-__all__ = ["METHODS", "process_file"]
+__all__ = ["METHODS", "FILTER_PARAMS", "check_method_options", "process_file"]
 
 log = logging.getLogger(__name__)
 
@@ -27,6 +27,43 @@ log = logging.getLogger(__name__)
 def _one_line(exc: BaseException) -> str:
     msg = " ".join(str(exc).split()) or type(exc).__name__
     return msg
+
+
+FILTER_PARAMS = ("sigma_s", "sigma_r", "normal_iterations")
+"""The ``filter_params`` keys of the ``bnf`` / ``gnf`` methods."""
+
+
+def check_method_options(method: str, *, model=None, vertex_update=None, fidelity=None, specialist=None,
+                         filter_params=None) -> None:
+    """Refuse an option that ``method`` would silently ignore (the CLI refuses the same).
+
+    Parameters
+    ----------
+    method : {"rnn", "bnf", "gnf"}
+    model, vertex_update, fidelity, specialist
+        The learned model's options: refused unless ``method`` is ``"rnn"``.
+    filter_params : dict, optional
+        The classical filters' options (:data:`FILTER_PARAMS`): refused with ``"rnn"``.
+
+    Raises
+    ------
+    ValueError
+        If ``method`` is unknown or an option does not apply to it.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if method != "rnn":
+        given = dict(model=model, vertex_update=vertex_update, fidelity=fidelity, specialist=specialist)
+        for name, value in given.items():
+            if value is not None:
+                raise ValueError(f"{name} applies to method 'rnn' only, not {method!r}")
+    if filter_params:
+        if method == "rnn":
+            raise ValueError("filter_params (sigma_s, sigma_r, normal_iterations) set the bnf/gnf filters; "
+                             "pass method='bnf' or method='gnf'")
+        unknown = sorted(set(filter_params) - set(FILTER_PARAMS))
+        if unknown:
+            raise ValueError(f"filter_params takes {', '.join(FILTER_PARAMS)}; got {', '.join(map(repr, unknown))}")
 
 
 def process_file(
@@ -89,7 +126,8 @@ def process_file(
     Raises
     ------
     ValueError
-        Bad method, bad mesh, model error, or output == input.
+        Bad method, an option the method ignores (:func:`check_method_options`), bad mesh,
+        model error, or output == input.
     OSError
         Unreadable input, unwritable output (``meshlab_rnn.io.MeshIOError``).
     """
@@ -98,8 +136,8 @@ def process_file(
     from .metrics import mean_angular_error
 
     t0 = time.perf_counter()
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    check_method_options(method, model=model, vertex_update=vertex_update, fidelity=fidelity, specialist=specialist,
+                         filter_params=filter_params)
     src, dst = Path(input_path), Path(output_path)
     if not src.is_file():
         raise MeshIOError(f"no such mesh file: {src}")

@@ -148,3 +148,26 @@ def test_solve_reports_nest_and_stay_per_thread():
         t.join()
     assert len(inner) == 1 and outer == inner  # the inner block's reports reach the outer one
     assert len(seen_elsewhere) == 1  # another thread's solve is not in this thread's reports
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    (dict(method="bnf", vertex_update="solve"), "vertex_update"),
+    (dict(method="bnf", fidelity=0.5), "fidelity"),
+    (dict(method="gnf", specialist="cad"), "specialist"),
+    (dict(method="rnn", filter_params={"sigma_s": 1.0}), "filter_params"),
+    (dict(method="bnf", filter_params={"sigma": 1.0}), "sigma"),
+])
+def test_python_batch_refuses_an_option_the_method_ignores(tmp_path, kwargs, name):
+    """Issue 25 review 2: run_batch and process_file refuse what the CLI refuses, before any work."""
+    from meshlab_rnn.batch import process_file, run_batch
+    from meshlab_rnn.io import save_mesh
+
+    V, F = icosphere(1)
+    (tmp_path / "in").mkdir()
+    save_mesh(tmp_path / "in" / "a.ply", V, F)
+    with pytest.raises(ValueError, match=name):
+        run_batch(tmp_path / "in", tmp_path / "out", jobs=0, **kwargs)
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+    with pytest.raises(ValueError, match=name):
+        process_file(tmp_path / "in" / "a.ply", tmp_path / "b.ply", **kwargs)
+    assert not (tmp_path / "b.ply").exists()
