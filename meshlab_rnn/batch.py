@@ -307,8 +307,9 @@ def run_batch(
         Run the files on this Dask cluster instead of a local pool (``jobs`` and
         ``tasks_per_worker`` then do not apply); see :mod:`meshlab_rnn.cluster`.
     previous : dict, optional
-        An earlier run's report (:func:`read_report`): with ``resume``, a skipped
-        file keeps the result that run recorded for it (MAE, seconds, ...).
+        An earlier run's report (:func:`read_report`): a file skipped (``resume``), or
+        refused because its output exists (neither ``resume`` nor ``overwrite``), keeps
+        the last successful result recorded for its output (MAE, seconds, ...).
     report_path : str or os.PathLike, optional
         Write the report there while the batch runs (atomically, at most every
         ``report_every`` seconds), so that a killed run leaves the results of the
@@ -385,7 +386,9 @@ def run_batch(
 
         plugin = prepare(client, in_dir, out_dir, model=model_arg if jobs > 0 else model, reference_dir=ref_dir)
     report = BatchReport(in_dir=str(in_dir), out_dir=str(out_dir), options=options)
-    earlier = _earlier_results(previous, out_dir) if resume else {}
+    # an earlier report's results: a skipped file (resume), or one refused because its output
+    # exists (a plain rerun), keeps the last result recorded for its output
+    earlier = _earlier_results(previous, out_dir) if not overwrite else {}
     stale = remove_stale_temporaries(out_dir)
     if stale:
         log.warning("removed %d temporary file(s) left in %s by a killed run", len(stale), out_dir)
@@ -405,6 +408,12 @@ def run_batch(
             rec.status, rec.error = "failed", f"output clash: {seen_outputs[key]} writes the same output"
         elif resume and dst.exists():
             rec.status = "skipped"
+            _carry(rec, earlier.get(_result_key(dst, out_dir)))
+        elif not overwrite and dst.exists():
+            # the output is an earlier run's finished result: refused untouched, its result kept in
+            # the row so that a later --resume carries it (not only the timestamped old report)
+            rec.status, rec.error = "failed", (f"{dst} exists; pass --overwrite (overwrite=True in Python) to "
+                                               "replace it, or --resume to skip it")
             _carry(rec, earlier.get(_result_key(dst, out_dir)))
         if rec.status != "pending":
             if rec.status == "failed":
@@ -501,7 +510,16 @@ def _earlier_results(previous: dict | None, out_dir: Path) -> dict:
         return {}
     root = previous.get("out_dir") or out_dir
     return {_result_key(r["output"], root): r for r in previous.get("files", [])
-            if r.get("output") and r.get("status") in ("ok", "skipped")}
+            if r.get("output") and _has_result(r)}
+
+
+def _has_result(row: dict) -> bool:
+    """A report row that holds a successful result: ok, skipped, or refused as existing with one carried.
+
+    Result fields are filled only by a success (a failure records ``error`` and
+    ``seconds`` only), so a failed row with ``vertices`` carries its output's last result.
+    """
+    return row.get("status") in ("ok", "skipped") or (row.get("status") == "failed" and row.get("vertices") is not None)
 
 
 def _carry(rec: FileResult, earlier: dict | None) -> None:

@@ -369,15 +369,17 @@ def cmd_batch(args) -> int:
 def _previous_report(path: Path, default: Path, *, resume: bool, overwrite: bool):
     """The earlier report to carry results from (``--resume``), and where an earlier report was kept.
 
-    With ``--resume`` a readable earlier report (at ``path``, else the default one in
-    OUT_DIR) is merged into the new one, which then replaces it. Otherwise an existing
+    Without ``--overwrite`` a readable earlier report (at ``path``, else the default one in
+    OUT_DIR) is merged into the new one: the results of the files it skips (``--resume``)
+    or refuses because their outputs exist (a plain rerun). With ``--resume`` the new
+    report then replaces it. Otherwise an existing
     report at ``path`` is copied beside it first, unless ``--overwrite``: nothing the
     user has is replaced without being asked.
     """
     from .batch import keep_previous_report, read_report
 
     previous, source = None, None
-    if resume:
+    if not overwrite:  # resume carries skipped files' results; a plain rerun, those of the existing outputs
         for cand in dict.fromkeys((path, default)):
             if cand.is_file():
                 try:
@@ -386,7 +388,7 @@ def _previous_report(path: Path, default: Path, *, resume: bool, overwrite: bool
                 except (OSError, ValueError) as exc:
                     log.warning("cannot read the earlier report %s (%s); its results are not carried over", cand, exc)
     kept = None
-    if path.is_file() and not overwrite and source != path:
+    if path.is_file() and not overwrite and not (resume and source == path):
         kept = keep_previous_report(path)
     return previous, kept
 

@@ -248,3 +248,24 @@ def test_a_failed_report_write_leaves_the_old_report(scans, tmp_path, monkeypatc
     with pytest.raises(OSError, match="disk full"):
         write_report(rep, path)
     assert path.read_bytes() == old and sorted(p.name for p in path.parent.iterdir()) == ["r.json"]
+
+
+def test_a_plain_rerun_then_resume_keeps_every_metric(scans, capsys):
+    """Issue 25 defect B: an accidental plain rerun, then --resume, still carries each file's last result."""
+    (scans / "in" / "broken.ply").unlink()
+    out = scans / "out"
+    args = ["batch", str(scans / "in"), str(out), "--method", "bnf", "--jobs", "0", "--reference-dir",
+            str(scans / "ref"), "-q"]
+    assert main(args) == 0
+    first = _report(out / "meshlab-rnn-report.json")
+    assert first["files"][0]["mae"] is not None
+    assert main(args) == 1  # the accidental rerun: every output exists
+    rerun = _report(out / "meshlab-rnn-report.json")
+    assert {r["status"] for r in rerun["files"]} == {"failed"} and "exists" in rerun["files"][0]["error"]
+    assert main([*args, "--resume"]) == 0
+    third = _report(out / "meshlab-rnn-report.json")
+    assert [r["status"] for r in third["files"]] == ["skipped", "skipped"]
+    for r, before in zip(third["files"], first["files"]):
+        for k in ("mae", "mae_input", "seconds", "vertices", "faces", "reference"):
+            assert r[k] == before[k], k
+    assert third["summary"]["mean_mae"] == pytest.approx(first["summary"]["mean_mae"])
