@@ -307,7 +307,8 @@ def run_batch(
         Run the files on this Dask cluster instead of a local pool (``jobs`` and
         ``tasks_per_worker`` then do not apply); see :mod:`meshlab_rnn.cluster`.
     previous : dict, optional
-        An earlier run's report (:func:`read_report`): a file skipped (``resume``), or
+        An earlier run's report (:func:`read_report`). With ``resume`` its rows for files
+        this run does not match (another ``patterns``) are kept as they were. A file skipped (``resume``), or
         refused because its output exists (neither ``resume`` nor ``overwrite``), keeps
         the last successful result recorded for its output (MAE, seconds, ...).
     report_path : str or os.PathLike, optional
@@ -441,6 +442,11 @@ def run_batch(
                 },
             )
         )
+    if resume and previous:
+        kept = _rows_outside(previous, out_dir, {_result_key(r.output, out_dir) for r in report.files})
+        if kept:
+            log.info("%d row(s) of the earlier report are outside this run (another pattern?): kept", len(kept))
+            report.files.extend(kept)
     log.info("%d file(s) found, %d to process", len(rels), len(tasks))
     last_write = [-float("inf")]
 
@@ -511,6 +517,24 @@ def _earlier_results(previous: dict | None, out_dir: Path) -> dict:
     root = previous.get("out_dir") or out_dir
     return {_result_key(r["output"], root): r for r in previous.get("files", [])
             if r.get("output") and _has_result(r)}
+
+
+def _rows_outside(previous: dict, out_dir: Path, planned: set) -> list[FileResult]:
+    """The earlier report's rows for outputs this run does not plan (another pattern), as they were."""
+    root = previous.get("out_dir") or out_dir
+    fields = FileResult.__dataclass_fields__
+    out = []
+    for r in previous.get("files", []):
+        if not (r.get("input") and r.get("output")) or _result_key(r["output"], root) in planned:
+            continue
+        row = {k: v for k, v in r.items() if k in fields}
+        if isinstance(row.get("route"), str):  # a CSV report holds it as JSON
+            try:
+                row["route"] = json.loads(row["route"])
+            except json.JSONDecodeError:
+                row["route"] = None
+        out.append(FileResult(**row))
+    return out
 
 
 def _has_result(row: dict) -> bool:

@@ -269,3 +269,19 @@ def test_a_plain_rerun_then_resume_keeps_every_metric(scans, capsys):
         for k in ("mae", "mae_input", "seconds", "vertices", "faces", "reference"):
             assert r[k] == before[k], k
     assert third["summary"]["mean_mae"] == pytest.approx(first["summary"]["mean_mae"])
+
+
+def test_resume_with_another_pattern_keeps_the_earlier_rows(scans):
+    """Issue 25 review 8: --resume with a different --pattern keeps the rows of files outside it."""
+    out = scans / "out"
+    base = ["batch", str(scans / "in"), str(out), "--method", "bnf", "--jobs", "0", "--reference-dir",
+            str(scans / "ref"), "-q"]
+    assert main([*base, "--pattern", "a.*"]) == 0
+    first = _report(out / "meshlab-rnn-report.json")
+    assert main([*base, "--pattern", "b.*", "--resume"]) == 0
+    second = _report(out / "meshlab-rnn-report.json")
+    rows = {r["output"]: r for r in second["files"]}
+    assert sorted(rows) == [str(out / "a.ply"), str(out / "b.obj")]
+    assert rows[str(out / "a.ply")] == first["files"][0]  # kept as it was
+    assert rows[str(out / "b.obj")]["status"] == "ok"
+    assert second["summary"]["total"] == 2 and second["summary"]["mean_mae"] == pytest.approx(first["summary"]["mean_mae"])
