@@ -333,7 +333,7 @@ def run_batch(
     """
     from .validation import check_int
 
-    t0 = time.perf_counter()
+    t0, start_ns = time.perf_counter(), time.time_ns()
     in_dir, out_dir = Path(in_dir), Path(out_dir)
     check_method_options(method, model=model, vertex_update=vertex_update, fidelity=fidelity, specialist=specialist,
                          filter_params=filter_params)
@@ -488,10 +488,28 @@ def run_batch(
         report.interrupted = True
         for rec in report.files:
             if rec.status == "pending":
-                rec.status = "cancelled"
+                _settle_interrupted(rec, since_ns=start_ns)
         log.warning("interrupted: %d file(s) cancelled", report.counts()["cancelled"])
     report.seconds = time.perf_counter() - t0
     return report
+
+
+def _settle_interrupted(rec: FileResult, *, since_ns: int) -> None:
+    """A file without a result after Ctrl-C: ``ok`` if its worker wrote it during this run, else ``cancelled``.
+
+    A Dask task cancelled while it runs goes on on its worker (a Python thread cannot
+    be stopped), and writes its output atomically: an output newer than the batch's
+    start is that file finished, with no metrics collected.
+    """
+    try:
+        written = os.stat(rec.output).st_mtime_ns >= since_ns
+    except OSError:
+        written = False
+    if written:
+        rec.status = "ok"
+        rec.warning = "finished after the interrupt; its metrics were not collected (rerun it with --overwrite for them)"
+    else:
+        rec.status = "cancelled"
 
 
 #: Fields of a record that are a file's result (carried over by ``resume``), not its identity or status.
@@ -701,11 +719,52 @@ def _run_pool(tasks, jobs: int, tasks_per_worker: int, finish) -> None:
                 suspects.extend(item for item, _alone in pending.values())
                 pending.clear()
                 log.warning("a worker process died; restarting the pool (%d file(s) to retry one by one)", len(suspects))
+        except KeyboardInterrupt:
+            _drain_after_interrupt(pool, pending, finish)
+            raise
         except BaseException:
             pool.shutdown(wait=False, cancel_futures=True)
             raise
         else:
             pool.shutdown(wait=True)
+
+
+INTERRUPT_GRACE = 30.0
+"""Seconds a batch interrupted by Ctrl-C waits for the files its workers are already running."""
+
+
+def _drain_after_interrupt(pool, pending: dict, finish) -> None:
+    """After Ctrl-C: record the files the workers finish anyway, then stop the workers.
+
+    The files not started yet are cancelled; those a worker already has are
+    waited for (at most :data:`INTERRUPT_GRACE` seconds; a second Ctrl-C stops
+    the wait) and recorded as they finish, so that the report matches the
+    output folder. Workers still busy after that are terminated: their atomic
+    writes leave no output, only a temporary file the next run removes.
+    """
+    for fut in pending:
+        fut.cancel()
+    busy = {f: item for f, item in pending.items() if not f.cancelled()}
+    if busy:
+        log.warning("interrupted: waiting up to %.0f s for the %d file(s) in progress (Ctrl-C again to stop now)",
+                    INTERRUPT_GRACE, len(busy))
+    try:
+        for fut in cf.as_completed(busy, timeout=INTERRUPT_GRACE):
+            item, _alone = busy.pop(fut)
+            try:
+                res = fut.result()
+            except (KeyboardInterrupt, cf.process.BrokenProcessPool, cf.CancelledError):
+                continue  # the worker was interrupted or died: the file stays cancelled
+            finish(item[0], res)
+    except (KeyboardInterrupt, cf.TimeoutError):
+        log.warning("stopping %d file(s) still in progress", len(busy))
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:  # nothing may write after the report is written
+        if proc.is_alive():
+            proc.terminate()
+    for proc in procs:
+        proc.join(timeout=10)
 
 
 def write_report(report: BatchReport, path) -> Path:

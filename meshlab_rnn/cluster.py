@@ -380,6 +380,38 @@ def _remove_stale_temporaries(outputs) -> None:
                 p.unlink(missing_ok=True)
 
 
+INTERRUPT_GRACE = 30.0
+"""Seconds an interrupted batch waits for the cancelled tasks still running on the workers."""
+
+
+def _running_keys(prefix: str, dask_worker=None) -> int:
+    """On a worker: how many of this run's tasks are executing."""
+    return sum(1 for ts in dask_worker.state.executing if str(ts.key).startswith(prefix))
+
+
+def _wait_for_running(client, prefix: str) -> None:
+    """After Ctrl-C: wait (at most :data:`INTERRUPT_GRACE` s) until no task of this run runs on a worker.
+
+    A cancelled task that is running finishes on its worker and writes its output;
+    the batch settles those files from the folder afterwards, so its report must
+    not be written before they are done.
+    """
+    import time
+
+    deadline = time.monotonic() + INTERRUPT_GRACE
+    try:
+        while time.monotonic() < deadline:
+            if not any(client.run(_running_keys, prefix).values()):
+                return
+            time.sleep(0.2)
+        log.warning("tasks still running on the cluster after %.0f s; their files are reported as cancelled",
+                    INTERRUPT_GRACE)
+    except KeyboardInterrupt:
+        log.warning("not waiting for the tasks still running on the cluster")
+    except (OSError, TimeoutError) as exc:  # the scheduler went away: nothing to wait for
+        log.warning("cannot ask the cluster for its running tasks: %s", exc)
+
+
 def run_tasks(client, tasks, finish: Callable, *, plugin: str) -> None:
     """Run planned batch tasks on the cluster; ``finish(record, result)`` as each completes.
 
@@ -426,8 +458,10 @@ def run_tasks(client, tasks, finish: Callable, *, plugin: str) -> None:
                     res = {"status": "failed", "error": f"{type(exc).__name__}: {' '.join(str(exc).split())}"}
             fut.release()
             finish(rec, res)
-    except BaseException:
+    except BaseException as exc:
         client.cancel(list(futures))
+        if isinstance(exc, KeyboardInterrupt):
+            _wait_for_running(client, f"meshlab-rnn-denoise-{run}-")
         raise
     finally:
         try:

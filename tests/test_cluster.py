@@ -396,12 +396,12 @@ def test_interrupt_cancels_the_cluster_tasks_and_resume_finishes(client, tmp_pat
     rep = run_batch(src, tmp_path / "out", model=tiny_model, client=client, callback=stop)
     assert rep.interrupted and not rep.ok
     counts = rep.counts()
-    assert counts["ok"] == 1 and counts["cancelled"] == 7
-    # a task cancelled while it runs finishes on its worker (Python threads cannot be stopped)
-    deadline = time.monotonic() + 60
-    while any(client.run(_executing).values()) and time.monotonic() < deadline:
-        time.sleep(0.2)
+    # a task cancelled while it runs finishes on its worker (Python threads cannot be stopped):
+    # the batch waits for it, so the report matches the folder (issue 25 defect C)
     assert not any(client.run(_executing).values())  # nothing left running on the cluster
+    assert counts["ok"] >= 1 and counts["ok"] + counts["cancelled"] == 8
+    written = {p.name for p in (tmp_path / "out").glob("*.ply")}
+    assert {os.path.basename(r.output) for r in rep.files if r.status == "ok"} == written
     rest = run_batch(src, tmp_path / "out", model=tiny_model, client=client, resume=True)
     assert rest.ok and rest.counts()["ok"] + rest.counts()["skipped"] == 8
     assert len(list((tmp_path / "out").glob("*.ply"))) == 8 and _hidden(tmp_path / "out") == []

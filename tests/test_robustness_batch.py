@@ -160,3 +160,36 @@ def test_a_dying_worker_costs_only_its_file(tmp_path):
         assert by[n]["status"] == "failed" and "worker process died" in by[n]["error"]
     _check_outputs(src, out, good)
     assert sorted(p.name for p in out.iterdir()) == sorted(good + ["meshlab-rnn-report.json"])
+
+
+def test_ctrl_c_report_matches_the_folder(tmp_path):
+    """Issue 25 defect C: files whose workers finish after Ctrl-C are reported as done, not cancelled."""
+    src, out = tmp_path / "in", tmp_path / "out"
+    names = [p.name for p in _scans(src, 8)]
+    proc = _batch_proc([src, out, "--method", "bnf", "--jobs", "2", "-q"], "slow:0.8")
+    try:
+        deadline = time.monotonic() + 120
+        while len(_outputs(out)) < 2 and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert proc.poll() is None, "the batch ended before the interrupt"
+        time.sleep(0.3)  # both workers are inside a file now
+        proc.send_signal(signal.SIGINT)  # the batch's process; its workers are busy in a file
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode == 130, err
+        deadline = time.monotonic() + 30  # any worker still alive would write now
+        while subprocess.run(["pgrep", "-s", str(proc.pid)], capture_output=True).stdout and time.monotonic() < deadline:
+            time.sleep(0.1)
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    time.sleep(1.0)
+    report = json.loads((out / "meshlab-rnn-report.json").read_text())
+    status = {Path(r["input"]).name: r["status"] for r in report["files"]}
+    done = set(_outputs(out))
+    assert sorted(status) == names and 2 <= len(done) < len(names), (status, done)
+    assert {n for n, s in status.items() if s == "ok"} == done, (status, done)
+    assert {status[n] for n in names if n not in done} == {"cancelled"}
+    assert report["summary"]["interrupted"] is True
+    _check_outputs(src, out, sorted(done))
