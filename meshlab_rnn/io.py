@@ -289,6 +289,19 @@ def _check_counts(path: Path, mesh, declared: tuple[int | None, int | None], mal
                     "that does not exist); vertex count and order are kept", path, nf - got_f, nf)
 
 
+def _warn_unused_vertices(path: Path, mesh) -> None:
+    """Warn about OBJ vertices that no face uses: the sign of a file cut short at a line boundary.
+
+    An OBJ file declares no counts, so a copy truncated between two lines loads
+    as a valid mesh with fewer faces; its vertices, written first, are all there.
+    """
+    n = mesh.vertex_number()
+    used = np.unique(np.asarray(mesh.face_matrix()).ravel()).size
+    if used < n:
+        log.warning("%s: %d of its %d vertices are in no face; the file may be truncated (an OBJ file declares "
+                    "no counts to check), or it holds loose points", path, n - used, n)
+
+
 def _warn_dropped_properties(path: Path) -> None:
     head = _ply_header(path) if path.suffix.lower() == ".ply" else None
     if head is None:
@@ -351,6 +364,8 @@ def load_meshset(path, *, bytes_per_face: int = LOAD_BYTES_PER_FACE):
             raise MeshIOError(f"mesh {path} is empty (no vertices, no triangles)")
         raise MeshIOError(f"mesh {path} has no triangles: a point cloud of {m.vertex_number()} vertices")
     _check_counts(path, m, declared, malformed)
+    if path.suffix.lower() == ".obj":
+        _warn_unused_vertices(path, m)
     if not np.isfinite(m.vertex_matrix()).all():
         bad = int((~np.isfinite(m.vertex_matrix())).any(axis=1).sum())
         raise MeshIOError(f"mesh {path}: {bad} of its {m.vertex_number()} vertices have NaN or Inf coordinates")

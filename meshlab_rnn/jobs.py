@@ -11,7 +11,9 @@ executor runs it. This module imports neither executor.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import threading
 import time
 from pathlib import Path
 
@@ -64,6 +66,30 @@ def check_method_options(method: str, *, model=None, vertex_update=None, fidelit
         unknown = sorted(set(filter_params) - set(FILTER_PARAMS))
         if unknown:
             raise ValueError(f"filter_params takes {', '.join(FILTER_PARAMS)}; got {', '.join(map(repr, unknown))}")
+
+
+class _WarningCollector(logging.Handler):
+    """Collects the package's warnings logged by this thread (one file's job), for its report row."""
+
+    def __init__(self):
+        super().__init__(level=logging.WARNING)
+        self.thread = threading.get_ident()
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if record.thread == self.thread:
+            self.messages.append(" ".join(record.getMessage().split()))
+
+
+@contextlib.contextmanager
+def _collect_warnings():
+    handler = _WarningCollector()
+    logger = logging.getLogger("meshlab_rnn")
+    logger.addHandler(handler)
+    try:
+        yield handler.messages
+    finally:
+        logger.removeHandler(handler)
 
 
 def process_file(
@@ -120,7 +146,9 @@ def process_file(
     -------
     dict
         ``vertices``, ``faces``, ``seconds``, with a reference ``mae``, ``mae_input``,
-        after a vertex solve ``solve_converged`` (and ``warning`` when it did not converge or fell back),
+        after a vertex solve ``solve_converged``, and ``warning``: the warnings of the load (a
+        truncated file, dropped faces or properties, unwelded seams) and of a solve that did not
+        converge or fell back, joined by ``"; "``,
         and with a model of specialists ``route`` (mode, expert, share per specialist).
 
     Raises
@@ -145,10 +173,11 @@ def process_file(
         raise ValueError(f"output {dst} is the input file; refusing to overwrite an input")
     if dst.exists() and not overwrite:
         raise MeshIOError(f"{dst} exists; pass --overwrite (overwrite=True in Python) to replace it, or --resume to skip it")
-    ms = mf.load_meshset(src, bytes_per_face=mf.DENOISE_BYTES_PER_FACE)
     from .seams import check_seams
 
-    check_seams(ms, src, weld=weld)
+    with _collect_warnings() as load_warnings:  # they go into the result (the batch report), not only the log
+        ms = mf.load_meshset(src, bytes_per_face=mf.DENOISE_BYTES_PER_FACE)
+        check_seams(ms, src, weld=weld)
     mesh = ms.current_mesh()
     V0 = np.array(mesh.vertex_matrix(), dtype=np.float64)
     F = np.array(mesh.face_matrix(), dtype=np.int64)
@@ -182,6 +211,8 @@ def process_file(
             out["mae_input"] = mean_angular_error(V0, F, Vr, Fr)
         else:
             log.warning("reference %s has another connectivity than %s: no MAE", reference_path, src)
+    if load_warnings:
+        out["warning"] = "; ".join([*load_warnings, *([out["warning"]] if out.get("warning") else [])])
     out["seconds"] = time.perf_counter() - t0
     return out
 
