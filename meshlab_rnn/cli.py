@@ -499,15 +499,21 @@ def cmd_evaluate(args) -> int:
     clean, other = _input_file(args.clean), _input_file(args.other)
     Vc, Fc = load_mesh(clean)
     Vo, Fo = load_mesh(other)
-    same = Vc.shape == Vo.shape and Fc.shape == Fo.shape and (Fc == Fo).all()
+    from .metrics import shared_faces
+
+    # a quad mesh reads back with other diagonals (PyMeshLab writes each polygon from another
+    # vertex): the same polygons over the same vertices are scored on the clean mesh's triangles
+    Fs = shared_faces(Fo, Fc, Vc.shape[0]) if Vc.shape == Vo.shape else None
     res: dict = {"clean": str(clean), "other": str(other), "vertices": int(Vo.shape[0]), "faces": int(Fo.shape[0])}
     if not args.no_mae:
-        if not same:
-            raise UsageError(
-                f"MAE needs the same connectivity: {clean} has {Vc.shape[0]} vertices / {Fc.shape[0]} faces, "
-                f"{other} has {Vo.shape[0]} / {Fo.shape[0]} (or another face order); pass --no-mae for Hausdorff only"
-            )
-        e = angular_error_summary(Vo, Fo, Vc, Fc)
+        if Fs is None:
+            counts = (f"{clean} has {Vc.shape[0]} vertices / {Fc.shape[0]} faces, "
+                      f"{other} has {Vo.shape[0]} / {Fo.shape[0]}")
+            why = ("the same counts, but its faces join other vertices (not a retriangulation of the same polygons)"
+                   if Vc.shape == Vo.shape and Fc.shape == Fo.shape else "")
+            raise UsageError(f"MAE needs the same connectivity: {counts}"
+                             + (f": {why}" if why else "") + "; pass --no-mae for Hausdorff only")
+        e = angular_error_summary(Vo, Fs, Vc, Fs)
         res.update(mae=e["mean"], median_angular_error=e["median"], max_angular_error=e["max"],
                    degenerate_faces=e["degenerate_faces"])
     import numpy as np

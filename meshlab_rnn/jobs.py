@@ -161,7 +161,7 @@ def process_file(
     """
     from . import meshset_filters as mf
     from .io import MeshIOError, coordinate_precision, save_meshset_current
-    from .metrics import mean_angular_error
+    from .metrics import mean_angular_error, shared_faces
 
     t0 = time.perf_counter()
     check_method_options(method, model=model, vertex_update=vertex_update, fidelity=fidelity, specialist=specialist,
@@ -206,9 +206,11 @@ def process_file(
                              precision="float64" if float64 else coordinate_precision(src))
     if reference_path is not None:
         Vr, Fr = mf.load_arrays(reference_path)
-        if Vr.shape == V1.shape and Fr.shape == F.shape and np.array_equal(Fr, F):
-            out["mae"] = mean_angular_error(V1, F, Vr, Fr)
-            out["mae_input"] = mean_angular_error(V0, F, Vr, Fr)
+        # the reference's own triangles where it triangulates the same polygons otherwise (a quad mesh)
+        Fs = shared_faces(F, Fr, Vr.shape[0]) if Vr.shape == V1.shape else None
+        if Fs is not None:
+            out["mae"] = mean_angular_error(V1, Fs, Vr, Fs)
+            out["mae_input"] = mean_angular_error(V0, Fs, Vr, Fs)
         else:
             log.warning("reference %s has another connectivity than %s: no MAE", reference_path, src)
     if load_warnings:

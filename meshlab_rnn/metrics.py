@@ -14,6 +14,7 @@ __all__ = [
     "mean_angular_error",
     "vertex_hausdorff",
     "surface_hausdorff",
+    "shared_faces",
 ]
 
 
@@ -237,3 +238,62 @@ def surface_hausdorff(V, F, V_ref, F_ref, *, samples: int | None = None) -> floa
     # magnitude, seen up to 0.5 of that): below 4 of it there is no distance, a mesh against itself is 0.
     scale = float(np.abs(np.vstack([V, V_ref])).max())
     return 0.0 if h <= max(1e-12 * diag, 4.0 * np.finfo(np.float32).eps * scale) else h
+
+
+def _edge_keys(F: np.ndarray, n: int) -> np.ndarray:
+    """Undirected edge keys ``min * n + max`` of each face's three edges, shape (m, 3)."""
+    a, b = F, np.roll(F, -1, axis=1)
+    return np.minimum(a, b) * n + np.maximum(a, b)
+
+
+def _polygons(F: np.ndarray, n: int, diagonals: np.ndarray) -> list[tuple]:
+    """The polygons (sorted vertex tuples) that the triangles of ``F`` make when merged across ``diagonals``."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    m = F.shape[0]
+    keys = _edge_keys(F, n).ravel()
+    face = np.repeat(np.arange(m), 3)
+    inner = np.isin(keys, diagonals)
+    order = np.argsort(keys[inner], kind="stable")
+    k, f = keys[inner][order], face[inner][order]
+    pair = np.flatnonzero(k[1:] == k[:-1])  # an inner edge joins the two triangles that share it
+    graph = coo_matrix((np.ones(pair.size), (f[pair], f[pair + 1])), shape=(m, m))
+    _, label = connected_components(graph, directed=False)
+    cv = np.unique(np.c_[np.repeat(label, 3), F.ravel()], axis=0)
+    cuts = np.flatnonzero(np.diff(cv[:, 0])) + 1
+    return sorted(tuple(part.tolist()) for part in np.split(cv[:, 1], cuts))
+
+
+def shared_faces(F, F_ref, n_vertices: int) -> np.ndarray | None:
+    """Faces on which two meshes of the same vertices can be compared face by face, or None.
+
+    ``F`` itself when it equals ``F_ref``; ``F_ref`` when both triangulate the same
+    polygons in another way or order. PyMeshLab writes a quad (any polygon) from
+    another starting vertex than the file it read, so the same quad mesh reads
+    back with the other diagonal: its polygons are the same and its vertices
+    correspond, so the angular error is measured on the reference's triangles.
+
+    Parameters
+    ----------
+    F, F_ref : array_like, shape (m, 3), int
+        Triangles of the scored mesh and of the reference, over the same ``n_vertices`` vertices.
+    n_vertices : int
+
+    Returns
+    -------
+    numpy.ndarray or None
+        The faces to score both meshes on, or None when the polygons differ.
+    """
+    F, F_ref = np.asarray(F, dtype=np.int64), np.asarray(F_ref, dtype=np.int64)
+    if F.shape != F_ref.shape or F.ndim != 2 or F.shape[1] != 3:
+        return None
+    if np.array_equal(F, F_ref):
+        return F
+    if F.size == 0 or F.min() < 0 or F_ref.min() < 0 or max(F.max(), F_ref.max()) >= n_vertices:
+        return None
+    n = int(n_vertices)
+    ea, eb = np.unique(_edge_keys(F, n)), np.unique(_edge_keys(F_ref, n))
+    if _polygons(F, n, np.setdiff1d(ea, eb)) != _polygons(F_ref, n, np.setdiff1d(eb, ea)):
+        return None
+    return F_ref

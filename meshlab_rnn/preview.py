@@ -59,7 +59,7 @@ def preview_image(meshes, *, reference=None, error: bool = False, zoom: bool = F
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from .metrics import angular_errors
+    from .metrics import angular_errors, shared_faces
     from .render import ERROR_CMAP, ERROR_VMAX, auto_view, error_colors, picture_bounds, render_mesh, zoom_windows
 
     cols = [(str(n), *check_mesh(V, F)) for n, V, F in meshes]
@@ -85,10 +85,13 @@ def preview_image(meshes, *, reference=None, error: bool = False, zoom: bool = F
     win = zoom_windows(Vr, Fr, view=view_v, up=up, bounds=bounds, size=px)["detail"] if zoom else None
 
     errs = []
-    for name, V, F in cols:
-        same = reference is not None and V.shape == Vr.shape and np.array_equal(F, Fr)
-        errs.append(angular_errors(V, F, Vr, Fr) if same else None)
-        if error and reference is not None and not same:
+    for j, (name, V, F) in enumerate(cols):
+        # the same polygons triangulated otherwise (a quad mesh read back) are scored on the reference's triangles
+        Fs = shared_faces(F, Fr, Vr.shape[0]) if reference is not None and V.shape == Vr.shape else None
+        errs.append(angular_errors(V, Fs, Vr, Fs) if Fs is not None else None)
+        if Fs is not None:
+            cols[j] = (name, V, Fs)  # drawn on the triangles its error colours belong to
+        if error and reference is not None and Fs is None:
             log.warning("%s has another connectivity than the reference: no error colours", name)
     rows = ["mesh"] + (["error"] if error else []) + (["zoom"] if zoom else [])
     n = len(cols)
