@@ -348,6 +348,8 @@ def run_batch(
     if specialist is not None and specialist not in SPECIALISTS:
         raise ValueError(f"specialist must be one of {SPECIALISTS}, got {specialist!r}")
     fmt = _check_format(fmt)
+    if in_dir.is_file():
+        raise NotADirectoryError(f"{in_dir} is a file, not a folder; for one file use process_file")
     if not in_dir.is_dir():
         raise NotADirectoryError(f"input folder not found: {in_dir}")
     check_dirs(in_dir, out_dir, recursive=recursive)

@@ -261,6 +261,8 @@ def cmd_batch(args) -> int:
     from .batch import REPORT_NAME, run_batch, write_report
 
     in_dir, out_dir = Path(args.in_dir), Path(args.out_dir)
+    if in_dir.is_file():
+        raise UsageError(f"{in_dir} is a file; batch takes a folder (for one file: {PROG} apply {in_dir} OUTPUT)")
     if not in_dir.is_dir():
         raise UsageError(f"input folder not found: {in_dir}")
     if args.jobs < 0:
@@ -413,8 +415,11 @@ def cmd_preview(args) -> int:
     from .preview import preview_image
     from .render import save_png
 
-    meshes = [(p.name, *load_arrays(p)) for p in inputs]
-    reference = (ref.name, *load_arrays(ref)) if ref is not None else None
+    # panels are titled by file name, or by the path as given where two files share a name (in/a.ply, out/a.ply)
+    names = [p.name for p in [*inputs, *([ref] if ref is not None else [])]]
+    title = {p: (p.name if names.count(p.name) == 1 else str(p)) for p in [*inputs, *([ref] if ref else [])]}
+    meshes = [(title[p], *load_arrays(p)) for p in inputs]
+    reference = (title[ref], *load_arrays(ref)) if ref is not None else None
     img = preview_image(meshes, reference=reference, error=args.error, zoom=args.zoom, size=args.size,
                         vmax=args.max_angle, view=tuple(args.view) if args.view else None)
     with atomic_path(out) as tmp:

@@ -289,6 +289,24 @@ def _check_counts(path: Path, mesh, declared: tuple[int | None, int | None], mal
                     "that does not exist); vertex count and order are kept", path, nf - got_f, nf)
 
 
+# Formats that say what they are in their first bytes: a file of one named as another
+# would be parsed by the other's reader (a binary PLY named .xyz reads as a few "points").
+_MAGIC = {b"ply": ".ply", b"OFF": ".off", b"COFF": ".off", b"NOFF": ".off"}
+
+
+def _check_kind(path: Path) -> None:
+    """Refuse a PLY or OFF file under another extension (PyMeshLab picks its reader by the name)."""
+    try:
+        with open(path, "rb") as fh:
+            first = fh.readline(16).strip()
+    except OSError as exc:
+        raise MeshIOError(f"cannot read mesh {path}: {_one_line(exc)}") from None
+    ext = _MAGIC.get(first)
+    if ext is not None and path.suffix.lower() != ext:
+        raise MeshIOError(f"mesh {path} is a {ext[1:].upper()} file named {path.suffix or 'without an extension'}; "
+                          f"rename it to {path.with_suffix(ext).name}")
+
+
 def _warn_unused_vertices(path: Path, mesh) -> None:
     """Warn about OBJ vertices that no face uses: the sign of a file cut short at a line boundary.
 
@@ -342,6 +360,7 @@ def load_meshset(path, *, bytes_per_face: int = LOAD_BYTES_PER_FACE):
     path = Path(path)
     if not path.is_file():
         raise MeshIOError(f"no such mesh file: {path}")
+    _check_kind(path)
     try:
         if path.suffix.lower() == ".obj":  # one pass over the file for counts and malformed lines
             nv, nf, malformed = _scan_obj(path)
