@@ -121,14 +121,21 @@ def _load_meshset(path: Path):
     return load_meshset(path, bytes_per_face=DENOISE_BYTES_PER_FACE)
 
 
-def _require(modules: tuple[str, ...], *, what: str, extra: str) -> None:
-    """Refuse, before any work, a command whose optional dependencies are not installed."""
+def _require(modules: tuple[str, ...], *, what: str, extra: str | None) -> None:
+    """Refuse, before any work, a command whose dependencies are not installed.
+
+    ``extra`` names the optional extra that brings them; None for a base dependency
+    (a broken or ``--no-deps`` install).
+    """
     import importlib
 
     for name in modules:
         try:
             importlib.import_module(name)
         except ImportError:
+            if extra is None:
+                raise UsageError(f"{what} needs {name}, a dependency of meshlab-rnn that is not installed; "
+                                 f"install it with: pip install {name}") from None
             torch = "pip install torch==2.13.0, then " if extra == "train" else ""
             raise UsageError(f"{what} needs {name}, which is not installed; install it with: "
                              f"{torch}pip install \".[{extra}]\" (or pip install \"meshlab-rnn[{extra}]\")") from None
@@ -400,7 +407,7 @@ def cmd_preview(args) -> int:
     from .io import atomic_path
     from .meshset_filters import load_arrays
 
-    _require(("matplotlib",), what="meshlab-rnn preview", extra="eval")
+    _require(("matplotlib",), what="meshlab-rnn preview", extra=None)  # a base dependency
     inputs = [_input_file(p) for p in args.inputs]
     ref = _input_file(args.reference) if args.reference else None
     out = Path(args.output)
@@ -932,8 +939,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("preview", help="render meshes side by side into a PNG (headless)",
                        description="Render IN meshes (e.g. noisy and denoised) side by side from one view and "
                        "at one scale into a PNG, without a display; optionally with a reference, a row of "
-                       "per-face angular error with a colour bar, and a zoomed crop. Needs the eval extra "
-                       "(matplotlib): pip install \".[eval]\".")
+                       "per-face angular error with a colour bar, and a zoomed crop.")
     p.add_argument("inputs", nargs="+", metavar="IN")
     p.add_argument("-o", "--output", required=True, metavar="OUT.png", help="the picture to write (.png)")
     p.add_argument("--reference", metavar="CLEAN", help="the clean mesh: drawn last, sets the view and scale, "
