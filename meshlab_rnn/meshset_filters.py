@@ -416,11 +416,13 @@ def apply_coord_rnn_denoising(ms, model=None, *, vertex_iterations=None, vertex_
         if not hasattr(mdl, "experts"):
             raise ValueError(f"specialist={specialist!r} needs a model of specialists; this model is a single cascade")
         kw["specialist"] = specialist
-    with solve_reports() as solves:
+    from .mixture import route_reports
+
+    with solve_reports() as solves, route_reports() as routes:  # this call's own, whatever other threads do
         V_new = np.asarray(mdl.denoise(V, F, vertex_iterations=vertex_iterations, **kw), dtype=np.float64)
     out = _apply_moves(ms, V, V_new, mask, t0)
     out["vertex_solve"] = solves[-1] if solves else None
-    route = getattr(mdl, "last_route_", None)
+    route = routes[-1] if routes else None
     if route is not None:
         out["route"] = {"mode": route["mode"], "expert": route["expert"],
                         "share": {k: round(float(v), 4) for k, v in route["share"].items()}}

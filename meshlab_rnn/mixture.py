@@ -21,7 +21,9 @@ numpy and scipy only.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import threading
 
 import numpy as np
 import scipy.sparse as sp
@@ -434,6 +436,41 @@ def final_update(model, V_anchor, N, ctx, fidelity, share_cad, vertex_iterations
     out = lead._final_update(V_anchor, N, ctx, lead._vertex_iterations(n - 1, n), fidelity=fidelity, cap=cap)
     return np.array(out, copy=True)
 
+_routes = threading.local()
+
+
+@contextlib.contextmanager
+def route_reports():
+    """Collect how a model of specialists handled each mesh denoised in this thread inside the block.
+
+    A cached model is shared by the threads of a Dask worker, so an attribute set
+    on it (``last_route_``) is whatever the last thread wrote; the filters and the
+    batch take each mesh's route from here instead, as :func:`meshlab_rnn.vertex_update.solve_reports`
+    does for the solve, without changing what the models return.
+
+    Yields
+    ------
+    list of dict
+        Filled as meshes are routed: ``mode``, ``expert``, ``share``, ``proba``.
+    """
+    outer = getattr(_routes, "stack", None)
+    _routes.stack = collected = []
+    try:
+        yield collected
+    finally:
+        _routes.stack = outer
+        if outer is not None:
+            outer.extend(collected)
+
+
+def record_route(model, route: dict) -> None:
+    """Report a mesh's route to this thread's :func:`route_reports` blocks (and as ``model.last_route_``)."""
+    model.last_route_ = route  # kept for interactive use; not thread-safe on a shared model
+    stack = getattr(_routes, "stack", None)
+    if stack is not None:
+        stack.append(route)
+
+
 def mix(model, V, ctx, route_features):
     """The mixture's blend on a trusted mesh: ``(V_anchor, N, fidelity, share_cad)``; sets :attr:`last_route_`."""
     from .geometry import _unit_face_normals
@@ -443,7 +480,7 @@ def mix(model, V, ctx, route_features):
     p = model.gate.weights(gate_features(ctx, N0, out["organic"][1], out["cad"][1], feats), ctx)
     V_anchor, N, fidelity, share_cad = blend_specialists(model, V, ctx, out, p)
     share = {"organic": 1.0 - share_cad, "cad": share_cad}
-    model.last_route_ = {"mode": "mixture", "expert": max(share, key=share.get), "share": share, "proba": proba}
+    record_route(model, {"mode": "mixture", "expert": max(share, key=share.get), "share": share, "proba": proba})
     log.info("mixture: cad %.0f%% of the surface, organic %.0f%% (router: %s)", 100 * share_cad, 100 * (1 - share_cad),
              ", ".join(f"{k} {v:.2f}" for k, v in proba.items()))
     return V_anchor, N, fidelity, share_cad

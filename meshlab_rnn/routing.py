@@ -31,7 +31,7 @@ from . import __version__
 from ._estimator import Estimator, NotFittedError
 from .cascade import CascadeDenoiser, in_local_order, smoothed_normals
 from .metrics import unit_angles
-from .mixture import blend_specialists, final_update, mix, run_specialists
+from .mixture import blend_specialists, final_update, mix, record_route, run_specialists
 from .models.files import ROUTED_FORMAT, ROUTED_FORMAT_VERSION, ModelError, check_version, json_array, read_model_file, write_npz
 from .geometry import MeshContext
 from .validation import MeshValidationError
@@ -296,7 +296,9 @@ class RoutedDenoiser(Estimator):
     Attributes
     ----------
     last_route_ : dict
-        How the last mesh was handled, for logs and reports: ``mode`` (``"mixture"``,
+        How the last mesh was handled, for interactive use (on a model shared by
+        threads it is the last thread's; take each mesh's route from
+        :func:`meshlab_rnn.mixture.route_reports` instead): ``mode`` (``"mixture"``,
         ``"routed"`` or ``"forced"``), ``expert`` (the specialist with the larger share),
         ``share`` ({name: fraction of the surface area}) and ``proba`` (the router's).
     """
@@ -332,7 +334,7 @@ class RoutedDenoiser(Estimator):
         self._check()
         proba = self.router.predict_proba(V, F, context=context)
         name = max(proba, key=proba.get)
-        self.last_route_ = {"mode": "routed", "expert": name, "share": {name: 1.0}, "proba": proba}
+        record_route(self, {"mode": "routed", "expert": name, "share": {name: 1.0}, "proba": proba})
         log.info("routed to %s (%s)", name, ", ".join(f"{k} {v:.2f}" for k, v in proba.items()))
         return name, proba
 
@@ -357,7 +359,7 @@ class RoutedDenoiser(Estimator):
         self._check()
         self._check_specialist(specialist)
         if specialist is not None:
-            self.last_route_ = {"mode": "forced", "expert": specialist, "share": {specialist: 1.0}, "proba": {}}
+            record_route(self, {"mode": "forced", "expert": specialist, "share": {specialist: 1.0}, "proba": {}})
             log.info("specialist %s (forced)", specialist)
             return specialist
         if self.gate is not None:

@@ -155,3 +155,40 @@ def test_with_inference_params_copies(routed, tiny_cascade):
         with_inference_params(tiny_cascade, hidden=3)
     with pytest.raises(MeshValidationError, match="vertex_update"):
         with_inference_params(tiny_cascade, vertex_update="nope")
+
+
+def test_each_thread_gets_its_own_route_from_a_shared_model(monkeypatch):
+    """Issue 25 review 3: two threads on one cached model each report their own mesh's route."""
+    import copy
+    import threading
+
+    from meshlab_rnn.io import meshset_from_arrays
+    from meshlab_rnn.meshset_filters import apply_coord_rnn_denoising
+    from meshlab_rnn.models import load_model
+
+    shared = copy.copy(load_model())
+    cad, organic_done = shared.experts["cad"], threading.Event()
+
+    class WaitForTheOther:  # the cad thread is routed, then waits while the organic thread runs
+        def __getattr__(self, name):
+            return getattr(cad, name)
+
+        def denoise(self, *args, **kwargs):
+            assert organic_done.wait(60)
+            return cad.denoise(*args, **kwargs)
+
+    shared.experts = dict(shared.experts, cad=WaitForTheOther())
+    V, F = icosphere(1)
+    got = {}
+
+    def run(name):
+        got[name] = apply_coord_rnn_denoising(meshset_from_arrays((V, F)), shared, specialist=name)["route"]
+        if name == "organic":
+            organic_done.set()
+
+    threads = [threading.Thread(target=run, args=(n,)) for n in ("cad", "organic")]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(120)
+    assert got["cad"]["expert"] == "cad" and got["organic"]["expert"] == "organic", got
