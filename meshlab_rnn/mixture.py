@@ -200,10 +200,14 @@ class FaceGate(Estimator):
         Raises
         ------
         MeshValidationError
-            On fewer than two meshes, mismatched shapes or non-finite features.
+            On ``epochs``, ``hidden`` or ``patience`` below 1, fewer than two meshes, mismatched
+            shapes, non-finite features, or a held-out loss that is never finite.
         """
         import torch
 
+        for name in ("epochs", "hidden", "patience"):  # 0 epochs would leave no parameters to keep
+            check_int(getattr(self, name), name, minimum=1)
+        check_int(self.rounds, "rounds")
         if len(meshes) < 2:
             raise MeshValidationError("the gate needs at least two training meshes")
         k = meshes[0]["X"].shape[1]
@@ -275,6 +279,8 @@ class FaceGate(Estimator):
                     break
             (loss + self.weight_decay * (W1.square().sum() + w2.square().sum())).backward()
             opt.step()
+        if best_state is None:  # every held-out loss was NaN: nothing to keep
+            raise MeshValidationError("the gate's held-out loss was never finite (NaN normals in the training data?)")
         W1v, b1v, w2v, b2v = (q.numpy() for q in best_state)
         self.W1_, self.b1_, self.w2_, self.b2_ = W1v.copy(), b1v.copy(), w2v.copy(), float(b2v)
         self.fit_record_ = {"meshes": len(meshes), "held_out": int(held.sum()), "steps": len(history),

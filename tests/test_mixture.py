@@ -269,3 +269,13 @@ def test_one_after_the_other_the_input_bank_goes_before_the_later_stages(experts
     first = [pinned for is_input, pinned, _ in seen if is_input]
     later = [(pinned, alive) for is_input, pinned, alive in seen if not is_input]
     assert first == [1, 1] and later and all(p == 0 and alive == 0 for p, alive in later)
+
+
+@pytest.mark.parametrize("param", ["epochs", "hidden", "patience"])
+def test_gate_fit_refuses_zero_steps_or_units(param):
+    """Issue 25 review 4: FaceGate.fit(epochs=0) crashed on a None best state; now a clear refusal."""
+    pytest.importorskip("torch")
+    gate = FaceGate(hidden=2, epochs=3).set_params(**{param: 0})
+    with pytest.raises(MeshValidationError, match=param):
+        gate.fit(_synthetic_meshes(2, 0))
+    assert not hasattr(gate, "W1_")
