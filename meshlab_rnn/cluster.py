@@ -364,18 +364,25 @@ def _job(task: dict, plugin: str, fresh: bool) -> dict:
 
 def _remove_stale_temporaries(outputs) -> None:
     """Remove the temporary files (``io.atomic_path``) that a killed worker left beside outputs."""
+    from .io import TEMP_MARK
+
     by_dir: dict[Path, set[tuple[str, str]]] = {}
     for o in outputs:
         o = Path(o)
-        by_dir.setdefault(o.parent, set()).add((o.stem, o.suffix))
+        by_dir.setdefault(o.parent, set()).add((o.name, o.suffix))
+    # io.atomic_path's names, ``.NAME.mrnn-tmp-PID-RANDOM.EXT``: the writer ran on some worker, maybe on
+    # another machine, so its PID says nothing here; every task has ended, so none is still writing
+    ours = re.compile(r"\.(.+)" + re.escape(TEMP_MARK) + r"\d+-[A-Za-z0-9_]+(\.[^.]+|)")
+    old = re.compile(r"\.(.+)\.[A-Za-z0-9_]{8}(\.[^.]+)")  # the names of earlier versions (NAME without EXT)
     for d, names in by_dir.items():
         try:
             entries = list(d.iterdir())
         except OSError:
             continue
         for p in entries:
-            m = re.fullmatch(r"\.(.+)\.[A-Za-z0-9_]{8}(\.[^.]+)", p.name)
-            if m and (m.group(1), m.group(2)) in names:
+            m, m_old = ours.fullmatch(p.name), old.fullmatch(p.name)
+            stems = {(Path(n).stem, ext) for n, ext in names}
+            if (m and (m.group(1), m.group(2)) in names) or (m_old and (m_old.group(1), m_old.group(2)) in stems):
                 log.info("removing %s, left by a worker that died while writing", p)
                 p.unlink(missing_ok=True)
 

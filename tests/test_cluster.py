@@ -464,3 +464,21 @@ def test_a_model_no_worker_can_load_is_one_line(client, tmp_path, capsys):
     assert err.count("\n") == 0 and err.startswith("meshlab-rnn: error:"), err
     assert "cannot load the model" in err and "bad.npz" in err and "shared" not in err.lower()
     assert not any((tmp_path / "out").glob("*.ply"))
+
+
+def test_a_killed_writers_temporary_file_is_removed(tmp_path):
+    """Issue 25 review 9: the flake of test_a_killed_worker_costs_no_file.
+
+    A worker killed while it wrote leaves io.atomic_path's temporary file
+    (``.s3.ply.mrnn-tmp-PID-RANDOM.ply``), which the run's clean-up did not match
+    (it knew only an earlier naming): the run left it whenever the kill landed in a write.
+    """
+    from meshlab_rnn.io import _temp_prefix
+
+    out = tmp_path / "s3.ply"
+    left = tmp_path / f"{_temp_prefix(out)}k2j_8x0q.ply"  # the name a write of out.ply gets
+    left.write_bytes(b"partial")
+    other = tmp_path / f"{_temp_prefix(tmp_path / 's4.ply')}k2j_8x0q.ply"  # not an output of this run
+    other.write_bytes(b"partial")
+    cluster._remove_stale_temporaries([out])
+    assert not left.exists() and other.exists()
