@@ -140,25 +140,25 @@ def test_stale_temporaries_of_our_outputs_are_removed(tmp_path):
 
 
 def _count_model_loads():
-    """On a worker: count CascadeDenoiser.load calls from now on."""
-    from meshlab_rnn import cascade
+    """On a worker: count model-file loads (models.load_any, which the plugin calls) from now on."""
+    from meshlab_rnn import models
 
-    orig = cascade.CascadeDenoiser.__dict__["load"].__func__
-    cascade._test_loads = 0
+    orig = models.load_any
+    models._test_loads = 0
 
-    def load(cls, path):
-        cascade._test_loads += 1
-        return orig(cls, path)
+    def load_any(path):
+        models._test_loads += 1
+        return orig(path)
 
-    cascade.CascadeDenoiser._test_orig_load = classmethod(orig)
-    cascade.CascadeDenoiser.load = classmethod(load)
+    models._test_orig_load_any = orig
+    models.load_any = load_any
 
 
 def _model_loads_and_restore():
-    from meshlab_rnn import cascade
+    from meshlab_rnn import models
 
-    cascade.CascadeDenoiser.load = cascade.CascadeDenoiser._test_orig_load
-    return cascade._test_loads
+    models.load_any = models._test_orig_load_any
+    return models._test_loads
 
 
 def test_cluster_batch_is_byte_identical_to_local_jobs_1(client, tmp_path, tiny_model):
