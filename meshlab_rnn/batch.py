@@ -38,7 +38,7 @@ import numpy as np
 from ._choices import DEFAULT_PATTERNS, MESH_EXTENSIONS, METHODS, REPORT_NAME, SPECIALISTS, WRITE_ONLY_EXTENSIONS
 from .io import atomic_path, remove_stale_temporaries
 # The per-file job, shared with the Dask executor (meshlab_rnn.cluster); re-exported for the public API.
-from .jobs import _worker, process_file
+from .jobs import _worker, check_method_options, process_file
 
 __all__ = [
     "DEFAULT_PATTERNS",
@@ -307,8 +307,10 @@ def run_batch(
         Run the files on this Dask cluster instead of a local pool (``jobs`` and
         ``tasks_per_worker`` then do not apply); see :mod:`meshlab_rnn.cluster`.
     previous : dict, optional
-        An earlier run's report (:func:`read_report`): with ``resume``, a skipped
-        file keeps the result that run recorded for it (MAE, seconds, ...).
+        An earlier run's report (:func:`read_report`). With ``resume`` its rows for files
+        this run does not match (another ``patterns``) are kept as they were. A file skipped (``resume``), or
+        refused because its output exists (neither ``resume`` nor ``overwrite``), keeps
+        the last successful result recorded for its output (MAE, seconds, ...).
     report_path : str or os.PathLike, optional
         Write the report there while the batch runs (atomically, at most every
         ``report_every`` seconds), so that a killed run leaves the results of the
@@ -323,19 +325,18 @@ def run_batch(
     Raises
     ------
     ValueError
-        Bad options, output folder equal to (or, recursive, inside) the input folder.
+        Bad options (one the method would ignore: :func:`meshlab_rnn.jobs.check_method_options`),
+        output folder equal to (or, recursive, inside) the input folder.
     OSError
         Input folder missing; with ``client``, a worker that cannot see the folders
         (:class:`meshlab_rnn.cluster.SharedStorageError`).
     """
     from .validation import check_int
 
-    t0 = time.perf_counter()
+    t0, start_ns = time.perf_counter(), time.time_ns()
     in_dir, out_dir = Path(in_dir), Path(out_dir)
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    if model is not None and method != "rnn":
-        raise ValueError(f"model applies to method 'rnn' only, not {method!r}")
+    check_method_options(method, model=model, vertex_update=vertex_update, fidelity=fidelity, specialist=specialist,
+                         filter_params=filter_params)
     jobs = check_int(jobs, "jobs", minimum=0)
     tasks_per_worker = check_int(tasks_per_worker, "tasks_per_worker", minimum=1)
     if vertex_iterations is not None:
@@ -346,9 +347,9 @@ def run_batch(
         raise ValueError(f"fidelity must be > 0, got {fidelity!r}")
     if specialist is not None and specialist not in SPECIALISTS:
         raise ValueError(f"specialist must be one of {SPECIALISTS}, got {specialist!r}")
-    if specialist is not None and method != "rnn":
-        raise ValueError(f"specialist applies to method 'rnn' only, not {method!r}")
     fmt = _check_format(fmt)
+    if in_dir.is_file():
+        raise NotADirectoryError(f"{in_dir} is a file, not a folder; for one file use process_file")
     if not in_dir.is_dir():
         raise NotADirectoryError(f"input folder not found: {in_dir}")
     check_dirs(in_dir, out_dir, recursive=recursive)
@@ -388,7 +389,9 @@ def run_batch(
 
         plugin = prepare(client, in_dir, out_dir, model=model_arg if jobs > 0 else model, reference_dir=ref_dir)
     report = BatchReport(in_dir=str(in_dir), out_dir=str(out_dir), options=options)
-    earlier = _earlier_results(previous, out_dir) if resume else {}
+    # an earlier report's results: a skipped file (resume), or one refused because its output
+    # exists (a plain rerun), keeps the last result recorded for its output
+    earlier = _earlier_results(previous, out_dir) if not overwrite else {}
     stale = remove_stale_temporaries(out_dir)
     if stale:
         log.warning("removed %d temporary file(s) left in %s by a killed run", len(stale), out_dir)
@@ -408,6 +411,12 @@ def run_batch(
             rec.status, rec.error = "failed", f"output clash: {seen_outputs[key]} writes the same output"
         elif resume and dst.exists():
             rec.status = "skipped"
+            _carry(rec, earlier.get(_result_key(dst, out_dir)))
+        elif not overwrite and dst.exists():
+            # the output is an earlier run's finished result: refused untouched, its result kept in
+            # the row so that a later --resume carries it (not only the timestamped old report)
+            rec.status, rec.error = "failed", (f"{dst} exists; pass --overwrite (overwrite=True in Python) to "
+                                               "replace it, or --resume to skip it")
             _carry(rec, earlier.get(_result_key(dst, out_dir)))
         if rec.status != "pending":
             if rec.status == "failed":
@@ -429,11 +438,17 @@ def run_batch(
                     "method": method,
                     "model": model_arg if jobs > 0 else model,
                     **job,
-                    "reference": rec.reference,
+                    # absolute like the input and output: a Dask worker runs in another folder
+                    "reference": None if ref is None else str(ref.resolve()),
                     "overwrite": overwrite,
                 },
             )
         )
+    if resume and previous:
+        kept = _rows_outside(previous, out_dir, {_result_key(r.output, out_dir) for r in report.files})
+        if kept:
+            log.info("%d row(s) of the earlier report are outside this run (another pattern?): kept", len(kept))
+            report.files.extend(kept)
     log.info("%d file(s) found, %d to process", len(rels), len(tasks))
     last_write = [-float("inf")]
 
@@ -475,10 +490,28 @@ def run_batch(
         report.interrupted = True
         for rec in report.files:
             if rec.status == "pending":
-                rec.status = "cancelled"
+                _settle_interrupted(rec, since_ns=start_ns)
         log.warning("interrupted: %d file(s) cancelled", report.counts()["cancelled"])
     report.seconds = time.perf_counter() - t0
     return report
+
+
+def _settle_interrupted(rec: FileResult, *, since_ns: int) -> None:
+    """A file without a result after Ctrl-C: ``ok`` if its worker wrote it during this run, else ``cancelled``.
+
+    A Dask task cancelled while it runs goes on on its worker (a Python thread cannot
+    be stopped), and writes its output atomically: an output newer than the batch's
+    start is that file finished, with no metrics collected.
+    """
+    try:
+        written = os.stat(rec.output).st_mtime_ns >= since_ns
+    except OSError:
+        written = False
+    if written:
+        rec.status = "ok"
+        rec.warning = "finished after the interrupt; its metrics were not collected (rerun it with --overwrite for them)"
+    else:
+        rec.status = "cancelled"
 
 
 #: Fields of a record that are a file's result (carried over by ``resume``), not its identity or status.
@@ -503,7 +536,34 @@ def _earlier_results(previous: dict | None, out_dir: Path) -> dict:
         return {}
     root = previous.get("out_dir") or out_dir
     return {_result_key(r["output"], root): r for r in previous.get("files", [])
-            if r.get("output") and r.get("status") in ("ok", "skipped")}
+            if r.get("output") and _has_result(r)}
+
+
+def _rows_outside(previous: dict, out_dir: Path, planned: set) -> list[FileResult]:
+    """The earlier report's rows for outputs this run does not plan (another pattern), as they were."""
+    root = previous.get("out_dir") or out_dir
+    fields = FileResult.__dataclass_fields__
+    out = []
+    for r in previous.get("files", []):
+        if not (r.get("input") and r.get("output")) or _result_key(r["output"], root) in planned:
+            continue
+        row = {k: v for k, v in r.items() if k in fields}
+        if isinstance(row.get("route"), str):  # a CSV report holds it as JSON
+            try:
+                row["route"] = json.loads(row["route"])
+            except json.JSONDecodeError:
+                row["route"] = None
+        out.append(FileResult(**row))
+    return out
+
+
+def _has_result(row: dict) -> bool:
+    """A report row that holds a successful result: ok, skipped, or refused as existing with one carried.
+
+    Result fields are filled only by a success (a failure records ``error`` and
+    ``seconds`` only), so a failed row with ``vertices`` carries its output's last result.
+    """
+    return row.get("status") in ("ok", "skipped") or (row.get("status") == "failed" and row.get("vertices") is not None)
 
 
 def _carry(rec: FileResult, earlier: dict | None) -> None:
@@ -661,11 +721,52 @@ def _run_pool(tasks, jobs: int, tasks_per_worker: int, finish) -> None:
                 suspects.extend(item for item, _alone in pending.values())
                 pending.clear()
                 log.warning("a worker process died; restarting the pool (%d file(s) to retry one by one)", len(suspects))
+        except KeyboardInterrupt:
+            _drain_after_interrupt(pool, pending, finish)
+            raise
         except BaseException:
             pool.shutdown(wait=False, cancel_futures=True)
             raise
         else:
             pool.shutdown(wait=True)
+
+
+INTERRUPT_GRACE = 30.0
+"""Seconds a batch interrupted by Ctrl-C waits for the files its workers are already running."""
+
+
+def _drain_after_interrupt(pool, pending: dict, finish) -> None:
+    """After Ctrl-C: record the files the workers finish anyway, then stop the workers.
+
+    The files not started yet are cancelled; those a worker already has are
+    waited for (at most :data:`INTERRUPT_GRACE` seconds; a second Ctrl-C stops
+    the wait) and recorded as they finish, so that the report matches the
+    output folder. Workers still busy after that are terminated: their atomic
+    writes leave no output, only a temporary file the next run removes.
+    """
+    for fut in pending:
+        fut.cancel()
+    busy = {f: item for f, item in pending.items() if not f.cancelled()}
+    if busy:
+        log.warning("interrupted: waiting up to %.0f s for the %d file(s) in progress (Ctrl-C again to stop now)",
+                    INTERRUPT_GRACE, len(busy))
+    try:
+        for fut in cf.as_completed(busy, timeout=INTERRUPT_GRACE):
+            item, _alone = busy.pop(fut)
+            try:
+                res = fut.result()
+            except (KeyboardInterrupt, cf.process.BrokenProcessPool, cf.CancelledError):
+                continue  # the worker was interrupted or died: the file stays cancelled
+            finish(item[0], res)
+    except (KeyboardInterrupt, cf.TimeoutError):
+        log.warning("stopping %d file(s) still in progress", len(busy))
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:  # nothing may write after the report is written
+        if proc.is_alive():
+            proc.terminate()
+    for proc in procs:
+        proc.join(timeout=10)
 
 
 def write_report(report: BatchReport, path) -> Path:

@@ -121,14 +121,21 @@ def _load_meshset(path: Path):
     return load_meshset(path, bytes_per_face=DENOISE_BYTES_PER_FACE)
 
 
-def _require(modules: tuple[str, ...], *, what: str, extra: str) -> None:
-    """Refuse, before any work, a command whose optional dependencies are not installed."""
+def _require(modules: tuple[str, ...], *, what: str, extra: str | None) -> None:
+    """Refuse, before any work, a command whose dependencies are not installed.
+
+    ``extra`` names the optional extra that brings them; None for a base dependency
+    (a broken or ``--no-deps`` install).
+    """
     import importlib
 
     for name in modules:
         try:
             importlib.import_module(name)
         except ImportError:
+            if extra is None:
+                raise UsageError(f"{what} needs {name}, a dependency of meshlab-rnn that is not installed; "
+                                 f"install it with: pip install {name}") from None
             torch = "pip install torch==2.13.0, then " if extra == "train" else ""
             raise UsageError(f"{what} needs {name}, which is not installed; install it with: "
                              f"{torch}pip install \".[{extra}]\" (or pip install \"meshlab-rnn[{extra}]\")") from None
@@ -264,6 +271,8 @@ def cmd_batch(args) -> int:
     from .batch import REPORT_NAME, run_batch, write_report
 
     in_dir, out_dir = Path(args.in_dir), Path(args.out_dir)
+    if in_dir.is_file():
+        raise UsageError(f"{in_dir} is a file; batch takes a folder (for one file: {PROG} apply {in_dir} OUTPUT)")
     if not in_dir.is_dir():
         raise UsageError(f"input folder not found: {in_dir}")
     if args.jobs < 0:
@@ -372,15 +381,17 @@ def cmd_batch(args) -> int:
 def _previous_report(path: Path, default: Path, *, resume: bool, overwrite: bool):
     """The earlier report to carry results from (``--resume``), and where an earlier report was kept.
 
-    With ``--resume`` a readable earlier report (at ``path``, else the default one in
-    OUT_DIR) is merged into the new one, which then replaces it. Otherwise an existing
+    Without ``--overwrite`` a readable earlier report (at ``path``, else the default one in
+    OUT_DIR) is merged into the new one: the results of the files it skips (``--resume``)
+    or refuses because their outputs exist (a plain rerun). With ``--resume`` the new
+    report then replaces it. Otherwise an existing
     report at ``path`` is copied beside it first, unless ``--overwrite``: nothing the
     user has is replaced without being asked.
     """
     from .batch import keep_previous_report, read_report
 
     previous, source = None, None
-    if resume:
+    if not overwrite:  # resume carries skipped files' results; a plain rerun, those of the existing outputs
         for cand in dict.fromkeys((path, default)):
             if cand.is_file():
                 try:
@@ -389,7 +400,7 @@ def _previous_report(path: Path, default: Path, *, resume: bool, overwrite: bool
                 except (OSError, ValueError) as exc:
                     log.warning("cannot read the earlier report %s (%s); its results are not carried over", cand, exc)
     kept = None
-    if path.is_file() and not overwrite and source != path:
+    if path.is_file() and not overwrite and not (resume and source == path):
         kept = keep_previous_report(path)
     return previous, kept
 
@@ -399,7 +410,7 @@ def cmd_preview(args) -> int:
     from .io import atomic_path
     from .meshset_filters import load_arrays
 
-    _require(("matplotlib",), what="meshlab-rnn preview", extra="eval")
+    _require(("matplotlib",), what="meshlab-rnn preview", extra=None)  # a base dependency
     inputs = [_input_file(p) for p in args.inputs]
     ref = _input_file(args.reference) if args.reference else None
     out = Path(args.output)
@@ -414,8 +425,11 @@ def cmd_preview(args) -> int:
     from .preview import preview_image
     from .render import save_png
 
-    meshes = [(p.name, *load_arrays(p)) for p in inputs]
-    reference = (ref.name, *load_arrays(ref)) if ref is not None else None
+    # panels are titled by file name, or by the path as given where two files share a name (in/a.ply, out/a.ply)
+    names = [p.name for p in [*inputs, *([ref] if ref is not None else [])]]
+    title = {p: (p.name if names.count(p.name) == 1 else str(p)) for p in [*inputs, *([ref] if ref else [])]}
+    meshes = [(title[p], *load_arrays(p)) for p in inputs]
+    reference = (title[ref], *load_arrays(ref)) if ref is not None else None
     img = preview_image(meshes, reference=reference, error=args.error, zoom=args.zoom, size=args.size,
                         vmax=args.max_angle, view=tuple(args.view) if args.view else None)
     with atomic_path(out) as tmp:
@@ -500,15 +514,21 @@ def cmd_evaluate(args) -> int:
     clean, other = _input_file(args.clean), _input_file(args.other)
     Vc, Fc = load_mesh(clean)
     Vo, Fo = load_mesh(other)
-    same = Vc.shape == Vo.shape and Fc.shape == Fo.shape and (Fc == Fo).all()
+    from .metrics import shared_faces
+
+    # a quad mesh reads back with other diagonals (PyMeshLab writes each polygon from another
+    # vertex): the same polygons over the same vertices are scored on the clean mesh's triangles
+    Fs = shared_faces(Fo, Fc, Vc.shape[0]) if Vc.shape == Vo.shape else None
     res: dict = {"clean": str(clean), "other": str(other), "vertices": int(Vo.shape[0]), "faces": int(Fo.shape[0])}
     if not args.no_mae:
-        if not same:
-            raise UsageError(
-                f"MAE needs the same connectivity: {clean} has {Vc.shape[0]} vertices / {Fc.shape[0]} faces, "
-                f"{other} has {Vo.shape[0]} / {Fo.shape[0]} (or another face order); pass --no-mae for Hausdorff only"
-            )
-        e = angular_error_summary(Vo, Fo, Vc, Fc)
+        if Fs is None:
+            counts = (f"{clean} has {Vc.shape[0]} vertices / {Fc.shape[0]} faces, "
+                      f"{other} has {Vo.shape[0]} / {Fo.shape[0]}")
+            why = ("the same counts, but its faces join other vertices (not a retriangulation of the same polygons)"
+                   if Vc.shape == Vo.shape and Fc.shape == Fo.shape else "")
+            raise UsageError(f"MAE needs the same connectivity: {counts}"
+                             + (f": {why}" if why else "") + "; pass --no-mae for Hausdorff only")
+        e = angular_error_summary(Vo, Fs, Vc, Fs)
         res.update(mae=e["mean"], median_angular_error=e["median"], max_angular_error=e["max"],
                    degenerate_faces=e["degenerate_faces"])
     import numpy as np
@@ -925,8 +945,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("preview", help="render meshes side by side into a PNG (headless)",
                        description="Render IN meshes (e.g. noisy and denoised) side by side from one view and "
                        "at one scale into a PNG, without a display; optionally with a reference, a row of "
-                       "per-face angular error with a colour bar, and a zoomed crop. Needs the eval extra "
-                       "(matplotlib): pip install \".[eval]\".")
+                       "per-face angular error with a colour bar, and a zoomed crop.")
     p.add_argument("inputs", nargs="+", metavar="IN")
     p.add_argument("-o", "--output", required=True, metavar="OUT.png", help="the picture to write (.png)")
     p.add_argument("--reference", metavar="CLEAN", help="the clean mesh: drawn last, sets the view and scale, "

@@ -289,6 +289,37 @@ def _check_counts(path: Path, mesh, declared: tuple[int | None, int | None], mal
                     "that does not exist); vertex count and order are kept", path, nf - got_f, nf)
 
 
+# Formats that say what they are in their first bytes: a file of one named as another
+# would be parsed by the other's reader (a binary PLY named .xyz reads as a few "points").
+_MAGIC = {b"ply": ".ply", b"OFF": ".off", b"COFF": ".off", b"NOFF": ".off"}
+
+
+def _check_kind(path: Path) -> None:
+    """Refuse a PLY or OFF file under another extension (PyMeshLab picks its reader by the name)."""
+    try:
+        with open(path, "rb") as fh:
+            first = fh.readline(16).strip()
+    except OSError as exc:
+        raise MeshIOError(f"cannot read mesh {path}: {_one_line(exc)}") from None
+    ext = _MAGIC.get(first)
+    if ext is not None and path.suffix.lower() != ext:
+        raise MeshIOError(f"mesh {path} is a {ext[1:].upper()} file named {path.suffix or 'without an extension'}; "
+                          f"rename it to {path.with_suffix(ext).name}")
+
+
+def _warn_unused_vertices(path: Path, mesh) -> None:
+    """Warn about OBJ vertices that no face uses: the sign of a file cut short at a line boundary.
+
+    An OBJ file declares no counts, so a copy truncated between two lines loads
+    as a valid mesh with fewer faces; its vertices, written first, are all there.
+    """
+    n = mesh.vertex_number()
+    used = np.unique(np.asarray(mesh.face_matrix()).ravel()).size
+    if used < n:
+        log.warning("%s: %d of its %d vertices are in no face; the file may be truncated (an OBJ file declares "
+                    "no counts to check), or it holds loose points", path, n - used, n)
+
+
 def _warn_dropped_properties(path: Path) -> None:
     head = _ply_header(path) if path.suffix.lower() == ".ply" else None
     if head is None:
@@ -329,6 +360,7 @@ def load_meshset(path, *, bytes_per_face: int = LOAD_BYTES_PER_FACE):
     path = Path(path)
     if not path.is_file():
         raise MeshIOError(f"no such mesh file: {path}")
+    _check_kind(path)
     try:
         if path.suffix.lower() == ".obj":  # one pass over the file for counts and malformed lines
             nv, nf, malformed = _scan_obj(path)
@@ -351,6 +383,8 @@ def load_meshset(path, *, bytes_per_face: int = LOAD_BYTES_PER_FACE):
             raise MeshIOError(f"mesh {path} is empty (no vertices, no triangles)")
         raise MeshIOError(f"mesh {path} has no triangles: a point cloud of {m.vertex_number()} vertices")
     _check_counts(path, m, declared, malformed)
+    if path.suffix.lower() == ".obj":
+        _warn_unused_vertices(path, m)
     if not np.isfinite(m.vertex_matrix()).all():
         bad = int((~np.isfinite(m.vertex_matrix())).any(axis=1).sum())
         raise MeshIOError(f"mesh {path}: {bad} of its {m.vertex_number()} vertices have NaN or Inf coordinates")

@@ -11,7 +11,9 @@ executor runs it. This module imports neither executor.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import threading
 import time
 from pathlib import Path
 
@@ -19,7 +21,7 @@ import numpy as np
 
 from ._choices import METHODS
 
-__all__ = ["METHODS", "process_file"]
+__all__ = ["METHODS", "FILTER_PARAMS", "check_method_options", "process_file"]
 
 log = logging.getLogger(__name__)
 
@@ -27,6 +29,67 @@ log = logging.getLogger(__name__)
 def _one_line(exc: BaseException) -> str:
     msg = " ".join(str(exc).split()) or type(exc).__name__
     return msg
+
+
+FILTER_PARAMS = ("sigma_s", "sigma_r", "normal_iterations")
+"""The ``filter_params`` keys of the ``bnf`` / ``gnf`` methods."""
+
+
+def check_method_options(method: str, *, model=None, vertex_update=None, fidelity=None, specialist=None,
+                         filter_params=None) -> None:
+    """Refuse an option that ``method`` would silently ignore (the CLI refuses the same).
+
+    Parameters
+    ----------
+    method : {"rnn", "bnf", "gnf"}
+    model, vertex_update, fidelity, specialist
+        The learned model's options: refused unless ``method`` is ``"rnn"``.
+    filter_params : dict, optional
+        The classical filters' options (:data:`FILTER_PARAMS`): refused with ``"rnn"``.
+
+    Raises
+    ------
+    ValueError
+        If ``method`` is unknown or an option does not apply to it.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if method != "rnn":
+        given = dict(model=model, vertex_update=vertex_update, fidelity=fidelity, specialist=specialist)
+        for name, value in given.items():
+            if value is not None:
+                raise ValueError(f"{name} applies to method 'rnn' only, not {method!r}")
+    if filter_params:
+        if method == "rnn":
+            raise ValueError("filter_params (sigma_s, sigma_r, normal_iterations) set the bnf/gnf filters; "
+                             "pass method='bnf' or method='gnf'")
+        unknown = sorted(set(filter_params) - set(FILTER_PARAMS))
+        if unknown:
+            raise ValueError(f"filter_params takes {', '.join(FILTER_PARAMS)}; got {', '.join(map(repr, unknown))}")
+
+
+class _WarningCollector(logging.Handler):
+    """Collects the package's warnings logged by this thread (one file's job), for its report row."""
+
+    def __init__(self):
+        super().__init__(level=logging.WARNING)
+        self.thread = threading.get_ident()
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if record.thread == self.thread:
+            self.messages.append(" ".join(record.getMessage().split()))
+
+
+@contextlib.contextmanager
+def _collect_warnings():
+    handler = _WarningCollector()
+    logger = logging.getLogger("meshlab_rnn")
+    logger.addHandler(handler)
+    try:
+        yield handler.messages
+    finally:
+        logger.removeHandler(handler)
 
 
 def process_file(
@@ -83,23 +146,26 @@ def process_file(
     -------
     dict
         ``vertices``, ``faces``, ``seconds``, with a reference ``mae``, ``mae_input``,
-        after a vertex solve ``solve_converged`` (and ``warning`` when it did not converge or fell back),
+        after a vertex solve ``solve_converged``, and ``warning``: the warnings of the load (a
+        truncated file, dropped faces or properties, unwelded seams) and of a solve that did not
+        converge or fell back, joined by ``"; "``,
         and with a model of specialists ``route`` (mode, expert, share per specialist).
 
     Raises
     ------
     ValueError
-        Bad method, bad mesh, model error, or output == input.
+        Bad method, an option the method ignores (:func:`check_method_options`), bad mesh,
+        model error, or output == input.
     OSError
         Unreadable input, unwritable output (``meshlab_rnn.io.MeshIOError``).
     """
     from . import meshset_filters as mf
     from .io import MeshIOError, coordinate_precision, save_meshset_current
-    from .metrics import mean_angular_error
+    from .metrics import mean_angular_error, shared_faces
 
     t0 = time.perf_counter()
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    check_method_options(method, model=model, vertex_update=vertex_update, fidelity=fidelity, specialist=specialist,
+                         filter_params=filter_params)
     src, dst = Path(input_path), Path(output_path)
     if not src.is_file():
         raise MeshIOError(f"no such mesh file: {src}")
@@ -107,10 +173,11 @@ def process_file(
         raise ValueError(f"output {dst} is the input file; refusing to overwrite an input")
     if dst.exists() and not overwrite:
         raise MeshIOError(f"{dst} exists; pass --overwrite (overwrite=True in Python) to replace it, or --resume to skip it")
-    ms = mf.load_meshset(src, bytes_per_face=mf.DENOISE_BYTES_PER_FACE)
     from .seams import check_seams
 
-    check_seams(ms, src, weld=weld)
+    with _collect_warnings() as load_warnings:  # they go into the result (the batch report), not only the log
+        ms = mf.load_meshset(src, bytes_per_face=mf.DENOISE_BYTES_PER_FACE)
+        check_seams(ms, src, weld=weld)
     mesh = ms.current_mesh()
     V0 = np.array(mesh.vertex_matrix(), dtype=np.float64)
     F = np.array(mesh.face_matrix(), dtype=np.int64)
@@ -139,11 +206,15 @@ def process_file(
                              precision="float64" if float64 else coordinate_precision(src))
     if reference_path is not None:
         Vr, Fr = mf.load_arrays(reference_path)
-        if Vr.shape == V1.shape and Fr.shape == F.shape and np.array_equal(Fr, F):
-            out["mae"] = mean_angular_error(V1, F, Vr, Fr)
-            out["mae_input"] = mean_angular_error(V0, F, Vr, Fr)
+        # the reference's own triangles where it triangulates the same polygons otherwise (a quad mesh)
+        Fs = shared_faces(F, Fr, Vr.shape[0]) if Vr.shape == V1.shape else None
+        if Fs is not None:
+            out["mae"] = mean_angular_error(V1, Fs, Vr, Fs)
+            out["mae_input"] = mean_angular_error(V0, Fs, Vr, Fs)
         else:
             log.warning("reference %s has another connectivity than %s: no MAE", reference_path, src)
+    if load_warnings:
+        out["warning"] = "; ".join([*load_warnings, *([out["warning"]] if out.get("warning") else [])])
     out["seconds"] = time.perf_counter() - t0
     return out
 

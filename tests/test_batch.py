@@ -248,3 +248,40 @@ def test_a_failed_report_write_leaves_the_old_report(scans, tmp_path, monkeypatc
     with pytest.raises(OSError, match="disk full"):
         write_report(rep, path)
     assert path.read_bytes() == old and sorted(p.name for p in path.parent.iterdir()) == ["r.json"]
+
+
+def test_a_plain_rerun_then_resume_keeps_every_metric(scans, capsys):
+    """Issue 25 defect B: an accidental plain rerun, then --resume, still carries each file's last result."""
+    (scans / "in" / "broken.ply").unlink()
+    out = scans / "out"
+    args = ["batch", str(scans / "in"), str(out), "--method", "bnf", "--jobs", "0", "--reference-dir",
+            str(scans / "ref"), "-q"]
+    assert main(args) == 0
+    first = _report(out / "meshlab-rnn-report.json")
+    assert first["files"][0]["mae"] is not None
+    assert main(args) == 1  # the accidental rerun: every output exists
+    rerun = _report(out / "meshlab-rnn-report.json")
+    assert {r["status"] for r in rerun["files"]} == {"failed"} and "exists" in rerun["files"][0]["error"]
+    assert main([*args, "--resume"]) == 0
+    third = _report(out / "meshlab-rnn-report.json")
+    assert [r["status"] for r in third["files"]] == ["skipped", "skipped"]
+    for r, before in zip(third["files"], first["files"]):
+        for k in ("mae", "mae_input", "seconds", "vertices", "faces", "reference"):
+            assert r[k] == before[k], k
+    assert third["summary"]["mean_mae"] == pytest.approx(first["summary"]["mean_mae"])
+
+
+def test_resume_with_another_pattern_keeps_the_earlier_rows(scans):
+    """Issue 25 review 8: --resume with a different --pattern keeps the rows of files outside it."""
+    out = scans / "out"
+    base = ["batch", str(scans / "in"), str(out), "--method", "bnf", "--jobs", "0", "--reference-dir",
+            str(scans / "ref"), "-q"]
+    assert main([*base, "--pattern", "a.*"]) == 0
+    first = _report(out / "meshlab-rnn-report.json")
+    assert main([*base, "--pattern", "b.*", "--resume"]) == 0
+    second = _report(out / "meshlab-rnn-report.json")
+    rows = {r["output"]: r for r in second["files"]}
+    assert sorted(rows) == [str(out / "a.ply"), str(out / "b.obj")]
+    assert rows[str(out / "a.ply")] == first["files"][0]  # kept as it was
+    assert rows[str(out / "b.obj")]["status"] == "ok"
+    assert second["summary"]["total"] == 2 and second["summary"]["mean_mae"] == pytest.approx(first["summary"]["mean_mae"])

@@ -140,25 +140,25 @@ def test_stale_temporaries_of_our_outputs_are_removed(tmp_path):
 
 
 def _count_model_loads():
-    """On a worker: count CascadeDenoiser.load calls from now on."""
-    from meshlab_rnn import cascade
+    """On a worker: count model-file loads (models.load_any, which the plugin calls) from now on."""
+    from meshlab_rnn import models
 
-    orig = cascade.CascadeDenoiser.__dict__["load"].__func__
-    cascade._test_loads = 0
+    orig = models.load_any
+    models._test_loads = 0
 
-    def load(cls, path):
-        cascade._test_loads += 1
-        return orig(cls, path)
+    def load_any(path):
+        models._test_loads += 1
+        return orig(path)
 
-    cascade.CascadeDenoiser._test_orig_load = classmethod(orig)
-    cascade.CascadeDenoiser.load = classmethod(load)
+    models._test_orig_load_any = orig
+    models.load_any = load_any
 
 
 def _model_loads_and_restore():
-    from meshlab_rnn import cascade
+    from meshlab_rnn import models
 
-    cascade.CascadeDenoiser.load = cascade.CascadeDenoiser._test_orig_load
-    return cascade._test_loads
+    models.load_any = models._test_orig_load_any
+    return models._test_loads
 
 
 def test_cluster_batch_is_byte_identical_to_local_jobs_1(client, tmp_path, tiny_model):
@@ -396,12 +396,89 @@ def test_interrupt_cancels_the_cluster_tasks_and_resume_finishes(client, tmp_pat
     rep = run_batch(src, tmp_path / "out", model=tiny_model, client=client, callback=stop)
     assert rep.interrupted and not rep.ok
     counts = rep.counts()
-    assert counts["ok"] == 1 and counts["cancelled"] == 7
-    # a task cancelled while it runs finishes on its worker (Python threads cannot be stopped)
-    deadline = time.monotonic() + 60
-    while any(client.run(_executing).values()) and time.monotonic() < deadline:
-        time.sleep(0.2)
+    # a task cancelled while it runs finishes on its worker (Python threads cannot be stopped):
+    # the batch waits for it, so the report matches the folder (issue 25 defect C)
     assert not any(client.run(_executing).values())  # nothing left running on the cluster
+    assert counts["ok"] >= 1 and counts["ok"] + counts["cancelled"] == 8
+    written = {p.name for p in (tmp_path / "out").glob("*.ply")}
+    assert {os.path.basename(r.output) for r in rep.files if r.status == "ok"} == written
     rest = run_batch(src, tmp_path / "out", model=tiny_model, client=client, resume=True)
     assert rest.ok and rest.counts()["ok"] + rest.counts()["skipped"] == 8
     assert len(list((tmp_path / "out").glob("*.ply"))) == 8 and _hidden(tmp_path / "out") == []
+
+
+# --------------------------------------------------------------------------------------
+# Issue 25: defect A (relative --reference-dir) and review item 1 (a mixture model file)
+# --------------------------------------------------------------------------------------
+
+
+def test_relative_reference_dir_scores_on_workers_elsewhere(client, tmp_path, tiny_model, monkeypatch):
+    """Defect A: the workers run in another folder; a relative reference folder must still be found."""
+    src, ref = _make_folder(tmp_path, n=2, broken=False)
+    monkeypatch.chdir(tmp_path)  # the workers were started in another folder
+    cwds = client.run(os.getcwd)
+    assert all(c != str(tmp_path) for c in cwds.values())
+    rep = run_batch("in", "out", model=tiny_model, reference_dir="ref", client=client)
+    assert [r.status for r in rep.files] == ["ok", "ok"], [r.error for r in rep.files]
+    s0 = rep.files[0]
+    local = run_batch("in", "local", model=tiny_model, reference_dir="ref", jobs=0)
+    assert s0.mae is not None and s0.mae == pytest.approx(local.files[0].mae) and s0.mae < s0.mae_input
+
+
+def test_plugin_loads_a_mixture_model_file():
+    """Review item 1: the plugin loads any model kind the CLI loads, from the file's bytes."""
+    from meshlab_rnn.models import load_model, model_path
+    from meshlab_rnn.routing import RoutedDenoiser
+
+    data = model_path("default").read_bytes()
+    m = cluster.ModelPlugin("test-mixture", data).model()
+    try:
+        assert isinstance(m, RoutedDenoiser)
+        assert type(m) is type(load_model()) and m.get_params().keys() == load_model().get_params().keys()
+    finally:
+        cluster.ModelPlugin("test-mixture").teardown()
+
+
+def test_batch_on_dask_with_the_shipped_mixture_file(client, tmp_path):
+    """Review item 1 end to end: `--model default.npz` (a mixture) on Dask equals the local run."""
+    from meshlab_rnn.models import model_path
+
+    src, _ = _make_folder(tmp_path, n=1, subdivisions=1, broken=False)
+    model = tmp_path / "my_model.npz"
+    model.write_bytes(model_path("default").read_bytes())
+    local = run_batch(src, tmp_path / "local", model=str(model), jobs=0)
+    rep = run_batch(src, tmp_path / "dask", model=str(model), client=client)
+    assert [r.status for r in rep.files] == ["ok"], [r.error for r in rep.files]
+    assert rep.files[0].route == local.files[0].route
+    assert _digest(tmp_path / "dask") == _digest(tmp_path / "local")
+
+
+def test_a_model_no_worker_can_load_is_one_line(client, tmp_path, capsys):
+    """Review item 1: the worker probe's failure is the batch's one-line error, naming the model."""
+    src, _ = _make_folder(tmp_path, n=1, subdivisions=1, broken=False)
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a model")
+    rc = main(["batch", str(src), str(tmp_path / "out"), "--model", str(bad), "--scheduler", client.scheduler.address])
+    assert rc == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and err.startswith("meshlab-rnn: error:"), err
+    assert "cannot load the model" in err and "bad.npz" in err and "shared" not in err.lower()
+    assert not any((tmp_path / "out").glob("*.ply"))
+
+
+def test_a_killed_writers_temporary_file_is_removed(tmp_path):
+    """Issue 25 review 9: the flake of test_a_killed_worker_costs_no_file.
+
+    A worker killed while it wrote leaves io.atomic_path's temporary file
+    (``.s3.ply.mrnn-tmp-PID-RANDOM.ply``), which the run's clean-up did not match
+    (it knew only an earlier naming): the run left it whenever the kill landed in a write.
+    """
+    from meshlab_rnn.io import _temp_prefix
+
+    out = tmp_path / "s3.ply"
+    left = tmp_path / f"{_temp_prefix(out)}k2j_8x0q.ply"  # the name a write of out.ply gets
+    left.write_bytes(b"partial")
+    other = tmp_path / f"{_temp_prefix(tmp_path / 's4.ply')}k2j_8x0q.ply"  # not an output of this run
+    other.write_bytes(b"partial")
+    cluster._remove_stale_temporaries([out])
+    assert not left.exists() and other.exists()
