@@ -91,3 +91,32 @@ def test_a_file_that_is_not_an_npz_is_an_invalid_model(tmp_path):
         (tmp_path / name).write_bytes(content)
         with pytest.raises(ModelError, match=f"cannot read model .*{name}: not a valid model file"):
             CascadeDenoiser.load(tmp_path / name)
+
+
+def test_the_scan_model_is_deprecated_with_one_line_naming_default(caplog, tmp_path):
+    """Issue 23: `scan` loses to `default` on every validation group; loading it warns, and still works."""
+    import logging
+    import subprocess
+    import sys
+
+    with caplog.at_level(logging.WARNING, logger="meshlab_rnn.models"):
+        model = load_model("scan")
+    assert hasattr(model, "denoise")
+    msgs = [r.getMessage() for r in caplog.records if r.name == "meshlab_rnn.models"]
+    assert len(msgs) == 1 and "deprecated" in msgs[0] and "'default'" in msgs[0] and "\n" not in msgs[0]
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="meshlab_rnn.models"):
+        load_model()
+    assert not [r for r in caplog.records if r.name == "meshlab_rnn.models"]
+    # on the command line: one warning line on stderr, and the command still succeeds
+    from meshlab_rnn.io import save_mesh
+    from meshlab_rnn.synth.primitives import icosphere
+
+    V, F = icosphere(2)
+    save_mesh(tmp_path / "in.ply", V, F)
+    run = subprocess.run([sys.executable, "-m", "meshlab_rnn.cli", "apply", str(tmp_path / "in.ply"),
+                          str(tmp_path / "out.ply"), "--model", "scan"], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    warned = [ln for ln in run.stderr.splitlines() if "deprecated" in ln]
+    assert len(warned) == 1 and "default" in warned[0]
+    assert (tmp_path / "out.ply").exists()

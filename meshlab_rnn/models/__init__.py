@@ -1,18 +1,31 @@
 """Shipped models, read as package data with :mod:`importlib.resources`.
 
-``default``: Gaussian-noise model (trained on the clean training meshes plus
-procedural CAD shapes, never on benchmark objects). ``scan``: trained with
-Kinect-like scan noise. See ``docs/models.md`` for how each was produced.
+``default``: the per-face mixture of an organic and a CAD specialist, trained on white and
+spatially correlated noise, virtual depth scans through a sensor calibrated on a real Kinect
+scan, and that scan's training region (never on benchmark objects); the model for every kind of
+input, depth-camera scans included. ``scan``: the earlier scan-noise model, deprecated (it loses
+to ``default`` on every validation group, docs/ablation.md): loading it logs a warning. See
+``docs/models.md`` for how each was produced.
 """
 
 from __future__ import annotations
 
 import importlib.resources as resources
+import logging
 from pathlib import Path
+
+log = logging.getLogger(__name__)
 
 __all__ = ["available_models", "load_model", "model_path", "load_any"]
 
 DEFAULT = "default"
+
+#: Shipped models kept for one release so that existing scripts keep working, with the warning
+#: their loading logs.
+DEPRECATED = {
+    "scan": "model 'scan' is deprecated and goes in the next release: 'default' beats it on depth-camera "
+            "scans too (docs/ablation.md); use the default model (no --model)",
+}
 
 
 def available_models() -> list[str]:
@@ -55,6 +68,8 @@ def load_model(name_or_path=None):
     if name_or_path is None:
         name_or_path = DEFAULT
     if isinstance(name_or_path, str) and name_or_path in available_models():
+        if name_or_path in DEPRECATED:
+            log.warning(DEPRECATED[name_or_path])
         with model_path(name_or_path).open("rb") as fh:
             return load_any(fh)
     path = Path(name_or_path)
