@@ -259,6 +259,12 @@ def _gauss(V, F, level, seed):
     return gaussian_noise(V, F, level=level, seed=seed)
 
 
+#: The objects :func:`v3_cases` made last, by part ("train" or "val"): :func:`_v4_cases` takes the
+#: same objects instead of building them again, since a kernel-made part can come out otherwise (or
+#: not at all) when it is built again later in the same process (OpenCascade keeps state).
+_OBJECTS: dict = {}
+
+
 def v3_cases(part: str):
     """Yield ``(name, thunk)``; the thunk makes ``(V_noisy, V_clean, F)``.
 
@@ -297,12 +303,14 @@ def v3_cases(part: str):
         poly = cad_split()[1]
         curved = cp.mechanical_parts(8, seed=2024, target_faces=[5000, 9000])
         organic = [real[n] for n in VAL_OBJECTS] + organic_val()
+        _OBJECTS[part] = {"real": real, "poly": poly, "curved": curved, "organic": organic}
         yield from gauss_cases("poly", poly, (0.1, 0.3, 0.6), 11)
         yield from gauss_cases("curved", curved, (0.1, 0.3), 12)
         yield from gauss_cases("organic", organic, (0.1, 0.2, 0.3), 13)
         yield from scan_cases([real["homer"], real["cheburashka"], curved[0], curved[3], organic[4], organic[5], poly[0], poly[2]],
                               (0.2, 0.4), 14, 10000)
-        yield from gauss_cases("mixed", cp.mixed_objects(6, seed=2025, target_faces=[6000, 12000]), (0.1, 0.3), 15)
+        _OBJECTS[part]["mixed"] = mixed = cp.mixed_objects(6, seed=2025, target_faces=[6000, 12000])
+        yield from gauss_cases("mixed", mixed, (0.1, 0.3), 15)
         low = (sh.cad_shapes(3, seed=77, target_faces=1500) + cp.mechanical_parts(3, seed=78, target_faces=[2000, 4000], triangulations=("cad",))
                + sh.organic_shapes(3, seed=79, target_faces=[1500, 3000]))
         yield from gauss_cases("lowpoly", low, (0.2,), 16)
@@ -314,12 +322,14 @@ def v3_cases(part: str):
         poly = sh.cad_shapes(8, seed=4321, target_faces=6000)
         curved = cp.mechanical_parts(16, seed=100, target_faces=[3000, 6000, 12000])
         organic = sh.organic_shapes(6, seed=600, target_faces=[8000, 20000]) + [real["cow"], real["spot"]]
+        _OBJECTS[part] = {"real": real, "poly": poly, "curved": curved, "organic": organic}
         yield from gauss_cases("poly", poly, (0.1, 0.3, 0.5), 21)
         yield from gauss_cases("curved", curved, (0.1, 0.2, 0.4), 22)
         yield from gauss_cases("organic", organic, (0.1, 0.2, 0.3), 23)
         yield from scan_cases([real["cow"], real["spot"], real["twelve"], curved[0], curved[2], curved[5], organic[0], organic[1], poly[1], poly[4]],
                               (0.2, 0.4), 24, 10000)
-        yield from gauss_cases("mixed", cp.mixed_objects(6, seed=300, target_faces=[6000, 12000]), (0.1, 0.3), 25)
+        _OBJECTS[part]["mixed"] = mixed = cp.mixed_objects(6, seed=300, target_faces=[6000, 12000])
+        yield from gauss_cases("mixed", mixed, (0.1, 0.3), 25)
         low = (sh.cad_shapes(3, seed=301, target_faces=1500) + cp.mechanical_parts(4, seed=302, target_faces=[1500, 3000])
                + sh.organic_shapes(3, seed=303, target_faces=[1500, 3000]))
         yield from gauss_cases("lowpoly", low, (0.1, 0.3), 26)
@@ -340,26 +350,19 @@ def _v4_cases(part: str):
     """
     part, _, k = part.partition("+")
     offset = 1000 * int(k or 0)
-    from . import cad_parts as cp
-    from . import shapes as sh
     from .depth_scan import KINECT, virtual_scan
     from ..training import CORRELATION_LENGTHS
 
     val = part == "val"
     yield "real:cone", (lambda: cone_region("val" if val else "gate"))
+    objs = _OBJECTS.get(part) or _objects_again(part)
+    real, poly, curved, organic, mixed = (objs[k] for k in ("real", "poly", "curved", "organic", "mixed"))
     if val:
-        real = {n: (V, F) for n, V, F in real_split()[1]}
-        poly, curved = cad_split()[1], cp.mechanical_parts(8, seed=2024, target_faces=[5000, 9000])
-        organic = [real[n] for n in VAL_OBJECTS] + organic_val()
-        mixed = cp.mixed_objects(6, seed=2025, target_faces=[6000, 12000])
         scan_objs = [real["homer"], real["cheburashka"], curved[0], curved[3], organic[4], organic[5], poly[0], poly[2]]
         corr_objs = [poly[1], poly[3], poly[5], curved[2], curved[5], organic[0], organic[2], organic[6], mixed[1], mixed[4]]
         seed0 = 40
     else:
-        real = {n: (V, F) for n, V, F in real_split()[0]}
-        poly, curved = sh.cad_shapes(8, seed=4321, target_faces=6000), cp.mechanical_parts(16, seed=100, target_faces=[3000, 6000, 12000])
-        organic = sh.organic_shapes(6, seed=600, target_faces=[8000, 20000])
-        mixed = cp.mixed_objects(6, seed=300, target_faces=[6000, 12000])
+        organic = organic[:6]  # the procedural ones (v3's list ends with cow and spot)
         scan_objs = [real["cow"], real["spot"], curved[1], curved[4], organic[2], organic[3], poly[0], poly[5]]
         corr_objs = [poly[2], poly[3], poly[6], curved[3], curved[6], curved[8], organic[4], organic[5], real["spot"],
                      mixed[0], mixed[2], mixed[5]]
@@ -378,6 +381,13 @@ def _v4_cases(part: str):
                 L = 0.0 if j == 0 else float(np.exp(rng.uniform(*np.log(CORRELATION_LENGTHS))))
                 lv = float(rng.uniform(0.2, 0.8))
                 yield f"correlated:{i}@L{L:.1f}", (lambda V=V, F=F, L=L, lv=lv, s=[seed0 + 2, i, j]: (_corr(V, F, lv, L, s), V, F))
+
+
+def _objects_again(part: str) -> dict:
+    """v3's objects of ``part`` when :func:`v3_cases` has not run in this process (its cases consumed)."""
+    for _ in v3_cases(part):
+        pass
+    return _OBJECTS[part]
 
 
 def _pyramid_case():
