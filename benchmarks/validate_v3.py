@@ -194,7 +194,7 @@ def classical_scores(part: str, cases) -> dict:
                 r[m.key] = mean_angular_error(out[0] if isinstance(out, tuple) else out, F, Vc)
             book[name] = r
             print("classical", name, {k: round(v, 2) for k, v in r.items()}, flush=True)
-        path.write_text(json.dumps(book, indent=0))
+            path.write_text(json.dumps(book, indent=0))  # after every case: an interrupted run keeps its work
     return book
 
 
