@@ -354,7 +354,7 @@ def cmd_batch(args) -> int:
             bar.close()
         if client is not None:
             client.close()
-    write_report(report, report_path)
+    report_path, report_error = _write_batch_report(report, report_path)
     s = report.summary()
     if not args.quiet:
         line = (f"{s['total']} file(s): {s['ok']} ok, {s['failed']} failed, {s['skipped']} skipped"
@@ -373,9 +373,43 @@ def cmd_batch(args) -> int:
     if report.failed:
         first = report.failed[0]
         _err(f"{len(report.failed)} file(s) failed, e.g. {first.input}: {first.error} (details in {report_path})")
+    if report_error is not None:
+        _err(report_error)
     if report.interrupted:
         return EXIT_INTERRUPTED
-    return EXIT_OK if report.ok else EXIT_FAILURE
+    return EXIT_OK if report.ok and report_error is None else EXIT_FAILURE
+
+
+def _write_batch_report(report, path: Path):
+    """Write the batch's report; where that fails (the output disk is full), into the temporary folder.
+
+    Returns
+    -------
+    (pathlib.Path, str or None)
+        Where the report is, and the one-line error when it is not where it was asked for.
+
+    Raises
+    ------
+    OSError
+        If neither place can be written.
+    """
+    import tempfile
+
+    from .batch import write_report
+
+    try:
+        return write_report(report, path), None
+    except OSError as exc:
+        first = exc
+    stamp = time.strftime("%Y%m%dT%H%M%S")
+    fallback = Path(tempfile.gettempdir()) / f"{path.stem}.{stamp}-{os.getpid()}{path.suffix}"
+    try:
+        write_report(report, fallback)
+    except OSError as exc:
+        raise OSError(f"cannot write the batch report {path} ({first.strerror or first}) nor {fallback} "
+                      f"({exc.strerror or exc})") from None
+    return fallback, (f"cannot write the batch report {path}: {first.strerror or first}; it is in {fallback} "
+                      "(free space, then --resume)")
 
 
 def _previous_report(path: Path, default: Path, *, resume: bool, overwrite: bool):

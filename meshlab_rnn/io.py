@@ -727,6 +727,7 @@ def save_meshset_current(ms, path, *, overwrite: bool = False, precision: str | 
         _write(ms, tmp, path)
         if precision == "float32" and tmp.suffix.lower() == ".ply":
             _ply_coordinates_to_float32(tmp)
+        _check_written(ms, tmp, path)
         side = sorted(p for p in tmpdir.rglob("*") if p.is_file() and p != tmp)
         moves = []
         for p in side:
@@ -746,8 +747,53 @@ def save_meshset_current(ms, path, *, overwrite: bool = False, precision: str | 
             os.replace(src, dst)
     except OSError as exc:
         if isinstance(exc, MeshIOError):
-            raise
-        raise MeshIOError(f"cannot write mesh {path}: {_one_line(exc)}") from None
+            raise MeshIOError(f"{_one_line(exc)}{_disk_full_note(path)}") from None
+        raise MeshIOError(f"cannot write mesh {path}: {_one_line(exc)}{_disk_full_note(path)}") from None
     finally:
         shutil.rmtree(tmpdir, ignore_errors=True)
     return path
+
+
+#: Free bytes below which a failed write names the disk as full (PyMeshLab's writers say only
+#: "Output Stream Error").
+DISK_FULL_BYTES = 1 << 20
+
+
+def _disk_full_note(path: Path) -> str:
+    """`` (No space left on device: N bytes free in DIR)`` when the output's disk is (nearly) full, else ``""``."""
+    try:
+        st = os.statvfs(path.parent)
+    except (OSError, AttributeError):  # no statvfs on Windows
+        return ""
+    free = st.f_bavail * st.f_frsize
+    return f" (No space left on device: {free} bytes free in {path.parent})" if free < DISK_FULL_BYTES else ""
+
+
+def _check_written(ms, tmp: Path, path: Path) -> None:
+    """Read the written PLY / OFF / OBJ back: PyMeshLab's writers do not check their writes.
+
+    On a full disk (or a write limit) PyMeshLab may report success for a file cut short; the
+    atomic rename would then put a truncated output in place. Its vertex and face counts must be
+    the MeshSet's (PyMeshLab reads back the polygons it writes as the same triangles).
+
+    Raises
+    ------
+    MeshIOError
+        If the file does not read back with the same counts.
+    """
+    if tmp.suffix.lower() not in (".ply", ".off", ".obj"):
+        return  # STL duplicates its vertices; the write-only formats cannot be read
+    import pymeshlab
+
+    m = ms.current_mesh()
+    want = (m.vertex_number(), m.face_number())
+    back = pymeshlab.MeshSet()
+    try:
+        with keep_cwd():
+            back.load_new_mesh(str(tmp))
+        got = (back.current_mesh().vertex_number(), back.current_mesh().face_number())
+    except pymeshlab.PyMeshLabException as exc:
+        raise MeshIOError(f"cannot write mesh {path}: the written file does not read back ({_one_line(exc)})") from None
+    if got != want:
+        raise MeshIOError(f"cannot write mesh {path}: the written file reads back with {got[0]} vertices and "
+                          f"{got[1]} faces, not {want[0]} and {want[1]} (cut short?)")
