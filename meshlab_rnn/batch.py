@@ -428,7 +428,9 @@ def run_batch(
         ref = _find_reference(ref_dir, rel) if ref_dir is not None else None
         rec.reference = None if ref is None else str(ref)
         if ref_dir is not None and ref is None:
-            log.info("no reference mesh for %s", rel)
+            # in the row too (the worker's warnings join it), not only in the log
+            rec.warning = f"no reference mesh for {rel} in {ref_dir}: no MAE"
+            log.info("%s", rec.warning)
         tasks.append(
             (
                 rec,
@@ -465,9 +467,12 @@ def run_batch(
     progress_report(force=True)
 
     def finish(rec: FileResult, res: dict) -> None:
+        planned = rec.warning  # the planning's warning (no reference mesh) stays beside the job's
         for k in ("status", "error", "vertices", "faces", "seconds", "mae", "mae_input", "route", "solve_converged", "warning"):
             if k in res:
                 setattr(rec, k, res[k])
+        if planned and rec.warning != planned:
+            rec.warning = "; ".join(w for w in (planned, rec.warning) if w)
         if rec.status == "failed":
             log.warning("failed: %s: %s", rec.input, rec.error)
         else:

@@ -212,7 +212,9 @@ def process_file(
             out["mae"] = mean_angular_error(V1, Fs, Vr, Fs)
             out["mae_input"] = mean_angular_error(V0, Fs, Vr, Fs)
         else:
-            log.warning("reference %s has another connectivity than %s: no MAE", reference_path, src)
+            msg = f"reference {reference_path} has another connectivity than {src}: no MAE"
+            log.warning("%s", msg)
+            out["warning"] = "; ".join(w for w in (out.get("warning"), msg) if w)
     if load_warnings:
         out["warning"] = "; ".join([*load_warnings, *([out["warning"]] if out.get("warning") else [])])
     out["seconds"] = time.perf_counter() - t0

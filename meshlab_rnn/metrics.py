@@ -246,8 +246,14 @@ def _edge_keys(F: np.ndarray, n: int) -> np.ndarray:
     return np.minimum(a, b) * n + np.maximum(a, b)
 
 
-def _polygons(F: np.ndarray, n: int, diagonals: np.ndarray) -> list[tuple]:
-    """The polygons (sorted vertex tuples) that the triangles of ``F`` make when merged across ``diagonals``."""
+def _polygons(F: np.ndarray, n: int, diagonals: np.ndarray) -> list[tuple] | None:
+    """The polygons (sorted vertex tuples) that the triangles of ``F`` make when merged across ``diagonals``.
+
+    None when a merged group is no polygon: a triangulated polygon of ``t`` triangles has
+    ``t + 2`` vertices (no vertex inside). Two unrelated triangulations of one closed
+    surface differ in nearly every edge, and merged across them it is one group of all
+    the vertices on both sides, which must not count as the same polygons.
+    """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
@@ -261,6 +267,8 @@ def _polygons(F: np.ndarray, n: int, diagonals: np.ndarray) -> list[tuple]:
     graph = coo_matrix((np.ones(pair.size), (f[pair], f[pair + 1])), shape=(m, m))
     _, label = connected_components(graph, directed=False)
     cv = np.unique(np.c_[np.repeat(label, 3), F.ravel()], axis=0)
+    if not np.array_equal(np.bincount(cv[:, 0]), np.bincount(label) + 2):
+        return None
     cuts = np.flatnonzero(np.diff(cv[:, 0])) + 1
     return sorted(tuple(part.tolist()) for part in np.split(cv[:, 1], cuts))
 
@@ -294,6 +302,7 @@ def shared_faces(F, F_ref, n_vertices: int) -> np.ndarray | None:
         return None
     n = int(n_vertices)
     ea, eb = np.unique(_edge_keys(F, n)), np.unique(_edge_keys(F_ref, n))
-    if _polygons(F, n, np.setdiff1d(ea, eb)) != _polygons(F_ref, n, np.setdiff1d(eb, ea)):
+    pa = _polygons(F, n, np.setdiff1d(ea, eb))
+    if pa is None or pa != _polygons(F_ref, n, np.setdiff1d(eb, ea)):
         return None
     return F_ref

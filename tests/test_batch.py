@@ -285,3 +285,24 @@ def test_resume_with_another_pattern_keeps_the_earlier_rows(scans):
     assert rows[str(out / "a.ply")] == first["files"][0]  # kept as it was
     assert rows[str(out / "b.obj")]["status"] == "ok"
     assert second["summary"]["total"] == 2 and second["summary"]["mean_mae"] == pytest.approx(first["summary"]["mean_mae"])
+
+
+def test_planning_and_reference_messages_are_in_the_report_rows(tmp_path):
+    """Issue 25 F: "no reference mesh" was only logged (at info level), and a reference of another
+    connectivity only warned on stderr; both are in the file's row now, beside the load warnings."""
+    V, F = icosphere(2)
+    src, ref = tmp_path / "in", tmp_path / "ref"
+    src.mkdir()
+    ref.mkdir()
+    for name in ("a", "b", "c"):
+        save_mesh(src / f"{name}.ply", gaussian_noise(V, F, level=0.3, seed=1), F)
+    save_mesh(ref / "a.ply", V, F)
+    perm = np.random.default_rng(0).permutation(len(V))  # the same surface, its vertices in another order
+    save_mesh(ref / "c.ply", V[perm], np.argsort(perm)[F])  # so faces over other indices: no MAE
+    rep = run_batch(src, tmp_path / "out", method="bnf", jobs=0, reference_dir=ref)
+    rows = {r.input.rsplit("/", 1)[-1]: r for r in rep.files}
+    assert rows["a.ply"].warning is None and rows["a.ply"].mae is not None
+    assert rows["b.ply"].warning == f"no reference mesh for b.ply in {ref}: no MAE" and rows["b.ply"].mae is None
+    assert rows["c.ply"].warning == f"reference {ref / 'c.ply'} has another connectivity than {src / 'c.ply'}: no MAE"
+    assert rows["c.ply"].mae is None
+    assert [r.status for r in rep.files] == ["ok"] * 3

@@ -482,3 +482,23 @@ def test_a_killed_writers_temporary_file_is_removed(tmp_path):
     other.write_bytes(b"partial")
     cluster._remove_stale_temporaries([out])
     assert not left.exists() and other.exists()
+
+
+def test_every_failure_prints_its_line_on_dask_as_locally(client, tmp_path, capsys):
+    """Issue 25 F: with Dask every failed file has its own warning line, as with the local pool, and a
+    planning message (no reference mesh) is in the file's report row."""
+    src, ref = _make_folder(tmp_path, n=2, broken=False)
+    for i in range(3):
+        (src / f"broken{i}.ply").write_bytes(BROKEN)
+    lines = {}
+    for name, extra in (("local", ["-j", "1"]), ("dask", ["--scheduler", client.scheduler.address])):
+        rc = main(["batch", str(src), str(tmp_path / name), "--method", "bnf", "--reference-dir", str(ref), *extra])
+        assert rc == 1
+        err = capsys.readouterr().err
+        lines[name] = sorted(ln.split("failed: ", 1)[1].split(":", 1)[0] for ln in err.splitlines()
+                             if "WARNING: failed: " in ln)
+        rows = {os.path.basename(r["input"]): r for r in
+                json.loads((tmp_path / name / "meshlab-rnn-report.json").read_text())["files"]}
+        assert rows["s1.ply"]["warning"] == f"no reference mesh for s1.ply in {ref}: no MAE"
+        assert rows["s0.ply"]["warning"] is None and rows["s0.ply"]["mae"] is not None
+    assert lines["dask"] == lines["local"] == [str(src / f"broken{i}.ply") for i in range(3)]

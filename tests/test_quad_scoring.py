@@ -64,3 +64,18 @@ def test_evaluate_explains_same_counts_other_faces(tmp_path, capsys):
     assert main(["evaluate", str(clean), str(other), "--no-surface"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "same counts" in err and "--no-mae" in err
+
+
+def test_unrelated_triangulations_of_one_closed_surface_are_not_the_same_polygons():
+    """Found by the chaos work (issue 25 F): a reference whose vertices come in another order differs in
+    nearly every edge; merged across all of them both sides were "one polygon of every vertex", so
+    shared_faces called them the same and the batch scored 89 deg on mismatched faces instead of no MAE."""
+    import numpy as np
+
+    from meshlab_rnn.metrics import shared_faces
+    from meshlab_rnn.synth.shapes import icosphere
+
+    V, F = icosphere(2)
+    perm = np.random.default_rng(0).permutation(len(V))
+    assert shared_faces(F, np.argsort(perm)[F], len(V)) is None
+    assert shared_faces(F, F[::-1, [1, 2, 0]], len(V)) is not None  # the same triangles, reordered: still shared
