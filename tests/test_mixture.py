@@ -168,7 +168,46 @@ def test_gate_features_are_finite_and_named(experts):
     X = gate_features(ctx, N0, experts["organic"].predict_normals(Vn, F), experts["cad"].predict_normals(Vn, F),
                       route_features(Vn, F))
     assert X.shape == (F.shape[0], K) and np.isfinite(X).all()
-    assert X[:, 7].max() == 0.0  # a closed box has no boundary edge
+    assert X[:, GATE_FEATURES.index("boundary edge fraction of the mesh")].max() == 0.0  # a closed box: none
+
+
+def test_each_gate_feature_is_what_its_name_says():
+    """Each column against its name, on two triangles with hand-set normals (known answers).
+
+    The unit square as two triangles (5 edges, 1 shared: boundary fraction 4/5); the noisy
+    normals +z, the organic specialist's (+z, +z tilted 20 deg), the CAD one's (+z tilted 30 deg, +z).
+    """
+    from conftest import grid
+
+    V, F = grid(1)
+    ctx = MeshContext(F, V.shape[0])
+
+    def tilt(deg):
+        a = np.radians(deg)
+        return np.array([0.0, -np.sin(a), np.cos(a)])
+
+    z = tilt(0)
+    N_noisy, N_organic, N_cad = np.array([z, z]), np.array([z, tilt(20)]), np.array([tilt(30), z])
+    route = np.arange(1.0, len(FEATURE_NAMES) + 1)
+    X = gate_features(ctx, N_noisy, N_organic, N_cad, route)
+    names = GATE_FEATURES + FEATURE_NAMES
+    assert X.shape == (2, len(names)) and len(set(names)) == len(names)
+    col = {name: X[:, i] for i, name in enumerate(names)}
+    want = {
+        "log angle between the specialists' normals": np.log1p([30, 20]),
+        "log roughness of the CAD specialist's normals (mean angle to edge neighbours)": np.log1p([30, 30]),
+        "log roughness of the organic specialist's normals": np.log1p([20, 20]),
+        "log crease strength of the CAD normals (max angle to edge neighbours)": np.log1p([30, 30]),
+        "log angle between the noisy and the CAD normals": np.log1p([30, 0]),
+        "log angle between the noisy and the organic normals": np.log1p([0, 20]),
+        "log10 face count": np.log10([2, 2]),
+        "boundary edge fraction of the mesh": [0.8, 0.8],
+    }
+    assert set(want) == set(GATE_FEATURES)
+    for name, value in want.items():
+        np.testing.assert_allclose(col[name], value, atol=1e-6, err_msg=name)
+    for i, name in enumerate(FEATURE_NAMES):  # then the mesh's routing features, in their order
+        np.testing.assert_array_equal(col[name], [route[i]] * 2, err_msg=name)
 
 
 def test_the_shipped_default_is_a_mixture_and_reports_its_route(tmp_path):

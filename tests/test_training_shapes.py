@@ -16,10 +16,9 @@ def test_mechanical_parts_are_closed_oriented_and_deterministic(kind):
     from meshlab_rnn.synth.shapes import sharp_edge_fraction
 
     tri = "cad" if kind in ("plate", "knob") else "isotropic"
-    try:
-        V, F = mechanical_part(seed=11, kind=kind, target_faces=1500, triangulation=tri)
-    except RuntimeError as exc:  # a seed whose features the remesher cannot handle: mechanical_parts moves on
-        pytest.skip(str(exc))
+    # seed 11 builds every kind (mechanical_parts moves on past a seed the remesher cannot handle, but
+    # this test names its seed, so a RuntimeError here is a failure, not a skip)
+    V, F = mechanical_part(seed=11, kind=kind, target_faces=1500, triangulation=tri)
     assert is_closed_oriented(V, F)
     lo, hi = V.min(axis=0), V.max(axis=0)
     np.testing.assert_allclose(np.linalg.norm(hi - lo), 1.0, rtol=1e-9)
@@ -75,8 +74,22 @@ def test_virtual_scan_is_an_open_grid_with_exact_hits():
     Vn, Vc2, Fs2 = virtual_scan(V, F, seed=2, level=0.4, target_faces=3000)
     np.testing.assert_array_equal(Fs2, Fs)
     np.testing.assert_allclose(Vc2, Vc)
-    # noise runs along the camera rays: the displacement is mostly radial from the camera, not along the normal
     assert np.isfinite(Vn).all()
+    # noise runs along the camera rays: without the lateral jitter and the flying pixels every
+    # displacement lies on the ray through its hit, so all their lines meet in one point, the camera
+    # (1.2-1.8 bounding-box diagonals from the centre), and not along the sphere's normal
+    Vn, Vc3, _ = virtual_scan(V, F, seed=2, level=0.4, target_faces=3000, lateral_jitter=0.0, flying_pixels=0.0)
+    d = Vn - Vc3
+    moved = np.linalg.norm(d, axis=1) > 1e-9
+    assert moved.mean() > 0.99
+    u, p = d[moved] / np.linalg.norm(d[moved], axis=1, keepdims=True), Vc3[moved]
+    A = np.eye(3)[None] - u[:, :, None] * u[:, None, :]  # projections off each line
+    cam = np.linalg.solve(A.sum(0), (A @ p[:, :, None]).sum(0))[:, 0]  # the point nearest to all lines
+    assert np.linalg.norm(np.cross(p - cam, u), axis=1).max() < 1e-8  # on every line (radius 1)
+    diag = np.linalg.norm(V.max(0) - V.min(0))
+    assert 1.2 * diag - 1e-6 < np.linalg.norm(cam) < 1.8 * diag + 1e-6
+    along_normal = np.abs((u * p / np.linalg.norm(p, axis=1, keepdims=True)).sum(1))
+    assert np.degrees(np.arccos(np.clip(along_normal, 0, 1))).mean() > 20  # 45 deg here: not the normal
 
 
 def test_geometric_label_reads_geometry_not_the_source():
