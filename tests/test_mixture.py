@@ -268,6 +268,87 @@ def test_side_by_side_specialists_give_the_sequential_result_and_share_the_first
         np.testing.assert_array_equal(outs[label][1], outs["one thread"][1])
 
 
+@pytest.mark.parametrize("compiled", [False, True], ids=["numpy", "numba"])
+def test_every_threaded_path_gives_the_one_thread_result_on_a_small_mesh(experts, router, monkeypatch, compiled):
+    """Issue 25 review 6: the side-by-side test above runs on a 1.2k-face box, where every inner
+    threaded path is off. Their thresholds are module constants read at call time; set low here,
+    the small mesh takes every path (row blocks of the filters, frames by blocks and sub-blocks,
+    several prediction chunks, the compiled kernels and their threads, both specialists side by
+    side), counted, and gives the one-thread result bit for bit (the same chunk size and kernels
+    both ways: a product's last bits follow its row count, and numba's float32 sums differ from numpy's)."""
+    from meshlab_rnn import _jit, cascade, descriptors, mixture, normal_filters
+    from meshlab_rnn.normal_filters import FilterBank
+
+    if compiled and _jit.kernels() is None:
+        pytest.fail("numba is a required dependency, and its kernels do not compile here")
+    for name, value in (("_THREAD_MIN_NNZ", 0), ("_JIT_THREAD_MIN_NNZ", 0),
+                        ("_JIT_MIN_NNZ", 0 if compiled else 10**12)):
+        monkeypatch.setattr(normal_filters, name, value)
+    monkeypatch.setattr(descriptors, "_FRAME_THREAD_MIN_NNZ", 0)
+    monkeypatch.setattr(descriptors, "_FRAME_ROWS", 97)
+    monkeypatch.setattr(cascade, "_PREDICT_CHUNK", 256)
+    monkeypatch.setattr(mixture, "SIDE_BY_SIDE_MAX_FACES", 10**9)
+    seen = {"filter_row_blocks": 0, "frame_sub_blocks": 0, "jit_threads": 0, "chunks": 0, "side_by_side": 0}
+    real_blocks, real_jit, real_nearest = FilterBank._blocks, FilterBank._filter_jit, None
+
+    def blocks(self, n, *, pairs=False):
+        out = real_blocks(self, n, pairs=pairs)
+        seen["blocks"] = seen.get("blocks", 0) + (len(out) > 1)  # the filters' and the frames' row blocks
+        return out
+
+    def filter_jit(self, jit, X, sigma_s, S, sigma_r):
+        seen["jit_threads"] += normal_filters.filter_threads() > 1
+        return real_jit(self, jit, X, sigma_s, S, sigma_r)
+
+    real_rows, real_f32 = FilterBank.row_block, FilterBank._filter32
+
+    def row_block(self, W, block):
+        seen["frame_sub_blocks"] += block[1] - block[0] <= 97
+        return real_rows(self, W, block)
+
+    def filter32(self, X, sigma_s, S=None, sigma_r=0.0):
+        before = seen.get("blocks", 0)
+        out = real_f32(self, X, sigma_s, S, sigma_r)
+        seen["filter_row_blocks"] += seen.get("blocks", 0) > before
+        return out
+
+    monkeypatch.setattr(FilterBank, "_blocks", blocks)
+    monkeypatch.setattr(FilterBank, "_filter_jit", filter_jit)
+    monkeypatch.setattr(FilterBank, "row_block", row_block)
+    monkeypatch.setattr(FilterBank, "_filter32", filter32)
+    clusterer = type(experts["cad"].stages_[0]["clusterer"])
+    real_nearest = clusterer._nearest
+
+    def nearest(self, X):
+        seen["chunks"] += 1
+        return real_nearest(self, X)
+
+    monkeypatch.setattr(clusterer, "_nearest", nearest)
+    real_share = normal_filters.thread_share
+
+    def share(threads):
+        import threading
+
+        seen["side_by_side"] += threading.current_thread() is not threading.main_thread()  # a specialist's thread
+        return real_share(threads)
+
+    monkeypatch.setattr(normal_filters, "thread_share", share)  # mixture imports it at call time
+    model = RoutedDenoiser(experts=experts, router=router, gate=_gate(0.3))
+    Vn, _, F = unseen_shape(seed=5)
+    assert F.shape[0] < 2000
+    monkeypatch.setenv("MESHLAB_RNN_THREADS", "1")
+    one = model.denoise(Vn, F, return_normals=True)
+    assert seen["side_by_side"] == 0 and seen["jit_threads"] == 0
+    seen.update(dict.fromkeys(seen, 0))  # the one-thread run may block the frames too: count anew
+    monkeypatch.setenv("MESHLAB_RNN_THREADS", "4")
+    many = model.denoise(Vn, F, return_normals=True)
+    assert seen["side_by_side"] > 0, seen
+    assert seen["blocks"] > 0 and seen["frame_sub_blocks"] > 0 and seen["chunks"] > 2 * F.shape[0] // 256, seen
+    assert seen["jit_threads" if compiled else "filter_row_blocks"] > 0, seen
+    np.testing.assert_array_equal(many[0], one[0])
+    np.testing.assert_array_equal(many[1], one[1])
+
+
 def test_a_large_mesh_renumbered_for_locality_gives_the_same_denoised_mesh(experts, router, monkeypatch):
     from meshlab_rnn import cascade
 
