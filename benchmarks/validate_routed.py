@@ -235,6 +235,8 @@ def cmd_build(args):
                                  "white_shares": list(WHITE_SHARES)} if args.correlated_levels else None,
             "real_scans": ["cone_kinect (specialists' region, benchmarks/real_scans.py)"] if args.cone else [],
             "labels": "training meshes by geometry (meshlab_rnn.routing.geometric_label), generated shapes by kind",
+            # which features the kernel refuses (so which parts a seed gives) depends on its version
+            "cad_kernel": _cad_kernel_versions() if args.mechanical else None,
         },
         "specialist_fit_seconds": fit,
         "router_seconds": round(time.perf_counter() - t0, 1),
@@ -244,6 +246,15 @@ def cmd_build(args):
     }
     model.save(args.out)
     print(args.out, model.router_record_, model.training_info_["wall_seconds"], "s")
+
+
+def _cad_kernel_versions():
+    from meshlab_rnn.synth.cad_parts import kernel_versions
+
+    try:
+        return kernel_versions()
+    except ImportError:
+        return None
 
 
 def group_means(rows: dict, value) -> dict:

@@ -106,3 +106,69 @@ def test_geometric_label_of_the_training_meshes(shared_dir):
     train = shared_dir / "data" / "train"
     labels = {n: geometric_label(*load_mesh(train / f"{n}.ply")) for n in ("twelve", "beetle-alt", "homer", "cow", "rabbit")}
     assert labels == {"twelve": "cad", "beetle-alt": "cad", "homer": "organic", "cow": "organic", "rabbit": "organic"}
+
+
+def test_virtual_scans_count_and_report_the_scans_they_leave_out(caplog):
+    """Issue 25 review 5: a mesh no viewpoint sees enough of was dropped without a word."""
+    pytest.importorskip("trimesh")
+    import logging
+
+    from meshlab_rnn.synth import depth_scan
+    from meshlab_rnn.synth.depth_scan import VIEWPOINT_ATTEMPTS, virtual_scans
+
+    V, F = icosphere(3)
+    tiny = (V * 1e-3, F)  # a second mesh, which the patched scanner below refuses
+    good = virtual_scans([(V, F), tiny], levels=(0.2,), seed=3, target_faces=2000)
+    assert len(good) == 2
+    real = depth_scan.virtual_scan
+    calls = []
+
+    def blind_for_the_second(V_, F_, **kw):
+        calls.append(kw["seed"])
+        if V_ is tiny[0]:
+            raise depth_scan.MeshValidationError("the viewpoint sees too little of the object")
+        return real(V_, F_, **kw)
+
+    report = {}
+    with caplog.at_level(logging.WARNING, logger="meshlab_rnn.synth.depth_scan"):
+        import unittest.mock as um
+
+        with um.patch.object(depth_scan, "virtual_scan", blind_for_the_second):
+            out = virtual_scans([(V, F), tiny], levels=(0.2, 0.4), seed=3, target_faces=2000, report=report)
+    assert len(out) == 2 and len(calls) == 2 + 2 * VIEWPOINT_ATTEMPTS
+    assert report == {"dropped": [(1, 0.2), (1, 0.4)], "rejected_viewpoints": 2 * VIEWPOINT_ATTEMPTS}
+    assert "2 scan(s) left out" in caplog.text and "mesh 1 at level 0.2" in caplog.text
+    for a, b in zip(out, good[:1] + [real(V, F, seed=calls[1], level=0.4, target_faces=2000)]):
+        np.testing.assert_array_equal(a[0], b[0])  # the scans kept are the ones made without a report
+
+
+def test_mechanical_parts_count_the_features_the_kernel_refused(caplog):
+    """Issue 25 review 5: cad_parts._try swallowed every OpenCascade error at debug level."""
+    pytest.importorskip("build123d")
+    import logging
+
+    from meshlab_rnn.synth import cad_parts
+
+    real = cad_parts._BUILDERS["plate"]
+
+    def with_a_refused_fillet(bd, rng):
+        part = real(bd, rng)
+
+        def refuse(p):
+            raise ValueError("StdFail_NotDone: BRep_API: command not done")
+
+        return cad_parts._try(refuse, part)
+
+    V0, F0 = cad_parts.mechanical_part(seed=11, kind="plate", target_faces=1500, triangulation="cad")
+    report = {}
+    import unittest.mock as um
+
+    with um.patch.dict(cad_parts._BUILDERS, {"plate": with_a_refused_fillet}):
+        V, F = cad_parts.mechanical_part(seed=11, kind="plate", target_faces=1500, triangulation="cad", report=report)
+        with caplog.at_level(logging.WARNING, logger="meshlab_rnn.synth.cad_parts"):
+            cad_parts.mechanical_part(seed=11, kind="plate", target_faces=1500, triangulation="cad")
+    np.testing.assert_array_equal(V, V0)  # the same part: the refused feature leaves it as it was
+    assert report["skipped_features"][-1] == "ValueError: StdFail_NotDone: BRep_API: command not done"
+    versions = cad_parts.kernel_versions()
+    assert set(versions) == {"build123d", "OCP"} and all(versions.values())
+    assert "feature(s) refused by the CAD kernel" in caplog.text and f"build123d {versions['build123d']}" in caplog.text

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 
 import numpy as np
 
@@ -43,7 +44,8 @@ from ._common import Retry, face_targets, normalise, object_seeds, remesh, retry
 from .primitives import is_closed_oriented
 from ..validation import MeshValidationError, check_int
 
-__all__ = ["PART_KINDS", "TRIANGULATIONS", "mechanical_part", "mechanical_parts", "mixed_object", "mixed_objects"]
+__all__ = ["PART_KINDS", "TRIANGULATIONS", "kernel_versions", "mechanical_part", "mechanical_parts", "mixed_object",
+           "mixed_objects"]
 
 logger = logging.getLogger(__name__)
 
@@ -61,16 +63,50 @@ def _bd():
     return build123d
 
 
+def kernel_versions() -> dict:
+    """The versions of the CAD kernel that builds the parts: ``{"build123d": ..., "OCP": ...}``.
+
+    Which features the kernel refuses (and so which parts a seed gives) depends on them;
+    record them with the data (the model's ``training_info_``).
+
+    Raises
+    ------
+    ImportError
+        If ``build123d`` is not installed.
+    """
+    from importlib.metadata import PackageNotFoundError, version
+
+    _bd()
+    import OCP
+
+    try:
+        bd_version = version("build123d")
+    except PackageNotFoundError:  # pragma: no cover - a source checkout
+        bd_version = getattr(_bd(), "__version__", "unknown")
+    return {"build123d": bd_version, "OCP": str(getattr(OCP, "__version__", "unknown"))}
+
+
+_skips = threading.local()  # the features the kernel refused while this thread builds a part
+
+
 def _try(op, part):
-    """``op(part)``, or ``part`` unchanged when the kernel refuses the feature (a fillet too large, say)."""
+    """``op(part)``, or ``part`` unchanged when the kernel refuses the feature (a fillet too large, say).
+
+    Each refusal is counted (:func:`mechanical_part` reports them), not dropped silently.
+    """
     try:
         out = op(part)
     except Exception as exc:  # OCC raises its own exception types (StdFail_NotDone, ...) for infeasible features
-        logger.debug("feature skipped: %s", exc)
-        return part
-    if out is None or not _valid(out):
-        return part
-    return out
+        reason = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+    else:
+        if out is not None and _valid(out):
+            return out
+        reason = "the kernel returned no valid solid"
+    logger.debug("feature skipped: %s", reason)
+    skipped = getattr(_skips, "list", None)
+    if skipped is not None:
+        skipped.append(reason)
+    return part
 
 
 def _valid(part) -> bool:
@@ -325,7 +361,7 @@ def _mesh_part(part, rng, target_faces: int, triangulation: str) -> tuple[np.nda
 
 
 def mechanical_part(*, seed: int, target_faces: int = 6000, kind: str | None = None,
-                    triangulation: str = "isotropic") -> tuple[np.ndarray, np.ndarray]:
+                    triangulation: str = "isotropic", report: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """One random mechanical part, built with the OpenCascade kernel (see the module docstring).
 
     Parameters
@@ -339,6 +375,10 @@ def mechanical_part(*, seed: int, target_faces: int = 6000, kind: str | None = N
         One of :data:`PART_KINDS`; None picks one from ``seed``.
     triangulation : {"isotropic", "cad"}
         Near-equilateral remeshing, or the kernel's own anisotropic export triangulation.
+    report : dict, optional
+        Filled with ``skipped_features``: the reason of each feature (hole, fillet, ...) the
+        kernel refused, so the part was built without it (also logged as one warning, with the
+        :func:`kernel_versions`, without ``report``).
 
     Returns
     -------
@@ -372,10 +412,26 @@ def mechanical_part(*, seed: int, target_faces: int = 6000, kind: str | None = N
         V, F = _mesh_part(part, rng, target_faces, triangulation)
         return normalise(V @ rotation(rng).T), F
 
-    return retrying(attempt, f"mechanical_part(seed={seed}, kind={kind!r})")
+    what = f"mechanical_part(seed={seed}, kind={kind!r})"
+    previous, _skips.list = getattr(_skips, "list", None), []
+    try:
+        out = retrying(attempt, what)
+    finally:
+        skipped, _skips.list = _skips.list, previous
+    if report is not None:
+        report["skipped_features"] = skipped
+    elif skipped:
+        logger.warning("%s: %d feature(s) refused by the CAD kernel (%s), built without them; first: %s",
+                       what, len(skipped), _versions_text(), skipped[0])
+    return out
 
 
-def mechanical_parts(n: int, *, seed: int = 0, target_faces=6000, triangulations=TRIANGULATIONS) -> list:
+def _versions_text() -> str:
+    return ", ".join(f"{k} {v}" for k, v in kernel_versions().items())
+
+
+def mechanical_parts(n: int, *, seed: int = 0, target_faces=6000, triangulations=TRIANGULATIONS,
+                     report: dict | None = None) -> list:
     """``n`` random parts covering :data:`PART_KINDS` evenly, cycling face targets and triangulations.
 
     Parameters
@@ -388,6 +444,11 @@ def mechanical_parts(n: int, *, seed: int = 0, target_faces=6000, triangulations
         Face target of part ``i``: ``target_faces[i % len]``.
     triangulations : sequence of str
         Triangulation of part ``i``: ``triangulations[i % len]``.
+    report : dict, optional
+        Filled with ``skipped_features`` (the number of features the kernel refused, over all
+        parts), ``skipped_seeds`` (``[(part, seed, reason)]``: seeds no part came from, the next
+        one used) and ``versions`` (:func:`kernel_versions`). What was dropped is also logged as
+        one warning.
 
     Returns
     -------
@@ -406,17 +467,28 @@ def mechanical_parts(n: int, *, seed: int = 0, target_faces=6000, triangulations
     rng = np.random.default_rng(seed)
     order = rng.permutation(len(PART_KINDS))
     out = []
+    features, seeds_skipped = 0, []
     for i in range(n):
         kw = dict(target_faces=int(targets[i % len(targets)]), kind=PART_KINDS[order[i % len(order)]],
                   triangulation=tris[(i // len(order)) % len(tris)])
         for k in range(4):  # a kind whose random features the remesher cannot handle: the next seed
+            part_seed = (int(seeds[i]) + k) % 2**32
+            rec: dict = {}
             try:
-                out.append(mechanical_part(seed=(int(seeds[i]) + k) % 2**32, **kw))
+                out.append(mechanical_part(seed=part_seed, report=rec, **kw))
+                features += len(rec["skipped_features"])
                 break
             except RuntimeError as exc:
                 logger.debug("mechanical_parts: %s", exc)
+                seeds_skipped.append((i, part_seed, str(exc)))
         else:
             raise RuntimeError(f"mechanical_parts: part {i} ({kw['kind']}) could not be built")
+    if features or seeds_skipped:
+        logger.warning("mechanical_parts(%d, seed=%d): %d feature(s) refused by the CAD kernel and %d seed(s) "
+                       "passed over (%s)", n, seed, features, len(seeds_skipped), _versions_text())
+    if report is not None:
+        report.update(skipped_features=features, skipped_seeds=seeds_skipped,
+                      versions=kernel_versions() if n else {})
     return out
 
 

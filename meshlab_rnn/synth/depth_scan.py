@@ -26,10 +26,14 @@ on a benchmark scan.
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 from ._common import rotation as _rotation
 from ..validation import MeshValidationError, check_int, check_mesh, check_nonnegative
+
+log = logging.getLogger(__name__)
 
 __all__ = ["KINECT", "KINECT_LEVEL", "random_sensor", "virtual_scan", "virtual_scans"]
 
@@ -319,11 +323,19 @@ def random_sensor(rng: np.random.Generator) -> dict:
     }
 
 
-def virtual_scans(meshes, *, levels=(0.5,), seed: int = 0, target_faces: int = 8000, sensor=None) -> list:
+#: Viewpoints tried per mesh and level before :func:`virtual_scans` leaves that scan out.
+VIEWPOINT_ATTEMPTS = 8
+
+
+def virtual_scans(meshes, *, levels=(0.5,), seed: int = 0, target_faces: int = 8000, sensor=None,
+                  report: dict | None = None) -> list:
     """One scan per mesh and level, each from its own random viewpoint: ``[(V_noisy, V_clean, F)]``.
 
     ``sensor`` is a dict of :func:`virtual_scan`'s sensor keywords (e.g. :data:`KINECT`), passed
-    through; None keeps the default sensor.
+    through; None keeps the default sensor. A viewpoint that sees too little of the object is
+    replaced by the next one; after :data:`VIEWPOINT_ATTEMPTS` of them that scan is left out, with
+    a warning, and counted in ``report`` (a dict, optional): ``dropped`` (``[(mesh index, level)]``)
+    and ``rejected_viewpoints`` (how many were replaced, the dropped scans' included).
 
     Raises
     ------
@@ -331,15 +343,23 @@ def virtual_scans(meshes, *, levels=(0.5,), seed: int = 0, target_faces: int = 8
         On bad arguments.
     """
     seed = check_int(seed, "seed", minimum=0)
-    out = []
+    out, dropped, rejected = [], [], 0
     for i, (V, F) in enumerate(meshes):
         for j, lv in enumerate(levels):
             s = int(np.random.SeedSequence([seed, i, j]).generate_state(1)[0])
-            for attempt in range(8):
+            for attempt in range(VIEWPOINT_ATTEMPTS):
                 try:
                     out.append(virtual_scan(V, F, seed=s + attempt, level=lv, target_faces=target_faces,
                                             **(sensor or {})))
                     break
                 except MeshValidationError:
-                    continue
+                    rejected += 1
+            else:
+                dropped.append((i, lv))
+    if dropped:
+        log.warning("virtual_scans: %d scan(s) left out, no viewpoint of %d saw enough of the object: %s",
+                    len(dropped), VIEWPOINT_ATTEMPTS,
+                    ", ".join(f"mesh {i} at level {lv:g}" for i, lv in dropped[:10]) + (" ..." if len(dropped) > 10 else ""))
+    if report is not None:
+        report.update(dropped=dropped, rejected_viewpoints=rejected)
     return out
