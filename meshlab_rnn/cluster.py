@@ -437,6 +437,9 @@ def run_tasks(client, tasks, finish: Callable, *, plugin: str) -> None:
     KeyboardInterrupt
         After cancelling the tasks still on the cluster.
     """
+    import asyncio
+    import concurrent.futures
+
     distributed = _distributed()
     try:
         allowed = client.run_on_scheduler(lambda dask_scheduler: dask_scheduler.allowed_failures)
@@ -451,18 +454,19 @@ def run_tasks(client, tasks, finish: Callable, *, plugin: str) -> None:
             futures[fut] = rec
         for fut in distributed.as_completed(futures, loop=client.loop):
             rec = futures[fut]
-            if fut.status == "finished":
+            # result(), not the status: a finished task whose worker died before its result was
+            # read is "lost" and computed again (its job then finds the output written), and
+            # result() waits for that; reading the status reported it failed with "NoneType: None"
+            try:
                 res = fut.result()
-            elif fut.status == "cancelled":
+            except distributed.KilledWorker:
+                tries = "" if allowed is None else f" {allowed + 1} times"
+                res = {"status": "failed", "error": f"the worker process died{tries} on this file "
+                       "(crash or out of memory); given up (distributed.scheduler.allowed-failures)"}
+            except (concurrent.futures.CancelledError, asyncio.CancelledError):
                 res = {"status": "failed", "error": "the task was cancelled on the cluster"}
-            else:
-                exc = fut.exception()
-                if isinstance(exc, distributed.KilledWorker):
-                    tries = "" if allowed is None else f" {allowed + 1} times"
-                    res = {"status": "failed", "error": f"the worker process died{tries} on this file "
-                           "(crash or out of memory); given up (distributed.scheduler.allowed-failures)"}
-                else:
-                    res = {"status": "failed", "error": f"{type(exc).__name__}: {' '.join(str(exc).split())}"}
+            except Exception as exc:  # noqa: BLE001 - a task error: the file fails, the batch goes on
+                res = {"status": "failed", "error": f"{type(exc).__name__}: {' '.join(str(exc).split())}"}
             fut.release()
             finish(rec, res)
     except BaseException as exc:

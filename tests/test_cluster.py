@@ -502,3 +502,55 @@ def test_every_failure_prints_its_line_on_dask_as_locally(client, tmp_path, caps
         assert rows["s1.ply"]["warning"] == f"no reference mesh for s1.ply in {ref}: no MAE"
         assert rows["s0.ply"]["warning"] is None and rows["s0.ply"]["mae"] is not None
     assert lines["dask"] == lines["local"] == [str(src / f"broken{i}.ply") for i in range(3)]
+
+
+def test_a_result_lost_with_its_worker_before_it_is_read_is_not_a_failure(tmp_path, monkeypatch):
+    """Found by the chaos test under load: a task finished, its worker was killed before the batch read its
+    result, so the future was "lost" (computed again) when read; the batch went by its status and reported
+    the file failed with "NoneType: None" although its output was written. Now it waits for the result.
+    (A fake client: on a real cluster the window is a few milliseconds.)"""
+    import types
+
+    from meshlab_rnn.batch import FileResult
+
+    class LostThenRecomputed:
+        status = "lost"
+
+        def __init__(self, task):
+            self.task = task
+
+        def result(self):
+            self.status = "finished"
+            return {"input": self.task["input"], "output": self.task["output"], "status": "ok", "faces": 320}
+
+        def exception(self):
+            self.result()
+            return None
+
+        def release(self):
+            pass
+
+    class Client:
+        loop = None
+
+        def run_on_scheduler(self, fn):
+            return 3
+
+        def submit(self, fn, task, plugin, fresh, key, pure):
+            return LostThenRecomputed(task)
+
+        def cancel(self, futures):
+            pass
+
+        def unregister_worker_plugin(self, name):
+            pass
+
+    fake = types.SimpleNamespace(as_completed=lambda futures, loop=None: list(futures),
+                                 KilledWorker=type("KilledWorker", (Exception,), {}))
+    monkeypatch.setattr(cluster, "_distributed", lambda: fake)
+    tasks = [(FileResult(input=f"s{i}.ply", output=str(tmp_path / f"s{i}.ply")),
+              {"input": f"s{i}.ply", "output": str(tmp_path / f"s{i}.ply")}) for i in range(3)]
+    done = []
+    cluster.run_tasks(Client(), tasks, lambda rec, res: done.append((rec.input, res["status"], res.get("error"))),
+                      plugin="p")
+    assert done == [(f"s{i}.ply", "ok", None) for i in range(3)]
