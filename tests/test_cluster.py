@@ -482,3 +482,75 @@ def test_a_killed_writers_temporary_file_is_removed(tmp_path):
     other.write_bytes(b"partial")
     cluster._remove_stale_temporaries([out])
     assert not left.exists() and other.exists()
+
+
+def test_every_failure_prints_its_line_on_dask_as_locally(client, tmp_path, capsys):
+    """Issue 25 F: with Dask every failed file has its own warning line, as with the local pool, and a
+    planning message (no reference mesh) is in the file's report row."""
+    src, ref = _make_folder(tmp_path, n=2, broken=False)
+    for i in range(3):
+        (src / f"broken{i}.ply").write_bytes(BROKEN)
+    lines = {}
+    for name, extra in (("local", ["-j", "1"]), ("dask", ["--scheduler", client.scheduler.address])):
+        rc = main(["batch", str(src), str(tmp_path / name), "--method", "bnf", "--reference-dir", str(ref), *extra])
+        assert rc == 1
+        err = capsys.readouterr().err
+        lines[name] = sorted(ln.split("failed: ", 1)[1].split(":", 1)[0] for ln in err.splitlines()
+                             if "WARNING: failed: " in ln)
+        rows = {os.path.basename(r["input"]): r for r in
+                json.loads((tmp_path / name / "meshlab-rnn-report.json").read_text())["files"]}
+        assert rows["s1.ply"]["warning"] == f"no reference mesh for s1.ply in {ref}: no MAE"
+        assert rows["s0.ply"]["warning"] is None and rows["s0.ply"]["mae"] is not None
+    assert lines["dask"] == lines["local"] == [str(src / f"broken{i}.ply") for i in range(3)]
+
+
+def test_a_result_lost_with_its_worker_before_it_is_read_is_not_a_failure(tmp_path, monkeypatch):
+    """Found by the chaos test under load: a task finished, its worker was killed before the batch read its
+    result, so the future was "lost" (computed again) when read; the batch went by its status and reported
+    the file failed with "NoneType: None" although its output was written. Now it waits for the result.
+    (A fake client: on a real cluster the window is a few milliseconds.)"""
+    import types
+
+    from meshlab_rnn.batch import FileResult
+
+    class LostThenRecomputed:
+        status = "lost"
+
+        def __init__(self, task):
+            self.task = task
+
+        def result(self):
+            self.status = "finished"
+            return {"input": self.task["input"], "output": self.task["output"], "status": "ok", "faces": 320}
+
+        def exception(self):
+            self.result()
+            return None
+
+        def release(self):
+            pass
+
+    class Client:
+        loop = None
+
+        def run_on_scheduler(self, fn):
+            return 3
+
+        def submit(self, fn, task, plugin, fresh, key, pure):
+            return LostThenRecomputed(task)
+
+        def cancel(self, futures):
+            pass
+
+        def unregister_worker_plugin(self, name):
+            pass
+
+    fake = types.SimpleNamespace(as_completed=lambda futures, loop=None: list(futures),
+                                 KilledWorker=type("KilledWorker", (Exception,), {}))
+    monkeypatch.setattr(cluster, "_distributed", lambda: fake)
+    tasks = [(FileResult(input=f"s{i}.ply", output=str(tmp_path / f"s{i}.ply")),
+              {"input": f"s{i}.ply", "output": str(tmp_path / f"s{i}.ply")}) for i in range(3)]
+    done = []
+    cluster.run_tasks(Client(), tasks, lambda rec, res: done.append((rec.input, res["status"], res.get("error"))),
+                      plugin="p")
+    assert done == [(f"s{i}.ply", "ok", None) for i in range(3)]
