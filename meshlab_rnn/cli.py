@@ -440,365 +440,38 @@ def _previous_report(path: Path, default: Path, *, resume: bool, overwrite: bool
 
 
 def cmd_preview(args) -> int:
-    """Render meshes side by side into one PNG (headless)."""
-    from .io import atomic_path
-    from .meshset_filters import load_arrays
+    """Render meshes side by side into one PNG (headless): :mod:`._cli_inspect`."""
+    from ._cli_inspect import cmd_preview
 
-    _require(("matplotlib",), what="meshlab-rnn preview", extra=None)  # a base dependency
-    inputs = [_input_file(p) for p in args.inputs]
-    ref = _input_file(args.reference) if args.reference else None
-    out = Path(args.output)
-    if out.suffix.lower() != ".png":
-        raise UsageError(f"output {out} must be a .png file")
-    if out.exists() and not args.overwrite:
-        raise UsageError(f"output {out} exists; pass --overwrite to replace it")
-    if args.error and ref is None:
-        raise UsageError("--error needs --reference CLEAN (the error is measured against it)")
-    if args.size < 32:
-        raise UsageError(f"--size must be >= 32, got {args.size}")
-    from .preview import preview_image
-    from .render import save_png
-
-    # panels are titled by file name, or by the path as given where two files share a name (in/a.ply, out/a.ply)
-    names = [p.name for p in [*inputs, *([ref] if ref is not None else [])]]
-    title = {p: (p.name if names.count(p.name) == 1 else str(p)) for p in [*inputs, *([ref] if ref else [])]}
-    meshes = [(title[p], *load_arrays(p)) for p in inputs]
-    reference = (title[ref], *load_arrays(ref)) if ref is not None else None
-    img = preview_image(meshes, reference=reference, error=args.error, zoom=args.zoom, size=args.size,
-                        vmax=args.max_angle, view=tuple(args.view) if args.view else None)
-    with atomic_path(out) as tmp:
-        save_png(tmp, img)
-    if not args.quiet:
-        _out(f"wrote {out} ({img.shape[1]} x {img.shape[0]} pixels, {len(meshes) + (ref is not None)} meshes)")
-    return EXIT_OK
+    return cmd_preview(args)
 
 
 def cmd_train(args) -> int:
-    _require(("torch",), what="meshlab-rnn train", extra="train")
-    try:
-        from .training import train_from_folder
-    except ImportError as exc:
-        raise UsageError(f"training is not available in this installation ({exc}); install meshlab-rnn[train]")
-    clean = Path(args.clean_dir)
-    if not clean.is_dir():
-        raise UsageError(f"clean folder not found: {clean}")
-    if args.noisy_dir and not Path(args.noisy_dir).is_dir():
-        raise UsageError(f"noisy folder not found: {args.noisy_dir}")
-    out = Path(args.output)
-    if out.exists() and not args.overwrite:
-        raise UsageError(f"output {out} exists; pass --overwrite to replace it")
-    kw = {}
-    if args.levels:
-        kw["levels"] = tuple(args.levels)
-    if args.seeds:
-        kw["seeds"] = tuple(args.seeds)
-    from .cascade import PRESETS, CascadeDenoiser
+    """``meshlab-rnn train``: :mod:`._cli_model`."""
+    from ._cli_model import cmd_train
 
-    kw.update(PRESETS[args.preset])
-    known = set(CascadeDenoiser().get_params()) - {"random_state"}
-    for item in args.param:
-        key, sep, value = item.partition("=")
-        if not sep or key not in known:
-            raise UsageError(f"--param takes KEY=VALUE with KEY one of {', '.join(sorted(known))}; got {item!r}")
-        try:
-            kw[key] = json.loads(value)
-        except json.JSONDecodeError:
-            kw[key] = value  # a bare word: a string parameter such as loss=norm
-    specialists: dict = {}
-    for item in args.specialist_param:
-        name, sep, rest = item.partition(":")
-        key, sep2, value = rest.partition("=")
-        if not (sep and sep2) or name not in ("organic", "cad") or key not in known:
-            raise UsageError(f"--specialist-param takes organic:KEY=VALUE or cad:KEY=VALUE; got {item!r}")
-        try:
-            specialists.setdefault(name, {})[key] = json.loads(value)
-        except json.JSONDecodeError:
-            specialists.setdefault(name, {})[key] = value
-    if specialists and not args.routed:
-        raise UsageError("--specialist-param needs --routed")
-    t0 = time.perf_counter()
-    model = train_from_folder(
-        clean,
-        out,
-        noisy_dir=args.noisy_dir,
-        noise=args.noise,
-        procedural=args.procedural,
-        procedural_faces=args.procedural_faces,
-        organic=args.organic,
-        organic_faces=tuple(args.organic_faces),
-        routed=args.routed,
-        router_specialists=specialists,
-        exclude=tuple(args.exclude),
-        random_state=args.seed,
-        progress=not args.quiet,
-        command=args.command_line,
-        **kw,
-    )
-    if not args.quiet:
-        _out(f"wrote model {out} ({time.perf_counter() - t0:.1f} s)")
-    log.debug("model card: %s", model.model_card() if hasattr(model, "model_card") else None)
-    return EXIT_OK
+    return cmd_train(args)
 
 
 def cmd_evaluate(args) -> int:
-    from .meshset_filters import load_arrays as load_mesh
-    from .metrics import angular_error_summary, vertex_hausdorff
-    from .surface_distance import surface_distances
+    """``meshlab-rnn evaluate``: :mod:`._cli_inspect`."""
+    from ._cli_inspect import cmd_evaluate
 
-    clean, other = _input_file(args.clean), _input_file(args.other)
-    Vc, Fc = load_mesh(clean)
-    Vo, Fo = load_mesh(other)
-    from .metrics import shared_faces
-
-    # a quad mesh reads back with other diagonals (PyMeshLab writes each polygon from another
-    # vertex): the same polygons over the same vertices are scored on the clean mesh's triangles
-    Fs = shared_faces(Fo, Fc, Vc.shape[0]) if Vc.shape == Vo.shape else None
-    res: dict = {"clean": str(clean), "other": str(other), "vertices": int(Vo.shape[0]), "faces": int(Fo.shape[0])}
-    if not args.no_mae:
-        if Fs is None:
-            counts = (f"{clean} has {Vc.shape[0]} vertices / {Fc.shape[0]} faces, "
-                      f"{other} has {Vo.shape[0]} / {Fo.shape[0]}")
-            why = ("the same counts, but its faces join other vertices (not a retriangulation of the same polygons)"
-                   if Vc.shape == Vo.shape and Fc.shape == Fo.shape else "")
-            raise UsageError(f"MAE needs the same connectivity: {counts}"
-                             + (f": {why}" if why else "") + "; pass --no-mae for Hausdorff only")
-        e = angular_error_summary(Vo, Fs, Vc, Fs)
-        res.update(mae=e["mean"], median_angular_error=e["median"], max_angular_error=e["max"],
-                   degenerate_faces=e["degenerate_faces"])
-    import numpy as np
-
-    res["diag"] = float(np.linalg.norm(np.ptp(Vc, axis=0)))
-    res["vertex_hausdorff"] = vertex_hausdorff(Vo, Vc)
-    if args.samples < 1:
-        raise UsageError(f"--samples must be >= 1, got {args.samples}")
-    if not args.no_surface:
-        d = surface_distances(Vo, Fo, Vc, Fc, samples=args.samples)
-        res.update(surface_hausdorff=d["max"], surface_mean=d["mean"], surface_rms=d["rms"],
-                   surface_hausdorff_pct=d["max_pct"], surface_mean_pct=d["mean_pct"], surface_rms_pct=d["rms_pct"],
-                   surface_samples=d["samples"])
-    if args.json:
-        _print_json(res)
-        return EXIT_OK
-    pct = (lambda v: f"  ({100.0 * v / res['diag']:.4f}% of the diagonal)") if res["diag"] > 0 else (lambda v: "")
-    if "mae" in res:
-        _out(f"MAE (deg):             {res['mae']:.4f}"
-             + (f" ({res['degenerate_faces']} zero-area reference face(s) left out)" if res["degenerate_faces"] else ""))
-    _out(f"vertex Hausdorff:      {res['vertex_hausdorff']:.6g}{pct(res['vertex_hausdorff'])}")
-    if "surface_hausdorff" in res:
-        _out(f"surface distance mean: {res['surface_mean']:.6g}{pct(res['surface_mean'])}")
-        _out(f"surface distance RMS:  {res['surface_rms']:.6g}{pct(res['surface_rms'])}")
-        _out(f"surface Hausdorff:     {res['surface_hausdorff']:.6g}{pct(res['surface_hausdorff'])}"
-             f"  (max over {res['surface_samples']:,} surface samples)")
-    _out(f"bbox diagonal:         {res['diag']:.6g}")
-    return EXIT_OK
+    return cmd_evaluate(args)
 
 
 def cmd_info(args) -> int:
-    from .meshset_filters import resolve_model
+    """``meshlab-rnn info``: :mod:`._cli_model`."""
+    from ._cli_model import cmd_info
 
-    model = resolve_model(args.model)
-    card = model.model_card()
-    names = None
-    try:
-        from .models import available_models
-
-        names = list(available_models())
-    except ImportError:
-        pass
-    if args.json:
-        _print_json(card if names is None else dict(card, available_models=names))
-        return EXIT_OK
-    for line in _card_lines(args.model or "default", card, sha256=_model_sha256(args.model, names or [])):
-        _out(line)
-    if names is not None:
-        _out(f"shipped models: {', '.join(map(str, names)) or '(none)'}; full card: {PROG} info --json")
-    return EXIT_OK
-
-
-def _model_sha256(spec, shipped) -> str | None:
-    """SHA-256 of a shipped model's or a model path's file; None when it cannot be read."""
-    import hashlib
-
-    try:
-        if spec is None or spec in shipped:
-            from .models import model_path
-
-            data = model_path(spec or "default").read_bytes()
-        else:
-            data = Path(spec).read_bytes()
-    except (OSError, ImportError):
-        return None
-    return hashlib.sha256(data).hexdigest()
-
-
-def _wrap(label: str, text: str, width: int = 100) -> list[str]:
-    import textwrap
-
-    return textwrap.wrap(text, width=width, initial_indent=f"{label}: ", subsequent_indent=" " * 4,
-                         break_on_hyphens=False) or [f"{label}:"]
-
-
-def _card_lines(name: str, card: dict, *, sha256: str | None = None, width: int = 100) -> list[str]:
-    """A model card as at most ~40 lines of at most ``width`` columns, for people (``info`` without --json)."""
-    info = card.get("training_info") or {}
-    kind = "routed format" if "experts" in card else "format"
-    lines = [f"model: {name}  ({kind} {card.get('format_version', '?')}, package {card.get('package_version', '?')})"]
-    if sha256:
-        lines.append(f"sha256: {sha256}")
-    if "experts" in card:  # a routed model: the router, then each specialist's cascade
-        data = info.get("data") or {}
-        if isinstance(data, dict):
-            text = (f"{len(data.get('clean_meshes', []))} clean meshes ({', '.join(data.get('clean_meshes', []))}); "
-                    f"held out for validation: {', '.join(data.get('held_out_for_validation', []))}; "
-                    f"{(data.get('organic_shapes') or {}).get('n', 0)} organic and "
-                    f"{(data.get('cad_shapes') or {}).get('n', 0)} CAD procedural shapes")
-            lines += _wrap("training data", text, width)
-        levels = " ".join(f"{v:g}" for v in info.get("levels", []))
-        lines.append(f"noise: {info.get('noise', '?')}, levels {levels or '?'} (x mean edge length)")
-        r = card.get("router") or {}
-        rec = r.get("record") or {}
-        lines += _wrap("router", f"logistic regression on {len(r.get('features', []))} features of the noisy mesh, "
-                       f"specialists {', '.join(r.get('classes', []))}; training meshes "
-                       f"{', '.join(f'{v} {k}' for k, v in (rec.get('training_meshes') or {}).items()) or '?'}, "
-                       f"training accuracy {rec.get('training_accuracy', '?')}", width)
-        for ename, ecard in (card.get("experts") or {}).items():
-            lines.append(f"--- specialist {ename}")
-            lines += _cascade_lines(ecard, width)
-        if info.get("wall_seconds"):
-            lines.append(f"built: {info.get('built_utc', '?')}, {info.get('wall_seconds', 0):.0f} s wall in all, "
-                         f"seed {info.get('seed', '?')}, {' '.join(str(info.get('machine', '')).split())}")
-        if info.get("command"):
-            lines += _wrap("command", info["command"], width)
-        return lines
-    data = info.get("data") or []
-    meshes = [d for d in data if "mesh" in d]
-    extra = [d for d in data if "procedural_shapes" in d]
-    if info.get("clean_dir") or meshes:
-        text = f"{info.get('clean_dir', '?')}, {len(meshes)} clean meshes"
-        if meshes:
-            text += f" ({', '.join(d['mesh'] for d in meshes)}; {sum(d.get('faces', 0) for d in meshes):,} faces)"
-        for d in extra:
-            text += f" + {d['procedural_shapes']} procedural CAD shapes of {d.get('faces_each', '?')} faces"
-        lines += _wrap("training data", text, width)
-    if info.get("noise") or info.get("levels"):
-        levels = " ".join(f"{v:g}" for v in info.get("levels", []))
-        seeds = " ".join(str(v) for v in info.get("seeds", []))
-        lines.append(f"noise: {info.get('noise', '?')}, levels {levels or '?'} (x mean edge length), seeds {seeds or '?'}")
-    lines += _cascade_lines(card, width)
-    if info.get("started_utc") or info.get("wall_seconds"):
-        lines.append(f"trained: {info.get('started_utc', '?')}, {info.get('wall_seconds', 0):.0f} s wall, "
-                     f"seed {info.get('seed', card.get('random_state', '?'))}, {' '.join(str(info.get('machine', '')).split())}")
-    if info.get("command"):
-        lines += _wrap("command", info["command"], width)
-    return lines
-
-
-def _cascade_lines(card: dict, width: int) -> list[str]:
-    """The cascade part of a card: training pairs, configuration, inference settings, one line per stage."""
-    rec = card.get("training") or {}
-    params = card.get("params") or {}
-    lines = []
-    if rec.get("n_pairs"):
-        lines.append(f"training pairs: {rec['n_pairs']}, {rec.get('n_faces', 0):,} faces, "
-                     f"fit {rec.get('fit_seconds', 0):.0f} s")
-    stages = card.get("stages") or []
-    lines.append(f"cascade: {len(stages)} stages, {card.get('n_features', '?')} features, "
-                 f"hidden {params.get('hidden', '?')}, steps {params.get('steps', '?')}, "
-                 f"vertex update {params.get('stage_vertex_iterations', '?')} per stage / "
-                 + ("solve" if params.get("vertex_update") == "solve"
-                    else f"{params.get('final_vertex_iterations', '?')}") + " final")
-    by_stage = {s.get("stage"): s for s in rec.get("stages", [])}
-    lines.append("stage  kind       clusters  MAE in -> out (deg)  cluster sizes / validation MAE (deg)")
-    for i, st in enumerate(stages, start=1):
-        r = by_stage.get(i, {})
-        mae = (f"{r['input_mae_deg']:6.2f} -> {r['output_mae_deg']:5.2f}"
-               if "input_mae_deg" in r and "output_mae_deg" in r else "")
-        cl = r.get("clusters") or []
-        # a cluster too small for a validation split (under 10 samples) has no validation MAE (None)
-        sizes = " ".join(f"{_short(c.get('size'))}/{c['validation_mae_deg']:.1f}" if c.get("validation_mae_deg") is not None
-                         else _short(c.get("size")) for c in cl)
-        lines.append(f"{i:<6} {st.get('kind', '?'):<10} {st.get('n_clusters', '?'):<9} {mae:<20} {sizes}"[:width])
-    light = params.get("light_below")
-    lines.append(f"final update: {params.get('vertex_update', 'eq13')}"
-                 + (f" (fidelity {params.get('fidelity')})" if params.get("vertex_update") == "solve" else "")
-                 + (f"; below {light:g} deg noise estimate: {params.get('light_stages')} stage(s), "
-                    f"fidelity {params.get('light_fidelity')}" if light else ""))
-    return lines
-
-
-def _short(n) -> str:
-    if not isinstance(n, (int, float)):
-        return "?"
-    return f"{n / 1e6:.1f}M" if n >= 1e6 else (f"{n / 1e3:.0f}k" if n >= 1e4 else str(int(n)))
+    return cmd_info(args)
 
 
 def cmd_demo(args) -> int:
-    """Denoise a noisy copy of a sample mesh with a shipped model and score it against the clean one."""
-    import tempfile
+    """Denoise a noisy copy of a sample mesh and score it: :mod:`._cli_inspect`."""
+    from ._cli_inspect import cmd_demo
 
-    from . import meshset_filters as mf
-    from .io import meshset_from_arrays, save_mesh, save_meshset_current
-    from .metrics import mean_angular_error
-    from .noise import gaussian_noise
-
-    if args.level < 0:
-        raise UsageError("--level must be >= 0")
-    (V, F), source = _demo_mesh(args.mesh)
-    model = mf.resolve_model(args.model)  # a bad model fails before anything is written
-    names = ("clean.ply", "noisy.ply", "denoised.ply", "denoised_error.ply")
-    if args.out:
-        out = Path(args.out)
-        if out.exists() and not out.is_dir():
-            raise UsageError(f"--out {out} is a file, not a folder")
-        taken = [n for n in names if (out / n).exists()]
-        if taken:
-            raise UsageError(f"{out / taken[0]} exists; the demo never overwrites: pass another --out")
-    else:
-        out = Path(tempfile.mkdtemp(prefix="meshlab-rnn-demo-"))
-    Vn = gaussian_noise(V, F, level=args.level, seed=args.seed)
-    t0 = time.perf_counter()
-    Vd = model.denoise(Vn, F)
-    seconds = time.perf_counter() - t0
-    before, after = mean_angular_error(Vn, F, V), mean_angular_error(Vd, F, V)
-    paths = [save_mesh(out / names[0], V, F), save_mesh(out / names[1], Vn, F), save_mesh(out / names[2], Vd, F)]
-    # The error as face colour (and quality), for MeshLab, on the pictures' scale: inferno over 0..30 deg.
-    ms = meshset_from_arrays((V, F), (Vd, F))
-    ms.set_current_mesh(1)
-    mf.compute_scalar_angular_error_per_face(ms, reference_mesh=0, max_angle=30.0)
-    paths.append(save_meshset_current(ms, out / names[3]))
-    if not args.quiet:
-        _out(f"demo mesh: {source} ({V.shape[0]:,} vertices, {F.shape[0]:,} faces), Gaussian noise level "
-             f"{args.level:g} x mean edge length, seed {args.seed}")
-        _out(f"model: {args.model or 'default'}, denoised in {seconds:.2f} s")
-        _out(f"mean angular error (MAE, deg) against the clean mesh: noisy {before:.2f} -> denoised {after:.2f}")
-        _out(f"wrote {len(paths)} meshes to {out}:")
-        for p in paths:
-            _out(f"  {p}")
-        _out("open them in MeshLab (File > Import Mesh, or on the command line):")
-        _out(f"  meshlab {paths[1]} {paths[2]}")
-        _out("  denoised_error.ply: per-face error as colour (Render > Color > Per Face), the benchmark pictures' "
-             "scale: dark small, bright yellow >= 30 deg")
-    return EXIT_OK
-
-
-def _demo_mesh(path):
-    """The demo's clean mesh ``((V, F), description)``: ``path``, else PyMeshLab's bone.ply, else a generated box."""
-    from .meshset_filters import load_arrays
-
-    if path:
-        p = _input_file(path)
-        return load_arrays(p), str(p)
-    try:
-        import pymeshlab
-
-        bone = Path(pymeshlab.__file__).parent / "tests" / "sample_meshes" / "bone.ply"
-    except ImportError:  # pragma: no cover - pymeshlab is a dependency
-        bone = None
-    if bone is not None and bone.is_file():
-        return load_arrays(bone), f"PyMeshLab's sample {bone.name}"
-    from .synth.primitives import box
-
-    return box((1.0, 0.6, 0.4), target_faces=3000), "a generated box"
+    return cmd_demo(args)
 
 
 # --------------------------------------------------------------------------------------
@@ -1167,4 +840,8 @@ def _commands(parser) -> list[str]:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    # ``python -m meshlab_rnn.cli``: run the package's own copy of this module, the one that
+    # ``_cli_model`` and ``_cli_inspect`` import (its UsageError is the one main() catches)
+    from meshlab_rnn.cli import main as _main
+
+    sys.exit(_main())

@@ -1,0 +1,219 @@
+"""``meshlab-rnn train`` and ``meshlab-rnn info``: the model commands, and a model card as text.
+
+Moved out of :mod:`meshlab_rnn.cli` (issue 26: no module over 900 lines), which imports this
+module only when one of these commands runs; ``meshlab_rnn.cli.cmd_train`` and ``cmd_info`` call these.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from .cli import EXIT_OK, PROG, UsageError, _out, _print_json, _require, log
+
+
+def cmd_train(args) -> int:
+    _require(("torch",), what="meshlab-rnn train", extra="train")
+    try:
+        from .training import train_from_folder
+    except ImportError as exc:
+        raise UsageError(f"training is not available in this installation ({exc}); install meshlab-rnn[train]")
+    clean = Path(args.clean_dir)
+    if not clean.is_dir():
+        raise UsageError(f"clean folder not found: {clean}")
+    if args.noisy_dir and not Path(args.noisy_dir).is_dir():
+        raise UsageError(f"noisy folder not found: {args.noisy_dir}")
+    out = Path(args.output)
+    if out.exists() and not args.overwrite:
+        raise UsageError(f"output {out} exists; pass --overwrite to replace it")
+    kw = {}
+    if args.levels:
+        kw["levels"] = tuple(args.levels)
+    if args.seeds:
+        kw["seeds"] = tuple(args.seeds)
+    from .cascade import PRESETS, CascadeDenoiser
+
+    kw.update(PRESETS[args.preset])
+    known = set(CascadeDenoiser().get_params()) - {"random_state"}
+    for item in args.param:
+        key, sep, value = item.partition("=")
+        if not sep or key not in known:
+            raise UsageError(f"--param takes KEY=VALUE with KEY one of {', '.join(sorted(known))}; got {item!r}")
+        try:
+            kw[key] = json.loads(value)
+        except json.JSONDecodeError:
+            kw[key] = value  # a bare word: a string parameter such as loss=norm
+    specialists: dict = {}
+    for item in args.specialist_param:
+        name, sep, rest = item.partition(":")
+        key, sep2, value = rest.partition("=")
+        if not (sep and sep2) or name not in ("organic", "cad") or key not in known:
+            raise UsageError(f"--specialist-param takes organic:KEY=VALUE or cad:KEY=VALUE; got {item!r}")
+        try:
+            specialists.setdefault(name, {})[key] = json.loads(value)
+        except json.JSONDecodeError:
+            specialists.setdefault(name, {})[key] = value
+    if specialists and not args.routed:
+        raise UsageError("--specialist-param needs --routed")
+    t0 = time.perf_counter()
+    model = train_from_folder(
+        clean,
+        out,
+        noisy_dir=args.noisy_dir,
+        noise=args.noise,
+        procedural=args.procedural,
+        procedural_faces=args.procedural_faces,
+        organic=args.organic,
+        organic_faces=tuple(args.organic_faces),
+        routed=args.routed,
+        router_specialists=specialists,
+        exclude=tuple(args.exclude),
+        random_state=args.seed,
+        progress=not args.quiet,
+        command=args.command_line,
+        **kw,
+    )
+    if not args.quiet:
+        _out(f"wrote model {out} ({time.perf_counter() - t0:.1f} s)")
+    log.debug("model card: %s", model.model_card() if hasattr(model, "model_card") else None)
+    return EXIT_OK
+
+
+def cmd_info(args) -> int:
+    from .meshset_filters import resolve_model
+
+    model = resolve_model(args.model)
+    card = model.model_card()
+    names = None
+    try:
+        from .models import available_models
+
+        names = list(available_models())
+    except ImportError:
+        pass
+    if args.json:
+        _print_json(card if names is None else dict(card, available_models=names))
+        return EXIT_OK
+    for line in _card_lines(args.model or "default", card, sha256=_model_sha256(args.model, names or [])):
+        _out(line)
+    if names is not None:
+        _out(f"shipped models: {', '.join(map(str, names)) or '(none)'}; full card: {PROG} info --json")
+    return EXIT_OK
+
+
+def _model_sha256(spec, shipped) -> str | None:
+    """SHA-256 of a shipped model's or a model path's file; None when it cannot be read."""
+    import hashlib
+
+    try:
+        if spec is None or spec in shipped:
+            from .models import model_path
+
+            data = model_path(spec or "default").read_bytes()
+        else:
+            data = Path(spec).read_bytes()
+    except (OSError, ImportError):
+        return None
+    return hashlib.sha256(data).hexdigest()
+
+
+def _wrap(label: str, text: str, width: int = 100) -> list[str]:
+    import textwrap
+
+    return textwrap.wrap(text, width=width, initial_indent=f"{label}: ", subsequent_indent=" " * 4,
+                         break_on_hyphens=False) or [f"{label}:"]
+
+
+def _card_lines(name: str, card: dict, *, sha256: str | None = None, width: int = 100) -> list[str]:
+    """A model card as at most ~40 lines of at most ``width`` columns, for people (``info`` without --json)."""
+    info = card.get("training_info") or {}
+    kind = "routed format" if "experts" in card else "format"
+    lines = [f"model: {name}  ({kind} {card.get('format_version', '?')}, package {card.get('package_version', '?')})"]
+    if sha256:
+        lines.append(f"sha256: {sha256}")
+    if "experts" in card:  # a routed model: the router, then each specialist's cascade
+        data = info.get("data") or {}
+        if isinstance(data, dict):
+            text = (f"{len(data.get('clean_meshes', []))} clean meshes ({', '.join(data.get('clean_meshes', []))}); "
+                    f"held out for validation: {', '.join(data.get('held_out_for_validation', []))}; "
+                    f"{(data.get('organic_shapes') or {}).get('n', 0)} organic and "
+                    f"{(data.get('cad_shapes') or {}).get('n', 0)} CAD procedural shapes")
+            lines += _wrap("training data", text, width)
+        levels = " ".join(f"{v:g}" for v in info.get("levels", []))
+        lines.append(f"noise: {info.get('noise', '?')}, levels {levels or '?'} (x mean edge length)")
+        r = card.get("router") or {}
+        rec = r.get("record") or {}
+        lines += _wrap("router", f"logistic regression on {len(r.get('features', []))} features of the noisy mesh, "
+                       f"specialists {', '.join(r.get('classes', []))}; training meshes "
+                       f"{', '.join(f'{v} {k}' for k, v in (rec.get('training_meshes') or {}).items()) or '?'}, "
+                       f"training accuracy {rec.get('training_accuracy', '?')}", width)
+        for ename, ecard in (card.get("experts") or {}).items():
+            lines.append(f"--- specialist {ename}")
+            lines += _cascade_lines(ecard, width)
+        if info.get("wall_seconds"):
+            lines.append(f"built: {info.get('built_utc', '?')}, {info.get('wall_seconds', 0):.0f} s wall in all, "
+                         f"seed {info.get('seed', '?')}, {' '.join(str(info.get('machine', '')).split())}")
+        if info.get("command"):
+            lines += _wrap("command", info["command"], width)
+        return lines
+    data = info.get("data") or []
+    meshes = [d for d in data if "mesh" in d]
+    extra = [d for d in data if "procedural_shapes" in d]
+    if info.get("clean_dir") or meshes:
+        text = f"{info.get('clean_dir', '?')}, {len(meshes)} clean meshes"
+        if meshes:
+            text += f" ({', '.join(d['mesh'] for d in meshes)}; {sum(d.get('faces', 0) for d in meshes):,} faces)"
+        for d in extra:
+            text += f" + {d['procedural_shapes']} procedural CAD shapes of {d.get('faces_each', '?')} faces"
+        lines += _wrap("training data", text, width)
+    if info.get("noise") or info.get("levels"):
+        levels = " ".join(f"{v:g}" for v in info.get("levels", []))
+        seeds = " ".join(str(v) for v in info.get("seeds", []))
+        lines.append(f"noise: {info.get('noise', '?')}, levels {levels or '?'} (x mean edge length), seeds {seeds or '?'}")
+    lines += _cascade_lines(card, width)
+    if info.get("started_utc") or info.get("wall_seconds"):
+        lines.append(f"trained: {info.get('started_utc', '?')}, {info.get('wall_seconds', 0):.0f} s wall, "
+                     f"seed {info.get('seed', card.get('random_state', '?'))}, {' '.join(str(info.get('machine', '')).split())}")
+    if info.get("command"):
+        lines += _wrap("command", info["command"], width)
+    return lines
+
+
+def _cascade_lines(card: dict, width: int) -> list[str]:
+    """The cascade part of a card: training pairs, configuration, inference settings, one line per stage."""
+    rec = card.get("training") or {}
+    params = card.get("params") or {}
+    lines = []
+    if rec.get("n_pairs"):
+        lines.append(f"training pairs: {rec['n_pairs']}, {rec.get('n_faces', 0):,} faces, "
+                     f"fit {rec.get('fit_seconds', 0):.0f} s")
+    stages = card.get("stages") or []
+    lines.append(f"cascade: {len(stages)} stages, {card.get('n_features', '?')} features, "
+                 f"hidden {params.get('hidden', '?')}, steps {params.get('steps', '?')}, "
+                 f"vertex update {params.get('stage_vertex_iterations', '?')} per stage / "
+                 + ("solve" if params.get("vertex_update") == "solve"
+                    else f"{params.get('final_vertex_iterations', '?')}") + " final")
+    by_stage = {s.get("stage"): s for s in rec.get("stages", [])}
+    lines.append("stage  kind       clusters  MAE in -> out (deg)  cluster sizes / validation MAE (deg)")
+    for i, st in enumerate(stages, start=1):
+        r = by_stage.get(i, {})
+        mae = (f"{r['input_mae_deg']:6.2f} -> {r['output_mae_deg']:5.2f}"
+               if "input_mae_deg" in r and "output_mae_deg" in r else "")
+        cl = r.get("clusters") or []
+        # a cluster too small for a validation split (under 10 samples) has no validation MAE (None)
+        sizes = " ".join(f"{_short(c.get('size'))}/{c['validation_mae_deg']:.1f}" if c.get("validation_mae_deg") is not None
+                         else _short(c.get("size")) for c in cl)
+        lines.append(f"{i:<6} {st.get('kind', '?'):<10} {st.get('n_clusters', '?'):<9} {mae:<20} {sizes}"[:width])
+    light = params.get("light_below")
+    lines.append(f"final update: {params.get('vertex_update', 'eq13')}"
+                 + (f" (fidelity {params.get('fidelity')})" if params.get("vertex_update") == "solve" else "")
+                 + (f"; below {light:g} deg noise estimate: {params.get('light_stages')} stage(s), "
+                    f"fidelity {params.get('light_fidelity')}" if light else ""))
+    return lines
+
+
+def _short(n) -> str:
+    if not isinstance(n, (int, float)):
+        return "?"
+    return f"{n / 1e6:.1f}M" if n >= 1e6 else (f"{n / 1e3:.0f}k" if n >= 1e4 else str(int(n)))
