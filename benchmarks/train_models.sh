@@ -11,11 +11,14 @@
 # geometry: not twelve or beetle-alt), 12 procedural organic shapes (seed 500) and 24 procedural CAD
 # shapes (seed 1234), plus for the CAD specialist 16 mechanical parts from the OpenCascade kernel
 # (seed 1000) and for both virtual depth scans of their kind of object. The gate is fitted on the
-# training part of validation split v3 (benchmarks/validate_v3.py), other objects and seeds than
-# the specialists'. No benchmark mesh or object is used. The inference settings (final vertex
+# gate's training part of validation v4 (benchmarks/validate_v3.py --part train4; issue 23): split v3's,
+# other objects and seeds than the specialists', plus the real Kinect cone's gate region, virtual scans
+# through the sensor calibrated on that cone and spatially correlated noise. No benchmark mesh or
+# object is used. The inference settings (final vertex
 # update, light-noise stop) were chosen on validation (docs/ablation.md).
 #
-# `scan` (Kinect-like scan noise) is the earlier routed model without a gate; `all` rebuilds both.
+# `scan` (Kinect-like scan noise) is the earlier routed model without a gate, deprecated (default beats
+# it on every validation group); `all` rebuilds both.
 #
 #   bash benchmarks/train_models.sh [default|scan|all] [WORK_DIR] [MODEL_DIR]
 #
@@ -42,11 +45,13 @@ ORGANIC_INFER='{"vertex_update": "solve", "fidelity": 0.01, "light_below": 22.0,
 CAD_INFER='{"vertex_update": "solve", "fidelity": 0.01}'
 # scan noise: one stage, no light-noise stop (chosen on scan-noise validation, docs/ablation.md A.6)
 # issue 16: the CAD specialist also learns from 16 kernel-made mechanical parts, both from virtual depth scans
-# issue 23: both also learn spatially correlated noise (copies at 0.5 and 1.0 with a correlation length
-# drawn per copy) and virtual scans through randomised sensors around the one calibrated on the real
-# Kinect cone; the CAD specialist also the cone's specialists' region (benchmarks/real_scans.py)
-ORGANIC_DATA="--scans --sensor kinect --correlated-levels 0.5 1.0"
-CAD_DATA="--mechanical 16 --scans --sensor kinect --correlated-levels 0.5 1.0 --cone"
+ORGANIC_DATA="--scans"
+CAD_DATA="--mechanical 16 --scans"
+# issue 23 also trained both specialists on spatially correlated noise and calibrated virtual scans
+# ("--scans --sensor kinect --correlated-levels 0.5 1.0", and "--cone" for the CAD one): on validation
+# v4 they won the real-scan group but lost up to 0.9 deg on the white-noise groups, where the gate
+# fitted on v4's training part alone won both ways (docs/ablation.md D). So the specialists stay as in
+# issue 16, and the gate learns the real and correlated noise.
 SCAN_ORGANIC_INFER='{"vertex_update": "solve", "fidelity": 0.01, "active_stages": 1}'
 
 build() {  # name noise router_levels organic_infer organic_data cad_data gate(yes|no) levels...
@@ -67,7 +72,8 @@ build() {  # name noise router_levels organic_infer organic_data cad_data gate(y
     --organic-params "$organic_infer" --cad-params "$CAD_INFER" --noise "$noise" --levels "$@" \
     ${router:+--router-levels $router} $cad_data
   if [[ $gate == yes ]]; then
-    # the per-face gate between the two specialists, fitted on validation split v3's training part
+    # the per-face gate between the two specialists, fitted on validation v4's training part: v3's and
+    # issue 23's real Kinect cone (gate region), calibrated virtual scans and correlated-noise cases
     python benchmarks/validate_v3.py fit-gate "$WORK/${name}_gate.npz" --model "$routed" --part train4
     python benchmarks/validate_v3.py build "$MODELS/${name}.npz" --gate "$WORK/${name}_gate.npz" --model "$routed"
   fi

@@ -134,7 +134,7 @@ def cmd_fit_gate(args):
         meshes.append({"X": it["X"], "organic": it["out"]["organic"][1], "cad": it["out"]["cad"][1],
                        "truth": G, "valid": ok, "context": ctx})
     gate = FaceGate(hidden=args.hidden, rounds=args.rounds, random_state=0).fit(meshes)
-    record = {**gate.fit_record_, "seconds": round(time.perf_counter() - t0, 1),
+    record = {**gate.fit_record_, "seconds": round(time.perf_counter() - t0, 1), "part": args.part,
               "command": "python benchmarks/validate_v3.py " + " ".join(sys.argv[1:])}
     np.savez(args.out, **gate.to_arrays(), rounds=args.rounds, record=json.dumps(record))
     print(args.out, record)
@@ -157,8 +157,11 @@ def cmd_build(args):
 
     model = copy.copy(load_model(args.model))
     model.gate, record = _load_gate(args.gate)
-    model.gate_record_ = {"command": "python benchmarks/validate_v3.py fit-gate", **record,
-                          "data": "validate_v3 training part (build/v3/train.npz)"}
+    part = record.get("part") or ("train4" if "--part train4" in record.get("command", "") else "train")
+    data = {"train": "validate_v3 training part (build/v3/train.npz)",
+            "train4": "validation v4's gate training part (build/v3/train4.npz): v3's and issue 23's real Kinect "
+                      "cone (gate region), calibrated virtual scans and correlated-noise cases"}[part]
+    model.gate_record_ = {"command": "python benchmarks/validate_v3.py fit-gate", **record, "part": part, "data": data}
     info = dict(getattr(model, "training_info_", {}))
     info["gate_command"] = "python benchmarks/validate_v3.py " + shlex.join(sys.argv[1:])
     model.training_info_ = info
