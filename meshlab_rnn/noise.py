@@ -194,9 +194,7 @@ def impulsive_noise(
     """
     V, F = check_mesh(V, F)
     level = check_nonnegative(level, "level")
-    fraction = check_nonnegative(fraction, "fraction")
-    if fraction > 1:
-        raise MeshValidationError(f"fraction must be in [0, 1], got {fraction}")
+    fraction = _share(fraction, "fraction")
     rng = _rng(seed)
     D = _directions(V, F, direction, rng)
     k = int(round(fraction * V.shape[0]))
@@ -323,9 +321,7 @@ def scan_noise(
     V, F = check_mesh(V, F)
     level = check_nonnegative(level, "level")
     depth_gain = check_nonnegative(depth_gain, "depth_gain")
-    correlated = check_nonnegative(correlated, "correlated")
-    if correlated > 1:
-        raise MeshValidationError(f"correlated must be in [0, 1], got {correlated}")
+    correlated = _share(correlated, "correlated")
     correlation_length = check_positive(correlation_length, "correlation_length")
     quantization = check_nonnegative(quantization, "quantization")
     white = check_nonnegative(white, "white")
