@@ -12,6 +12,7 @@ the sentences::
     python benchmarks/doc_figures.py demo               # docs/demo.json: run `meshlab-rnn demo`
     python benchmarks/validate_routed.py shipped docs/validation_shipped.json
     python benchmarks/validate_v3.py score default build/v3/score.json --record docs/validation_v3.json
+    python benchmarks/validate_v3.py score default build/v3/v4.json --part val4 --classical --record docs/validation_v4.json
     python benchmarks/doc_figures.py write              # re-render every marked figure
     python benchmarks/doc_figures.py check              # what tests/test_docs.py runs
 
@@ -85,19 +86,41 @@ def _v3_rows(g):
     return "\n\n" + "\n".join(rows) + "\n\n"  # blank lines around: a table is its own block
 
 
-def _v3_checks(d):
-    c = d["default"]["checks"]
+def _v3_checks(d, key="default"):
+    c = d[key]["checks"]
     return (f"{c['within_0.2_of_mesh_oracle']} of {c['groups']} group means within 0.2° of the per-mesh oracle; "
             f"{c['more_than_1_worse']} of {c['meshes']} meshes more than 1.0° worse than the better specialist "
             f"(largest {c['largest_loss']:.2f}°, {c['largest_loss_case']}); {c['worse_than_noisy']} worse than the noisy input")
 
 
+_V4_COLUMNS = (("noisy", "noisy"), ("best_classical", "best classical per mesh"), ("organic", "organic alone"),
+               ("cad", "CAD alone"), ("mixture", "**shipped mixture**"), ("mesh_oracle", "per-mesh oracle"),
+               ("face_oracle", "per-face oracle"))
+
+
+def _v4_table(d):
+    """Validation v4's group table (benchmarks/validate_v3.py score --part val4 --classical --record), with the
+    earlier default's mixture (``issue16``) beside the shipped one, and how many meshes beat the best classical filter."""
+    g, before, below = d["default"]["groups"], d["issue16"]["groups"], d["default"]["checks"]["not_below_best_classical"]
+    head = ("| group | meshes | " + " | ".join(label for _, label in _V4_COLUMNS)
+            + " | issue 16's mixture | shipped below the best classical |")
+    rows = [head, "|---|---:|" + "---:|" * (len(_V4_COLUMNS) + 2)]
+    for name, m in g.items():
+        n_below = f"{m['n'] - below[name]} of {m['n']}" if name in below else "—"
+        rows.append(f"| {name} | {m['n']} | " + " | ".join(f"{m[k]:.2f}" for k, _ in _V4_COLUMNS)
+                    + f" | {before[name]['mixture']:.2f} | {n_below} |")
+    return "\n\n" + "\n".join(rows) + "\n\n"
+
+
 #: name -> (JSON source under docs/, renderer)
 FIGURES = {
+    "v4-table": ("validation_v4.json", _v4_table),
     "v3-table": ("validation_v3.json", _v3_table("default")),
     "v3-table-first-gate": ("validation_v3.json", _v3_table("first_gate")),
     "v3-table-seed1": ("validation_v3.json", _v3_table("seed1")),
     "v3-checks": ("validation_v3.json", _v3_checks),
+    "v3-table-issue16": ("validation_v3.json", _v3_table("issue16")),
+    "v3-checks-issue16": ("validation_v3.json", lambda d: _v3_checks(d, "issue16")),
     "demo": ("demo.json", _demo),
     "validation-default": ("validation_shipped.json", _validation("default")),
     "validation-scan": ("validation_shipped.json", _validation_scan),
@@ -122,6 +145,7 @@ def stale_sources() -> list[str]:
     used["validation_shipped.json"] = {k: v.get("model_sha256") for k, v in _load("validation_shipped.json").items()}
     # only the shipped model's entry: the others record ablations (their model files are not shipped)
     used["validation_v3.json"] = {"default": _load("validation_v3.json")["default"].get("model_sha256")}
+    used["validation_v4.json"] = {"default": _load("validation_v4.json")["default"].get("model_sha256")}
     for source, models in used.items():
         for name, sha in models.items():
             if sha != model_sha256(name):

@@ -26,8 +26,9 @@ def render() -> str:
         "training is deterministic for a seed on one machine, up to floating-point differences between CPUs).",
         "Each holds an organic and a CAD specialist cascade, trained on the training part of validation split v2",
         "(`docs/ablation.md`), so its validation scores are on meshes it never saw. `default` blends them per face",
-        "with a learned gate fitted on the training part of split v3 (docs/ablation.md C); `scan` picks one per mesh",
-        "with its router.",
+        "with a learned gate fitted on the gate's training part of validation v4 (split v3's, the real Kinect cone's",
+        "gate region, calibrated virtual scans and correlated noise; docs/ablation.md D); its specialists are",
+        "issue 16's. `scan` (deprecated) picks one per mesh with its router.",
         "No benchmark mesh, and no mesh of a benchmark object, is in the training data.",
         "",
     ]
