@@ -72,7 +72,10 @@ def cmd_train(args):
                          mechanical=args.mechanical, scans=args.scans, correlated_levels=args.correlated_levels,
                          cone=args.cone, sensor=args.sensor)
     real = part["real"] + part.get("corr_real", [])
-    pairs = _real_for(args.kind, real) + [p for k in CAD_KEYS + ORGANIC_KEYS for p in part.get(k, [])]
+    # issue 16's order first (a "mixed" fit sees its pairs in the order it was made with), then issue 23's
+    keys = ("cad", "organic", "scan_cad", "scan_organic", "corr_cad", "corr_organic", "cone")
+    assert set(keys) == set(CAD_KEYS + ORGANIC_KEYS)
+    pairs = _real_for(args.kind, real) + [p for k in keys for p in part.get(k, [])]
     t = time.perf_counter()
     params = {"descriptor": {"frame_axis": "feature"}, **json.loads(args.params)}
     CascadeDenoiser(random_state=0, **params).fit(pairs).save(args.out)
