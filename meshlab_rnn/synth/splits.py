@@ -130,9 +130,9 @@ def scan_train(kind, *, levels=(0.2, 0.4), mechanical=16, sensor=None):
         return out
     dropped = 0
     rng = np.random.default_rng(33 if kind == "organic" else 34)
-    for i, (V, F) in enumerate(objs):
+    for V, F in objs:
         for lv in (0.5, 0.9):
-            for attempt in range(8):
+            for _ in range(8):  # viewpoints: one that sees too little of the object is drawn again
                 params = random_sensor(rng)
                 try:
                     out.append(virtual_scan(V, F, seed=int(rng.integers(2**31)), level=lv, target_faces=10000, **params))
