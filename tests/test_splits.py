@@ -83,3 +83,23 @@ def test_specialists_gate_and_validation_are_disjoint_by_object_but_for_the_name
 
 def test_the_noise_seed_variants_validate_the_same_objects(objects):
     assert _v3(objects, "val+1") == _v3(objects, "val")
+
+
+def test_the_cone_regions_are_disjoint_with_a_gap_and_the_halves_split_training():
+    """Issue 23's rule on a generated sheet: val at x >= P70, train below P60, train halved by y for specialists and gate."""
+    from conftest import grid
+
+    from meshlab_rnn.synth.splits import cone_regions
+
+    V, F = grid(40)
+    Vn = V + 0.01
+    r = cone_regions(Vn, V, F)
+    c = {k: v[1][v[2]].mean(axis=1) for k, v in r.items()}  # face centroids of each region's clean mesh
+    x_all = V[F].mean(axis=1)[:, 0]
+    lo, hi = np.percentile(x_all, [60, 70])
+    assert (c["val"][:, 0] >= hi).all() and (c["train"][:, 0] < lo).all()
+    assert len(c["specialists"]) + len(c["gate"]) == len(c["train"])
+    assert c["specialists"][:, 1].max() < c["gate"][:, 1].min() + 1e-12
+    for k, (Vn_k, Vc_k, F_k) in r.items():  # compacted, rows paired
+        assert Vn_k.shape == Vc_k.shape and F_k.max() == len(Vc_k) - 1
+        np.testing.assert_allclose(Vn_k - Vc_k, 0.01)
