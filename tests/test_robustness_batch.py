@@ -166,13 +166,15 @@ def test_ctrl_c_report_matches_the_folder(tmp_path):
     """Issue 25 defect C: files whose workers finish after Ctrl-C are reported as done, not cancelled."""
     src, out = tmp_path / "in", tmp_path / "out"
     names = [p.name for p in _scans(src, 8)]
-    proc = _batch_proc([src, out, "--method", "bnf", "--jobs", "2", "-q"], "slow:0.8")
+    # 1.5 s a file: the six files left after the first two take at least 4.5 s on two workers, so a
+    # test process that the machine starves for a moment still interrupts a running batch
+    proc = _batch_proc([src, out, "--method", "bnf", "--jobs", "2", "-q"], "slow:1.5")
     try:
         deadline = time.monotonic() + 120
         while len(_outputs(out)) < 2 and proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.02)
-        assert proc.poll() is None, "the batch ended before the interrupt"
         time.sleep(0.3)  # both workers are inside a file now
+        assert proc.poll() is None and len(_outputs(out)) < len(names), "the batch ended before the interrupt"
         proc.send_signal(signal.SIGINT)  # the batch's process; its workers are busy in a file
         _, err = proc.communicate(timeout=120)
         assert proc.returncode == 130, err
