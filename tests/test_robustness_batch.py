@@ -62,10 +62,17 @@ def _scans(folder: Path, n: int, *, prefix: str = "scan") -> list[Path]:
     return [save_mesh(folder / f"{prefix}_{i:02d}.ply", gaussian_noise(V, F, level=0.3, seed=i), F) for i in range(n)]
 
 
+def _default_sigint() -> None:
+    # A test runner started in the background (`cmd &` in a script) runs with SIGINT ignored, and a child
+    # inherits that: the batch would never see the Ctrl-C these tests send. Give it a terminal's default.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _batch_proc(args, hook: str):
     env = dict(os.environ, MRNN_TEST_HOOK=hook, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     return subprocess.Popen([sys.executable, __file__, "batch", *map(str, args)], env=env, cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=_default_sigint)
 
 
 def _outputs(out: Path) -> list[str]:
@@ -166,9 +173,7 @@ def test_ctrl_c_report_matches_the_folder(tmp_path):
     """Issue 25 defect C: files whose workers finish after Ctrl-C are reported as done, not cancelled."""
     src, out = tmp_path / "in", tmp_path / "out"
     names = [p.name for p in _scans(src, 8)]
-    # 1.5 s a file: the six files left after the first two take at least 4.5 s on two workers, so a
-    # test process that the machine starves for a moment still interrupts a running batch
-    proc = _batch_proc([src, out, "--method", "bnf", "--jobs", "2", "-q"], "slow:1.5")
+    proc = _batch_proc([src, out, "--method", "bnf", "--jobs", "2", "-q"], "slow:0.8")
     try:
         deadline = time.monotonic() + 120
         while len(_outputs(out)) < 2 and proc.poll() is None and time.monotonic() < deadline:
