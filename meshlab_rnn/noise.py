@@ -30,7 +30,7 @@ def _directions(V: np.ndarray, F: np.ndarray, direction: str, rng: np.random.Gen
     raise MeshValidationError(f"direction must be one of {_DIRECTIONS}, got {direction!r}")
 
 
-def _diffusion_steps(V: np.ndarray, F: np.ndarray, A, length: float) -> int:
+def _diffusion_steps(V: np.ndarray, F: np.ndarray, E: np.ndarray, A, length: float) -> int:
     """Rounds of ``x <- (A x + x) / (deg + 1)`` whose kernel has per-axis variance ``length**2 / 2`` edges^2.
 
     One round moves a walker to a neighbour with probability ``deg / (deg + 1)``, so its
@@ -38,8 +38,8 @@ def _diffusion_steps(V: np.ndarray, F: np.ndarray, A, length: float) -> int:
     (a surface walk has two tangent axes). The Gaussian kernel of per-axis variance
     ``s**2`` smooths white noise into a field of correlation ``exp(-d**2 / (4 s**2))``,
     which is ``exp(-d**2 / (2 length**2))`` for ``s**2 = length**2 / 2``.
+    ``E`` (3m, 2) are the faces' half-edges, ``A`` the vertex adjacency.
     """
-    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     h2 = float(np.mean(np.sum((V[E[:, 0]] - V[E[:, 1]]) ** 2, axis=1)))
     deg = np.asarray(A.sum(axis=1)).ravel()
     move = float(np.mean(deg / (deg + 1.0)))
@@ -110,7 +110,7 @@ def _correlated(V: np.ndarray, F: np.ndarray, rng: np.random.Generator, length: 
     A = ((A + A.T) > 0).astype(np.float64).tocsr()
     inv = 1.0 / (np.asarray(A.sum(axis=1)).ravel() + 1.0)
     smooth = x.copy()
-    for _ in range(_diffusion_steps(V, F, A, length)):
+    for _ in range(_diffusion_steps(V, F, E, A, length)):
         smooth = (A @ smooth + smooth) * inv
     field = _rms_one(smooth)
     if white_share > 0:
