@@ -114,6 +114,40 @@ def outputs(model_path, part: str) -> list:
     return items
 
 
+def first_stage_outputs(model_path, part: str) -> list:
+    """Both specialists' first-stage normals on every case of ``part``: ``[{"organic": N1, "cad": N1}]``.
+
+    Cached in build/v3/ by the model file's hash, like :func:`outputs`. The first stage reads only the
+    input mesh, so these are what a gate that decides before the later stages (issue 24) sees.
+    """
+    import hashlib
+
+    from meshlab_rnn.geometry import MeshContext
+    from meshlab_rnn.models import available_models, load_model
+    from meshlab_rnn.models import model_path as shipped
+
+    data = shipped(model_path).read_bytes() if model_path in available_models() else Path(model_path).read_bytes()
+    key = hashlib.sha256(data).hexdigest()[:12]
+    cache = CACHE / f"first_{part}_{key}.npz"
+    cases = load_cases(part)
+    if cache.exists():
+        z = np.load(cache, allow_pickle=False)
+        return [{e: z[f"{i}_{e}"] for e in ("organic", "cad")} for i in range(len(cases))]
+    model = load_model(model_path)
+    items, arrays = [], {}
+    t0 = time.perf_counter()
+    for i, (name, (Vn, Vc, F)) in enumerate(cases):
+        ctx = MeshContext(F, Vn.shape[0])
+        V = ctx.trust(Vn)
+        item = {e: next(model.experts[e]._stages(V, ctx, 1))[2] for e in ("organic", "cad")}
+        items.append(item)
+        for e in ("organic", "cad"):
+            arrays[f"{i}_{e}"] = item[e]
+        print("first stage", part, name, F.shape[0], f"{time.perf_counter() - t0:.0f}s", flush=True)
+    np.savez(cache, **arrays)
+    return items
+
+
 def _face_err(N, G, ok):
     from meshlab_rnn.metrics import normal_angular_errors
 
