@@ -70,7 +70,7 @@ def cmd_train(args):
     groups = {"cad": ("cad",), "organic": ("organic",), "mixed": ("cad", "organic")}[args.kind]
     part = training_part(groups, levels=args.levels, noise=args.noise, organic_shapes=args.organic_shapes,
                          mechanical=args.mechanical, scans=args.scans, correlated_levels=args.correlated_levels,
-                         cone=args.cone, sensor=args.sensor)
+                         cone=args.cone, sensor=args.sensor, report=(data_report := {}))
     real = part["real"] + part.get("corr_real", [])
     # issue 16's order first (a "mixed" fit sees its pairs in the order it was made with), then issue 23's
     keys = ("cad", "organic", "scan_cad", "scan_organic", "corr_cad", "corr_organic", "cone")
@@ -78,7 +78,11 @@ def cmd_train(args):
     pairs = _real_for(args.kind, real) + [p for k in keys for p in part.get(k, [])]
     t = time.perf_counter()
     params = {"descriptor": {"frame_axis": "feature"}, **json.loads(args.params)}
-    CascadeDenoiser(random_state=0, **params).fit(pairs).save(args.out)
+    model = CascadeDenoiser(random_state=0, **params).fit(pairs)
+    # what the generators left out (kernel refusals, unseen viewpoints) and the kernel's versions,
+    # so that the model's data can be told apart from another version's
+    model.training_info_ = {**getattr(model, "training_info_", {}), "data_report": data_report}
+    model.save(args.out)
     print(args.out, args.kind, params, len(pairs), "pairs", round(time.perf_counter() - t, 1), "s", flush=True)
 
 

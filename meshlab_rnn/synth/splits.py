@@ -101,19 +101,28 @@ def all_val(noise="gaussian"):
 GATE_SCAN_OBJECTS = ("cow", "spot", "twelve")
 
 
-def mechanical_train(n=16):
-    """Mechanical parts from the CAD kernel for the CAD specialist (seed 1000; validation uses 2024)."""
+def mechanical_train(n=16, *, report: dict | None = None):
+    """Mechanical parts from the CAD kernel for the CAD specialist (seed 1000; validation uses 2024).
+
+    ``report`` (optional dict) is filled as :func:`meshlab_rnn.synth.cad_parts.mechanical_parts` fills it:
+    what the kernel refused, and its versions.
+    """
     from .cad_parts import mechanical_parts
 
-    return mechanical_parts(n, seed=1000, target_faces=[3000, 6000, 12000]) if n else []
+    return mechanical_parts(n, seed=1000, target_faces=[3000, 6000, 12000], report=report) if n else []
 
 
-def scan_train(kind, *, levels=(0.2, 0.4), mechanical=16, sensor=None):
+def scan_train(kind, *, levels=(0.2, 0.4), mechanical=16, sensor=None, report: dict | None = None):
     """Virtual depth scans for a specialist: of organic training meshes and shapes, or of CAD shapes and parts.
 
     v3's sensor at ``levels``; ``sensor="kinect"`` adds as many scans through sensors drawn around
     the one calibrated on the real cone (:func:`meshlab_rnn.synth.depth_scan.random_sensor`, one per scan,
     seed 33/34) at levels about the cone's (``KINECT_LEVEL`` 0.79): 0.5 and 0.9.
+
+    ``report`` (optional dict) is filled with what was left out: ``scans`` (the report of
+    :func:`meshlab_rnn.synth.depth_scan.virtual_scans`), ``sensor_dropped`` (calibrated-sensor
+    scans left out after 8 viewpoints each), ``objects`` and, for CAD, ``mechanical`` (the
+    kernel's report of the parts scanned).
     """
     from .depth_scan import random_sensor, virtual_scan, virtual_scans
     from ..routing import geometric_label
@@ -124,8 +133,15 @@ def scan_train(kind, *, levels=(0.2, 0.4), mechanical=16, sensor=None):
         objs = [(V, F) for n, V, F in tr if n not in GATE_SCAN_OBJECTS and geometric_label(V, F) == "organic"]
         objs += organic_train()[:4]
     else:
-        objs = cad_split()[0][:8] + mechanical_train(mechanical)[:8]
-    out = virtual_scans(objs, levels=levels, seed=31 if kind == "organic" else 32, target_faces=10000)
+        parts_report: dict = {}
+        objs = cad_split()[0][:8] + mechanical_train(mechanical, report=parts_report)[:8]
+    scans_report: dict = {}
+    out = virtual_scans(objs, levels=levels, seed=31 if kind == "organic" else 32, target_faces=10000,
+                        report=scans_report)
+    if report is not None:
+        report.update(objects=len(objs), scans=scans_report, sensor_dropped=0)
+        if kind != "organic":
+            report["mechanical"] = parts_report
     if sensor is None:
         return out
     dropped = 0
@@ -143,11 +159,13 @@ def scan_train(kind, *, levels=(0.2, 0.4), mechanical=16, sensor=None):
                 dropped += 1
     if dropped:
         logger.warning("scan_train(%s): %d scans dropped after 8 viewpoints each", kind, dropped)
+    if report is not None:
+        report["sensor_dropped"] = dropped
     return out
 
 
 def training_part(groups, *, levels, noise="gaussian", organic_shapes=12, mechanical=0, scans=False,
-                  correlated_levels=(), cone=False, sensor=None) -> dict:
+                  correlated_levels=(), cone=False, sensor=None, report: dict | None = None) -> dict:
     """Noisy/clean pairs of the training part: ``{"real": ..., "cad": ..., "organic": ...}`` for ``groups``.
 
     ``real`` (the training meshes) is always there; each group has its own noise seed. With
@@ -158,8 +176,15 @@ def training_part(groups, *, levels, noise="gaussian", organic_shapes=12, mechan
     own correlation length; ``sensor="kinect"`` makes the scans through randomised calibrated sensors
     (:func:`scan_train`); with ``cone`` the CAD group gets the specialists' region of the real
     Kinect cone (``"cone"``, ``cone_region``).
+
+    ``report`` (optional dict) is filled with what the generators left out, so that a model's
+    training record can say so: ``mechanical`` (the CAD kernel's refusals and versions),
+    ``scan_cad`` and ``scan_organic`` (:func:`scan_train`'s reports), and ``versions`` (the CAD
+    kernel's, :func:`meshlab_rnn.synth.cad_parts.kernel_versions`, when it was used).
     """
     from ..training import synthesize_pairs
+
+    report = {} if report is None else report
 
     kw = dict(levels=tuple(levels), seeds=(0,), noise=noise)
     ckw = dict(levels=tuple(correlated_levels), seeds=(0,), noise="correlated")
@@ -168,14 +193,16 @@ def training_part(groups, *, levels, noise="gaussian", organic_shapes=12, mechan
     if correlated_levels:
         out["corr_real"] = synthesize_pairs([(V, F) for _, V, F in tr], random_state=17, **ckw)
     if "cad" in groups:
-        shapes, parts = cad_split()[0], (mechanical_train(mechanical) if mechanical else [])
+        report["mechanical"] = {}
+        shapes, parts = cad_split()[0], (mechanical_train(mechanical, report=report["mechanical"]) if mechanical else [])
         out["cad"] = synthesize_pairs(shapes, random_state=8, **kw)
         if parts:
             out["cad"] += synthesize_pairs(parts, random_state=10, **kw)
         if correlated_levels:
             out["corr_cad"] = synthesize_pairs(shapes + parts, random_state=18, **ckw)
         if scans:
-            out["scan_cad"] = scan_train("cad", mechanical=mechanical or 16, sensor=sensor)
+            out["scan_cad"] = scan_train("cad", mechanical=mechanical or 16, sensor=sensor,
+                                         report=report.setdefault("scan_cad", {}))
         if cone:
             out["cone"] = [cone_region("specialists")]
     if "organic" in groups:
@@ -184,7 +211,10 @@ def training_part(groups, *, levels, noise="gaussian", organic_shapes=12, mechan
         if correlated_levels and org:
             out["corr_organic"] = synthesize_pairs(org, random_state=19, **ckw)
         if scans:
-            out["scan_organic"] = scan_train("organic", sensor=sensor)
+            out["scan_organic"] = scan_train("organic", sensor=sensor, report=report.setdefault("scan_organic", {}))
+    versions = report.get("mechanical", {}).get("versions") or report.get("scan_cad", {}).get("mechanical", {}).get("versions")
+    if versions:
+        report["versions"] = versions
     return out
 
 
