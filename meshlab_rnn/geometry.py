@@ -459,6 +459,24 @@ class MeshContext:
         return indptr, cols, diag, assembly
 
     @cached_property
+    def vertex_block_corners(self) -> sp.csr_matrix:
+        """Per-corner-pair assembly into the slots of :attr:`vertex_blocks`, shape (b, 9 m).
+
+        Column ``9 k + 3 p + q`` (face ``k``, corners ``p`` and ``q``, ``p == q``
+        included) holds a 1 in the slot of the vertex pair ``(F[k, p], F[k, q])``,
+        so ``vertex_block_corners @ c`` adds per-corner-pair values ``c`` (shape
+        (9 m,)) where :attr:`vertex_blocks`' assembly adds one value per face.
+        The edge-weighted vertex update builds its system with it.
+        """
+        indptr, cols, _, _ = self.vertex_blocks
+        n = np.int64(self.n_vertices)
+        p, q = np.divmod(np.arange(9), 3)
+        key = (self.F[:, p] * n + self.F[:, q]).ravel()
+        rows = np.repeat(np.arange(self.n_vertices, dtype=np.int64), np.diff(indptr))
+        slot = np.searchsorted(rows * n + cols, key)  # the slots' keys are sorted (vertex-major CSR)
+        return sp.csr_matrix((np.ones(key.size), (slot, np.arange(key.size))), shape=(cols.size, key.size))
+
+    @cached_property
     def edges(self) -> np.ndarray:
         """Unique undirected edges, shape (e, 2), each row sorted."""
         return _unique_edges(self.F)

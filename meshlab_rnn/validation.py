@@ -300,6 +300,14 @@ def check_nonnegative(value, name: str) -> float:
     return value
 
 
+def check_unit_interval(value, name: str) -> float:
+    """Return ``value`` as float, raising :class:`MeshValidationError` unless it is finite and in [0, 1]."""
+    value = _check_real(value, name)
+    if not 0.0 <= value <= 1.0:
+        raise MeshValidationError(f"{name} must be in [0, 1], got {value!r}")
+    return value
+
+
 def check_int(value, name: str, *, minimum: int = 0) -> int:
     """Return ``value`` as int, raising :class:`MeshValidationError` unless it is an integer >= ``minimum``."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):

@@ -34,9 +34,9 @@ from scipy.sparse.linalg import LinearOperator, cg
 
 from ._blas import single_thread_blas
 from .geometry import MeshContext
-from .validation import check_face_vectors, check_int, check_positive
+from .validation import MeshValidationError, check_face_vectors, check_int, check_positive, check_unit_interval
 
-__all__ = ["update_vertices", "solve_vertices", "solve_reports", "VERTEX_UPDATES"]
+__all__ = ["update_vertices", "solve_vertices", "solve_reports", "edge_weights", "misfit_ratio", "sliver_share", "VERTEX_UPDATES"]
 
 log = logging.getLogger(__name__)
 
@@ -143,6 +143,101 @@ def _assemble(ctx: MeshContext, Nt: np.ndarray, face_weight: np.ndarray, fid: np
     return H, data[diag]
 
 
+def edge_weights(V, ctx: MeshContext, power: float) -> np.ndarray:
+    """Per-corner-pair edge weights ``(|e| / l)^(-2 power)`` of the scale-free vertex update, shape (m, 3).
+
+    Column ``p`` is the weight of face ``k``'s edge from corner ``p`` to corner
+    ``p + 1`` (mod 3), ``|e|`` its length in ``V`` and ``l`` the median edge
+    length (which only sets the units). A zero-length edge gets the weight of the
+    shortest positive one (a degenerate face has no direction to match).
+
+    Parameters
+    ----------
+    V : numpy.ndarray, shape (n, 3)
+        The positions whose edge lengths count (the anchor mesh).
+    ctx : MeshContext
+    power : float or numpy.ndarray, shape (m,)
+        0 weighs every edge 1 (today's energy); 1 makes every edge term scale-free;
+        an array gives each face its own exponent.
+
+    Returns
+    -------
+    numpy.ndarray, shape (m, 3), float64
+    """
+    F = ctx.F
+    L2 = np.einsum("mej,mej->me", V[F[:, [1, 2, 0]]] - V[F], V[F[:, [1, 2, 0]]] - V[F])  # (m, 3)
+    pos = L2[L2 > 0]
+    if pos.size == 0:
+        return np.ones_like(L2)
+    L2 = np.maximum(L2, pos.min()) / np.median(pos)
+    power = np.asarray(power, dtype=np.float64)
+    return L2 ** (-(power[:, None] if power.ndim else power))
+
+
+def _assemble_edges(ctx: MeshContext, Nt: np.ndarray, face_weight: np.ndarray, fid: np.ndarray, ew: np.ndarray):
+    """:func:`_assemble` with one weight per edge term: ``sum_k w_k sum_e ew_ke (n_k . (v_i - v_j))^2 + ...``.
+
+    ``ew`` (m, 3) weighs face ``k``'s edge from corner ``p`` to ``p + 1``. Corner
+    ``p``'s diagonal block gets the weights of its two edges, the pair ``(p, q)``
+    minus the weight of their edge; with ``ew`` all 1 it is :func:`_assemble`'s system.
+    """
+    indptr, indices, diag, _ = ctx.vertex_blocks
+    m = ctx.n_faces
+    c = np.empty((m, 3, 3))
+    d = np.arange(3)
+    c[:, d, d] = ew + ew[:, [2, 0, 1]]  # corner p: edges p->p+1 and p-1->p
+    c[:, d, (d + 1) % 3] = -ew  # pair (p, p+1): edge p
+    c[:, (d + 1) % 3, d] = -ew
+    W = (Nt * np.sqrt(face_weight)[:, None]).astype(np.float64)
+    a, b = np.triu_indices(3)
+    outer = W[:, a] * W[:, b]  # (m, 6)
+    six = np.asarray(ctx.vertex_block_corners @ (c.reshape(m, 9, 1) * outer[:, None, :]).reshape(9 * m, 6))
+    data = np.empty((indices.size, 3, 3))
+    data[:, a, b] = six
+    data[:, b, a] = six
+    data[diag[:, None], d, d] += fid[:, None]
+    H = sp.bsr_matrix((data, indices, indptr), shape=(3 * ctx.n_vertices,) * 2)
+    return H, data[diag]
+
+
+#: A face whose quality ``4 sqrt(3) area / sum of squared edge lengths`` (1 equilateral, 0 degenerate) is below this is a sliver.
+SLIVER_QUALITY = 0.2
+
+
+def sliver_share(V, ctx: MeshContext) -> float:
+    """Fraction of the faces that are slivers (quality below :data:`SLIVER_QUALITY`).
+
+    Parameters
+    ----------
+    V : numpy.ndarray, shape (n, 3)
+    ctx : MeshContext
+
+    Returns
+    -------
+    float
+        In [0, 1]; 0 without faces.
+    """
+    if ctx.n_faces == 0:
+        return 0.0
+    P = np.asarray(V, dtype=np.float64)[ctx.F]  # (m, 3 corners, 3)
+    E = P[:, [1, 2, 0]] - P
+    area2 = np.linalg.norm(np.cross(E[:, 0], -E[:, 2]), axis=1)  # twice the area
+    quality = 2.0 * np.sqrt(3.0) * area2 / np.maximum(np.einsum("mej,mej->m", E, E), 1e-300)
+    return float(np.mean(quality < SLIVER_QUALITY))
+
+
+def _check_edge_weight(edge_weight, n_faces: int):
+    """``edge_weight`` as a float or a float array of shape (m,), each in [0, 1]."""
+    if np.ndim(edge_weight) == 0:
+        return check_unit_interval(edge_weight, "edge_weight")
+    w = np.asarray(edge_weight, dtype=np.float64)
+    if w.shape != (n_faces,):
+        raise MeshValidationError(f"edge_weight must be a number or have shape ({n_faces},), got shape {w.shape}")
+    if not (np.isfinite(w).all() and (w >= 0).all() and (w <= 1).all()):
+        raise MeshValidationError("edge_weight values must be finite and in [0, 1]")
+    return w
+
+
 def solve_vertices(
     V,
     F,
@@ -150,6 +245,9 @@ def solve_vertices(
     *,
     fidelity: float = 0.05,
     robust: int = 0,
+    edge_weight=0.0,
+    self_check: float | None = None,
+    original=None,
     tol: float = 1e-7,
     max_iterations: int = 500,
     start=None,
@@ -178,6 +276,28 @@ def solve_vertices(
         Rounds of reweighting: each face's weight becomes
         ``1 / (1 + (e_k / e_med)^2)`` with ``e_k`` its residual edge misfit
         after the previous solve and ``e_med`` the median; 0 solves once.
+    edge_weight : float or array_like, shape (m,)
+        In [0, 1], one value for all faces or one per face: each edge term is
+        weighted by ``(|e| / l)^(-2 edge_weight)``, ``|e|`` the edge's length in
+        ``V`` and ``l`` the median (:func:`edge_weights`), and each vertex's
+        fidelity weight is ``fidelity`` times half the sum of its edge terms'
+        weights over its faces instead of ``|F_i|`` (the two are equal when every
+        weight is 1). 0 (default) is the energy above, to the bit; 1 makes every
+        edge term scale-free, so that slivers' long edges, where predicted normals
+        are least reliable, no longer outweigh everything else.
+    self_check : float, optional
+        The self-check, which needs no ground truth: the result's *misfit ratio*
+        (:func:`misfit_ratio`: the mean angle between its face normals and the
+        targets, over the same for ``original``). A ratio near 1 means the
+        targets cannot be met by any surface near the input (inconsistent
+        normals, typically on slivers), and on validation such results were worse
+        than the noisy input. Above ``self_check``, ``original`` is returned, with
+        a warning in the log and ``fallback="input"`` in the report. (A gentler
+        solve, a larger fidelity, is no way out: it keeps more of the input's
+        misfit, so its ratio is higher still.) None (default) checks nothing.
+    original : array_like, shape (n, 3), optional
+        What the self-check compares with and falls back to: the mesh the
+        caller's user gave (``V`` may already be a smoothed anchor); default ``V``.
     tol : float
         Relative residual at which conjugate gradients stop.
     max_iterations : int
@@ -201,10 +321,13 @@ def solve_vertices(
         fallback is logged as a warning and reported as ``fallback="input"``.
     info : dict
         Only with ``return_info``: ``method`` ("solve"), ``converged`` (every
-        solve reached ``tol``), ``iterations`` (CG iterations, all rounds),
-        ``max_iterations``, ``relative_residual`` (of the last solve), ``tol``
-        and ``fallback`` (None, or "input" when the input was returned). The same
-        record goes to an enclosing :func:`solve_reports` block.
+        solve reached ``tol``), ``iterations`` (CG iterations, all rounds and
+        solves), ``max_iterations``, ``relative_residual`` (of the last solve),
+        ``tol``, ``fallback`` (None, or "input" when ``original`` (for a
+        non-finite result ``V``) was returned), ``fallback_reason`` (None,
+        "self-check" or "non-finite"), ``self_check`` (the result's misfit ratio,
+        None when not checked) and ``self_check_threshold``. The same record goes to an enclosing
+        :func:`solve_reports` block.
 
     Raises
     ------
@@ -215,30 +338,28 @@ def solve_vertices(
     X0 = np.array(ctx.check_vertices(V), dtype=np.float64, copy=True)
     Nt = check_face_vectors(normals, ctx.n_faces, name="normals")
     fidelity = check_positive(fidelity, "fidelity")
+    edge_weight = _check_edge_weight(edge_weight, ctx.n_faces)
     robust = check_int(robust, "robust")
     tol = check_positive(tol, "tol")
     max_iterations = check_int(max_iterations, "max_iterations", minimum=1)
+    if self_check is not None:
+        self_check = check_positive(self_check, "self_check")
+    Xorig = X0 if original is None else np.array(ctx.check_vertices(original, name="original"), dtype=np.float64)
     n = ctx.n_vertices
     info = {"method": "solve", "converged": True, "iterations": 0, "max_iterations": max_iterations,
-            "relative_residual": 0.0, "tol": tol, "fallback": None}
+            "relative_residual": 0.0, "tol": tol, "fallback": None, "fallback_reason": None,
+            "self_check": None, "self_check_threshold": self_check}
     if ctx.n_faces == 0 or n == 0:
         _report(info)
         return (X0, info) if return_info else X0
-    # Solve in coordinates relative to the centroid and the mesh size, so that
-    # the CG tolerance means the same at any scale and position.
-    centre = X0.mean(axis=0)
-    size = float(np.abs(X0 - centre).max()) or 1.0
-    Y0 = (X0 - centre) / size  # (n, 3), flattened vertex-major like the system's 3x3 blocks
-    Ystart = Y0 if start is None else (ctx.check_vertices(start, name="start") - centre) / size
-    count = ctx.vertex_face_count.astype(np.float64)
-    fid = fidelity * np.maximum(count, 1.0)
-    rhs = (fid[:, None] * Y0).ravel()
-    weight = np.ones(ctx.n_faces)
-    Y = np.array(Ystart, dtype=np.float64).ravel()
-    with single_thread_blas():  # CG's inner products: the same bits for any BLAS thread count
-        Y = _solve_rounds(ctx, Nt, weight, fid, rhs, Y, robust, tol, max_iterations, info)
-    X = Y.reshape(n, 3) * size + centre
-    X[count == 0] = X0[count == 0]
+    X = _solve_once(fidelity, ctx, X0, Nt, edge_weight, robust, tol, max_iterations, start, info)
+    if self_check is not None and np.isfinite(X).all():
+        info["self_check"] = ratio = misfit_ratio(X, Xorig, Nt, ctx)
+        if ratio > self_check:
+            log.warning("vertex solve: the result keeps %.0f%% of the input's misfit to the target normals "
+                        "(self-check above %.0f%%): the predicted normals fit no nearby surface; "
+                        "returning the input positions unchanged", 100 * ratio, 100 * self_check)
+            X, info["fallback"], info["fallback_reason"] = Xorig.copy(), "input", "self-check"
     if not info["converged"]:
         log.warning(
             "vertex solve did not converge in %d conjugate-gradient iterations (relative residual %.2g, tol %.2g); "
@@ -246,16 +367,79 @@ def solve_vertices(
         )
     if not np.isfinite(X).all():  # should not happen for an SPD system; never hand out NaN, and say so
         log.warning("vertex solve gave non-finite positions; returning the input positions unchanged")
-        X, info["fallback"], info["converged"] = X0, "input", False
+        X, info["fallback"], info["fallback_reason"], info["converged"] = X0, "input", "non-finite", False
     _report(info)
     return (X, info) if return_info else X
 
 
-def _solve_rounds(ctx, Nt, weight, fid, rhs, Y, robust, tol, max_iterations, info):
+def misfit_ratio(X, X_ref, normals, ctx: MeshContext) -> float:
+    """The self-check of :func:`solve_vertices`: how much of the reference's misfit to the targets is left.
+
+    ``sum_k a_k(X) / sum_k a_k(X_ref)``, ``a_k(P)`` the angle between face ``k``'s
+    normal in ``P`` and its target, over the faces with a target and a normal in
+    both (every face counts the same, as the mean angular error does). Near 0
+    the result meets its targets; near 1 or above it is no closer to them than
+    the input, which happens when the targets belong to no surface near the input.
+
+    Parameters
+    ----------
+    X, X_ref : numpy.ndarray, shape (n, 3)
+        The result and the reference (the input) positions.
+    normals : numpy.ndarray, shape (m, 3)
+        Target unit face normals (zero rows are left out).
+    ctx : MeshContext
+
+    Returns
+    -------
+    float
+        0 when no face counts or the reference already meets the targets.
+    """
+    from .geometry import _unit_face_normals
+
+    Nx, okx = _unit_face_normals(X, ctx.F)
+    Nr, okr = _unit_face_normals(X_ref, ctx.F)
+    ok = okx & okr & (np.einsum("ij,ij->i", normals, normals) > 0)
+    if not ok.any():
+        return 0.0
+    ax = np.arccos(np.clip(np.einsum("ij,ij->i", Nx[ok], normals[ok]), -1.0, 1.0)).sum()
+    ar = np.arccos(np.clip(np.einsum("ij,ij->i", Nr[ok], normals[ok]), -1.0, 1.0)).sum()
+    return float(ax / ar) if ar > 0 else 0.0
+
+
+def _solve_once(fidelity, ctx, X0, Nt, edge_weight, robust, tol, max_iterations, start, info):
+    """One minimisation of :func:`solve_vertices`' energy (its robust rounds included); adds to ``info``."""
+    n = ctx.n_vertices
+    # Solve in coordinates relative to the centroid and the mesh size, so that
+    # the CG tolerance means the same at any scale and position.
+    centre = X0.mean(axis=0)
+    size = float(np.abs(X0 - centre).max()) or 1.0
+    Y0 = (X0 - centre) / size  # (n, 3), flattened vertex-major like the system's 3x3 blocks
+    Ystart = Y0 if start is None else (ctx.check_vertices(start, name="start") - centre) / size
+    count = ctx.vertex_face_count.astype(np.float64)
+    if np.any(edge_weight > 0):
+        ew = edge_weights(Y0, ctx, edge_weight)  # (m, 3): edge p -> p+1 of each face
+        # each corner's stiffness: the weights of its face's two edges at it, halved (|F_i| when all are 1)
+        corner = 0.5 * (ew + ew[:, [2, 0, 1]])
+        stiff = np.bincount(ctx.F.ravel(), weights=corner.ravel(), minlength=n)
+        fid = fidelity * np.where(count > 0, stiff, 1.0)
+    else:
+        ew = None
+        fid = fidelity * np.maximum(count, 1.0)
+    rhs = (fid[:, None] * Y0).ravel()
+    weight = np.ones(ctx.n_faces)
+    Y = np.array(Ystart, dtype=np.float64).ravel()
+    with single_thread_blas():  # CG's inner products: the same bits for any BLAS thread count
+        Y = _solve_rounds(ctx, Nt, weight, fid, rhs, Y, robust, tol, max_iterations, info, ew)
+    X = Y.reshape(n, 3) * size + centre
+    X[count == 0] = X0[count == 0]
+    return X
+
+
+def _solve_rounds(ctx, Nt, weight, fid, rhs, Y, robust, tol, max_iterations, info, ew=None):
     """The (robust + 1) preconditioned CG solves of :func:`solve_vertices`; fills ``info``."""
     n = ctx.n_vertices
     for _ in range(robust + 1):
-        H, blocks = _assemble(ctx, Nt, weight, fid)
+        H, blocks = _assemble(ctx, Nt, weight, fid) if ew is None else _assemble_edges(ctx, Nt, weight, fid, ew)
         # Block-Jacobi preconditioner: each vertex's 3x3 block couples its coordinates
         # (the normals mix them), so inverting the block converges several times faster than the diagonal.
         inv = np.linalg.inv(blocks)

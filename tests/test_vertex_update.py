@@ -212,3 +212,142 @@ def test_solve_says_when_it_falls_back_to_the_input(monkeypatch, caplog):
     np.testing.assert_array_equal(X, V + 0.01)
     assert info["fallback"] == "input" and info["converged"] is False
     assert "returning the input positions unchanged" in caplog.text
+
+
+# --- issue 25: the scale-free (edge-weighted) solve and its self-check -----------------------
+
+from meshlab_rnn.vertex_update import edge_weights, misfit_ratio, sliver_share  # noqa: E402
+
+
+def _sliver_plane(widths=(1.0, 0.02) * 6, rows=8):
+    """A flat plane z = 0 whose columns alternate 1 and 0.02 wide (a CAD-export strip pattern).
+
+    Returns ``V, F, sliver``: the narrow columns' triangles are slivers (quality 0.035), half the faces.
+    """
+    xs = np.concatenate([[0.0], np.cumsum(widths)])
+    x, y = np.meshgrid(xs, np.arange(rows, dtype=float))
+    V = np.c_[x.ravel(), y.ravel(), np.zeros(x.size)]
+    nx = xs.size
+    F = []
+    for j in range(rows - 1):
+        for i in range(nx - 1):
+            a = j * nx + i
+            F += [[a, a + 1, a + nx + 1], [a, a + nx + 1, a + nx]]
+    F = np.array(F)
+    sliver = np.tile(np.repeat(np.array(widths) < 0.1, 2), rows - 1)
+    return V, F, sliver
+
+
+def _wrong_on_slivers(F, sliver, seed=1, tilt=60.0):
+    """Target normals: +z (the truth) on the good faces, tilted ``tilt`` deg in random directions on the slivers."""
+    rng = np.random.default_rng(seed)
+    N = np.tile([0.0, 0.0, 1.0], (len(F), 1))
+    t, az = np.radians(tilt), rng.uniform(0, 2 * np.pi, sliver.sum())
+    N[sliver] = np.c_[np.sin(t) * np.cos(az), np.sin(t) * np.sin(az), np.full(sliver.sum(), np.cos(t))]
+    return N
+
+
+def test_sliver_share_and_edge_weights_known_values():
+    V, F, sliver = _sliver_plane()
+    ctx = MeshContext(F, len(V))
+    assert sliver_share(V, ctx) == pytest.approx(sliver.mean()) == pytest.approx(0.5)
+    w1 = edge_weights(V, ctx, 1.0)
+    L2 = np.einsum("mej,mej->me", V[F[:, [1, 2, 0]]] - V[F], V[F[:, [1, 2, 0]]] - V[F])
+    np.testing.assert_allclose(w1 * L2, np.median(L2))  # (|e| / l)^-2: every edge term scale-free
+    np.testing.assert_array_equal(edge_weights(V, ctx, 0.0), 1.0)
+    half = edge_weights(V, ctx, np.where(sliver, 1.0, 0.0))  # a per-face exponent
+    np.testing.assert_allclose(half[sliver], w1[sliver])
+    np.testing.assert_array_equal(half[~sliver], 1.0)
+
+
+def test_edge_weight_zero_is_todays_solve_to_the_bit():
+    from meshlab_rnn.noise import gaussian_noise
+    from meshlab_rnn.vertex_update import _assemble, _assemble_edges
+
+    V, F = box(6)
+    Vn = gaussian_noise(V, F, level=0.3, seed=2)
+    N = face_normals(V, F)
+    today = solve_vertices(Vn, F, N, fidelity=0.01)
+    np.testing.assert_array_equal(solve_vertices(Vn, F, N, fidelity=0.01, edge_weight=0.0), today)
+    np.testing.assert_array_equal(solve_vertices(Vn, F, N, fidelity=0.01, edge_weight=np.zeros(len(F))), today)
+    # the edge-weighted system with every weight 1 is today's system
+    ctx = MeshContext(F, len(V))
+    fid = np.full(len(V), 0.3)
+    H0, b0 = _assemble(ctx, N, np.ones(len(F)), fid)
+    H1, b1 = _assemble_edges(ctx, N, np.ones(len(F)), fid, np.ones((len(F), 3)))
+    assert abs(H0 - H1).max() < 1e-15
+    np.testing.assert_allclose(b0, b1, atol=1e-15)
+
+
+def test_scale_free_solve_harms_less_when_sliver_normals_are_wrong():
+    """Known answer: the plane is flat; the targets are right on the good faces, 60 deg off on the slivers
+    (as the review measured the predicted ones). The squared-length energy lets the slivers' long edges
+    pull the plane; the scale-free one moves it far less."""
+    V, F, sliver = _sliver_plane()
+    N = _wrong_on_slivers(F, sliver)
+    up = np.tile([0.0, 0.0, 1.0], (len(F), 1))
+
+    def mae(X):
+        return normal_angular_errors(face_normals(X, F), up).mean()
+
+    plain, scale_free = (solve_vertices(V, F, N, fidelity=0.01, edge_weight=w) for w in (0.0, 1.0))
+    assert mae(scale_free) < 0.8 * mae(plain)  # measured 41.5 vs 59.8 deg
+    assert mae(scale_free) > 1.0  # the wrong targets still move it: the self-check's case
+
+
+def test_scale_free_solve_is_equivariant_and_keeps_a_clean_mesh():
+    V, F, _ = _sliver_plane()
+    rng = np.random.default_rng(0)
+    Vn = V.copy()
+    Vn[:, 2] += 0.01 * rng.standard_normal(len(V))
+    N = np.tile([0.0, 0.0, 1.0], (len(F), 1))
+    out = solve_vertices(Vn, F, N, fidelity=0.01, edge_weight=1.0)
+    assert np.abs(out[:, 2]).max() < np.abs(Vn[:, 2]).max()
+    R = rotation()
+    out2 = solve_vertices((Vn @ R.T) * 1e3 + 5.0, F, N @ R.T, fidelity=0.01, edge_weight=1.0)
+    np.testing.assert_allclose(out2, (out @ R.T) * 1e3 + 5.0, atol=1e-6 * 1e3)
+    Vs, Fs = icosphere(2)
+    np.testing.assert_allclose(solve_vertices(Vs, Fs, face_normals(Vs, Fs), edge_weight=1.0), Vs, atol=1e-9)
+
+
+def test_self_check_returns_the_input_when_the_targets_fit_no_surface(caplog):
+    from meshlab_rnn.vertex_update import solve_reports
+
+    V, F, sliver = _sliver_plane()
+    N = _wrong_on_slivers(F, sliver)
+    Vn = V + np.r_[[0.0, 0.0, 1e-3]]  # the input the user gave; the solve is anchored to a copy
+    with caplog.at_level("WARNING", logger="meshlab_rnn.vertex_update"), solve_reports() as seen:
+        X, info = solve_vertices(Vn + 0.0, F, N, fidelity=0.01, edge_weight=1.0, self_check=0.5,
+                                 original=Vn, return_info=True)
+    np.testing.assert_array_equal(X, Vn)
+    assert info["fallback"] == "input" and info["fallback_reason"] == "self-check"
+    assert info["self_check"] > 1.0 and info["self_check_threshold"] == 0.5
+    assert seen == [info] and "returning the input positions unchanged" in caplog.text
+    # the ratio is the function's: result's misfit over the input's
+    plain = solve_vertices(Vn, F, N, fidelity=0.01, edge_weight=1.0)
+    assert info["self_check"] == pytest.approx(misfit_ratio(plain, Vn, N, MeshContext(F, len(V))))
+
+
+def test_self_check_passes_consistent_targets_and_changes_nothing():
+    from meshlab_rnn.noise import gaussian_noise
+
+    V, F = box(6)
+    Vn = gaussian_noise(V, F, level=0.3, seed=4)
+    N = face_normals(V, F)  # the truth: consistent
+    X, info = solve_vertices(Vn, F, N, fidelity=0.01, self_check=0.5, return_info=True)
+    assert info["fallback"] is None and info["fallback_reason"] is None and info["self_check"] < 0.2
+    np.testing.assert_array_equal(X, solve_vertices(Vn, F, N, fidelity=0.01))  # the check changes nothing
+    # a larger fidelity keeps more of the input's misfit: a gentler solve is no way out of the check
+    ctx = MeshContext(F, len(V))
+    assert misfit_ratio(solve_vertices(Vn, F, N, fidelity=0.1), Vn, N, ctx) > info["self_check"]
+    # just below the measured ratio, it falls back
+    X2, info2 = solve_vertices(Vn, F, N, fidelity=0.01, self_check=0.99 * info["self_check"], return_info=True)
+    assert info2["fallback"] == "input"
+    np.testing.assert_array_equal(X2, Vn)
+    assert misfit_ratio(Vn, Vn, N, ctx) == pytest.approx(1.0) and misfit_ratio(V, V, N, ctx) == 0.0
+    with pytest.raises(MeshValidationError, match="self_check"):
+        solve_vertices(Vn, F, N, self_check=0.0)
+    with pytest.raises(MeshValidationError, match="edge_weight"):
+        solve_vertices(Vn, F, N, edge_weight=1.5)
+    with pytest.raises(MeshValidationError, match="edge_weight"):
+        solve_vertices(Vn, F, N, edge_weight=np.ones(3))
