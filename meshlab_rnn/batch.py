@@ -75,6 +75,10 @@ class FileResult:
     reference: str | None = None
     route: dict | None = None  # a model of specialists: mode, expert and share per specialist
     solve_converged: bool | None = None  # None: no vertex solve ran (Eq 13 or a classical method)
+    # the vertex solve's fallback: None or "input" (the output keeps the input's positions:
+    # the model's self-check predicted harm, or the solve gave non-finite positions)
+    solve_fallback: str | None = None
+    solve_self_check: float | None = None  # the self-check's misfit ratio, when the model checks
     warning: str | None = None
 
 
@@ -113,6 +117,7 @@ class BatchReport:
         if maes:
             out["mean_mae"] = float(np.mean(maes))
         out["not_converged"] = sum(1 for r in self.files if r.solve_converged is False)
+        out["fallbacks"] = sum(1 for r in self.files if r.solve_fallback)
         return out
 
     def to_dict(self) -> dict:
@@ -468,7 +473,8 @@ def run_batch(
 
     def finish(rec: FileResult, res: dict) -> None:
         planned = rec.warning  # the planning's warning (no reference mesh) stays beside the job's
-        for k in ("status", "error", "vertices", "faces", "seconds", "mae", "mae_input", "route", "solve_converged", "warning"):
+        for k in ("status", "error", "vertices", "faces", "seconds", "mae", "mae_input", "route", "solve_converged", "solve_fallback",
+                  "solve_self_check", "warning"):
             if k in res:
                 setattr(rec, k, res[k])
         if planned and rec.warning != planned:

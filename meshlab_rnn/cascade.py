@@ -33,8 +33,8 @@ from .models.files import FORMAT, FORMAT_VERSION, ModelError, check_version, jso
 from .normal_filters import FilterBank
 from ._blas import single_thread_blas
 from .regression import NETWORK_PARAMS, WEIGHT_NAMES, RNNRegressor
-from .validation import MeshValidationError, check_int, check_mesh, check_positive, check_vertices
-from .vertex_update import VERTEX_UPDATES, solve_vertices, update_vertices
+from .validation import MeshValidationError, check_int, check_mesh, check_positive, check_unit_interval, check_vertices
+from .vertex_update import VERTEX_UPDATES, sliver_share, solve_vertices, update_vertices
 
 __all__ = ["CascadeDenoiser", "ModelError", "FORMAT_VERSION", "PRESETS"]
 
@@ -169,6 +169,20 @@ class CascadeDenoiser(Estimator):
         Fidelity weight of ``vertex_update="solve"``.
     robust : int
         Reweighting rounds of ``vertex_update="solve"``.
+    edge_weight : float
+        In [0, 1], the final solve's edge weighting (``solve_vertices(edge_weight=...)``):
+        0 (default, and every model file written before it) weighs edge terms by their
+        squared length; 1 makes each edge term scale-free, with each vertex's fidelity
+        relative to its edge weights, which keeps slivers' long edges from dominating.
+    edge_weight_above : float
+        In [0, 1]: ``edge_weight`` applies only to a mesh whose input has at least
+        this share of sliver faces (:func:`~meshlab_rnn.vertex_update.sliver_share`);
+        other meshes get the unweighted solve, to the bit. 0 applies it to every mesh.
+    self_check : float or None
+        The final solve's self-check threshold (``solve_vertices(self_check=...)``):
+        a result that keeps more than this fraction of the input's misfit to the
+        predicted normals is replaced by the input, and the
+        solve's report says so. None (default, and every older model file) checks nothing.
     active_stages : int or None
         Stages used at inference (the first ``active_stages`` of the fitted
         ones); None uses all. :meth:`select_stages` sets it on validation
@@ -225,6 +239,9 @@ class CascadeDenoiser(Estimator):
         vertex_update: str = "eq13",
         fidelity: float = 0.01,
         robust: int = 0,
+        edge_weight: float = 0.0,
+        edge_weight_above: float = 0.0,
+        self_check: float | None = None,
         active_stages: int | None = None,
         light_below: float | None = None,
         light_stages: int = 1,
@@ -253,6 +270,9 @@ class CascadeDenoiser(Estimator):
         self.vertex_update = vertex_update
         self.fidelity = fidelity
         self.robust = robust
+        self.edge_weight = edge_weight
+        self.edge_weight_above = edge_weight_above
+        self.self_check = self_check
         self.active_stages = active_stages
         self.light_below = light_below
         self.light_stages = light_stages
@@ -279,6 +299,10 @@ class CascadeDenoiser(Estimator):
             raise MeshValidationError(f"vertex_update must be one of {VERTEX_UPDATES}, got {self.vertex_update!r}")
         check_positive(self.fidelity, "fidelity")
         check_int(self.robust, "robust")
+        check_unit_interval(self.edge_weight, "edge_weight")
+        check_unit_interval(self.edge_weight_above, "edge_weight_above")
+        if self.self_check is not None:
+            check_positive(self.self_check, "self_check")
         if self.active_stages is not None:
             check_int(self.active_stages, "active_stages", minimum=1)
         if self.light_below is not None:
@@ -448,9 +472,12 @@ class CascadeDenoiser(Estimator):
         n = len(self.stages_)
         return n if self.active_stages is None else min(int(self.active_stages), n)
 
-    def _final_update(self, V, Np, ctx, its: int, *, fidelity: float | None = None, cap: int | None = None) -> np.ndarray:
+    def _final_update(self, V, Np, ctx, its: int, *, fidelity: float | None = None, cap: int | None = None,
+                      original=None) -> np.ndarray:
         # ``cap``: the caller's vertex_iterations (None: the model's own). Under the solve it caps
         # the conjugate-gradient iterations; 0 skips the final update in both methods.
+        # ``original``: the mesh the user gave (``V`` is the last stage's anchor), which the
+        # sliver share is read from and the self-check compares with and falls back to.
         if self.vertex_update == "solve" or fidelity is not None:
             if cap == 0:
                 return V
@@ -458,6 +485,12 @@ class CascadeDenoiser(Estimator):
             # as fast from V as from Eq 13 steps, so it needs no warm start.
             fid = self.fidelity if fidelity is None else fidelity
             kw = {} if cap is None else {"max_iterations": cap}
+            # keywords only when set: today's call, to the bit, otherwise
+            ref = V if original is None else original
+            if self.edge_weight and (not self.edge_weight_above or sliver_share(ref, ctx) >= self.edge_weight_above):
+                kw["edge_weight"] = self.edge_weight
+            if self.self_check is not None:
+                kw.update(self_check=self.self_check, original=ref)
             return solve_vertices(V, ctx.F, Np, fidelity=fid, robust=self.robust, context=ctx, **kw)
         its = its if cap is None else cap
         return update_vertices(V, ctx.F, Np, iterations=its, context=ctx) if its else V
@@ -507,7 +540,7 @@ class CascadeDenoiser(Estimator):
         FilterBank.release(ctx)  # the filters are done: free their weights before the solve
         if not update_last:
             return V_s, Np
-        return self._final_update(V_s, Np, ctx, its, fidelity=fidelity, cap=vertex_iterations), Np
+        return self._final_update(V_s, Np, ctx, its, fidelity=fidelity, cap=vertex_iterations, original=V), Np
 
     def _last_stage(self, V, ctx):
         """The active stages on a trusted mesh: ``(V_s, Np, fidelity)``.

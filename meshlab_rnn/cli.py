@@ -364,6 +364,8 @@ def cmd_batch(args) -> int:
             line += f"; mean MAE {s['mean_mae']:.3f} deg"
         if s.get("not_converged"):
             line += f"; {s['not_converged']} vertex solve(s) did not converge (see the report)"
+        if s.get("fallbacks"):
+            line += f"; {s['fallbacks']} vertex solve(s) fell back to the input (see the report)"
         _out(line)
         _out(f"report: {report_path}")
         if kept is not None:

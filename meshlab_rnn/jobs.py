@@ -146,7 +146,8 @@ def process_file(
     -------
     dict
         ``vertices``, ``faces``, ``seconds``, with a reference ``mae``, ``mae_input``,
-        after a vertex solve ``solve_converged``, and ``warning``: the warnings of the load (a
+        after a vertex solve ``solve_converged``, ``solve_fallback`` (None or "input") and,
+        when the model self-checks, ``solve_self_check`` (the misfit ratio), and ``warning``: the warnings of the load (a
         truncated file, dropped faces or properties, unwelded seams) and of a solve that did not
         converge or fell back, joined by ``"; "``,
         and with a model of specialists ``route`` (mode, expert, share per specialist).
@@ -190,7 +191,13 @@ def process_file(
         solve = res["vertex_solve"]
         if solve is not None:
             out["solve_converged"] = bool(solve["converged"])
-            if solve["fallback"]:
+            out["solve_fallback"] = solve["fallback"]
+            if solve.get("self_check") is not None:
+                out["solve_self_check"] = round(float(solve["self_check"]), 4)
+            if solve["fallback"] and solve.get("fallback_reason") == "self-check":
+                out["warning"] = (f"the vertex solve's self-check predicted harm (misfit ratio {solve['self_check']:.2f} "
+                                  f"> {solve['self_check_threshold']:.2f}): the output keeps the input's positions")
+            elif solve["fallback"]:
                 out["warning"] = "the vertex solve gave non-finite positions: the output keeps the input's positions"
             elif not solve["converged"]:
                 out["warning"] = (f"the vertex solve did not converge in {solve['max_iterations']} iterations "

@@ -195,7 +195,9 @@ def apply_coord_rnn_denoising(ms, model=None, *, vertex_iterations=None, vertex_
         ``moved_vertices``, ``max_displacement``, ``mean_displacement``, ``seconds``,
         ``vertex_solve``: None when the final update was not the solve, else
         its report (``converged``, ``iterations``, ``relative_residual``,
-        ``fallback``...; see :func:`meshlab_rnn.vertex_update.solve_vertices`);
+        ``fallback``, ``self_check``...; see :func:`meshlab_rnn.vertex_update.solve_vertices`);
+        ``fallback``: None, or the solve's fallback ("input": the model's self-check predicted
+        harm, or the solve failed, and the mesh keeps its positions; also logged as a warning);
         with a model of specialists also ``route``: ``mode`` (mixture, routed or forced),
         ``expert`` (the larger share) and ``share`` (fraction of the surface per specialist).
 
@@ -229,6 +231,7 @@ def apply_coord_rnn_denoising(ms, model=None, *, vertex_iterations=None, vertex_
         V_new = np.asarray(mdl.denoise(V, F, vertex_iterations=vertex_iterations, **kw), dtype=np.float64)
     out = _apply_moves(ms, V, V_new, mask, t0)
     out["vertex_solve"] = solves[-1] if solves else None
+    out["fallback"] = out["vertex_solve"]["fallback"] if solves else None
     route = routes[-1] if routes else None
     if route is not None:
         out["route"] = {"mode": route["mode"], "expert": route["expert"],

@@ -434,11 +434,13 @@ def blend_specialists(model, V, ctx, out, p):
         fidelity = fc if share_cad >= 0.5 else fo
     return ctx.trust(V_anchor), N, fidelity, share_cad
 
-def final_update(model, V_anchor, N, ctx, fidelity, share_cad, vertex_iterations=None):
+def final_update(model, V_anchor, N, ctx, fidelity, share_cad, vertex_iterations=None, original=None):
+    # ``original``: the input mesh, for the leading specialist's self-check and sliver share (None: V_anchor)
     lead = model.experts["cad" if share_cad >= 0.5 else "organic"]
     n = lead._n_active()
     cap = None if vertex_iterations is None else check_int(vertex_iterations, "vertex_iterations")
-    out = lead._final_update(V_anchor, N, ctx, lead._vertex_iterations(n - 1, n), fidelity=fidelity, cap=cap)
+    out = lead._final_update(V_anchor, N, ctx, lead._vertex_iterations(n - 1, n), fidelity=fidelity, cap=cap,
+                             original=original)
     return np.array(out, copy=True)
 
 _routes = threading.local()

@@ -345,9 +345,12 @@ class RoutedDenoiser(Estimator):
         """The per-face blend (:func:`meshlab_rnn.mixture.blend_specialists`): ``(V_anchor, N, fidelity, share_cad)``."""
         return blend_specialists(self, V, ctx, out, p)
 
-    def _final(self, V_anchor, N, ctx, fidelity, share_cad, vertex_iterations=None):
-        """The leading specialist's final vertex update (:func:`meshlab_rnn.mixture.final_update`)."""
-        return final_update(self, V_anchor, N, ctx, fidelity, share_cad, vertex_iterations)
+    def _final(self, V_anchor, N, ctx, fidelity, share_cad, vertex_iterations=None, original=None):
+        """The leading specialist's final vertex update (:func:`meshlab_rnn.mixture.final_update`).
+
+        ``original`` is the input mesh (the self-check's reference and fallback); None: ``V_anchor``.
+        """
+        return final_update(self, V_anchor, N, ctx, fidelity, share_cad, vertex_iterations, original)
 
     def _mix(self, V, ctx):
         """The mixture's blend on a trusted mesh (:func:`meshlab_rnn.mixture.mix`); sets :attr:`last_route_`."""
@@ -407,7 +410,7 @@ class RoutedDenoiser(Estimator):
 
         def mixture(V, ctx):
             V_anchor, N, fidelity, share_cad = self._mix(V, ctx)
-            return self._final(V_anchor, N, ctx, fidelity, share_cad, vertex_iterations), N
+            return self._final(V_anchor, N, ctx, fidelity, share_cad, vertex_iterations, original=V), N
 
         V_new, N = in_local_order(V, ctx.F, ctx, mixture)
         return (V_new, N) if return_normals else V_new
@@ -512,7 +515,7 @@ class RoutedDenoiser(Estimator):
 
 #: CascadeDenoiser parameters that change inference only (not the learned weights).
 INFERENCE_PARAMS = ("vertex_update", "fidelity", "robust", "active_stages", "final_vertex_iterations",
-                    "light_below", "light_stages", "light_fidelity")
+                    "light_below", "light_stages", "light_fidelity", "edge_weight", "edge_weight_above", "self_check")
 
 
 def _ignored(model, params: dict) -> dict:
@@ -522,6 +525,11 @@ def _ignored(model, params: dict) -> dict:
     out = {}
     if "fidelity" in params and not solve:
         out["fidelity"] = "the final update is Eq 13 (it applies to vertex_update='solve')"
+    for k in ("edge_weight", "edge_weight_above", "self_check"):
+        if k in params and not solve and not light:
+            out[k] = "the final update is Eq 13 and there is no light-noise solve (it applies to vertex_update='solve')"
+    if "edge_weight_above" in params and not model.edge_weight:
+        out["edge_weight_above"] = "edge_weight is 0 (it says which meshes get the edge weighting)"
     if "robust" in params and not solve and not light:
         out["robust"] = "the final update is Eq 13 and there is no light-noise solve (it applies to vertex_update='solve')"
     if "final_vertex_iterations" in params and solve:

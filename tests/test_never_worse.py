@@ -1,0 +1,126 @@
+"""Issue 25, "never worse than the input": the final update's edge weighting and self-check in the models.
+
+Both are model parameters (CascadeDenoiser ``edge_weight``, ``edge_weight_above``, ``self_check``) stored in the
+model card; a model file without them behaves as before. The self-check's fallback reaches the solve's
+report, the log, the filter's result and the batch report.
+"""
+
+import copy
+
+import numpy as np
+import pytest
+
+from meshlab_rnn.cascade import CascadeDenoiser
+from meshlab_rnn.geometry import MeshContext
+from meshlab_rnn.models import load_model
+from meshlab_rnn.noise import gaussian_noise
+from meshlab_rnn.routing import with_inference_params
+from meshlab_rnn.vertex_update import solve_reports
+
+from conftest import box
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    return load_model(None)
+
+
+@pytest.fixture(scope="module")
+def noisy_box():
+    V, F = box(4)
+    return gaussian_noise(V, F, level=0.3, seed=2), F
+
+
+def test_old_cards_load_with_todays_update_and_new_ones_round_trip(shipped, tmp_path):
+    cad = shipped.experts["cad"]
+    card = cad.model_card()
+    assert (card["params"]["edge_weight"], card["params"]["edge_weight_above"], card["params"]["self_check"]) == (0.0, 0.0, None)
+    old = copy.deepcopy(card)
+    for k in ("edge_weight", "edge_weight_above", "self_check"):
+        del old["params"][k]  # a card written before issue 25
+    arrays = cad._weight_arrays()
+    again = CascadeDenoiser._from_arrays(arrays, old, "old.npz")
+    assert (again.edge_weight, again.edge_weight_above, again.self_check) == (0.0, 0.0, None)
+    new = with_inference_params(shipped, edge_weight=1.0, edge_weight_above=0.05, self_check=0.6)
+    assert shipped.experts["cad"].self_check is None  # the original is unchanged
+    path = new.save(tmp_path / "m.npz")
+    back = load_model(path)
+    for e in back.experts.values():
+        assert (e.edge_weight, e.edge_weight_above, e.self_check) == (1.0, 0.05, 0.6)
+
+
+def test_default_parameters_give_todays_output_to_the_bit(shipped, noisy_box):
+    Vn, F = noisy_box
+    today = shipped.denoise(Vn, F)
+    # edge weighting gated off (no slivers in a box) and a self-check that passes: the same bits
+    gated = with_inference_params(shipped, edge_weight=1.0, edge_weight_above=0.05, self_check=0.6)
+    with solve_reports() as seen:
+        out = gated.denoise(Vn, F)
+    np.testing.assert_array_equal(out, today)
+    assert seen[-1]["fallback"] is None and 0 < seen[-1]["self_check"] < 0.6
+
+
+def test_self_check_falls_back_to_the_users_input_not_the_anchor(shipped, noisy_box, caplog):
+    Vn, F = noisy_box
+    strict = with_inference_params(shipped, self_check=1e-9)  # every result fails it
+    with caplog.at_level("WARNING", logger="meshlab_rnn.vertex_update"), solve_reports() as seen:
+        out = strict.denoise(Vn, F)
+    np.testing.assert_array_equal(out, Vn)  # the mixture's anchor is a smoothed mesh: this is the input itself
+    assert seen[-1]["fallback"] == "input" and seen[-1]["fallback_reason"] == "self-check"
+    assert "returning the input positions unchanged" in caplog.text
+    single = with_inference_params(shipped.experts["cad"], self_check=1e-9)
+    np.testing.assert_array_equal(single.denoise(Vn, F), Vn)
+
+
+def test_edge_weighting_applies_by_sliver_share(shipped):
+    from meshlab_rnn.vertex_update import sliver_share
+
+    # a box whose faces are stretched 40:1 along x: every face a sliver
+    V, F = box(4)
+    V = V * np.array([40.0, 1.0, 1.0])
+    Vn = gaussian_noise(V, F, level=0.2, seed=3)
+    assert sliver_share(Vn, MeshContext(F, len(Vn))) > 0.3
+    plain = shipped.denoise(Vn, F)
+    on = with_inference_params(shipped, edge_weight=1.0, edge_weight_above=0.05).denoise(Vn, F)
+    off = with_inference_params(shipped, edge_weight=1.0, edge_weight_above=1.0).denoise(Vn, F)
+    np.testing.assert_array_equal(off, plain)
+    assert np.abs(on - plain).max() > 1e-6
+    assert np.isfinite(on).all() and on.shape == Vn.shape
+
+
+def test_inference_params_refuse_what_eq13_ignores(shipped):
+    from meshlab_rnn import MeshValidationError
+
+    eq13 = with_inference_params(shipped.experts["cad"], vertex_update="eq13")
+    if eq13.light_below is None:
+        with pytest.raises(MeshValidationError, match="self_check"):
+            with_inference_params(eq13, self_check=0.5)
+    with pytest.raises(MeshValidationError, match="edge_weight_above"):
+        with_inference_params(shipped.experts["cad"], edge_weight_above=0.1)
+    with pytest.raises(MeshValidationError, match="edge_weight"):
+        with_inference_params(shipped, edge_weight=2.0)
+
+
+def test_filter_and_batch_report_the_fallback(shipped, noisy_box, tmp_path):
+    from meshlab_rnn import meshset_filters as mf
+    from meshlab_rnn.batch import run_batch
+    from meshlab_rnn.io import meshset_from_arrays, save_mesh
+
+    Vn, F = noisy_box
+    strict = with_inference_params(shipped, self_check=1e-9)
+    res = mf.apply_coord_rnn_denoising(meshset_from_arrays((Vn, F)), strict)
+    assert res["fallback"] == "input" and res["vertex_solve"]["fallback_reason"] == "self-check"
+    assert res["moved_vertices"] == 0
+    res = mf.apply_coord_rnn_denoising(meshset_from_arrays((Vn, F)), shipped)
+    assert res["fallback"] is None and res["vertex_solve"]["self_check"] is None
+
+    path = strict.save(tmp_path / "strict.npz")
+    (tmp_path / "in").mkdir()
+    save_mesh(tmp_path / "in" / "a.ply", Vn, F)
+    rep = run_batch(tmp_path / "in", tmp_path / "out", jobs=0, model=str(path))
+    (rec,) = rep.files
+    assert rec.status == "ok" and rec.solve_fallback == "input" and rec.solve_self_check > 1e-9
+    assert "self-check predicted harm" in rec.warning and "keeps the input's positions" in rec.warning
+    assert rep.summary()["fallbacks"] == 1
+    rep = run_batch(tmp_path / "in", tmp_path / "out2", jobs=0)
+    assert rep.files[0].solve_fallback is None and rep.summary()["fallbacks"] == 0
