@@ -239,8 +239,10 @@ def cmd_score(args):
     from meshlab_rnn.geometry import MeshContext, _unit_face_normals
     from meshlab_rnn.metrics import mean_angular_error
     from meshlab_rnn.models import load_model
+    from meshlab_rnn.vertex_update import solve_reports
 
     model = load_model(args.model)
+    _set_final_update(model, args)
     gate = _load_gate(args.gate)[0] if args.gate else model.gate
     rows = {}
     base = args.base or args.model
@@ -258,7 +260,11 @@ def cmd_score(args):
             weights["mixture"] = gate.weights(it["X"], ctx)
         for key, p in weights.items():
             Va, N, fid, share = model._blend(V, ctx, out, p)
-            r[key] = mean_angular_error(model._final(Va, N, ctx, fid, share), F, Vc)
+            with solve_reports() as solves:
+                r[key] = mean_angular_error(model._final(Va, N, ctx, fid, share, original=V), F, Vc)
+            if solves and solves[-1].get("self_check") is not None:
+                r[f"{key}_self_check"] = solves[-1]["self_check"]
+                r[f"{key}_fallback"] = solves[-1]["fallback"]
             if key == "mixture":
                 r["share_cad"] = share
         r["routed"] = r["cad"] if it["proba"].get("cad", 0) >= 0.5 else r["organic"]
@@ -280,6 +286,17 @@ def cmd_score(args):
 
         data = shipped(args.model).read_bytes() if args.model in available_models() else Path(args.model).read_bytes()
         _record(args, means, checks, model_sha256=hashlib.sha256(data).hexdigest())
+
+
+def _set_final_update(model, args):
+    """Score with a modified final update (``--edge-weight``, ``--edge-weight-above``, ``--self-check``): every specialist's."""
+    experts = getattr(model, "experts", {"model": model})
+    for e in experts.values():
+        for key in ("edge_weight", "edge_weight_above", "self_check"):
+            value = getattr(args, key, None)
+            if value is not None:
+                setattr(e, key, value)
+        e._check_params()
 
 
 def _record(args, means, checks, **extra):
@@ -363,6 +380,12 @@ def main(argv=None):
     p.add_argument("--classical", action="store_true",
                    help="score every classical filter too (BNF, GNF, Laplacian, Taubin, two-step; cached) and "
                         "the best of them per mesh")
+    p.add_argument("--edge-weight", type=float, default=None,
+                   help="score with this final-update edge weighting (CascadeDenoiser edge_weight; 1: scale-free)")
+    p.add_argument("--edge-weight-above", type=float, default=None,
+                   help="... only on meshes with at least this share of slivers (edge_weight_above)")
+    p.add_argument("--self-check", type=float, default=None,
+                   help="score with this final-update self-check threshold (CascadeDenoiser self_check)")
     p.set_defaults(fn=cmd_score)
     p = sub.add_parser("summary")
     p.add_argument("file")
