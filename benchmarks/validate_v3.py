@@ -42,7 +42,8 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 CACHE = HERE.parent / "build" / "v3"
-GROUPS = ("poly", "curved", "organic", "scan", "mixed", "lowpoly", "real", "calibrated", "correlated")  # v3, then v4's (synth.splits)
+GROUPS = ("poly", "curved", "organic", "scan", "mixed", "lowpoly", "real", "calibrated", "correlated",  # v3, then v4's
+          "quads", "cadexport")  # issue 25's users' low-poly set (--part users; synth.splits.users_cases)
 
 
 from meshlab_rnn.synth.splits import v3_cases as _cases  # noqa: E402 - the split, in one module
@@ -376,7 +377,8 @@ def main(argv=None):
                                                   "(docs/validation_v3.json, quoted by the docs)")
     p.add_argument("--record-as", default="default", help="the entry of --record (default: default, the shipped model)")
     p.add_argument("--part", default="val", help="val, or val+K for the K-th other set of noise seeds; "
-                                                 "val4 (val4+K) for validation v4, pyramid for issue 23's check")
+                                                 "val4 (val4+K) for validation v4, pyramid for issue 23's check, "
+                                                 "users for issue 25's low-poly set")
     p.add_argument("--classical", action="store_true",
                    help="score every classical filter too (BNF, GNF, Laplacian, Taubin, two-step; cached) and "
                         "the best of them per mesh")

@@ -271,10 +271,13 @@ def v3_cases(part: str):
     ``part`` is ``"train"``, ``"val"``, or ``"val+K"``: the validation meshes with the K-th other
     set of noise seeds (for the seed spread of a decision); ``"train4"`` and ``"val4"`` (``"val4+K"``)
     are v4's: v3's part and the cases of :func:`_v4_cases`; ``"pyramid"`` is issue 23's square-pyramid
-    check (:func:`_pyramid_case`), never a group.
+    check (:func:`_pyramid_case`), never a group; ``"users"`` is issue 25's low-poly set (:func:`users_cases`).
     """
     if part == "pyramid":
         yield "check:pyramid", _pyramid_case
+        return
+    if part == "users":
+        yield from users_cases()
         return
     if part.startswith(("train4", "val4")):
         base = part.replace("4", "", 1)
@@ -388,6 +391,45 @@ def _objects_again(part: str) -> dict:
     for _ in v3_cases(part):
         pass
     return _OBJECTS[part]
+
+
+#: Noise levels of the users' low-poly set (Gaussian along the normals, times the mean edge length).
+USERS_LEVELS = (0.1, 0.2)
+
+
+def users_cases():
+    """Issue 25's low-poly set of the kind users bring: ``(name, thunk)`` as :func:`v3_cases` yields them.
+
+    Two groups of ~1k-face models, all procedural (no training or benchmark object):
+
+    * ``quads``: modelling-tool models, quads triangulated (:func:`meshlab_rnn.synth.lowpoly.quad_model`:
+      box, UV sphere, cylinder, torus; seeds 0-2);
+    * ``cadexport``: CAD-export triangulations, mostly slivers (:func:`meshlab_rnn.synth.lowpoly.cad_export_model`:
+      fan-capped cylinder and slot, strip box; seeds 0-1) and three OpenCascade parts in the kernel's
+      own triangulation at 1000 faces (seed 2525; v3's ``lowpoly`` uses seeds 78 and 302).
+
+    Each at :data:`USERS_LEVELS`, noise seeded by case. Part ``"users"`` of ``validate_v3.py score``.
+    """
+    from . import cad_parts as cp
+    from .lowpoly import CAD_EXPORT_KINDS, QUAD_KINDS, cad_export_model, quad_model
+
+    objs = [("quads", f"{k}{s}", (lambda k=k, s=s: quad_model(k, seed=s))) for k in QUAD_KINDS for s in range(3)]
+    objs += [("cadexport", f"{k}{s}", (lambda k=k, s=s: cad_export_model(k, seed=s))) for k in CAD_EXPORT_KINDS for s in range(2)]
+    made: dict = {}
+
+    def occ(i):
+        if "occ" not in made:
+            made["occ"] = cp.mechanical_parts(3, seed=2525, target_faces=1000, triangulations=("cad",))
+        return made["occ"][i]
+
+    objs += [("cadexport", f"occ{i}", (lambda i=i: occ(i))) for i in range(3)]
+    for o, (group, name, build) in enumerate(objs):
+        for j, lv in enumerate(USERS_LEVELS):
+            def thunk(build=build, lv=lv, s=[2500, o, j]):
+                V, F = build()
+                return _gauss(V, F, lv, np.random.default_rng(s)), V, F
+
+            yield f"{group}:{name}@{lv}", thunk
 
 
 def _pyramid_case():

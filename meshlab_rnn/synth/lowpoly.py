@@ -1,0 +1,248 @@
+"""Low-poly models of the kind users bring (issue 25): ~1k faces, as modelling tools and CAD exporters write them.
+
+Two families, plain numpy, every shape from a seed:
+
+* :func:`quad_model`: quad-dominant models from a modelling tool (a box with per-axis quad
+  counts, a UV sphere with its pole fans, a cylinder, a torus), every quad split along one
+  diagonal, as an exporter triangulates it;
+* :func:`cad_export_model`: CAD-export triangulations, which are mostly slivers: a cylinder or a
+  rounded slot (an extruded convex profile) whose walls are one strip of tall quads and whose
+  caps are fans from one rim vertex, and a stretched box whose faces are long thin quad strips.
+
+Each function returns a closed, consistently outward-oriented ``(V, F)`` (checked by
+:func:`~meshlab_rnn.synth.primitives.is_closed_oriented` in the tests), scaled to unit bounding-box
+diagonal and randomly rotated.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..validation import MeshValidationError, check_int
+from ._common import rotation
+
+__all__ = ["quad_model", "cad_export_model", "QUAD_KINDS", "CAD_EXPORT_KINDS", "sliver_fraction"]
+
+#: The kinds of :func:`quad_model`.
+QUAD_KINDS = ("box", "uv_sphere", "cylinder", "torus")
+#: The kinds of :func:`cad_export_model`.
+CAD_EXPORT_KINDS = ("fan_cylinder", "fan_slot", "strip_box")
+
+
+def sliver_fraction(V, F, *, quality: float = 0.2) -> float:
+    """Share of faces whose quality ``4 sqrt(3) area / sum of squared edges`` is below ``quality``."""
+    P = np.asarray(V, float)[np.asarray(F)]
+    E = P[:, [1, 2, 0]] - P
+    a2 = np.linalg.norm(np.cross(E[:, 0], -E[:, 2]), axis=1)
+    q = 2.0 * np.sqrt(3.0) * a2 / np.maximum(np.einsum("mej,mej->m", E, E), 1e-300)
+    return float(np.mean(q < quality))
+
+
+def _grid(P: np.ndarray, *, flip_diagonal: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Quads of a (a + 1, b + 1, 3) point grid, each split in two: ``(V, F)``, oriented as (u, v, u x v)."""
+    a, b = P.shape[0] - 1, P.shape[1] - 1
+    idx = np.arange((a + 1) * (b + 1)).reshape(a + 1, b + 1)
+    p, q, r, s = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    if flip_diagonal:
+        F = np.concatenate([np.c_[p, q, s], np.c_[q, r, s]])
+    else:
+        F = np.concatenate([np.c_[p, q, r], np.c_[p, r, s]])
+    return P.reshape(-1, 3), F
+
+
+def _weld(parts) -> tuple[np.ndarray, np.ndarray]:
+    """Join ``[(V, F)]``, merge coincident vertices, drop the faces that collapse (a pole's)."""
+    Vs, Fs, off = [], [], 0
+    for V, F in parts:
+        Vs.append(V)
+        Fs.append(F + off)
+        off += len(V)
+    V, F = np.concatenate(Vs), np.concatenate(Fs)
+    key = np.round(V / 1e-9).astype(np.int64)
+    _, first, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    inv = inv.ravel()
+    F = inv[F]
+    F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 2] != F[:, 0])]
+    used = np.unique(F)
+    remap = np.full(len(first), -1)
+    remap[used] = np.arange(used.size)
+    return V[first][used], remap[F]
+
+
+def _orient(V, F, inside) -> np.ndarray:
+    """Flip the faces whose normal points towards ``inside(centroids)`` (a point inside, per face)."""
+    P = V[F]
+    n = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
+    c = P.mean(axis=1)
+    bad = np.einsum("ij,ij->i", n, c - inside(c)) < 0
+    F = F.copy()
+    F[bad] = F[bad][:, [0, 2, 1]]
+    return F
+
+
+def _finish(V, F, rng) -> tuple[np.ndarray, np.ndarray]:
+    V = V - 0.5 * (V.min(axis=0) + V.max(axis=0))
+    V = V / np.linalg.norm(V.max(axis=0) - V.min(axis=0))
+    return V @ rotation(rng).T, F.astype(np.int64)
+
+
+def _box_faces(size, counts, rng, *, jitter: float = 0.0):
+    """The six faces of a box as quad grids; ``counts`` quads along each axis (jittered spacing)."""
+    def ticks(n, length):
+        t = np.linspace(0.0, 1.0, n + 1)
+        if jitter and n > 1:
+            t[1:-1] += rng.uniform(-jitter, jitter, n - 1) / n
+        return (t - 0.5) * length
+
+    ax = [ticks(c, s) for c, s in zip(counts, size)]
+    parts = []
+    for k in range(3):
+        i, j = [a for a in range(3) if a != k]
+        u, v = np.meshgrid(ax[i], ax[j], indexing="ij")
+        for sign in (-1.0, 1.0):
+            P = np.zeros(u.shape + (3,))
+            P[..., i], P[..., j], P[..., k] = u, v, sign * size[k] / 2
+            parts.append(_grid(P, flip_diagonal=bool(rng.integers(2))))
+    V, F = _weld(parts)
+    return V, _orient(V, F, lambda c: np.zeros_like(c))
+
+
+def _revolve(profile_r, profile_z, n_seg):
+    """Surface of revolution of the polyline (r, z) about z: a (len, n_seg + 1) grid (welded seam)."""
+    t = np.linspace(0.0, 2 * np.pi, n_seg + 1)
+    P = np.stack([profile_r[:, None] * np.cos(t), profile_r[:, None] * np.sin(t),
+                  np.broadcast_to(profile_z[:, None], (len(profile_r), n_seg + 1))], axis=-1)
+    return _grid(P)
+
+
+def quad_model(kind: str, *, seed: int, target_faces: int = 1000) -> tuple[np.ndarray, np.ndarray]:
+    """A quad-dominant low-poly model, quads triangulated along one diagonal.
+
+    Parameters
+    ----------
+    kind : {"box", "uv_sphere", "cylinder", "torus"}
+    seed : int
+        Seed of the proportions, the quad counts, the diagonals and the rotation.
+    target_faces : int
+        About this many triangles (>= 100).
+
+    Returns
+    -------
+    V : numpy.ndarray, shape (n, 3)
+    F : numpy.ndarray, shape (m, 3), int64
+
+    Raises
+    ------
+    MeshValidationError
+        On an unknown ``kind`` or a bad ``target_faces``.
+    """
+    if kind not in QUAD_KINDS:
+        raise MeshValidationError(f"kind must be one of {QUAD_KINDS}, got {kind!r}")
+    target_faces = check_int(target_faces, "target_faces", minimum=100)
+    rng = np.random.default_rng(seed)
+    quads = target_faces / 2
+    if kind == "box":
+        size = rng.uniform(0.3, 1.0, 3)
+        # quads per unit length the same on every face: sum over faces of counts_i * counts_j = quads
+        area = 2 * (size[0] * size[1] + size[1] * size[2] + size[0] * size[2])
+        density = np.sqrt(quads / area)
+        counts = np.maximum(1, np.round(size * density * rng.uniform(0.6, 1.4, 3))).astype(int)
+        V, F = _box_faces(size, counts, rng, jitter=0.3)
+    elif kind == "uv_sphere":
+        rings = int(round(np.sqrt(quads / 2)))
+        seg = int(round(quads / rings))
+        phi = np.linspace(0.0, np.pi, rings + 1)
+        ab = rng.uniform(0.6, 1.0, 2)
+        V, F = _weld([_revolve(np.sin(phi), -np.cos(phi), seg)])
+        V = V * np.array([1.0, ab[0], ab[1]])
+        F = _orient(V, F, lambda c: np.zeros_like(c))
+    elif kind == "cylinder":
+        r, h = rng.uniform(0.2, 0.5), rng.uniform(0.6, 1.2)
+        seg = int(rng.integers(16, 33))
+        rings = max(1, int(round(quads / seg - 2)))
+        side = _revolve(np.full(rings + 1, r), np.linspace(-h / 2, h / 2, rings + 1), seg)
+        caps = [_revolve(np.array([0.0, r]), np.full(2, z), seg) for z in (-h / 2, h / 2)]  # pole fans
+        V, F = _weld([side, *caps])
+        F = _orient(V, F, lambda c: np.zeros_like(c))
+    else:  # torus
+        R, r = 0.5, rng.uniform(0.12, 0.3)
+        minor = int(round(np.sqrt(quads * r / R)))
+        major = int(round(quads / max(minor, 3)))
+        minor = max(minor, 3)
+        t = np.linspace(0.0, 2 * np.pi, minor + 1)
+        V, F = _weld([_revolve(R + r * np.cos(t), r * np.sin(t), major)])
+
+        def tube_centre(c):
+            rho = np.maximum(np.linalg.norm(c[:, :2], axis=1, keepdims=True), 1e-12)
+            return np.c_[R * c[:, :2] / rho, np.zeros(len(c))]
+
+        F = _orient(V, F, tube_centre)
+    return _finish(V, F, rng)
+
+
+def _profile_prism(profile: np.ndarray, h: float, rings: int):
+    """A convex profile (k, 2) extruded by ``h``: walls of ``rings`` strips of quads, caps fanned from vertex 0."""
+    k = len(profile)
+    z = np.linspace(-h / 2, h / 2, rings + 1)
+    ring = np.r_[np.arange(k), 0]
+    P = np.stack([np.broadcast_to(profile[ring, 0], (rings + 1, k + 1)), np.broadcast_to(profile[ring, 1], (rings + 1, k + 1)),
+                  np.broadcast_to(z[:, None], (rings + 1, k + 1))], axis=-1)
+    parts = [_grid(P)]
+    fan = np.c_[np.zeros(k - 2, int), np.arange(1, k - 1), np.arange(2, k)]  # the CAD exporter's fan from one corner
+    for zc in (-h / 2, h / 2):
+        parts.append((np.c_[profile, np.full(k, zc)], fan))
+    V, F = _weld(parts)
+    return V, _orient(V, F, lambda c: np.zeros_like(c))  # convex about the origin
+
+
+def cad_export_model(kind: str, *, seed: int, target_faces: int = 1000) -> tuple[np.ndarray, np.ndarray]:
+    """A CAD-export triangulation: long wall strips and corner fans, mostly slivers.
+
+    Parameters
+    ----------
+    kind : {"fan_cylinder", "fan_slot", "strip_box"}
+        A cylinder, or a rounded slot (two half circles joined by straight sides), with one strip of
+        tall quads around the wall and caps fanned from one rim vertex; or a box whose faces are
+        strips of long thin quads (a few along one axis, many along the other).
+    seed : int
+    target_faces : int
+        About this many triangles (>= 100).
+
+    Returns
+    -------
+    V : numpy.ndarray, shape (n, 3)
+    F : numpy.ndarray, shape (m, 3), int64
+
+    Raises
+    ------
+    MeshValidationError
+        On an unknown ``kind`` or a bad ``target_faces``.
+    """
+    if kind not in CAD_EXPORT_KINDS:
+        raise MeshValidationError(f"kind must be one of {CAD_EXPORT_KINDS}, got {kind!r}")
+    target_faces = check_int(target_faces, "target_faces", minimum=100)
+    rng = np.random.default_rng(seed)
+    if kind == "strip_box":
+        size = rng.uniform(0.3, 1.0, 3)
+        long_axis = int(rng.integers(3))
+        counts = np.full(3, 2)
+        counts[long_axis] = 1
+        # faces along the long axis: many thin strips across it
+        strips = int(round(target_faces / 12))  # 4 faces of 2 x strips quads, 2 end faces of 2 x 2
+        counts[(long_axis + 1) % 3] = strips
+        V, F = _box_faces(size, counts, rng)
+        return _finish(V, F, rng)
+    h = rng.uniform(0.3, 1.2)
+    rings = int(rng.integers(1, 3))
+    # k rim vertices: k quads per ring on the wall (2 k rings triangles) and 2 (k - 2) in the fans
+    k = max(8, int(round((target_faces + 4) / (2 * rings + 2))))
+    if kind == "fan_cylinder":
+        t = np.linspace(0.0, 2 * np.pi, k, endpoint=False)
+        profile = np.c_[np.cos(t), np.sin(t) * rng.uniform(0.6, 1.0)] * rng.uniform(0.3, 0.6)
+    else:
+        half, length = k // 2, rng.uniform(0.5, 1.5)
+        t = np.linspace(-np.pi / 2, np.pi / 2, half)
+        right = np.c_[length / 2 + 0.3 * np.cos(t), 0.3 * np.sin(t)]
+        profile = np.concatenate([right, -right])
+    V, F = _profile_prism(profile, h, rings)
+    return _finish(V, F, rng)
