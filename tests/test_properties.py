@@ -171,3 +171,24 @@ def test_a_mesh_against_itself_scores_zero(mesh, sim, stray, degenerate):
     assert (summary["degenerate_faces"] > 0) == (degenerate > 0)
     assert vertex_hausdorff(V, V) == 0.0
     assert surface_hausdorff(V, F, V, F, samples=2000) == 0.0
+
+
+@SETTINGS
+@given(surfaces(), st.floats(0.0, 1.0), st.sampled_from([None, 0.3, 1.0]), st.booleans())
+def test_edge_weighted_solve_never_gives_nan_and_keeps_the_vertices(surface, edge_weight, self_check, random_normals):
+    """Issue 25: the scale-free solve and its self-check, with consistent or random target normals."""
+    from meshlab_rnn.geometry import face_normals
+    from meshlab_rnn.vertex_update import solve_vertices
+
+    V, F, seed = surface
+    Vn = gaussian_noise(V, F, level=0.3, seed=seed)
+    rng = np.random.default_rng(seed)
+    N = rng.normal(size=F.shape) if random_normals else face_normals(V, F)
+    N /= np.linalg.norm(N, axis=1, keepdims=True)
+    X, info = solve_vertices(Vn, F, N, fidelity=0.01, edge_weight=edge_weight, self_check=self_check, return_info=True)
+    assert X.shape == Vn.shape and np.isfinite(X).all()
+    if info["fallback"] == "input":
+        np.testing.assert_array_equal(X, Vn)
+        assert info["self_check"] > self_check
+    elif self_check is not None:
+        assert info["self_check"] <= self_check
