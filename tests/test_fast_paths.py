@@ -346,6 +346,56 @@ def test_block_solver_matches_a_dense_least_squares_solve():
     np.testing.assert_allclose(solve_vertices(Vn, F, N, fidelity=fid, tol=1e-12), x, atol=1e-8)
 
 
+def test_edge_weighted_solve_matches_a_dense_least_squares_solve():
+    """Issue 25: sum_k sum_e w_e (n_k . (v_i - v_j))^2 + fid sum_i s_i |v_i - Vn_i|^2, w_e = (|e| / median)^-2
+    of the anchor, s_i half the sum of the weights of vertex i's edge terms."""
+    from meshlab_rnn.vertex_update import solve_vertices
+
+    V, F = icosphere(2)
+    rng = np.random.default_rng(4)
+    V = V * np.array([3.0, 1.0, 0.3])  # stretched: the edge lengths differ
+    Vn = V + 0.02 * rng.standard_normal(V.shape)
+    N = face_normals(V, F)
+    fid = 0.05
+    n = len(V)
+    L2 = [np.sum((Vn[f[b]] - Vn[f[a]]) ** 2) for f in F for a, b in ((0, 1), (1, 2), (2, 0))]
+    med = np.median(L2)
+    rows, stiff = [], np.zeros(n)
+    for k, f in enumerate(F):
+        for a, b in ((0, 1), (1, 2), (2, 0)):
+            we = med / np.sum((Vn[f[b]] - Vn[f[a]]) ** 2)
+            r = np.zeros(3 * n)
+            r[3 * f[a] : 3 * f[a] + 3] = np.sqrt(we) * N[k]
+            r[3 * f[b] : 3 * f[b] + 3] = -np.sqrt(we) * N[k]
+            rows.append(r)
+            stiff[[f[a], f[b]]] += 0.5 * we
+    A = np.array(rows)
+    w = fid * np.repeat(stiff, 3)
+    x = np.linalg.solve(A.T @ A + np.diag(w), w * Vn.ravel()).reshape(n, 3)
+    np.testing.assert_allclose(solve_vertices(Vn, F, N, fidelity=fid, edge_weight=1.0, tol=1e-12), x, atol=1e-8)
+
+
+def test_vertex_block_corners_put_each_corner_pair_in_its_slot():
+    F = np.array([[0, 1, 2], [0, 2, 3]])
+    ctx = MeshContext(F, 5)
+    indptr, indices, _, assembly = ctx.vertex_blocks
+    pairs = [(i, int(j)) for i in range(5) for j in indices[indptr[i] : indptr[i + 1]]]
+    C = ctx.vertex_block_corners
+    assert C.shape == (len(pairs), 18)
+    c = np.arange(1.0, 19.0)  # the value of face k, corners p, q at 9 k + 3 p + q
+    got = dict(zip(pairs, C @ c))
+    expect = {pr: 0.0 for pr in pairs}
+    for k, f in enumerate(F):
+        for p in range(3):
+            for q in range(3):
+                expect[(int(f[p]), int(f[q]))] += c[9 * k + 3 * p + q]
+    assert got == expect
+    # the per-face assembly is the corner one with 2 on the diagonal pairs and -1 off it
+    per_pair = np.where(np.eye(3, dtype=bool).ravel(), 2.0, -1.0)
+    w = np.array([1.0, 10.0])
+    np.testing.assert_array_equal(C @ np.kron(w, per_pair), assembly @ w)
+
+
 def test_vertex_blocks_pattern():
     F = np.array([[0, 1, 2], [0, 2, 3]])
     ctx = MeshContext(F, 5)  # vertex 4 has no face
