@@ -60,6 +60,65 @@ def spatial_pass(indptr, indices, ws, X, out):  # pragma: no cover - compiled
         _store(out, i, a0, a1, a2)
 
 
+#: ``modes`` of :func:`multi_pass`: spatial weights only, times the range weights, or left alone.
+SPATIAL, RANGE, SKIP = 0, 1, 2
+
+
+@njit(**_OPTS)
+def multi_pass(indptr, indices, ws, X, S, coefs, modes, out):  # pragma: no cover - compiled
+    """:func:`spatial_pass` or :func:`range_pass` of K states side by side, one read of each neighbourhood.
+
+    ``X``, ``S`` and ``out`` are (m, K, 3) float32: state ``k`` is ``X[:, k]`` with
+    the range signal ``S[:, k]`` and coefficient ``coefs[k]``; ``modes[k]`` is
+    ``SPATIAL``, ``RANGE`` or ``SKIP`` (``out[:, k]`` left as garbage-free zeros
+    is not promised: the caller overwrites it). Each neighbourhood entry, its
+    weight and the K states of the neighbour (contiguous) are read once for all
+    states; every state's sum is the single-state kernel's expression in the
+    same order, so the results are the same bits.
+    """
+    K = X.shape[1]
+    for i in prange(indptr.size - 1):
+        # The partial sums live in out[i] (one cache line or two), entry by entry for every state:
+        # float32 adds in memory round as in registers, so each state's sum is the single-state one.
+        for k in range(K):
+            out[i, k, 0] = 0.0
+            out[i, k, 1] = 0.0
+            out[i, k, 2] = 0.0
+        for e in range(indptr[i], indptr[i + 1]):
+            j = indices[e]
+            wse = ws[e]
+            for k in range(K):
+                mode = modes[k]
+                if mode == 2:
+                    continue
+                if mode == 0:
+                    w = wse
+                else:
+                    d0 = S[i, k, 0] - S[j, k, 0]
+                    d1 = S[i, k, 1] - S[j, k, 1]
+                    d2 = S[i, k, 2] - S[j, k, 2]
+                    w = np.exp(((d0 * d0 + d1 * d1) + d2 * d2) * coefs[k]) * wse
+                out[i, k, 0] += w * X[j, k, 0]
+                out[i, k, 1] += w * X[j, k, 1]
+                out[i, k, 2] += w * X[j, k, 2]
+        for k in range(K):
+            if modes[k] == 2:
+                continue
+            a0 = out[i, k, 0]
+            a1 = out[i, k, 1]
+            a2 = out[i, k, 2]
+            n2 = (a0 * a0 + a1 * a1) + a2 * a2
+            if n2 > 0:
+                inv = np.float32(1.0) / np.sqrt(n2)
+                out[i, k, 0] = a0 * inv
+                out[i, k, 1] = a1 * inv
+                out[i, k, 2] = a2 * inv
+            else:  # no weight at all: zero, as the single-state kernels
+                out[i, k, 0] = 0.0
+                out[i, k, 1] = 0.0
+                out[i, k, 2] = 0.0
+
+
 @njit(**_OPTS)
 def centroid_dist2(indptr, indices, C, scale2, out):  # pragma: no cover - compiled
     """``out_e = float32(|C_i - C_j|^2 / scale2)`` for every CSR entry ``e = (i, j)``; ``C`` float64.

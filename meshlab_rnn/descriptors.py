@@ -332,25 +332,15 @@ def compute_descriptors(
     mild_sr = min(finite) if finite else None
     mild_cp = config.checkpoints[len(config.checkpoints) // 2]
     mild_axis = None
+    # Every sigma's chain in one fused sweep over the neighbourhood (FilterBank.chains). From the
+    # mesh's own normals the range chains are the bank's (kept there when several cascades read
+    # this mesh) and the Gaussian member its shared chain, when the checkpoints are powers of two.
+    fused = [sr for sr in config.sigma_r if not (math.isinf(sr) and shared_chain)]
+    chains = dict(zip(fused, bank.chains(kind, config.checkpoints, sigma_s=config.sigma_s, sigma_rs=fused,
+                                         normals=None if own else N0)))
     for sr in config.sigma_r:
-        N = N0
-        done = 0
-        # From the mesh's own normals a range member is the bank's chain (kept there when several
-        # cascades read this mesh), computed by the same passes as below.
-        members = (bank.chain(kind, config.checkpoints, sigma_s=config.sigma_s, sigma_r=sr)
-                   if own and not math.isinf(sr) else None)
         for c, cp in enumerate(config.checkpoints):
-            steps = cp - done
-            if members is not None:
-                N = members[c]
-            elif math.isinf(sr):
-                N = (bank.gaussian(cp, sigma_s=config.sigma_s) if shared_chain
-                     else bank.smooth_steps(N, sigma_s=config.sigma_s, iterations=steps))
-            elif kind == "bilateral":
-                N = bank.bilateral(N, sigma_s=config.sigma_s, sigma_r=sr, iterations=steps)
-            else:
-                N = bank.guided(N, sigma_s=config.sigma_s, sigma_r=sr, iterations=steps)
-            done = cp
+            N = bank.gaussian(cp, sigma_s=config.sigma_s) if sr not in chains else chains[sr][c]
             D[:, k] = N
             k += 1
             if sr == feature_sr:
@@ -361,6 +351,7 @@ def compute_descriptors(
                 if smooth is None:
                     smooth = N
                 zaxis = N
+    del chains
     taubin_axis = None
     if config.taubin:
         for N in _taubin_normals(V, ctx, config.taubin):

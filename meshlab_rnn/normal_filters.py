@@ -27,6 +27,8 @@ The descriptors' local frames and the cascade's chunked prediction use them.
 from __future__ import annotations
 
 import contextlib
+import functools
+import math
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -50,6 +52,8 @@ _JIT_THREAD_MIN_NNZ = 50_000
 #: cached kernels (~0.4 s once per process) costs more than the kernels save in one denoise.
 #: A threshold on the mesh alone keeps a mesh's result independent of what ran before it.
 _JIT_MIN_NNZ = 300_000
+#: Modes of a state in a fused pass (:meth:`FilterBank._multi_pass`; as ``meshlab_rnn._filter_kernels``).
+_SPATIAL, _RANGE, _SKIP = 0, 1, 2
 #: Where :meth:`FilterBank.for_mesh` keeps its bank in ``MeshContext.cache``.
 _BANK_KEY = "filter_bank"
 #: Where :meth:`FilterBank.pin` keeps the banks that stay until :meth:`FilterBank.release`.
@@ -353,30 +357,34 @@ class FilterBank:
         B.data, B.indices, B.indptr = W.data[e0:e1], W.indices[e0:e1], self._block_cache[key]
         return B
 
-    def _filter32(self, X: np.ndarray, sigma_s: float, S: np.ndarray | None = None, sigma_r: float = 0.0) -> np.ndarray:
+    def _filter32(self, X: np.ndarray, sigma_s: float, S: np.ndarray | None = None, sigma_r: float = 0.0, *,
+                  coef=None) -> np.ndarray:
         """One filter pass in float32 (the filters are memory-bound), normalised.
 
         Spatial weights only, or times the range weights on the signal ``S``. On
         large meshes the faces are split into row blocks filtered by threads; each
-        entry and row is computed exactly as in one thread.
+        entry and row is computed exactly as in one thread. ``coef``, when given,
+        is the range coefficient ``-1 / (2 sigma_r^2)`` itself (``sigma_r`` is not read).
         """
+        if S is not None:
+            coef = _neg_half_inv_sq(sigma_r) if coef is None else np.float32(coef)
         jit = self._jit()
         if jit is not None:
-            return self._filter_jit(jit, X, sigma_s, S, sigma_r)
+            return self._filter_jit(jit, X, sigma_s, S, coef)
         n = filter_threads() if self.indices.size >= _THREAD_MIN_NNZ else 1
         W = self._spatial_matrix(sigma_s) if S is None else self._scratch()
         if n == 1:
             if S is not None:
-                self._weights(self.spatial(sigma_s), S, sigma_r, out=W.data)
+                self._weights(self.spatial(sigma_s), S, 0.0, out=W.data, coef=coef)
             return _normalize32(columnwise_product(W, X))
         blocks = self._blocks(n, pairs=S is not None)
         pool = filter_pool(n)
         if S is not None:
             ws = self.spatial(sigma_s)
-            r = self._pair_weights(S, sigma_r, blocks, pool)
+            r = self._pair_weights(S, coef, blocks, pool)
             if r is None:
-                list(pool.map(lambda b: np.multiply(ws[b[2]:b[3]], self._range_weights(S, sigma_r, b), out=W.data[b[2]:b[3]]),
-                              blocks))
+                list(pool.map(lambda b: np.multiply(ws[b[2]:b[3]], self._range_weights(S, None, b, coef=coef),
+                                                    out=W.data[b[2]:b[3]]), blocks))
             else:
                 pos = self.context.ring_pairs(self.ring)[2]
 
@@ -389,7 +397,7 @@ class FilterBank:
         parts = list(pool.map(lambda b: _normalize32(columnwise_product(self.row_block(W, b), X)), blocks))
         return np.concatenate(parts)
 
-    def _filter_jit(self, jit, X, sigma_s, S, sigma_r) -> np.ndarray:
+    def _filter_jit(self, jit, X, sigma_s, S, coef) -> np.ndarray:
         # The compiled pass: one read of every entry, weights never stored (see meshlab_rnn._jit).
         W = self._matrix  # its int32 index arrays
         X = np.ascontiguousarray(X, dtype=np.float32)
@@ -398,11 +406,14 @@ class FilterBank:
         if S is None:
             return jit.spatial_pass(W.indptr, W.indices, self.spatial(sigma_s), X, out, threads=threads)
         S = np.ascontiguousarray(S, dtype=np.float32)
-        return jit.range_pass(W.indptr, W.indices, self.spatial(sigma_s), X, S, _neg_half_inv_sq(sigma_r), out,
+        return jit.range_pass(W.indptr, W.indices, self.spatial(sigma_s), X, S, np.float32(coef), out,
                               threads=threads)
 
-    def _pair_weights(self, S: np.ndarray, sigma_r: float, blocks, pool) -> np.ndarray | None:
-        """Range weight once per unordered pair (last slot: the diagonal's 1), by blocks; None if not symmetric."""
+    def _pair_weights(self, S: np.ndarray, coef, blocks, pool) -> np.ndarray | None:
+        """Range weight once per unordered pair (last slot: the diagonal's 1), by blocks; None if not symmetric.
+
+        ``coef`` is ``-1 / (2 sigma_r^2)`` (float32).
+        """
         sym = self.context.ring_pairs(self.ring)
         if sym is None:
             return None
@@ -410,7 +421,7 @@ class FilterBank:
         flat = _padded(S)
         r = np.empty(i_half.size + 1, np.float32)
         r[-1] = 1.0  # the diagonal: identical values
-        c = _neg_half_inv_sq(sigma_r)
+        c = np.float32(coef)
 
         def pairs(b):
             h0, h1 = b[4], b[5]
@@ -427,23 +438,27 @@ class FilterBank:
             list(pool.map(pairs, blocks))
         return r
 
-    def _weights(self, ws: np.ndarray, S: np.ndarray, sigma_r: float, *, out: np.ndarray) -> np.ndarray:
-        """Per-entry weight ``ws * exp(-|s_i - s_j|^2 / 2 sigma_r^2)`` into ``out`` (nnz,) float32."""
+    def _weights(self, ws: np.ndarray, S: np.ndarray, sigma_r: float, *, out: np.ndarray, coef=None) -> np.ndarray:
+        """Per-entry weight ``ws * exp(-|s_i - s_j|^2 / 2 sigma_r^2)`` into ``out`` (nnz,) float32.
+
+        ``coef``, when given, is ``-1 / (2 sigma_r^2)`` itself (then ``sigma_r`` is not read).
+        """
+        coef = _neg_half_inv_sq(sigma_r) if coef is None else np.float32(coef)
         sym = self.context.ring_pairs(self.ring)
         if sym is None:
-            return np.multiply(ws, self._range_weights(S, sigma_r), out=out)
-        r = self._pair_weights(S, sigma_r, None, None)
+            return np.multiply(ws, self._range_weights(S, None, coef=coef), out=out)
+        r = self._pair_weights(S, coef, None, None)
         np.take(r, sym[2], out=out)
         return np.multiply(out, ws, out=out)
 
-    def _range_weights(self, S: np.ndarray, sigma_r: float, block=None) -> np.ndarray:
+    def _range_weights(self, S: np.ndarray, sigma_r: float | None, block=None, *, coef=None) -> np.ndarray:
         # exp(-|s_i - s_j|^2 / 2 sigma_r^2) for every neighbourhood entry (general pattern).
         flat = _padded(S)
         e0, e1 = (0, self.indices.size) if block is None else block[2:4]
         di = np.take(flat, self.rows[e0:e1]).view(np.float32).reshape(-1, 4)
         dj = np.take(flat, self.indices[e0:e1]).view(np.float32).reshape(-1, 4)
         d2 = _sq_dist(di, dj, out=np.empty(di.shape[0], np.float32))
-        np.multiply(d2, _neg_half_inv_sq(sigma_r), out=d2)
+        np.multiply(d2, _neg_half_inv_sq(sigma_r) if coef is None else coef, out=d2)
         return np.exp(d2, out=d2)
 
     def smooth(self, N: np.ndarray, sigma_s: float) -> np.ndarray:
@@ -478,6 +493,7 @@ class FilterBank:
         checkpoint continues from the previous one's (float64) result. With
         :attr:`keep_chains` the chains are kept, so that several cascades reading
         the same mesh (the specialists' first stages) compute each one once.
+        :meth:`chains` computes several range sigmas in one sweep.
 
         Parameters
         ----------
@@ -496,26 +512,123 @@ class FilterBank:
         MeshValidationError
             On an unknown ``kind`` or invalid sigmas or checkpoints.
         """
+        return self.chains(kind, checkpoints, sigma_s=sigma_s, sigma_rs=(sigma_r,))[0]
+
+    def chains(self, kind: str, checkpoints, *, sigma_s: float, sigma_rs, normals=None) -> list[list[np.ndarray]]:
+        """The chains of several range sigmas, computed together: each pass reads a neighbourhood once for all.
+
+        For every ``sigma_r`` of ``sigma_rs`` the same arrays as ``len(checkpoints)``
+        runs of :meth:`bilateral` or :meth:`guided`, each continuing from the previous
+        checkpoint (the same float32 passes in the same order: the same bits).
+        ``math.inf`` is the Gaussian filter (:meth:`smooth_steps`): one spatial pass
+        per iteration, for either kind. The states of all sigmas are kept side by
+        side, (m, K, 3) float32, so that one sweep over the neighbourhood entries,
+        their weights and a neighbour's K states serves every sigma (the compiled
+        kernel :func:`meshlab_rnn._filter_kernels.multi_pass`; the numpy path shares
+        the pair gathers of the range weights and runs the states in threads).
+
+        Parameters
+        ----------
+        kind : {"bilateral", "guided"}
+        checkpoints : sequence of int
+            Increasing positive pass counts.
+        sigma_s : float
+        sigma_rs : sequence of float
+            Range sigmas (``math.inf``: the Gaussian filter).
+        normals : array_like, shape (m, 3), optional
+            The start; default :attr:`unit_normals`, whose finite-sigma chains
+            :attr:`keep_chains` keeps (as :meth:`chain`).
+
+        Returns
+        -------
+        list of list of numpy.ndarray
+            Per sigma, one (m, 3) float64 read-only array per checkpoint.
+
+        Raises
+        ------
+        MeshValidationError
+            On an unknown ``kind`` or invalid sigmas or checkpoints.
+        """
         if kind not in ("bilateral", "guided"):
             raise MeshValidationError(f"kind must be 'bilateral' or 'guided', got {kind!r}")
-        key = (kind, float(check_positive(sigma_s, "sigma_s")), float(check_positive(sigma_r, "sigma_r")),
-               tuple(int(c) for c in checkpoints))
-        hit = self._range_chains.get(key)
-        if hit is not None:
-            return hit
-        step = self.bilateral if kind == "bilateral" else self.guided
-        out, N, done = [], self.unit_normals, 0
-        for cp in key[3]:
-            if cp <= done:
-                raise MeshValidationError(f"checkpoints must be increasing positive counts, got {key[3]}")
-            N = step(N, sigma_s=sigma_s, sigma_r=sigma_r, iterations=cp - done)
-            N.setflags(write=False)  # may be shared by every reader
-            out.append(N)
-            done = cp
-        if self.keep_chains:
-            with self._memo_lock:
-                out = self._range_chains.setdefault(key, out)
+        sigma_s = float(check_positive(sigma_s, "sigma_s"))
+        sigma_rs = [math.inf if _is_inf(sr) else float(check_positive(sr, "sigma_r")) for sr in sigma_rs]
+        cps = tuple(int(c) for c in checkpoints)
+        if not cps or any(c <= p for c, p in zip(cps, (0,) + cps)):
+            raise MeshValidationError(f"checkpoints must be increasing positive counts, got {cps}")
+        own = normals is None
+        keys = [(kind, sigma_s, sr, cps) for sr in sigma_rs]
+        out: list = [self._range_chains.get(key) if own and not np.isinf(key[2]) else None for key in keys]
+        todo = [i for i, hit in enumerate(out) if hit is None]
+        if todo:
+            N0 = self.unit_normals if own else check_face_vectors(normals, self.context.n_faces, name="normals")
+            fresh = self._fused_chains(kind, cps, sigma_s, [sigma_rs[i] for i in todo], N0)
+            for i, chain in zip(todo, fresh):
+                out[i] = chain
+                if own and self.keep_chains and not np.isinf(sigma_rs[i]):
+                    with self._memo_lock:
+                        out[i] = self._range_chains.setdefault(keys[i], chain)
         return out
+
+    def _fused_chains(self, kind, cps, sigma_s, sigma_rs, N0) -> list[list[np.ndarray]]:
+        # Every state starts from float32(N0) and continues, after each checkpoint's float64 read-off,
+        # from float32 of it: what bilateral / guided / smooth_steps do one sigma at a time.
+        if self._jit() is None:
+            # numpy: sigma by sigma. Sharing the range weights' pair gathers between sigmas was measured
+            # slower (numpy's take is specialised for one signal's 16-byte rows), and so were the
+            # sigmas in threads (small arrays, the GIL); see docs/performance.md.
+            out = []
+            for sr in sigma_rs:
+                step = (functools.partial(self.smooth_steps) if math.isinf(sr)
+                        else functools.partial(self.bilateral if kind == "bilateral" else self.guided, sigma_r=sr))
+                chain, N, done = [], N0, 0
+                for cp in cps:
+                    N = step(N, sigma_s=sigma_s, iterations=cp - done)
+                    N.setflags(write=False)  # may be shared by every reader
+                    chain.append(N)
+                    done = cp
+                out.append(chain)
+            return out
+        m, K = self.context.n_faces, len(sigma_rs)
+        modes = np.array([_SPATIAL if np.isinf(sr) else _RANGE for sr in sigma_rs], np.int8)
+        coefs = np.array([0.0 if np.isinf(sr) else _neg_half_inv_sq(sr) for sr in sigma_rs], np.float32)
+        X = np.empty((m, K, 3), np.float32)
+        X[:] = np.asarray(N0, dtype=np.float32)[:, None, :]
+        out: list[list[np.ndarray]] = [[] for _ in range(K)]
+        done = 0
+        for cp in cps:
+            for _ in range(cp - done):
+                X = self._multi_step(kind, X, sigma_s, modes, coefs)
+            done = cp
+            for k in range(K):
+                N = normalize_rows(X[:, k].astype(np.float64))[0]
+                N.setflags(write=False)  # may be shared by every reader
+                out[k].append(N)
+                X[:, k] = N
+        return out
+
+    def _multi_step(self, kind, X, sigma_s, modes, coefs) -> np.ndarray:
+        """One iteration of every state: a bilateral pass, or the guidance's spatial pass and the guided pass."""
+        if kind == "bilateral":
+            return self._multi_pass(X, sigma_s, X, modes, coefs)
+        G = self._multi_pass(X, sigma_s, X, np.zeros_like(modes), coefs)  # the guidance of every state (Eq 5)
+        if not (modes == _RANGE).any():
+            return G
+        out = self._multi_pass(X, sigma_s, G, np.where(modes == _RANGE, _RANGE, _SKIP).astype(np.int8), coefs)
+        gauss = modes == _SPATIAL
+        out[:, gauss] = G[:, gauss]  # a Gaussian state's iteration is the spatial pass alone
+        return out
+
+    def _multi_pass(self, X, sigma_s, S, modes, coefs) -> np.ndarray:
+        """One compiled float32 pass of K states (m, K, 3): ``modes[k]`` spatial, range (signal ``S[:, k]``) or skip.
+
+        State ``k`` gets exactly :meth:`_filter32`'s result for it (the same bits).
+        """
+        jit = self._jit()
+        threads = filter_threads() if self.indices.size >= _JIT_THREAD_MIN_NNZ else 1
+        W = self._matrix
+        return jit.multi_pass(W.indptr, W.indices, self.spatial(sigma_s), X, S, coefs, modes, np.empty_like(X),
+                              threads=threads)
 
     def drop_chains(self) -> None:
         """Forget the kept chains and stop keeping new ones (they are the largest arrays a bank holds)."""
@@ -543,18 +656,22 @@ class FilterBank:
         """
         self.keep_chains = True
         todo = list(dict.fromkeys((k, tuple(c), float(s), float(r)) for k, c, s, r in requests))
-        n = max(1, min(filter_threads() if threads is None else int(threads), len(todo)))
+        groups: dict[tuple, list[float]] = {}
+        for k, c, s, r in todo:  # one fused sweep per (kind, checkpoints, sigma_s): all its sigmas at once
+            groups.setdefault((k, c, s), []).append(r)
+        n = max(1, min(filter_threads() if threads is None else int(threads), len(groups)))
 
-        def one(req):
+        def one(group):
+            (kind, cps, sigma_s), sigma_rs = group
             with thread_share(1 if n > 1 else filter_threads()):
-                self.chain(req[0], req[1], sigma_s=req[2], sigma_r=req[3])
+                self.chains(kind, cps, sigma_s=sigma_s, sigma_rs=sigma_rs)
 
         if n == 1:
-            for req in todo:
-                one(req)
+            for group in groups.items():
+                one(group)
             return
         with ThreadPoolExecutor(max_workers=n, thread_name_prefix="meshlab-rnn-chain") as pool:
-            list(pool.map(one, todo))
+            list(pool.map(one, groups.items()))
 
     def guided(self, N: np.ndarray, *, sigma_s: float, sigma_r: float, iterations: int) -> np.ndarray:
         """Iterate Eq 4 with the guidance of Eq 5 recomputed from the current normals.
@@ -596,6 +713,10 @@ def _padded(S: np.ndarray) -> np.ndarray:
     S4 = np.zeros((S.shape[0], 4), np.float32)
     S4[:, :3] = S
     return S4.view(np.complex128).ravel()
+
+
+def _is_inf(x) -> bool:
+    return isinstance(x, (int, float, np.floating)) and not isinstance(x, bool) and math.isinf(x) and x > 0
 
 
 def _sq_dist(di: np.ndarray, dj: np.ndarray, *, out: np.ndarray) -> np.ndarray:

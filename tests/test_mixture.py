@@ -244,16 +244,17 @@ def test_side_by_side_specialists_give_the_sequential_result_and_share_the_first
     model = RoutedDenoiser(experts=experts, router=router, gate=_gate(0.3))
     Vn, _, F = unseen_shape(seed=5)
     computed = []
-    real_chain = FilterBank.chain
+    real_chains = FilterBank.chains
 
-    def counting_chain(self, kind, checkpoints, *, sigma_s, sigma_r):
-        key = (kind, float(sigma_s), float(sigma_r), tuple(checkpoints))
+    def counting_chains(self, kind, checkpoints, *, sigma_s, sigma_rs, normals=None):
         pinned = any(b is self for *_, b in self.context.cache.get("filter_banks_pinned", ()))
-        if pinned and key not in self._range_chains:  # a chain of the input mesh computed (not read) here
-            computed.append(key)
-        return real_chain(self, kind, checkpoints, sigma_s=sigma_s, sigma_r=sigma_r)
+        for sigma_r in sigma_rs:
+            key = (kind, float(sigma_s), float(sigma_r), tuple(checkpoints))
+            if pinned and normals is None and key not in self._range_chains:  # an input-mesh chain computed here
+                computed.append(key)
+        return real_chains(self, kind, checkpoints, sigma_s=sigma_s, sigma_rs=sigma_rs, normals=normals)
 
-    monkeypatch.setattr(FilterBank, "chain", counting_chain)
+    monkeypatch.setattr(FilterBank, "chains", counting_chains)
     outs = {}
     for label, threads, limit in (("one thread", "1", mixture.SIDE_BY_SIDE_MAX_FACES), ("side by side", "2", 10**9),
                                   ("large mesh", "2", 0)):
@@ -296,9 +297,15 @@ def test_every_threaded_path_gives_the_one_thread_result_on_a_small_mesh(experts
         seen["blocks"] = seen.get("blocks", 0) + (len(out) > 1)  # the filters' and the frames' row blocks
         return out
 
-    def filter_jit(self, jit, X, sigma_s, S, sigma_r):
+    def filter_jit(self, jit, X, sigma_s, S, coef):
         seen["jit_threads"] += normal_filters.filter_threads() > 1
-        return real_jit(self, jit, X, sigma_s, S, sigma_r)
+        return real_jit(self, jit, X, sigma_s, S, coef)
+
+    real_multi = FilterBank._multi_pass
+
+    def multi_pass(self, X, sigma_s, S, modes, coefs):  # the fused passes of the descriptors' chains
+        seen["jit_threads"] += normal_filters.filter_threads() > 1
+        return real_multi(self, X, sigma_s, S, modes, coefs)
 
     real_rows, real_f32 = FilterBank.row_block, FilterBank._filter32
 
@@ -306,14 +313,15 @@ def test_every_threaded_path_gives_the_one_thread_result_on_a_small_mesh(experts
         seen["frame_sub_blocks"] += block[1] - block[0] <= 97
         return real_rows(self, W, block)
 
-    def filter32(self, X, sigma_s, S=None, sigma_r=0.0):
+    def filter32(self, X, sigma_s, S=None, sigma_r=0.0, **kw):
         before = seen.get("blocks", 0)
-        out = real_f32(self, X, sigma_s, S, sigma_r)
+        out = real_f32(self, X, sigma_s, S, sigma_r, **kw)
         seen["filter_row_blocks"] += seen.get("blocks", 0) > before
         return out
 
     monkeypatch.setattr(FilterBank, "_blocks", blocks)
     monkeypatch.setattr(FilterBank, "_filter_jit", filter_jit)
+    monkeypatch.setattr(FilterBank, "_multi_pass", multi_pass)
     monkeypatch.setattr(FilterBank, "row_block", row_block)
     monkeypatch.setattr(FilterBank, "_filter32", filter32)
     clusterer = type(experts["cad"].stages_[0]["clusterer"])

@@ -1,10 +1,12 @@
 """Bilateral (Eq 3) and guided (Eq 4-5) normal filters on meshes with known answers."""
 
+import math
+
 import numpy as np
 import pytest
 
-from meshlab_rnn import MeshValidationError
-from meshlab_rnn.geometry import MeshContext, face_normals
+from meshlab_rnn import MeshValidationError, _jit
+from meshlab_rnn.geometry import MeshContext, face_normals, normalize_rows
 from meshlab_rnn.metrics import normal_angular_errors
 from meshlab_rnn.normal_filters import FilterBank, bilateral_normals, guided_normals
 
@@ -307,3 +309,36 @@ def test_row_blocks_build_the_pair_table_only_for_the_range_weights():
     with_pairs = bank._blocks(3, pairs=True)
     assert 1 in ctx._ring_pairs and [b[:4] for b in with_pairs] == [b[:4] for b in blocks]
     assert with_pairs[-1][5] == ctx.ring_pairs(1)[0].size
+
+
+@pytest.mark.parametrize("compiled", [False, True], ids=["numpy", "numba"])
+@pytest.mark.parametrize("kind", ["bilateral", "guided"])
+def test_fused_chains_of_several_sigmas_equal_the_sigma_by_sigma_filters(kind, compiled, monkeypatch):
+    """Issue 24: one sweep for every sigma (FilterBank.chains) gives each sigma's stepwise result to the bit,
+    from the mesh's own normals or from others, the Gaussian (sigma_r = inf) among them, with filter threads too."""
+    from meshlab_rnn import normal_filters
+
+    if compiled and _jit.kernels() is None:
+        pytest.skip("the compiled kernels are unavailable here")
+    monkeypatch.setattr(normal_filters, "_JIT_MIN_NNZ", 0 if compiled else 10**12)
+    monkeypatch.setattr(normal_filters, "_JIT_THREAD_MIN_NNZ", 0)
+    monkeypatch.setenv("MESHLAB_RNN_THREADS", "2")
+    V, F = noisy_normals_mesh()
+    bank = FilterBank(V, MeshContext.from_mesh(V, F))
+    other = normalize_rows(bank.unit_normals + np.random.default_rng(3).normal(scale=0.2, size=bank.unit_normals.shape))[0]
+    sigmas, cps = (0.2, 0.45, math.inf), (1, 2, 5)
+    for start in (None, other):
+        fused = bank.chains(kind, cps, sigma_s=1.3, sigma_rs=sigmas, normals=start)
+        assert len(fused) == len(sigmas) and all(len(c) == len(cps) for c in fused)
+        for sr, chain in zip(sigmas, fused):
+            N, done = bank.unit_normals if start is None else start, 0
+            for cp, got in zip(cps, chain):
+                if math.isinf(sr):
+                    N = bank.smooth_steps(N, sigma_s=1.3, iterations=cp - done)
+                else:
+                    N = getattr(bank, kind)(N, sigma_s=1.3, sigma_r=sr, iterations=cp - done)
+                done = cp
+                np.testing.assert_array_equal(got, N)
+                assert not got.flags.writeable
+    with pytest.raises(MeshValidationError, match="sigma_r"):
+        bank.chains(kind, cps, sigma_s=1.0, sigma_rs=(0.2, -1.0))
