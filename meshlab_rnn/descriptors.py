@@ -180,7 +180,8 @@ def _local_frames(bank: FilterBank, z: np.ndarray, smooth: np.ndarray, raw: np.n
     S = bank._spatial_matrix(sigma_s)
     a, b = np.array(_PAIRS).T
     a3, b3, c3 = np.array(_TRIPLES).T
-    smooth_t, raw_t = np.ascontiguousarray(smooth.T), np.ascontiguousarray(raw.T)
+    # float64 moments (the chains' members are float32): the products as before, of the same values
+    smooth_t, raw_t = np.ascontiguousarray(smooth.T, dtype=np.float64), np.ascontiguousarray(raw.T, dtype=np.float64)
     second = np.empty((len(_PAIRS), m))  # one row per monomial, written in place (no fancy-index copies)
     for k, (i, j) in enumerate(_PAIRS):
         np.multiply(smooth_t[i], smooth_t[j], out=second[k])
@@ -359,7 +360,9 @@ def compute_descriptors(
             k += 1
             taubin_axis = N
     if config.local_frame:
-        z = {"feature": feature_axis, "mild": mild_axis, "smooth": zaxis, "taubin": taubin_axis}[config.frame_axis].copy()
+        # float64 (a chain's member is float32): renormalised, as the float64 read-off it rounds
+        z = {"feature": feature_axis, "mild": mild_axis, "smooth": zaxis, "taubin": taubin_axis}[config.frame_axis]
+        z = z.astype(np.float64) if z.dtype == np.float64 else normalize_rows(z.astype(np.float64))[0]
         # A face whose smoothed normal vanished (isolated degenerate face) falls back to its input normal.
         bad = np.linalg.norm(z, axis=1) < 0.5
         z[bad] = N0[bad]

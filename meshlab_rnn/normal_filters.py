@@ -490,7 +490,8 @@ class FilterBank:
         """:attr:`unit_normals` filtered by ``kind`` and read off after each checkpoint's total pass count.
 
         Exactly what a descriptor computes from the mesh's own normals: every
-        checkpoint continues from the previous one's (float64) result. With
+        checkpoint continues from the previous one's result (its float64 read-off,
+        which the passes read in float32, and kept in float32). With
         :attr:`keep_chains` the chains are kept, so that several cascades reading
         the same mesh (the specialists' first stages) compute each one once.
         :meth:`chains` computes several range sigmas in one sweep.
@@ -504,7 +505,7 @@ class FilterBank:
 
         Returns
         -------
-        list of numpy.ndarray, each (m, 3) float64, read-only
+        list of numpy.ndarray, each (m, 3) float32, read-only
             One array per checkpoint.
 
         Raises
@@ -542,7 +543,9 @@ class FilterBank:
         Returns
         -------
         list of list of numpy.ndarray
-            Per sigma, one (m, 3) float64 read-only array per checkpoint.
+            Per sigma, one (m, 3) float32 read-only array per checkpoint: the float64
+            read-off rounded to float32, exactly what the next pass continues from and
+            what a descriptor stores (half the memory of float64 chains).
 
         Raises
         ------
@@ -584,8 +587,9 @@ class FilterBank:
                 chain, N, done = [], N0, 0
                 for cp in cps:
                     N = step(N, sigma_s=sigma_s, iterations=cp - done)
-                    N.setflags(write=False)  # may be shared by every reader
-                    chain.append(N)
+                    Y = N.astype(np.float32)  # what the next pass and the descriptor read of it
+                    Y.setflags(write=False)  # may be shared by every reader
+                    chain.append(Y)
                     done = cp
                 out.append(chain)
             return out
@@ -601,10 +605,10 @@ class FilterBank:
                 X = self._multi_step(kind, X, sigma_s, modes, coefs)
             done = cp
             for k in range(K):
-                N = normalize_rows(X[:, k].astype(np.float64))[0]
-                N.setflags(write=False)  # may be shared by every reader
-                out[k].append(N)
-                X[:, k] = N
+                Y = normalize_rows(X[:, k].astype(np.float64))[0].astype(np.float32)
+                X[:, k] = Y
+                Y.setflags(write=False)  # may be shared by every reader
+                out[k].append(Y)
         return out
 
     def _multi_step(self, kind, X, sigma_s, modes, coefs) -> np.ndarray:

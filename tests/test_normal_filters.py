@@ -225,7 +225,8 @@ def test_chain_is_the_stepwise_filter_and_is_kept_only_when_asked(kind):
         done = cp
     first = bank.chain(kind, (1, 2, 4), sigma_s=1.0, sigma_r=0.3)
     for a, b in zip(first, expected):
-        np.testing.assert_array_equal(a, b)  # the same passes: the same bits
+        assert a.dtype == np.float32  # kept in float32: the float64 read-off rounded, what the next pass reads
+        np.testing.assert_array_equal(a, b.astype(np.float32))  # the same passes: the same bits
     assert bank.chain(kind, (1, 2, 4), sigma_s=1.0, sigma_r=0.3) is not first  # not kept by default
     bank.keep_chains = True
     kept = bank.chain(kind, (1, 2, 4), sigma_s=1.0, sigma_r=0.3)
@@ -338,7 +339,7 @@ def test_fused_chains_of_several_sigmas_equal_the_sigma_by_sigma_filters(kind, c
                 else:
                     N = getattr(bank, kind)(N, sigma_s=1.3, sigma_r=sr, iterations=cp - done)
                 done = cp
-                np.testing.assert_array_equal(got, N)
-                assert not got.flags.writeable
+                np.testing.assert_array_equal(got, N.astype(np.float32))
+                assert got.dtype == np.float32 and not got.flags.writeable
     with pytest.raises(MeshValidationError, match="sigma_r"):
         bank.chains(kind, cps, sigma_s=1.0, sigma_rs=(0.2, -1.0))
