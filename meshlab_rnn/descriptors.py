@@ -180,8 +180,7 @@ def _local_frames(bank: FilterBank, z: np.ndarray, smooth: np.ndarray, raw: np.n
     S = bank._spatial_matrix(sigma_s)
     a, b = np.array(_PAIRS).T
     a3, b3, c3 = np.array(_TRIPLES).T
-    # float64 moments (the chains' members are float32): the products as before, of the same values
-    smooth_t, raw_t = np.ascontiguousarray(smooth.T, dtype=np.float64), np.ascontiguousarray(raw.T, dtype=np.float64)
+    smooth_t, raw_t = np.ascontiguousarray(smooth.T), np.ascontiguousarray(raw.T)
     second = np.empty((len(_PAIRS), m))  # one row per monomial, written in place (no fancy-index copies)
     for k, (i, j) in enumerate(_PAIRS):
         np.multiply(smooth_t[i], smooth_t[j], out=second[k])
@@ -337,8 +336,15 @@ def compute_descriptors(
     # mesh's own normals the range chains are the bank's (kept there when several cascades read
     # this mesh) and the Gaussian member its shared chain, when the checkpoints are powers of two.
     fused = [sr for sr in config.sigma_r if not (math.isinf(sr) and shared_chain)]
+    # The chains' members are float32, except those the local frame reads (its axes and moments): float64.
+    last, inf = config.checkpoints[-1], math.inf
+    exact = [(inf, config.checkpoints[0]), (inf, last)] if config.local_frame else []
+    if config.local_frame and config.frame_axis == "feature":
+        exact.append((feature_sr, last))
+    if config.local_frame and config.frame_axis == "mild":
+        exact.append((mild_sr, mild_cp))
     chains = dict(zip(fused, bank.chains(kind, config.checkpoints, sigma_s=config.sigma_s, sigma_rs=fused,
-                                         normals=None if own else N0)))
+                                         normals=None if own else N0, exact=exact)))
     for sr in config.sigma_r:
         for c, cp in enumerate(config.checkpoints):
             N = bank.gaussian(cp, sigma_s=config.sigma_s) if sr not in chains else chains[sr][c]
@@ -360,9 +366,8 @@ def compute_descriptors(
             k += 1
             taubin_axis = N
     if config.local_frame:
-        # float64 (a chain's member is float32): renormalised, as the float64 read-off it rounds
-        z = {"feature": feature_axis, "mild": mild_axis, "smooth": zaxis, "taubin": taubin_axis}[config.frame_axis]
-        z = z.astype(np.float64) if z.dtype == np.float64 else normalize_rows(z.astype(np.float64))[0]
+        z = np.array({"feature": feature_axis, "mild": mild_axis, "smooth": zaxis, "taubin": taubin_axis}[config.frame_axis],
+                     dtype=np.float64)  # a float64 member (see exact above)
         # A face whose smoothed normal vanished (isolated degenerate face) falls back to its input normal.
         bad = np.linalg.norm(z, axis=1) < 0.5
         z[bad] = N0[bad]

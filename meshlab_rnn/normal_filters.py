@@ -505,8 +505,9 @@ class FilterBank:
 
         Returns
         -------
-        list of numpy.ndarray, each (m, 3) float32, read-only
-            One array per checkpoint.
+        list of numpy.ndarray, each (m, 3) read-only
+            One array per checkpoint, float32 (the float64 read-off rounded) but the
+            last, float64 (see :meth:`chains`).
 
         Raises
         ------
@@ -515,7 +516,8 @@ class FilterBank:
         """
         return self.chains(kind, checkpoints, sigma_s=sigma_s, sigma_rs=(sigma_r,))[0]
 
-    def chains(self, kind: str, checkpoints, *, sigma_s: float, sigma_rs, normals=None) -> list[list[np.ndarray]]:
+    def chains(self, kind: str, checkpoints, *, sigma_s: float, sigma_rs, normals=None,
+               exact=()) -> list[list[np.ndarray]]:
         """The chains of several range sigmas, computed together: each pass reads a neighbourhood once for all.
 
         For every ``sigma_r`` of ``sigma_rs`` the same arrays as ``len(checkpoints)``
@@ -539,13 +541,18 @@ class FilterBank:
         normals : array_like, shape (m, 3), optional
             The start; default :attr:`unit_normals`, whose finite-sigma chains
             :attr:`keep_chains` keeps (as :meth:`chain`).
+        exact : iterable of (sigma_r, checkpoint)
+            Read-offs wanted in float64 (a local frame's axes and moments read them:
+            rounding them would move the frames). From :attr:`unit_normals`, the last
+            checkpoint of every finite sigma is always among them.
 
         Returns
         -------
         list of list of numpy.ndarray
-            Per sigma, one (m, 3) float32 read-only array per checkpoint: the float64
-            read-off rounded to float32, exactly what the next pass continues from and
-            what a descriptor stores (half the memory of float64 chains).
+            Per sigma, one (m, 3) read-only array per checkpoint: the float64 read-off
+            rounded to float32 (exactly what the next pass continues from and what a
+            descriptor stores; half the memory of float64 chains), or the float64
+            read-off itself for the members named in ``exact``.
 
         Raises
         ------
@@ -560,22 +567,39 @@ class FilterBank:
         if not cps or any(c <= p for c, p in zip(cps, (0,) + cps)):
             raise MeshValidationError(f"checkpoints must be increasing positive counts, got {cps}")
         own = normals is None
+        exact = {(math.inf if _is_inf(sr) else float(sr), int(cp)) for sr, cp in exact}
+        if own:  # a kept chain keeps its last read-off in float64 too: the default local frame's z axis
+            exact |= {(sr, cps[-1]) for sr in sigma_rs if not math.isinf(sr)}
         keys = [(kind, sigma_s, sr, cps) for sr in sigma_rs]
-        out: list = [self._range_chains.get(key) if own and not np.isinf(key[2]) else None for key in keys]
+
+        def usable(hit, sr):  # a kept chain serves a request whose float64 members it has
+            return hit is not None and all(hit[cps.index(cp)].dtype == np.float64 for s, cp in exact if s == sr and cp in cps)
+
+        out: list = [self._range_chains.get(key) if own and not math.isinf(key[2]) else None for key in keys]
+        out = [hit if usable(hit, sr) else None for hit, sr in zip(out, sigma_rs)]
         todo = [i for i, hit in enumerate(out) if hit is None]
         if todo:
             N0 = self.unit_normals if own else check_face_vectors(normals, self.context.n_faces, name="normals")
-            fresh = self._fused_chains(kind, cps, sigma_s, [sigma_rs[i] for i in todo], N0)
+            fresh = self._fused_chains(kind, cps, sigma_s, [sigma_rs[i] for i in todo], N0, exact)
             for i, chain in zip(todo, fresh):
                 out[i] = chain
-                if own and self.keep_chains and not np.isinf(sigma_rs[i]):
+                if own and self.keep_chains and not math.isinf(sigma_rs[i]):
                     with self._memo_lock:
-                        out[i] = self._range_chains.setdefault(keys[i], chain)
+                        kept = self._range_chains.get(keys[i])
+                        if not usable(kept, sigma_rs[i]):
+                            self._range_chains[keys[i]] = chain
+                        out[i] = self._range_chains[keys[i]]
         return out
 
-    def _fused_chains(self, kind, cps, sigma_s, sigma_rs, N0) -> list[list[np.ndarray]]:
+    def _fused_chains(self, kind, cps, sigma_s, sigma_rs, N0, exact) -> list[list[np.ndarray]]:
         # Every state starts from float32(N0) and continues, after each checkpoint's float64 read-off,
-        # from float32 of it: what bilateral / guided / smooth_steps do one sigma at a time.
+        # from float32 of it: what bilateral / guided / smooth_steps do one sigma at a time. The
+        # read-offs are kept in float32, those named in ``exact`` (sigma_r, checkpoint) in float64.
+        def keep(N, sr, cp):
+            Y = N if (sr, cp) in exact else N.astype(np.float32)
+            Y.setflags(write=False)  # may be shared by every reader
+            return Y
+
         if self._jit() is None:
             # numpy: sigma by sigma. Sharing the range weights' pair gathers between sigmas was measured
             # slower (numpy's take is specialised for one signal's 16-byte rows), and so were the
@@ -587,15 +611,13 @@ class FilterBank:
                 chain, N, done = [], N0, 0
                 for cp in cps:
                     N = step(N, sigma_s=sigma_s, iterations=cp - done)
-                    Y = N.astype(np.float32)  # what the next pass and the descriptor read of it
-                    Y.setflags(write=False)  # may be shared by every reader
-                    chain.append(Y)
+                    chain.append(keep(N, sr, cp))
                     done = cp
                 out.append(chain)
             return out
         m, K = self.context.n_faces, len(sigma_rs)
-        modes = np.array([_SPATIAL if np.isinf(sr) else _RANGE for sr in sigma_rs], np.int8)
-        coefs = np.array([0.0 if np.isinf(sr) else _neg_half_inv_sq(sr) for sr in sigma_rs], np.float32)
+        modes = np.array([_SPATIAL if math.isinf(sr) else _RANGE for sr in sigma_rs], np.int8)
+        coefs = np.array([0.0 if math.isinf(sr) else _neg_half_inv_sq(sr) for sr in sigma_rs], np.float32)
         X = np.empty((m, K, 3), np.float32)
         X[:] = np.asarray(N0, dtype=np.float32)[:, None, :]
         out: list[list[np.ndarray]] = [[] for _ in range(K)]
@@ -604,11 +626,10 @@ class FilterBank:
             for _ in range(cp - done):
                 X = self._multi_step(kind, X, sigma_s, modes, coefs)
             done = cp
-            for k in range(K):
-                Y = normalize_rows(X[:, k].astype(np.float64))[0].astype(np.float32)
-                X[:, k] = Y
-                Y.setflags(write=False)  # may be shared by every reader
-                out[k].append(Y)
+            for k, sr in enumerate(sigma_rs):
+                N = normalize_rows(X[:, k].astype(np.float64))[0]
+                X[:, k] = N
+                out[k].append(keep(N, sr, cp))
         return out
 
     def _multi_step(self, kind, X, sigma_s, modes, coefs) -> np.ndarray:

@@ -224,9 +224,11 @@ def test_chain_is_the_stepwise_filter_and_is_kept_only_when_asked(kind):
         expected.append(N)
         done = cp
     first = bank.chain(kind, (1, 2, 4), sigma_s=1.0, sigma_r=0.3)
-    for a, b in zip(first, expected):
+    for a, b in zip(first[:-1], expected):
         assert a.dtype == np.float32  # kept in float32: the float64 read-off rounded, what the next pass reads
         np.testing.assert_array_equal(a, b.astype(np.float32))  # the same passes: the same bits
+    assert first[-1].dtype == np.float64  # the last one also in float64 (the local frame's default z axis)
+    np.testing.assert_array_equal(first[-1], expected[-1])
     assert bank.chain(kind, (1, 2, 4), sigma_s=1.0, sigma_r=0.3) is not first  # not kept by default
     bank.keep_chains = True
     kept = bank.chain(kind, (1, 2, 4), sigma_s=1.0, sigma_r=0.3)
@@ -329,7 +331,8 @@ def test_fused_chains_of_several_sigmas_equal_the_sigma_by_sigma_filters(kind, c
     other = normalize_rows(bank.unit_normals + np.random.default_rng(3).normal(scale=0.2, size=bank.unit_normals.shape))[0]
     sigmas, cps = (0.2, 0.45, math.inf), (1, 2, 5)
     for start in (None, other):
-        fused = bank.chains(kind, cps, sigma_s=1.3, sigma_rs=sigmas, normals=start)
+        fused = bank.chains(kind, cps, sigma_s=1.3, sigma_rs=sigmas, normals=start, exact=[(math.inf, 1), (0.2, 2)])
+        wide = {(math.inf, 1), (0.2, 2)} | ({(0.2, 5), (0.45, 5)} if start is None else set())
         assert len(fused) == len(sigmas) and all(len(c) == len(cps) for c in fused)
         for sr, chain in zip(sigmas, fused):
             N, done = bank.unit_normals if start is None else start, 0
@@ -339,7 +342,12 @@ def test_fused_chains_of_several_sigmas_equal_the_sigma_by_sigma_filters(kind, c
                 else:
                     N = getattr(bank, kind)(N, sigma_s=1.3, sigma_r=sr, iterations=cp - done)
                 done = cp
-                np.testing.assert_array_equal(got, N.astype(np.float32))
-                assert got.dtype == np.float32 and not got.flags.writeable
+                if (sr, cp) in wide:  # asked for in float64 (from the own normals: every last one too)
+                    assert got.dtype == np.float64
+                    np.testing.assert_array_equal(got, N)
+                else:
+                    assert got.dtype == np.float32
+                    np.testing.assert_array_equal(got, N.astype(np.float32))
+                assert not got.flags.writeable
     with pytest.raises(MeshValidationError, match="sigma_r"):
         bank.chains(kind, cps, sigma_s=1.0, sigma_rs=(0.2, -1.0))
