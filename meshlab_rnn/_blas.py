@@ -8,7 +8,26 @@ import threading
 __all__ = ["single_thread_blas"]
 
 _blas_lock = threading.Lock()
-_blas_state = {"depth": 0, "limiter": None}
+_blas_state = {"depth": 0, "limiter": None, "controller": None, "modules": -1}
+
+
+def _controller():
+    """threadpoolctl's controller of the loaded BLAS libraries, kept while no module was imported since.
+
+    Building one scans every loaded shared library (``realpath`` of each: ~15-25 ms in a
+    fresh process with PyMeshLab's plugins loaded); ``threadpool_limits`` builds a new one at
+    every call. A BLAS library arrives with an extension module, so the kept one is rebuilt
+    when ``sys.modules`` has grown. Called under ``_blas_lock``.
+    """
+    import sys
+
+    n = len(sys.modules)
+    if _blas_state["controller"] is None or n != _blas_state["modules"]:
+        from threadpoolctl import ThreadpoolController
+
+        _blas_state["controller"] = ThreadpoolController()
+        _blas_state["modules"] = len(sys.modules)  # after threadpoolctl's own import
+    return _blas_state["controller"]
 
 
 @contextlib.contextmanager
@@ -23,11 +42,9 @@ def single_thread_blas():
     while a block runs (BLAS has no per-thread setting); nested and concurrent
     blocks share it, and the last one out restores the previous setting.
     """
-    from threadpoolctl import threadpool_limits
-
     with _blas_lock:
         if _blas_state["depth"] == 0:
-            _blas_state["limiter"] = threadpool_limits(limits=1, user_api="blas")
+            _blas_state["limiter"] = _controller().limit(limits=1, user_api="blas")
         _blas_state["depth"] += 1
     try:
         yield

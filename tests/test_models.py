@@ -74,12 +74,12 @@ def test_unknown_name_and_path():
 @pytest.mark.parametrize("error", [PermissionError(13, "Permission denied", "m.npz"), MemoryError("out of memory")])
 def test_an_unreadable_model_file_is_not_called_invalid(error, monkeypatch, tmp_path):
     # Issue 19: a PermissionError or MemoryError became "not a valid model file".
-    import meshlab_rnn.cascade as cascade
+    import meshlab_rnn.models.files as files
 
     def refuse(*a, **kw):
         raise error
 
-    monkeypatch.setattr(cascade.np, "load", refuse)
+    monkeypatch.setattr(files, "_read_npz", refuse)  # the reader of read_model_file (issue 24: not np.load)
     with pytest.raises(type(error)) as info:
         CascadeDenoiser.load(tmp_path / "m.npz")
     assert not isinstance(info.value, ModelError)

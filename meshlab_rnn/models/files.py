@@ -60,6 +60,20 @@ def write_npz(path, arrays: dict) -> Path:
     return path
 
 
+def _read_npz(path) -> dict:
+    """The arrays of an ``.npz`` (no pickles), as ``np.load`` gives them, at about half its cost.
+
+    Every member is read in one pass over the zip and parsed from memory by
+    :func:`numpy.lib.format.read_array` (``np.load`` opens each member as a file of its own).
+    """
+    import io
+    import zipfile
+
+    with zipfile.ZipFile(path) as z:
+        return {n[:-4] if n.endswith(".npy") else n: np.lib.format.read_array(io.BytesIO(z.read(n)), allow_pickle=False)
+                for n in z.namelist()}
+
+
 def read_model_file(path) -> tuple:
     """Read a model ``.npz`` without pickles: ``(name, arrays, metadata card)``.
 
@@ -75,8 +89,7 @@ def read_model_file(path) -> tuple:
 
     name = getattr(path, "name", path)
     try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
+        arrays = _read_npz(path)
     except FileNotFoundError:
         raise ModelError(f"model file not found: {name}") from None
     except (zipfile.BadZipFile, zlib.error, EOFError, ValueError) as exc:  # what a file that is not an npz raises
