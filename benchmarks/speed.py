@@ -178,6 +178,70 @@ def _cli_once(src: Path, dst: Path, model: str | None) -> float:
     return time.perf_counter() - t
 
 
+def _side_env(root: Path) -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(root)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    return env
+
+
+def scaling_rows(spec: str, data: Path, model: str | None, *, compare: str | None = None, repeats: int = 1) -> dict:
+    """Wall time, CPU time and peak RSS of one fresh-process apply of subdivided bench meshes.
+
+    ``spec`` is ``case:level[,case:level...]`` (as :mod:`scaling`'s series, one level each).
+    The mesh is subdivided once (``scaling.subdivided``); each row runs ``repeats`` fresh
+    processes (``scaling.CHILD``: load, denoise, save) per side, the two sides interleaved
+    when ``compare`` names another checkout's folder. Returns ``{"rows": [...]}`` with, per
+    row and side, the median seconds and the largest peak RSS.
+    """
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import scaling
+
+    manifest = {c["case"]: c for c in json.loads((data / "manifest.json").read_text())["bench"]}
+    sides = {"this": ROOT}
+    if compare and Path(compare).is_dir():
+        sides["other"] = Path(compare).resolve()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for item in spec.split(","):
+            case, _, level = item.partition(":")
+            mesh = scaling.subdivided(data / manifest[case]["noisy"], int(level or 0), Path(tmp) / f"{case}_{level}.ply")
+            runs = {k: [] for k in sides}
+            for _ in range(repeats):
+                for k, root in sides.items():
+                    out = subprocess.run([sys.executable, "-c", scaling.CHILD, str(mesh), str(Path(tmp) / "out.ply"),
+                                          model or ""], check=True, env=_side_env(root), capture_output=True, text=True)
+                    runs[k].append(json.loads(out.stdout.strip().splitlines()[-1]))
+            row = {"case": case, "level": int(level or 0), "faces": runs["this"][0]["faces"]}
+            for k, rs in runs.items():
+                row[k] = {"seconds": statistics.median(r["seconds"] for r in rs),
+                          "cpu_seconds": statistics.median(r["cpu_seconds"] for r in rs),
+                          "peak_rss_mb": max(r["peak_rss_mb"] for r in rs), "runs": rs}
+            rows.append(row)
+    return {"repeats": repeats, "sides": {k: str(v) for k, v in sides.items()}, "rows": rows}
+
+
+def scaling_markdown(sc: dict) -> str:
+    other = "other" in sc["sides"]
+    lines = [f"Scaling: one fresh process per run (load, denoise, save; start-up and model load excluded), "
+             f"median of {sc['repeats']}; this: {sc['sides']['this']}" + (f", other: {sc['sides']['other']}" if other else "")
+             + ". Targets at ~1M faces: <= 15 s, <= 1.5 GB peak RSS.", ""]
+    if other:
+        lines += ["| mesh | faces | seconds | other | this / other | peak RSS MB | other | this / other |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for r in sc["rows"]:
+            a, b = r["this"], r["other"]
+            lines.append(f"| {r['case']} x{r['level']} | {r['faces']:,} | {a['seconds']:.2f} | {b['seconds']:.2f} | "
+                         f"{a['seconds'] / b['seconds']:.2f} | {a['peak_rss_mb']:.0f} | {b['peak_rss_mb']:.0f} | "
+                         f"{a['peak_rss_mb'] / b['peak_rss_mb']:.2f} |")
+    else:
+        lines += ["| mesh | faces | seconds | CPU seconds | peak RSS MB |", "|---|---|---|---|---|"]
+        for r in sc["rows"]:
+            a = r["this"]
+            lines.append(f"| {r['case']} x{r['level']} | {r['faces']:,} | {a['seconds']:.2f} | {a['cpu_seconds']:.2f} | "
+                         f"{a['peak_rss_mb']:.0f} |")
+    return "\n".join(lines)
+
+
 def batch_throughput(cases: list[dict], data: Path, model: str | None, jobs=(1, 2), per_file: dict | None = None) -> dict:
     """Wall seconds of ``meshlab-rnn batch`` over the cases' noisy meshes for each ``--jobs``.
 
@@ -224,8 +288,13 @@ FLOORS = [
     ('python -c "import numpy"', "import numpy"),
     ('python -c "import pymeshlab"', "import pymeshlab"),
     ('python -c "import numpy, scipy.sparse"', "import numpy, scipy.sparse"),
+    ('python -c "import numpy, scipy.sparse.linalg, pymeshlab"', "import numpy, scipy.sparse.linalg, pymeshlab"),
     ('python -c "import meshlab_rnn.cli"', "import meshlab_rnn.cli"),
 ]
+#: The floor an ``apply`` process stands on: the libraries it needs, nothing of ours (issue 24).
+FLOOR = 'python -c "import numpy, scipy.sparse.linalg, pymeshlab"'
+#: The fixed-cost row that is compared with the floor.
+FIXED_APPLY = "meshlab-rnn apply, icosphere (320 faces)"
 
 _MODEL_LOAD = """
 import sys, time
@@ -374,6 +443,12 @@ def fixed_cost_markdown(fc: dict) -> str:
     else:
         lines += ["| what | seconds |", "|---|---|"]
         lines += [f"| {r['what']} | {r['this_s']:.3f} |" for r in fc["rows"]]
+    rows = {r["what"]: r for r in fc["rows"]}
+    if FLOOR in rows and FIXED_APPLY in rows:
+        for k in ("this", "other") if other else ("this",):
+            over = rows[FIXED_APPLY][f"{k}_s"] - rows[FLOOR][f"{k}_s"]
+            lines.append(f"\nFixed cost over the floor ({k}): 320-face apply {rows[FIXED_APPLY][f'{k}_s']:.3f} s - "
+                         f"floor ({FLOOR}) {rows[FLOOR][f'{k}_s']:.3f} s = **{over:+.3f} s** (target <= +0.10, goal +0.05)")
     return "\n".join(lines)
 
 
@@ -458,8 +533,18 @@ def main(argv=None) -> int:
     p.add_argument("--bytecode-cache", action="store_true",
                    help="fixed-cost section: let the processes use a bytecode cache (a temporary PYTHONPYCACHEPREFIX) "
                         "even where PYTHONDONTWRITEBYTECODE is set")
+    p.add_argument("--scaling", metavar="CASE:LEVEL[,...]",
+                   help="also time fresh-process applies of bench meshes subdivided LEVEL times (4x the faces each; "
+                        "bunny_hi_n3:2 is 1.1M faces): seconds and peak RSS, next to --compare's checkout when a folder")
+    p.add_argument("--scaling-repeats", type=int, default=1, metavar="N", help="runs per --scaling row and side (default 1)")
+    p.add_argument("--all", action="store_true",
+                   help="everything in one run: the cases, the fixed cost, --batch and --scaling bunny_hi_n3:2 "
+                        "(unless given)")
     p.add_argument("--json", help="also write the results to this JSON file")
     args = p.parse_args(argv)
+    if args.all:
+        args.batch = True
+        args.scaling = args.scaling or "bunny_hi_n3:2"
     if args.repeats < 1:
         print("speed.py: error: --repeats must be >= 1", file=sys.stderr)
         return 2
@@ -523,6 +608,10 @@ def main(argv=None) -> int:
         batch = batch_throughput(cases, data, args.model, per_file=per_file)
         print(f"\nBatch over {len(cases)} meshes: --jobs 1 {batch[1]:.2f} s, --jobs 2 {batch[2]:.2f} s, "
               f"throughput x{batch[1] / batch[2]:.2f}")
+        total = sum(r["median_s"]["apply"] for r in results)
+        print(f"\nBatch with the default --jobs (1) against the in-process applies: {batch[1]:.2f} s for the whole "
+              f"`meshlab-rnn batch` command (worker start included) / {total:.2f} s, the sum of the {len(results)} "
+              f"in-process apply medians above = **{batch[1] / total:.2f}** (target <= 1.10)")
         print("\nPer file in the batch (`--jobs 1`, the report's seconds: load, denoise, save in a warm worker) "
               "against the in-process apply above:\n")
         print("| case | batch per file | in-process apply | batch / apply |\n|---|---|---|---|")
@@ -531,10 +620,14 @@ def main(argv=None) -> int:
             if b is not None:
                 print(f"| {r['case']} | {b:.2f} | {a:.2f} | {b / a:.2f} |")
         batch = {"wall_s": batch, "per_file_s": per_file}
+    sc = None
+    if args.scaling:
+        sc = scaling_rows(args.scaling, data, args.model, compare=args.compare, repeats=args.scaling_repeats)
+        print("\n" + scaling_markdown(sc))
     if args.json:
         Path(args.json).write_text(json.dumps({"machine": machine, "model": args.model or "default",
                                                "model_load_s": model_load, "results": results, "batch_s": batch,
-                                               "fixed_cost": fc},
+                                               "fixed_cost": fc, "scaling": sc},
                                               indent=1))
     return 0
 

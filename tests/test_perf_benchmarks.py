@@ -41,10 +41,13 @@ def data(tmp_path_factory):
 
 def test_speed_benchmark(data, tmp_path, capsys):
     out = tmp_path / "speed.json"
-    assert _load("speed").main(["--data", str(data), "--repeats", "1", "--json", str(out), "--batch",
-                                "--fixed-cost", "1"]) == 0
+    assert _load("speed").main(["--data", str(data), "--repeats", "1", "--json", str(out), "--all",
+                                "--scaling", "tiny:0", "--fixed-cost", "1"]) == 0
     text = capsys.readouterr().out
     assert "| tiny |" in text and "stage 3 descriptors" in text and "throughput" in text
+    # issue 24: everything in one run: the fixed cost over the floor, batch against the in-process sum, scaling
+    assert "Fixed cost over the floor (this)" in text and "against the in-process applies" in text
+    assert "| tiny x0 |" in text.split("Scaling:")[1]
     r = json.loads(out.read_text())
     # the fixed-cost section: every floor, the model load, --version and the 320-face apply, timed
     rows = {row["what"]: row for row in r["fixed_cost"]["rows"]}
@@ -65,10 +68,13 @@ def test_speed_benchmark(data, tmp_path, capsys):
     assert set(r["batch_s"]["wall_s"]) == {"1", "2"}
     assert set(r["batch_s"]["per_file_s"]["1"]) == {"tiny"} and r["batch_s"]["per_file_s"]["1"]["tiny"] > 0
     assert "| tiny |" in text.split("Per file in the batch")[1]
+    sc = r["scaling"]["rows"][0]
+    assert sc["faces"] == res["faces"] and sc["this"]["seconds"] > 0 and sc["this"]["peak_rss_mb"] > 0
 
 
 FIXED_COST_ROWS = ["python -c pass", 'python -c "import numpy"', 'python -c "import pymeshlab"',
-                   'python -c "import numpy, scipy.sparse"', 'python -c "import meshlab_rnn.cli"',
+                   'python -c "import numpy, scipy.sparse"', 'python -c "import numpy, scipy.sparse.linalg, pymeshlab"',
+                   'python -c "import meshlab_rnn.cli"',
                    "model load (resolve_model, in its own process)", "meshlab-rnn --version",
                    "meshlab-rnn apply, icosphere (320 faces)"]
 
