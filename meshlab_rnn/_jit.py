@@ -71,7 +71,7 @@ def cache_dir() -> Path:
 
 
 #: numba's notice that it will not use an old TBB (it then picks OpenMP or workqueue): not ours to show.
-_TBB_NOTICE = r"The TBB threading layer requires TBB version"
+_TBB_NOTICE = r".*The TBB threading layer requires TBB version"  # numba may wrap it in ANSI bold codes
 
 
 @contextlib.contextmanager

@@ -453,6 +453,8 @@ def test_only_numbas_tbb_notice_is_hidden(monkeypatch):
 
     def smoke(k):
         warnings.warn("The TBB threading layer requires TBB version 2021 update 6 or later", UserWarning)
+        # numba 0.68 writes it in ANSI bold (issue 24: that form reached every user's terminal)
+        warnings.warn("\x1b[1mThe TBB threading layer requires TBB version 2021 update 6 or later\x1b[0m", UserWarning)
         warnings.warn("something the user should see", UserWarning)
 
     monkeypatch.setattr(_jit, "_state", {})
