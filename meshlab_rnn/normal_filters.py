@@ -307,8 +307,11 @@ class FilterBank:
     @cached_property
     def _matrix(self) -> sp.csr_matrix:
         # The neighbourhood as a CSR matrix; its (int32) index arrays are shared by every matrix of the bank.
+        # Its data is never read (each matrix of the bank has its own): a read-only zero-stride 1, not
+        # an array of nnz ones (55 MB at 1M faces).
         return sp.csr_matrix(
-            (np.ones(self.indices.size, np.float32), self.indices, self.indptr), shape=(self.context.n_faces,) * 2
+            (np.broadcast_to(np.float32(1.0), (self.indices.size,)), self.indices, self.indptr),
+            shape=(self.context.n_faces,) * 2,
         )
 
     def _scratch(self) -> sp.csr_matrix:
