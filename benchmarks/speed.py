@@ -23,7 +23,14 @@ median of ``--repeats`` runs in this one process:
   a folder (e.g. ``git archive`` of the base commit) runs with this interpreter, an interpreter
   (e.g. ``../main/.venv/bin/python``) with its own installation.
   ``--cases`` adds a fresh-process ``apply`` row per case. ``--fixed-cost-only`` runs only
-  this section.
+  this section. The fixed cost over the floor is the 320-face ``apply`` less ``import numpy,
+  scipy.sparse.linalg, pymeshlab`` (the libraries it needs);
+- with ``--batch``, ``meshlab-rnn batch`` over the cases with ``--jobs 1`` (the default) and 2, the
+  per-file times against the in-process applies, and the whole batch against their sum
+  (with ``--compare`` a checkout folder, its batch too);
+- with ``--scaling CASE:LEVEL``, fresh-process applies of subdivided bench meshes (``bunny_hi_n3:2``
+  is 1.1M faces): seconds and peak RSS, interleaved with ``--compare``'s checkout;
+- ``--all``: all of it in one run (``--batch --scaling bunny_hi_n3:2``).
 
 The stage split follows whatever :meth:`CascadeDenoiser._run` does: it wraps the
 cascade's ``compute_descriptors``, ``_predict_stage``, ``update_vertices``, ``_final_update``
@@ -34,6 +41,7 @@ the vertex update change::
     python benchmarks/speed.py --data ../shared/data --cases nicolo_n1,fandisk_n2 --repeats 5 --json speed.json
     mkdir /tmp/base && git archive main | tar -x -C /tmp/base
     python benchmarks/speed.py --fixed-cost-only --compare /tmp/base --data ../shared/data --cases fandisk_n2,trim-star_n2
+    python benchmarks/speed.py --all --bytecode-cache --compare /tmp/base --data ../shared/data
 
 Timings on a shared machine are noisy: compare only ratios measured in the same run.
 """
@@ -242,15 +250,15 @@ def scaling_markdown(sc: dict) -> str:
     return "\n".join(lines)
 
 
-def batch_throughput(cases: list[dict], data: Path, model: str | None, jobs=(1, 2), per_file: dict | None = None) -> dict:
+def batch_throughput(cases: list[dict], data: Path, model: str | None, jobs=(1, 2), per_file: dict | None = None,
+                     root: Path = ROOT) -> dict:
     """Wall seconds of ``meshlab-rnn batch`` over the cases' noisy meshes for each ``--jobs``.
 
     ``per_file``, when given, receives ``{jobs: {case: seconds}}``: each file's own time in the
-    batch report (load, denoise, save in a warm worker).
+    batch report (load, denoise, save in a warm worker). ``root``: the checkout that runs.
     """
     base = _cli_command(sys.executable)
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    env = _side_env(root)
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "in"
@@ -608,6 +616,10 @@ def main(argv=None) -> int:
         batch = batch_throughput(cases, data, args.model, per_file=per_file)
         print(f"\nBatch over {len(cases)} meshes: --jobs 1 {batch[1]:.2f} s, --jobs 2 {batch[2]:.2f} s, "
               f"throughput x{batch[1] / batch[2]:.2f}")
+        if args.compare and Path(args.compare).is_dir():  # the other checkout's batch, right after this one's
+            other = batch_throughput(cases, data, args.model, root=Path(args.compare).resolve())
+            print(f"Batch of the other checkout ({args.compare}): --jobs 1 {other[1]:.2f} s, --jobs 2 {other[2]:.2f} s; "
+                  f"this / other: --jobs 1 {batch[1] / other[1]:.2f}, --jobs 2 {batch[2] / other[2]:.2f}")
         total = sum(r["median_s"]["apply"] for r in results)
         print(f"\nBatch with the default --jobs (1) against the in-process applies: {batch[1]:.2f} s for the whole "
               f"`meshlab-rnn batch` command (worker start included) / {total:.2f} s, the sum of the {len(results)} "

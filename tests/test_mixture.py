@@ -246,13 +246,13 @@ def test_side_by_side_specialists_give_the_sequential_result_and_share_the_first
     computed = []
     real_chains = FilterBank.chains
 
-    def counting_chains(self, kind, checkpoints, *, sigma_s, sigma_rs, normals=None):
+    def counting_chains(self, kind, checkpoints, *, sigma_s, sigma_rs, normals=None, **kw):
         pinned = any(b is self for *_, b in self.context.cache.get("filter_banks_pinned", ()))
         for sigma_r in sigma_rs:
             key = (kind, float(sigma_s), float(sigma_r), tuple(checkpoints))
             if pinned and normals is None and key not in self._range_chains:  # an input-mesh chain computed here
                 computed.append(key)
-        return real_chains(self, kind, checkpoints, sigma_s=sigma_s, sigma_rs=sigma_rs, normals=normals)
+        return real_chains(self, kind, checkpoints, sigma_s=sigma_s, sigma_rs=sigma_rs, normals=normals, **kw)
 
     monkeypatch.setattr(FilterBank, "chains", counting_chains)
     outs = {}
