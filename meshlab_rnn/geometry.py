@@ -316,6 +316,7 @@ class MeshContext:
         self.n_vertices = n_vertices
         self.n_faces = self.F.shape[0]
         self._rings: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._rings32: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._ring_pairs: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray] | None] = {}
         #: Derived data cached by the modules that use it: operators of the topology,
         #: and the normal filters' last filter bank (checked against its vertices).
@@ -515,15 +516,40 @@ class MeshContext:
         """
         k = check_int(k, "k", minimum=1)
         if k not in self._rings:
-            A = self.face_vertex
-            ring1 = (A @ A.T).tocsr()
-            R = ring1
-            for _ in range(k - 1):
-                R = (R @ ring1).tocsr()
-            R.sum_duplicates()
-            R.sort_indices()
-            self._rings[k] = (R.indptr.astype(np.int64), R.indices.astype(np.int64))
+            indptr, indices = self._rings32.get(k) or self._ring_csr(k)
+            self._rings[k] = (indptr.astype(np.int64), indices.astype(np.int64))
         return self._rings[k]
+
+    def _ring_csr(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        # The k-ring's CSR arrays as scipy builds them (int32 while they fit).
+        A = self.face_vertex
+        ring1 = (A @ A.T).tocsr()
+        R = ring1
+        for _ in range(k - 1):
+            R = (R @ ring1).tocsr()
+        R.sum_duplicates()
+        R.sort_indices()
+        return R.indptr, R.indices
+
+    def face_ring32(self, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`face_ring` with int32 arrays (int64 only where the entries overflow int32), cached apart.
+
+        What the filters and scipy's CSR matrices read: a filter bank that takes
+        these does not keep an int64 copy of the ring beside its int32 one (0.13 GB
+        at 1M faces). The same neighbours in the same order as :meth:`face_ring`.
+
+        Raises
+        ------
+        MeshValidationError
+            If ``k`` is not an integer >= 1.
+        """
+        k = check_int(k, "k", minimum=1)
+        if k not in self._rings32:
+            indptr, indices = self._rings[k] if k in self._rings else self._ring_csr(k)
+            small = indices.size < np.iinfo(np.int32).max and self.n_faces < np.iinfo(np.int32).max
+            dtype = np.int32 if small else np.int64
+            self._rings32[k] = (indptr.astype(dtype, copy=False), indices.astype(dtype, copy=False))
+        return self._rings32[k]
 
     def ring_pairs(self, k: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """The unordered pairs of :meth:`face_ring`, for weights that are symmetric in (i, j).

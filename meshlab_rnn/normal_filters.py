@@ -161,7 +161,7 @@ class FilterBank:
         V = context.check_vertices(V)
         self.context = context
         self.ring = check_int(ring, "ring", minimum=1)
-        self.indptr, self.indices = context.face_ring(self.ring)
+        self.indptr, self.indices = context.face_ring32(self.ring)  # int32: what the CSR matrices share
         F = context.F
         self.normals, self.valid = _unit_face_normals(V, F)
         cross = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
