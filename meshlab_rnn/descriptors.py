@@ -317,13 +317,9 @@ def compute_descriptors(
     own = np.array_equal(N0, bank.unit_normals)
     shared_chain = own and all(c & (c - 1) == 0 for c in config.checkpoints)
 
-    # Members go straight into one float32 array (the features' type): at 1M faces a
-    # float64 stack and its rotated copy would be ~0.8 GB of temporaries.
-    D = np.empty((ctx.n_faces, config.n_normals, 3), np.float32)
-    k = 0
-    if config.include_input:
-        D[:, 0] = N0
-        k = 1
+    # The members in descriptor order: references to the chains' arrays (no copies) until the local
+    # frames are built; only then the float32 descriptor is filled (see below).
+    members = [N0] if config.include_input else []
     zaxis = None
     smooth = None
     finite = [s for s in config.sigma_r if not math.isinf(s)]
@@ -348,8 +344,7 @@ def compute_descriptors(
     for sr in config.sigma_r:
         for c, cp in enumerate(config.checkpoints):
             N = bank.gaussian(cp, sigma_s=config.sigma_s) if sr not in chains else chains[sr][c]
-            D[:, k] = N
-            k += 1
+            members.append(N)
             if sr == feature_sr:
                 feature_axis = N
             if sr == mild_sr and cp == mild_cp:
@@ -361,10 +356,11 @@ def compute_descriptors(
     del chains
     taubin_axis = None
     if config.taubin:
-        for N in _taubin_normals(V, ctx, config.taubin):
-            D[:, k] = N
-            k += 1
-            taubin_axis = N
+        taubin = _taubin_normals(V, ctx, config.taubin)
+        taubin_axis = taubin[-1]
+        # the others only go into the float32 descriptor: rounded now, as it would round them
+        members += [N.astype(np.float32) for N in taubin[:-1]] + [taubin_axis]
+        del taubin
     if config.local_frame:
         z = np.array({"feature": feature_axis, "mild": mild_axis, "smooth": zaxis, "taubin": taubin_axis}[config.frame_axis],
                      dtype=np.float64)  # a float64 member (see exact above)
@@ -373,8 +369,17 @@ def compute_descriptors(
         z[bad] = N0[bad]
         z[np.linalg.norm(z, axis=1) < 0.5] = (0.0, 0.0, 1.0)
         frames = _local_frames(bank, z, smooth, N0, sigma_s=config.frame_sigma_s)
-        for a in range(0, ctx.n_faces, _CHUNK):  # rotate in float64, by row chunks, in place
-            D[a : a + _CHUNK] = to_local(frames[a : a + _CHUNK], D[a : a + _CHUNK].astype(np.float64))
+        del z
     else:
         frames = np.broadcast_to(np.eye(3), (ctx.n_faces, 3, 3)).copy()
+    # Members go straight into one float32 array (the features' type): at 1M faces a float64
+    # stack and its rotated copy would be ~0.8 GB of temporaries. Filled after the local frames,
+    # so that it and the frames' temporaries (0.3 GB at 1M faces) are never alive together.
+    D = np.empty((ctx.n_faces, config.n_normals, 3), np.float32)
+    for k, N in enumerate(members):
+        D[:, k] = N
+    del members, feature_axis, mild_axis, zaxis, smooth, taubin_axis, N
+    if config.local_frame:
+        for a in range(0, ctx.n_faces, _CHUNK):  # rotate in float64, by row chunks, in place
+            D[a : a + _CHUNK] = to_local(frames[a : a + _CHUNK], D[a : a + _CHUNK].astype(np.float64))
     return Descriptors(features=D.reshape(ctx.n_faces, -1), frames=frames)
