@@ -455,8 +455,11 @@ def fixed_cost_markdown(fc: dict) -> str:
     if FLOOR in rows and FIXED_APPLY in rows:
         for k in ("this", "other") if other else ("this",):
             over = rows[FIXED_APPLY][f"{k}_s"] - rows[FLOOR][f"{k}_s"]
+            # the same round's floor and apply ran seconds apart: their difference drifts less with the machine
+            paired = statistics.median(a - f for a, f in zip(rows[FIXED_APPLY][f"{k}_runs_s"], rows[FLOOR][f"{k}_runs_s"]))
             lines.append(f"\nFixed cost over the floor ({k}): 320-face apply {rows[FIXED_APPLY][f'{k}_s']:.3f} s - "
-                         f"floor ({FLOOR}) {rows[FLOOR][f'{k}_s']:.3f} s = **{over:+.3f} s** (target <= +0.10, goal +0.05)")
+                         f"floor ({FLOOR}) {rows[FLOOR][f'{k}_s']:.3f} s = **{over:+.3f} s**; median of the rounds' "
+                         f"differences **{paired:+.3f} s** (target <= +0.10, goal +0.05)")
     return "\n".join(lines)
 
 
