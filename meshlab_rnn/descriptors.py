@@ -317,13 +317,9 @@ def compute_descriptors(
     own = np.array_equal(N0, bank.unit_normals)
     shared_chain = own and all(c & (c - 1) == 0 for c in config.checkpoints)
 
-    # Members go straight into one float32 array (the features' type): at 1M faces a
-    # float64 stack and its rotated copy would be ~0.8 GB of temporaries.
-    D = np.empty((ctx.n_faces, config.n_normals, 3), np.float32)
-    k = 0
-    if config.include_input:
-        D[:, 0] = N0
-        k = 1
+    # The members in descriptor order: references to the chains' arrays (no copies) until the local
+    # frames are built; only then the float32 descriptor is filled (see below).
+    members = [N0] if config.include_input else []
     zaxis = None
     smooth = None
     finite = [s for s in config.sigma_r if not math.isinf(s)]
@@ -332,27 +328,23 @@ def compute_descriptors(
     mild_sr = min(finite) if finite else None
     mild_cp = config.checkpoints[len(config.checkpoints) // 2]
     mild_axis = None
+    # Every sigma's chain in one fused sweep over the neighbourhood (FilterBank.chains). From the
+    # mesh's own normals the range chains are the bank's (kept there when several cascades read
+    # this mesh) and the Gaussian member its shared chain, when the checkpoints are powers of two.
+    fused = [sr for sr in config.sigma_r if not (math.isinf(sr) and shared_chain)]
+    # The chains' members are float32, except those the local frame reads (its axes and moments): float64.
+    last, inf = config.checkpoints[-1], math.inf
+    exact = [(inf, config.checkpoints[0]), (inf, last)] if config.local_frame else []
+    if config.local_frame and config.frame_axis == "feature":
+        exact.append((feature_sr, last))
+    if config.local_frame and config.frame_axis == "mild":
+        exact.append((mild_sr, mild_cp))
+    chains = dict(zip(fused, bank.chains(kind, config.checkpoints, sigma_s=config.sigma_s, sigma_rs=fused,
+                                         normals=None if own else N0, exact=exact)))
     for sr in config.sigma_r:
-        N = N0
-        done = 0
-        # From the mesh's own normals a range member is the bank's chain (kept there when several
-        # cascades read this mesh), computed by the same passes as below.
-        members = (bank.chain(kind, config.checkpoints, sigma_s=config.sigma_s, sigma_r=sr)
-                   if own and not math.isinf(sr) else None)
         for c, cp in enumerate(config.checkpoints):
-            steps = cp - done
-            if members is not None:
-                N = members[c]
-            elif math.isinf(sr):
-                N = (bank.gaussian(cp, sigma_s=config.sigma_s) if shared_chain
-                     else bank.smooth_steps(N, sigma_s=config.sigma_s, iterations=steps))
-            elif kind == "bilateral":
-                N = bank.bilateral(N, sigma_s=config.sigma_s, sigma_r=sr, iterations=steps)
-            else:
-                N = bank.guided(N, sigma_s=config.sigma_s, sigma_r=sr, iterations=steps)
-            done = cp
-            D[:, k] = N
-            k += 1
+            N = bank.gaussian(cp, sigma_s=config.sigma_s) if sr not in chains else chains[sr][c]
+            members.append(N)
             if sr == feature_sr:
                 feature_axis = N
             if sr == mild_sr and cp == mild_cp:
@@ -361,21 +353,33 @@ def compute_descriptors(
                 if smooth is None:
                     smooth = N
                 zaxis = N
+    del chains
     taubin_axis = None
     if config.taubin:
-        for N in _taubin_normals(V, ctx, config.taubin):
-            D[:, k] = N
-            k += 1
-            taubin_axis = N
+        taubin = _taubin_normals(V, ctx, config.taubin)
+        taubin_axis = taubin[-1]
+        # the others only go into the float32 descriptor: rounded now, as it would round them
+        members += [N.astype(np.float32) for N in taubin[:-1]] + [taubin_axis]
+        del taubin
     if config.local_frame:
-        z = {"feature": feature_axis, "mild": mild_axis, "smooth": zaxis, "taubin": taubin_axis}[config.frame_axis].copy()
+        z = np.array({"feature": feature_axis, "mild": mild_axis, "smooth": zaxis, "taubin": taubin_axis}[config.frame_axis],
+                     dtype=np.float64)  # a float64 member (see exact above)
         # A face whose smoothed normal vanished (isolated degenerate face) falls back to its input normal.
         bad = np.linalg.norm(z, axis=1) < 0.5
         z[bad] = N0[bad]
         z[np.linalg.norm(z, axis=1) < 0.5] = (0.0, 0.0, 1.0)
         frames = _local_frames(bank, z, smooth, N0, sigma_s=config.frame_sigma_s)
-        for a in range(0, ctx.n_faces, _CHUNK):  # rotate in float64, by row chunks, in place
-            D[a : a + _CHUNK] = to_local(frames[a : a + _CHUNK], D[a : a + _CHUNK].astype(np.float64))
+        del z
     else:
         frames = np.broadcast_to(np.eye(3), (ctx.n_faces, 3, 3)).copy()
+    # Members go straight into one float32 array (the features' type): at 1M faces a float64
+    # stack and its rotated copy would be ~0.8 GB of temporaries. Filled after the local frames,
+    # so that it and the frames' temporaries (0.3 GB at 1M faces) are never alive together.
+    D = np.empty((ctx.n_faces, config.n_normals, 3), np.float32)
+    for k, N in enumerate(members):
+        D[:, k] = N
+    del members, feature_axis, mild_axis, zaxis, smooth, taubin_axis, N
+    if config.local_frame:
+        for a in range(0, ctx.n_faces, _CHUNK):  # rotate in float64, by row chunks, in place
+            D[a : a + _CHUNK] = to_local(frames[a : a + _CHUNK], D[a : a + _CHUNK].astype(np.float64))
     return Descriptors(features=D.reshape(ctx.n_faces, -1), frames=frames)
