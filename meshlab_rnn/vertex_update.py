@@ -36,12 +36,17 @@ from ._blas import single_thread_blas
 from .geometry import MeshContext
 from .validation import MeshValidationError, check_face_vectors, check_int, check_positive, check_unit_interval
 
-__all__ = ["update_vertices", "solve_vertices", "solve_reports", "edge_weights", "misfit_ratio", "sliver_share", "VERTEX_UPDATES"]
+__all__ = ["update_vertices", "solve_vertices", "solve_reports", "edge_weights", "misfit_ratio", "sliver_share",
+           "cotangent_smooth", "VERTEX_UPDATES", "FALLBACKS"]
 
 log = logging.getLogger(__name__)
 
 #: Vertex-update methods a model or filter can name.
 VERTEX_UPDATES = ("eq13", "solve")
+
+#: What :func:`solve_vertices` returns when its self-check predicts harm: the input, or (where it
+#: passes its own check) the input smoothed by :func:`cotangent_smooth`, else the input.
+FALLBACKS = ("input", "smooth")
 
 _reports = threading.local()
 
@@ -248,6 +253,9 @@ def solve_vertices(
     edge_weight=0.0,
     self_check: float | None = None,
     original=None,
+    fallback: str = "input",
+    smooth_steps: int = 5,
+    smooth_step: float = 0.5,
     tol: float = 1e-7,
     max_iterations: int = 500,
     start=None,
@@ -298,6 +306,17 @@ def solve_vertices(
     original : array_like, shape (n, 3), optional
         What the self-check compares with and falls back to: the mesh the
         caller's user gave (``V`` may already be a smoothed anchor); default ``V``.
+    fallback : {"input", "smooth"}
+        What a self-check that fires returns. "input" (default): ``original``.
+        "smooth": ``original`` after ``smooth_steps`` steps of cotangent Laplacian
+        smoothing (:func:`cotangent_smooth`), kept only where it passes a check that
+        needs no truth either: its misfit ratio to the same target normals must be
+        below the rejected solve's (and below 1), i.e. it meets the predicted normals
+        better than both the solve and the input; otherwise ``original``. The report
+        then says ``fallback="smooth"`` (or "input") and ``smooth_check`` (the
+        smoothed mesh's misfit ratio).
+    smooth_steps, smooth_step : int, float
+        The smoothing of ``fallback="smooth"``: steps (at least 1) and step size in [0, 1].
     tol : float
         Relative residual at which conjugate gradients stop.
     max_iterations : int
@@ -326,7 +345,8 @@ def solve_vertices(
         ``tol``, ``fallback`` (None, or "input" when ``original`` (for a
         non-finite result ``V``) was returned), ``fallback_reason`` (None,
         "self-check" or "non-finite"), ``self_check`` (the result's misfit ratio,
-        None when not checked) and ``self_check_threshold``. The same record goes to an enclosing
+        None when not checked), ``self_check_threshold`` and ``smooth_check`` (the
+        smoothed fallback's misfit ratio; None unless ``fallback="smooth"`` was tried). The same record goes to an enclosing
         :func:`solve_reports` block.
 
     Raises
@@ -344,11 +364,15 @@ def solve_vertices(
     max_iterations = check_int(max_iterations, "max_iterations", minimum=1)
     if self_check is not None:
         self_check = check_positive(self_check, "self_check")
+    if fallback not in FALLBACKS:
+        raise MeshValidationError(f"fallback must be one of {FALLBACKS}, got {fallback!r}")
+    smooth_steps = check_int(smooth_steps, "smooth_steps", minimum=1)
+    smooth_step = check_unit_interval(smooth_step, "smooth_step")
     Xorig = X0 if original is None else np.array(ctx.check_vertices(original, name="original"), dtype=np.float64)
     n = ctx.n_vertices
     info = {"method": "solve", "converged": True, "iterations": 0, "max_iterations": max_iterations,
             "relative_residual": 0.0, "tol": tol, "fallback": None, "fallback_reason": None,
-            "self_check": None, "self_check_threshold": self_check}
+            "self_check": None, "self_check_threshold": self_check, "smooth_check": None}
     if ctx.n_faces == 0 or n == 0:
         _report(info)
         return (X0, info) if return_info else X0
@@ -360,6 +384,14 @@ def solve_vertices(
                         "(self-check above %.0f%%): the predicted normals fit no nearby surface; "
                         "returning the input positions unchanged", 100 * ratio, 100 * self_check)
             X, info["fallback"], info["fallback_reason"] = Xorig.copy(), "input", "self-check"
+            if fallback == "smooth":
+                S = cotangent_smooth(Xorig, ctx, steps=smooth_steps, step=smooth_step)
+                if np.isfinite(S).all():
+                    info["smooth_check"] = smooth = misfit_ratio(S, Xorig, Nt, ctx)
+                    if smooth < min(ratio, 1.0):
+                        log.warning("vertex solve: the smoothed input meets the target normals better (misfit ratio "
+                                    "%.2f): returning it instead", smooth)
+                        X, info["fallback"] = S, "smooth"
     if not info["converged"]:
         log.warning(
             "vertex solve did not converge in %d conjugate-gradient iterations (relative residual %.2g, tol %.2g); "
@@ -370,6 +402,56 @@ def solve_vertices(
         X, info["fallback"], info["fallback_reason"], info["converged"] = X0, "input", "non-finite", False
     _report(info)
     return (X, info) if return_info else X
+
+
+def cotangent_smooth(V, ctx: MeshContext, *, steps: int = 3, step: float = 0.5) -> np.ndarray:
+    """``steps`` explicit steps of cotangent-weighted Laplacian smoothing: the gentle fallback of :func:`solve_vertices`.
+
+    Each step moves every vertex ``step`` of the way to the weighted mean of its
+    neighbours, ``v_i += step (sum_j w_ij v_j / sum_j w_ij - v_i)``, with
+    ``w_ij = (max(0, cot a_ij) + max(0, cot b_ij)) / 2`` (the angles opposite edge ``ij``
+    in the current mesh, recomputed every step; a negative cotangent, an obtuse
+    angle, counts 0, so the mean stays a convex combination). A vertex without
+    positive weights (or faces) stays put; a degenerate face adds nothing. Every
+    vertex moves, boundary ones included.
+
+    Parameters
+    ----------
+    V : numpy.ndarray, shape (n, 3)
+    ctx : MeshContext
+    steps : int
+        At least 1.
+    step : float
+        In [0, 1]; 1 moves to the neighbours' mean (0 changes nothing).
+
+    Returns
+    -------
+    numpy.ndarray, shape (n, 3), float64
+        New positions; ``V`` is not modified.
+    """
+    X = np.array(V, dtype=np.float64, copy=True)
+    F = ctx.F
+    n = X.shape[0]
+    if F.shape[0] == 0:
+        return X
+    rows, cols = np.concatenate([F[:, 1], F[:, 2], F[:, 0]]), np.concatenate([F[:, 2], F[:, 0], F[:, 1]])
+    rows, cols = np.r_[rows, cols], np.r_[cols, rows]
+    for _ in range(steps):
+        w = []
+        for c in range(3):  # the angle at corner c, opposite the edge (c+1, c+2)
+            a = X[F[:, (c + 1) % 3]] - X[F[:, c]]
+            b = X[F[:, (c + 2) % 3]] - X[F[:, c]]
+            area2 = np.linalg.norm(np.cross(a, b), axis=1)
+            dot = np.einsum("ij,ij->i", a, b)
+            ok = area2 > 1e-12 * np.sqrt(np.einsum("ij,ij->i", a, a) * np.einsum("ij,ij->i", b, b))
+            w.append(np.where(ok, 0.5 * dot / np.where(ok, area2, 1.0), 0.0))
+        w = np.maximum(np.concatenate(w), 0.0)
+        W = sp.csr_matrix((np.r_[w, w], (rows, cols)), shape=(n, n))
+        d = np.asarray(W.sum(axis=1)).ravel()
+        move = d > 0
+        mean = (W @ X)[move] / d[move, None]
+        X[move] += step * (mean - X[move])
+    return X
 
 
 def misfit_ratio(X, X_ref, normals, ctx: MeshContext) -> float:

@@ -351,3 +351,85 @@ def test_self_check_passes_consistent_targets_and_changes_nothing():
         solve_vertices(Vn, F, N, edge_weight=1.5)
     with pytest.raises(MeshValidationError, match="edge_weight"):
         solve_vertices(Vn, F, N, edge_weight=np.ones(3))
+
+
+def _cot_reference(V, F):
+    """One full cotangent Laplacian step by a loop over faces and angles (the test's own formula)."""
+    n = len(V)
+    W = np.zeros((n, n))
+    for f in F:
+        for c in range(3):
+            i, j, k = f[c], f[(c + 1) % 3], f[(c + 2) % 3]
+            a, b = V[j] - V[i], V[k] - V[i]
+            angle = np.arccos(np.dot(a, b) / np.linalg.norm(a) / np.linalg.norm(b))
+            W[j, k] += 0.5 / np.tan(angle)
+            W[k, j] += 0.5 / np.tan(angle)
+    return W  # without an obtuse angle (the case it is used on) nothing is clamped
+
+
+def test_cotangent_smooth_known_answers():
+    from meshlab_rnn.vertex_update import cotangent_smooth
+
+    # a pyramid fan: the apex's four neighbours weigh the same, so half a step takes it to half its height
+    h = 0.3
+    V = np.array([[0, 0, h], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0]], dtype=float)
+    F = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 1]])
+    ctx = MeshContext(F, len(V))
+    X = cotangent_smooth(V, ctx, steps=1, step=0.5)
+    np.testing.assert_allclose(X[0], [0.0, 0.0, h / 2], atol=1e-15)
+    W = _cot_reference(V, F)  # no obtuse angle in this fan
+    np.testing.assert_allclose(X, V + 0.5 * (W @ V / W.sum(1)[:, None] - V), rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(cotangent_smooth(V, ctx, steps=2, step=0.0), V)
+    # a flat sliver plane stays flat and finite, keeps its vertices, and a bump on it shrinks
+    Vs, Fs, _ = _sliver_plane()
+    cs = MeshContext(Fs, len(Vs))
+    Xs = cotangent_smooth(Vs, cs, steps=3)
+    assert Xs.shape == Vs.shape and np.isfinite(Xs).all() and np.abs(Xs[:, 2]).max() == 0.0
+    bump = Vs.copy()
+    bump[len(Vs) // 2 + 3, 2] = 0.5
+    Xb = cotangent_smooth(bump, cs, steps=3)
+    assert 0 < Xb[:, 2].max() < 0.5 and np.isfinite(Xb).all()
+    # a degenerate face (three collinear corners) adds nothing and gives no NaN
+    Vd = np.r_[V, [[2.0, 0, 0], [3.0, 0, 0]]]
+    Fd = np.r_[F, [[1, 5, 6]]]
+    assert np.isfinite(cotangent_smooth(Vd, MeshContext(Fd, len(Vd)), steps=3)).all()
+
+
+def test_smooth_fallback_where_the_smoothed_input_meets_the_targets_better(caplog):
+    from meshlab_rnn.vertex_update import cotangent_smooth, solve_reports
+
+    V, F, sliver = _sliver_plane()
+    ctx = MeshContext(F, len(V))
+    rng = np.random.default_rng(5)
+    Vn = V.copy()
+    Vn[:, 2] += 0.05 * rng.standard_normal(len(V))  # noise along z: the truth is the plane, normals +z
+    N = _wrong_on_slivers(F, sliver)
+    kw = dict(fidelity=0.01, edge_weight=1.0, self_check=0.5, original=Vn, return_info=True)
+    X0, info0 = solve_vertices(Vn, F, N, **kw)
+    assert info0["fallback"] == "input" and info0["smooth_check"] is None  # today's fallback, to the bit
+    np.testing.assert_array_equal(X0, Vn)
+    with caplog.at_level("WARNING", logger="meshlab_rnn.vertex_update"), solve_reports() as seen:
+        X, info = solve_vertices(Vn, F, N, fallback="smooth", **kw)
+    assert seen == [info] and info["fallback_reason"] == "self-check"
+    assert info["self_check"] == info0["self_check"] > 0.5
+    S = cotangent_smooth(Vn, ctx, steps=5, step=0.5)
+    assert info["smooth_check"] == pytest.approx(misfit_ratio(S, Vn, N, ctx))
+    assert info["fallback"] == "smooth" and info["smooth_check"] < min(info["self_check"], 1.0)
+    np.testing.assert_array_equal(X, S)
+    assert X.shape == Vn.shape and np.isfinite(X).all()
+    assert np.abs(X[:, 2]).mean() < np.abs(Vn[:, 2]).mean()  # closer to the true plane
+    assert "returning it instead" in caplog.text
+    # a flat input: smoothing cannot meet the wrong targets better than the input, so the input it is
+    Vf = V + np.r_[[0.0, 0.0, 1e-3]]
+    Xf, infof = solve_vertices(Vf, F, N, fidelity=0.01, edge_weight=1.0, self_check=0.5, fallback="smooth",
+                               return_info=True)
+    assert infof["fallback"] == "input" and infof["smooth_check"] >= min(infof["self_check"], 1.0)
+    np.testing.assert_array_equal(Xf, Vf)
+    # a check that passes never smooths
+    Xp, infop = solve_vertices(Vn, F, np.tile([0.0, 0.0, 1.0], (len(F), 1)), fidelity=0.01, self_check=0.9,
+                               fallback="smooth", return_info=True)
+    assert infop["fallback"] is None and infop["smooth_check"] is None
+    with pytest.raises(MeshValidationError, match="fallback"):
+        solve_vertices(Vn, F, N, fallback="laplace")
+    with pytest.raises(MeshValidationError, match="smooth_step"):
+        solve_vertices(Vn, F, N, smooth_step=1.5)
