@@ -34,7 +34,7 @@ from .normal_filters import FilterBank
 from ._blas import single_thread_blas
 from .regression import NETWORK_PARAMS, WEIGHT_NAMES, RNNRegressor
 from .validation import MeshValidationError, check_int, check_mesh, check_positive, check_unit_interval, check_vertices
-from .vertex_update import VERTEX_UPDATES, sliver_share, solve_vertices, update_vertices
+from .vertex_update import FALLBACKS, VERTEX_UPDATES, sliver_share, solve_vertices, update_vertices
 
 __all__ = ["CascadeDenoiser", "ModelError", "FORMAT_VERSION", "PRESETS"]
 
@@ -183,6 +183,12 @@ class CascadeDenoiser(Estimator):
         a result that keeps more than this fraction of the input's misfit to the
         predicted normals is replaced by the input, and the
         solve's report says so. None (default, and every older model file) checks nothing.
+    fallback : {"input", "smooth"}
+        What the final solve returns where its self-check fires
+        (``solve_vertices(fallback=...)``): "input" (default, and every older model
+        file) the input; "smooth" the input after 5 half steps of cotangent Laplacian
+        smoothing where that meets the predicted normals better than the solve and
+        the input did, else the input (``fallback="smooth"`` in the solve's report).
     active_stages : int or None
         Stages used at inference (the first ``active_stages`` of the fitted
         ones); None uses all. :meth:`select_stages` sets it on validation
@@ -242,6 +248,7 @@ class CascadeDenoiser(Estimator):
         edge_weight: float = 0.0,
         edge_weight_above: float = 0.0,
         self_check: float | None = None,
+        fallback: str = "input",
         active_stages: int | None = None,
         light_below: float | None = None,
         light_stages: int = 1,
@@ -273,6 +280,7 @@ class CascadeDenoiser(Estimator):
         self.edge_weight = edge_weight
         self.edge_weight_above = edge_weight_above
         self.self_check = self_check
+        self.fallback = fallback
         self.active_stages = active_stages
         self.light_below = light_below
         self.light_stages = light_stages
@@ -303,6 +311,8 @@ class CascadeDenoiser(Estimator):
         check_unit_interval(self.edge_weight_above, "edge_weight_above")
         if self.self_check is not None:
             check_positive(self.self_check, "self_check")
+        if self.fallback not in FALLBACKS:
+            raise MeshValidationError(f"fallback must be one of {FALLBACKS}, got {self.fallback!r}")
         if self.active_stages is not None:
             check_int(self.active_stages, "active_stages", minimum=1)
         if self.light_below is not None:
@@ -491,6 +501,8 @@ class CascadeDenoiser(Estimator):
                 kw["edge_weight"] = self.edge_weight
             if self.self_check is not None:
                 kw.update(self_check=self.self_check, original=ref)
+                if self.fallback != "input":
+                    kw["fallback"] = self.fallback
             return solve_vertices(V, ctx.F, Np, fidelity=fid, robust=self.robust, context=ctx, **kw)
         its = its if cap is None else cap
         return update_vertices(V, ctx.F, Np, iterations=its, context=ctx) if its else V

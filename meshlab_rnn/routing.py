@@ -515,7 +515,8 @@ class RoutedDenoiser(Estimator):
 
 #: CascadeDenoiser parameters that change inference only (not the learned weights).
 INFERENCE_PARAMS = ("vertex_update", "fidelity", "robust", "active_stages", "final_vertex_iterations",
-                    "light_below", "light_stages", "light_fidelity", "edge_weight", "edge_weight_above", "self_check")
+                    "light_below", "light_stages", "light_fidelity", "edge_weight", "edge_weight_above", "self_check",
+                    "fallback")
 
 
 def _ignored(model, params: dict) -> dict:
@@ -528,6 +529,8 @@ def _ignored(model, params: dict) -> dict:
     for k in ("edge_weight", "edge_weight_above", "self_check"):
         if k in params and not solve and not light:
             out[k] = "the final update is Eq 13 and there is no light-noise solve (it applies to vertex_update='solve')"
+    if "fallback" in params and params["fallback"] != "input" and model.self_check is None and params.get("self_check") is None:
+        out["fallback"] = "self_check is None (the fallback is what the self-check returns)"
     if "edge_weight_above" in params and not model.edge_weight:
         out["edge_weight_above"] = "edge_weight is 0 (it says which meshes get the edge weighting)"
     if "robust" in params and not solve and not light:
