@@ -75,8 +75,9 @@ class FileResult:
     reference: str | None = None
     route: dict | None = None  # a model of specialists: mode, expert and share per specialist
     solve_converged: bool | None = None  # None: no vertex solve ran (Eq 13 or a classical method)
-    # the vertex solve's fallback: None or "input" (the output keeps the input's positions:
-    # the model's self-check predicted harm, or the solve gave non-finite positions)
+    # the vertex solve's fallback: None, "input" (the output keeps the input's positions:
+    # the model's self-check predicted harm, or the solve gave non-finite positions) or
+    # "smooth" (the self-check predicted harm; the output is the input gently smoothed)
     solve_fallback: str | None = None
     solve_self_check: float | None = None  # the self-check's misfit ratio, when the model checks
     warning: str | None = None
@@ -118,6 +119,8 @@ class BatchReport:
             out["mean_mae"] = float(np.mean(maes))
         out["not_converged"] = sum(1 for r in self.files if r.solve_converged is False)
         out["fallbacks"] = sum(1 for r in self.files if r.solve_fallback)
+        if any(r.solve_fallback == "smooth" for r in self.files):  # only a model with fallback="smooth" adds the key
+            out["smooth_fallbacks"] = sum(1 for r in self.files if r.solve_fallback == "smooth")
         return out
 
     def to_dict(self) -> dict:

@@ -365,7 +365,10 @@ def cmd_batch(args) -> int:
         if s.get("not_converged"):
             line += f"; {s['not_converged']} vertex solve(s) did not converge (see the report)"
         if s.get("fallbacks"):
-            line += f"; {s['fallbacks']} vertex solve(s) fell back to the input (see the report)"
+            smooth = s.get("smooth_fallbacks", 0)
+            line += (f"; {s['fallbacks']} vertex solve(s) fell back to the input (see the report)" if not smooth else
+                     f"; {s['fallbacks']} vertex solve(s) fell back: {smooth} to the smoothed input, "
+                     f"{s['fallbacks'] - smooth} to the input (see the report)")
         _out(line)
         _out(f"report: {report_path}")
         if kept is not None:

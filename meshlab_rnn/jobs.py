@@ -146,7 +146,7 @@ def process_file(
     -------
     dict
         ``vertices``, ``faces``, ``seconds``, with a reference ``mae``, ``mae_input``,
-        after a vertex solve ``solve_converged``, ``solve_fallback`` (None or "input") and,
+        after a vertex solve ``solve_converged``, ``solve_fallback`` (None, "input" or "smooth") and,
         when the model self-checks, ``solve_self_check`` (the misfit ratio), and ``warning``: the warnings of the load (a
         truncated file, dropped faces or properties, unwelded seams) and of a solve that did not
         converge or fell back, joined by ``"; "``,
@@ -194,7 +194,11 @@ def process_file(
             out["solve_fallback"] = solve["fallback"]
             if solve.get("self_check") is not None:
                 out["solve_self_check"] = round(float(solve["self_check"]), 4)
-            if solve["fallback"] and solve.get("fallback_reason") == "self-check":
+            if solve["fallback"] == "smooth":
+                out["warning"] = (f"the vertex solve's self-check predicted harm (misfit ratio {solve['self_check']:.2f} "
+                                  f"> {solve['self_check_threshold']:.2f}): the output is the input after gentle "
+                                  f"cotangent smoothing (its misfit ratio {solve['smooth_check']:.2f})")
+            elif solve["fallback"] and solve.get("fallback_reason") == "self-check":
                 out["warning"] = (f"the vertex solve's self-check predicted harm (misfit ratio {solve['self_check']:.2f} "
                                   f"> {solve['self_check_threshold']:.2f}): the output keeps the input's positions")
             elif solve["fallback"]:

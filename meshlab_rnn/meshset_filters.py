@@ -197,7 +197,9 @@ def apply_coord_rnn_denoising(ms, model=None, *, vertex_iterations=None, vertex_
         its report (``converged``, ``iterations``, ``relative_residual``,
         ``fallback``, ``self_check``...; see :func:`meshlab_rnn.vertex_update.solve_vertices`);
         ``fallback``: None, or the solve's fallback ("input": the model's self-check predicted
-        harm, or the solve failed, and the mesh keeps its positions; also logged as a warning);
+        harm, or the solve failed, and the mesh keeps its positions; "smooth": the self-check
+        predicted harm and the mesh is the input gently smoothed, a model with
+        ``fallback="smooth"``; both also logged as a warning);
         with a model of specialists also ``route``: ``mode`` (mixture, routed or forced),
         ``expert`` (the larger share) and ``share`` (fraction of the surface per specialist).
 

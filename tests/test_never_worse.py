@@ -124,3 +124,78 @@ def test_filter_and_batch_report_the_fallback(shipped, noisy_box, tmp_path):
     assert rep.summary()["fallbacks"] == 1
     rep = run_batch(tmp_path / "in", tmp_path / "out2", jobs=0)
     assert rep.files[0].solve_fallback is None and rep.summary()["fallbacks"] == 0
+
+
+# --- issue 25's gentler fallback: fallback="smooth" -------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def fan_cylinder():
+    """A CAD-export fan-capped cylinder (1k faces, most of them slivers), noisy: the self-check fires on it."""
+    from meshlab_rnn.synth.lowpoly import cad_export_model
+
+    V, F = cad_export_model("fan_cylinder", seed=0, target_faces=1000)
+    return gaussian_noise(V, F, level=0.1, seed=1), F, V
+
+
+def test_fallback_is_in_the_card_old_cards_return_the_input(shipped, tmp_path):
+    cad = shipped.experts["cad"]
+    card = cad.model_card()
+    assert card["params"]["fallback"] == "input"
+    old = copy.deepcopy(card)
+    del old["params"]["fallback"]  # a card written before the smooth fallback
+    assert CascadeDenoiser._from_arrays(cad._weight_arrays(), old, "old.npz").fallback == "input"
+    new = with_inference_params(shipped, self_check=0.6, fallback="smooth")
+    assert shipped.experts["cad"].fallback == "input"
+    back = load_model(new.save(tmp_path / "m.npz"))
+    assert all(e.fallback == "smooth" and e.self_check == 0.6 for e in back.experts.values())
+
+
+def test_inference_params_refuse_a_fallback_without_a_self_check(shipped):
+    from meshlab_rnn import MeshValidationError
+
+    with pytest.raises(MeshValidationError, match="fallback"):
+        with_inference_params(shipped, fallback="smooth")
+    with pytest.raises(MeshValidationError, match="fallback"):
+        with_inference_params(shipped, self_check=0.6, fallback="laplacian")
+    with_inference_params(with_inference_params(shipped, self_check=0.6), fallback="smooth")  # set in turn: fine
+
+
+def test_smooth_fallback_on_a_cad_export(shipped, fan_cylinder, caplog):
+    from meshlab_rnn.metrics import mean_angular_error
+
+    Vn, F, V = fan_cylinder
+    kw = dict(edge_weight=1.0, edge_weight_above=0.1, self_check=0.6)
+    with solve_reports() as seen:
+        today = with_inference_params(shipped, **kw).denoise(Vn, F)
+    assert seen[-1]["fallback"] == "input" and seen[-1]["smooth_check"] is None
+    np.testing.assert_array_equal(today, Vn)
+    with caplog.at_level("WARNING", logger="meshlab_rnn.vertex_update"), solve_reports() as seen:
+        out = with_inference_params(shipped, fallback="smooth", **kw).denoise(Vn, F)
+    info = seen[-1]
+    assert info["fallback"] == "smooth" and info["fallback_reason"] == "self-check"
+    assert info["self_check"] > 0.6 and info["smooth_check"] < info["self_check"]
+    assert out.shape == Vn.shape and np.isfinite(out).all()
+    assert mean_angular_error(out, F, V) < mean_angular_error(Vn, F, V) - 10  # much better than the input here
+    assert "smoothed input meets the target normals better" in caplog.text
+
+
+def test_filter_and_batch_report_the_smooth_fallback(shipped, fan_cylinder, tmp_path):
+    from meshlab_rnn import meshset_filters as mf
+    from meshlab_rnn.batch import run_batch
+    from meshlab_rnn.io import meshset_from_arrays, save_mesh
+
+    Vn, F, _ = fan_cylinder
+    model = with_inference_params(shipped, edge_weight=1.0, edge_weight_above=0.1, self_check=0.6, fallback="smooth")
+    res = mf.apply_coord_rnn_denoising(meshset_from_arrays((Vn, F)), model)
+    assert res["fallback"] == "smooth" and res["vertex_solve"]["smooth_check"] < res["vertex_solve"]["self_check"]
+    assert res["moved_vertices"] > 0
+    path = model.save(tmp_path / "smooth.npz")
+    (tmp_path / "in").mkdir()
+    save_mesh(tmp_path / "in" / "a.ply", Vn, F)
+    rep = run_batch(tmp_path / "in", tmp_path / "out", jobs=0, model=str(path))
+    (rec,) = rep.files
+    assert rec.status == "ok" and rec.solve_fallback == "smooth" and rec.solve_self_check > 0.6
+    assert "self-check predicted harm" in rec.warning and "gentle cotangent smoothing" in rec.warning
+    s = rep.summary()
+    assert s["fallbacks"] == 1 and s["smooth_fallbacks"] == 1
+    assert "smooth_fallbacks" not in run_batch(tmp_path / "in", tmp_path / "out2", jobs=0).summary()
