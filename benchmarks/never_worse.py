@@ -4,6 +4,9 @@
     python benchmarks/validate_v3.py score default AFTER.json --part val --edge-weight 1 --edge-weight-above 0.1 --self-check 0.6
     python benchmarks/never_worse.py BEFORE.json AFTER.json
 
+    # issue 25's gentler fallback: before = the self-check's "input" fallback, after = "smooth"
+    python benchmarks/validate_v3.py score default SMOOTH.json --part users --edge-weight 1 --edge-weight-above 0.1 --self-check 0.6 --fallback smooth
+
 Per group: the noisy input, the mixture before and after, the per-mesh oracle (min of the two
 specialists, under the *after* update) and the meshes worse than their noisy input, before and after;
 then the self-check's fallbacks and the meshes still worse than the input.
@@ -39,9 +42,13 @@ def table(before: dict, after: dict) -> list[str]:
     lines.append(f"| equal weight | {len(after)} | {eq['noisy']:.2f} | {eq['before']:.2f} | {eq['after']:.2f} | {eq['oracle']:.2f} "
                  f"| {eq['after'] - eq['oracle']:+.2f} | {sum(r['wb'] for r in rows)} | {sum(r['wa'] for r in rows)} |")
     falls = [n for n in after if after[n].get("mixture_fallback")]
+    smooth = [n for n in falls if after[n]["mixture_fallback"] == "smooth"]
     lines.append("")
-    lines.append(f"fallbacks ({len(falls)}): " + ", ".join(
-        f"{n} (ratio {after[n]['mixture_self_check']:.2f}, before {before[n]['mixture']:.2f}, noisy {after[n]['noisy']:.2f})"
+    lines.append(f"fallbacks ({len(falls)}, {len(smooth)} smoothed): " + ", ".join(
+        f"{n} (ratio {after[n]['mixture_self_check']:.2f}, before {before[n]['mixture']:.2f}, noisy {after[n]['noisy']:.2f}"
+        + (f", smoothed {after[n]['mixture']:.2f} at ratio {after[n]['mixture_smooth_check']:.2f}" if n in smooth else "")
+        + (f", smoothing refused at ratio {after[n]['mixture_smooth_check']:.2f}"
+           if n not in smooth and after[n].get("mixture_smooth_check") is not None else "") + ")"
         for n in falls))
     worse = [n for n in after if after[n]["mixture"] > after[n]["noisy"]]
     lines.append(f"still worse than noisy ({len(worse)}): " + ", ".join(

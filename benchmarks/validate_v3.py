@@ -266,6 +266,8 @@ def cmd_score(args):
             if solves and solves[-1].get("self_check") is not None:
                 r[f"{key}_self_check"] = solves[-1]["self_check"]
                 r[f"{key}_fallback"] = solves[-1]["fallback"]
+                if solves[-1].get("smooth_check") is not None:
+                    r[f"{key}_smooth_check"] = solves[-1]["smooth_check"]
             if key == "mixture":
                 r["share_cad"] = share
         r["routed"] = r["cad"] if it["proba"].get("cad", 0) >= 0.5 else r["organic"]
@@ -290,10 +292,10 @@ def cmd_score(args):
 
 
 def _set_final_update(model, args):
-    """Score with a modified final update (``--edge-weight``, ``--edge-weight-above``, ``--self-check``): every specialist's."""
+    """Score with a modified final update (``--edge-weight``, ``--edge-weight-above``, ``--self-check``, ``--fallback``): every specialist's."""
     experts = getattr(model, "experts", {"model": model})
     for e in experts.values():
-        for key in ("edge_weight", "edge_weight_above", "self_check"):
+        for key in ("edge_weight", "edge_weight_above", "self_check", "fallback"):
             value = getattr(args, key, None)
             if value is not None:
                 setattr(e, key, value)
@@ -388,6 +390,9 @@ def main(argv=None):
                    help="... only on meshes with at least this share of slivers (edge_weight_above)")
     p.add_argument("--self-check", type=float, default=None,
                    help="score with this final-update self-check threshold (CascadeDenoiser self_check)")
+    p.add_argument("--fallback", choices=("input", "smooth"), default=None,
+                   help="what a self-check that fires returns (CascadeDenoiser fallback; smooth: the input after "
+                        "gentle cotangent smoothing where that meets the predicted normals better)")
     p.set_defaults(fn=cmd_score)
     p = sub.add_parser("summary")
     p.add_argument("file")

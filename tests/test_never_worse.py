@@ -199,3 +199,22 @@ def test_filter_and_batch_report_the_smooth_fallback(shipped, fan_cylinder, tmp_
     s = rep.summary()
     assert s["fallbacks"] == 1 and s["smooth_fallbacks"] == 1
     assert "smooth_fallbacks" not in run_batch(tmp_path / "in", tmp_path / "out2", jobs=0).summary()
+
+
+def test_never_worse_table_counts_the_smooth_fallbacks():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "never_worse.py"
+    spec = importlib.util.spec_from_file_location("never_worse", path)
+    nw = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(nw)
+    row = dict(noisy=60.0, mixture=60.0, mesh_oracle=30.0)
+    before = {"cadexport:a": row, "cadexport:b": row, "poly:c": dict(noisy=10.0, mixture=1.0, mesh_oracle=1.0)}
+    after = {"cadexport:a": dict(row, mixture=30.0, mixture_fallback="smooth", mixture_self_check=0.9, mixture_smooth_check=0.5),
+             "cadexport:b": dict(row, mixture_fallback="input", mixture_self_check=0.7, mixture_smooth_check=0.8),
+             "poly:c": before["poly:c"]}
+    text = "\n".join(nw.table(before, after))
+    assert "| cadexport | 2 | 60.00 | 60.00 | 45.00 |" in text
+    assert "fallbacks (2, 1 smoothed)" in text and "smoothed 30.00 at ratio 0.50" in text
+    assert "smoothing refused at ratio 0.80" in text and "still worse than noisy (0)" in text
