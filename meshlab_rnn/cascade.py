@@ -479,17 +479,24 @@ class CascadeDenoiser(Estimator):
         kind = self.stages_[0]["kind"]
         return cfg.ring, [(kind, cfg.checkpoints, cfg.sigma_s, sr) for sr in cfg.sigma_r if not math.isinf(sr)]
 
-    def _stages(self, V, ctx, n_stages: int):
-        """Run the first ``n_stages`` stages; yield ``(s, V, Np)``: the stage's input mesh and its normals."""
-        scale = mean_centroid_distance(V, ctx.F, context=ctx)
-        N = _unit_face_normals(V, ctx.F)[0]
+    def _stages(self, V, ctx, n_stages: int, *, scale: float | None = None, first: np.ndarray | None = None):
+        """Run the first ``n_stages`` stages; yield ``(s, V, Np)``: the stage's input mesh and its normals.
+
+        ``scale`` (default: ``V``'s own) and ``first`` (the first stage's normals, already
+        computed) let the mixture run the later stages on part of a mesh (issue 24).
+        """
+        scale = mean_centroid_distance(V, ctx.F, context=ctx) if scale is None else scale
+        N = _unit_face_normals(V, ctx.F)[0] if first is None else None
         for s in range(n_stages):
             stage = self.stages_[s]
-            d = compute_descriptors(
-                V, ctx.F, N, kind=stage["kind"], config=self.descriptor_config_, context=ctx, scale=scale
-            )
-            Np = self._predict_stage(stage, d)
-            del d  # not kept while the caller works (the mixture runs two cascades' stages in turn)
+            if s == 0 and first is not None:
+                Np = first
+            else:
+                d = compute_descriptors(
+                    V, ctx.F, N, kind=stage["kind"], config=self.descriptor_config_, context=ctx, scale=scale
+                )
+                Np = self._predict_stage(stage, d)
+                del d  # not kept while the caller works (the mixture runs two cascades' stages in turn)
             yield s, V, Np
             if s < n_stages - 1:
                 if self.stage_vertex_iterations:
@@ -522,11 +529,16 @@ class CascadeDenoiser(Estimator):
 
     def _stage_run(self, V, ctx):
         """The active stages as a generator (see :meth:`_stages`) and the final update's fidelity override."""
+        n, fidelity = self._stage_count(V, ctx)
+        return self._stages(V, ctx, n), fidelity
+
+    def _stage_count(self, V, ctx) -> tuple[int, float | None]:
+        """The stages a mesh runs and the final update's fidelity override (the light-noise stop's, or None)."""
         n = self._n_active()
         light = self._is_light(V, ctx)
         if light:
             n = min(n, int(self.light_stages))
-        return self._stages(V, ctx, n), (self.light_fidelity if light else None)
+        return n, (self.light_fidelity if light else None)
 
     def update_to(self, V, F, normals, *, context: MeshContext | None = None) -> np.ndarray:
         """This model's final vertex update applied to given face normals (for example ground truth).

@@ -35,8 +35,8 @@ from .validation import MeshValidationError, check_int
 
 log = logging.getLogger(__name__)
 
-__all__ = ["GATE_FEATURES", "gate_features", "smooth_on_faces", "FaceGate", "run_specialists", "blend_specialists",
-           "final_update", "mix", "SIDE_BY_SIDE_MAX_FACES"]
+__all__ = ["GATE_FEATURES", "FACE_FEATURES", "GATE_STAGES", "gate_features", "gate_inputs", "all_gate_features", "smooth_on_faces", "FaceGate", "run_specialists", "blend_specialists",
+           "final_update", "mix", "run_gated", "dilate_faces", "SIDE_BY_SIDE_MAX_FACES", "WHOLE_MESH_FRACTION"]
 
 #: Names of the per-face gate features (the mesh-level routing features follow them).
 GATE_FEATURES = (
@@ -49,6 +49,11 @@ GATE_FEATURES = (
     "log10 face count",
     "boundary edge fraction of the mesh",
 )
+#: The per-face columns of :data:`GATE_FEATURES`; the rest are constant over a mesh.
+FACE_FEATURES = GATE_FEATURES[:6]
+#: The gate's outputs the mixture can read: its specialists' last stages (the shipped gates until issue 24)
+#: or their first stages, which decide before the later stages run and let the mixture skip them.
+GATE_STAGES = ("last", "first")
 #: Rounds of neighbour averaging of the gate's logits.
 SMOOTHING_ROUNDS = 4
 
@@ -112,6 +117,57 @@ def gate_features(ctx: MeshContext, N_noisy, N_organic, N_cad, route) -> np.ndar
     return np.hstack([local, np.broadcast_to(np.asarray(route, dtype=np.float64), (m, len(route)))])
 
 
+def all_gate_features() -> tuple:
+    """Every feature a gate can read, in the order of :func:`gate_features`' columns."""
+    from .routing import FEATURE_NAMES
+
+    return tuple(GATE_FEATURES) + tuple(FEATURE_NAMES)
+
+
+def gate_inputs(ctx: MeshContext, N_noisy, N_organic, N_cad, route, *, features=None) -> tuple[np.ndarray, np.ndarray]:
+    """The gate's features split into the per-face columns and the per-mesh ones (never broadcast).
+
+    Parameters
+    ----------
+    ctx, N_noisy, N_organic, N_cad, route
+        As :func:`gate_features` (the normals of whichever stage the gate reads).
+    features : sequence of str, optional
+        The names to keep, in the order of :func:`all_gate_features` (default: all).
+
+    Returns
+    -------
+    X : numpy.ndarray, shape (m, f)
+        The kept per-face features (:data:`FACE_FEATURES`).
+    mesh : numpy.ndarray, shape (g,)
+        The kept per-mesh features: face count, boundary fraction, routing features.
+
+    Raises
+    ------
+    MeshValidationError
+        On a name that is no gate feature.
+    """
+    names = all_gate_features()
+    keep = names if features is None else tuple(features)
+    unknown = [f for f in keep if f not in names]
+    if unknown:
+        raise MeshValidationError(f"not a gate feature: {unknown}")
+    m = ctx.n_faces
+    rough_c, crease_c = _neighbour_stats(N_cad, ctx)
+    rough_o, _ = _neighbour_stats(N_organic, ctx)
+    face = {
+        FACE_FEATURES[0]: lambda: np.log1p(unit_angles(N_cad, N_organic)),
+        FACE_FEATURES[1]: lambda: np.log1p(rough_c),
+        FACE_FEATURES[2]: lambda: np.log1p(rough_o),
+        FACE_FEATURES[3]: lambda: np.log1p(crease_c),
+        FACE_FEATURES[4]: lambda: np.log1p(unit_angles(N_noisy, N_cad)),
+        FACE_FEATURES[5]: lambda: np.log1p(unit_angles(N_noisy, N_organic)),
+    }
+    mesh = dict(zip(names[len(FACE_FEATURES):],
+                    [np.log10(max(m, 1)), _boundary_fraction(ctx), *np.asarray(route, dtype=np.float64)]))
+    X = np.stack([face[f]() for f in keep if f in face], axis=1) if any(f in face for f in keep) else np.zeros((m, 0))
+    return X, np.array([mesh[f] for f in keep if f in mesh], dtype=np.float64)
+
+
 def _boundary_fraction(ctx: MeshContext) -> float:
     # a manifold interior edge is one edge-adjacent pair; a boundary edge is none (open scans)
     n_edges = ctx.edges.shape[0]
@@ -144,6 +200,12 @@ class FaceGate(Estimator):
     minimise what the mixture is for: the mean angle between the blended
     normals and the true ones, every training mesh weighing the same.
 
+    A gate fitted on per-face features with the per-mesh ones given apart (``mesh``
+    in :meth:`fit`, ``mesh_bias_`` True) folds the per-mesh columns into the first
+    layer's bias, ``b1 + z_mesh W1_mesh``, instead of broadcasting them to every
+    face: the same network, equal to rounding. A gate read from an older file keeps
+    the broadcast, bit for bit.
+
     Parameters
     ----------
     hidden : int
@@ -160,6 +222,19 @@ class FaceGate(Estimator):
         Steps without improvement on the held-out meshes before stopping.
     random_state : int
         Seed of the initialisation and of the held-out split.
+    features : sequence of str, optional
+        The gate's inputs, in the order of :func:`all_gate_features` (default: all of them).
+    stage : str
+        Which specialists' outputs the features are computed from: ``"last"`` (their last
+        stages) or ``"first"`` (their first stages, before the later stages; see
+        :func:`run_specialists`).
+    threshold : float
+        Only for ``stage="first"``: weights at most ``threshold`` are read as 0 and at least
+        ``1 - threshold`` as 1, so a specialist is needed only where the other's weight is
+        below ``1 - threshold`` (0: every face blends, nothing is skipped).
+    halo : int
+        Only for ``stage="first"``: rings of faces around the faces where a specialist is
+        needed that its later stages run on too (its filters read neighbours).
 
     Attributes
     ----------
@@ -169,15 +244,20 @@ class FaceGate(Estimator):
     b1_ : numpy.ndarray, shape (hidden,)
     w2_ : numpy.ndarray, shape (hidden,)
     b2_ : float
+    mesh_bias_ : bool
+        Whether the per-mesh columns are folded into the first layer's bias.
+    held_out_meshes_ : numpy.ndarray of int
+        The meshes :meth:`fit` held out for the early stop (whole groups).
     fit_record_ : dict
-        Training and held-out losses (degrees), steps, meshes.
+        Steps, meshes, the best step and the training and held-out losses (degrees) at it.
     """
 
     _fitted_attribute = "W1_"
     _not_fitted_message = "This FaceGate is not fitted yet."
 
     def __init__(self, *, hidden: int = 16, rounds: int = SMOOTHING_ROUNDS, epochs: int = 300, lr: float = 0.03,
-                 weight_decay: float = 1e-4, patience: int = 25, random_state: int = 0):
+                 weight_decay: float = 1e-4, patience: int = 25, random_state: int = 0, features=None,
+                 stage: str = "last", threshold: float = 0.0, halo: int = 2):
         self.hidden = hidden
         self.rounds = rounds
         self.epochs = epochs
@@ -185,16 +265,51 @@ class FaceGate(Estimator):
         self.weight_decay = weight_decay
         self.patience = patience
         self.random_state = random_state
+        self.features = features
+        self.stage = stage
+        self.threshold = threshold
+        self.halo = halo
 
-    def fit(self, meshes) -> "FaceGate":
+    @property
+    def feature_names(self) -> tuple:
+        """The gate's inputs, in order (every gate feature unless ``features`` names fewer)."""
+        return all_gate_features() if self.features is None else tuple(self.features)
+
+    @property
+    def n_face_features(self) -> int:
+        return sum(f in FACE_FEATURES for f in self.feature_names)
+
+    def _check_options(self):
+        if self.stage not in GATE_STAGES:
+            raise MeshValidationError(f"stage must be one of {GATE_STAGES}, got {self.stage!r}")
+        t = self.threshold
+        if not isinstance(t, (int, float)) or isinstance(t, bool) or not 0.0 <= float(t) < 0.5:
+            raise MeshValidationError(f"threshold must be a number in [0, 0.5), got {t!r}")
+        if self.stage == "last" and float(t) != 0.0:
+            raise MeshValidationError("threshold needs stage='first': a gate on the last stages decides after they ran")
+        check_int(self.halo, "halo")
+        names = all_gate_features()
+        feats = self.feature_names
+        if [f for f in names if f in feats] != list(feats) or len(set(feats)) != len(feats):
+            raise MeshValidationError(f"features must be distinct gate features in the order of all_gate_features(), "
+                                      f"got {list(feats)}")
+
+    def fit(self, meshes, *, groups=None) -> "FaceGate":
         """Fit on training meshes with both specialists' normals and the truth.
 
         Parameters
         ----------
         meshes : sequence of dict
-            Each with ``X`` (m, k) gate features, ``organic``, ``cad``, ``truth`` (m, 3)
-            unit normals, ``valid`` (m,) bool (faces with a defined true normal) and
-            ``context`` (the mesh's :class:`MeshContext`).
+            Each with ``X`` gate features, ``organic``, ``cad``, ``truth`` (m, 3) unit normals of
+            the final outputs (what the blend mixes), ``valid`` (m,) bool (faces with a defined
+            true normal) and ``context`` (the mesh's :class:`MeshContext`). Either every ``X``
+            is (m, k) with all of :attr:`feature_names` (the broadcast layout of
+            :func:`gate_features`), or every mesh also has ``mesh`` (g,): then ``X`` (m, f)
+            holds the per-face features and ``mesh`` the per-mesh ones (:func:`gate_inputs`),
+            folded into the first layer's bias.
+        groups : sequence, optional
+            One label per mesh (for example its object): the held-out meshes of the early stop
+            are whole groups, about a fifth of the meshes. Default: every mesh its own group.
 
         Returns
         -------
@@ -203,31 +318,57 @@ class FaceGate(Estimator):
         Raises
         ------
         MeshValidationError
-            On ``epochs``, ``hidden`` or ``patience`` below 1, fewer than two meshes, mismatched
-            shapes, non-finite features, or a held-out loss that is never finite.
+            On ``epochs``, ``hidden`` or ``patience`` below 1, fewer than two meshes or groups,
+            mismatched shapes, non-finite features, or a held-out loss that is never finite.
         """
         import torch
 
         for name in ("epochs", "hidden", "patience"):  # 0 epochs would leave no parameters to keep
             check_int(getattr(self, name), name, minimum=1)
         check_int(self.rounds, "rounds")
+        self._check_options()
         if len(meshes) < 2:
             raise MeshValidationError("the gate needs at least two training meshes")
-        k = meshes[0]["X"].shape[1]
+        k = len(self.feature_names)
+        folded = "mesh" in meshes[0]
+        kf = self.n_face_features if folded else k
         for d in meshes:
             m = d["X"].shape[0]
-            if d["X"].shape != (m, k) or any(d[key].shape != (m, 3) for key in ("organic", "cad", "truth")):
-                raise MeshValidationError("every mesh needs X (m, k) and organic/cad/truth normals (m, 3)")
-            if not np.isfinite(d["X"]).all():
+            if ("mesh" in d) != folded or (folded and np.shape(d["mesh"]) != (k - kf,)):
+                raise MeshValidationError(f"every mesh needs its per-mesh features 'mesh' ({k - kf},), or none does")
+            if d["X"].shape != (m, kf) or any(d[key].shape != (m, 3) for key in ("organic", "cad", "truth")):
+                raise MeshValidationError(f"every mesh needs X (m, {kf}) and organic/cad/truth normals (m, 3)")
+            if not np.isfinite(d["X"]).all() or (folded and not np.isfinite(d["mesh"]).all()):
                 raise MeshValidationError("X has NaN or inf values")
-        allX = np.vstack([d["X"] for d in meshes])
-        self.mean_ = allX.mean(axis=0)
-        sd = allX.std(axis=0)
+        if groups is None:
+            groups = list(range(len(meshes)))
+        if len(groups) != len(meshes):
+            raise MeshValidationError(f"groups needs one label per mesh: {len(groups)} for {len(meshes)} meshes")
+        sizes = np.array([d["X"].shape[0] for d in meshes], dtype=np.float64)
+        if folded:  # the standardisation of the broadcast layout, without the broadcast: per-mesh values weighted by faces
+            Mx = np.array([d["mesh"] for d in meshes], dtype=np.float64)
+            Fx = np.vstack([d["X"] for d in meshes])
+            mean_m = (sizes @ Mx) / sizes.sum()
+            sd_m = np.sqrt(np.maximum((sizes @ (Mx - mean_m) ** 2) / sizes.sum(), 0.0))
+            mean, sd = np.concatenate([Fx.mean(axis=0), mean_m]), np.concatenate([Fx.std(axis=0), sd_m])
+        else:
+            Fx = np.vstack([d["X"] for d in meshes])
+            mean, sd = Fx.mean(axis=0), Fx.std(axis=0)
+        self.mean_ = mean
         self.scale_ = np.where(sd > 1e-12, sd, 1.0)
         g = torch.Generator().manual_seed(int(self.random_state))
         rng = np.random.default_rng(self.random_state)
+        labels = list(dict.fromkeys(groups))
+        if len(labels) < 2:
+            raise MeshValidationError("the gate's held-out split needs at least two groups of meshes")
+        of = np.array([labels.index(x) for x in groups])
         held = np.zeros(len(meshes), bool)
-        held[rng.choice(len(meshes), size=max(1, len(meshes) // 5), replace=False)] = True
+        target = max(1, len(meshes) // 5)
+        for i in rng.permutation(len(labels)):  # whole groups until a fifth of the meshes; never all of them
+            if held.sum() >= target or (~(held | (of == i))).sum() == 0:
+                continue
+            held |= of == i
+        mesh_of = np.repeat(np.arange(len(meshes)), [d["X"].shape[0] for d in meshes])
 
         # all meshes as one block-diagonal system: one product per step instead of a loop over meshes
         blocks = []
@@ -238,9 +379,11 @@ class FaceGate(Estimator):
         S = torch.sparse_coo_tensor(np.vstack([A.row, A.col]), A.data, A.shape, dtype=torch.float64,
                                     check_invariants=True).coalesce()
         cat = lambda key: torch.as_tensor(np.vstack([d[key] for d in meshes]), dtype=torch.float64)  # noqa: E731
-        Z, Nc, No, G = torch.as_tensor((allX - self.mean_) / self.scale_, dtype=torch.float64), cat("cad"), cat("organic"), cat("truth")
+        Z = torch.as_tensor((Fx - self.mean_[:kf]) / self.scale_[:kf], dtype=torch.float64)
+        Zm = torch.as_tensor((Mx - self.mean_[kf:]) / self.scale_[kf:], dtype=torch.float64) if folded else None
+        rows = torch.as_tensor(mesh_of)
+        Nc, No, G = cat("cad"), cat("organic"), cat("truth")
         ok = np.concatenate([np.asarray(d["valid"], bool) for d in meshes])
-        mesh_of = np.repeat(np.arange(len(meshes)), [d["X"].shape[0] for d in meshes])
         # each mesh weighs the same: a face's weight is 1 / (valid faces of its mesh)
         counts = np.bincount(mesh_of[ok], minlength=len(meshes)).astype(np.float64)
         w = np.where(ok, 1.0 / np.maximum(counts[mesh_of], 1.0), 0.0)
@@ -256,7 +399,10 @@ class FaceGate(Estimator):
         opt = torch.optim.Adam(params, lr=self.lr)
 
         def face_errors():
-            z = torch.tanh(Z @ W1 + b1) @ w2 + b2
+            if folded:
+                z = torch.tanh(Z @ W1[:kf] + (Zm @ W1[kf:] + b1)[rows]) @ w2 + b2
+            else:
+                z = torch.tanh(Z @ W1 + b1) @ w2 + b2
             for _ in range(int(self.rounds)):
                 z = torch.sparse.mm(S, z[:, None])[:, 0]
             p = torch.sigmoid(z)[:, None]
@@ -264,7 +410,7 @@ class FaceGate(Estimator):
             N = N / N.norm(dim=1, keepdim=True).clamp_min(1e-12)
             return torch.rad2deg(torch.acos((N * G).sum(dim=1).clamp(-1 + 1e-7, 1 - 1e-7)))
 
-        best, best_state, since, history = np.inf, None, 0, []
+        best, best_step, best_state, since, history = np.inf, -1, None, 0, []
         for step in range(int(self.epochs)):
             opt.zero_grad()
             e = face_errors()
@@ -274,7 +420,7 @@ class FaceGate(Estimator):
             if step % 25 == 0:
                 log.info("gate step %d: training %.4f deg, held-out %.4f deg", step, history[-1][0], val)
             if val < best - 1e-4:
-                best, since = val, 0
+                best, best_step, since = val, step, 0
                 best_state = [q.detach().clone() for q in params]
             else:
                 since += 1
@@ -286,20 +432,56 @@ class FaceGate(Estimator):
             raise MeshValidationError("the gate's held-out loss was never finite (NaN normals in the training data?)")
         W1v, b1v, w2v, b2v = (q.numpy() for q in best_state)
         self.W1_, self.b1_, self.w2_, self.b2_ = W1v.copy(), b1v.copy(), w2v.copy(), float(b2v)
-        self.fit_record_ = {"meshes": len(meshes), "held_out": int(held.sum()), "steps": len(history),
-                            "train_loss_deg": round(history[-1][0], 4), "held_out_loss_deg": round(best, 4)}
+        self.mesh_bias_ = folded
+        self.held_out_meshes_ = np.flatnonzero(held)
+        # both losses at the kept parameters (the best step), so that they compare like with like
+        self.fit_record_ = {"meshes": len(meshes), "held_out": int(held.sum()), "groups": len(labels),
+                            "held_out_groups": len(set(of[held].tolist())), "steps": len(history),
+                            "best_step": best_step, "train_loss_deg": round(history[best_step][0], 4),
+                            "held_out_loss_deg": round(history[best_step][1], 4),
+                            "last_train_loss_deg": round(history[-1][0], 4)}
         return self
 
-    def logits(self, X) -> np.ndarray:
-        """Raw per-face logits before the smoothing, shape (n,), numpy only."""
-        self._check_fitted()
-        Z = (np.asarray(X, dtype=np.float64) - self.mean_) / self.scale_
-        return np.tanh(Z @ self.W1_ + self.b1_) @ self.w2_ + self.b2_
+    def logits(self, X, mesh=None) -> np.ndarray:
+        """Raw per-face logits before the smoothing, shape (n,), numpy only.
 
-    def weights(self, X, ctx: MeshContext) -> np.ndarray:
+        ``X`` (n, k) in the broadcast layout, or, with ``mesh`` (g,), the per-face features (n, f)
+        and the per-mesh ones, folded into the first layer's bias.
+        """
+        self._check_fitted()
+        X = np.asarray(X, dtype=np.float64)
+        if mesh is None:
+            if getattr(self, "mesh_bias_", False):  # the broadcast layout: its per-mesh columns are its first row's
+                X, mesh = X[:, :self.n_face_features], X[0, self.n_face_features:] if len(X) else None
+                if mesh is None:
+                    return np.zeros(0)
+            else:
+                Z = (X - self.mean_) / self.scale_
+                return np.tanh(Z @ self.W1_ + self.b1_) @ self.w2_ + self.b2_
+        kf = X.shape[1]
+        zm = (np.asarray(mesh, dtype=np.float64) - self.mean_[kf:]) / self.scale_[kf:]
+        bias = self.b1_ + zm @ self.W1_[kf:]
+        Z = (X - self.mean_[:kf]) / self.scale_[:kf]
+        return np.tanh(Z @ self.W1_[:kf] + bias) @ self.w2_ + self.b2_
+
+    def weights(self, X, ctx: MeshContext, mesh=None) -> np.ndarray:
         """Per-face CAD weights in [0, 1], shape (m,): the logits smoothed over the surface, then the sigmoid."""
-        z = smooth_on_faces(self.logits(X), ctx, int(self.rounds))
+        z = smooth_on_faces(self.logits(X, mesh), ctx, int(self.rounds))
         return 1.0 / (1.0 + np.exp(-np.clip(z, -60, 60)))
+
+    def weights_for(self, ctx: MeshContext, N_noisy, N_organic, N_cad, route) -> np.ndarray:
+        """:meth:`weights` from the normals of the stage the gate reads (see :func:`gate_features`), shape (m,)."""
+        if getattr(self, "mesh_bias_", False):
+            X, mesh = gate_inputs(ctx, N_noisy, N_organic, N_cad, route, features=self.feature_names)
+            return self.weights(X, ctx, mesh)
+        return self.weights(gate_features(ctx, N_noisy, N_organic, N_cad, route), ctx)
+
+    def clipped(self, p) -> np.ndarray:
+        """``p`` with weights at most :attr:`threshold` set to 0 and at least ``1 - threshold`` to 1."""
+        t = float(self.threshold)
+        if t == 0.0:
+            return p
+        return np.where(p <= t, 0.0, np.where(p >= 1.0 - t, 1.0, p))
 
     def to_arrays(self, prefix: str = "gate_") -> dict:
         self._check_fitted()
@@ -307,17 +489,24 @@ class FaceGate(Estimator):
                 f"{prefix}b1": self.b1_, f"{prefix}w2": self.w2_, f"{prefix}b2": np.array([self.b2_])}
 
     @classmethod
-    def from_arrays(cls, arrays: dict, *, n_features: int, prefix: str = "gate_", **params) -> "FaceGate":
+    def from_arrays(cls, arrays: dict, *, n_features: int, prefix: str = "gate_", mesh_bias: bool = False,
+                    **params) -> "FaceGate":
         """A fitted gate from :meth:`to_arrays`' arrays.
 
         Raises
         ------
         ModelError
-            On arrays of the wrong shapes or with NaN/inf.
+            On arrays of the wrong shapes or with NaN/inf, or invalid ``params``.
         """
         from .cascade import ModelError
 
         g = cls(**params)
+        try:
+            g._check_options()
+        except MeshValidationError as exc:
+            raise ModelError(f"gate settings: {exc}") from None
+        if len(g.feature_names) != n_features:
+            raise ModelError("the gate's feature list does not match its feature count")
         try:
             g.mean_, g.scale_, g.W1_, g.b1_, g.w2_ = (np.asarray(arrays[f"{prefix}{n}"], dtype=np.float64)
                                                       for n in ("mean", "scale", "W1", "b1", "w2"))
@@ -331,6 +520,7 @@ class FaceGate(Estimator):
         if not all(np.isfinite(a).all() for a in (g.mean_, g.scale_, g.W1_, g.b1_, g.w2_)) or not np.isfinite(g.b2_):
             raise ModelError("gate arrays hold NaN or inf")
         g.hidden = h
+        g.mesh_bias_ = bool(mesh_bias)
         return g
 
 
@@ -358,7 +548,6 @@ def run_specialists(model, V, ctx, route_features):
     from concurrent.futures import ThreadPoolExecutor
 
     from ._blas import single_thread_blas
-    from .geometry import mean_centroid_distance
     from .normal_filters import FilterBank, filter_threads, thread_share
 
     names = ("organic", "cad")
@@ -368,14 +557,7 @@ def run_specialists(model, V, ctx, route_features):
         with single_thread_blas():
             feats = route_features(V, ctx)
             proba = {c: float(q) for c, q in zip(model.router.classes_, model.router.predict_proba_features(feats)[0])}
-            scale = mean_centroid_distance(V, ctx.F, context=ctx)  # as the cascades' stages name it
-            chains: dict[int, list] = {}
-            for name in names:
-                ring, requests = model.experts[name]._first_chains()
-                chains.setdefault(ring, []).extend(requests)
-            banks = [FilterBank.pin(V, ctx, ring=ring, scale=scale) for ring in chains]
-            for bank, requests in zip(banks, chains.values()):
-                bank.prefetch_chains(requests, threads=threads)
+            banks, _ = _pin_first_chains(model, V, ctx, names, threads)
             if not side_by_side:
                 # Both first stages, then the input's banks and chains go, then the later stages:
                 # one specialist's later banks never sit beside the input's.
@@ -395,6 +577,14 @@ def run_specialists(model, V, ctx, route_features):
                 ctx.edges, ctx.edge_adjacent_pairs, ctx.vertex_blocks  # noqa: B018
 
                 running = {name: True for name in names}
+                readers = {"left": len(names)}
+                lock = threading.Lock()
+
+                def first_done():  # the last first stage frees the input's banks and chains, not the end of the run
+                    with lock:
+                        readers["left"] -= 1
+                        if readers["left"] == 0:
+                            _release_input(ctx, V, banks)
 
                 def share():  # half the threads each; all of them to the one left running
                     return max(1, threads // max(1, sum(running.values())))
@@ -402,7 +592,11 @@ def run_specialists(model, V, ctx, route_features):
                 def run(name):
                     try:
                         with thread_share(share):
-                            return model.experts[name]._last_stage(V, ctx)
+                            stages, fidelity = model.experts[name]._stage_run(V, ctx)
+                            for s, V_s, Np in stages:
+                                if s == 0:
+                                    first_done()
+                            return V_s, Np, fidelity
                     finally:
                         running[name] = False
 
@@ -412,6 +606,177 @@ def run_specialists(model, V, ctx, route_features):
     finally:
         FilterBank.release(ctx)
     return feats, proba, out
+
+#: A specialist whose later stages are needed on more than this fraction of the faces (with the halo)
+#: runs them on the whole mesh: a sub-mesh that is most of the mesh saves little and costs a copy.
+WHOLE_MESH_FRACTION = 0.6
+
+
+def _release_input(ctx, V, banks: list) -> None:
+    """Free the input mesh's banks and chains, and only them: a later stage's bank, cached beside them, stays.
+
+    ``banks`` (the pinned ones) is emptied, so that no reference here keeps their weights alive.
+    """
+    from .normal_filters import _BANK_KEY, _PINNED_KEY  # the cache keys of FilterBank (release drops both)
+
+    ctx.cache.pop(_PINNED_KEY, None)
+    hit = ctx.cache.get(_BANK_KEY)
+    if hit is not None and np.array_equal(hit[0], V):  # the router's bank of the input mesh
+        ctx.cache.pop(_BANK_KEY, None)
+    for bank in banks:
+        bank.drop_chains()
+    banks.clear()
+
+
+def _pin_first_chains(model, V, ctx, names, threads):
+    """Pin the input mesh's banks and compute both first stages' filter chains once: the banks."""
+    from .geometry import mean_centroid_distance
+    from .normal_filters import FilterBank
+
+    scale = mean_centroid_distance(V, ctx.F, context=ctx)  # as the cascades' stages name it
+    chains: dict[int, list] = {}
+    for name in names:
+        ring, requests = model.experts[name]._first_chains()
+        chains.setdefault(ring, []).extend(requests)
+    banks = [FilterBank.pin(V, ctx, ring=ring, scale=scale) for ring in chains]
+    for bank, requests in zip(banks, chains.values()):
+        bank.prefetch_chains(requests, threads=threads)
+    return banks, scale
+
+
+def dilate_faces(ctx: MeshContext, faces: np.ndarray, rings: int) -> np.ndarray:
+    """``faces`` (m,) bool grown by ``rings`` rings of faces that share a vertex with it, shape (m,)."""
+    out = np.asarray(faces, bool).copy()
+    F = ctx.F
+    for _ in range(int(rings)):
+        touched = np.zeros(ctx.n_vertices, bool)
+        touched[F[out].ravel()] = True
+        grown = touched[F].any(axis=1)
+        if (grown == out).all():
+            break
+        out = grown
+    return out
+
+
+def _sub_mesh(ctx: MeshContext, V, faces: np.ndarray):
+    """The faces ``faces`` (bool) as their own mesh: ``(ctx_sub, V_sub, vertices)``, vertices in ascending order."""
+    F = ctx.F[faces]
+    vertices = np.unique(F)
+    remap = np.full(ctx.n_vertices, -1, dtype=np.int64)
+    remap[vertices] = np.arange(vertices.size)
+    sub = MeshContext(remap[F], vertices.size)
+    return sub, sub.trust(np.ascontiguousarray(V[vertices])), vertices
+
+
+def _later_stages(expert, V, ctx, scale, first, n, needed, halo):
+    """One specialist's later stages where ``needed``: ``(V_s, Np, faces run)``, whole mesh or a sub-mesh.
+
+    ``first`` is the whole mesh's ``(generator, (0, V, Np0))``: its generator continues on the whole
+    mesh; on a sub-mesh the stages restart from ``Np0`` there, and every face outside keeps its
+    first-stage normal, every vertex outside its input position (the blend gives them no weight).
+    """
+    from .normal_filters import FilterBank
+
+    gen, (_, V0, N0) = first
+    region = dilate_faces(ctx, needed, halo)
+    if region.mean() > WHOLE_MESH_FRACTION:
+        V_s, Np = V0, N0
+        for _, V_s, Np in gen:
+            pass
+        FilterBank.release(ctx)  # this specialist's last bank, before the other builds its own
+        return V_s, Np, ctx.n_faces
+    gen.close()
+    sub, V_sub, vertices = _sub_mesh(ctx, V0, region)
+    for _, V_s_sub, Np_sub in expert._stages(V_sub, sub, n, scale=scale, first=np.ascontiguousarray(N0[region])):
+        pass
+    FilterBank.release(sub)
+    V_s = np.array(V0, copy=True)
+    V_s[vertices] = V_s_sub
+    Np = np.array(N0, copy=True)
+    Np[region] = Np_sub
+    return ctx.trust(V_s), Np, int(region.sum())
+
+
+def run_gated(model, V, ctx, route_features):
+    """The mixture with a first-stage gate: ``(feats, proba, out, p, later)``; only the needed later stages run.
+
+    Both specialists' first stages run on the whole mesh (their filter chains computed once), then
+    the gate reads them: ``p`` are its weights, clipped by its threshold ``t`` (at most ``t``: 0, at
+    least ``1 - t``: 1), so that the organic specialist is needed only on faces with ``p < 1`` and
+    the CAD one on faces with ``p > 0``. A specialist needed nowhere runs no later stage (its
+    first-stage output stands in, with no weight); one needed on part of the mesh runs them on the
+    needed faces grown by the gate's ``halo`` rings (its filters read neighbours), or on the whole
+    mesh when that is more than :data:`WHOLE_MESH_FRACTION` of it. ``later`` is the faces each
+    specialist's later stages ran on (0 for a one-stage or a skipped specialist). With two or more
+    filter threads, two specialists that both run later stages run them side by side, as
+    :func:`run_specialists` does, to the same bits.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ._blas import single_thread_blas
+    from .geometry import _unit_face_normals
+    from .normal_filters import FilterBank, filter_threads, thread_share
+
+    names = ("organic", "cad")
+    threads = filter_threads()
+    gate = model.gate
+    try:
+        with single_thread_blas():
+            feats = route_features(V, ctx)
+            proba = {c: float(q) for c, q in zip(model.router.classes_, model.router.predict_proba_features(feats)[0])}
+            banks, scale = _pin_first_chains(model, V, ctx, names, threads)
+            plan = {name: model.experts[name]._stage_count(V, ctx) for name in names}  # (stages, fidelity)
+            first = {}
+            for name in names:
+                gen = model.experts[name]._stages(V, ctx, plan[name][0])
+                first[name] = (gen, next(gen))
+            # the input's banks and chains have no reader left: both first stages are done
+            FilterBank.release(ctx)
+            for bank in banks:
+                bank.drop_chains()
+            del banks
+            N0 = _unit_face_normals(V, ctx.F)[0]
+            p = gate.clipped(gate.weights_for(ctx, N0, first["organic"][1][2], first["cad"][1][2], feats))
+            needed = {"organic": p < 1.0, "cad": p > 0.0}
+            todo = [name for name in names if plan[name][0] > 1 and needed[name].any()]
+            out, later = {}, {name: 0 for name in names}
+            for name in names:
+                if name not in todo:
+                    first[name][0].close()
+                    out[name] = (first[name][1][1], first[name][1][2], plan[name][1])
+            ctx.edges, ctx.edge_adjacent_pairs, ctx.vertex_blocks  # noqa: B018 - built once, not raced for
+
+            def one(name):
+                V_s, Np, faces = _later_stages(model.experts[name], V, ctx, scale, first[name], plan[name][0],
+                                               needed[name], gate.halo)
+                return (V_s, Np, plan[name][1]), faces
+
+            if len(todo) == 2 and threads >= 2 and ctx.n_faces <= SIDE_BY_SIDE_MAX_FACES:
+                running = {name: True for name in todo}
+
+                def share():  # half the threads each; all of them to the one left running
+                    return max(1, threads // max(1, sum(running.values())))
+
+                def run(name):
+                    try:
+                        with thread_share(share):
+                            return one(name)
+                    finally:
+                        running[name] = False
+
+                with ThreadPoolExecutor(max_workers=2, thread_name_prefix="meshlab-rnn-specialist") as pool:
+                    futures = {name: pool.submit(run, name) for name in todo}
+                    done = {name: futures[name].result() for name in todo}
+            else:
+                done = {name: one(name) for name in todo}
+            for name, (o, faces) in done.items():
+                out[name], later[name] = o, faces
+    finally:
+        FilterBank.release(ctx)
+    log.info("first-stage gate (t=%g): later stages on %s faces of %d", gate.threshold,
+             ", ".join(f"{k} {v}" for k, v in later.items()), ctx.n_faces)
+    return feats, proba, out, p, later
+
 
 def blend_specialists(model, V, ctx, out, p):
     """Blend the specialists' normals with per-face CAD weights ``p``: ``(V_anchor, N, fidelity, share_cad)``."""
@@ -480,12 +845,18 @@ def mix(model, V, ctx, route_features):
     """The mixture's blend on a trusted mesh: ``(V_anchor, N, fidelity, share_cad)``; sets :attr:`last_route_`."""
     from .geometry import _unit_face_normals
     
-    feats, proba, out = run_specialists(model, V, ctx, route_features)
-    N0 = _unit_face_normals(V, ctx.F)[0]
-    p = model.gate.weights(gate_features(ctx, N0, out["organic"][1], out["cad"][1], feats), ctx)
+    extra = {}
+    if model.gate.stage == "first":
+        feats, proba, out, p, later = run_gated(model, V, ctx, route_features)
+        extra = {"later_stage_faces": later, "faces": int(ctx.n_faces)}
+    else:
+        feats, proba, out = run_specialists(model, V, ctx, route_features)
+        N0 = _unit_face_normals(V, ctx.F)[0]
+        p = model.gate.weights_for(ctx, N0, out["organic"][1], out["cad"][1], feats)
     V_anchor, N, fidelity, share_cad = blend_specialists(model, V, ctx, out, p)
     share = {"organic": 1.0 - share_cad, "cad": share_cad}
-    record_route(model, {"mode": "mixture", "expert": max(share, key=share.get), "share": share, "proba": proba})
+    record_route(model, {"mode": "mixture", "expert": max(share, key=share.get), "share": share, "proba": proba,
+                         **extra})
     log.info("mixture: cad %.0f%% of the surface, organic %.0f%% (router: %s)", 100 * share_cad, 100 * (1 - share_cad),
              ", ".join(f"{k} {v:.2f}" for k, v in proba.items()))
     return V_anchor, N, fidelity, share_cad

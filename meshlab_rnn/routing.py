@@ -444,9 +444,15 @@ class RoutedDenoiser(Estimator):
     def _gate_card(self) -> dict:
         from .mixture import GATE_FEATURES
 
-        return {"weight_of": "cad", "hidden": int(self.gate.hidden), "rounds": int(self.gate.rounds),
-                "features": list(GATE_FEATURES) + list(FEATURE_NAMES),
-                "record": {**getattr(self.gate, "fit_record_", {}), **getattr(self, "gate_record_", {})}}
+        g = self.gate
+        card = {"weight_of": "cad", "hidden": int(g.hidden), "rounds": int(g.rounds),
+                "features": list(getattr(g, "feature_names", tuple(GATE_FEATURES) + FEATURE_NAMES)),
+                "record": {**getattr(g, "fit_record_", {}), **getattr(self, "gate_record_", {})}}
+        if getattr(g, "mesh_bias_", False) or getattr(g, "stage", "last") != "last":
+            # issue 24's gates; an older gate's card stays as it was (no entry: last stages, broadcast, no threshold)
+            card.update({"reads": "first stage" if g.stage == "first" else "last stage", "stage": g.stage,
+                         "threshold": float(g.threshold), "halo": int(g.halo), "mesh_bias": bool(g.mesh_bias_)})
+        return card
 
     def save(self, path):
         """Write router and specialists into one ``.npz`` (arrays plus JSON metadata; no pickle), atomically.
@@ -492,11 +498,15 @@ class RoutedDenoiser(Estimator):
             }
             gate = None
             if "gate" in card:
-                from .mixture import GATE_FEATURES, FaceGate
+                from .mixture import FaceGate, all_gate_features
 
                 gc = card["gate"]
-                gate = FaceGate.from_arrays(arrays, rounds=int(gc["rounds"]),
-                                            n_features=len(GATE_FEATURES) + len(FEATURE_NAMES))
+                features = tuple(gc.get("features") or all_gate_features())
+                gate = FaceGate.from_arrays(
+                    arrays, rounds=int(gc["rounds"]), n_features=len(features),
+                    features=None if features == all_gate_features() else features,
+                    stage=str(gc.get("stage", "last")), threshold=float(gc.get("threshold", 0.0)),
+                    halo=int(gc.get("halo", 2)), mesh_bias=bool(gc.get("mesh_bias", False)))
         except ModelError:
             raise
         except (KeyError, TypeError, ValueError, json.JSONDecodeError) as exc:

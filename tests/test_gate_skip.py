@@ -1,0 +1,285 @@
+"""Issue 24 and issue 25 item 7: the first-stage gate, the skipped later stages, the gate's fit and its files."""
+
+import json
+
+import numpy as np
+import pytest
+
+from meshlab_rnn.cascade import CascadeDenoiser
+from meshlab_rnn.geometry import MeshContext, _unit_face_normals
+from meshlab_rnn.mixture import (FACE_FEATURES, FaceGate, all_gate_features, dilate_faces, gate_features,
+                                 gate_inputs)
+from meshlab_rnn.models import load_any
+from meshlab_rnn.routing import MeshRouter, RoutedDenoiser, _features, route_features
+
+from conftest import box, icosphere
+from model_fixtures import TINY_PARAMS, tiny_cascade, tiny_training_pairs, unseen_shape  # noqa: F401
+
+K = len(all_gate_features())
+
+
+@pytest.fixture(scope="module")
+def organic2():
+    """A second tiny specialist with two stages (so that it has later stages to skip)."""
+    pytest.importorskip("torch")
+    return CascadeDenoiser(**{**TINY_PARAMS, "random_state": 3, "vertex_update": "solve",
+                              "fidelity": 0.05}).fit(tiny_training_pairs())
+
+
+@pytest.fixture(scope="module")
+def router():
+    X = [route_features(*box(8)), route_features(*box(10))] + [route_features(*icosphere(s)) for s in (2, 3)]
+    return MeshRouter().fit(X, ["cad", "cad", "organic", "organic"])
+
+
+def _gate(bias, *, stage="first", threshold=0.0, halo=2, seed=None, mesh_bias=True):
+    """A fitted-looking gate: constant weight sigmoid(bias), or small random weights with ``seed``."""
+    g = FaceGate(hidden=3, stage=stage, threshold=threshold, halo=halo)
+    rng = np.random.default_rng(seed or 0)
+    W1 = rng.normal(scale=0.3, size=(K, 3)) if seed is not None else np.zeros((K, 3))
+    g.mean_, g.scale_, g.W1_, g.b1_ = np.zeros(K), np.ones(K), W1, np.zeros(3)
+    g.w2_ = rng.normal(size=3) if seed is not None else np.zeros(3)
+    g.b2_, g.mesh_bias_ = float(bias), mesh_bias
+    return g
+
+
+def _model(experts, router, gate):
+    return RoutedDenoiser(experts=experts, router=router, gate=gate)
+
+
+@pytest.fixture(scope="module")
+def experts(tiny_cascade, organic2):
+    assert tiny_cascade._n_active() == 2 and organic2._n_active() == 2
+    return {"cad": tiny_cascade, "organic": organic2}
+
+
+def _count_stages(monkeypatch, experts):
+    """Record ``(specialist, faces)`` for every stage prediction (the later stages are where the time is)."""
+    calls = []
+    real = CascadeDenoiser._predict_stage
+    names = {id(m): n for n, m in experts.items()}
+
+    def counting(self, stage, d):
+        calls.append((names[id(self)], self.stages_.index(stage), d.features.shape[0]))
+        return real(self, stage, d)
+
+    monkeypatch.setattr(CascadeDenoiser, "_predict_stage", counting)
+    return calls
+
+
+def test_an_all_cad_first_stage_gate_runs_only_the_cad_specialists_later_stages(experts, router, monkeypatch):
+    Vn, _, F = unseen_shape(seed=4)
+    calls = _count_stages(monkeypatch, experts)
+    model = _model(experts, router, _gate(80.0, threshold=0.05))
+    out, N = model.denoise(Vn, F, return_normals=True)
+    m = F.shape[0]
+    assert sorted(set(calls)) == [("cad", 0, m), ("cad", 1, m), ("organic", 0, m)]  # organic: its first stage only
+    assert model.last_route_["later_stage_faces"] == {"organic": 0, "cad": m}
+    ref, Nref = experts["cad"].denoise(Vn, F, return_normals=True)
+    np.testing.assert_allclose(N, Nref, rtol=0, atol=1e-15)  # renormalised: rounding only
+    np.testing.assert_allclose(out, ref, atol=1e-9)
+    calls.clear()
+    model = _model(experts, router, _gate(-80.0, threshold=0.05))
+    model.denoise(Vn, F)
+    assert sorted(set(calls)) == [("cad", 0, m), ("organic", 0, m), ("organic", 1, m)]
+
+
+@pytest.mark.parametrize("threads", ["1", "2"])
+def test_threshold_zero_is_the_run_everything_path_bit_for_bit(experts, router, monkeypatch, threads):
+    from meshlab_rnn.mixture import run_specialists
+
+    monkeypatch.setenv("MESHLAB_RNN_THREADS", threads)
+    Vn, _, F = unseen_shape(seed=6)
+    gate = _gate(0.2, seed=1)
+    model = _model(experts, router, gate)
+    V_out, N_out = model.denoise(Vn, F, return_normals=True)
+    assert model.last_route_["later_stage_faces"] == {"organic": F.shape[0], "cad": F.shape[0]}
+    # the reference: everything run, the gate on the first stages' normals, the blend of the last ones
+    ctx, V = MeshContext.entry(Vn, F, None)
+    feats, _, out = run_specialists(model, V, ctx, _features)
+    first = {n: next(experts[n]._stages(V, ctx, 2))[2] for n in ("organic", "cad")}
+    p = gate.weights_for(ctx, _unit_face_normals(V, ctx.F)[0], first["organic"], first["cad"], feats)
+    assert 0.05 < p.min() and p.max() < 0.95  # a real blend: every face needs both specialists
+    Va, N, fid, share = model._blend(V, ctx, out, p)
+    np.testing.assert_array_equal(N_out, N)
+    np.testing.assert_array_equal(V_out, model._final(Va, N, ctx, fid, share))
+
+
+def _half_gate(experts, router, monkeypatch, **kw):
+    """A first-stage gate that gives the CAD specialist the faces right of the median centroid and the organic one the rest."""
+    gate = _gate(0.0, **kw)
+
+    def weights_for(ctx, *args):
+        return _right(ctx).astype(float)
+
+    monkeypatch.setattr(gate, "weights_for", weights_for)
+    return _model(experts, router, gate)
+
+
+_VS = {}
+
+
+def _right(ctx):
+    x = _VS["V"][ctx.F].mean(axis=1)[:, 0]
+    return x > np.median(x)
+
+
+def test_a_partial_region_keeps_the_vertex_count_and_gives_finite_normals(experts, router, monkeypatch):
+    from meshlab_rnn import mixture
+
+    Vn, _, F = unseen_shape(seed=8)
+    _VS["V"] = Vn
+    monkeypatch.setattr(mixture, "WHOLE_MESH_FRACTION", 0.9)
+    calls = _count_stages(monkeypatch, experts)
+    model = _half_gate(experts, router, monkeypatch, threshold=0.1, halo=1)
+    out, N = model.denoise(Vn, F, return_normals=True)
+    later = model.last_route_["later_stage_faces"]
+    m = F.shape[0]
+    assert 0 < later["organic"] < m and 0 < later["cad"] < m and later["organic"] + later["cad"] < 1.6 * m
+    assert {(n, s, f) for n, s, f in calls if s == 1} == {("organic", 1, later["organic"]), ("cad", 1, later["cad"])}
+    assert out.shape == Vn.shape and np.isfinite(out).all() and np.isfinite(N).all()
+    np.testing.assert_allclose(np.linalg.norm(N, axis=1), 1.0, atol=1e-9)
+    right = _right(MeshContext(F, len(Vn)))
+    # each side is its specialist's, run on its side and a ring more: close to the whole-mesh run
+    from meshlab_rnn.metrics import unit_angles
+
+    ref = {n: experts[n].predict_normals(Vn, F) for n in ("cad", "organic")}
+    for side, name in ((right, "cad"), (~right, "organic")):
+        err = unit_angles(N[side], ref[name][side])
+        assert np.median(err) < 0.05 and np.percentile(err, 90) < 1.0
+
+
+def test_a_sub_mesh_that_covers_the_whole_mesh_gives_the_whole_mesh_result_bit_for_bit(experts, router, monkeypatch):
+    from meshlab_rnn import mixture
+
+    Vn, _, F = unseen_shape(seed=8)
+    _VS["V"] = Vn
+    model = _half_gate(experts, router, monkeypatch, threshold=0.1, halo=50)
+    whole = model.denoise(Vn, F, return_normals=True)
+    monkeypatch.setattr(mixture, "WHOLE_MESH_FRACTION", 1.0)  # the same faces, through the sub-mesh path
+    sub = model.denoise(Vn, F, return_normals=True)
+    for a, b in zip(whole, sub):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_dilation_adds_the_faces_that_share_a_vertex():
+    V, F = box(4)
+    ctx = MeshContext(F, V.shape[0])
+    one = np.zeros(F.shape[0], bool)
+    one[7] = True
+    ring = dilate_faces(ctx, one, 1)
+    expected = np.isin(F, F[7]).any(axis=1)
+    np.testing.assert_array_equal(ring, expected)
+    np.testing.assert_array_equal(dilate_faces(ctx, one, 0), one)
+    assert dilate_faces(ctx, one, 100).all()  # a closed box is connected
+
+
+def test_per_mesh_features_as_a_bias_equal_the_broadcast_gate_to_rounding(experts):
+    Vn, _, F = unseen_shape(seed=2)
+    ctx = MeshContext(F, Vn.shape[0])
+    N0 = _unit_face_normals(Vn, F)[0]
+    No, Nc = experts["organic"].predict_normals(Vn, F), experts["cad"].predict_normals(Vn, F)
+    feats = route_features(Vn, F)
+    X = gate_features(ctx, N0, No, Nc, feats)
+    Xf, mesh = gate_inputs(ctx, N0, No, Nc, feats)
+    assert Xf.shape == (F.shape[0], len(FACE_FEATURES)) and mesh.shape == (K - len(FACE_FEATURES),)
+    np.testing.assert_array_equal(np.hstack([Xf, np.broadcast_to(mesh, (len(Xf), len(mesh)))]), X)
+    g = _gate(0.1, seed=3, stage="last", mesh_bias=False)
+    g.mean_, g.scale_ = X.mean(axis=0) + 0.1, X.std(axis=0) + 0.5
+    folded = _gate(0.1, seed=3, stage="last", mesh_bias=True)
+    folded.mean_, folded.scale_ = g.mean_, g.scale_
+    np.testing.assert_allclose(folded.logits(Xf, mesh), g.logits(X), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(folded.weights_for(ctx, N0, No, Nc, feats), g.weights_for(ctx, N0, No, Nc, feats),
+                               rtol=0, atol=1e-12)
+    drop = tuple(f for f in all_gate_features() if f != "log10 face count")
+    Xd, md = gate_inputs(ctx, N0, No, Nc, feats, features=drop)
+    np.testing.assert_array_equal(Xd, Xf)
+    np.testing.assert_array_equal(md, np.delete(mesh, 0))
+
+
+def _meshes(n, seed):
+    from test_mixture import _synthetic_meshes
+
+    out = []
+    for d in _synthetic_meshes(n, seed):
+        out.append({**d, "X": d["X"][:, :len(FACE_FEATURES)], "mesh": d["X"][0, len(FACE_FEATURES):]})
+    return out
+
+
+def test_the_gates_early_stop_holds_out_whole_objects_and_records_both_losses_at_its_best_step():
+    pytest.importorskip("torch")
+    meshes = _meshes(12, 0)
+    groups = [f"object{i // 3}" for i in range(12)]  # every object at three noise levels
+    gate = FaceGate(hidden=3, rounds=1, epochs=40, lr=0.05).fit(meshes, groups=groups)
+    held = set(gate.held_out_meshes_.tolist())
+    assert held and len(held) < 12
+    for i in held:  # an object is held out with all its meshes, or not at all
+        assert {j for j in range(12) if groups[j] == groups[i]} <= held
+    r = gate.fit_record_
+    assert r["held_out_groups"] == len(held) // 3 and r["groups"] == 4
+    assert 0 <= r["best_step"] < r["steps"]
+    # the recorded losses are those of the kept parameters
+    from meshlab_rnn.metrics import unit_angles
+
+    def loss(idx):
+        errs = []
+        for i in idx:
+            d = meshes[i]
+            p = gate.weights(d["X"], d["context"], d["mesh"])
+            N = p[:, None] * d["cad"] + (1 - p[:, None]) * d["organic"]
+            errs.append(unit_angles(N / np.linalg.norm(N, axis=1, keepdims=True), d["truth"]).mean())
+        return float(np.mean(errs))
+
+    assert r["held_out_loss_deg"] == pytest.approx(loss(sorted(held)), abs=2e-4)
+    assert r["train_loss_deg"] == pytest.approx(loss(sorted(set(range(12)) - held)), abs=2e-4)
+    with pytest.raises(Exception, match="one label per mesh"):
+        FaceGate(hidden=3, epochs=2).fit(meshes, groups=groups[:5])
+
+
+def test_a_gate_without_the_face_count_is_saved_with_its_feature_list_and_loads(experts, router, tmp_path):
+    pytest.importorskip("torch")
+    drop = tuple(f for f in all_gate_features() if f != "log10 face count")
+    meshes = [{**d, "mesh": np.delete(d["mesh"], 0)} for d in _meshes(4, 1)]
+    gate = FaceGate(hidden=2, rounds=1, epochs=5, features=drop, stage="first", threshold=0.05, halo=1).fit(meshes)
+    model = _model(experts, router, gate)
+    model.save(tmp_path / "m.npz")
+    card = load_any(tmp_path / "m.npz").model_card()["gate"]
+    assert card["features"] == list(drop) and card["stage"] == "first" and card["threshold"] == 0.05
+    assert card["reads"] == "first stage" and card["halo"] == 1 and card["mesh_bias"] is True
+    loaded = load_any(tmp_path / "m.npz")
+    Vn, _, F = unseen_shape(seed=3)
+    np.testing.assert_array_equal(loaded.denoise(Vn, F), model.denoise(Vn, F))
+
+
+def test_an_old_format_gate_file_loads_and_runs_unchanged(experts, router, tmp_path):
+    old = _gate(0.3, seed=2, stage="last", mesh_bias=False)
+    model = _model(experts, router, old)
+    model.save(tmp_path / "old.npz")
+    with np.load(tmp_path / "old.npz") as z:
+        card = json.loads(z["metadata"].tobytes().decode())["gate"]
+    assert set(card) == {"weight_of", "hidden", "rounds", "features", "record"}  # the pre-issue-24 card
+    assert card["features"] == list(all_gate_features())
+    loaded = load_any(tmp_path / "old.npz")
+    assert loaded.gate.stage == "last" and loaded.gate.threshold == 0.0 and not loaded.gate.mesh_bias_
+    Vn, _, F = unseen_shape(seed=3)
+    np.testing.assert_array_equal(loaded.denoise(Vn, F), model.denoise(Vn, F))
+    ctx = MeshContext(F, Vn.shape[0])
+    X = np.random.default_rng(0).normal(size=(F.shape[0], K))
+    # the broadcast arithmetic of the old gate, exactly
+    Z = (X - old.mean_) / old.scale_
+    np.testing.assert_array_equal(loaded.gate.logits(X), np.tanh(Z @ old.W1_ + old.b1_) @ old.w2_ + old.b2_)
+    assert loaded.gate.weights(X, ctx).shape == (F.shape[0],)
+
+
+def test_the_shipped_default_keeps_its_gate_card_and_reads_the_last_stages():
+    from meshlab_rnn.models import load_model, model_path
+
+    with np.load(model_path("default")) as z:
+        stored = json.loads(z["metadata"].tobytes().decode())
+    model = load_model("default")
+    if "gate" not in stored:
+        pytest.skip("the shipped default has no gate")
+    assert model.gate.stage == stored["gate"].get("stage", "last")
+    if "stage" not in stored["gate"]:
+        assert not model.gate.mesh_bias_ and model.gate.threshold == 0.0
+        assert model.model_card()["gate"] == stored["gate"]
