@@ -155,31 +155,74 @@ def _face_err(N, G, ok):
     return np.where(ok, e, 0.0)
 
 
-def cmd_fit_gate(args):
-    from meshlab_rnn.geometry import MeshContext, _unit_face_normals
-    from meshlab_rnn.mixture import FaceGate
+def gate_meshes(model, part: str, *, stage: str = "last", features=None, exclude=()) -> tuple[list, list, list]:
+    """The gate's training meshes of ``part``: ``(meshes, groups, names)`` for :meth:`FaceGate.fit`.
 
-    t0 = time.perf_counter()
-    meshes = []
-    for it in outputs(args.model, args.part):
+    The loss is always on the blend of the specialists' final outputs; the features are computed from
+    the outputs of ``stage`` (``"last"``: the cached ones of :func:`outputs`; ``"first"``: those of
+    :func:`first_stage_outputs`), per face and per mesh apart (:func:`meshlab_rnn.mixture.gate_inputs`).
+    ``groups`` is each mesh's object (:func:`meshlab_rnn.synth.splits.gate_case_objects`); meshes of
+    the objects in ``exclude`` are left out.
+    """
+    from meshlab_rnn.geometry import MeshContext, _unit_face_normals
+    from meshlab_rnn.mixture import FACE_FEATURES, all_gate_features, gate_inputs
+    from meshlab_rnn.synth.splits import gate_case_objects
+
+    objects = gate_case_objects(part)
+    names_all = all_gate_features()
+    keep = names_all if features is None else tuple(features)
+    kf = len(FACE_FEATURES)
+    cols = [names_all.index(f) for f in keep]
+    first = first_stage_outputs(model, part) if stage == "first" else None
+    meshes, groups, names = [], [], []
+    for i, it in enumerate(outputs(model, part)):
+        if objects[it["name"]] in exclude:
+            continue
         Vn, Vc, F = it["case"]
         ctx = MeshContext(F, Vn.shape[0])
         G, ok = _unit_face_normals(Vc, ctx.F)
-        meshes.append({"X": it["X"], "organic": it["out"]["organic"][1], "cad": it["out"]["cad"][1],
+        if stage == "first":
+            N0 = _unit_face_normals(ctx.trust(Vn), ctx.F)[0]
+            X, mesh = gate_inputs(ctx, N0, first[i]["organic"], first[i]["cad"], it["X"][0, 8:], features=keep)
+        else:  # the cached broadcast features of the last stages, split
+            X = it["X"][:, [c for c in cols if c < kf]]
+            mesh = it["X"][0, [c for c in cols if c >= kf]]
+        meshes.append({"X": X, "mesh": mesh, "organic": it["out"]["organic"][1], "cad": it["out"]["cad"][1],
                        "truth": G, "valid": ok, "context": ctx})
-    gate = FaceGate(hidden=args.hidden, rounds=args.rounds, random_state=0).fit(meshes)
+        groups.append(objects[it["name"]])
+        names.append(it["name"])
+    return meshes, groups, names
+
+
+def cmd_fit_gate(args):
+    from meshlab_rnn.mixture import FaceGate, all_gate_features
+    from meshlab_rnn.synth.splits import gate_training_objects_excluded
+
+    t0 = time.perf_counter()
+    features = tuple(f for f in all_gate_features() if not (args.no_face_count and f == "log10 face count"))
+    exclude = () if args.keep_specialist_objects else gate_training_objects_excluded()
+    meshes, groups, names = gate_meshes(args.model, args.part, stage=args.stage, features=features, exclude=exclude)
+    gate = FaceGate(hidden=args.hidden, rounds=args.rounds, random_state=args.seed, features=features,
+                    stage=args.stage).fit(meshes, groups=groups)
     record = {**gate.fit_record_, "seconds": round(time.perf_counter() - t0, 1), "part": args.part,
-              "command": "python benchmarks/validate_v3.py " + " ".join(sys.argv[1:])}
-    np.savez(args.out, **gate.to_arrays(), rounds=args.rounds, record=json.dumps(record))
+              "stage": args.stage, "seed": args.seed, "held_out_by": "object",
+              "excluded_objects": list(exclude), "command": "python benchmarks/validate_v3.py " + " ".join(sys.argv[1:])}
+    np.savez(args.out, **gate.to_arrays(), rounds=args.rounds, record=json.dumps(record),
+             features=json.dumps(list(features)), stage=args.stage, mesh_bias=True)
     print(args.out, record)
 
 
-def _load_gate(path):
-    from meshlab_rnn.mixture import GATE_FEATURES, FaceGate
-    from meshlab_rnn.routing import FEATURE_NAMES
+def _load_gate(path, threshold=None):
+    from meshlab_rnn.mixture import FaceGate, all_gate_features
 
     z = np.load(path)
-    g = FaceGate.from_arrays(z, rounds=int(z["rounds"]), n_features=len(GATE_FEATURES) + len(FEATURE_NAMES))
+    features = tuple(json.loads(str(z["features"]))) if "features" in z.files else all_gate_features()
+    stage = str(z["stage"]) if "stage" in z.files else "last"
+    params = {"features": None if features == all_gate_features() else features, "stage": stage}
+    if threshold is not None:
+        params["threshold"] = float(threshold)
+    g = FaceGate.from_arrays(z, rounds=int(z["rounds"]), n_features=len(features),
+                             mesh_bias=bool(z["mesh_bias"]) if "mesh_bias" in z.files else False, **params)
     return g, json.loads(str(z["record"]))
 
 
@@ -190,7 +233,7 @@ def cmd_build(args):
     from meshlab_rnn.models import load_model
 
     model = copy.copy(load_model(args.model))
-    model.gate, record = _load_gate(args.gate)
+    model.gate, record = _load_gate(args.gate, args.threshold)
     part = record.get("part") or ("train4" if "--part train4" in record.get("command", "") else "train")
     data = {"train": "validate_v3 training part (build/v3/train.npz)",
             "train4": "validation v4's gate training part (build/v3/train4.npz): v3's and issue 23's real Kinect "
@@ -245,7 +288,8 @@ def cmd_score(args):
     rows = {}
     base = args.base or args.model
     classical = classical_scores(args.part, load_cases(args.part)) if args.classical else {}
-    for it in outputs(base, args.part):
+    first = first_stage_outputs(base, args.part) if gate is not None and gate.stage == "first" else None
+    for i, it in enumerate(outputs(base, args.part)):
         name, (Vn, Vc, F), out = it["name"], it["case"], it["out"]
         t = time.perf_counter()
         ctx = MeshContext(F, Vn.shape[0])
@@ -253,23 +297,37 @@ def cmd_score(args):
         G, ok = _unit_face_normals(Vc, ctx.F)
         eo, ec = _face_err(out["organic"][1], G, ok), _face_err(out["cad"][1], G, ok)
         r = {"noisy": mean_angular_error(Vn, F, Vc), "faces": int(F.shape[0]), "router_cad": it["proba"].get("cad")}
-        weights = {"organic": np.zeros(len(eo)), "cad": np.ones(len(eo)), "face_oracle": (ec < eo).astype(float)}
+        weights = {} if args.only_mixture else {"organic": np.zeros(len(eo)), "cad": np.ones(len(eo)),
+                                                 "face_oracle": (ec < eo).astype(float)}
         if gate is not None:
-            weights["mixture"] = gate.weights(it["X"], ctx)
+            if first is not None:  # a first-stage gate reads the first stages' normals; the blend the final ones
+                p = gate.weights_for(ctx, _unit_face_normals(V, ctx.F)[0], first[i]["organic"], first[i]["cad"],
+                                     it["X"][0, 8:])
+            else:
+                p = gate.weights(it["X"], ctx)
+            weights["mixture"] = gate.clipped(p)
+            for th in args.thresholds:  # the whole-mesh skip at threshold th: a skipped specialist never contributes
+                pc = np.where(p <= th, 0.0, np.where(p >= 1.0 - th, 1.0, p))
+                weights[f"mixture@{th:g}"] = pc
+                need = {"organic": int((pc < 1.0).any()), "cad": int((pc > 0.0).any())}
+                r[f"skip@{th:g}"] = {"organic_faces": int((pc < 1.0).sum()), "cad_faces": int((pc > 0.0).sum()),
+                                     "specialists": need}
         for key, p in weights.items():
             Va, N, fid, share = model._blend(V, ctx, out, p)
             r[key] = mean_angular_error(model._final(Va, N, ctx, fid, share), F, Vc)
             if key == "mixture":
                 r["share_cad"] = share
-        r["routed"] = r["cad"] if it["proba"].get("cad", 0) >= 0.5 else r["organic"]
-        r["mesh_oracle"] = min(r["organic"], r["cad"])
+        if not args.only_mixture:
+            r["routed"] = r["cad"] if it["proba"].get("cad", 0) >= 0.5 else r["organic"]
+            r["mesh_oracle"] = min(r["organic"], r["cad"])
         if name in classical:
             r.update(classical[name])
             r["best_classical"] = min(classical[name].values())
         else:
             r["taubin"] = mean_angular_error(_taubin(Vn, F), F, Vc)
         rows[name] = r
-        print(name, {k: round(v, 2) if isinstance(v, float) else v for k, v in r.items()}, f"{time.perf_counter() - t:.1f}s", flush=True)
+        print(name, {k: round(v, 2) if isinstance(v, float) else v for k, v in r.items() if not k.startswith("skip@")},
+              f"{time.perf_counter() - t:.1f}s", flush=True)
     Path(args.out).write_text(json.dumps(rows, indent=0))
     means, checks = summary(rows)
     if args.record:
@@ -293,8 +351,9 @@ def _record(args, means, checks, **extra):
 
 def summary(rows):
     """Print the group table; return ``(group means, checks)`` (every group of equal weight)."""
+    first_row = next(iter(rows.values()))
     keys = ["noisy", "taubin", "best_classical", "organic", "cad", "routed", "mixture", "mesh_oracle", "face_oracle"]
-    keys = [k for k in keys if k in next(iter(rows.values()))]
+    keys = [k for k in keys if k in first_row] + [k for k in first_row if k.startswith("mixture@")]
     print("| group | n | " + " | ".join(keys) + " |")
     print("|---|---:|" + "---:|" * len(keys))
     means = {}
@@ -307,7 +366,7 @@ def summary(rows):
     print("| equal weight | " + str(len(rows)) + " | " + " | ".join(f"{eq[k]:.2f}" for k in keys) + " |")
     means["equal weight"] = eq
     checks = {}
-    if "mixture" in keys:
+    if "mixture" in keys and "mesh_oracle" in keys:
         worst = max(rows.items(), key=lambda kv: kv[1]["mixture"] - kv[1]["mesh_oracle"])
         groups = [m for g, m in means.items() if g != "equal weight"]
         checks = {
@@ -344,11 +403,20 @@ def main(argv=None):
     p.add_argument("--hidden", type=int, default=16)
     p.add_argument("--rounds", type=int, default=4)
     p.add_argument("--part", default="train", help="the gate's training part: train (v3) or train4 (v4)")
+    p.add_argument("--stage", default="last", choices=("last", "first"),
+                   help="the specialists' outputs the gate reads: their last stages, or their first (issue 24: "
+                        "the mixture then skips later stages where the gate leaves a specialist out)")
+    p.add_argument("--no-face-count", action="store_true", help="leave the 'log10 face count' feature out")
+    p.add_argument("--keep-specialist-objects", action="store_true",
+                   help="keep cow, spot and twelve (they train the specialists) in the gate's data, as before issue 25")
+    p.add_argument("--seed", type=int, default=0, help="the gate's initialisation and held-out split")
     p.set_defaults(fn=cmd_fit_gate)
     p = sub.add_parser("build")
     p.add_argument("out")
     p.add_argument("--gate", required=True)
     p.add_argument("--model", default="default")
+    p.add_argument("--threshold", type=float, default=None,
+                   help="a first-stage gate's skip threshold t (weights <= t read as 0, >= 1 - t as 1)")
     p.set_defaults(fn=cmd_build)
     p = sub.add_parser("score")
     p.add_argument("model")
@@ -360,6 +428,12 @@ def main(argv=None):
     p.add_argument("--record-as", default="default", help="the entry of --record (default: default, the shipped model)")
     p.add_argument("--part", default="val", help="val, or val+K for the K-th other set of noise seeds; "
                                                  "val4 (val4+K) for validation v4, pyramid for issue 23's check")
+    p.add_argument("--only-mixture", action="store_true",
+                   help="score only the gate's blend (not each specialist, the routed choice or the oracles)")
+    p.add_argument("--thresholds", type=float, nargs="*", default=[],
+                   help="also score the blend with weights <= t read as 0 and >= 1 - t as 1, for each t "
+                        "(with cached final outputs this is exactly the mixture that skips a specialist "
+                        "needed nowhere); the faces each specialist is needed on go into the rows")
     p.add_argument("--classical", action="store_true",
                    help="score every classical filter too (BNF, GNF, Laplacian, Taubin, two-step; cached) and "
                         "the best of them per mesh")

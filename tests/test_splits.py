@@ -17,8 +17,10 @@ from meshlab_rnn.synth import splits
 
 pytestmark = pytest.mark.skipif(not splits.DATA.is_dir(), reason=f"needs the training meshes at {splits.DATA}")
 
-#: The one known overlap, kept (the shipped models were trained so): these training meshes train the
-#: specialists with Gaussian noise and the gate too; they are only kept out of the specialists' scans.
+#: The one known overlap of the parts: these training meshes train the specialists with Gaussian noise
+#: and are in the gate's training part too (its cached cases, build/v3/train*.npz, kept as they are).
+#: Since issue 25 (review item 7) the gate's fit leaves them out (splits.gate_training_objects_excluded,
+#: checked below); the gate of the shipped default up to model 0ee50c117344 was fitted on them.
 KNOWN_SPECIALIST_GATE_OVERLAP = {("mesh", name) for name in splits.GATE_SCAN_OBJECTS}
 
 
@@ -103,3 +105,21 @@ def test_the_cone_regions_are_disjoint_with_a_gap_and_the_halves_split_training(
     for k, (Vn_k, Vc_k, F_k) in r.items():  # compacted, rows paired
         assert Vn_k.shape == Vc_k.shape and F_k.max() == len(Vc_k) - 1
         np.testing.assert_allclose(Vn_k - Vc_k, 0.01)
+
+
+def test_the_gates_fit_groups_its_meshes_by_object_and_leaves_the_specialists_objects_out(objects):
+    """Issue 25 review 7: gate_case_objects names each case's object as the split builds it (same label,
+    same object, in every group); the cases of the excluded objects are all the overlap with the specialists."""
+    labels = splits.gate_case_objects("train4")
+    built = {name: frozenset(objects([th()[1]])) for name, th in splits.v3_cases("train4") if name != "real:cone"}
+    assert set(built) | {"real:cone"} == set(labels)
+    by_label, by_object = {}, {}
+    for name, obj in built.items():
+        by_label.setdefault(labels[name], set()).add(obj)
+        by_object.setdefault(obj, set()).add(labels[name])
+    assert all(len(v) == 1 for v in by_label.values()) and all(len(v) == 1 for v in by_object.values())
+    assert max(sum(labels[n] == lab for n in built) for lab in by_label) >= 6  # an object in several groups
+    excluded = set(splits.gate_training_objects_excluded())
+    assert excluded == {f"mesh:{n}" for n in splits.GATE_SCAN_OBJECTS} and excluded <= set(labels.values())
+    kept = set().union(*(obj for name, obj in built.items() if labels[name] not in excluded))
+    assert kept & _specialists(objects) == set()

@@ -8,9 +8,11 @@ under :data:`DATA`) or a procedural one (by generator and seed); none is a bench
 
 The three parts are disjoint by object with one known, named exception
 (``tests/test_splits.py``): the training meshes :data:`GATE_SCAN_OBJECTS` (cow, spot, twelve)
-train the specialists with Gaussian noise and also the gate (Gaussian noise and virtual scans);
-they are only kept out of the specialists' virtual scans. The shipped models were trained so;
-changing it would change them.
+train the specialists with Gaussian noise and are in the gate's training part (Gaussian noise and
+virtual scans); they are only kept out of the specialists' virtual scans. Since issue 25 (review
+item 7) the gate's fit leaves their cases out (:func:`gate_case_objects`,
+:func:`gate_training_objects_excluded`; the cached part is unchanged); the gate of the shipped
+default up to model 0ee50c117344 was fitted on them.
 
 Issue 23 adds the real Kinect cone's fixed regions (:func:`cone_regions`), spatially correlated
 noise and calibrated virtual scans to the specialists' training part (:func:`training_part`), and
@@ -422,3 +424,75 @@ def _pyramid_case():
 
 def _scan(virtual_scan, V, F, seed, level, faces):
     return virtual_scan(V, F, seed=seed, level=level, target_faces=faces)
+
+
+def gate_case_objects(part: str = "train4") -> dict:
+    """``{case name: object}`` of the gate's training part (``"train"`` or ``"train4"``), without building a mesh.
+
+    The same object appears at several noise levels and in several groups (a training mesh
+    as a Gaussian case and as a virtual scan, a mechanical part as a ``curved`` case and as a
+    scan): the gate's early stop holds out whole objects (issue 25, review item 7), and
+    :data:`GATE_SCAN_OBJECTS`, which train the specialists too, are left out of its fit. An
+    object is ``"mesh:NAME"`` (a training mesh), ``"KIND:I"`` (the I-th procedural object of
+    v3's list of that kind, whichever group it appears in) or ``"cone:gate"`` (the real cone's
+    gate region). The lists mirror :func:`v3_cases` and :func:`_v4_cases`;
+    ``tests/test_splits.py`` checks them against what those build.
+
+    Raises
+    ------
+    ValueError
+        On another part.
+    """
+    if part not in ("train", "train4"):
+        raise ValueError(f"part must be 'train' or 'train4', got {part!r}")
+    organic = [f"organic:{i}" for i in range(6)] + ["mesh:cow", "mesh:spot"]
+    poly = lambda i: f"poly:{i}"  # noqa: E731
+    curved = lambda i: f"curved:{i}"  # noqa: E731
+    scans = ["mesh:cow", "mesh:spot", "mesh:twelve", curved(0), curved(2), curved(5), organic[0], organic[1], poly(1), poly(4)]
+    calibrated = ["mesh:cow", "mesh:spot", curved(1), curved(4), organic[2], organic[3], poly(0), poly(5)]
+    correlated = [poly(2), poly(3), poly(6), curved(3), curved(6), curved(8), organic[4], organic[5], "mesh:spot",
+                  "mixed:0", "mixed:2", "mixed:5"]
+    out = {}
+    for i in range(8):
+        for lv in (0.1, 0.3, 0.5):
+            out[f"poly:{i}@{lv}"] = poly(i)
+    for i in range(16):
+        for lv in (0.1, 0.2, 0.4):
+            out[f"curved:{i}@{lv}"] = curved(i)
+    for i, o in enumerate(organic):
+        for lv in (0.1, 0.2, 0.3):
+            out[f"organic:{i}@{lv}"] = o
+    for i, o in enumerate(scans):
+        for lv in (0.2, 0.4):
+            out[f"scan:{i}@{lv}"] = o
+    for i in range(6):
+        for lv in (0.1, 0.3):
+            out[f"mixed:{i}@{lv}"] = f"mixed:{i}"
+    for i in range(10):
+        for lv in (0.1, 0.3):
+            out[f"lowpoly:{i}@{lv}"] = f"lowpoly:{i}"
+    if part == "train4":
+        out["real:cone"] = "cone:gate"
+        for i, o in enumerate(calibrated):
+            for lv in (0.6, 1.0):
+                out[f"calibrated:{i}@{lv}"] = o
+        for i, o in enumerate(correlated):
+            out.update({f"correlated:{i}@{name}": o for name in _correlated_labels(i)})
+    return out
+
+
+def _correlated_labels(i: int) -> list:
+    """The ``L...`` labels of the gate's correlated cases of object ``i`` (as :func:`_v4_cases` draws them)."""
+    from ..training import CORRELATION_LENGTHS
+
+    out = []
+    for j in range(3):
+        rng = np.random.default_rng([50 + 1, i, j])
+        L = 0.0 if j == 0 else float(np.exp(rng.uniform(*np.log(CORRELATION_LENGTHS))))
+        out.append(f"L{L:.1f}")
+    return out
+
+
+def gate_training_objects_excluded() -> tuple:
+    """The objects the gate's fit leaves out: :data:`GATE_SCAN_OBJECTS`, which train the specialists."""
+    return tuple(f"mesh:{n}" for n in GATE_SCAN_OBJECTS)
