@@ -203,9 +203,9 @@ def cmd_fit_gate(args):
     exclude = () if args.keep_specialist_objects else gate_training_objects_excluded()
     meshes, groups, names = gate_meshes(args.model, args.part, stage=args.stage, features=features, exclude=exclude)
     gate = FaceGate(hidden=args.hidden, rounds=args.rounds, random_state=args.seed, features=features,
-                    stage=args.stage).fit(meshes, groups=groups)
+                    stage=args.stage).fit(meshes, groups=groups, strata=[g.split(":")[0] for g in groups])
     record = {**gate.fit_record_, "seconds": round(time.perf_counter() - t0, 1), "part": args.part,
-              "stage": args.stage, "seed": args.seed, "held_out_by": "object",
+              "stage": args.stage, "seed": args.seed, "held_out_by": "object, a fifth of each kind's meshes",
               "excluded_objects": list(exclude), "command": "python benchmarks/validate_v3.py " + " ".join(sys.argv[1:])}
     np.savez(args.out, **gate.to_arrays(), rounds=args.rounds, record=json.dumps(record),
              features=json.dumps(list(features)), stage=args.stage, mesh_bias=True)
@@ -244,6 +244,110 @@ def cmd_build(args):
     model.training_info_ = info
     model.save(args.out)
     print(args.out)
+
+
+def _later_work(model, gate, ctx, V, first, route, thresholds, halos):
+    """Faces times later stages each specialist runs, for every (t, k), and what running everything costs."""
+    from meshlab_rnn.geometry import _unit_face_normals
+    from meshlab_rnn.mixture import WHOLE_MESH_FRACTION, dilate_faces
+
+    p = gate.weights_for(ctx, _unit_face_normals(V, ctx.F)[0], first["organic"], first["cad"], route)
+    later = {e: model.experts[e]._stage_count(V, ctx)[0] - 1 for e in ("organic", "cad")}  # light stop: fewer
+    full = sum(later.values()) * ctx.n_faces
+    out = {}
+    for t in thresholds:
+        pc = np.where(p <= t, 0.0, np.where(p >= 1.0 - t, 1.0, p))
+        for k in halos:
+            work = 0
+            for e, need in (("organic", pc < 1.0), ("cad", pc > 0.0)):
+                if later[e] == 0 or not need.any():
+                    continue
+                region = dilate_faces(ctx, need, k)
+                work += later[e] * (ctx.n_faces if region.mean() > WHOLE_MESH_FRACTION else int(region.sum()))
+            out[f"t{t:g}_k{k}"] = work
+    return full, out
+
+
+def cmd_skip_work(args):
+    """The later-stage face work a first-stage gate saves, per (t, k): on a validation part, or a folder of meshes."""
+    from meshlab_rnn.geometry import MeshContext
+    from meshlab_rnn.models import load_model
+    from meshlab_rnn.routing import _features
+
+    model = load_model(args.model)
+    gate = _load_gate(args.gate)[0]
+    rows = {}
+    if args.meshes:  # a check only (for example the benchmark's noisy meshes): nothing is tuned on it
+        from meshlab_rnn.io import load_mesh
+
+        items = []
+        for d in sorted(Path(args.meshes).iterdir()):
+            if (d / "noisy.ply").exists():
+                V, F = load_mesh(d / "noisy.ply")
+                items.append((d.name, V, F, None))
+    else:
+        first = first_stage_outputs(args.model, args.part)
+        items = [(it["name"], it["case"][0], it["case"][2], (first[i], it["X"][0, 8:]))
+                 for i, it in enumerate(outputs(args.model, args.part))]
+    for name, Vn, F, cached in items:
+        ctx = MeshContext(np.asarray(F), np.asarray(Vn).shape[0])
+        V = ctx.trust(np.asarray(Vn, dtype=np.float64))
+        if cached is None:
+            route = _features(V, ctx)
+            fs = {e: next(model.experts[e]._stages(V, ctx, 1))[2] for e in ("organic", "cad")}
+        else:
+            fs, route = cached
+        full, work = _later_work(model, gate, ctx, V, fs, route, args.thresholds, args.halos)
+        rows[name] = {"faces": int(ctx.n_faces), "full": full, **work}
+        print(name, rows[name], flush=True)
+    keys = [k for k in next(iter(rows.values())) if k.startswith("t")]
+    total = sum(r["full"] for r in rows.values())
+    summary_rows = {k: {"saved_face_weighted": 1.0 - sum(r[k] for r in rows.values()) / max(total, 1),
+                        "saved_mean_per_mesh": float(np.mean([1.0 - r[k] / r["full"] for r in rows.values() if r["full"]]))}
+                    for k in keys}
+    for k, v in summary_rows.items():
+        print(k, {a: round(b, 4) for a, b in v.items()})
+    Path(args.out).write_text(json.dumps({"rows": rows, "saved": summary_rows}, indent=0))
+
+
+def cmd_check_skip(args):
+    """Real runs of the skipping mixture on chosen cases: its MAE beside the whole-mesh clipped blend's, and times."""
+    import copy
+
+    from meshlab_rnn.geometry import MeshContext, _unit_face_normals
+    from meshlab_rnn.metrics import mean_angular_error
+    from meshlab_rnn.mixture import route_reports
+    from meshlab_rnn.models import load_model
+
+    base = load_model(args.model)
+    gate = _load_gate(args.gate, args.threshold)[0]
+    gate.halo = args.halo
+    model = copy.copy(base)
+    model.gate = gate
+    first = first_stage_outputs(args.model, args.part)
+    rows = {}
+    for i, it in enumerate(outputs(args.model, args.part)):
+        name = it["name"]
+        if not any(name.startswith(c) for c in args.cases):
+            continue
+        Vn, Vc, F = it["case"]
+        ctx = MeshContext(F, Vn.shape[0])
+        V = ctx.trust(Vn)
+        p = gate.clipped(gate.weights_for(ctx, _unit_face_normals(V, ctx.F)[0], first[i]["organic"], first[i]["cad"],
+                                          it["X"][0, 8:]))
+        Va, N, fid, share = model._blend(V, ctx, it["out"], p)
+        whole = mean_angular_error(model._final(Va, N, ctx, fid, share), F, Vc)
+        t0 = time.perf_counter()
+        with route_reports() as routes:
+            real = mean_angular_error(model.denoise(Vn, F), F, Vc)
+        secs = time.perf_counter() - t0
+        rows[name] = {"faces": int(F.shape[0]), "whole_mesh_skip": whole, "sub_mesh": real,
+                      "later_stage_faces": routes[-1].get("later_stage_faces"), "seconds": round(secs, 2)}
+        print(name, rows[name], flush=True)
+    d = [r["sub_mesh"] - r["whole_mesh_skip"] for r in rows.values()]
+    print("sub-mesh minus whole-mesh MAE: mean %.4f, max %.4f, min %.4f over %d meshes"
+          % (np.mean(d), np.max(d), np.min(d), len(d)))
+    Path(args.out).write_text(json.dumps(rows, indent=0))
 
 
 def _taubin(Vn, F):
@@ -438,6 +542,24 @@ def main(argv=None):
                    help="score every classical filter too (BNF, GNF, Laplacian, Taubin, two-step; cached) and "
                         "the best of them per mesh")
     p.set_defaults(fn=cmd_score)
+    p = sub.add_parser("skip-work", help="the later-stage work a first-stage gate saves, per threshold and halo")
+    p.add_argument("gate")
+    p.add_argument("out")
+    p.add_argument("--model", default="default")
+    p.add_argument("--part", default="val4")
+    p.add_argument("--meshes", default=None, help="a folder of CASE/noisy.ply instead of a part (a check only)")
+    p.add_argument("--thresholds", type=float, nargs="+", default=[0.0, 0.02, 0.05, 0.1])
+    p.add_argument("--halos", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    p.set_defaults(fn=cmd_skip_work)
+    p = sub.add_parser("check-skip", help="real runs of the skipping mixture beside the whole-mesh clipped blend")
+    p.add_argument("gate")
+    p.add_argument("out")
+    p.add_argument("--model", default="default")
+    p.add_argument("--part", default="val4")
+    p.add_argument("--threshold", type=float, required=True)
+    p.add_argument("--halo", type=int, default=2)
+    p.add_argument("--cases", nargs="+", default=["mixed:"], help="case name prefixes to run")
+    p.set_defaults(fn=cmd_check_skip)
     p = sub.add_parser("summary")
     p.add_argument("file")
     p.add_argument("--record", default=None, help="also write the group means and checks into this JSON")

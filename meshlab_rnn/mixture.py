@@ -13,6 +13,13 @@ per-triangle coin toss), the normals are blended,
 ``n = normalise(p n_cad + (1 - p) n_organic)``, and one vertex update makes
 the mesh.
 
+A gate can read the specialists' first stages instead of their last ones
+(``FaceGate(stage="first")``, issue 24): it then decides before the later
+stages, where the time is, and :func:`run_gated` runs a specialist's later
+stages only on the faces the gate gives it (with a halo of face rings), or not
+at all: a mesh the gate gives wholly to the CAD specialist costs one specialist
+and two first stages. The loss is still on the blend of the final outputs.
+
 The gate is a small network (one layer of tanh units) fitted with torch to
 minimise the blended normals' mean angle to the truth on training meshes,
 every mesh weighing the same. It is stored as plain arrays: inference needs
@@ -294,7 +301,7 @@ class FaceGate(Estimator):
             raise MeshValidationError(f"features must be distinct gate features in the order of all_gate_features(), "
                                       f"got {list(feats)}")
 
-    def fit(self, meshes, *, groups=None) -> "FaceGate":
+    def fit(self, meshes, *, groups=None, strata=None) -> "FaceGate":
         """Fit on training meshes with both specialists' normals and the truth.
 
         Parameters
@@ -310,6 +317,11 @@ class FaceGate(Estimator):
         groups : sequence, optional
             One label per mesh (for example its object): the held-out meshes of the early stop
             are whole groups, about a fifth of the meshes. Default: every mesh its own group.
+        strata : sequence, optional
+            One label per mesh (for example its object's kind, constant over a group): about a
+            fifth of every stratum's meshes are held out, so that the early stop watches every
+            kind of mesh (a fifth of the objects drawn at random can be all CAD parts). Default:
+            one stratum.
 
         Returns
         -------
@@ -358,16 +370,24 @@ class FaceGate(Estimator):
         self.scale_ = np.where(sd > 1e-12, sd, 1.0)
         g = torch.Generator().manual_seed(int(self.random_state))
         rng = np.random.default_rng(self.random_state)
+        if strata is None:
+            strata = [0] * len(meshes)
+        if len(strata) != len(meshes):
+            raise MeshValidationError(f"strata needs one label per mesh: {len(strata)} for {len(meshes)} meshes")
         labels = list(dict.fromkeys(groups))
         if len(labels) < 2:
             raise MeshValidationError("the gate's held-out split needs at least two groups of meshes")
         of = np.array([labels.index(x) for x in groups])
+        stratum = np.array([list(dict.fromkeys(strata)).index(x) for x in strata])
         held = np.zeros(len(meshes), bool)
-        target = max(1, len(meshes) // 5)
-        for i in rng.permutation(len(labels)):  # whole groups until a fifth of the meshes; never all of them
-            if held.sum() >= target or (~(held | (of == i))).sum() == 0:
-                continue
-            held |= of == i
+        for st in range(stratum.max() + 1):
+            in_st = stratum == st
+            mine = [i for i in rng.permutation(len(labels)) if in_st[of == i].any()]
+            target = max(1, int(round(in_st.sum() / 5))) if len(mine) >= 2 else 0
+            for i in mine:  # whole groups until a fifth of the stratum's meshes; never all of them
+                if (held & in_st).sum() >= target or (~(held | (of == i))).sum() == 0:
+                    continue
+                held |= of == i
         mesh_of = np.repeat(np.arange(len(meshes)), [d["X"].shape[0] for d in meshes])
 
         # all meshes as one block-diagonal system: one product per step instead of a loop over meshes

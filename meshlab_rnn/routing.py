@@ -281,7 +281,9 @@ class RoutedDenoiser(Estimator):
     With a ``gate`` (:class:`meshlab_rnn.mixture.FaceGate`) every mesh runs
     both specialists and their normals are blended per face (the mixture,
     :mod:`meshlab_rnn.mixture`); without one the router's most probable
-    specialist denoises the whole mesh.
+    specialist denoises the whole mesh. A gate that reads the specialists'
+    first stages (``gate.stage == "first"``) runs their later stages only where
+    its weights need them (:func:`meshlab_rnn.mixture.run_gated`).
 
     Parameters
     ----------

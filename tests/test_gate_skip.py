@@ -234,6 +234,13 @@ def test_the_gates_early_stop_holds_out_whole_objects_and_records_both_losses_at
     assert r["train_loss_deg"] == pytest.approx(loss(sorted(set(range(12)) - held)), abs=2e-4)
     with pytest.raises(Exception, match="one label per mesh"):
         FaceGate(hidden=3, epochs=2).fit(meshes, groups=groups[:5])
+    # strata: a fifth of every kind is held out, whole objects still
+    kinds = ["cad"] * 3 + ["organic"] * 9
+    for seed in range(4):
+        g = FaceGate(hidden=3, rounds=1, epochs=2, random_state=seed).fit(meshes, groups=groups, strata=kinds)
+        held = set(g.held_out_meshes_.tolist())
+        assert {0, 1, 2} & held == set()  # one CAD object: nothing to hold out without leaving the kind untrained
+        assert len(held) == 3 and all({j for j in range(12) if groups[j] == groups[i]} <= held for i in held)
 
 
 def test_a_gate_without_the_face_count_is_saved_with_its_feature_list_and_loads(experts, router, tmp_path):
