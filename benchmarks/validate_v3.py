@@ -27,6 +27,15 @@ classical filter and the best of them per mesh. The cases are in :mod:`meshlab_r
     python benchmarks/validate_v3.py score MODEL OUT.json --part val4 --classical  # validation v4
     python benchmarks/validate_v3.py summary OUT.json
 
+Issue 24's first-stage gate (it reads the specialists' first stages; the loss is on the blend of their
+final outputs) and its skipping, issue 25 item 7's fit (held out by object, cow/spot/twelve left out)::
+
+    python benchmarks/validate_v3.py fit-gate GATE.npz --part train4 --stage first [--no-face-count] [--seed 0]
+    python benchmarks/validate_v3.py score default OUT.json --gate GATE.npz --part val4 --only-mixture --thresholds 0.02 0.05 0.1
+    python benchmarks/validate_v3.py skip-work GATE.npz OUT.json --part val4     # later-stage work saved per (t, k)
+    python benchmarks/validate_v3.py check-skip GATE.npz OUT.json --threshold T --halo K --cases mixed:  # real runs
+    python benchmarks/validate_v3.py build OUT_MODEL.npz --gate GATE.npz --threshold T
+
 Cases are cached under ``build/v3/`` (keyed by name).
 """
 
@@ -203,9 +212,13 @@ def cmd_fit_gate(args):
     exclude = () if args.keep_specialist_objects else gate_training_objects_excluded()
     meshes, groups, names = gate_meshes(args.model, args.part, stage=args.stage, features=features, exclude=exclude)
     gate = FaceGate(hidden=args.hidden, rounds=args.rounds, random_state=args.seed, features=features,
-                    stage=args.stage).fit(meshes, groups=groups, strata=[g.split(":")[0] for g in groups])
+                    stage=args.stage)
+    kinds = [g.split(":")[0] for g in groups]
+    weights = [1.0 / kinds.count(k) for k in kinds] if args.balance_kinds else None
+    gate.fit(meshes, groups=groups, strata=kinds, mesh_weights=weights)
     record = {**gate.fit_record_, "seconds": round(time.perf_counter() - t0, 1), "part": args.part,
-              "stage": args.stage, "seed": args.seed, "held_out_by": "object, a fifth of each kind's meshes",
+              "stage": args.stage, "seed": args.seed, "hidden": args.hidden,
+              "mesh_weights": "every kind the same" if args.balance_kinds else "every mesh the same", "held_out_by": "object, a fifth of each kind's meshes",
               "excluded_objects": list(exclude), "command": "python benchmarks/validate_v3.py " + " ".join(sys.argv[1:])}
     np.savez(args.out, **gate.to_arrays(), rounds=args.rounds, record=json.dumps(record),
              features=json.dumps(list(features)), stage=args.stage, mesh_bias=True)
@@ -234,6 +247,9 @@ def cmd_build(args):
 
     model = copy.copy(load_model(args.model))
     model.gate, record = _load_gate(args.gate, args.threshold)
+    if args.halo is not None:
+        model.gate.halo = args.halo
+    model.gate._check_options()
     part = record.get("part") or ("train4" if "--part train4" in record.get("command", "") else "train")
     data = {"train": "validate_v3 training part (build/v3/train.npz)",
             "train4": "validation v4's gate training part (build/v3/train4.npz): v3's and issue 23's real Kinect "
@@ -393,6 +409,9 @@ def cmd_score(args):
     base = args.base or args.model
     classical = classical_scores(args.part, load_cases(args.part)) if args.classical else {}
     first = first_stage_outputs(base, args.part) if gate is not None and gate.stage == "first" else None
+    blend_gate = _load_gate(args.blend_gate)[0] if args.blend_gate else None
+    if blend_gate is not None and (first is None or blend_gate.stage != "last"):
+        raise SystemExit("--blend-gate needs a first-stage --gate and a last-stage blend gate")
     for i, it in enumerate(outputs(base, args.part)):
         name, (Vn, Vc, F), out = it["name"], it["case"], it["out"]
         t = time.perf_counter()
@@ -409,9 +428,12 @@ def cmd_score(args):
                                      it["X"][0, 8:])
             else:
                 p = gate.weights(it["X"], ctx)
-            weights["mixture"] = gate.clipped(p)
+            inner = p
+            if blend_gate is not None:  # the first-stage gate decides what runs, the last-stage one blends the rest
+                inner = blend_gate.weights(it["X"], ctx)
+            weights["mixture"] = np.where(p <= gate.threshold, 0.0, np.where(p >= 1.0 - gate.threshold, 1.0, inner))
             for th in args.thresholds:  # the whole-mesh skip at threshold th: a skipped specialist never contributes
-                pc = np.where(p <= th, 0.0, np.where(p >= 1.0 - th, 1.0, p))
+                pc = np.where(p <= th, 0.0, np.where(p >= 1.0 - th, 1.0, inner))
                 weights[f"mixture@{th:g}"] = pc
                 need = {"organic": int((pc < 1.0).any()), "cad": int((pc > 0.0).any())}
                 r[f"skip@{th:g}"] = {"organic_faces": int((pc < 1.0).sum()), "cad_faces": int((pc > 0.0).sum()),
@@ -514,6 +536,9 @@ def main(argv=None):
     p.add_argument("--keep-specialist-objects", action="store_true",
                    help="keep cow, spot and twelve (they train the specialists) in the gate's data, as before issue 25")
     p.add_argument("--seed", type=int, default=0, help="the gate's initialisation and held-out split")
+    p.add_argument("--balance-kinds", action="store_true",
+                   help="every kind of object (poly, curved, organic, mixed, lowpoly, cone) weighs the same in the "
+                        "loss, not every mesh")
     p.set_defaults(fn=cmd_fit_gate)
     p = sub.add_parser("build")
     p.add_argument("out")
@@ -521,6 +546,8 @@ def main(argv=None):
     p.add_argument("--model", default="default")
     p.add_argument("--threshold", type=float, default=None,
                    help="a first-stage gate's skip threshold t (weights <= t read as 0, >= 1 - t as 1)")
+    p.add_argument("--halo", type=int, default=None,
+                   help="a first-stage gate's halo k: face rings around a specialist's faces that its later stages run on")
     p.set_defaults(fn=cmd_build)
     p = sub.add_parser("score")
     p.add_argument("model")
@@ -532,6 +559,9 @@ def main(argv=None):
     p.add_argument("--record-as", default="default", help="the entry of --record (default: default, the shipped model)")
     p.add_argument("--part", default="val", help="val, or val+K for the K-th other set of noise seeds; "
                                                  "val4 (val4+K) for validation v4, pyramid for issue 23's check")
+    p.add_argument("--blend-gate", default=None,
+                   help="with a first-stage --gate: this last-stage gate blends the faces where both specialists "
+                        "ran (weights of the first-stage gate strictly between t and 1 - t)")
     p.add_argument("--only-mixture", action="store_true",
                    help="score only the gate's blend (not each specialist, the routed choice or the oracles)")
     p.add_argument("--thresholds", type=float, nargs="*", default=[],

@@ -301,7 +301,7 @@ class FaceGate(Estimator):
             raise MeshValidationError(f"features must be distinct gate features in the order of all_gate_features(), "
                                       f"got {list(feats)}")
 
-    def fit(self, meshes, *, groups=None, strata=None) -> "FaceGate":
+    def fit(self, meshes, *, groups=None, strata=None, mesh_weights=None) -> "FaceGate":
         """Fit on training meshes with both specialists' normals and the truth.
 
         Parameters
@@ -322,6 +322,9 @@ class FaceGate(Estimator):
             fifth of every stratum's meshes are held out, so that the early stop watches every
             kind of mesh (a fifth of the objects drawn at random can be all CAD parts). Default:
             one stratum.
+        mesh_weights : sequence of float, optional
+            Each mesh's weight in the losses (for example one over its kind's mesh count, so that
+            every kind weighs the same). Default: every mesh the same.
 
         Returns
         -------
@@ -406,9 +409,12 @@ class FaceGate(Estimator):
         ok = np.concatenate([np.asarray(d["valid"], bool) for d in meshes])
         # each mesh weighs the same: a face's weight is 1 / (valid faces of its mesh)
         counts = np.bincount(mesh_of[ok], minlength=len(meshes)).astype(np.float64)
-        w = np.where(ok, 1.0 / np.maximum(counts[mesh_of], 1.0), 0.0)
-        w_train = torch.as_tensor(np.where(held[mesh_of], 0.0, w) / max((~held).sum(), 1))
-        w_held = torch.as_tensor(np.where(held[mesh_of], w, 0.0) / max(held.sum(), 1))
+        mw = np.ones(len(meshes)) if mesh_weights is None else np.asarray(mesh_weights, dtype=np.float64)
+        if mw.shape != (len(meshes),) or not np.isfinite(mw).all() or (mw <= 0).any():
+            raise MeshValidationError("mesh_weights needs one positive weight per mesh")
+        w = np.where(ok, mw[mesh_of] / np.maximum(counts[mesh_of], 1.0), 0.0)
+        w_train = torch.as_tensor(np.where(held[mesh_of], 0.0, w) / max(mw[~held].sum(), 1e-300))
+        w_held = torch.as_tensor(np.where(held[mesh_of], w, 0.0) / max(mw[held].sum(), 1e-300))
 
         h = int(self.hidden)
         W1 = (torch.randn(k, h, generator=g, dtype=torch.float64) / np.sqrt(k)).requires_grad_()
