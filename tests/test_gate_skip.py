@@ -234,6 +234,12 @@ def test_the_gates_early_stop_holds_out_whole_objects_and_records_both_losses_at
     assert r["train_loss_deg"] == pytest.approx(loss(sorted(set(range(12)) - held)), abs=2e-4)
     with pytest.raises(Exception, match="one label per mesh"):
         FaceGate(hidden=3, epochs=2).fit(meshes, groups=groups[:5])
+    with pytest.raises(Exception, match="one positive weight per mesh"):
+        FaceGate(hidden=3, epochs=2).fit(meshes, groups=groups, mesh_weights=[1.0] * 11)
+    # mesh weights scale each mesh in both losses: doubling all of them changes nothing
+    a = FaceGate(hidden=3, rounds=1, epochs=5).fit(meshes, groups=groups, mesh_weights=[1.0] * 12)
+    b = FaceGate(hidden=3, rounds=1, epochs=5).fit(meshes, groups=groups, mesh_weights=[2.0] * 12)
+    np.testing.assert_allclose(a.W1_, b.W1_, atol=1e-12)
     # strata: a fifth of every kind is held out, whole objects still
     kinds = ["cad"] * 3 + ["organic"] * 9
     for seed in range(4):
