@@ -246,10 +246,17 @@ def cmd_build(args):
     from meshlab_rnn.models import load_model
 
     model = copy.copy(load_model(args.model))
-    model.gate, record = _load_gate(args.gate, args.threshold)
+    model.gate, record = _load_gate(args.gate, None if args.skip_gate else args.threshold)
+    if args.skip_gate:  # issue 24's hybrid: a first-stage gate decides what runs, the last-stage gate blends
+        model.skip_gate, skip_record = _load_gate(args.skip_gate, args.threshold)
+        decider = model.skip_gate
+        model.skip_gate_record_ = {"command": "python benchmarks/validate_v3.py fit-gate", **skip_record}
+    else:
+        decider = model.gate
     if args.halo is not None:
-        model.gate.halo = args.halo
-    model.gate._check_options()
+        decider.halo = args.halo
+    decider._check_options()
+    model._check()
     part = record.get("part") or ("train4" if "--part train4" in record.get("command", "") else "train")
     data = {"train": "validate_v3 training part (build/v3/train.npz)",
             "train4": "validation v4's gate training part (build/v3/train4.npz): v3's and issue 23's real Kinect "
@@ -339,7 +346,8 @@ def cmd_check_skip(args):
     gate = _load_gate(args.gate, args.threshold)[0]
     gate.halo = args.halo
     model = copy.copy(base)
-    model.gate = gate
+    blend = _load_gate(args.blend_gate)[0] if args.blend_gate else None
+    model.gate, model.skip_gate = (blend, gate) if blend is not None else (gate, None)
     first = first_stage_outputs(args.model, args.part)
     rows = {}
     for i, it in enumerate(outputs(args.model, args.part)):
@@ -351,6 +359,8 @@ def cmd_check_skip(args):
         V = ctx.trust(Vn)
         p = gate.clipped(gate.weights_for(ctx, _unit_face_normals(V, ctx.F)[0], first[i]["organic"], first[i]["cad"],
                                           it["X"][0, 8:]))
+        if blend is not None:
+            p = np.where(p <= 0.0, 0.0, np.where(p >= 1.0, 1.0, blend.weights(it["X"], ctx)))
         Va, N, fid, share = model._blend(V, ctx, it["out"], p)
         whole = mean_angular_error(model._final(Va, N, ctx, fid, share), F, Vc)
         t0 = time.perf_counter()
@@ -546,6 +556,9 @@ def main(argv=None):
     p.add_argument("--model", default="default")
     p.add_argument("--threshold", type=float, default=None,
                    help="a first-stage gate's skip threshold t (weights <= t read as 0, >= 1 - t as 1)")
+    p.add_argument("--skip-gate", default=None,
+                   help="a first-stage gate (fit-gate --stage first) that decides which later stages run, beside "
+                        "the last-stage --gate that blends where both ran; --threshold and --halo are its")
     p.add_argument("--halo", type=int, default=None,
                    help="a first-stage gate's halo k: face rings around a specialist's faces that its later stages run on")
     p.set_defaults(fn=cmd_build)
@@ -589,6 +602,7 @@ def main(argv=None):
     p.add_argument("--threshold", type=float, required=True)
     p.add_argument("--halo", type=int, default=2)
     p.add_argument("--cases", nargs="+", default=["mixed:"], help="case name prefixes to run")
+    p.add_argument("--blend-gate", default=None, help="a last-stage gate that blends where both ran (as score's)")
     p.set_defaults(fn=cmd_check_skip)
     p = sub.add_parser("summary")
     p.add_argument("file")

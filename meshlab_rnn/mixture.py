@@ -723,7 +723,7 @@ def _later_stages(expert, V, ctx, scale, first, n, needed, halo):
     return ctx.trust(V_s), Np, int(region.sum())
 
 
-def run_gated(model, V, ctx, route_features):
+def run_gated(model, V, ctx, route_features, *, gate=None):
     """The mixture with a first-stage gate: ``(feats, proba, out, p, later)``; only the needed later stages run.
 
     Both specialists' first stages run on the whole mesh (their filter chains computed once), then
@@ -735,7 +735,8 @@ def run_gated(model, V, ctx, route_features):
     mesh when that is more than :data:`WHOLE_MESH_FRACTION` of it. ``later`` is the faces each
     specialist's later stages ran on (0 for a one-stage or a skipped specialist). With two or more
     filter threads, two specialists that both run later stages run them side by side, as
-    :func:`run_specialists` does, to the same bits.
+    :func:`run_specialists` does, to the same bits. ``gate`` is the first-stage gate that decides
+    (default: the model's ``skip_gate``, or its ``gate``).
     """
     from concurrent.futures import ThreadPoolExecutor
 
@@ -745,7 +746,8 @@ def run_gated(model, V, ctx, route_features):
 
     names = ("organic", "cad")
     threads = filter_threads()
-    gate = model.gate
+    if gate is None:
+        gate = getattr(model, "skip_gate", None) or model.gate
     try:
         with single_thread_blas():
             feats = route_features(V, ctx)
@@ -872,9 +874,14 @@ def mix(model, V, ctx, route_features):
     from .geometry import _unit_face_normals
     
     extra = {}
-    if model.gate.stage == "first":
-        feats, proba, out, p, later = run_gated(model, V, ctx, route_features)
+    decider = getattr(model, "skip_gate", None) or (model.gate if model.gate.stage == "first" else None)
+    if decider is not None:
+        feats, proba, out, p, later = run_gated(model, V, ctx, route_features, gate=decider)
         extra = {"later_stage_faces": later, "faces": int(ctx.n_faces)}
+        if decider is not model.gate:  # the last-stage gate blends the faces where both specialists ran
+            N0 = _unit_face_normals(V, ctx.F)[0]
+            q = model.gate.weights_for(ctx, N0, out["organic"][1], out["cad"][1], feats)
+            p = np.where(p <= 0.0, 0.0, np.where(p >= 1.0, 1.0, q))
     else:
         feats, proba, out = run_specialists(model, V, ctx, route_features)
         N0 = _unit_face_normals(V, ctx.F)[0]

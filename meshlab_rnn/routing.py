@@ -293,6 +293,10 @@ class RoutedDenoiser(Estimator):
         Fitted router whose classes are the experts' names (its features also feed the gate).
     gate : FaceGate, optional
         Fitted per-face gate; None routes per mesh.
+    skip_gate : FaceGate, optional
+        A fitted first-stage gate (``stage="first"``) beside a last-stage ``gate``: it decides
+        which later stages run (its weights at most its threshold ``t``: the organic specialist
+        alone, at least ``1 - t``: the CAD one), and ``gate`` blends the faces where both ran.
 
     Attributes
     ----------
@@ -304,10 +308,11 @@ class RoutedDenoiser(Estimator):
         ``share`` ({name: fraction of the surface area}) and ``proba`` (the router's).
     """
 
-    def __init__(self, experts=None, router=None, gate=None):
+    def __init__(self, experts=None, router=None, gate=None, skip_gate=None):
         self.experts = experts
         self.router = router
         self.gate = gate
+        self.skip_gate = skip_gate
 
     def _check(self):
         if not self.experts or self.router is None:
@@ -317,6 +322,9 @@ class RoutedDenoiser(Estimator):
                 raise ModelError(f"router names specialist {name!r}, which the model does not hold")
         if self.gate is not None and not {"organic", "cad"} <= set(self.experts):
             raise ModelError("a gated model needs the specialists 'organic' and 'cad'")
+        skip = getattr(self, "skip_gate", None)
+        if skip is not None and (self.gate is None or skip.stage != "first" or self.gate.stage != "last"):
+            raise ModelError("a skip_gate is a first-stage gate beside a last-stage gate")
 
     def _check_specialist(self, specialist):
         if specialist is not None and specialist not in self.experts:
@@ -441,15 +449,18 @@ class RoutedDenoiser(Estimator):
             "experts": {name: self.experts[name].model_card() for name in self.router.classes_},
             "training_info": getattr(self, "training_info_", {}),
             **({"gate": self._gate_card()} if self.gate is not None else {}),
+            **({"skip_gate": self._gate_card(self.skip_gate, getattr(self, "skip_gate_record_", {}))}
+               if getattr(self, "skip_gate", None) is not None else {}),
         }
 
-    def _gate_card(self) -> dict:
+    def _gate_card(self, g=None, record=None) -> dict:
         from .mixture import GATE_FEATURES
 
-        g = self.gate
+        if g is None:
+            g, record = self.gate, getattr(self, "gate_record_", {})
         card = {"weight_of": "cad", "hidden": int(g.hidden), "rounds": int(g.rounds),
                 "features": list(getattr(g, "feature_names", tuple(GATE_FEATURES) + FEATURE_NAMES)),
-                "record": {**getattr(g, "fit_record_", {}), **getattr(self, "gate_record_", {})}}
+                "record": {**getattr(g, "fit_record_", {}), **(record or {})}}
         if getattr(g, "mesh_bias_", False) or getattr(g, "stage", "last") != "last":
             # issue 24's gates; an older gate's card stays as it was (no entry: last stages, broadcast, no threshold)
             card.update({"reads": "first stage" if g.stage == "first" else "last stage", "stage": g.stage,
@@ -472,6 +483,8 @@ class RoutedDenoiser(Estimator):
             arrays.update(self.experts[name]._weight_arrays(prefix=f"e{i}_"))
         if self.gate is not None:
             arrays.update(self.gate.to_arrays())
+        if getattr(self, "skip_gate", None) is not None:
+            arrays.update(self.skip_gate.to_arrays(prefix="skip_gate_"))
         return write_npz(path, arrays)
 
     @classmethod
@@ -498,28 +511,37 @@ class RoutedDenoiser(Estimator):
                 ename: CascadeDenoiser._from_arrays(arrays, card["experts"][ename], name, prefix=f"e{i}_")
                 for i, ename in enumerate(router.classes_)
             }
-            gate = None
+            gate = skip_gate = None
             if "gate" in card:
-                from .mixture import FaceGate, all_gate_features
-
-                gc = card["gate"]
-                features = tuple(gc.get("features") or all_gate_features())
-                gate = FaceGate.from_arrays(
-                    arrays, rounds=int(gc["rounds"]), n_features=len(features),
-                    features=None if features == all_gate_features() else features,
-                    stage=str(gc.get("stage", "last")), threshold=float(gc.get("threshold", 0.0)),
-                    halo=int(gc.get("halo", 2)), mesh_bias=bool(gc.get("mesh_bias", False)))
+                gate = _gate_from_card(arrays, card["gate"], "gate_")
+            if "skip_gate" in card:
+                skip_gate = _gate_from_card(arrays, card["skip_gate"], "skip_gate_")
         except ModelError:
             raise
         except (KeyError, TypeError, ValueError, json.JSONDecodeError) as exc:
             raise ModelError(f"model {name} is corrupt or incompatible: {exc}") from None
-        model = cls(experts=experts, router=router, gate=gate)
+        model = cls(experts=experts, router=router, gate=gate, skip_gate=skip_gate)
+        model._check()
         if gate is not None:
             model.gate_record_ = card["gate"].get("record", {})
+        if skip_gate is not None:
+            model.skip_gate_record_ = card["skip_gate"].get("record", {})
         model.router_record_ = rc.get("record", {})
         model.training_info_ = card.get("training_info", {})
         model.package_version_ = card.get("package_version")
         return model
+
+
+def _gate_from_card(arrays, gc: dict, prefix: str):
+    """A :class:`~meshlab_rnn.mixture.FaceGate` from its card entry; a card without issue 24's entries is an older gate."""
+    from .mixture import FaceGate, all_gate_features
+
+    features = tuple(gc.get("features") or all_gate_features())
+    return FaceGate.from_arrays(
+        arrays, rounds=int(gc["rounds"]), n_features=len(features), prefix=prefix,
+        features=None if features == all_gate_features() else features,
+        stage=str(gc.get("stage", "last")), threshold=float(gc.get("threshold", 0.0)),
+        halo=int(gc.get("halo", 2)), mesh_bias=bool(gc.get("mesh_bias", False)))
 
 
 #: CascadeDenoiser parameters that change inference only (not the learned weights).

@@ -60,7 +60,7 @@ def _count_stages(monkeypatch, experts):
     names = {id(m): n for n, m in experts.items()}
 
     def counting(self, stage, d):
-        calls.append((names[id(self)], self.stages_.index(stage), d.features.shape[0]))
+        calls.append((names.get(id(self), "other"), self.stages_.index(stage), d.features.shape[0]))
         return real(self, stage, d)
 
     monkeypatch.setattr(CascadeDenoiser, "_predict_stage", counting)
@@ -296,3 +296,34 @@ def test_the_shipped_default_keeps_its_gate_card_and_reads_the_last_stages():
     if "stage" not in stored["gate"]:
         assert not model.gate.mesh_bias_ and model.gate.threshold == 0.0
         assert model.model_card()["gate"] == stored["gate"]
+
+
+def test_a_skip_gate_beside_a_last_stage_gate(experts, router, monkeypatch, tmp_path):
+    """The hybrid: the first-stage gate decides what runs, the last-stage gate blends where both ran."""
+    from meshlab_rnn.mixture import run_specialists
+
+    Vn, _, F = unseen_shape(seed=6)
+    blend = _gate(0.1, seed=4, stage="last", mesh_bias=False)
+    # a deciding gate that needs both everywhere: the mixture is the last-stage gate's, bit for bit
+    model = RoutedDenoiser(experts=experts, router=router, gate=blend, skip_gate=_gate(0.0, threshold=0.1))
+    V_out, N_out = model.denoise(Vn, F, return_normals=True)
+    plain = RoutedDenoiser(experts=experts, router=router, gate=blend)
+    V_ref, N_ref = plain.denoise(Vn, F, return_normals=True)
+    np.testing.assert_array_equal(N_out, N_ref)
+    np.testing.assert_array_equal(V_out, V_ref)
+    assert model.last_route_["later_stage_faces"] == {"organic": F.shape[0], "cad": F.shape[0]}
+    # a deciding gate that gives everything to the CAD specialist: its later stages only, its normals
+    calls = _count_stages(monkeypatch, experts)
+    model.skip_gate = _gate(80.0, threshold=0.05)
+    N = model.denoise(Vn, F, return_normals=True)[1]
+    assert ("organic", 1, F.shape[0]) not in calls and ("cad", 1, F.shape[0]) in calls
+    np.testing.assert_allclose(N, experts["cad"].predict_normals(Vn, F), atol=1e-15)
+    model.save(tmp_path / "hybrid.npz")
+    loaded = load_any(tmp_path / "hybrid.npz")
+    assert loaded.skip_gate.stage == "first" and loaded.skip_gate.threshold == 0.05 and loaded.gate.stage == "last"
+    assert loaded.model_card()["skip_gate"]["reads"] == "first stage"
+    np.testing.assert_array_equal(loaded.denoise(Vn, F), model.denoise(Vn, F))
+    from meshlab_rnn.cascade import ModelError
+
+    with pytest.raises(ModelError, match="skip_gate"):
+        RoutedDenoiser(experts=experts, router=router, gate=blend, skip_gate=blend)._check()
