@@ -471,11 +471,15 @@ class FaceGate(Estimator):
     def logits(self, X, mesh=None) -> np.ndarray:
         """Raw per-face logits before the smoothing, shape (n,), numpy only.
 
-        ``X`` (n, k) in the broadcast layout, or, with ``mesh`` (g,), the per-face features (n, f)
-        and the per-mesh ones, folded into the first layer's bias.
+        ``X`` (n, k) in the broadcast layout (of :attr:`feature_names`, or of all of
+        :func:`all_gate_features`, as :func:`gate_features` gives them), or, with ``mesh`` (g,), the
+        per-face features (n, f) and the per-mesh ones, folded into the first layer's bias.
         """
         self._check_fitted()
         X = np.asarray(X, dtype=np.float64)
+        names = all_gate_features()
+        if mesh is None and X.ndim == 2 and X.shape[1] == len(names) != len(self.feature_names):
+            X = X[:, [names.index(f) for f in self.feature_names]]  # every feature given: the gate's columns
         if mesh is None:
             if getattr(self, "mesh_bias_", False):  # the broadcast layout: its per-mesh columns are its first row's
                 X, mesh = X[:, :self.n_face_features], X[0, self.n_face_features:] if len(X) else None

@@ -262,6 +262,13 @@ def test_a_gate_without_the_face_count_is_saved_with_its_feature_list_and_loads(
     loaded = load_any(tmp_path / "m.npz")
     Vn, _, F = unseen_shape(seed=3)
     np.testing.assert_array_equal(loaded.denoise(Vn, F), model.denoise(Vn, F))
+    # all the features in the broadcast layout (as gate_features gives them): the gate takes its own columns
+    ctx = MeshContext(F, Vn.shape[0])
+    N0 = _unit_face_normals(Vn, F)[0]
+    No, Nc = experts["organic"].predict_normals(Vn, F), experts["cad"].predict_normals(Vn, F)
+    feats = route_features(Vn, F)
+    np.testing.assert_allclose(gate.weights(gate_features(ctx, N0, No, Nc, feats), ctx),
+                               gate.weights_for(ctx, N0, No, Nc, feats), rtol=0, atol=1e-12)
 
 
 def test_an_old_format_gate_file_loads_and_runs_unchanged(experts, router, tmp_path):
