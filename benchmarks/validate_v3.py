@@ -27,6 +27,15 @@ classical filter and the best of them per mesh. The cases are in :mod:`meshlab_r
     python benchmarks/validate_v3.py score MODEL OUT.json --part val4 --classical  # validation v4
     python benchmarks/validate_v3.py summary OUT.json
 
+Issue 24's first-stage gate (it reads the specialists' first stages; the loss is on the blend of their
+final outputs) and its skipping, issue 25 item 7's fit (held out by object, cow/spot/twelve left out)::
+
+    python benchmarks/validate_v3.py fit-gate GATE.npz --part train4 --stage first [--no-face-count] [--seed 0]
+    python benchmarks/validate_v3.py score default OUT.json --gate GATE.npz --part val4 --only-mixture --thresholds 0.02 0.05 0.1
+    python benchmarks/validate_v3.py skip-work GATE.npz OUT.json --part val4     # later-stage work saved per (t, k)
+    python benchmarks/validate_v3.py check-skip GATE.npz OUT.json --threshold T --halo K --cases mixed:  # real runs
+    python benchmarks/validate_v3.py build OUT_MODEL.npz --gate GATE.npz --threshold T
+
 Cases are cached under ``build/v3/`` (keyed by name).
 """
 
@@ -156,31 +165,78 @@ def _face_err(N, G, ok):
     return np.where(ok, e, 0.0)
 
 
-def cmd_fit_gate(args):
-    from meshlab_rnn.geometry import MeshContext, _unit_face_normals
-    from meshlab_rnn.mixture import FaceGate
+def gate_meshes(model, part: str, *, stage: str = "last", features=None, exclude=()) -> tuple[list, list, list]:
+    """The gate's training meshes of ``part``: ``(meshes, groups, names)`` for :meth:`FaceGate.fit`.
 
-    t0 = time.perf_counter()
-    meshes = []
-    for it in outputs(args.model, args.part):
+    The loss is always on the blend of the specialists' final outputs; the features are computed from
+    the outputs of ``stage`` (``"last"``: the cached ones of :func:`outputs`; ``"first"``: those of
+    :func:`first_stage_outputs`), per face and per mesh apart (:func:`meshlab_rnn.mixture.gate_inputs`).
+    ``groups`` is each mesh's object (:func:`meshlab_rnn.synth.splits.gate_case_objects`); meshes of
+    the objects in ``exclude`` are left out.
+    """
+    from meshlab_rnn.geometry import MeshContext, _unit_face_normals
+    from meshlab_rnn.mixture import FACE_FEATURES, all_gate_features, gate_inputs
+    from meshlab_rnn.synth.splits import gate_case_objects
+
+    objects = gate_case_objects(part)
+    names_all = all_gate_features()
+    keep = names_all if features is None else tuple(features)
+    kf = len(FACE_FEATURES)
+    cols = [names_all.index(f) for f in keep]
+    first = first_stage_outputs(model, part) if stage == "first" else None
+    meshes, groups, names = [], [], []
+    for i, it in enumerate(outputs(model, part)):
+        if objects[it["name"]] in exclude:
+            continue
         Vn, Vc, F = it["case"]
         ctx = MeshContext(F, Vn.shape[0])
         G, ok = _unit_face_normals(Vc, ctx.F)
-        meshes.append({"X": it["X"], "organic": it["out"]["organic"][1], "cad": it["out"]["cad"][1],
+        if stage == "first":
+            N0 = _unit_face_normals(ctx.trust(Vn), ctx.F)[0]
+            X, mesh = gate_inputs(ctx, N0, first[i]["organic"], first[i]["cad"], it["X"][0, 8:], features=keep)
+        else:  # the cached broadcast features of the last stages, split
+            X = it["X"][:, [c for c in cols if c < kf]]
+            mesh = it["X"][0, [c for c in cols if c >= kf]]
+        meshes.append({"X": X, "mesh": mesh, "organic": it["out"]["organic"][1], "cad": it["out"]["cad"][1],
                        "truth": G, "valid": ok, "context": ctx})
-    gate = FaceGate(hidden=args.hidden, rounds=args.rounds, random_state=0).fit(meshes)
+        groups.append(objects[it["name"]])
+        names.append(it["name"])
+    return meshes, groups, names
+
+
+def cmd_fit_gate(args):
+    from meshlab_rnn.mixture import FaceGate, all_gate_features
+    from meshlab_rnn.synth.splits import gate_training_objects_excluded
+
+    t0 = time.perf_counter()
+    features = tuple(f for f in all_gate_features() if not (args.no_face_count and f == "log10 face count"))
+    exclude = () if args.keep_specialist_objects else gate_training_objects_excluded()
+    meshes, groups, names = gate_meshes(args.model, args.part, stage=args.stage, features=features, exclude=exclude)
+    gate = FaceGate(hidden=args.hidden, rounds=args.rounds, random_state=args.seed, features=features,
+                    stage=args.stage)
+    kinds = [g.split(":")[0] for g in groups]
+    weights = [1.0 / kinds.count(k) for k in kinds] if args.balance_kinds else None
+    gate.fit(meshes, groups=groups, strata=kinds, mesh_weights=weights)
     record = {**gate.fit_record_, "seconds": round(time.perf_counter() - t0, 1), "part": args.part,
-              "command": "python benchmarks/validate_v3.py " + " ".join(sys.argv[1:])}
-    np.savez(args.out, **gate.to_arrays(), rounds=args.rounds, record=json.dumps(record))
+              "stage": args.stage, "seed": args.seed, "hidden": args.hidden,
+              "mesh_weights": "every kind the same" if args.balance_kinds else "every mesh the same", "held_out_by": "object, a fifth of each kind's meshes",
+              "excluded_objects": list(exclude), "command": "python benchmarks/validate_v3.py " + " ".join(sys.argv[1:])}
+    np.savez(args.out, **gate.to_arrays(), rounds=args.rounds, record=json.dumps(record),
+             features=json.dumps(list(features)), stage=args.stage, mesh_bias=True)
     print(args.out, record)
 
 
-def _load_gate(path):
-    from meshlab_rnn.mixture import GATE_FEATURES, FaceGate
-    from meshlab_rnn.routing import FEATURE_NAMES
+def _load_gate(path, threshold=None):
+    from meshlab_rnn.mixture import FaceGate, all_gate_features
 
     z = np.load(path)
-    g = FaceGate.from_arrays(z, rounds=int(z["rounds"]), n_features=len(GATE_FEATURES) + len(FEATURE_NAMES))
+    features = tuple(json.loads(str(z["features"]))) if "features" in z.files else all_gate_features()
+    stage = str(z["stage"]) if "stage" in z.files else "last"
+    params = {"features": None if features == all_gate_features() else features, "stage": stage}
+    if threshold is not None:
+        params["threshold"] = float(threshold)
+    g = FaceGate.from_arrays(z, rounds=int(z["rounds"]), n_features=len(features),
+                             mesh_bias=bool(z["mesh_bias"]) if "mesh_bias" in z.files else False, **params)
     return g, json.loads(str(z["record"]))
 
 
@@ -191,7 +247,17 @@ def cmd_build(args):
     from meshlab_rnn.models import load_model
 
     model = copy.copy(load_model(args.model))
-    model.gate, record = _load_gate(args.gate)
+    model.gate, record = _load_gate(args.gate, None if args.skip_gate else args.threshold)
+    if args.skip_gate:  # issue 24's hybrid: a first-stage gate decides what runs, the last-stage gate blends
+        model.skip_gate, skip_record = _load_gate(args.skip_gate, args.threshold)
+        decider = model.skip_gate
+        model.skip_gate_record_ = {"command": "python benchmarks/validate_v3.py fit-gate", **skip_record}
+    else:
+        decider = model.gate
+    if args.halo is not None:
+        decider.halo = args.halo
+    decider._check_options()
+    model._check()
     part = record.get("part") or ("train4" if "--part train4" in record.get("command", "") else "train")
     data = {"train": "validate_v3 training part (build/v3/train.npz)",
             "train4": "validation v4's gate training part (build/v3/train4.npz): v3's and issue 23's real Kinect "
@@ -202,6 +268,113 @@ def cmd_build(args):
     model.training_info_ = info
     model.save(args.out)
     print(args.out)
+
+
+def _later_work(model, gate, ctx, V, first, route, thresholds, halos):
+    """Faces times later stages each specialist runs, for every (t, k), and what running everything costs."""
+    from meshlab_rnn.geometry import _unit_face_normals
+    from meshlab_rnn.mixture import WHOLE_MESH_FRACTION, dilate_faces
+
+    p = gate.weights_for(ctx, _unit_face_normals(V, ctx.F)[0], first["organic"], first["cad"], route)
+    later = {e: model.experts[e]._stage_count(V, ctx)[0] - 1 for e in ("organic", "cad")}  # light stop: fewer
+    full = sum(later.values()) * ctx.n_faces
+    out = {}
+    for t in thresholds:
+        pc = np.where(p <= t, 0.0, np.where(p >= 1.0 - t, 1.0, p))
+        for k in halos:
+            work = 0
+            for e, need in (("organic", pc < 1.0), ("cad", pc > 0.0)):
+                if later[e] == 0 or not need.any():
+                    continue
+                region = dilate_faces(ctx, need, k)
+                work += later[e] * (ctx.n_faces if region.mean() > WHOLE_MESH_FRACTION else int(region.sum()))
+            out[f"t{t:g}_k{k}"] = work
+    return full, out
+
+
+def cmd_skip_work(args):
+    """The later-stage face work a first-stage gate saves, per (t, k): on a validation part, or a folder of meshes."""
+    from meshlab_rnn.geometry import MeshContext
+    from meshlab_rnn.models import load_model
+    from meshlab_rnn.routing import _features
+
+    model = load_model(args.model)
+    gate = _load_gate(args.gate)[0]
+    rows = {}
+    if args.meshes:  # a check only (for example the benchmark's noisy meshes): nothing is tuned on it
+        from meshlab_rnn.io import load_mesh
+
+        items = []
+        for d in sorted(Path(args.meshes).iterdir()):
+            if (d / "noisy.ply").exists():
+                V, F = load_mesh(d / "noisy.ply")
+                items.append((d.name, V, F, None))
+    else:
+        first = first_stage_outputs(args.model, args.part)
+        items = [(it["name"], it["case"][0], it["case"][2], (first[i], it["X"][0, 8:]))
+                 for i, it in enumerate(outputs(args.model, args.part))]
+    for name, Vn, F, cached in items:
+        ctx = MeshContext(np.asarray(F), np.asarray(Vn).shape[0])
+        V = ctx.trust(np.asarray(Vn, dtype=np.float64))
+        if cached is None:
+            route = _features(V, ctx)
+            fs = {e: next(model.experts[e]._stages(V, ctx, 1))[2] for e in ("organic", "cad")}
+        else:
+            fs, route = cached
+        full, work = _later_work(model, gate, ctx, V, fs, route, args.thresholds, args.halos)
+        rows[name] = {"faces": int(ctx.n_faces), "full": full, **work}
+        print(name, rows[name], flush=True)
+    keys = [k for k in next(iter(rows.values())) if k.startswith("t")]
+    total = sum(r["full"] for r in rows.values())
+    summary_rows = {k: {"saved_face_weighted": 1.0 - sum(r[k] for r in rows.values()) / max(total, 1),
+                        "saved_mean_per_mesh": float(np.mean([1.0 - r[k] / r["full"] for r in rows.values() if r["full"]]))}
+                    for k in keys}
+    for k, v in summary_rows.items():
+        print(k, {a: round(b, 4) for a, b in v.items()})
+    Path(args.out).write_text(json.dumps({"rows": rows, "saved": summary_rows}, indent=0))
+
+
+def cmd_check_skip(args):
+    """Real runs of the skipping mixture on chosen cases: its MAE beside the whole-mesh clipped blend's, and times."""
+    import copy
+
+    from meshlab_rnn.geometry import MeshContext, _unit_face_normals
+    from meshlab_rnn.metrics import mean_angular_error
+    from meshlab_rnn.mixture import route_reports
+    from meshlab_rnn.models import load_model
+
+    base = load_model(args.model)
+    gate = _load_gate(args.gate, args.threshold)[0]
+    gate.halo = args.halo
+    model = copy.copy(base)
+    blend = _load_gate(args.blend_gate)[0] if args.blend_gate else None
+    model.gate, model.skip_gate = (blend, gate) if blend is not None else (gate, None)
+    first = first_stage_outputs(args.model, args.part)
+    rows = {}
+    for i, it in enumerate(outputs(args.model, args.part)):
+        name = it["name"]
+        if not any(name.startswith(c) for c in args.cases):
+            continue
+        Vn, Vc, F = it["case"]
+        ctx = MeshContext(F, Vn.shape[0])
+        V = ctx.trust(Vn)
+        p = gate.clipped(gate.weights_for(ctx, _unit_face_normals(V, ctx.F)[0], first[i]["organic"], first[i]["cad"],
+                                          it["X"][0, 8:]))
+        if blend is not None:
+            p = np.where(p <= 0.0, 0.0, np.where(p >= 1.0, 1.0, blend.weights(it["X"], ctx)))
+        Va, N, fid, share = model._blend(V, ctx, it["out"], p)
+        whole = mean_angular_error(model._final(Va, N, ctx, fid, share), F, Vc)
+        t0 = time.perf_counter()
+        with route_reports() as routes:
+            real = mean_angular_error(model.denoise(Vn, F), F, Vc)
+        secs = time.perf_counter() - t0
+        rows[name] = {"faces": int(F.shape[0]), "whole_mesh_skip": whole, "sub_mesh": real,
+                      "later_stage_faces": routes[-1].get("later_stage_faces"), "seconds": round(secs, 2)}
+        print(name, rows[name], flush=True)
+    d = [r["sub_mesh"] - r["whole_mesh_skip"] for r in rows.values()]
+    print("sub-mesh minus whole-mesh MAE: mean %.4f, max %.4f, min %.4f over %d meshes"
+          % (np.mean(d), np.max(d), np.min(d), len(d)))
+    Path(args.out).write_text(json.dumps(rows, indent=0))
 
 
 def _taubin(Vn, F):
@@ -248,7 +421,14 @@ def cmd_score(args):
     rows = {}
     base = args.base or args.model
     classical = classical_scores(args.part, load_cases(args.part)) if args.classical else {}
-    for it in outputs(base, args.part):
+    blend_gate = _load_gate(args.blend_gate)[0] if args.blend_gate else None
+    if args.gate is None and getattr(model, "skip_gate", None) is not None:
+        # the model's own hybrid (issue 24): its first-stage gate decides what runs, its gate blends the rest
+        gate, blend_gate = model.skip_gate, model.gate
+    first = first_stage_outputs(base, args.part) if gate is not None and gate.stage == "first" else None
+    if blend_gate is not None and (first is None or blend_gate.stage != "last"):
+        raise SystemExit("--blend-gate needs a first-stage --gate and a last-stage blend gate")
+    for i, it in enumerate(outputs(base, args.part)):
         name, (Vn, Vc, F), out = it["name"], it["case"], it["out"]
         t = time.perf_counter()
         ctx = MeshContext(F, Vn.shape[0])
@@ -256,9 +436,24 @@ def cmd_score(args):
         G, ok = _unit_face_normals(Vc, ctx.F)
         eo, ec = _face_err(out["organic"][1], G, ok), _face_err(out["cad"][1], G, ok)
         r = {"noisy": mean_angular_error(Vn, F, Vc), "faces": int(F.shape[0]), "router_cad": it["proba"].get("cad")}
-        weights = {"organic": np.zeros(len(eo)), "cad": np.ones(len(eo)), "face_oracle": (ec < eo).astype(float)}
+        weights = {} if args.only_mixture else {"organic": np.zeros(len(eo)), "cad": np.ones(len(eo)),
+                                                 "face_oracle": (ec < eo).astype(float)}
         if gate is not None:
-            weights["mixture"] = gate.weights(it["X"], ctx)
+            if first is not None:  # a first-stage gate reads the first stages' normals; the blend the final ones
+                p = gate.weights_for(ctx, _unit_face_normals(V, ctx.F)[0], first[i]["organic"], first[i]["cad"],
+                                     it["X"][0, 8:])
+            else:
+                p = gate.weights(it["X"], ctx)
+            inner = p
+            if blend_gate is not None:  # the first-stage gate decides what runs, the last-stage one blends the rest
+                inner = blend_gate.weights(it["X"], ctx)
+            weights["mixture"] = np.where(p <= gate.threshold, 0.0, np.where(p >= 1.0 - gate.threshold, 1.0, inner))
+            for th in args.thresholds:  # the whole-mesh skip at threshold th: a skipped specialist never contributes
+                pc = np.where(p <= th, 0.0, np.where(p >= 1.0 - th, 1.0, inner))
+                weights[f"mixture@{th:g}"] = pc
+                need = {"organic": int((pc < 1.0).any()), "cad": int((pc > 0.0).any())}
+                r[f"skip@{th:g}"] = {"organic_faces": int((pc < 1.0).sum()), "cad_faces": int((pc > 0.0).sum()),
+                                     "specialists": need}
         for key, p in weights.items():
             Va, N, fid, share = model._blend(V, ctx, out, p)
             with solve_reports() as solves:
@@ -270,15 +465,17 @@ def cmd_score(args):
                     r[f"{key}_smooth_check"] = solves[-1]["smooth_check"]
             if key == "mixture":
                 r["share_cad"] = share
-        r["routed"] = r["cad"] if it["proba"].get("cad", 0) >= 0.5 else r["organic"]
-        r["mesh_oracle"] = min(r["organic"], r["cad"])
+        if not args.only_mixture:
+            r["routed"] = r["cad"] if it["proba"].get("cad", 0) >= 0.5 else r["organic"]
+            r["mesh_oracle"] = min(r["organic"], r["cad"])
         if name in classical:
             r.update(classical[name])
             r["best_classical"] = min(classical[name].values())
         else:
             r["taubin"] = mean_angular_error(_taubin(Vn, F), F, Vc)
         rows[name] = r
-        print(name, {k: round(v, 2) if isinstance(v, float) else v for k, v in r.items()}, f"{time.perf_counter() - t:.1f}s", flush=True)
+        print(name, {k: round(v, 2) if isinstance(v, float) else v for k, v in r.items() if not k.startswith("skip@")},
+              f"{time.perf_counter() - t:.1f}s", flush=True)
     Path(args.out).write_text(json.dumps(rows, indent=0))
     means, checks = summary(rows)
     if args.record:
@@ -313,8 +510,9 @@ def _record(args, means, checks, **extra):
 
 def summary(rows):
     """Print the group table; return ``(group means, checks)`` (every group of equal weight)."""
+    first_row = next(iter(rows.values()))
     keys = ["noisy", "taubin", "best_classical", "organic", "cad", "routed", "mixture", "mesh_oracle", "face_oracle"]
-    keys = [k for k in keys if k in next(iter(rows.values()))]
+    keys = [k for k in keys if k in first_row] + [k for k in first_row if k.startswith("mixture@")]
     print("| group | n | " + " | ".join(keys) + " |")
     print("|---|---:|" + "---:|" * len(keys))
     means = {}
@@ -327,7 +525,7 @@ def summary(rows):
     print("| equal weight | " + str(len(rows)) + " | " + " | ".join(f"{eq[k]:.2f}" for k in keys) + " |")
     means["equal weight"] = eq
     checks = {}
-    if "mixture" in keys:
+    if "mixture" in keys and "mesh_oracle" in keys:
         worst = max(rows.items(), key=lambda kv: kv[1]["mixture"] - kv[1]["mesh_oracle"])
         groups = [m for g, m in means.items() if g != "equal weight"]
         checks = {
@@ -364,11 +562,28 @@ def main(argv=None):
     p.add_argument("--hidden", type=int, default=16)
     p.add_argument("--rounds", type=int, default=4)
     p.add_argument("--part", default="train", help="the gate's training part: train (v3) or train4 (v4)")
+    p.add_argument("--stage", default="last", choices=("last", "first"),
+                   help="the specialists' outputs the gate reads: their last stages, or their first (issue 24: "
+                        "the mixture then skips later stages where the gate leaves a specialist out)")
+    p.add_argument("--no-face-count", action="store_true", help="leave the 'log10 face count' feature out")
+    p.add_argument("--keep-specialist-objects", action="store_true",
+                   help="keep cow, spot and twelve (they train the specialists) in the gate's data, as before issue 25")
+    p.add_argument("--seed", type=int, default=0, help="the gate's initialisation and held-out split")
+    p.add_argument("--balance-kinds", action="store_true",
+                   help="every kind of object (poly, curved, organic, mixed, lowpoly, cone) weighs the same in the "
+                        "loss, not every mesh")
     p.set_defaults(fn=cmd_fit_gate)
     p = sub.add_parser("build")
     p.add_argument("out")
     p.add_argument("--gate", required=True)
     p.add_argument("--model", default="default")
+    p.add_argument("--threshold", type=float, default=None,
+                   help="a first-stage gate's skip threshold t (weights <= t read as 0, >= 1 - t as 1)")
+    p.add_argument("--skip-gate", default=None,
+                   help="a first-stage gate (fit-gate --stage first) that decides which later stages run, beside "
+                        "the last-stage --gate that blends where both ran; --threshold and --halo are its")
+    p.add_argument("--halo", type=int, default=None,
+                   help="a first-stage gate's halo k: face rings around a specialist's faces that its later stages run on")
     p.set_defaults(fn=cmd_build)
     p = sub.add_parser("score")
     p.add_argument("model")
@@ -381,6 +596,15 @@ def main(argv=None):
     p.add_argument("--part", default="val", help="val, or val+K for the K-th other set of noise seeds; "
                                                  "val4 (val4+K) for validation v4, pyramid for issue 23's check, "
                                                  "users for issue 25's low-poly set")
+    p.add_argument("--blend-gate", default=None,
+                   help="with a first-stage --gate: this last-stage gate blends the faces where both specialists "
+                        "ran (weights of the first-stage gate strictly between t and 1 - t)")
+    p.add_argument("--only-mixture", action="store_true",
+                   help="score only the gate's blend (not each specialist, the routed choice or the oracles)")
+    p.add_argument("--thresholds", type=float, nargs="*", default=[],
+                   help="also score the blend with weights <= t read as 0 and >= 1 - t as 1, for each t "
+                        "(with cached final outputs this is exactly the mixture that skips a specialist "
+                        "needed nowhere); the faces each specialist is needed on go into the rows")
     p.add_argument("--classical", action="store_true",
                    help="score every classical filter too (BNF, GNF, Laplacian, Taubin, two-step; cached) and "
                         "the best of them per mesh")
@@ -394,6 +618,25 @@ def main(argv=None):
                    help="what a self-check that fires returns (CascadeDenoiser fallback; smooth: the input after "
                         "gentle cotangent smoothing where that meets the predicted normals better)")
     p.set_defaults(fn=cmd_score)
+    p = sub.add_parser("skip-work", help="the later-stage work a first-stage gate saves, per threshold and halo")
+    p.add_argument("gate")
+    p.add_argument("out")
+    p.add_argument("--model", default="default")
+    p.add_argument("--part", default="val4")
+    p.add_argument("--meshes", default=None, help="a folder of CASE/noisy.ply instead of a part (a check only)")
+    p.add_argument("--thresholds", type=float, nargs="+", default=[0.0, 0.02, 0.05, 0.1])
+    p.add_argument("--halos", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    p.set_defaults(fn=cmd_skip_work)
+    p = sub.add_parser("check-skip", help="real runs of the skipping mixture beside the whole-mesh clipped blend")
+    p.add_argument("gate")
+    p.add_argument("out")
+    p.add_argument("--model", default="default")
+    p.add_argument("--part", default="val4")
+    p.add_argument("--threshold", type=float, required=True)
+    p.add_argument("--halo", type=int, default=2)
+    p.add_argument("--cases", nargs="+", default=["mixed:"], help="case name prefixes to run")
+    p.add_argument("--blend-gate", default=None, help="a last-stage gate that blends where both ran (as score's)")
+    p.set_defaults(fn=cmd_check_skip)
     p = sub.add_parser("summary")
     p.add_argument("file")
     p.add_argument("--record", default=None, help="also write the group means and checks into this JSON")
