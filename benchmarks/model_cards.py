@@ -28,7 +28,9 @@ def render() -> str:
         "(`docs/ablation.md`), so its validation scores are on meshes it never saw. `default` blends them per face",
         "with a learned gate fitted on the gate's training part of validation v4 (split v3's, the real Kinect cone's",
         "gate region, calibrated virtual scans and correlated noise; docs/ablation.md D); its specialists are",
-        "issue 16's. `scan` (deprecated) picks one per mesh with its router.",
+        "issue 16's. Since issue 24 a second, first-stage gate decides which specialist's later stages run",
+        "(docs/ablation.md F), and since issue 25 the final update weighs edges scale-free on sliver meshes and",
+        "checks itself (docs/ablation.md E). `scan` (deprecated) picks one per mesh with its router.",
         "No benchmark mesh, and no mesh of a benchmark object, is in the training data.",
         "",
     ]
@@ -60,6 +62,12 @@ def render() -> str:
                 lines.append(f"- gate: the CAD specialist's weight per face, {g['hidden']} tanh units on {len(g['features'])} "
                              f"features, logits averaged over {g['rounds']} rounds of edge neighbours; fitted by "
                              f"`{info.get('gate_command', '?')}`; {g['record']}")
+            if "skip_gate" in card:  # issue 24: the first-stage gate that decides which later stages run
+                k = card["skip_gate"]
+                lines.append(f"- skip gate: reads the specialists' first stages, {k['hidden']} tanh units on "
+                             f"{len(k['features'])} features (no face count); weights <= {k['threshold']} skip the CAD "
+                             f"specialist's later stages on a face, >= {1 - k['threshold']:g} the organic's, each run "
+                             f"on its faces grown by {k['halo']} rings (docs/ablation.md F); {k['record']}")
         lines.append("")
         for ename, ec in experts.items():
             p = ec["params"]
@@ -77,7 +85,11 @@ def render() -> str:
                 + (f"light-noise stop below {p['light_below']} deg: {p.get('light_stages')} stage(s), fidelity {p.get('light_fidelity')}"
                    if p.get("light_below") else "no light-noise stop")
                 + (f"; runs {p['active_stages']} of its {p['n_stages']} stages (chosen on validation)"
-                   if p.get("active_stages") and p["active_stages"] < p["n_stages"] else f"; runs all {p['n_stages']} stages"),
+                   if p.get("active_stages") and p["active_stages"] < p["n_stages"] else f"; runs all {p['n_stages']} stages")
+                + (f"; edges weighed scale-free (weight {p['edge_weight']}) on meshes with at least "
+                   f"{p.get('edge_weight_above')} slivers" if p.get("edge_weight") else "")
+                + (f"; self-check above a misfit ratio of {p['self_check']}: {p.get('fallback', 'input')} fallback"
+                   if p.get("self_check") is not None else ""),
                 f"- descriptor: {p['descriptor']}",
                 "",
                 "| stage | kind | samples | training MAE in → out (deg) | per-cluster validation MAE (deg) | epochs |",
