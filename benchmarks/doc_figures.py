@@ -100,10 +100,10 @@ _V4_COLUMNS = (("noisy", "noisy"), ("best_classical", "best classical per mesh")
 
 def _v4_table(d):
     """Validation v4's group table (benchmarks/validate_v3.py score --part val4 --classical --record), with the
-    earlier default's mixture (``issue16``) beside the shipped one, and how many meshes beat the best classical filter."""
-    g, before, below = d["default"]["groups"], d["issue16"]["groups"], d["default"]["checks"]["not_below_best_classical"]
+    earlier default's mixture (``issue23``) beside the shipped one, and how many meshes beat the best classical filter."""
+    g, before, below = d["default"]["groups"], d["issue23"]["groups"], d["default"]["checks"]["not_below_best_classical"]
     head = ("| group | meshes | " + " | ".join(label for _, label in _V4_COLUMNS)
-            + " | issue 16's mixture | shipped below the best classical |")
+            + " | issue 23's mixture (before) | shipped below the best classical |")
     rows = [head, "|---|---:|" + "---:|" * (len(_V4_COLUMNS) + 2)]
     for name, m in g.items():
         n_below = f"{m['n'] - below[name]} of {m['n']}" if name in below else "—"
