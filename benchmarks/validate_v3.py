@@ -512,7 +512,9 @@ def summary(rows):
     """Print the group table; return ``(group means, checks)`` (every group of equal weight)."""
     first_row = next(iter(rows.values()))
     keys = ["noisy", "taubin", "best_classical", "organic", "cad", "routed", "mixture", "mesh_oracle", "face_oracle"]
-    keys = [k for k in keys if k in first_row] + [k for k in first_row if k.startswith("mixture@")]
+    # the thresholded blends' errors; not their self-check ratios or fallbacks (strings), recorded in the rows
+    keys = [k for k in keys if k in first_row] + [k for k in first_row if k.startswith("mixture@")
+                                                  and isinstance(first_row[k], float) and "_" not in k]
     print("| group | n | " + " | ".join(keys) + " |")
     print("|---|---:|" + "---:|" * len(keys))
     means = {}

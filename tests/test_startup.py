@@ -44,16 +44,24 @@ def _fresh(argv: list[str], prefixes) -> dict:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
-def test_apply_imports_no_sklearn_torch_scipy_stats_spatial_or_other_commands(tmp_path):
+@pytest.mark.parametrize("noisy", [True, False], ids=["noisy", "clean"])
+def test_apply_imports_no_sklearn_torch_scipy_stats_spatial_or_other_commands(tmp_path, noisy):
+    import numpy as np
+
     V, F = icosphere(2)  # closed, 320 faces
+    if noisy:  # along the radius, about a fifth of the mean edge
+        V = V * (1 + 0.02 * np.random.default_rng(0).standard_normal(len(V)))[:, None]
     src, dst = tmp_path / "ico.ply", tmp_path / "out.ply"
     save_mesh(src, V, F)
     res = _fresh(["apply", str(src), str(dst), "-q"], NOT_FOR_APPLY)
     assert res["rc"] == 0
     assert res["loaded"] == [], f"meshlab-rnn apply imported {res['loaded']}"
     V2, F2 = load_mesh(dst)
-    assert V2.shape == V.shape and (F2 == F).all()  # it did denoise the mesh, vertex for vertex
-    assert 0 < abs(V2 - V).max() < 0.1
+    assert V2.shape == V.shape and (F2 == F).all()  # vertex for vertex
+    if noisy:  # it did denoise the mesh
+        assert 0 < abs(V2 - V).max() < 0.1
+    else:  # a clean sphere: the final update's self-check keeps the input (issue 25), on the same imports
+        assert abs(V2 - V).max() < 1e-6
 
 
 @pytest.mark.parametrize("argv", [["--version"], ["--help"], ["apply", "--help"], ["info", "--help"]])
