@@ -83,11 +83,11 @@ build() {  # name noise router_levels organic_infer organic_data cad_data gate(y
     gate_out=$(realpath "$WORK/${name}_gate.npz") routed_abs=$(realpath "$routed")
     (cd "$old" && PYTHONPATH="$old" python benchmarks/validate_v3.py fit-gate "$gate_out" --model "$routed_abs" --part train4)
     # issue 24: a first-stage gate that decides which specialists' later stages run (leak-free, without
-    # the face-count feature); weights <= 0.05 skip the CAD specialist's later stages, >= 0.95 the organic's
+    # the face-count feature); weights <= 0.02 skip the CAD specialist's later stages, >= 0.98 the organic's
     python benchmarks/validate_v3.py fit-gate "$WORK/${name}_skip_gate.npz" --model "$routed" --part train4 \
       --stage first --no-face-count --seed 0
     python benchmarks/validate_v3.py build "$WORK/${name}_hybrid.npz" --gate "$WORK/${name}_gate.npz" \
-      --skip-gate "$WORK/${name}_skip_gate.npz" --threshold 0.05 --halo 3 --model "$routed"
+      --skip-gate "$WORK/${name}_skip_gate.npz" --threshold 0.02 --halo 3 --model "$routed"
     # issue 25: the scale-free edge weighting on sliver meshes and the self-check with its smoothed fallback
     python -c "import sys; from meshlab_rnn.models import load_model; from meshlab_rnn.routing import with_inference_params; \
 with_inference_params(load_model(sys.argv[1]), edge_weight=1.0, edge_weight_above=0.1, self_check=0.6, \
