@@ -413,6 +413,7 @@ def cmd_score(args):
     from meshlab_rnn.geometry import MeshContext, _unit_face_normals
     from meshlab_rnn.metrics import mean_angular_error
     from meshlab_rnn.models import load_model
+    from meshlab_rnn.mixture import faces_with_outputs, hybrid_weights
     from meshlab_rnn.vertex_update import solve_reports
 
     model = load_model(args.model)
@@ -447,9 +448,20 @@ def cmd_score(args):
             inner = p
             if blend_gate is not None:  # the first-stage gate decides what runs, the last-stage one blends the rest
                 inner = blend_gate.weights(it["X"], ctx)
-            weights["mixture"] = np.where(p <= gate.threshold, 0.0, np.where(p >= 1.0 - gate.threshold, 1.0, inner))
-            for th in args.thresholds:  # the whole-mesh skip at threshold th: a skipped specialist never contributes
-                pc = np.where(p <= th, 0.0, np.where(p >= 1.0 - th, 1.0, inner))
+                stages = {e: model.experts[e]._stage_count(V, ctx)[0] for e in ("organic", "cad")}
+
+            def clip(th):
+                pc = np.where(p <= th, 0.0, np.where(p >= 1.0 - th, 1.0, p))
+                if blend_gate is None:
+                    return pc
+                # as mix does: the blend gate wherever both specialists' outputs exist (run_gated's rule)
+                ran = {e: faces_with_outputs(ctx, pc < 1.0 if e == "organic" else pc > 0.0, stages[e], gate.halo)
+                       for e in ("organic", "cad")}
+                return hybrid_weights(pc, inner, ran["organic"], ran["cad"])
+
+            weights["mixture"] = clip(gate.threshold)
+            for th in args.thresholds:  # the skip at threshold th: a skipped specialist never contributes
+                pc = clip(th)
                 weights[f"mixture@{th:g}"] = pc
                 need = {"organic": int((pc < 1.0).any()), "cad": int((pc > 0.0).any())}
                 r[f"skip@{th:g}"] = {"organic_faces": int((pc < 1.0).sum()), "cad_faces": int((pc > 0.0).sum()),

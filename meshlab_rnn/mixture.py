@@ -43,7 +43,7 @@ from .validation import MeshValidationError, check_int
 log = logging.getLogger(__name__)
 
 __all__ = ["GATE_FEATURES", "FACE_FEATURES", "GATE_STAGES", "gate_features", "gate_inputs", "all_gate_features", "smooth_on_faces", "FaceGate", "run_specialists", "blend_specialists",
-           "final_update", "mix", "run_gated", "dilate_faces", "SIDE_BY_SIDE_MAX_FACES", "WHOLE_MESH_FRACTION"]
+           "final_update", "mix", "run_gated", "dilate_faces", "faces_with_outputs", "hybrid_weights", "SIDE_BY_SIDE_MAX_FACES", "WHOLE_MESH_FRACTION"]
 
 #: Names of the per-face gate features (the mesh-level routing features follow them).
 GATE_FEATURES = (
@@ -688,6 +688,36 @@ def dilate_faces(ctx: MeshContext, faces: np.ndarray, rings: int) -> np.ndarray:
     return out
 
 
+def faces_with_outputs(ctx: MeshContext, needed: np.ndarray, stages: int, halo: int) -> np.ndarray:
+    """The faces where a specialist's last-stage output exists under :func:`run_gated`, shape (m,) bool.
+
+    A one-stage specialist (the light-noise stop) has it everywhere; one needed nowhere, nowhere;
+    one whose needed faces grown by ``halo`` rings are more than :data:`WHOLE_MESH_FRACTION` of the
+    mesh runs on the whole mesh, so everywhere; otherwise on its needed faces (the halo's outer
+    faces only serve its filters).
+    """
+    needed = np.asarray(needed, bool)
+    if stages <= 1:
+        return np.ones(ctx.n_faces, bool)
+    if not needed.any():
+        return needed.copy()
+    if dilate_faces(ctx, needed, halo).mean() > WHOLE_MESH_FRACTION:
+        return np.ones(ctx.n_faces, bool)
+    return needed.copy()
+
+
+def hybrid_weights(p: np.ndarray, q: np.ndarray, ran_organic: np.ndarray, ran_cad: np.ndarray) -> np.ndarray:
+    """The CAD weights of a mixture whose first-stage gate decided what ran: shape (m,).
+
+    ``q`` (the last-stage gate's weights) where both specialists' outputs exist, 1 where only the
+    CAD one's does, 0 where only the organic one's; ``p`` (the first-stage gate's clipped weights) is
+    kept only where neither does (which :func:`run_gated` never leaves). A face both specialists
+    ran on keeps its blend, whatever the first-stage gate said.
+    """
+    both = ran_organic & ran_cad
+    return np.where(both, q, np.where(ran_cad & ~ran_organic, 1.0, np.where(ran_organic & ~ran_cad, 0.0, p)))
+
+
 def _sub_mesh(ctx: MeshContext, V, faces: np.ndarray):
     """The faces ``faces`` (bool) as their own mesh: ``(ctx_sub, V_sub, vertices)``, vertices in ascending order."""
     F = ctx.F[faces]
@@ -728,7 +758,7 @@ def _later_stages(expert, V, ctx, scale, first, n, needed, halo):
 
 
 def run_gated(model, V, ctx, route_features, *, gate=None):
-    """The mixture with a first-stage gate: ``(feats, proba, out, p, later)``; only the needed later stages run.
+    """The mixture with a first-stage gate: ``(feats, proba, out, p, later, ran)``; only the needed later stages run.
 
     Both specialists' first stages run on the whole mesh (their filter chains computed once), then
     the gate reads them: ``p`` are its weights, clipped by its threshold ``t`` (at most ``t``: 0, at
@@ -737,7 +767,8 @@ def run_gated(model, V, ctx, route_features, *, gate=None):
     first-stage output stands in, with no weight); one needed on part of the mesh runs them on the
     needed faces grown by the gate's ``halo`` rings (its filters read neighbours), or on the whole
     mesh when that is more than :data:`WHOLE_MESH_FRACTION` of it. ``later`` is the faces each
-    specialist's later stages ran on (0 for a one-stage or a skipped specialist). With two or more
+    specialist's later stages ran on (0 for a one-stage or a skipped specialist), ``ran`` the faces
+    where each one's last-stage output exists (:func:`faces_with_outputs`). With two or more
     filter threads, two specialists that both run later stages run them side by side, as
     :func:`run_specialists` does, to the same bits. ``gate`` is the first-stage gate that decides
     (default: the model's ``skip_gate``, or its ``gate``).
@@ -770,6 +801,7 @@ def run_gated(model, V, ctx, route_features, *, gate=None):
             N0 = _unit_face_normals(V, ctx.F)[0]
             p = gate.clipped(gate.weights_for(ctx, N0, first["organic"][1][2], first["cad"][1][2], feats))
             needed = {"organic": p < 1.0, "cad": p > 0.0}
+            ran = {name: faces_with_outputs(ctx, needed[name], plan[name][0], gate.halo) for name in names}
             todo = [name for name in names if plan[name][0] > 1 and needed[name].any()]
             out, later = {}, {name: 0 for name in names}
             for name in names:
@@ -807,7 +839,7 @@ def run_gated(model, V, ctx, route_features, *, gate=None):
         FilterBank.release(ctx)
     log.info("first-stage gate (t=%g): later stages on %s faces of %d", gate.threshold,
              ", ".join(f"{k} {v}" for k, v in later.items()), ctx.n_faces)
-    return feats, proba, out, p, later
+    return feats, proba, out, p, later, ran
 
 
 def blend_specialists(model, V, ctx, out, p):
@@ -882,12 +914,12 @@ def mix(model, V, ctx, route_features):
     extra = {}
     decider = getattr(model, "skip_gate", None) or (model.gate if model.gate.stage == "first" else None)
     if decider is not None:
-        feats, proba, out, p, later = run_gated(model, V, ctx, route_features, gate=decider)
+        feats, proba, out, p, later, ran = run_gated(model, V, ctx, route_features, gate=decider)
         extra = {"later_stage_faces": later, "faces": int(ctx.n_faces)}
         if decider is not model.gate:  # the last-stage gate blends the faces where both specialists ran
             N0 = _unit_face_normals(V, ctx.F)[0]
             q = model.gate.weights_for(ctx, N0, out["organic"][1], out["cad"][1], feats)
-            p = np.where(p <= 0.0, 0.0, np.where(p >= 1.0, 1.0, q))
+            p = hybrid_weights(p, q, ran["organic"], ran["cad"])
     else:
         feats, proba, out = run_specialists(model, V, ctx, route_features)
         N0 = _unit_face_normals(V, ctx.F)[0]

@@ -334,3 +334,41 @@ def test_a_skip_gate_beside_a_last_stage_gate(experts, router, monkeypatch, tmp_
 
     with pytest.raises(ModelError, match="skip_gate"):
         RoutedDenoiser(experts=experts, router=router, gate=blend, skip_gate=blend)._check()
+
+
+def test_hybrid_weights_and_the_faces_with_outputs_known_answers():
+    from meshlab_rnn.mixture import faces_with_outputs, hybrid_weights
+
+    p = np.array([0.0, 1.0, 0.3, 1.0])
+    q = np.array([0.2, 0.7, 0.4, 0.9])
+    ran_o = np.array([True, True, True, False])
+    ran_c = np.array([False, True, True, True])
+    # both ran: the blend gate's weight, even where the first-stage gate was sure (face 1)
+    np.testing.assert_array_equal(hybrid_weights(p, q, ran_o, ran_c), [0.0, 0.7, 0.4, 1.0])
+    V, F = box(6)
+    ctx = MeshContext(F, V.shape[0])
+    few = np.zeros(ctx.n_faces, bool)
+    few[:2] = True
+    assert faces_with_outputs(ctx, few, 1, 3).all()  # a one-stage specialist: its output is its first stage's
+    assert not faces_with_outputs(ctx, np.zeros(ctx.n_faces, bool), 3, 3).any()  # needed nowhere, run nowhere
+    np.testing.assert_array_equal(faces_with_outputs(ctx, few, 3, 0), few)  # a small region: its needed faces
+    assert faces_with_outputs(ctx, few, 3, 50).all()  # grown past the whole-mesh fraction: the whole mesh
+
+
+def test_where_both_specialists_ran_on_the_whole_mesh_the_hybrid_is_the_blend_gates_bit_for_bit(
+        experts, router, monkeypatch):
+    """A sure first-stage gate does not overrule the blend where both specialists' outputs exist anyway."""
+    import meshlab_rnn.mixture as mixture
+
+    monkeypatch.setattr(mixture, "WHOLE_MESH_FRACTION", -1.0)  # every needed region runs on the whole mesh
+    Vn, _, F = unseen_shape(seed=6)
+    blend = _gate(0.1, seed=4, stage="last", mesh_bias=False)
+    decider = _gate(0.0, threshold=0.05)
+    sure = np.resize([0.0, 1.0, 0.5], F.shape[0])  # a third of the faces sure organic, a third sure CAD
+    monkeypatch.setattr(decider, "weights_for", lambda *a, **k: sure)
+    model = RoutedDenoiser(experts=experts, router=router, gate=blend, skip_gate=decider)
+    V_out, N_out = model.denoise(Vn, F, return_normals=True)
+    assert model.last_route_["later_stage_faces"] == {"organic": F.shape[0], "cad": F.shape[0]}
+    V_ref, N_ref = RoutedDenoiser(experts=experts, router=router, gate=blend).denoise(Vn, F, return_normals=True)
+    np.testing.assert_array_equal(N_out, N_ref)
+    np.testing.assert_array_equal(V_out, V_ref)

@@ -22,7 +22,16 @@ from conftest import box
 
 @pytest.fixture(scope="module")
 def shipped():
-    return load_model(None)
+    """The shipped default as it was before issue 25: its networks, without the edge weighting or the self-check."""
+    model = copy.deepcopy(load_model(None))
+    for e in model.experts.values():
+        e.edge_weight, e.edge_weight_above, e.self_check, e.fallback = 0.0, 0.0, None, "input"
+    return model
+
+
+def test_the_shipped_default_carries_the_never_worse_update():
+    for e in load_model(None).experts.values():
+        assert (e.edge_weight, e.edge_weight_above, e.self_check, e.fallback) == (1.0, 0.1, 0.6, "smooth")
 
 
 @pytest.fixture(scope="module")
@@ -198,7 +207,10 @@ def test_filter_and_batch_report_the_smooth_fallback(shipped, fan_cylinder, tmp_
     assert "self-check predicted harm" in rec.warning and "gentle cotangent smoothing" in rec.warning
     s = rep.summary()
     assert s["fallbacks"] == 1 and s["smooth_fallbacks"] == 1
-    assert "smooth_fallbacks" not in run_batch(tmp_path / "in", tmp_path / "out2", jobs=0).summary()
+    # the shipped default smooths it too; a model without the self-check has no smoothed fallbacks to count
+    assert run_batch(tmp_path / "in", tmp_path / "out2", jobs=0).summary()["smooth_fallbacks"] == 1
+    plain = shipped.save(tmp_path / "plain.npz")
+    assert "smooth_fallbacks" not in run_batch(tmp_path / "in", tmp_path / "out3", jobs=0, model=str(plain)).summary()
 
 
 def test_never_worse_table_counts_the_smooth_fallbacks():
