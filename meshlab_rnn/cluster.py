@@ -32,6 +32,7 @@ from __future__ import annotations
 import logging
 import os
 import re
+import shutil
 import threading
 import uuid
 from pathlib import Path
@@ -382,9 +383,16 @@ def _remove_stale_temporaries(outputs) -> None:
         for p in entries:
             m, m_old = ours.fullmatch(p.name), old.fullmatch(p.name)
             stems = {(Path(n).stem, ext) for n, ext in names}
-            if (m and (m.group(1), m.group(2)) in names) or (m_old and (m_old.group(1), m_old.group(2)) in stems):
+            # a file ends in the output's suffix; a folder (io.save_mesh's for writers with side files, e.g.
+            # OBJ with its .mtl) has none
+            ours_left = m and ((m.group(1), m.group(2)) in names
+                               or (m.group(2) == "" and p.is_dir() and m.group(1) in {n for n, _ in names}))
+            if ours_left or (m_old and (m_old.group(1), m_old.group(2)) in stems):
                 log.info("removing %s, left by a worker that died while writing", p)
-                p.unlink(missing_ok=True)
+                if p.is_dir() and not p.is_symlink():
+                    shutil.rmtree(p, ignore_errors=True)
+                else:
+                    p.unlink(missing_ok=True)
 
 
 INTERRUPT_GRACE = 30.0

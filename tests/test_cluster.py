@@ -134,6 +134,24 @@ def test_stale_temporaries_of_our_outputs_are_removed(tmp_path):
     assert _hidden(tmp_path) == [".a.k2j_8x0q.obj", ".a.other.ply", ".b.k2j_8x0q.ply"]
 
 
+def test_a_killed_workers_temporary_folder_is_removed(tmp_path):
+    """io.save_mesh writes OBJ (and other formats with side files) into a hidden temporary folder, not a file.
+
+    Found by CI: a worker killed while writing an OBJ left ``.m0002.obj.mrnn-tmp-PID-RAND/`` behind, which only
+    file names (``.NAME.mrnn-tmp-PID-RAND.EXT``) were matched against.
+    """
+    from meshlab_rnn.io import TEMP_MARK
+
+    left = tmp_path / f".m0002.obj{TEMP_MARK}13623-6dbynawe"
+    left.mkdir()
+    (left / "m0002.obj").write_text("v 0 0 0\n")
+    (left / "m0002.obj.mtl").write_text("")
+    other = tmp_path / f".m0003.obj{TEMP_MARK}13623-6dbynawe"  # not an output of this batch: kept
+    other.mkdir()
+    cluster._remove_stale_temporaries([tmp_path / "m0002.obj"])
+    assert not left.exists() and other.is_dir()
+
+
 # --------------------------------------------------------------------------------------
 # On a LocalCluster
 # --------------------------------------------------------------------------------------
