@@ -86,20 +86,26 @@ def specialist_outputs(model, Vn, F):
     return ctx, V, proba, out, X
 
 
+def model_sha256(model_path) -> str:
+    """sha256 of a model file: a shipped model's name or a path (the caches' keys and the records' model)."""
+    import hashlib
+
+    from meshlab_rnn.models import available_models
+    from meshlab_rnn.models import model_path as shipped
+
+    path = shipped(model_path) if model_path in available_models() else Path(model_path)
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
 def outputs(model_path, part: str) -> list:
     """Both specialists' outputs on every case of ``part``, cached in build/v3/ by the model file's hash.
 
     Each item: ``name``, the case's arrays, ``proba``, ``out`` ({name: (V_s, N, fidelity)}), ``X``.
     """
-    import hashlib
-
-    from meshlab_rnn.models import available_models, load_model
-    from meshlab_rnn.models import model_path as shipped
+    from meshlab_rnn.models import load_model
 
     path = model_path
-    data = shipped(path).read_bytes() if path in available_models() else Path(path).read_bytes()
-    key = hashlib.sha256(data).hexdigest()[:12]
-    cache = CACHE / f"out_{part}_{key}.npz"
+    cache = CACHE / f"out_{part}_{model_sha256(path)[:12]}.npz"
     cases = load_cases(part)
     if cache.exists():
         z = np.load(cache, allow_pickle=False)
@@ -130,15 +136,10 @@ def first_stage_outputs(model_path, part: str) -> list:
     Cached in build/v3/ by the model file's hash, like :func:`outputs`. The first stage reads only the
     input mesh, so these are what a gate that decides before the later stages (issue 24) sees.
     """
-    import hashlib
-
     from meshlab_rnn.geometry import MeshContext
-    from meshlab_rnn.models import available_models, load_model
-    from meshlab_rnn.models import model_path as shipped
+    from meshlab_rnn.models import load_model
 
-    data = shipped(model_path).read_bytes() if model_path in available_models() else Path(model_path).read_bytes()
-    key = hashlib.sha256(data).hexdigest()[:12]
-    cache = CACHE / f"first_{part}_{key}.npz"
+    cache = CACHE / f"first_{part}_{model_sha256(model_path)[:12]}.npz"
     cases = load_cases(part)
     if cache.exists():
         z = np.load(cache, allow_pickle=False)
@@ -491,13 +492,7 @@ def cmd_score(args):
     Path(args.out).write_text(json.dumps(rows, indent=0))
     means, checks = summary(rows)
     if args.record:
-        import hashlib
-
-        from meshlab_rnn.models import available_models
-        from meshlab_rnn.models import model_path as shipped
-
-        data = shipped(args.model).read_bytes() if args.model in available_models() else Path(args.model).read_bytes()
-        _record(args, means, checks, model_sha256=hashlib.sha256(data).hexdigest())
+        _record(args, means, checks, model_sha256=model_sha256(args.model))
 
 
 def _set_final_update(model, args):
