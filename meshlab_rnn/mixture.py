@@ -564,6 +564,32 @@ class FaceGate(Estimator):
 SIDE_BY_SIDE_MAX_FACES = 400_000
 
 
+def _side_by_side(names, threads: int, fn) -> dict:
+    """``{name: fn(name)}`` for two specialists in two threads, each with half of the filter threads.
+
+    The one still running when the other is done gets them all (:func:`thread_share`).
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .normal_filters import thread_share
+
+    running = {name: True for name in names}
+
+    def share():  # half the threads each; all of them to the one left running
+        return max(1, threads // max(1, sum(running.values())))
+
+    def run(name):
+        try:
+            with thread_share(share):
+                return fn(name)
+        finally:
+            running[name] = False
+
+    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="meshlab-rnn-specialist") as pool:
+        futures = {name: pool.submit(run, name) for name in names}
+        return {name: futures[name].result() for name in names}
+
+
 def run_specialists(model, V, ctx, route_features):
     """Routing features and both specialists' last stages on a trusted mesh: ``(feats, proba, out)``.
 
@@ -575,10 +601,8 @@ def run_specialists(model, V, ctx, route_features):
     BLAS product runs with one thread meanwhile, so the result is the same, to
     the bit, whichever way they ran.
     """
-    from concurrent.futures import ThreadPoolExecutor
-
     from ._blas import single_thread_blas
-    from .normal_filters import FilterBank, filter_threads, thread_share
+    from .normal_filters import FilterBank, filter_threads
 
     names = ("organic", "cad")
     threads = filter_threads()
@@ -606,7 +630,6 @@ def run_specialists(model, V, ctx, route_features):
                 # the topology the stages read, built once here rather than raced for by the threads
                 ctx.edges, ctx.edge_adjacent_pairs, ctx.vertex_blocks  # noqa: B018
 
-                running = {name: True for name in names}
                 readers = {"left": len(names)}
                 lock = threading.Lock()
 
@@ -616,23 +639,14 @@ def run_specialists(model, V, ctx, route_features):
                         if readers["left"] == 0:
                             _release_input(ctx, V, banks)
 
-                def share():  # half the threads each; all of them to the one left running
-                    return max(1, threads // max(1, sum(running.values())))
-
                 def run(name):
-                    try:
-                        with thread_share(share):
-                            stages, fidelity = model.experts[name]._stage_run(V, ctx)
-                            for s, V_s, Np in stages:
-                                if s == 0:
-                                    first_done()
-                            return V_s, Np, fidelity
-                    finally:
-                        running[name] = False
+                    stages, fidelity = model.experts[name]._stage_run(V, ctx)
+                    for s, V_s, Np in stages:
+                        if s == 0:
+                            first_done()
+                    return V_s, Np, fidelity
 
-                with ThreadPoolExecutor(max_workers=2, thread_name_prefix="meshlab-rnn-specialist") as pool:
-                    futures = {name: pool.submit(run, name) for name in names}
-                    out = {name: futures[name].result() for name in names}
+                out = _side_by_side(names, threads, run)
     finally:
         FilterBank.release(ctx)
     return feats, proba, out
@@ -773,11 +787,9 @@ def run_gated(model, V, ctx, route_features, *, gate=None):
     :func:`run_specialists` does, to the same bits. ``gate`` is the first-stage gate that decides
     (default: the model's ``skip_gate``, or its ``gate``).
     """
-    from concurrent.futures import ThreadPoolExecutor
-
     from ._blas import single_thread_blas
     from .geometry import _unit_face_normals
-    from .normal_filters import FilterBank, filter_threads, thread_share
+    from .normal_filters import FilterBank, filter_threads
 
     names = ("organic", "cad")
     threads = filter_threads()
@@ -816,21 +828,7 @@ def run_gated(model, V, ctx, route_features, *, gate=None):
                 return (V_s, Np, plan[name][1]), faces
 
             if len(todo) == 2 and threads >= 2 and ctx.n_faces <= SIDE_BY_SIDE_MAX_FACES:
-                running = {name: True for name in todo}
-
-                def share():  # half the threads each; all of them to the one left running
-                    return max(1, threads // max(1, sum(running.values())))
-
-                def run(name):
-                    try:
-                        with thread_share(share):
-                            return one(name)
-                    finally:
-                        running[name] = False
-
-                with ThreadPoolExecutor(max_workers=2, thread_name_prefix="meshlab-rnn-specialist") as pool:
-                    futures = {name: pool.submit(run, name) for name in todo}
-                    done = {name: futures[name].result() for name in todo}
+                done = _side_by_side(todo, threads, one)
             else:
                 done = {name: one(name) for name in todo}
             for name, (o, faces) in done.items():
