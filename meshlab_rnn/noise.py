@@ -30,7 +30,7 @@ def _directions(V: np.ndarray, F: np.ndarray, direction: str, rng: np.random.Gen
     raise MeshValidationError(f"direction must be one of {_DIRECTIONS}, got {direction!r}")
 
 
-def _diffusion_steps(V: np.ndarray, F: np.ndarray, E: np.ndarray, A, length: float) -> int:
+def _diffusion_steps(V: np.ndarray, F: np.ndarray, E: np.ndarray, A, length: float, on: np.ndarray) -> int:
     """Rounds of ``x <- (A x + x) / (deg + 1)`` whose kernel has per-axis variance ``length**2 / 2`` edges^2.
 
     One round moves a walker to a neighbour with probability ``deg / (deg + 1)``, so its
@@ -38,11 +38,12 @@ def _diffusion_steps(V: np.ndarray, F: np.ndarray, E: np.ndarray, A, length: flo
     (a surface walk has two tangent axes). The Gaussian kernel of per-axis variance
     ``s**2`` smooths white noise into a field of correlation ``exp(-d**2 / (4 s**2))``,
     which is ``exp(-d**2 / (2 length**2))`` for ``s**2 = length**2 / 2``.
-    ``E`` (3m, 2) are the faces' half-edges, ``A`` the vertex adjacency.
+    ``E`` (3m, 2) are the faces' half-edges, ``A`` the vertex adjacency, ``on`` (n,) the
+    vertices with an edge (the only ones a walker visits).
     """
     h2 = float(np.mean(np.sum((V[E[:, 0]] - V[E[:, 1]]) ** 2, axis=1)))
     deg = np.asarray(A.sum(axis=1)).ravel()
-    move = float(np.mean(deg / (deg + 1.0)))
+    move = float(np.mean(deg[on] / (deg[on] + 1.0)))
     h = mean_edge_length(V, F)
     per_round = 0.5 * move * h2 / (h * h)  # per-axis variance of one round, in mean edges^2
     return max(1, int(np.ceil(0.5 * length * length / per_round)))
@@ -73,7 +74,11 @@ def correlated_field(V, F, *, length: float, seed=None, white_share: float = 0.0
     Returns
     -------
     numpy.ndarray, shape (n,), float64
-        Root-mean-square 1 over the vertices (zero where the mesh has no edge).
+        Zero at every vertex without an edge (an unreferenced vertex is no part of the
+        surface). With ``length > 0``: root-mean-square exactly 1 over the vertices that
+        have an edge. With ``length == 0``: the standard-normal draw itself on those
+        vertices (root-mean-square 1 in expectation, not exactly), so that white noise
+        for a given seed is what it always was.
 
     Raises
     ------
@@ -93,29 +98,33 @@ def _share(x, name: str) -> float:
     return x
 
 
-def _rms_one(x: np.ndarray) -> np.ndarray:
-    rms = float(np.sqrt(np.mean(x * x))) if x.size else 0.0
+def _rms_one(x: np.ndarray, on: np.ndarray) -> np.ndarray:
+    """``x`` scaled to root-mean-square 1 over the vertices ``on`` (bool, (n,)), zero elsewhere."""
+    x = np.where(on, x, 0.0)
+    rms = float(np.sqrt(np.mean(x[on] ** 2))) if on.any() else 0.0
     return x / rms if rms > 1e-300 else np.zeros_like(x)
 
 
 def _correlated(V: np.ndarray, F: np.ndarray, rng: np.random.Generator, length: float, white_share: float) -> np.ndarray:
     n = V.shape[0]
     x = rng.standard_normal(n)  # drawn first: at length 0 the field is this draw, as gaussian_noise's white noise
+    on = np.zeros(n, dtype=bool)
+    on[F.ravel()] = True  # a vertex without an edge stays out of the field and of its RMS
     if length == 0:
-        return x
+        return np.where(on, x, 0.0)
     import scipy.sparse as sp
 
     E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     A = sp.coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(n, n)).tocsr()
     A = ((A + A.T) > 0).astype(np.float64).tocsr()
     inv = 1.0 / (np.asarray(A.sum(axis=1)).ravel() + 1.0)
-    smooth = x.copy()
-    for _ in range(_diffusion_steps(V, F, E, A, length)):
+    smooth = np.where(on, x, 0.0)
+    for _ in range(_diffusion_steps(V, F, E, A, length, on)):
         smooth = (A @ smooth + smooth) * inv
-    field = _rms_one(smooth)
+    field = _rms_one(smooth, on)
     if white_share > 0:
-        field = np.sqrt(1.0 - white_share) * field + np.sqrt(white_share) * _rms_one(rng.standard_normal(n))
-    return _rms_one(field)
+        field = np.sqrt(1.0 - white_share) * field + np.sqrt(white_share) * _rms_one(rng.standard_normal(n), on)
+    return _rms_one(field, on)
 
 
 def gaussian_noise(V, F, *, level: float = 0.2, direction: str = "normal", seed=None,

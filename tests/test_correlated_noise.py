@@ -145,3 +145,22 @@ def test_training_pairs_with_correlated_noise_are_correlated_and_seeded():
         assert np.sqrt(np.mean(along**2)) / h == pytest.approx(level, rel=1e-9)
         # every copy is correlated (the shortest drawn length is one edge, the white share at most 0.3)
         assert _neighbour_correlation(V, F, along, 1.0) > 0.25
+
+
+@pytest.mark.parametrize("length", [0.0, 8.0])
+def test_unreferenced_vertices_stay_out_of_the_field_and_its_rms(length):
+    """Issue 31 item 6: 200 free vertices kept their white value while the surface was averaged,
+    and the RMS was taken over all: the surface got 0.071 of the asked level at length 8."""
+    V, F = icosphere(3)
+    n = V.shape[0]
+    free = np.random.default_rng(1).normal(size=(200, 3)) * 3.0
+    V2 = np.vstack([V, free])
+    x = correlated_field(V2, F, length=length, seed=3)
+    np.testing.assert_array_equal(x[n:], 0.0)
+    if length > 0:  # exactly 1 over the surface's vertices; the same field as without the free ones
+        assert np.sqrt(np.mean(x[:n] ** 2)) == pytest.approx(1.0, abs=1e-12)
+        np.testing.assert_allclose(x[:n], correlated_field(V, F, length=length, seed=3), atol=1e-12)
+    noisy = gaussian_noise(V2, F, level=0.2, seed=3, correlation_length=length)
+    np.testing.assert_array_equal(noisy[n:], V2[n:])  # a free vertex is not moved
+    rms = np.sqrt(np.mean(np.sum((noisy[:n] - V) ** 2, axis=1))) / (0.2 * mean_edge_length(V, F))
+    assert rms == pytest.approx(1.0, abs=1e-9 if length > 0 else 0.1)
