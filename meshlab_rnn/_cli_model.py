@@ -141,13 +141,16 @@ def _card_lines(name: str, card: dict, *, sha256: str | None = None, width: int 
                     f"{(data.get('cad_shapes') or {}).get('n', 0)} CAD procedural shapes")
             lines += _wrap("training data", text, width)
         levels = " ".join(f"{v:g}" for v in info.get("levels", []))
-        lines.append(f"noise: {info.get('noise', '?')}, levels {levels or '?'} (x mean edge length)")
+        lines.append(f"specialists' noise: {info.get('noise', '?')}, levels {levels or '?'} (x mean edge length)")
+        lines += _gate_lines(card, width)
         r = card.get("router") or {}
         rec = r.get("record") or {}
-        lines += _wrap("router", f"logistic regression on {len(r.get('features', []))} features of the noisy mesh, "
+        role = "; its features feed the gate" if card.get("gate") else ""
+        lines += _wrap("router" if not card.get("gate") else "per-mesh router",
+                       f"logistic regression on {len(r.get('features', []))} features of the noisy mesh, "
                        f"specialists {', '.join(r.get('classes', []))}; training meshes "
                        f"{', '.join(f'{v} {k}' for k, v in (rec.get('training_meshes') or {}).items()) or '?'}, "
-                       f"training accuracy {rec.get('training_accuracy', '?')}", width)
+                       f"training accuracy {rec.get('training_accuracy', '?')}{role}", width)
         for ename, ecard in (card.get("experts") or {}).items():
             lines.append(f"--- specialist {ename}")
             lines += _cascade_lines(ecard, width)
@@ -177,6 +180,24 @@ def _card_lines(name: str, card: dict, *, sha256: str | None = None, width: int 
                      f"seed {info.get('seed', card.get('random_state', '?'))}, {' '.join(str(info.get('machine', '')).split())}")
     if info.get("command"):
         lines += _wrap("command", info["command"], width)
+    return lines
+
+
+def _gate_lines(card: dict, width: int) -> list[str]:
+    """The per-face gates of a mixture (the blending gate and the first-stage skip gate), each with its data."""
+    lines = []
+    for key, label in (("gate", "per-face gate"), ("skip_gate", "skip gate")):
+        g = card.get(key)
+        if not g:
+            continue
+        rec = g.get("record") or {}
+        what = ("blends the specialists' normals face by face" if key == "gate" else
+                f"decides before stage 2 which specialist's later stages run (threshold {g.get('threshold', '?')}, "
+                f"halo {g.get('halo', '?')} rings)")
+        text = (f"{what}; {g.get('hidden', '?')} hidden units, {g.get('rounds', '?')} rounds, "
+                f"{len(g.get('features', []))} features; trained on {rec.get('meshes', '?')} meshes "
+                f"({rec.get('held_out', '?')} held out): {rec.get('data') or 'part ' + str(rec.get('part', '?'))}")
+        lines += _wrap(label, text, width)
     return lines
 
 

@@ -1,7 +1,7 @@
 """Denoise a folder of scans with a pool of worker processes, then print the summary.
 
     python plugin_scripts/batch_folder.py                          # demo, in a new temporary folder
-    python plugin_scripts/batch_folder.py scans/ denoised/ --jobs 4 --recursive --model scan
+    python plugin_scripts/batch_folder.py scans/ denoised/ --jobs 4 --recursive --model default
 
 The demo generates its scans, references and outputs in a new temporary
 folder (or under --demo-dir) and prints where they went.

@@ -1,7 +1,7 @@
 """A full PyMeshLab chain: load, clean, denoise (learned), light Taubin smoothing, save.
 
     python plugin_scripts/cleanup_and_denoise.py                    # demo on a generated scan
-    python plugin_scripts/cleanup_and_denoise.py scan.obj -o out.ply --model scan
+    python plugin_scripts/cleanup_and_denoise.py scan.obj -o out.ply --model default
 
 Everything happens inside one MeshSet, in the same layer: the denoiser keeps
 the mesh's id, label and connectivity, so PyMeshLab filters chain around it.

@@ -1,7 +1,7 @@
 """Denoise one scan with the learned cascade, inside a PyMeshLab MeshSet.
 
     python plugin_scripts/denoise_scan.py                      # demo: a noisy generated torus
-    python plugin_scripts/denoise_scan.py scan.ply -o clean.ply --model scan
+    python plugin_scripts/denoise_scan.py scan.ply -o clean.ply --model default
 
 Without an input, a torus with Gaussian noise is generated and the mean
 angular error against the clean torus is printed before and after. Without

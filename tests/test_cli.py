@@ -254,6 +254,17 @@ def test_info_card_is_short_and_human(name, capsys):
         assert f"{first['input_mae_deg']:.2f} -> {first['output_mae_deg']:.2f}" in row.replace("  ", " ")
         assert f"/{first['clusters'][0]['validation_mae_deg']:.1f}" in row  # validation MAE per cluster
     assert "shipped models: default, scan" in out
+    # issue 31 item 14: the card said "router: logistic regression" and "noise: gaussian" alone for a
+    # model whose per-face gates learned real Kinect error; each gate now has its line and its data
+    flat = " ".join(out.split())
+    for key, label in (("gate", "per-face gate:"), ("skip_gate", "skip gate:")):
+        if card.get(key):
+            assert label in out
+            data = card[key]["record"].get("data")
+            if data:
+                assert " ".join(data.split()) in flat
+    if card.get("gate"):
+        assert "Kinect" in out and "per-mesh router:" in out
 
 
 def test_help_texts_are_plain_and_complete(capsys):

@@ -368,3 +368,30 @@ def test_a_retrained_model_makes_its_figures_stale(monkeypatch):
     monkeypatch.setattr(figs, "model_sha256", lambda name: "0" * 64 if name == "scan" else real(name))
     problems = figs.stale_sources()
     assert len(problems) == 1 and "validation_shipped.json" in problems[0] and "`scan`" in problems[0]
+
+
+def test_no_doc_or_plugin_script_teaches_the_deprecated_scan_model():
+    """Issue 31 item 14: docs/quickstart.md offered ``--model scan`` without saying it is deprecated;
+    a code example (a fenced block or a plugin script's usage) names it only on a line that says so."""
+    import re
+
+    pat = re.compile(r"""--model scan\b|model=["']scan["']""")
+    bad = []
+    for path in [*DOCS, *sorted((ROOT / "plugin_scripts").glob("*.py"))]:
+        blocks = parse_blocks(path) if path.suffix == ".md" else [{"code": path.read_text()}]
+        for block in blocks:
+            for line in block["code"].splitlines():
+                if pat.search(line) and "deprecated" not in line:
+                    bad.append(f"{path.name}: {line.strip()}")
+    assert not bad, bad
+
+
+def test_preview_is_not_said_to_need_an_extra_it_does_not_need():
+    """Issue 31 item 14: the README said ``preview`` needs the eval extra; matplotlib is in the base install."""
+    import tomllib
+
+    deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    assert any(d.startswith("matplotlib") for d in deps)
+    said = [f"{p.name}: {ln.strip()}" for p in DOCS for ln in p.read_text().splitlines()
+            if "preview" in ln and "eval extra" in ln]
+    assert not said, said

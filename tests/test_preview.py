@@ -41,9 +41,13 @@ def test_preview_layout_error_row_and_legend(files):
     img = preview_image([("noisy", Vn, Fn)], reference=("clean", Vc, Fc), error=True, zoom=True, size=size)
     # 2 columns (noisy, reference), 3 rows (mesh, error, zoom), a colour bar
     assert img.shape == (3 * size + 45, 2 * size + 90, 3) and img.dtype == np.uint8
+    # the reference's own error panel (always zero, so always black) is a labelled blank (issue 31 item 14)
+    top_px = img.shape[0] - 3 * size - 1
+    ref_err = img[top_px + size + 5:top_px + 2 * size - 5, 5 + size + 5:5 + 2 * size - 5].reshape(-1, 3)
+    assert np.mean(ref_err.min(axis=1) > 240) > 0.9
+    assert np.mean(ref_err.max(axis=1) < 100) > 0.002  # its label's dark text
     dark = (error_colors([0.0])[0] * 255)
-    assert np.abs(_panel(img, 1, 1, size, 3) - dark).max() < 25  # the reference's own error: 0, the darkest
-    assert _panel(img, 1, 0, size, 3).sum() > _panel(img, 1, 1, size, 3).sum() + 100  # the noisy one: bright
+    assert _panel(img, 1, 0, size, 3).sum() > dark.sum() + 100  # the noisy one: bright
     # the legend: the top of the scale (bright yellow) appears right of the panels
     top = (error_colors([30.0])[0] * 255)
     right = img[:, 2 * size + 10:].reshape(-1, 3).astype(float)
