@@ -62,3 +62,36 @@ def test_users_part_names_groups_and_noise():
         # Gaussian noise along the normals at level x the mean edge length
         assert 0.5 * level * edges < np.linalg.norm(Vn - V, axis=1).mean() < 1.5 * level * edges
         np.testing.assert_array_equal(Vn, by_name[name]()[0])  # seeded by case
+
+
+@pytest.mark.parametrize("kind", ["head", "limb", "cage"])
+def test_organic_low_poly_models_are_closed_oriented_and_unevenly_sized(kind):
+    """Issue 31 item 5: quads and fanned triangles of very uneven size, as a modeller's export."""
+    from meshlab_rnn.synth.lowpoly import ORGANIC_LOWPOLY_KINDS, organic_lowpoly_model
+
+    assert kind in ORGANIC_LOWPOLY_KINDS
+    for target in (600, 2500):
+        V, F = organic_lowpoly_model(kind, seed=3, target_faces=target)
+        assert is_closed_oriented(V, F) and 0.75 * target <= len(F) <= 1.4 * target
+        P = V[F]
+        area = np.linalg.norm(np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]), axis=1)
+        assert area.max() / area.min() > 10  # large and small faces side by side
+        assert 0.25 < np.linalg.norm(V, axis=1).max() <= 0.5 + 1e-12  # unit diagonal about its centre, then rotated
+    V2, F2 = organic_lowpoly_model(kind, seed=3, target_faces=2500)
+    np.testing.assert_array_equal(V, V2)
+    np.testing.assert_array_equal(F, F2)
+    with pytest.raises(MeshValidationError, match="kind"):
+        organic_lowpoly_model("box", seed=0)
+
+
+def test_decimated_model_keeps_a_closed_surface_at_the_budget():
+    from meshlab_rnn.synth.lowpoly import decimated_model
+    from meshlab_rnn.synth.primitives import icosphere
+
+    V, F = icosphere(4)  # 5,120 faces
+    Vd, Fd = decimated_model(V * 3.0 + 1.0, F, target_faces=800)
+    assert len(Fd) == 800 and is_closed_oriented(Vd, Fd)
+    assert np.linalg.norm(Vd.max(axis=0) - Vd.min(axis=0)) == pytest.approx(1.0)
+    np.testing.assert_allclose(np.linalg.norm(Vd, axis=1), 0.5 / np.sqrt(3), rtol=0.05)  # still a sphere
+    with pytest.raises(MeshValidationError, match="target_faces"):
+        decimated_model(V, F, target_faces=len(F))

@@ -47,6 +47,14 @@ def objects(monkeypatch):
     monkeypatch.setattr(cad_parts, "mixed_objects", lambda n, *, seed=0, **kw: [obj("mixed_object", s) for s in _seeds(n, seed)])
     monkeypatch.setattr(depth_scan, "virtual_scans", lambda meshes, **kw: [(V, V, F) for V, F in meshes])
     monkeypatch.setattr(depth_scan, "virtual_scan", lambda V, F, **kw: (V, V, F))
+    monkeypatch.setattr(depth_scan, "random_sensor", lambda rng: {})
+    monkeypatch.setattr(splits, "cone_region", lambda region: (("cone", region), ("cone", region), None))
+    monkeypatch.setattr(splits, "_OBJECTS", {})  # no object built (for real) by an earlier test
+    from meshlab_rnn.synth import lowpoly
+
+    monkeypatch.setattr(lowpoly, "decimated_model", lambda V, F, **kw: (V, F))  # a simplified object is that object
+    for gen in ("organic_lowpoly_model", "quad_model", "cad_export_model"):
+        monkeypatch.setattr(lowpoly, gen, lambda kind, *, seed, gen=gen, **kw: obj(gen, (kind, seed)))
     monkeypatch.setattr(noise, "gaussian_noise", lambda V, F, **kw: V)
     monkeypatch.setattr(training, "synthesize_pairs", lambda meshes, **kw: [(V, V, F) for V, F in meshes])
     # every training mesh counts as organic-looking: the organic specialist's scans then hold a superset
@@ -63,7 +71,9 @@ def objects(monkeypatch):
 
 def _specialists(flatten):
     """The specialists' and the router's training part, with every option on (a superset of any run)."""
-    part = splits.training_part(("cad", "organic"), levels=splits.LEVELS, organic_shapes=12, mechanical=16, scans=True)
+    part = splits.training_part(("cad", "organic"), levels=splits.LEVELS, organic_shapes=12, mechanical=16, scans=True,
+                                correlated_levels=(0.4,), cone=True, sensor="kinect")
+    assert {"cone", "corr_real", "corr_cad", "corr_organic"} <= set(part)  # every option took effect
     return flatten(V for pairs in part.values() for _, V, _ in pairs)
 
 
@@ -123,3 +133,73 @@ def test_the_gates_fit_groups_its_meshes_by_object_and_leaves_the_specialists_ob
     assert excluded == {f"mesh:{n}" for n in splits.GATE_SCAN_OBJECTS} and excluded <= set(labels.values())
     kept = set().union(*(obj for name, obj in built.items() if labels[name] not in excluded))
     assert kept & _specialists(objects) == set()
+
+
+def test_v4_and_the_low_poly_sets_are_disjoint_from_training_by_object(objects):
+    """Issue 31 item 12: v4's gate part (train4) and validation (val4), the cone's three regions, and the
+    low-poly sets (users, lowpoly2-tune, lowpoly2) checked as v3 is; the tune set shares no object with
+    the reported one."""
+    specialists = _specialists(objects)
+    gate4 = _v3(objects, "train4")
+    val4 = _v3(objects, "val4")
+    assert ("cone", "specialists") in specialists and ("cone", "gate") in gate4 and ("cone", "val") in val4
+    assert specialists & val4 == set()
+    assert gate4 & val4 == set()
+    assert specialists & gate4 == KNOWN_SPECIALIST_GATE_OVERLAP
+    assert _v3(objects, "val4+1") == val4
+    tune, report, users = _v3(objects, "lowpoly2-tune"), _v3(objects, "lowpoly2"), _v3(objects, "users")
+    assert tune & report == set() and users & (tune | report) == set()
+    assert users & (specialists | gate4 | val4) == set()
+    assert {("mesh", n) for n in splits.VAL_OBJECTS} <= report
+    for held in (tune, report - {("mesh", n) for n in splits.VAL_OBJECTS}):
+        assert held & (specialists | gate4 | val4) == set()
+
+
+#: Every part a case can come from (the seed-spread variants included).
+ALL_PARTS = ("train", "val", "val+1", "val+2", "train4", "val4", "val4+1", "val4+2", "users", "lowpoly2-tune", "lowpoly2")
+
+
+@pytest.fixture
+def seeds_of(objects, monkeypatch):
+    """``seeds_of(part) -> {case: stream}``: the noise stream each case draws, its mesh never built."""
+    from meshlab_rnn.synth import depth_scan
+
+    drawn = []
+
+    def stream(seed):
+        ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+        return tuple(int(x) for x in ss.generate_state(4))
+
+    def record(V, F, *args, seed=None, **kw):
+        drawn.append(stream(seed if seed is not None else args[-1]))
+        return V
+
+    monkeypatch.setattr(splits, "_gauss", lambda V, F, level, seed: record(V, F, seed=seed))
+    monkeypatch.setattr(splits, "_corr", lambda V, F, level, length, seed: record(V, F, seed=seed))
+    monkeypatch.setattr(splits, "_scan", lambda vs, V, F, seed, level, faces: (record(V, F, seed=seed), V, F))
+    monkeypatch.setattr(depth_scan, "virtual_scan", lambda V, F, *, seed, **kw: (record(V, F, seed=seed), V, F))
+
+    def run(part):
+        out = {}
+        for name, th in splits.v3_cases(part):
+            del drawn[:]
+            th()
+            if drawn:  # the real cone's region has no noise of ours
+                assert len(drawn) == 1, (part, name)
+                out[name] = drawn[0]
+        return out
+
+    return run
+
+
+def test_no_two_cases_of_any_two_parts_share_a_noise_seed(seeds_of):
+    """Issue 31 item 9: val+1's lowpoly:s0@0.3 drew the seed of train's scan:0@0.2 (24000; also 24010)."""
+    owner = {}
+    clashes = []
+    for part in ALL_PARTS:
+        family = part.replace("4", "", 1) if part.startswith(("train4", "val4")) else part  # v4 holds v3's cases
+        for name, s in seeds_of(part).items():
+            case = (family, name)
+            if owner.setdefault(s, case) != case:
+                clashes.append(f"{part} {name} ~ {owner[s]}")
+    assert len(owner) > 1000 and not clashes, clashes[:10]

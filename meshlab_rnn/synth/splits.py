@@ -288,7 +288,26 @@ def cone_region(region: str):
 def _gauss(V, F, level, seed):
     from ..noise import gaussian_noise
 
-    return gaussian_noise(V, F, level=level, seed=seed)
+    return gaussian_noise(V, F, level=level, seed=np.random.default_rng(seed))
+
+
+def _seeder(part: str, k: int):
+    """The noise seeds of ``part``'s cases: ``seed(legacy, group, i, j, as_int=False)``.
+
+    The base parts (``k == 0``: train, val, train4, val4) keep the seeds they were recorded and the
+    shipped gate was fitted with (``legacy``; distinct across those parts, ``tests/test_splits.py``).
+    The K-th other set of noise seeds (``val+K``, ``val4+K``) draws from :func:`case_seed` over
+    ``(part, group, i, j)``: the old ``legacy + 7000 K`` arithmetic gave ``val+1``'s ``lowpoly:s0@0.3``
+    the seed of ``train``'s ``scan:0@0.2`` (issue 31 item 9). ``as_int``: a 31-bit int for
+    :func:`~meshlab_rnn.synth.depth_scan.virtual_scan`, which takes ints.
+    """
+    def seed(legacy, group, i, j, *, as_int=False):
+        if k == 0:
+            return legacy
+        ss = case_seed(part, group, i, j)
+        return int(ss.generate_state(1, dtype=np.uint32)[0] >> 1) if as_int else ss
+
+    return seed
 
 
 #: The objects :func:`v3_cases` made last, by part ("train" or "val"): :func:`_v4_cases` takes the
@@ -311,26 +330,31 @@ def v3_cases(part: str):
     if part == "users":
         yield from users_cases()
         return
+    if part.startswith("lowpoly2"):
+        yield from lowpoly2_cases(part)
+        return
     if part.startswith(("train4", "val4")):
         base = part.replace("4", "", 1)
         yield from v3_cases(base)
         yield from _v4_cases(base)
         return
+    whole = part
     part, _, k = part.partition("+")
-    offset = 1000 * int(k or 0)
+    seed = _seeder(whole, int(k or 0))
     from . import cad_parts as cp
     from . import shapes as sh
     from .depth_scan import virtual_scan
 
-    def gauss_cases(group, objs, levels, seed):
+    def gauss_cases(group, objs, levels, base):
         for i, (V, F) in enumerate(objs):
             for j, lv in enumerate(levels):
-                yield f"{group}:{i}@{lv}", (lambda V=V, F=F, lv=lv, s=[seed + offset, i, j]: (_gauss(V, F, lv, np.random.default_rng(s)), V, F))
+                yield f"{group}:{i}@{lv}", (lambda V=V, F=F, lv=lv, s=seed([base, i, j], group, i, j): (_gauss(V, F, lv, s), V, F))
 
-    def scan_cases(objs, levels, seed, faces):
+    def scan_cases(objs, levels, base, faces, group="scan"):
         for i, (V, F) in enumerate(objs):
             for j, lv in enumerate(levels):
-                yield f"scan:{i}@{lv}", (lambda V=V, F=F, lv=lv, s=seed * 1000 + 10 * i + j + 7 * offset: _scan(virtual_scan, V, F, s, lv, faces))
+                s = seed(base * 1000 + 10 * i + j, group, i, j, as_int=True)
+                yield f"scan:{i}@{lv}", (lambda V=V, F=F, lv=lv, s=s: _scan(virtual_scan, V, F, s, lv, faces))
 
     if part == "val":
         tr, va = real_split()
@@ -349,7 +373,7 @@ def v3_cases(part: str):
         low = (sh.cad_shapes(3, seed=77, target_faces=1500) + cp.mechanical_parts(3, seed=78, target_faces=[2000, 4000], triangulations=("cad",))
                + sh.organic_shapes(3, seed=79, target_faces=[1500, 3000]))
         yield from gauss_cases("lowpoly", low, (0.2,), 16)
-        for name, th in scan_cases([curved[1], organic[6]], (0.3,), 17, 2500):
+        for name, th in scan_cases([curved[1], organic[6]], (0.3,), 17, 2500, group="lowpoly:s"):
             yield "lowpoly:s" + name[5:], th
     else:
         tr, _ = real_split()
@@ -383,8 +407,9 @@ def _v4_cases(part: str):
     training part, its real scan from the cone's gate region, and draws the correlation length per
     mesh (log-uniform over the training range) instead of the fixed grid.
     """
+    whole = part
     part, _, k = part.partition("+")
-    offset = 1000 * int(k or 0)
+    seed = _seeder(whole, int(k or 0))
     from .depth_scan import KINECT, virtual_scan
     from ..training import CORRELATION_LENGTHS
 
@@ -404,12 +429,12 @@ def _v4_cases(part: str):
         seed0 = 50
     for i, (V, F) in enumerate(scan_objs):
         for j, lv in enumerate((0.6, 1.0)):
-            s = seed0 * 1000 + 10 * i + j + 7 * offset
+            s = seed(seed0 * 1000 + 10 * i + j, "calibrated", i, j, as_int=True)
             yield f"calibrated:{i}@{lv}", (lambda V=V, F=F, lv=lv, s=s: virtual_scan(V, F, seed=s, level=lv, target_faces=10000, **KINECT))
     for i, (V, F) in enumerate(corr_objs):
         if val:
             for j, L in enumerate(CORRELATED_LENGTHS):
-                yield f"correlated:{i}@L{L:g}", (lambda V=V, F=F, L=L, s=[seed0 + 1 + offset, i, j]: (_corr(V, F, 0.4, L, s), V, F))
+                yield f"correlated:{i}@L{L:g}", (lambda V=V, F=F, L=L, s=seed([seed0 + 1, i, j], "correlated", i, j): (_corr(V, F, 0.4, L, s), V, F))
         else:
             for j in range(3):
                 rng = np.random.default_rng([seed0 + 1, i, j])
@@ -459,7 +484,89 @@ def users_cases():
         for j, lv in enumerate(USERS_LEVELS):
             def thunk(build=build, lv=lv, s=[2500, o, j]):
                 V, F = build()
-                return _gauss(V, F, lv, np.random.default_rng(s)), V, F
+                return _gauss(V, F, lv, s), V, F
+
+            yield f"{group}:{name}@{lv}", thunk
+
+
+#: Noise levels of issue 31's low-poly sets (Gaussian along the normals, times the mean edge length).
+LOWPOLY2_LEVELS = (0.1, 0.2, 0.3)
+#: Face budgets of issue 31's decimated models.
+LOWPOLY2_FACES = (600, 1000, 2000, 3000)
+
+
+def case_seed(part: str, group: str, i: int, j: int) -> np.random.SeedSequence:
+    """The noise seed of case ``(i, j)`` of ``group`` in ``part``: distinct for every distinct tuple.
+
+    The words are hashed (CRC-32, stable across processes and machines, unlike ``hash``) into the
+    entropy beside ``i`` and ``j``, so that no two cases of any two parts share a stream.
+    """
+    import zlib
+
+    return np.random.SeedSequence([zlib.crc32(part.encode()), zlib.crc32(group.encode()), int(i), int(j)])
+
+
+def lowpoly2_cases(part: str):
+    """Issue 31 item 5's low-poly models, ``(name, thunk)`` as :func:`v3_cases` yields them.
+
+    Closed organic low-poly models of 500-3,000 faces with large, unevenly sized faces, the kind
+    a user's export is and the default once made worse than its noisy input:
+
+    * ``decimated``: procedural organic shapes (:func:`meshlab_rnn.synth.shapes.organic_shapes`,
+      20k faces) simplified by PyMeshLab's quadric edge collapse to each of :data:`LOWPOLY2_FACES`
+      (:func:`meshlab_rnn.synth.lowpoly.decimated_model`);
+    * ``quadorganic``: modelling-tool models, quads and fanned triangles with a dense detail region
+      (:func:`meshlab_rnn.synth.lowpoly.organic_lowpoly_model`) at 1,000 and 2,000 faces;
+    * ``heldout`` (``"lowpoly2"`` only): the held-out validation meshes :data:`VAL_OBJECTS`
+      decimated to 1,000 and 2,500 faces.
+
+    ``part`` is ``"lowpoly2-tune"`` (organic shapes of seed 3100, model seeds 0-3, and the users' kinds
+    of :func:`users_cases` from other seeds, ``quads`` and ``cadexport`` with seeds 20-21: what a
+    threshold is chosen on) or ``"lowpoly2"`` (seed 3200, model seeds 10-13, and the held-out meshes:
+    what is reported, with ``"users"``). Each case at :data:`LOWPOLY2_LEVELS`, seeded by :func:`case_seed`.
+    """
+    if part not in ("lowpoly2-tune", "lowpoly2"):
+        raise ValueError(f"part must be 'lowpoly2-tune' or 'lowpoly2', got {part!r}")
+    from .lowpoly import ORGANIC_LOWPOLY_KINDS, decimated_model, organic_lowpoly_model
+    from .shapes import organic_shapes
+
+    tune = part == "lowpoly2-tune"
+    objs = []
+    made: dict = {}
+
+    def shape(k):
+        if "shapes" not in made:
+            made["shapes"] = organic_shapes(4, seed=3100 if tune else 3200, target_faces=20000)
+        return made["shapes"][k]
+
+    for k in range(4):
+        for nf in LOWPOLY2_FACES:
+            objs.append(("decimated", f"{k}f{nf}", lambda k=k, nf=nf: decimated_model(*shape(k), target_faces=nf)))
+    for kind in ORGANIC_LOWPOLY_KINDS:
+        for sd in (range(4) if tune else range(10, 14)):
+            for nf in (1000, 2000):
+                objs.append(("quadorganic", f"{kind}{sd}f{nf}",
+                             lambda kind=kind, sd=sd, nf=nf: organic_lowpoly_model(kind, seed=sd, target_faces=nf)))
+    if tune:  # the users' kinds too (users_cases has seeds 0-2 and 0-1): CAD-like low-poly models to decide on
+        from .lowpoly import CAD_EXPORT_KINDS, QUAD_KINDS, cad_export_model, quad_model
+
+        objs += [("quads", f"{k}{sd}", lambda k=k, sd=sd: quad_model(k, seed=sd)) for k in QUAD_KINDS for sd in (20, 21)]
+        objs += [("cadexport", f"{k}{sd}", lambda k=k, sd=sd: cad_export_model(k, seed=sd))
+                 for k in CAD_EXPORT_KINDS for sd in (20, 21)]
+    else:
+        def held(name):
+            if "real" not in made:
+                made["real"] = {n: (V, F) for n, V, F in real_split()[1]}
+            return made["real"][name]
+
+        for name in VAL_OBJECTS:
+            for nf in (1000, 2500):
+                objs.append(("heldout", f"{name}f{nf}", lambda name=name, nf=nf: decimated_model(*held(name), target_faces=nf)))
+    for o, (group, name, build) in enumerate(objs):
+        for j, lv in enumerate(LOWPOLY2_LEVELS):
+            def thunk(build=build, lv=lv, seed=case_seed(part, group, o, j)):
+                V, F = build()
+                return _gauss(V, F, lv, seed), V, F
 
             yield f"{group}:{name}@{lv}", thunk
 
