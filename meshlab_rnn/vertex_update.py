@@ -33,7 +33,7 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import LinearOperator, cg
 
 from ._blas import single_thread_blas
-from .geometry import MeshContext
+from .geometry import MeshContext, face_normals
 from .validation import MeshValidationError, check_face_vectors, check_int, check_positive, check_unit_interval
 
 __all__ = ["update_vertices", "solve_vertices", "solve_reports", "edge_weights", "misfit_ratio", "sliver_share",
@@ -148,13 +148,22 @@ def _assemble(ctx: MeshContext, Nt: np.ndarray, face_weight: np.ndarray, fid: np
     return H, data[diag]
 
 
+#: The shortest edge length :func:`edge_weights` weighs as itself, relative to the median edge: a
+#: shorter (positive) edge weighs as one this long, so that no term outweighs a median one by more
+#: than ``MIN_EDGE_RATIO^(-2 power)`` (1e6 at power 1). A mesh with no edge this short is unaffected.
+MIN_EDGE_RATIO = 1e-3
+
+
 def edge_weights(V, ctx: MeshContext, power: float) -> np.ndarray:
     """Per-corner-pair edge weights ``(|e| / l)^(-2 power)`` of the scale-free vertex update, shape (m, 3).
 
     Column ``p`` is the weight of face ``k``'s edge from corner ``p`` to corner
-    ``p + 1`` (mod 3), ``|e|`` its length in ``V`` and ``l`` the median edge
-    length (which only sets the units). A zero-length edge gets the weight of the
-    shortest positive one (a degenerate face has no direction to match).
+    ``p + 1`` (mod 3), ``|e|`` its length in ``V`` and ``l`` the median positive
+    edge length (which only sets the units). An edge shorter than
+    :data:`MIN_EDGE_RATIO` ``* l`` weighs as one of that length, so one near-zero
+    edge cannot swamp the system. A degenerate face (a zero-length edge, or three
+    collinear corners: no normal in ``V``) has no shape to free from its scale and
+    no direction to match: its three edges weigh 1, the unweighted energy's weight.
 
     Parameters
     ----------
@@ -168,15 +177,20 @@ def edge_weights(V, ctx: MeshContext, power: float) -> np.ndarray:
     Returns
     -------
     numpy.ndarray, shape (m, 3), float64
+        Each weight in ``[(max |e| / l)^(-2 power), MIN_EDGE_RATIO^(-2 power)]``, or 1.
     """
     F = ctx.F
     L2 = np.einsum("mej,mej->me", V[F[:, [1, 2, 0]]] - V[F], V[F[:, [1, 2, 0]]] - V[F])  # (m, 3)
     pos = L2[L2 > 0]
     if pos.size == 0:
         return np.ones_like(L2)
-    L2 = np.maximum(L2, pos.min()) / np.median(pos)
+    # the clamp is relative to the median, so it is the same at any scale and a no-op without tiny edges
+    L2 = np.maximum(L2 / np.median(pos), MIN_EDGE_RATIO ** 2)
     power = np.asarray(power, dtype=np.float64)
-    return L2 ** (-(power[:, None] if power.ndim else power))
+    W = L2 ** (-(power[:, None] if power.ndim else power))
+    _, valid = face_normals(V, F, return_valid=True)  # a zero-length edge leaves its face without a normal
+    W[~valid] = 1.0
+    return W
 
 
 def _assemble_edges(ctx: MeshContext, Nt: np.ndarray, face_weight: np.ndarray, fid: np.ndarray, ew: np.ndarray):
@@ -318,7 +332,9 @@ def solve_vertices(
     smooth_steps, smooth_step : int, float
         The smoothing of ``fallback="smooth"``: steps (at least 1) and step size in [0, 1].
     tol : float
-        Relative residual at which conjugate gradients stop.
+        Relative residual at which conjugate gradients stop. With edge weights it
+        must hold for the unweighted residual too (each vertex's rows divided by
+        its mean edge-term weight), which the few heaviest rows cannot dominate.
     max_iterations : int
         Cap on the conjugate-gradient iterations of each solve (each robust
         round is one solve). Reaching it before ``tol`` is reported: a warning
@@ -341,7 +357,8 @@ def solve_vertices(
     info : dict
         Only with ``return_info``: ``method`` ("solve"), ``converged`` (every
         solve reached ``tol``), ``iterations`` (CG iterations, all rounds and
-        solves), ``max_iterations``, ``relative_residual`` (of the last solve),
+        solves), ``max_iterations``, ``relative_residual`` (of the last solve; with
+        edge weights the larger of the weighted and the unweighted one),
         ``tol``, ``fallback`` (None, or "input" when ``original`` (for a
         non-finite result ``V``) was returned), ``fallback_reason`` (None,
         "self-check" or "non-finite"), ``self_check`` (the result's misfit ratio,
@@ -380,9 +397,13 @@ def solve_vertices(
     if self_check is not None and np.isfinite(X).all():
         info["self_check"] = ratio = misfit_ratio(X, Xorig, Nt, ctx)
         if ratio > self_check:
+            # an unfinished solve says nothing of the normals: blame what failed
+            why = ("the predicted normals fit no nearby surface" if info["converged"] else
+                   "the solve stopped before it converged (relative residual %.2g), so this says nothing of the "
+                   "predicted normals" % info["relative_residual"])
             log.warning("vertex solve: the result keeps %.0f%% of the input's misfit to the target normals "
-                        "(self-check above %.0f%%): the predicted normals fit no nearby surface; "
-                        "returning the input positions unchanged", 100 * ratio, 100 * self_check)
+                        "(self-check above %.0f%%): %s; returning the input positions unchanged",
+                        100 * ratio, 100 * self_check, why)
             X, info["fallback"], info["fallback_reason"] = Xorig.copy(), "input", "self-check"
             if fallback == "smooth":
                 S = cotangent_smooth(Xorig, ctx, steps=smooth_steps, step=smooth_step)
@@ -504,21 +525,36 @@ def _solve_once(fidelity, ctx, X0, Nt, edge_weight, robust, tol, max_iterations,
         corner = 0.5 * (ew + ew[:, [2, 0, 1]])
         stiff = np.bincount(ctx.F.ravel(), weights=corner.ravel(), minlength=n)
         fid = fidelity * np.where(count > 0, stiff, 1.0)
+        # each vertex's mean edge-term weight: its rows over this are the unweighted system's (1 when all weights are 1)
+        row_scale = np.where(count > 0, stiff / np.maximum(count, 1.0), 1.0)
     else:
-        ew = None
+        ew = row_scale = None
         fid = fidelity * np.maximum(count, 1.0)
     rhs = (fid[:, None] * Y0).ravel()
     weight = np.ones(ctx.n_faces)
     Y = np.array(Ystart, dtype=np.float64).ravel()
     with single_thread_blas():  # CG's inner products: the same bits for any BLAS thread count
-        Y = _solve_rounds(ctx, Nt, weight, fid, rhs, Y, robust, tol, max_iterations, info, ew)
+        Y = _solve_rounds(ctx, Nt, weight, fid, rhs, Y, robust, tol, max_iterations, info, ew, row_scale)
     X = Y.reshape(n, 3) * size + centre
     X[count == 0] = X0[count == 0]
     return X
 
 
-def _solve_rounds(ctx, Nt, weight, fid, rhs, Y, robust, tol, max_iterations, info, ew=None):
-    """The (robust + 1) preconditioned CG solves of :func:`solve_vertices`; fills ``info``."""
+def _unweighted_residual(H, Y, rhs, row_scale) -> float:
+    """The relative residual of ``H Y = rhs`` with each vertex's three rows divided by ``row_scale`` (n,)."""
+    s = np.repeat(row_scale, 3)
+    b = rhs / s
+    return float(np.linalg.norm((H @ Y - rhs) / s) / (np.linalg.norm(b) or 1.0))
+
+
+def _solve_rounds(ctx, Nt, weight, fid, rhs, Y, robust, tol, max_iterations, info, ew=None, row_scale=None):
+    """The (robust + 1) preconditioned CG solves of :func:`solve_vertices`; fills ``info``.
+
+    With edge weights, ``row_scale`` (n,) is each vertex's mean edge-term weight. CG's own test is on the
+    weighted residual, which the heaviest rows dominate (one near-zero edge made it pass at iteration 0
+    with every other vertex unsolved): a solve is converged only when the unweighted residual
+    (:func:`_unweighted_residual`) is below ``tol`` too, and CG goes on until it is or the cap is reached.
+    """
     n = ctx.n_vertices
     for _ in range(robust + 1):
         H, blocks = _assemble(ctx, Nt, weight, fid) if ew is None else _assemble_edges(ctx, Nt, weight, fid, ew)
@@ -532,8 +568,20 @@ def _solve_rounds(ctx, Nt, weight, fid, rhs, Y, robust, tol, max_iterations, inf
             its[0] += 1
 
         Y, flag = cg(H, rhs, x0=Y, rtol=tol, atol=0.0, maxiter=max_iterations, M=M, callback=count)
+        residual = float(np.linalg.norm(H @ Y - rhs) / (np.linalg.norm(rhs) or 1.0))
+        if row_scale is not None:
+            unweighted = _unweighted_residual(H, Y, rhs, row_scale)
+            while flag == 0 and unweighted > tol and its[0] < max_iterations:
+                # go on to a weighted residual as much below this one as the unweighted one is above tol
+                atol = 0.5 * residual * (np.linalg.norm(rhs) or 1.0) * tol / unweighted
+                Y, flag = cg(H, rhs, x0=Y, rtol=0.0, atol=atol, maxiter=max_iterations - its[0], M=M, callback=count)
+                residual = float(np.linalg.norm(H @ Y - rhs) / (np.linalg.norm(rhs) or 1.0))
+                unweighted = _unweighted_residual(H, Y, rhs, row_scale)
+            residual = max(residual, unweighted)
+            if unweighted > tol:
+                flag = flag or 1
         info["iterations"] += its[0]
-        info["relative_residual"] = float(np.linalg.norm(H @ Y - rhs) / (np.linalg.norm(rhs) or 1.0))
+        info["relative_residual"] = residual
         if flag != 0:  # flag > 0: the iteration cap was reached before tol (< 0 cannot happen for SPD input)
             info["converged"] = False
         if robust:

@@ -433,3 +433,109 @@ def test_smooth_fallback_where_the_smoothed_input_meets_the_targets_better(caplo
         solve_vertices(Vn, F, N, fallback="laplace")
     with pytest.raises(MeshValidationError, match="smooth_step"):
         solve_vertices(Vn, F, N, smooth_step=1.5)
+
+
+# --- issue 31: tiny and zero-length edges in the edge-weighted solve -----------------------------
+
+def _shrunk_edge_icosphere(ratio, seed=1):
+    """Issue 31's case: a noisy icosphere(3) whose edge (F[0,0], F[0,1]) is shrunk to ``ratio`` x the median edge.
+
+    Returns ``Vn, F, N, edge``: the noisy mesh, faces, the clean (equally shrunk) mesh's normals as the
+    targets, and the mask of the two faces on the shrunk edge.
+    """
+    from meshlab_rnn.noise import gaussian_noise
+
+    V, F = icosphere(3)
+    a, b = F[0, 0], F[0, 1]
+    Vn = gaussian_noise(V, F, level=0.3, seed=seed)
+    med = np.median(np.linalg.norm(Vn[F[:, [1, 2, 0]]] - Vn[F], axis=2))
+    for P in (V, Vn):
+        d = P[a] - P[b]
+        P[a] = P[b] + d / np.linalg.norm(d) * ratio * med
+    edge = (F == a).any(axis=1) & (F == b).any(axis=1)
+    return Vn, F, face_normals(V, F), edge
+
+
+def test_one_near_zero_edge_keeps_the_edge_weighted_solve():
+    """Issue 31 item 2, the shipped settings: an edge of 1e-8 x the median switched the solve off (CG stopped at
+    iteration 1 "converged", the self-check fired at ratio 1.8, smooth fallback, MAE 3.5 deg). Known answer: the
+    same mesh with the edge at 1e-3 x the median, which the solve handled before the fix too."""
+    kw = dict(fidelity=0.01, edge_weight=1.0, self_check=0.6, fallback="smooth", return_info=True)
+    results = {}
+    for ratio in (1e-3, 1e-8):
+        Vn, F, N, edge = _shrunk_edge_icosphere(ratio)
+        X, info = solve_vertices(Vn, F, N, **kw)
+        assert info["fallback"] is None and info["converged"] and info["self_check"] < 0.05
+        assert info["relative_residual"] <= info["tol"]
+        err = normal_angular_errors(face_normals(X, F), N)
+        results[ratio] = err[~edge].mean(), err.mean()
+    # away from the two faces on the shrunk edge (whose normals a 1e-8 edge leaves undefined) the same answer
+    assert results[1e-8][0] == pytest.approx(results[1e-3][0], rel=2e-3)  # measured 0.5435 vs 0.5433 deg
+    assert results[1e-8][1] < 1.0  # 0.77 deg, the two sliver faces included (26.3 deg noisy, 3.5 before the fix)
+
+
+def test_edge_weighted_solve_converges_on_the_unweighted_residual():
+    """The solve with a 2e-3 x median edge (weight 2.5e5, unclamped before and after the fix: the same system)
+    against a direct sparse solve of it: CG's weighted residual, dominated by the heavy rows, stopped it short;
+    the unweighted test goes on to the minimiser."""
+    import scipy.sparse.linalg as sla
+
+    from meshlab_rnn.vertex_update import _assemble_edges
+
+    Vn, F, N, _ = _shrunk_edge_icosphere(2e-3)
+    ctx = MeshContext(F, len(Vn))
+    X, info = solve_vertices(Vn, F, N, fidelity=0.01, edge_weight=1.0, return_info=True)
+    ew = edge_weights(Vn, ctx, 1.0)
+    assert 2e5 < ew.max() < 3e5
+    stiff = np.bincount(F.ravel(), weights=(0.5 * (ew + ew[:, [2, 0, 1]])).ravel(), minlength=len(Vn))
+    H, _ = _assemble_edges(ctx, N, np.ones(len(F)), 0.01 * stiff, ew)
+    direct = sla.spsolve(H.tocsc(), (0.01 * stiff[:, None] * Vn).ravel()).reshape(-1, 3)
+    assert np.abs(X - direct).max() < 1e-6 * np.abs(direct - Vn).max()  # 4.8e-9; 5.2e-4 before the fix (51 iterations)
+    assert info["converged"] and info["relative_residual"] <= 1e-7
+
+
+def test_edge_weights_of_tiny_and_zero_length_edges():
+    """Known values: an edge of 1e-8 x the median weighs as one of MIN_EDGE_RATIO x the median (1e6, not 1e16);
+    a face with a zero-length edge is degenerate and its three edges weigh 1 (it got the shortest positive
+    edge's weight, a normal one); every other edge keeps (|e| / l)^-2, bit for bit the formula before the fix."""
+    V, F = icosphere(2)
+    ctx = MeshContext(F, len(V))
+
+    def squared(P):
+        return np.einsum("mej,mej->me", P[F[:, [1, 2, 0]]] - P[F], P[F[:, [1, 2, 0]]] - P[F])
+
+    L2 = squared(V)
+    old = (np.maximum(L2, L2[L2 > 0].min()) / np.median(L2[L2 > 0])) ** -1.0  # the formula before issue 31
+    np.testing.assert_array_equal(edge_weights(V, ctx, 1.0), old)  # no tiny edge: a no-op, to the bit
+    a, b = F[0, 0], F[0, 1]
+    on_edge = (F == a).any(axis=1) & (F == b).any(axis=1)
+    for ratio, expect in ((1e-8, 1e6), (0.0, 1.0)):  # 1e6 = MIN_EDGE_RATIO^-2
+        P = V.copy()
+        d = P[a] - P[b]
+        P[a] = P[b] + d / np.linalg.norm(d) * ratio * np.sqrt(np.median(L2))
+        L2p = squared(P)
+        w = edge_weights(P, ctx, 1.0)
+        ab = np.isclose(L2p, ratio ** 2 * np.median(L2), rtol=1e-6, atol=0) & on_edge[:, None]
+        assert ab.sum() == 2
+        np.testing.assert_allclose(w[ab], expect, rtol=1e-6)
+        if ratio == 0.0:
+            np.testing.assert_array_equal(w[on_edge], 1.0)  # the whole degenerate face
+        others = ~((F == a).any(axis=1))  # faces away from the moved vertex keep the median-relative weight
+        np.testing.assert_allclose(w[others], np.median(L2p[L2p > 0]) / L2p[others], rtol=1e-12)
+        assert np.isfinite(w).all() and w.max() <= 1e6 * (1 + 1e-12)
+
+
+def test_self_check_of_an_unconverged_solve_does_not_blame_the_normals(caplog):
+    """Issue 31 item 2's misleading log: a solve stopped early (here by a cap of 1 iteration) that fails the
+    self-check said "the predicted normals fit no nearby surface" though the targets are the truth."""
+    from meshlab_rnn.noise import gaussian_noise
+
+    V, F = box(6)
+    Vn = gaussian_noise(V, F, level=0.3, seed=4)
+    with caplog.at_level("WARNING", logger="meshlab_rnn.vertex_update"):
+        X, info = solve_vertices(Vn, F, face_normals(V, F), fidelity=0.01, self_check=0.2, max_iterations=1,
+                                 return_info=True)
+    assert not info["converged"] and info["fallback"] == "input" and info["self_check"] > 0.2
+    np.testing.assert_array_equal(X, Vn)
+    assert "fit no nearby surface" not in caplog.text
+    assert "stopped before it converged" in caplog.text and "returning the input positions unchanged" in caplog.text
