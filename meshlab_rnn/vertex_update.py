@@ -401,9 +401,10 @@ def solve_vertices(
             why = ("the predicted normals fit no nearby surface" if info["converged"] else
                    "the solve stopped before it converged (relative residual %.2g), so this says nothing of the "
                    "predicted normals" % info["relative_residual"])
-            log.warning("vertex solve: the result keeps %.0f%% of the input's misfit to the target normals "
-                        "(self-check above %.0f%%): %s; returning the input positions unchanged",
-                        100 * ratio, 100 * self_check, why)
+            kept = ("keeps %.0f%% of the input's misfit to the target normals" % (100 * ratio) if np.isfinite(ratio)
+                    else "is no closer to the target normals than an input that meets them, or has no face to compare")
+            log.warning("vertex solve: the result %s (self-check above %.0f%%): %s; returning the input positions "
+                        "unchanged", kept, 100 * self_check, why)
             X, info["fallback"], info["fallback_reason"] = Xorig.copy(), "input", "self-check"
             if fallback == "smooth":
                 S = cotangent_smooth(Xorig, ctx, steps=smooth_steps, step=smooth_step)
@@ -480,9 +481,12 @@ def misfit_ratio(X, X_ref, normals, ctx: MeshContext) -> float:
 
     ``sum_k a_k(X) / sum_k a_k(X_ref)``, ``a_k(P)`` the angle between face ``k``'s
     normal in ``P`` and its target, over the faces with a target and a normal in
-    both (every face counts the same, as the mean angular error does). Near 0
-    the result meets its targets; near 1 or above it is no closer to them than
-    the input, which happens when the targets belong to no surface near the input.
+    the reference (every face counts the same, as the mean angular error does).
+    A face that is degenerate in ``X`` but not in the reference (one the result
+    collapsed) has no normal to meet its target with: it counts the worst misfit,
+    pi. Near 0 the result meets its targets; near 1 or above it is no closer to
+    them than the input, which happens when the targets belong to no surface
+    near the input.
 
     Parameters
     ----------
@@ -495,18 +499,30 @@ def misfit_ratio(X, X_ref, normals, ctx: MeshContext) -> float:
     Returns
     -------
     float
-        0 when no face counts or the reference already meets the targets.
-    """
-    from .geometry import _unit_face_normals
+        0 when the reference and the result both meet the targets exactly;
+        ``inf`` (which fails every check) when no face counts (no face with a
+        target has a normal in the reference), or when the reference meets the
+        targets and the result does not.
 
-    Nx, okx = _unit_face_normals(X, ctx.F)
-    Nr, okr = _unit_face_normals(X_ref, ctx.F)
-    ok = okx & okr & (np.einsum("ij,ij->i", normals, normals) > 0)
+    Raises
+    ------
+    MeshValidationError
+        If ``X`` or ``X_ref`` is not a finite (n, 3) array.
+    """
+    Nx, okx = face_normals(X, ctx.F, return_valid=True)
+    Nr, okr = face_normals(X_ref, ctx.F, return_valid=True)
+    ok = okr & (np.einsum("ij,ij->i", normals, normals) > 0)
     if not ok.any():
-        return 0.0
+        return float("inf")
+    collapsed = ok & ~okx  # degenerate in the result only: the worst misfit
+    ok &= okx
     ax = np.arccos(np.clip(np.einsum("ij,ij->i", Nx[ok], normals[ok]), -1.0, 1.0)).sum()
-    ar = np.arccos(np.clip(np.einsum("ij,ij->i", Nr[ok], normals[ok]), -1.0, 1.0)).sum()
-    return float(ax / ar) if ar > 0 else 0.0
+    if collapsed.any():
+        ax = ax + np.pi * collapsed.sum()
+    ar = np.arccos(np.clip(np.einsum("ij,ij->i", Nr[ok | collapsed], normals[ok | collapsed]), -1.0, 1.0)).sum()
+    if ar > 0:
+        return float(ax / ar)
+    return 0.0 if ax == 0 else float("inf")
 
 
 def _solve_once(fidelity, ctx, X0, Nt, edge_weight, robust, tol, max_iterations, start, info):

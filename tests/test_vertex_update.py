@@ -539,3 +539,65 @@ def test_self_check_of_an_unconverged_solve_does_not_blame_the_normals(caplog):
     np.testing.assert_array_equal(X, Vn)
     assert "fit no nearby surface" not in caplog.text
     assert "stopped before it converged" in caplog.text and "returning the input positions unchanged" in caplog.text
+
+
+# --- issue 31 item 3: the self-check sees a result that collapsed ------------------------------
+
+def test_misfit_ratio_counts_faces_the_result_made_degenerate():
+    """Known answers: a face degenerate in the result (not in the reference) counts pi; one degenerate in the
+    reference is left out; a result collapsed to a point has ratio m pi / sum of the reference's angles (it
+    was 0.0: every face dropped); no face to compare fails every check (inf; it was 0.0)."""
+    from meshlab_rnn.noise import gaussian_noise
+
+    V, F = icosphere(2)
+    ctx = MeshContext(F, len(V))
+    Vn = gaussian_noise(V, F, level=0.3, seed=3)
+    N = face_normals(V, F)
+    ref_rad = np.radians(normal_angular_errors(face_normals(Vn, F), N))  # the reference's angles, by metrics
+    point = np.zeros_like(Vn) + Vn.mean(axis=0)
+    assert misfit_ratio(point, Vn, N, ctx) == pytest.approx(len(F) * np.pi / ref_rad.sum(), rel=1e-9)
+    # one vertex moved onto a neighbour: the two faces on that edge collapse, the others keep their angles
+    a, b = F[0, 0], F[0, 1]
+    X = 0.5 * (V + Vn)  # half-way to the truth: no angle near 0, where arccos loses digits
+    X[a] = X[b]
+    gone = (F == a).any(axis=1) & (F == b).any(axis=1)
+    assert gone.sum() == 2
+    res = np.radians(normal_angular_errors(face_normals(X, F), N))
+    expect = (res[~gone].sum() + 2 * np.pi) / ref_rad.sum()
+    assert misfit_ratio(X, Vn, N, ctx) == pytest.approx(expect, rel=1e-9)
+    # degenerate in the reference as well: left out of both sums
+    Vr = Vn.copy()
+    Vr[a] = Vr[b]
+    expect = res[~gone].sum() / np.radians(normal_angular_errors(face_normals(Vr, F), N))[~gone].sum()
+    assert misfit_ratio(X, Vr, N, ctx) == pytest.approx(expect, rel=1e-9)
+    # no face counts: the check must fail, not pass
+    assert misfit_ratio(Vn, Vn, np.zeros_like(N), ctx) == np.inf
+    assert misfit_ratio(Vn, point, N, ctx) == np.inf  # a reference without a single normal
+    # the reference meets the targets exactly: 0 if the result does too, else no better than it
+    Vb, Fb = box(3)  # axis-aligned: its own normals are met to the bit
+    cb, Nb = MeshContext(Fb, len(Vb)), face_normals(Vb, Fb)
+    assert misfit_ratio(Vb, Vb, Nb, cb) == 0.0
+    assert misfit_ratio(gaussian_noise(Vb, Fb, level=0.3, seed=1), Vb, Nb, cb) == np.inf
+    # nothing degenerate: the ratio of the two angle sums, as before
+    H = 0.5 * (V + Vn)
+    assert misfit_ratio(H, Vn, N, ctx) == pytest.approx(
+        np.radians(normal_angular_errors(face_normals(H, F), N)).sum() / ref_rad.sum(), rel=1e-9)
+
+
+def test_a_solve_that_collapses_the_mesh_fails_the_self_check(monkeypatch, caplog):
+    """Issue 31 item 3: a solve returning a mesh collapsed to a point passed the self-check (ratio 0.0) and was
+    handed out; it must fall back to the input."""
+    import meshlab_rnn.vertex_update as vu
+    from meshlab_rnn.noise import gaussian_noise
+
+    def collapsing_cg(A, b, x0=None, **kw):
+        return np.zeros_like(b), 0  # every vertex at the centroid (the solve's coordinates are centred)
+
+    monkeypatch.setattr(vu, "cg", collapsing_cg)
+    V, F = icosphere(2)
+    Vn = gaussian_noise(V, F, level=0.3, seed=3)
+    with caplog.at_level("WARNING", logger="meshlab_rnn.vertex_update"):
+        X, info = solve_vertices(Vn, F, face_normals(V, F), fidelity=0.01, self_check=0.6, return_info=True)
+    assert info["fallback"] == "input" and info["fallback_reason"] == "self-check" and info["self_check"] > 1.0
+    np.testing.assert_array_equal(X, Vn)
+    assert "returning the input positions unchanged" in caplog.text
