@@ -487,7 +487,7 @@ class CascadeDenoiser(Estimator):
         # ``cap``: the caller's vertex_iterations (None: the model's own). Under the solve it caps
         # the conjugate-gradient iterations; 0 skips the final update in both methods.
         # ``original``: the mesh the user gave (``V`` is the last stage's anchor), which the
-        # sliver share is read from and the self-check compares with and falls back to.
+        # sliver share is read from, the self-check compares with and every fallback returns.
         if self.vertex_update == "solve" or fidelity is not None:
             if cap == 0:
                 return V
@@ -497,6 +497,8 @@ class CascadeDenoiser(Estimator):
             kw = {} if cap is None else {"max_iterations": cap}
             # keywords only when set: today's call, to the bit, otherwise
             ref = V if original is None else original
+            if original is not None:  # what any fallback returns (a non-finite solve too): the user's mesh
+                kw["original"] = original
             if self.edge_weight and (not self.edge_weight_above or sliver_share(ref, ctx) >= self.edge_weight_above):
                 kw["edge_weight"] = self.edge_weight
             if self.self_check is not None:

@@ -202,7 +202,7 @@ def process_file(
                 out["warning"] = (f"the vertex solve's self-check predicted harm (misfit ratio {solve['self_check']:.2f} "
                                   f"> {solve['self_check_threshold']:.2f}): the output keeps the input's positions")
             elif solve["fallback"]:
-                out["warning"] = "the vertex solve gave non-finite positions: the output keeps the input's positions"
+                out["warning"] = "the vertex solve gave non-finite positions: the output is the input, unchanged"
             elif not solve["converged"]:
                 out["warning"] = (f"the vertex solve did not converge in {solve['max_iterations']} iterations "
                                   f"(relative residual {solve['relative_residual']:.2g})")

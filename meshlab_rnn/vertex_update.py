@@ -318,8 +318,9 @@ def solve_vertices(
         solve, a larger fidelity, is no way out: it keeps more of the input's
         misfit, so its ratio is higher still.) None (default) checks nothing.
     original : array_like, shape (n, 3), optional
-        What the self-check compares with and falls back to: the mesh the
-        caller's user gave (``V`` may already be a smoothed anchor); default ``V``.
+        What the self-check compares with and what every fallback (the self-check's
+        and a non-finite result's) returns: the mesh the caller's user gave (``V``
+        may already be a smoothed anchor); default ``V``.
     fallback : {"input", "smooth"}
         What a self-check that fires returns. "input" (default): ``original``.
         "smooth": ``original`` after ``smooth_steps`` steps of cotangent Laplacian
@@ -352,15 +353,16 @@ def solve_vertices(
     X : numpy.ndarray, shape (n, 3), float64
         New vertex positions; ``V`` is not modified. Vertices without faces stay put.
         If the solve gives non-finite positions (it cannot for this positive
-        definite system, barring overflow), ``X`` is a copy of ``V``: that
-        fallback is logged as a warning and reported as ``fallback="input"``.
+        definite system, barring overflow), ``X`` is a copy of ``original``
+        (default ``V``): that fallback is logged as a warning and reported as
+        ``fallback="input"``.
     info : dict
         Only with ``return_info``: ``method`` ("solve"), ``converged`` (every
         solve reached ``tol``), ``iterations`` (CG iterations, all rounds and
         solves), ``max_iterations``, ``relative_residual`` (of the last solve; with
         edge weights the larger of the weighted and the unweighted one),
-        ``tol``, ``fallback`` (None, or "input" when ``original`` (for a
-        non-finite result ``V``) was returned), ``fallback_reason`` (None,
+        ``tol``, ``fallback`` (None, "input" when ``original`` was returned,
+        or "smooth"), ``fallback_reason`` (None,
         "self-check" or "non-finite"), ``self_check`` (the result's misfit ratio,
         None when not checked), ``self_check_threshold`` and ``smooth_check`` (the
         smoothed fallback's misfit ratio; None unless ``fallback="smooth"`` was tried). The same record goes to an enclosing
@@ -420,8 +422,9 @@ def solve_vertices(
             "the result is the last iterate", max_iterations, info["relative_residual"], tol,
         )
     if not np.isfinite(X).all():  # should not happen for an SPD system; never hand out NaN, and say so
+        # the user's input (``original``), as the report says, not the anchor ``V`` the solve started from
         log.warning("vertex solve gave non-finite positions; returning the input positions unchanged")
-        X, info["fallback"], info["fallback_reason"], info["converged"] = X0, "input", "non-finite", False
+        X, info["fallback"], info["fallback_reason"], info["converged"] = Xorig.copy(), "input", "non-finite", False
     _report(info)
     return (X, info) if return_info else X
 

@@ -230,3 +230,64 @@ def test_never_worse_table_counts_the_smooth_fallbacks():
     assert "| cadexport | 2 | 60.00 | 60.00 | 45.00 |" in text
     assert "fallbacks (2, 1 smoothed)" in text and "smoothed 30.00 at ratio 0.50" in text
     assert "smoothing refused at ratio 0.80" in text and "still worse than noisy (0)" in text
+
+
+# --- issue 31 item 4: a non-finite solve returns the user's input, as every report says ----------------------
+
+def _nan_cg(monkeypatch):
+    import meshlab_rnn.vertex_update as vu
+
+    def broken_cg(A, b, x0=None, **kw):
+        return np.full_like(b, np.nan), 0
+
+    monkeypatch.setattr(vu, "cg", broken_cg)
+
+
+def test_a_non_finite_solve_returns_the_original_not_the_anchor(monkeypatch, caplog):
+    from meshlab_rnn.geometry import face_normals
+    from meshlab_rnn.vertex_update import solve_vertices
+
+    _nan_cg(monkeypatch)
+    V, F = box(4)
+    Vn = gaussian_noise(V, F, level=0.3, seed=2)
+    anchor = 0.5 * (V + Vn)  # a half-denoised anchor, != the user's input
+    with caplog.at_level("WARNING", logger="meshlab_rnn.vertex_update"):
+        X, info = solve_vertices(anchor, F, face_normals(V, F), original=Vn, return_info=True)
+    np.testing.assert_array_equal(X, Vn)  # it was the anchor
+    assert info["fallback"] == "input" and info["fallback_reason"] == "non-finite" and not info["converged"]
+    assert "returning the input positions unchanged" in caplog.text
+
+
+@pytest.mark.parametrize("checked", [False, True], ids=["no-self-check", "shipped-self-check"])
+def test_a_non_finite_solve_in_the_models_returns_the_users_mesh(shipped, noisy_box, monkeypatch, checked):
+    """The mixture's and a specialist's final solve start from an anchor (the blended, half-denoised mesh):
+    a non-finite solve returned that anchor while reporting "input" (with or without the self-check)."""
+    Vn, F = noisy_box
+    model = load_model(None) if checked else shipped
+    _nan_cg(monkeypatch)
+    for m in (model, model.experts["cad"]):
+        with solve_reports() as seen:
+            out = m.denoise(Vn, F)
+        np.testing.assert_array_equal(out, Vn)
+        assert seen[-1]["fallback"] == "input" and seen[-1]["fallback_reason"] == "non-finite"
+
+
+def test_filter_and_batch_say_what_a_non_finite_solve_returned(shipped, noisy_box, monkeypatch, tmp_path):
+    from meshlab_rnn import meshset_filters as mf
+    from meshlab_rnn.batch import run_batch
+    from meshlab_rnn.io import load_mesh, meshset_from_arrays, save_mesh
+
+    Vn, F = noisy_box
+    _nan_cg(monkeypatch)
+    ms = meshset_from_arrays((Vn, F))
+    res = mf.apply_coord_rnn_denoising(ms, shipped)
+    assert res["fallback"] == "input" and res["vertex_solve"]["fallback_reason"] == "non-finite"
+    assert res["moved_vertices"] == 0 and res["max_displacement"] == 0.0
+    np.testing.assert_array_equal(ms.current_mesh().vertex_matrix(), Vn)
+    (tmp_path / "in").mkdir()
+    save_mesh(tmp_path / "in" / "a.ply", Vn, F)
+    rep = run_batch(tmp_path / "in", tmp_path / "out", jobs=0)
+    (rec,) = rep.files
+    assert rec.status == "ok" and rec.solve_fallback == "input"
+    assert "non-finite" in rec.warning and "the output is the input, unchanged" in rec.warning
+    np.testing.assert_array_equal(load_mesh(tmp_path / "out" / "a.ply")[0], load_mesh(tmp_path / "in" / "a.ply")[0])
