@@ -513,6 +513,27 @@ class FaceGate(Estimator):
             return p
         return np.where(p <= t, 0.0, np.where(p >= 1.0 - t, 1.0, p))
 
+    def needed(self, p) -> dict:
+        """Where each specialist is needed, from the :meth:`clipped` weights ``p`` (m,): ``{"organic": mask, "cad": mask}``.
+
+        The organic specialist is needed where ``p < 1``, the CAD one where ``p > 0``; at
+        threshold 0 both are needed everywhere, as :attr:`threshold` promises (nothing
+        is skipped), also where the sigmoid of a large logit rounds to exactly 0 or 1
+        (``1 / (1 + exp(-37)) == 1.0`` in double precision).
+
+        Parameters
+        ----------
+        p : numpy.ndarray, shape (m,)
+
+        Returns
+        -------
+        dict of numpy.ndarray of bool, shape (m,)
+        """
+        p = np.asarray(p, dtype=np.float64)
+        if float(self.threshold) == 0.0:
+            return {"organic": np.ones(p.shape, bool), "cad": np.ones(p.shape, bool)}
+        return {"organic": p < 1.0, "cad": p > 0.0}
+
     def to_arrays(self, prefix: str = "gate_") -> dict:
         self._check_fitted()
         return {f"{prefix}mean": self.mean_, f"{prefix}scale": self.scale_, f"{prefix}W1": self.W1_,
@@ -812,7 +833,7 @@ def run_gated(model, V, ctx, route_features, *, gate=None):
             del banks
             N0 = _unit_face_normals(V, ctx.F)[0]
             p = gate.clipped(gate.weights_for(ctx, N0, first["organic"][1][2], first["cad"][1][2], feats))
-            needed = {"organic": p < 1.0, "cad": p > 0.0}
+            needed = gate.needed(p)
             ran = {name: faces_with_outputs(ctx, needed[name], plan[name][0], gate.halo) for name in names}
             todo = [name for name in names if plan[name][0] > 1 and needed[name].any()]
             out, later = {}, {name: 0 for name in names}

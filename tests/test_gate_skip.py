@@ -372,3 +372,31 @@ def test_where_both_specialists_ran_on_the_whole_mesh_the_hybrid_is_the_blend_ga
     V_ref, N_ref = RoutedDenoiser(experts=experts, router=router, gate=blend).denoise(Vn, F, return_normals=True)
     np.testing.assert_array_equal(N_out, N_ref)
     np.testing.assert_array_equal(V_out, V_ref)
+
+
+def test_threshold_zero_skips_nothing_even_where_the_sigmoid_rounds_to_one(experts, router, monkeypatch):
+    """Issue 31 item 8: ``1 / (1 + exp(-40)) == 1.0``, so a logit of 40 skipped the organic specialist's later
+    stages at t = 0, against the docstring ("0: every face blends, nothing is skipped")."""
+    from meshlab_rnn.mixture import run_specialists
+
+    gate = _gate(40.0, threshold=0.0)
+    assert 1.0 / (1.0 + np.exp(-40.0)) == 1.0
+    Vn, _, F = unseen_shape(seed=6)
+    m = F.shape[0]
+    calls = _count_stages(monkeypatch, experts)
+    model = _model(experts, router, gate)
+    V_out, N_out = model.denoise(Vn, F, return_normals=True)
+    assert model.last_route_["later_stage_faces"] == {"organic": m, "cad": m}
+    assert ("organic", 1, m) in calls and ("cad", 1, m) in calls
+    # the run-everything path's blend, bit for bit (every face's weight is 1: the CAD specialist's result)
+    ctx, V = MeshContext.entry(Vn, F, None)
+    _, _, out = run_specialists(model, V, ctx, _features)
+    Va, N, fid, share = model._blend(V, ctx, out, np.ones(m))
+    np.testing.assert_array_equal(N_out, N)
+    np.testing.assert_array_equal(V_out, model._final(Va, N, ctx, fid, share))
+    # above 0 the threshold still skips: t = 0.05 runs the organic specialist's first stage only
+    calls.clear()
+    _model(experts, router, _gate(40.0, threshold=0.05)).denoise(Vn, F)
+    assert not any(n == "organic" and s == 1 for n, s, _ in calls)
+    for t, organic in ((0.0, [True, True, True]), (0.05, [True, True, False])):
+        np.testing.assert_array_equal(_gate(0.0, threshold=t).needed(np.array([0.0, 0.5, 1.0]))["organic"], organic)
