@@ -400,3 +400,61 @@ def test_threshold_zero_skips_nothing_even_where_the_sigmoid_rounds_to_one(exper
     assert not any(n == "organic" and s == 1 for n, s, _ in calls)
     for t, organic in ((0.0, [True, True, True]), (0.05, [True, True, False])):
         np.testing.assert_array_equal(_gate(0.0, threshold=t).needed(np.array([0.0, 0.5, 1.0]))["organic"], organic)
+
+
+def _thirds(ctx):
+    """CAD weights 0 on the left third of the faces (by centroid x), 0.5 on the middle one, 1 on the right one."""
+    x = _VS["V"][ctx.F].mean(axis=1)[:, 0]
+    lo, hi = np.percentile(x, [100 / 3, 200 / 3])
+    return np.where(x <= lo, 0.0, np.where(x > hi, 1.0, 0.5))
+
+
+def test_the_shipped_path_skip_gate_and_blend_gate_on_a_partial_region(experts, router, monkeypatch):
+    """Issue 31 item 12: the shipped default's path, a first-stage skip gate (t = 0.02) beside a last-stage blend
+    gate, with each specialist needed on part of the mesh (the sub-mesh path). The skip gate says organic on the
+    left third, CAD on the right third, both in the middle. Known answers: each specialist's later stages run on
+    its two thirds and a ring; on the outer thirds the weight is the skip gate's (0 or 1) and the normals are
+    that specialist's whole-mesh ones; in the middle, where both ran, the blend gate's weight from their outputs."""
+    from meshlab_rnn import mixture
+    from meshlab_rnn.metrics import unit_angles
+    from meshlab_rnn.mixture import dilate_faces
+
+    Vn, _, F = unseen_shape(seed=8)
+    _VS["V"] = Vn
+    monkeypatch.setattr(mixture, "WHOLE_MESH_FRACTION", 0.9)
+    decider = _gate(0.0, threshold=0.02, halo=1)
+    monkeypatch.setattr(decider, "weights_for", lambda ctx, *a: _thirds(ctx))
+    blend = _gate(0.1, seed=4, stage="last", mesh_bias=False)
+    model = RoutedDenoiser(experts=experts, router=router, gate=blend, skip_gate=decider)
+    seen = {}
+    real = mixture.blend_specialists
+
+    def spy(model_, V, ctx, out, p):
+        seen.update(V=V, ctx=ctx, out=out, p=np.array(p, copy=True))
+        return real(model_, V, ctx, out, p)
+
+    monkeypatch.setattr(mixture, "blend_specialists", spy)
+    calls = _count_stages(monkeypatch, experts)
+    V_out, N_out = model.denoise(Vn, F, return_normals=True)
+    ctx, m = seen["ctx"], F.shape[0]
+    w = _thirds(ctx)
+    only_o, both, only_c = w == 0.0, w == 0.5, w == 1.0
+    grown = {"organic": dilate_faces(ctx, ~only_c, 1), "cad": dilate_faces(ctx, ~only_o, 1)}
+    assert all(0.5 < g.mean() < 0.9 for g in grown.values())  # a partial region each: the sub-mesh path
+    later = {k: int(g.sum()) for k, g in grown.items()}
+    assert model.last_route_["later_stage_faces"] == later
+    assert {(n, f) for n, s, f in calls if s == 1} == {("organic", later["organic"]), ("cad", later["cad"])}
+    p = seen["p"]
+    np.testing.assert_array_equal(p[only_c], 1.0)
+    np.testing.assert_array_equal(p[only_o], 0.0)
+    out = seen["out"]
+    q = blend.weights_for(ctx, _unit_face_normals(seen["V"], ctx.F)[0], out["organic"][1], out["cad"][1],
+                          _features(seen["V"], ctx))
+    np.testing.assert_array_equal(p[both], q[both])
+    assert 0.05 < q[both].min() and q[both].max() < 0.95  # a real blend where both ran
+    ref = {n: experts[n].predict_normals(Vn, F) for n in ("cad", "organic")}
+    for side, name in ((only_c, "cad"), (only_o, "organic")):
+        err = unit_angles(N_out[side], ref[name][side])
+        assert np.median(err) < 0.05 and np.percentile(err, 90) < 1.0
+    assert V_out.shape == Vn.shape and np.isfinite(V_out).all() and np.isfinite(N_out).all()
+    np.testing.assert_allclose(np.linalg.norm(N_out, axis=1), 1.0, atol=1e-9)
