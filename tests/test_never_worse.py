@@ -82,18 +82,31 @@ def test_self_check_falls_back_to_the_users_input_not_the_anchor(shipped, noisy_
 
 
 def test_edge_weighting_applies_by_sliver_share(shipped):
-    from meshlab_rnn.vertex_update import sliver_share
+    """Known answers (issue 31 item 12; it asserted only that the output changed by 1e-6): the weighting is on
+    exactly from the mesh's sliver share (3/8 here) up, and then the output is the scale-free solve
+    (``solve_vertices(edge_weight=1)``) of the mixture's own anchor and normals, to the bit; against the truth it
+    is much closer than the squared-length solve on this stretched box (62.5 deg against 83.1, 72.9 noisy)."""
+    from meshlab_rnn.metrics import mean_angular_error
+    from meshlab_rnn.vertex_update import sliver_share, solve_vertices
 
     # a box whose faces are stretched 40:1 along x: every face a sliver
     V, F = box(4)
     V = V * np.array([40.0, 1.0, 1.0])
     Vn = gaussian_noise(V, F, level=0.2, seed=3)
-    assert sliver_share(Vn, MeshContext(F, len(Vn))) > 0.3
+    ctx = MeshContext(F, len(Vn))
+    share = sliver_share(Vn, ctx)
+    assert share == 0.375  # 72 of the 192 faces
     plain = shipped.denoise(Vn, F)
-    on = with_inference_params(shipped, edge_weight=1.0, edge_weight_above=0.05).denoise(Vn, F)
-    off = with_inference_params(shipped, edge_weight=1.0, edge_weight_above=1.0).denoise(Vn, F)
+    on = with_inference_params(shipped, edge_weight=1.0, edge_weight_above=share).denoise(Vn, F)
+    off = with_inference_params(shipped, edge_weight=1.0, edge_weight_above=np.nextafter(share, 1.0)).denoise(Vn, F)
     np.testing.assert_array_equal(off, plain)
-    assert np.abs(on - plain).max() > 1e-6
+    V_anchor, N, fidelity, share_cad = shipped._mix(Vn, ctx)
+    lead = shipped.experts["cad" if share_cad >= 0.5 else "organic"]
+    np.testing.assert_array_equal(plain, solve_vertices(V_anchor, F, N, fidelity=fidelity, robust=lead.robust))
+    np.testing.assert_array_equal(on, solve_vertices(V_anchor, F, N, fidelity=fidelity, robust=lead.robust,
+                                                     edge_weight=1.0, original=Vn))
+    mae = {k: mean_angular_error(X, F, V) for k, X in (("noisy", Vn), ("plain", plain), ("on", on))}
+    assert mae["on"] < mae["plain"] - 15 and mae["on"] < mae["noisy"] - 5  # 62.5, 83.1, 72.9 deg
     assert np.isfinite(on).all() and on.shape == Vn.shape
 
 
