@@ -411,19 +411,35 @@ def stat_distance(a: dict, b: dict) -> float:
     Raises
     ------
     KeyError
-        When a statistic is missing.
+        When a statistic is missing (``normal_mae`` included: a distance without a term would
+        not compare with one that has it).
+    MeshValidationError
+        When the correlograms differ in length, or a statistic or correlogram entry is not
+        finite (a distance with the NaN entries dropped would be over fewer terms and look closer).
     """
-    ra, rb = np.asarray(a["correlogram"], float), np.asarray(b["correlogram"], float)
-    ok = np.isfinite(ra) & np.isfinite(rb)
-    mae = np.log(a["normal_mae"] / b["normal_mae"]) ** 2 if "normal_mae" in a and "normal_mae" in b else 0.0
+    stats = {}
+    for name, st in (("a", a), ("b", b)):
+        values = {k: st[k] for k in ("normal_mae", "wobble_share", "rms", "depth_exponent", "incidence_exponent",
+                                     "kurtosis")}
+        rho = np.asarray(st["correlogram"], dtype=float)
+        bad = [k for k, v in values.items() if not np.isfinite(v)]
+        bad += [f"correlogram at {r} mean edges" for r, v in zip(RADII, rho) if not np.isfinite(v)]
+        if len(rho) > len(RADII) and not np.isfinite(rho[len(RADII):]).all():
+            bad.append("correlogram")
+        if bad:
+            raise MeshValidationError(f"stat_distance: set {name} has non-finite {', '.join(bad)}")
+        stats[name] = values, rho
+    (va, ra), (vb, rb) = stats["a"], stats["b"]
+    if ra.shape != rb.shape:
+        raise MeshValidationError(f"stat_distance: correlograms of {ra.size} and {rb.size} distances")
     return float(
-        mae
-        + np.sum((ra[ok] - rb[ok]) ** 2)
-        + (a["wobble_share"] - b["wobble_share"]) ** 2
-        + np.log(a["rms"] / b["rms"]) ** 2
-        + ((a["depth_exponent"] - b["depth_exponent"]) / 2) ** 2
-        + ((a["incidence_exponent"] - b["incidence_exponent"]) / 2) ** 2
-        + ((a["kurtosis"] - b["kurtosis"]) / 4) ** 2
+        np.log(va["normal_mae"] / vb["normal_mae"]) ** 2
+        + np.sum((ra - rb) ** 2)
+        + (va["wobble_share"] - vb["wobble_share"]) ** 2
+        + np.log(va["rms"] / vb["rms"]) ** 2
+        + ((va["depth_exponent"] - vb["depth_exponent"]) / 2) ** 2
+        + ((va["incidence_exponent"] - vb["incidence_exponent"]) / 2) ** 2
+        + ((va["kurtosis"] - vb["kurtosis"]) / 4) ** 2
     )
 
 

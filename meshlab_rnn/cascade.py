@@ -132,6 +132,25 @@ def in_local_order(V, F, context, run):
     return out, N_out
 
 
+def _check_final_update_options(fallback, self_check, edge_weight, edge_weight_above) -> None:
+    """Refuse an option of the final update that another one switches off (no silent no-op).
+
+    Raises
+    ------
+    MeshValidationError
+        ``fallback`` other than "input" with ``self_check=None`` (the fallback is what the
+        self-check returns), or ``edge_weight_above`` above 0 with ``edge_weight=0`` (it says
+        which meshes get the edge weighting).
+    """
+    if fallback != "input" and self_check is None:
+        raise MeshValidationError(f"fallback={fallback!r} has no effect with self_check=None (the fallback is "
+                                  "what the self-check returns): give a self_check or fallback='input'")
+    if edge_weight_above and not edge_weight:
+        raise MeshValidationError(f"edge_weight_above={edge_weight_above!r} has no effect with edge_weight=0 "
+                                  "(it says which meshes get the edge weighting): give an edge_weight or "
+                                  "edge_weight_above=0")
+
+
 class CascadeDenoiser(Estimator):
     """Cascaded RNN normal regression (the paper's method).
 
@@ -178,6 +197,7 @@ class CascadeDenoiser(Estimator):
         In [0, 1]: ``edge_weight`` applies only to a mesh whose input has at least
         this share of sliver faces (:func:`~meshlab_rnn.vertex_update.sliver_share`);
         other meshes get the unweighted solve, to the bit. 0 applies it to every mesh.
+        Above 0 it needs an ``edge_weight`` above 0 (refused otherwise: it would do nothing).
     self_check : float or None
         The final solve's self-check threshold (``solve_vertices(self_check=...)``):
         a result that keeps more than this fraction of the input's misfit to the
@@ -189,6 +209,7 @@ class CascadeDenoiser(Estimator):
         file) the input; "smooth" the input after 5 half steps of cotangent Laplacian
         smoothing where that meets the predicted normals better than the solve and
         the input did, else the input (``fallback="smooth"`` in the solve's report).
+        "smooth" needs a ``self_check`` (refused with None: it would do nothing).
     active_stages : int or None
         Stages used at inference (the first ``active_stages`` of the fitted
         ones); None uses all. :meth:`select_stages` sets it on validation
@@ -217,6 +238,14 @@ class CascadeDenoiser(Estimator):
         Per stage: ``kind``, ``clusterer`` (:class:`FaceClusterer`), ``regressors`` (list).
     training_record_ : dict
         What :meth:`fit` saw and measured.
+
+    Raises
+    ------
+    MeshValidationError
+        At construction, ``fallback="smooth"`` with ``self_check=None`` or ``edge_weight_above``
+        above 0 with ``edge_weight=0`` (an option another one switches off); loading such a
+        model file raises :class:`ModelError`. The other parameters are checked by
+        :meth:`fit` and at load.
     """
 
     _fitted_attribute = "stages_"
@@ -288,6 +317,8 @@ class CascadeDenoiser(Estimator):
         self.max_faces_per_mesh = max_faces_per_mesh
         self.max_samples_per_cluster = max_samples_per_cluster
         self.random_state = random_state
+        # refused here, not only in fit and at load: a constructed model is used as it is
+        _check_final_update_options(fallback, self_check, edge_weight, edge_weight_above)
 
     # ------------------------------------------------------------------
     def _regressor_params(self) -> dict:
@@ -313,6 +344,7 @@ class CascadeDenoiser(Estimator):
             check_positive(self.self_check, "self_check")
         if self.fallback not in FALLBACKS:
             raise MeshValidationError(f"fallback must be one of {FALLBACKS}, got {self.fallback!r}")
+        _check_final_update_options(self.fallback, self.self_check, self.edge_weight, self.edge_weight_above)
         if self.active_stages is not None:
             check_int(self.active_stages, "active_stages", minimum=1)
         if self.light_below is not None:

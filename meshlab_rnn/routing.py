@@ -565,7 +565,7 @@ def _ignored(model, params: dict) -> dict:
             out[k] = "the final update is Eq 13 and there is no light-noise solve (it applies to vertex_update='solve')"
     if "fallback" in params and params["fallback"] != "input" and model.self_check is None and params.get("self_check") is None:
         out["fallback"] = "self_check is None (the fallback is what the self-check returns)"
-    if "edge_weight_above" in params and not model.edge_weight:
+    if params.get("edge_weight_above") and not model.edge_weight:  # 0 is the off value: turning both off is fine
         out["edge_weight_above"] = "edge_weight is 0 (it says which meshes get the edge weighting)"
     if "robust" in params and not solve and not light:
         out["robust"] = "the final update is Eq 13 and there is no light-noise solve (it applies to vertex_update='solve')"

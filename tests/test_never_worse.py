@@ -304,3 +304,43 @@ def test_filter_and_batch_say_what_a_non_finite_solve_returned(shipped, noisy_bo
     assert rec.status == "ok" and rec.solve_fallback == "input"
     assert "non-finite" in rec.warning and "the output is the input, unchanged" in rec.warning
     np.testing.assert_array_equal(load_mesh(tmp_path / "out" / "a.ply")[0], load_mesh(tmp_path / "in" / "a.ply")[0])
+
+
+# --- issue 31 item 10: options another one switches off are refused at construction and at load ------------
+
+def test_a_fallback_without_a_self_check_and_a_gate_without_edge_weight_are_refused(shipped, tmp_path):
+    """Only with_inference_params refused them; CascadeDenoiser(...) and a loaded card took them and did nothing."""
+    import json
+
+    from meshlab_rnn import MeshValidationError
+    from meshlab_rnn.cascade import ModelError
+
+    with pytest.raises(MeshValidationError, match=r"fallback='smooth' has no effect with self_check=None"):
+        CascadeDenoiser(vertex_update="solve", fallback="smooth")
+    with pytest.raises(MeshValidationError, match=r"edge_weight_above=0.1 has no effect with edge_weight=0"):
+        CascadeDenoiser(vertex_update="solve", edge_weight_above=0.1)
+    CascadeDenoiser(vertex_update="solve", self_check=0.6, fallback="smooth", edge_weight=1.0, edge_weight_above=0.1)
+    CascadeDenoiser(vertex_update="solve")  # the defaults: input fallback, no gate
+    cad = shipped.experts["cad"]
+    for key, value, argument in (("fallback", "smooth", "fallback"), ("edge_weight_above", 0.1, "edge_weight_above")):
+        card = copy.deepcopy(cad.model_card())
+        card["params"][key] = value  # self_check None, edge_weight 0 in this card
+        with pytest.raises(ModelError, match=argument) as err:
+            CascadeDenoiser._from_arrays(cad._weight_arrays(), card, "m.npz")
+        assert "\n" not in str(err.value) and "has no effect" in str(err.value)
+    # a saved model file (a routed one) with such a card: refused at load, naming the argument
+    from meshlab_rnn.models.files import read_model_file, write_npz
+
+    path = with_inference_params(shipped, self_check=0.6, fallback="smooth").save(tmp_path / "m.npz")
+    _, arrays, card = read_model_file(path)
+    for part in card["experts"].values():
+        part["params"]["self_check"] = None  # a card that says smooth fallback, no self-check
+    arrays = dict(arrays, metadata=np.frombuffer(json.dumps(card).encode(), dtype=np.uint8))
+    bad = write_npz(tmp_path / "bad.npz", arrays)
+    with pytest.raises(ModelError, match="fallback='smooth' has no effect with self_check=None"):
+        load_model(bad)
+    # with_inference_params turning the weighting off must say what else to turn off
+    with pytest.raises(MeshValidationError, match="edge_weight_above"):
+        with_inference_params(load_model(None), edge_weight=0.0)
+    off = with_inference_params(load_model(None), edge_weight=0.0, edge_weight_above=0.0)
+    assert all(e.edge_weight == 0.0 and e.edge_weight_above == 0.0 for e in off.experts.values())

@@ -144,3 +144,26 @@ def test_virtual_scans_passes_the_sensor_through_and_keeps_its_default():
     s = int(np.random.SeedSequence([0, 0, 0]).generate_state(1)[0])
     np.testing.assert_array_equal(kin[0][0], virtual_scan(V, F, seed=s, level=0.3, target_faces=1500, **KINECT)[0])
     assert not np.array_equal(kin[0][0], plain[0][0])
+
+
+def test_stat_distance_refuses_a_missing_or_non_finite_statistic():
+    """Issue 31 item 10: without ``normal_mae`` the distance dropped its term (the docstring says KeyError), and a
+    NaN correlogram entry was dropped silently (a distance over fewer terms looks closer)."""
+    V, F = icosphere(3)
+    rng = np.random.default_rng(2)
+    st = ss.error_stats(V + 0.01 * rng.standard_normal(V.shape), V, F, centre=np.array([0.0, 0.0, 5.0]))
+    assert np.isfinite(st["correlogram"]).all()
+    other = dict(st, normal_mae=2 * st["normal_mae"])
+    assert ss.stat_distance(st, other) == pytest.approx(np.log(2.0) ** 2, rel=1e-12)  # the known term alone
+    bare = {k: v for k, v in st.items() if k != "normal_mae"}
+    with pytest.raises(KeyError, match="normal_mae"):
+        ss.stat_distance(bare, st)
+    with pytest.raises(KeyError, match="normal_mae"):
+        ss.stat_distance(st, bare)
+    holed = dict(st, correlogram=list(st["correlogram"][:-1]) + [float("nan")])
+    with pytest.raises(MeshValidationError, match="set b has non-finite correlogram at 16 mean edges"):
+        ss.stat_distance(st, holed)
+    with pytest.raises(MeshValidationError, match="set a has non-finite rms"):
+        ss.stat_distance(dict(st, rms=float("nan")), st)
+    with pytest.raises(MeshValidationError, match="correlograms of 5 and 4"):
+        ss.stat_distance(st, dict(st, correlogram=st["correlogram"][:4]))
