@@ -344,3 +344,27 @@ def test_a_fallback_without_a_self_check_and_a_gate_without_edge_weight_are_refu
         with_inference_params(load_model(None), edge_weight=0.0)
     off = with_inference_params(load_model(None), edge_weight=0.0, edge_weight_above=0.0)
     assert all(e.edge_weight == 0.0 and e.edge_weight_above == 0.0 for e in off.experts.values())
+
+
+# --- issue 31 item 11: what the self-check compares, as docs/robustness.md says it -----------------------------
+
+def test_a_clean_mesh_is_moved_to_the_predicted_normals_and_the_check_passes():
+    """docs/robustness.md said a clean mesh "comes back unchanged". Measured with the shipped default: a clean
+    box(6) moves by 6.7% of its diagonal (12.9 deg of normal error), a clean low-poly torus gets 5.4 deg; the
+    self-check passes on both (ratios 0.08 and 0.39): it compares with the predicted normals, not the truth."""
+    from pathlib import Path
+
+    from meshlab_rnn.metrics import mean_angular_error
+    from meshlab_rnn.synth.lowpoly import quad_model
+
+    model = load_model(None)
+    for (V, F), moved, mae in ((box(6), 0.03, 10.0), (quad_model("torus", seed=0, target_faces=1000), None, 5.0)):
+        with solve_reports() as seen:
+            X = model.denoise(V, F)
+        info = seen[-1]
+        assert info["fallback"] is None and info["self_check"] < 0.6
+        assert mean_angular_error(X, F, V) > mae
+        if moved is not None:
+            assert np.linalg.norm(X - V, axis=1).max() > moved * np.linalg.norm(V.max(0) - V.min(0))
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "robustness.md").read_text()
+    assert "comes back unchanged" not in doc and "not with the truth" in doc

@@ -167,3 +167,23 @@ def test_stat_distance_refuses_a_missing_or_non_finite_statistic():
         ss.stat_distance(dict(st, rms=float("nan")), st)
     with pytest.raises(MeshValidationError, match="correlograms of 5 and 4"):
         ss.stat_distance(st, dict(st, correlogram=st["correlogram"][:4]))
+
+
+def test_the_kinect_comment_quotes_the_recorded_distances():
+    """Issue 31 item 11: depth_scan's KINECT comment said 4.53 and 0.089 where docs/sensor.md and its record
+    (docs/sensor.json, rendered by this script with these very parameters) say 6.355 and 0.107."""
+    import json
+    import re
+
+    import meshlab_rnn.synth.depth_scan as ds
+
+    root = Path(__file__).resolve().parents[1]
+    record = json.loads((root / "docs" / "sensor.json").read_text())
+    assert record["kinect"] == ds.KINECT and record["kinect_level"] == ds.KINECT_LEVEL  # the record is of these values
+    text = " ".join(line.strip().lstrip("#:").strip() for line in Path(ds.__file__).read_text().splitlines()
+                    if line.startswith("#:"))
+    found = re.search(r"face-normal error: ([0-9.]+) with the default sensor, ([0-9.]+) with these", text)
+    assert found, "the KINECT comment no longer quotes the distances"
+    dist = record["distance_to_real_train"]
+    assert (float(found.group(1)), float(found.group(2))) == (round(dist["virtual before"], 3),
+                                                              round(dist["virtual after"], 3))

@@ -44,7 +44,7 @@ __all__ = ["KINECT", "KINECT_LEVEL", "random_sensor", "virtual_scan", "virtual_s
 #: incidence_exponent and depth_exponent; quantisation off: the real cone's depth has no disparity
 #: steps, its discrete levels are a 1.5625 mm voxel lattice of the fused surface) over side views of
 #: a generated cone at ~37k faces, minimising ``sensor_stats.stat_distance`` to the real statistics,
-#: whose terms include the noisy mesh's face-normal error: 4.53 with the default sensor, 0.089 with
+#: whose terms include the noisy mesh's face-normal error: 6.355 with the default sensor, 0.107 with
 #: these (docs/sensor.md). A first fit without the normal-error term (correlated share 0.9, length
 #: 12 px) matched the displacements but made scans with 34 deg of normal error where the real cone
 #: has 14: its white share was ten times too large. Randomise around it for training
