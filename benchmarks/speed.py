@@ -102,7 +102,9 @@ class StageTimer:
         # A mixture runs two specialists' stages side by side (threads) or interleaved (one thread):
         # every run of stages keeps its own count, made current in its thread at each step.
         def wrapper(*args, **kw):
-            gen, state = fn(*args, **kw), {"stage": 0, "depth": 0}
+            # The stage count is that of descriptor calls; a run that starts from the first stage's
+            # normals (``first=``: the mixture's later stages on a sub-mesh) computes none for stage 1.
+            gen, state = fn(*args, **kw), {"stage": 0 if kw.get("first") is None else 1, "depth": 0}
             while True:
                 self._local.state = state
                 try:

@@ -143,3 +143,34 @@ def test_before_after_benchmark_compares_two_checkouts(data, tmp_path, capsys):
     row = json.loads(out.read_text())[0]
     assert row["case"] == "tiny" and row["mae_old"] == row["mae_new"] and row["max_dv_bbox"] == 0.0
     assert row["cpu_old"] > 0 and "| tiny |" in capsys.readouterr().out
+
+
+def test_stage_timer_labels_the_later_stages_of_a_sub_mesh_run():
+    """Issue 31 item 13: StageTimer counted stages by descriptor calls, and the mixture's later stages on a
+    sub-mesh start from the first stage's normals (``first=``, no stage-1 descriptors): their stage 2 was
+    labelled "stage 1", the vertex update after stage 1 "stage 0". Known answer: the whole-mesh run's labels,
+    less stage 1's descriptors and regression."""
+    from meshlab_rnn.geometry import MeshContext
+    from meshlab_rnn.models import load_model
+
+    speed = _load("speed")
+    expert = load_model(None).experts["cad"]
+    n = expert._n_active()
+    assert n >= 2 and expert.stage_vertex_iterations > 0
+    V, F = box(5)
+    Vn = gaussian_noise(V, F, level=0.2, seed=1)
+    ctx = MeshContext(F, len(Vn))
+    with speed.StageTimer() as timer:
+        gen = expert._stages(Vn, ctx, n)
+        first = next(gen)[2]
+        for _ in gen:
+            pass
+        whole = set(timer.split)
+        timer.reset()
+        for _ in expert._stages(Vn, ctx, n, first=first):
+            pass
+        sub = set(timer.split)
+    expect = {f"stage {k} {what}" for k in range(1, n + 1) for what in ("descriptors", "cluster+regress")}
+    expect |= {f"stage {k} vertex update" for k in range(1, n)}
+    assert whole == expect
+    assert sub == expect - {"stage 1 descriptors", "stage 1 cluster+regress"}
