@@ -364,7 +364,7 @@ def solve_vertices(
         ``tol``, ``fallback`` (None, "input" when ``original`` was returned,
         or "smooth"), ``fallback_reason`` (None,
         "self-check" or "non-finite"), ``self_check`` (the result's misfit ratio,
-        None when not checked), ``self_check_threshold`` and ``smooth_check`` (the
+        None when not checked, ``inf`` when no face could be compared), ``self_check_threshold`` and ``smooth_check`` (the
         smoothed fallback's misfit ratio; None unless ``fallback="smooth"`` was tried). The same record goes to an enclosing
         :func:`solve_reports` block.
 
