@@ -82,18 +82,31 @@ def test_self_check_falls_back_to_the_users_input_not_the_anchor(shipped, noisy_
 
 
 def test_edge_weighting_applies_by_sliver_share(shipped):
-    from meshlab_rnn.vertex_update import sliver_share
+    """Known answers (issue 31 item 12; it asserted only that the output changed by 1e-6): the weighting is on
+    exactly from the mesh's sliver share (3/8 here) up, and then the output is the scale-free solve
+    (``solve_vertices(edge_weight=1)``) of the mixture's own anchor and normals, to the bit; against the truth it
+    is much closer than the squared-length solve on this stretched box (62.5 deg against 83.1, 72.9 noisy)."""
+    from meshlab_rnn.metrics import mean_angular_error
+    from meshlab_rnn.vertex_update import sliver_share, solve_vertices
 
     # a box whose faces are stretched 40:1 along x: every face a sliver
     V, F = box(4)
     V = V * np.array([40.0, 1.0, 1.0])
     Vn = gaussian_noise(V, F, level=0.2, seed=3)
-    assert sliver_share(Vn, MeshContext(F, len(Vn))) > 0.3
+    ctx = MeshContext(F, len(Vn))
+    share = sliver_share(Vn, ctx)
+    assert share == 0.375  # 72 of the 192 faces
     plain = shipped.denoise(Vn, F)
-    on = with_inference_params(shipped, edge_weight=1.0, edge_weight_above=0.05).denoise(Vn, F)
-    off = with_inference_params(shipped, edge_weight=1.0, edge_weight_above=1.0).denoise(Vn, F)
+    on = with_inference_params(shipped, edge_weight=1.0, edge_weight_above=share).denoise(Vn, F)
+    off = with_inference_params(shipped, edge_weight=1.0, edge_weight_above=np.nextafter(share, 1.0)).denoise(Vn, F)
     np.testing.assert_array_equal(off, plain)
-    assert np.abs(on - plain).max() > 1e-6
+    V_anchor, N, fidelity, share_cad = shipped._mix(Vn, ctx)
+    lead = shipped.experts["cad" if share_cad >= 0.5 else "organic"]
+    np.testing.assert_array_equal(plain, solve_vertices(V_anchor, F, N, fidelity=fidelity, robust=lead.robust))
+    np.testing.assert_array_equal(on, solve_vertices(V_anchor, F, N, fidelity=fidelity, robust=lead.robust,
+                                                     edge_weight=1.0, original=Vn))
+    mae = {k: mean_angular_error(X, F, V) for k, X in (("noisy", Vn), ("plain", plain), ("on", on))}
+    assert mae["on"] < mae["plain"] - 15 and mae["on"] < mae["noisy"] - 5  # 62.5, 83.1, 72.9 deg
     assert np.isfinite(on).all() and on.shape == Vn.shape
 
 
@@ -230,3 +243,128 @@ def test_never_worse_table_counts_the_smooth_fallbacks():
     assert "| cadexport | 2 | 60.00 | 60.00 | 45.00 |" in text
     assert "fallbacks (2, 1 smoothed)" in text and "smoothed 30.00 at ratio 0.50" in text
     assert "smoothing refused at ratio 0.80" in text and "still worse than noisy (0)" in text
+
+
+# --- issue 31 item 4: a non-finite solve returns the user's input, as every report says ----------------------
+
+def _nan_cg(monkeypatch):
+    import meshlab_rnn.vertex_update as vu
+
+    def broken_cg(A, b, x0=None, **kw):
+        return np.full_like(b, np.nan), 0
+
+    monkeypatch.setattr(vu, "cg", broken_cg)
+
+
+def test_a_non_finite_solve_returns_the_original_not_the_anchor(monkeypatch, caplog):
+    from meshlab_rnn.geometry import face_normals
+    from meshlab_rnn.vertex_update import solve_vertices
+
+    _nan_cg(monkeypatch)
+    V, F = box(4)
+    Vn = gaussian_noise(V, F, level=0.3, seed=2)
+    anchor = 0.5 * (V + Vn)  # a half-denoised anchor, != the user's input
+    with caplog.at_level("WARNING", logger="meshlab_rnn.vertex_update"):
+        X, info = solve_vertices(anchor, F, face_normals(V, F), original=Vn, return_info=True)
+    np.testing.assert_array_equal(X, Vn)  # it was the anchor
+    assert info["fallback"] == "input" and info["fallback_reason"] == "non-finite" and not info["converged"]
+    assert "returning the input positions unchanged" in caplog.text
+
+
+@pytest.mark.parametrize("checked", [False, True], ids=["no-self-check", "shipped-self-check"])
+def test_a_non_finite_solve_in_the_models_returns_the_users_mesh(shipped, noisy_box, monkeypatch, checked):
+    """The mixture's and a specialist's final solve start from an anchor (the blended, half-denoised mesh):
+    a non-finite solve returned that anchor while reporting "input" (with or without the self-check)."""
+    Vn, F = noisy_box
+    model = load_model(None) if checked else shipped
+    _nan_cg(monkeypatch)
+    for m in (model, model.experts["cad"]):
+        with solve_reports() as seen:
+            out = m.denoise(Vn, F)
+        np.testing.assert_array_equal(out, Vn)
+        assert seen[-1]["fallback"] == "input" and seen[-1]["fallback_reason"] == "non-finite"
+
+
+def test_filter_and_batch_say_what_a_non_finite_solve_returned(shipped, noisy_box, monkeypatch, tmp_path):
+    from meshlab_rnn import meshset_filters as mf
+    from meshlab_rnn.batch import run_batch
+    from meshlab_rnn.io import load_mesh, meshset_from_arrays, save_mesh
+
+    Vn, F = noisy_box
+    _nan_cg(monkeypatch)
+    ms = meshset_from_arrays((Vn, F))
+    res = mf.apply_coord_rnn_denoising(ms, shipped)
+    assert res["fallback"] == "input" and res["vertex_solve"]["fallback_reason"] == "non-finite"
+    assert res["moved_vertices"] == 0 and res["max_displacement"] == 0.0
+    np.testing.assert_array_equal(ms.current_mesh().vertex_matrix(), Vn)
+    (tmp_path / "in").mkdir()
+    save_mesh(tmp_path / "in" / "a.ply", Vn, F)
+    rep = run_batch(tmp_path / "in", tmp_path / "out", jobs=0)
+    (rec,) = rep.files
+    assert rec.status == "ok" and rec.solve_fallback == "input"
+    assert "non-finite" in rec.warning and "the output is the input, unchanged" in rec.warning
+    np.testing.assert_array_equal(load_mesh(tmp_path / "out" / "a.ply")[0], load_mesh(tmp_path / "in" / "a.ply")[0])
+
+
+# --- issue 31 item 10: options another one switches off are refused at construction and at load ------------
+
+def test_a_fallback_without_a_self_check_and_a_gate_without_edge_weight_are_refused(shipped, tmp_path):
+    """Only with_inference_params refused them; CascadeDenoiser(...) and a loaded card took them and did nothing."""
+    import json
+
+    from meshlab_rnn import MeshValidationError
+    from meshlab_rnn.cascade import ModelError
+
+    with pytest.raises(MeshValidationError, match=r"fallback='smooth' has no effect with self_check=None"):
+        CascadeDenoiser(vertex_update="solve", fallback="smooth")
+    with pytest.raises(MeshValidationError, match=r"edge_weight_above=0.1 has no effect with edge_weight=0"):
+        CascadeDenoiser(vertex_update="solve", edge_weight_above=0.1)
+    CascadeDenoiser(vertex_update="solve", self_check=0.6, fallback="smooth", edge_weight=1.0, edge_weight_above=0.1)
+    CascadeDenoiser(vertex_update="solve")  # the defaults: input fallback, no gate
+    cad = shipped.experts["cad"]
+    for key, value, argument in (("fallback", "smooth", "fallback"), ("edge_weight_above", 0.1, "edge_weight_above")):
+        card = copy.deepcopy(cad.model_card())
+        card["params"][key] = value  # self_check None, edge_weight 0 in this card
+        with pytest.raises(ModelError, match=argument) as err:
+            CascadeDenoiser._from_arrays(cad._weight_arrays(), card, "m.npz")
+        assert "\n" not in str(err.value) and "has no effect" in str(err.value)
+    # a saved model file (a routed one) with such a card: refused at load, naming the argument
+    from meshlab_rnn.models.files import read_model_file, write_npz
+
+    path = with_inference_params(shipped, self_check=0.6, fallback="smooth").save(tmp_path / "m.npz")
+    _, arrays, card = read_model_file(path)
+    for part in card["experts"].values():
+        part["params"]["self_check"] = None  # a card that says smooth fallback, no self-check
+    arrays = dict(arrays, metadata=np.frombuffer(json.dumps(card).encode(), dtype=np.uint8))
+    bad = write_npz(tmp_path / "bad.npz", arrays)
+    with pytest.raises(ModelError, match="fallback='smooth' has no effect with self_check=None"):
+        load_model(bad)
+    # with_inference_params turning the weighting off must say what else to turn off
+    with pytest.raises(MeshValidationError, match="edge_weight_above"):
+        with_inference_params(load_model(None), edge_weight=0.0)
+    off = with_inference_params(load_model(None), edge_weight=0.0, edge_weight_above=0.0)
+    assert all(e.edge_weight == 0.0 and e.edge_weight_above == 0.0 for e in off.experts.values())
+
+
+# --- issue 31 item 11: what the self-check compares, as docs/robustness.md says it -----------------------------
+
+def test_a_clean_mesh_is_moved_to_the_predicted_normals_and_the_check_passes():
+    """docs/robustness.md said a clean mesh "comes back unchanged". Measured with the shipped default: a clean
+    box(6) moves by 6.7% of its diagonal (12.9 deg of normal error), a clean low-poly torus gets 5.4 deg; the
+    self-check passes on both (ratios 0.08 and 0.39): it compares with the predicted normals, not the truth."""
+    from pathlib import Path
+
+    from meshlab_rnn.metrics import mean_angular_error
+    from meshlab_rnn.synth.lowpoly import quad_model
+
+    model = load_model(None)
+    for (V, F), moved, mae in ((box(6), 0.03, 10.0), (quad_model("torus", seed=0, target_faces=1000), None, 5.0)):
+        with solve_reports() as seen:
+            X = model.denoise(V, F)
+        info = seen[-1]
+        assert info["fallback"] is None and info["self_check"] < 0.6
+        assert mean_angular_error(X, F, V) > mae
+        if moved is not None:
+            assert np.linalg.norm(X - V, axis=1).max() > moved * np.linalg.norm(V.max(0) - V.min(0))
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "robustness.md").read_text()
+    assert "comes back unchanged" not in doc and "not with the truth" in doc

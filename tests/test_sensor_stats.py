@@ -144,3 +144,46 @@ def test_virtual_scans_passes_the_sensor_through_and_keeps_its_default():
     s = int(np.random.SeedSequence([0, 0, 0]).generate_state(1)[0])
     np.testing.assert_array_equal(kin[0][0], virtual_scan(V, F, seed=s, level=0.3, target_faces=1500, **KINECT)[0])
     assert not np.array_equal(kin[0][0], plain[0][0])
+
+
+def test_stat_distance_refuses_a_missing_or_non_finite_statistic():
+    """Issue 31 item 10: without ``normal_mae`` the distance dropped its term (the docstring says KeyError), and a
+    NaN correlogram entry was dropped silently (a distance over fewer terms looks closer)."""
+    V, F = icosphere(3)
+    rng = np.random.default_rng(2)
+    st = ss.error_stats(V + 0.01 * rng.standard_normal(V.shape), V, F, centre=np.array([0.0, 0.0, 5.0]))
+    assert np.isfinite(st["correlogram"]).all()
+    other = dict(st, normal_mae=2 * st["normal_mae"])
+    assert ss.stat_distance(st, other) == pytest.approx(np.log(2.0) ** 2, rel=1e-12)  # the known term alone
+    bare = {k: v for k, v in st.items() if k != "normal_mae"}
+    with pytest.raises(KeyError, match="normal_mae"):
+        ss.stat_distance(bare, st)
+    with pytest.raises(KeyError, match="normal_mae"):
+        ss.stat_distance(st, bare)
+    holed = dict(st, correlogram=list(st["correlogram"][:-1]) + [float("nan")])
+    with pytest.raises(MeshValidationError, match="set b has non-finite correlogram at 16 mean edges"):
+        ss.stat_distance(st, holed)
+    with pytest.raises(MeshValidationError, match="set a has non-finite rms"):
+        ss.stat_distance(dict(st, rms=float("nan")), st)
+    with pytest.raises(MeshValidationError, match="correlograms of 5 and 4"):
+        ss.stat_distance(st, dict(st, correlogram=st["correlogram"][:4]))
+
+
+def test_the_kinect_comment_quotes_the_recorded_distances():
+    """Issue 31 item 11: depth_scan's KINECT comment said 4.53 and 0.089 where docs/sensor.md and its record
+    (docs/sensor.json, rendered by this script with these very parameters) say 6.355 and 0.107."""
+    import json
+    import re
+
+    import meshlab_rnn.synth.depth_scan as ds
+
+    root = Path(__file__).resolve().parents[1]
+    record = json.loads((root / "docs" / "sensor.json").read_text())
+    assert record["kinect"] == ds.KINECT and record["kinect_level"] == ds.KINECT_LEVEL  # the record is of these values
+    text = " ".join(line.strip().lstrip("#:").strip() for line in Path(ds.__file__).read_text().splitlines()
+                    if line.startswith("#:"))
+    found = re.search(r"face-normal error: ([0-9.]+) with the default sensor, ([0-9.]+) with these", text)
+    assert found, "the KINECT comment no longer quotes the distances"
+    dist = record["distance_to_real_train"]
+    assert (float(found.group(1)), float(found.group(2))) == (round(dist["virtual before"], 3),
+                                                              round(dist["virtual after"], 3))
