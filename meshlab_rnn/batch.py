@@ -80,6 +80,7 @@ class FileResult:
     # "smooth" (the self-check predicted harm; the output is the input gently smoothed)
     solve_fallback: str | None = None
     solve_self_check: float | None = None  # the self-check's misfit ratio, when the model checks
+    solve_detail_blend: float | None = None  # the low-poly detail check kept this share of the change
     warning: str | None = None
 
 
@@ -121,6 +122,8 @@ class BatchReport:
         out["fallbacks"] = sum(1 for r in self.files if r.solve_fallback)
         if any(r.solve_fallback == "smooth" for r in self.files):  # only a model with fallback="smooth" adds the key
             out["smooth_fallbacks"] = sum(1 for r in self.files if r.solve_fallback == "smooth")
+        if any(r.solve_detail_blend is not None for r in self.files):  # only where the low-poly detail check acted
+            out["detail_blends"] = sum(1 for r in self.files if r.solve_detail_blend is not None)
         return out
 
     def to_dict(self) -> dict:
@@ -477,7 +480,7 @@ def run_batch(
     def finish(rec: FileResult, res: dict) -> None:
         planned = rec.warning  # the planning's warning (no reference mesh) stays beside the job's
         for k in ("status", "error", "vertices", "faces", "seconds", "mae", "mae_input", "route", "solve_converged", "solve_fallback",
-                  "solve_self_check", "warning"):
+                  "solve_self_check", "solve_detail_blend", "warning"):
             if k in res:
                 setattr(rec, k, res[k])
         if planned and rec.warning != planned:

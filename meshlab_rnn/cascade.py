@@ -210,6 +210,12 @@ class CascadeDenoiser(Estimator):
         smoothing where that meets the predicted normals better than the solve and
         the input did, else the input (``fallback="smooth"`` in the solve's report).
         "smooth" needs a ``self_check`` (refused with None: it would do nothing).
+    detail_check : bool or None
+        The final solve's second self-check, for low-poly models
+        (``solve_vertices(detail_check=...)``): on a mesh of at most 2,500 faces, a result
+        whose change to the input neighbouring vertices share (detail taken for noise)
+        goes part of the way back to the input. None (default, and every older model
+        file): on with the self-check (``self_check`` set), off without it.
     active_stages : int or None
         Stages used at inference (the first ``active_stages`` of the fitted
         ones); None uses all. :meth:`select_stages` sets it on validation
@@ -278,6 +284,7 @@ class CascadeDenoiser(Estimator):
         edge_weight_above: float = 0.0,
         self_check: float | None = None,
         fallback: str = "input",
+        detail_check: bool | None = None,
         active_stages: int | None = None,
         light_below: float | None = None,
         light_stages: int = 1,
@@ -310,6 +317,7 @@ class CascadeDenoiser(Estimator):
         self.edge_weight_above = edge_weight_above
         self.self_check = self_check
         self.fallback = fallback
+        self.detail_check = detail_check
         self.active_stages = active_stages
         self.light_below = light_below
         self.light_stages = light_stages
@@ -344,6 +352,8 @@ class CascadeDenoiser(Estimator):
             check_positive(self.self_check, "self_check")
         if self.fallback not in FALLBACKS:
             raise MeshValidationError(f"fallback must be one of {FALLBACKS}, got {self.fallback!r}")
+        if self.detail_check not in (None, True, False):
+            raise MeshValidationError(f"detail_check must be None, True or False, got {self.detail_check!r}")
         _check_final_update_options(self.fallback, self.self_check, self.edge_weight, self.edge_weight_above)
         if self.active_stages is not None:
             check_int(self.active_stages, "active_stages", minimum=1)
@@ -537,6 +547,8 @@ class CascadeDenoiser(Estimator):
                 kw.update(self_check=self.self_check, original=ref)
                 if self.fallback != "input":
                     kw["fallback"] = self.fallback
+            if self.detail_check or (self.detail_check is None and self.self_check is not None):
+                kw.update(detail_check=True, original=ref)
             return solve_vertices(V, ctx.F, Np, fidelity=fid, robust=self.robust, context=ctx, **kw)
         its = its if cap is None else cap
         return update_vertices(V, ctx.F, Np, iterations=its, context=ctx) if its else V

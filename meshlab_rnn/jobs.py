@@ -147,7 +147,8 @@ def process_file(
     dict
         ``vertices``, ``faces``, ``seconds``, with a reference ``mae``, ``mae_input``,
         after a vertex solve ``solve_converged``, ``solve_fallback`` (None, "input" or "smooth") and,
-        when the model self-checks, ``solve_self_check`` (the misfit ratio), and ``warning``: the warnings of the load (a
+        when the model self-checks, ``solve_self_check`` (the misfit ratio), ``solve_detail_blend`` where the low-poly
+        detail check kept only that share of the change, and ``warning``: the warnings of the load (a
         truncated file, dropped faces or properties, unwelded seams) and of a solve that did not
         converge or fell back, joined by ``"; "``,
         and with a model of specialists ``route`` (mode, expert, share per specialist).
@@ -206,6 +207,12 @@ def process_file(
             elif not solve["converged"]:
                 out["warning"] = (f"the vertex solve did not converge in {solve['max_iterations']} iterations "
                                   f"(relative residual {solve['relative_residual']:.2g})")
+            if solve.get("detail_blend") is not None:
+                out["solve_detail_blend"] = round(float(solve["detail_blend"]), 4)
+                detail = (f"detail taken for noise on a low-poly mesh (what the update removed is shared by "
+                          f"neighbouring vertices, edge correlation {solve['residual_rho']:.2f}): the output "
+                          f"keeps {100 * solve['detail_blend']:.0f}% of the change")
+                out["warning"] = "; ".join(w for w in (out.get("warning"), detail) if w)
     else:
         fn = mf.apply_coord_bilateral_normal_denoising if method == "bnf" else mf.apply_coord_guided_normal_denoising
         kw = {} if vertex_iterations is None else {"vertex_iterations": vertex_iterations}

@@ -550,7 +550,7 @@ def _gate_from_card(arrays, gc: dict, prefix: str):
 #: CascadeDenoiser parameters that change inference only (not the learned weights).
 INFERENCE_PARAMS = ("vertex_update", "fidelity", "robust", "active_stages", "final_vertex_iterations",
                     "light_below", "light_stages", "light_fidelity", "edge_weight", "edge_weight_above", "self_check",
-                    "fallback")
+                    "fallback", "detail_check")
 
 
 def _ignored(model, params: dict) -> dict:
@@ -560,7 +560,7 @@ def _ignored(model, params: dict) -> dict:
     out = {}
     if "fidelity" in params and not solve:
         out["fidelity"] = "the final update is Eq 13 (it applies to vertex_update='solve')"
-    for k in ("edge_weight", "edge_weight_above", "self_check"):
+    for k in ("edge_weight", "edge_weight_above", "self_check", "detail_check"):
         if k in params and not solve and not light:
             out[k] = "the final update is Eq 13 and there is no light-noise solve (it applies to vertex_update='solve')"
     if "fallback" in params and params["fallback"] != "input" and model.self_check is None and params.get("self_check") is None:

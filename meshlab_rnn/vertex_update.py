@@ -34,9 +34,10 @@ from scipy.sparse.linalg import LinearOperator, cg
 
 from ._blas import single_thread_blas
 from .geometry import MeshContext, face_normals
-from .validation import MeshValidationError, check_face_vectors, check_int, check_positive, check_unit_interval
+from .validation import MeshValidationError, check_face_vectors, check_int, check_mesh, check_positive, check_unit_interval
 
 __all__ = ["update_vertices", "solve_vertices", "solve_reports", "edge_weights", "misfit_ratio", "sliver_share",
+           "residual_detail",
            "cotangent_smooth", "VERTEX_UPDATES", "FALLBACKS"]
 
 log = logging.getLogger(__name__)
@@ -268,6 +269,7 @@ def solve_vertices(
     self_check: float | None = None,
     original=None,
     fallback: str = "input",
+    detail_check: bool = False,
     smooth_steps: int = 5,
     smooth_step: float = 0.5,
     tol: float = 1e-7,
@@ -330,6 +332,17 @@ def solve_vertices(
         better than both the solve and the input; otherwise ``original``. The report
         then says ``fallback="smooth"`` (or "input") and ``smooth_check`` (the
         smoothed mesh's misfit ratio).
+    detail_check : bool
+        The second self-check, for low-poly models (issue 31 item 5), which needs no truth either: on a
+        mesh of at most :data:`DETAIL_FACES` faces whose result the first check kept, the residual
+        ``original - X`` is read by :func:`residual_detail`. A denoiser that removed noise leaves a
+        white residual; one that took real detail one or two faces wide for noise (a decimated or
+        hand-modelled low-poly model) leaves a residual that neighbours share, and on validation such
+        results were worse than their noisy input. Where the residual moved more than
+        :data:`DETAIL_RMS` mean edges and its edge correlation ``rho`` exceeds :data:`DETAIL_RHO`, the
+        result goes back towards ``original``: ``original + a (X - original)`` with
+        ``a = max(DETAIL_FLOOR, 1 - DETAIL_SLOPE (rho - DETAIL_RHO))``, logged, and reported as
+        ``detail_blend`` (``a``; None when not applied). False (default) checks nothing.
     smooth_steps, smooth_step : int, float
         The smoothing of ``fallback="smooth"``: steps (at least 1) and step size in [0, 1].
     tol : float
@@ -365,8 +378,10 @@ def solve_vertices(
         or "smooth"), ``fallback_reason`` (None,
         "self-check" or "non-finite"), ``self_check`` (the result's misfit ratio,
         None when not checked, ``inf`` when no face could be compared), ``self_check_threshold`` and ``smooth_check`` (the
-        smoothed fallback's misfit ratio; None unless ``fallback="smooth"`` was tried). The same record goes to an enclosing
-        :func:`solve_reports` block.
+        smoothed fallback's misfit ratio; None unless ``fallback="smooth"`` was tried), ``detail_blend``
+        (``detail_check``'s share ``a`` of the result that was kept; None when it did not act) and
+        ``residual_rho`` (the residual's edge correlation; None unless ``detail_check`` read it). The
+        same record goes to an enclosing :func:`solve_reports` block.
 
     Raises
     ------
@@ -391,7 +406,8 @@ def solve_vertices(
     n = ctx.n_vertices
     info = {"method": "solve", "converged": True, "iterations": 0, "max_iterations": max_iterations,
             "relative_residual": 0.0, "tol": tol, "fallback": None, "fallback_reason": None,
-            "self_check": None, "self_check_threshold": self_check, "smooth_check": None}
+            "self_check": None, "self_check_threshold": self_check, "smooth_check": None,
+            "detail_blend": None, "residual_rho": None}
     if ctx.n_faces == 0 or n == 0:
         _report(info)
         return (X0, info) if return_info else X0
@@ -416,6 +432,8 @@ def solve_vertices(
                         log.warning("vertex solve: the smoothed input meets the target normals better (misfit ratio "
                                     "%.2f): returning it instead", smooth)
                         X, info["fallback"] = S, "smooth"
+    if detail_check and info["fallback"] is None and ctx.n_faces <= DETAIL_FACES and np.isfinite(X).all():
+        X = _detail_check(X, Xorig, ctx, info)
     if not info["converged"]:
         log.warning(
             "vertex solve did not converge in %d conjugate-gradient iterations (relative residual %.2g, tol %.2g); "
@@ -610,3 +628,81 @@ def _solve_rounds(ctx, Nt, weight, fid, rhs, Y, robust, tol, max_iterations, inf
             scale = np.median(misfit[misfit > 0]) if np.any(misfit > 0) else 1.0
             weight = 1.0 / (1.0 + (misfit / scale) ** 2)
     return Y
+
+
+#: :func:`solve_vertices`'s ``detail_check``: meshes of at most this many faces (above it, on
+#: ``lowpoly2-tune``, blending back cost more than it saved; dense meshes' correlated residuals are
+#: correlated scanner noise that the model rightly removed).
+DETAIL_FACES = 2500
+#: ... residuals of more than this RMS, in mean edge lengths (at noise 0.1 a result that removed only
+#: noise moves about 0.1);
+DETAIL_RMS = 0.14
+#: ... and an edge correlation above this: the blend's ``a = max(DETAIL_FLOOR, 1 - DETAIL_SLOPE (rho - DETAIL_RHO))``.
+#: All four chosen on ``synth.splits`` part ``lowpoly2-tune`` (``benchmarks/lowpoly_guard.py choose``), none
+#: on the objects reported (``lowpoly2``, ``users``, validation v4).
+DETAIL_RHO = 0.05
+DETAIL_SLOPE = 4.0
+DETAIL_FLOOR = 0.25
+
+
+def _detail_check(X, Xorig, ctx: MeshContext, info: dict) -> np.ndarray:
+    """``detail_check`` of :func:`solve_vertices` on a trusted mesh: ``X`` or its blend towards ``Xorig``."""
+    stats = _residual_stats(Xorig, X, ctx)
+    rho = info["residual_rho"] = stats["residual_rho"]
+    if stats["residual_rms"] <= DETAIL_RMS or rho <= DETAIL_RHO:
+        return X
+    a = max(DETAIL_FLOOR, 1.0 - DETAIL_SLOPE * (rho - DETAIL_RHO))
+    log.warning("vertex solve: what the result removed is shared by neighbouring vertices (edge correlation %.2f, "
+                "RMS %.2f mean edges): detail taken for noise on a low-poly mesh; keeping %.0f%% of the change",
+                rho, stats["residual_rms"], 100 * a)
+    info["detail_blend"] = a
+    return Xorig + a * (X - Xorig)
+
+
+def residual_detail(V_input, V_result, F) -> dict:
+    """How much of what a result removed from its input was *shape*: the spatially correlated part.
+
+    The residual ``r_i = (x_i - y_i) . n_i`` (``n_i`` the input's unit vertex normal) of a denoiser
+    that removed white noise is white: neighbouring vertices' residuals are uncorrelated. Detail that
+    was taken for noise (a bump one or two faces wide on a low-poly model) leaves a residual that
+    neighbours share. Needs no ground truth.
+
+    Parameters
+    ----------
+    V_input, V_result : array_like, shape (n, 3)
+        The mesh given to a denoiser and its result (same connectivity).
+    F : array_like, shape (m, 3)
+
+    Returns
+    -------
+    dict
+        ``residual_rms`` (the residual's RMS over the vertices with a face, in mean edge lengths),
+        ``residual_rho`` (the correlation of the residual across the mesh's edges, in [-1, 1]; 0 for
+        a residual that does not vary) and ``residual_detail`` (``residual_rms * sqrt(max(rho, 0))``,
+        the correlated part's RMS, in mean edge lengths).
+
+    Raises
+    ------
+    MeshValidationError
+        On invalid arrays, or ``V_result`` not of ``V_input``'s shape.
+    """
+    X, F = check_mesh(V_input, F)
+    ctx = MeshContext(F, X.shape[0])
+    return _residual_stats(X, ctx.check_vertices(V_result, name="V_result"), ctx)
+
+
+def _residual_stats(X: np.ndarray, Y: np.ndarray, ctx: MeshContext) -> dict:
+    """:func:`residual_detail` on trusted arrays."""
+    P = X[ctx.F]
+    cross = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])  # length 2 area: summing it weighs by area
+    nv = ctx.face_vertex.T @ cross
+    nv /= np.maximum(np.linalg.norm(nv, axis=1, keepdims=True), 1e-300)
+    used = ctx.vertex_face_count > 0
+    r = np.einsum("ij,ij->i", X - Y, nv)
+    E = ctx.edges
+    h = float(np.linalg.norm(X[E[:, 0]] - X[E[:, 1]], axis=1).mean()) if len(E) else 0.0
+    rms = float(np.sqrt(np.mean(r[used] ** 2))) / h if h > 0 and used.any() else 0.0
+    c = np.where(used, r - r[used].mean() if used.any() else 0.0, 0.0)
+    den = np.sqrt(np.sum(c[E[:, 0]] ** 2) * np.sum(c[E[:, 1]] ** 2))
+    rho = float(np.sum(c[E[:, 0]] * c[E[:, 1]]) / den) if den > 0 else 0.0
+    return {"residual_rms": rms, "residual_rho": rho, "residual_detail": rms * float(np.sqrt(max(rho, 0.0)))}

@@ -358,7 +358,7 @@ def test_a_clean_mesh_is_moved_to_the_predicted_normals_and_the_check_passes():
     from meshlab_rnn.synth.lowpoly import quad_model
 
     model = load_model(None)
-    for (V, F), moved, mae in ((box(6), 0.03, 10.0), (quad_model("torus", seed=0, target_faces=1000), None, 5.0)):
+    for (V, F), moved, mae, blend in ((box(6), 0.01, 2.0, True), (quad_model("torus", seed=0, target_faces=1000), None, 5.0, False)):
         with solve_reports() as seen:
             X = model.denoise(V, F)
         info = seen[-1]
@@ -366,5 +366,9 @@ def test_a_clean_mesh_is_moved_to_the_predicted_normals_and_the_check_passes():
         assert mean_angular_error(X, F, V) > mae
         if moved is not None:
             assert np.linalg.norm(X - V, axis=1).max() > moved * np.linalg.norm(V.max(0) - V.min(0))
+        # issue 31's detail check keeps a quarter of the box's change (12.9 -> 2.5 deg), not the torus's
+        assert (info["detail_blend"] is not None) == blend
+        if blend:
+            assert mean_angular_error(X, F, V) < 5.0
     doc = (Path(__file__).resolve().parents[1] / "docs" / "robustness.md").read_text()
     assert "comes back unchanged" not in doc and "not with the truth" in doc

@@ -521,8 +521,8 @@ def lowpoly2_cases(part: str):
       decimated to 1,000 and 2,500 faces.
 
     ``part`` is ``"lowpoly2-tune"`` (organic shapes of seed 3100, model seeds 0-3, and the users' kinds
-    of :func:`users_cases` from other seeds, ``quads`` and ``cadexport`` with seeds 20-21: what a
-    threshold is chosen on) or ``"lowpoly2"`` (seed 3200, model seeds 10-13, and the held-out meshes:
+    of :func:`users_cases` from other seeds, ``quads`` and ``cadexport`` with seeds 20-21 and three
+    kernel parts of seed 2626 (users' are 2525): what a threshold is chosen on) or ``"lowpoly2"`` (seed 3200, model seeds 10-13, and the held-out meshes:
     what is reported, with ``"users"``). Each case at :data:`LOWPOLY2_LEVELS`, seeded by :func:`case_seed`.
     """
     if part not in ("lowpoly2-tune", "lowpoly2"):
@@ -553,6 +553,15 @@ def lowpoly2_cases(part: str):
         objs += [("quads", f"{k}{sd}", lambda k=k, sd=sd: quad_model(k, seed=sd)) for k in QUAD_KINDS for sd in (20, 21)]
         objs += [("cadexport", f"{k}{sd}", lambda k=k, sd=sd: cad_export_model(k, seed=sd))
                  for k in CAD_EXPORT_KINDS for sd in (20, 21)]
+
+        def occ(i):
+            if "occ" not in made:
+                from . import cad_parts as cp
+
+                made["occ"] = cp.mechanical_parts(3, seed=2626, target_faces=1000, triangulations=("cad",))
+            return made["occ"][i]
+
+        objs += [("cadexport", f"occ{i}", lambda i=i: occ(i)) for i in range(3)]
     else:
         def held(name):
             if "real" not in made:
