@@ -32,10 +32,9 @@ import numpy as np
 
 #: The blends of the input and the result scored per case: ``X + a (Y - X)``.
 BLENDS = (0.25, 0.5, 0.75)
-#: ``choose``'s search: slope, correlation dead zone, RMS floor (mean edges), face cap; the floor of ``a``.
-GRID = {"slope": (2.0, 3.0, 4.0, 5.0, 6.0), "rho": (0.0, 0.05, 0.08, 0.1), "rms": (0.0, 0.1, 0.12, 0.14, 0.16),
-        "faces": (1500, 2500, 3500)}
-FLOOR = 0.25
+#: ``choose``'s search: slope, correlation dead zone, RMS floor (mean edges), face cap, and the floor of ``a``.
+GRID = {"slope": (2.0, 3.0, 4.0, 5.0, 6.0, 8.0), "rho": (0.0, 0.05, 0.08, 0.1), "rms": (0.0, 0.1, 0.12, 0.14, 0.16),
+        "faces": (1500, 2500, 3500), "floor": (0.1, 0.25)}
 
 
 def case_row(model, Vn, Vc, F) -> dict:
@@ -86,11 +85,11 @@ def _blend_mae(r: dict, a: float) -> float:
     return float(np.interp(a, xs, [r["noisy"], *(r[f"blend{b:g}"] for b in BLENDS), r["result"]]))
 
 
-def rule_share(r: dict, *, slope, rho, rms, faces) -> float:
+def rule_share(r: dict, *, slope, rho, rms, faces, floor) -> float:
     """The share ``a`` of the result that a rule keeps on a case (1: the rule does not act)."""
     if r["faces"] > faces or r["fallback"] or r["residual_rms"] <= rms or r["residual_rho"] <= rho:
         return 1.0
-    return max(FLOOR, 1.0 - slope * (r["residual_rho"] - rho))
+    return max(floor, 1.0 - slope * (r["residual_rho"] - rho))
 
 
 def score(rows: dict, share) -> dict:
@@ -107,8 +106,8 @@ def cmd_choose(args) -> int:
     none = score(rows, lambda r: 1.0)
     print(f"no check: {none['worse']} worse, equal weight {none['equal_weight']:.3f}")
     results = []
-    for slope, rho, rms, faces in itertools.product(*GRID.values()):
-        rule = dict(slope=slope, rho=rho, rms=rms, faces=faces)
+    for values in itertools.product(*GRID.values()):
+        rule = dict(zip(GRID, values))
         s = score(rows, lambda r, rule=rule: rule_share(r, **rule))
         results.append((s["worse"], s["equal_weight"], rule, s))
     results.sort(key=lambda t: (t[0], t[1]))

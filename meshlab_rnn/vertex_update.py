@@ -636,12 +636,12 @@ def _solve_rounds(ctx, Nt, weight, fid, rhs, Y, robust, tol, max_iterations, inf
 DETAIL_FACES = 2500
 #: ... residuals of more than this RMS, in mean edge lengths (at noise 0.1 a result that removed only
 #: noise moves about 0.1);
-DETAIL_RMS = 0.14
+DETAIL_RMS = 0.12
 #: ... and an edge correlation above this: the blend's ``a = max(DETAIL_FLOOR, 1 - DETAIL_SLOPE (rho - DETAIL_RHO))``.
 #: All four chosen on ``synth.splits`` part ``lowpoly2-tune`` (``benchmarks/lowpoly_guard.py choose``), none
 #: on the objects reported (``lowpoly2``, ``users``, validation v4).
 DETAIL_RHO = 0.05
-DETAIL_SLOPE = 4.0
+DETAIL_SLOPE = 5.0
 DETAIL_FLOOR = 0.25
 
 

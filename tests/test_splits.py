@@ -148,11 +148,14 @@ def test_v4_and_the_low_poly_sets_are_disjoint_from_training_by_object(objects):
     assert specialists & gate4 == KNOWN_SPECIALIST_GATE_OVERLAP
     assert _v3(objects, "val4+1") == val4
     tune, report, users = _v3(objects, "lowpoly2-tune"), _v3(objects, "lowpoly2"), _v3(objects, "users")
-    assert tune & report == set() and users & (tune | report) == set()
-    assert users & (specialists | gate4 | val4) == set()
+    # what a threshold is chosen on shares no object with what is reported (v4, users, lowpoly2) ...
+    assert tune & (report | users | val4) == set()
+    assert {("mesh", n) for n in splits.TRAIN_MESHES} <= tune  # ... though it may hold training meshes
+    # and what is reported is trained on nowhere
     assert {("mesh", n) for n in splits.VAL_OBJECTS} <= report
-    for held in (tune, report - {("mesh", n) for n in splits.VAL_OBJECTS}):
+    for held in (users, report - {("mesh", n) for n in splits.VAL_OBJECTS}):
         assert held & (specialists | gate4 | val4) == set()
+    assert report & (specialists | gate4) == set()
 
 
 #: Every part a case can come from (the seed-spread variants included).

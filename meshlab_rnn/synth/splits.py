@@ -489,6 +489,8 @@ def users_cases():
             yield f"{group}:{name}@{lv}", thunk
 
 
+#: The clean training meshes (not :data:`VAL_OBJECTS`), by file stem.
+TRAIN_MESHES = ("alligator", "beast", "beetle-alt", "cow", "iron", "nefertiti", "ogre", "spot", "twelve")
 #: Noise levels of issue 31's low-poly sets (Gaussian along the normals, times the mean edge length).
 LOWPOLY2_LEVELS = (0.1, 0.2, 0.3)
 #: Face budgets of issue 31's decimated models.
@@ -562,6 +564,16 @@ def lowpoly2_cases(part: str):
             return made["occ"][i]
 
         objs += [("cadexport", f"occ{i}", lambda i=i: occ(i)) for i in range(3)]
+
+        def train_mesh(name):  # the specialists' training meshes: not reported, and real shapes decimated
+            if "train" not in made:
+                made["train"] = {n: (V, F) for n, V, F in real_split()[0]}
+            return made["train"][name]
+
+        for name in TRAIN_MESHES:
+            for nf in (1000, 2500):
+                objs.append(("decimatedtrain", f"{name}f{nf}",
+                             lambda name=name, nf=nf: decimated_model(*train_mesh(name), target_faces=nf)))
     else:
         def held(name):
             if "real" not in made:
