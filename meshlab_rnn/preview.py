@@ -105,6 +105,11 @@ def preview_image(meshes, *, reference=None, error: bool = False, zoom: bool = F
             ax = axes[i, j]
             ax.set_xticks([])
             ax.set_yticks([])
+            if row == "error" and reference is not None and j == n - 1:
+                # the reference against itself is zero everywhere: a black panel said nothing
+                ax.text(0.5, 0.5, "reference:\nzero error\nby definition", ha="center", va="center", fontsize=8,
+                        transform=ax.transAxes)
+                continue
             if row == "error" and e is None:
                 ax.text(0.5, 0.5, "other connectivity:\nno error", ha="center", va="center", fontsize=8,
                         transform=ax.transAxes)
