@@ -364,30 +364,39 @@ def _job(task: dict, plugin: str, fresh: bool) -> dict:
 
 
 def _remove_stale_temporaries(outputs) -> None:
-    """Remove the temporary files (``io.atomic_path``) that a killed worker left beside outputs."""
+    """Remove the temporaries (``io.atomic_path``, ``io.save_mesh``) that a killed worker left beside outputs.
+
+    Only names that carry this package's own temporary mark are removed:
+    ``.NAME.mrnn-tmp-PID-RANDOM.EXT`` (a file) or ``.NAME.mrnn-tmp-PID-RANDOM``
+    (a folder), for an output ``NAME`` of this batch. A user's own hidden
+    files beside an output (``.NAME.original.ply``, ``.NAME.20240101.ply``)
+    never match. The caller passes only outputs whose tasks have ended: a
+    temporary of a task that may still be writing is not to be touched.
+
+    Parameters
+    ----------
+    outputs : iterable of str or os.PathLike
+        Output paths of the batch.
+    """
     from .io import TEMP_MARK
 
     by_dir: dict[Path, set[tuple[str, str]]] = {}
     for o in outputs:
         o = Path(o)
         by_dir.setdefault(o.parent, set()).add((o.name, o.suffix))
-    # io.atomic_path's names, ``.NAME.mrnn-tmp-PID-RANDOM.EXT``: the writer ran on some worker, maybe on
-    # another machine, so its PID says nothing here; every task has ended, so none is still writing
+    # io's names: the writer ran on some worker, maybe on another machine, so its PID says nothing here
     ours = re.compile(r"\.(.+)" + re.escape(TEMP_MARK) + r"\d+-[A-Za-z0-9_]+(\.[^.]+|)")
-    old = re.compile(r"\.(.+)\.[A-Za-z0-9_]{8}(\.[^.]+)")  # the names of earlier versions (NAME without EXT)
     for d, names in by_dir.items():
         try:
             entries = list(d.iterdir())
         except OSError:
             continue
+        bare = {n for n, _ in names}
         for p in entries:
-            m, m_old = ours.fullmatch(p.name), old.fullmatch(p.name)
-            stems = {(Path(n).stem, ext) for n, ext in names}
+            m = ours.fullmatch(p.name)
             # a file ends in the output's suffix; a folder (io.save_mesh's for writers with side files, e.g.
             # OBJ with its .mtl) has none
-            ours_left = m and ((m.group(1), m.group(2)) in names
-                               or (m.group(2) == "" and p.is_dir() and m.group(1) in {n for n, _ in names}))
-            if ours_left or (m_old and (m_old.group(1), m_old.group(2)) in stems):
+            if m and ((m.group(1), m.group(2)) in names or (m.group(2) == "" and p.is_dir() and m.group(1) in bare)):
                 log.info("removing %s, left by a worker that died while writing", p)
                 if p.is_dir() and not p.is_symlink():
                     shutil.rmtree(p, ignore_errors=True)

@@ -85,7 +85,8 @@ def _make_folder(root, n=N_FILES, *, subdivisions=2, broken=True):
 
 
 def _digest(folder, pattern="*.ply"):
-    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.glob(pattern))}
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.glob(pattern))
+            if not p.name.startswith(".")}
 
 
 def _hidden(folder):
@@ -127,11 +128,34 @@ def test_rerun_keeps_an_output_an_earlier_attempt_wrote(tmp_path):
 
 
 def test_stale_temporaries_of_our_outputs_are_removed(tmp_path):
+    from meshlab_rnn.io import TEMP_MARK
+
     (tmp_path / "a.ply").write_bytes(b"x")
-    for name in (".a.k2j_8x0q.ply", ".a.other.ply", ".b.k2j_8x0q.ply", ".a.k2j_8x0q.obj"):
+    ours = f".a.ply{TEMP_MARK}4242-k2j_8x0q"
+    for name in (f"{ours}.ply", f"{ours}.obj", f".b.ply{TEMP_MARK}4242-k2j_8x0q.ply"):
         (tmp_path / name).write_bytes(b"partial")
     cluster._remove_stale_temporaries([tmp_path / "a.ply"])
-    assert _hidden(tmp_path) == [".a.k2j_8x0q.obj", ".a.other.ply", ".b.k2j_8x0q.ply"]
+    assert _hidden(tmp_path) == [f"{ours}.obj", f".b.ply{TEMP_MARK}4242-k2j_8x0q.ply"]
+
+
+USER_FILES = (".{stem}.original.ply", ".{stem}.20240101.ply", ".{stem}.notes.ply", ".{stem}.k2j_8x0q.ply",
+              ".{name}.bak", ".{name}.mrnn-tmp-old.ply")
+
+
+def test_a_users_hidden_files_beside_an_output_are_kept(tmp_path):
+    """Issue 31 item 1: the clean-up matched any eight-character word (``.NAME.XXXXXXXX.EXT``, an earlier
+    naming of this package's temporaries), so a user's ``.scan.original.ply`` and ``.scan.20240101.ply``
+    beside an output ``scan.ply`` were deleted. Only names with the package's mark, PID and random part go."""
+    from meshlab_rnn.io import TEMP_MARK
+
+    (tmp_path / "scan.ply").write_bytes(b"x")
+    users = [f.format(stem="scan", name="scan.ply") for f in USER_FILES]
+    for name in users:
+        (tmp_path / name).write_bytes(b"the user's own")
+    (tmp_path / f".scan.ply{TEMP_MARK}77-abc123.ply").write_bytes(b"partial")
+    cluster._remove_stale_temporaries([tmp_path / "scan.ply"])
+    assert _hidden(tmp_path) == sorted(users)
+    assert all((tmp_path / n).read_bytes() == b"the user's own" for n in users)
 
 
 def test_a_killed_workers_temporary_folder_is_removed(tmp_path):
@@ -251,6 +275,11 @@ def test_an_unknown_model_is_refused_before_any_work(client, tmp_path):
 def test_a_killed_worker_costs_no_file(client, tmp_path, tiny_model):
     src, _ = _make_folder(tmp_path, n=8, subdivisions=3, broken=False)
     run_batch(src, tmp_path / "local", model=tiny_model, jobs=1)
+    # issue 31 item 1: a user's own hidden files beside the outputs survive the clean-up
+    (tmp_path / "dask").mkdir()
+    users = sorted(f.format(stem=f"s{i}", name=f"s{i}.ply") for i in range(8) for f in USER_FILES[:2])
+    for name in users:
+        (tmp_path / "dask" / name).write_bytes(name.encode())
     pids = client.run(os.getpid)
     killed = {}
 
@@ -269,8 +298,9 @@ def test_a_killed_worker_costs_no_file(client, tmp_path, tiny_model):
     assert [r.status for r in rep.files] == ["ok"] * 8, [r.error for r in rep.files]
     assert sorted(done) == sorted(set(done)) and len(done) == 8  # every file once
     assert _digest(tmp_path / "dask") == _digest(tmp_path / "local")
-    assert _hidden(tmp_path / "dask") == []
-    for p in (tmp_path / "dask").glob("*.ply"):
+    assert _hidden(tmp_path / "dask") == users
+    assert all((tmp_path / "dask" / n).read_bytes() == n.encode() for n in users)
+    for p in (tmp_path / "dask").glob("s*.ply"):
         V, F = load_mesh(p)
         assert F.shape == (1280, 3)
 
