@@ -229,8 +229,29 @@ def _check_format(fmt: str | None) -> str | None:
     return f
 
 
+def _console_level() -> int:
+    """The level from which this process prints the package's messages (its logger and handlers).
+
+    A worker prints from the same level; its package logger still passes warnings on, so
+    that a file's warnings reach its report row whatever the console shows (``batch -q``).
+    """
+    logger = logging.getLogger("meshlab_rnn")
+    level = logger.getEffectiveLevel()
+    handlers, lg = [], logger
+    while lg is not None:
+        # the handlers that print (a test runner's capturing handlers do not)
+        handlers += [h for h in lg.handlers if getattr(h, "stream", None) in (sys.stderr, sys.stdout)]
+        lg = lg.parent if lg.propagate else None
+    if handlers:
+        level = max(level, min(h.level for h in handlers))
+    return level
+
+
 def _quiet_worker_init(level: int, pin_threads: bool = False) -> None:
     logging.basicConfig(level=level, format="meshlab-rnn[%(process)d]: %(levelname)s: %(message)s", stream=sys.stderr)
+    for h in logging.getLogger().handlers:
+        h.setLevel(level)  # the console shows what the batch's own process shows
+    logging.getLogger("meshlab_rnn").setLevel(min(level, logging.WARNING))  # the report gets every warning
     if pin_threads:
         # Several workers: one BLAS/OpenMP/filter thread each, or they oversubscribe the cores.
         from threadpoolctl import threadpool_limits
@@ -681,7 +702,7 @@ def _largest_first(tasks: list) -> list:
 def _make_pool(jobs: int, tasks_per_worker: int) -> cf.ProcessPoolExecutor:
     ctx = multiprocessing.get_context("spawn")
     kw = {"max_workers": jobs, "mp_context": ctx, "initializer": _quiet_worker_init,
-          "initargs": (logging.getLogger("meshlab_rnn").getEffectiveLevel(), jobs > 1)}
+          "initargs": (_console_level(), jobs > 1)}
     if sys.version_info >= (3, 11):
         kw["max_tasks_per_child"] = tasks_per_worker
     else:  # pragma: no cover - Python 3.10

@@ -779,8 +779,11 @@ def _setup_logging(args) -> None:
     h = logging.StreamHandler(sys.stderr)
     h.setFormatter(logging.Formatter(f"{PROG}: %(levelname)s: %(message)s"))
     h._meshlab_rnn_cli = True
+    # -q quiets the console only: the warnings still reach the library (a batch's per-file
+    # warnings go into its report), only this handler drops them
+    h.setLevel(level)
     logger.addHandler(h)
-    logger.setLevel(level)
+    logger.setLevel(min(level, logging.WARNING))
 
 
 def main(argv: list[str] | None = None) -> int:

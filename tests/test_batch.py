@@ -306,3 +306,26 @@ def test_planning_and_reference_messages_are_in_the_report_rows(tmp_path):
     assert rows["c.ply"].warning == f"reference {ref / 'c.ply'} has another connectivity than {src / 'c.ply'}: no MAE"
     assert rows["c.ply"].mae is None
     assert [r.status for r in rep.files] == ["ok"] * 3
+
+
+@pytest.mark.parametrize("jobs", ["0", "1"])
+def test_quiet_changes_the_console_not_the_report(tmp_path, capfd, jobs):
+    """Issue 31 item 14: with -q a file's warnings (here: an OBJ with vertices in no face) were missing from
+    the JSON report (``warning: None``): -q raised the package logger's level, so the job's collector never
+    saw them, in this process (-j 0) and in the pool's workers alike."""
+    V, F = icosphere(2)
+    src = tmp_path / "in"
+    src.mkdir()
+    loose = "".join(f"v {5 + i} 0 0\n" for i in range(7))
+    (src / "loose.obj").write_text("".join(f"v {x} {y} {z}\n" for x, y, z in V) + loose
+                                   + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in F))
+    rows = {}
+    for quiet in (False, True):
+        out = tmp_path / f"out_{quiet}"
+        rc = main(["batch", str(src), str(out), "--method", "bnf", "-j", jobs, *(["-q"] if quiet else [])])
+        assert rc == 0
+        err = capfd.readouterr().err  # the pool's workers print on the file descriptor
+        assert ("vertices are in no face" in err) is (not quiet), err
+        rows[quiet] = json.loads((out / "meshlab-rnn-report.json").read_text())["files"][0]["warning"]
+    assert rows[False] is not None and "7 of its 169 vertices are in no face" in rows[False]
+    assert rows[True] == rows[False]
