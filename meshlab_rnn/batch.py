@@ -501,7 +501,10 @@ def run_batch(
                   "solve_self_check", "warning"):
             if k in res:
                 setattr(rec, k, res[k])
-        if planned and rec.warning != planned:
+        if rec.status == "failed":
+            # its error is the one reason; "no reference mesh ... no MAE" says nothing of a file that failed
+            rec.warning = res.get("warning")
+        elif planned and rec.warning != planned:
             rec.warning = "; ".join(w for w in (planned, rec.warning) if w)
         if rec.status == "failed":
             log.warning("failed: %s: %s", rec.input, rec.error)

@@ -66,6 +66,22 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
 
 
+def _read_reason(exc: BaseException) -> str:
+    """Why a read failed, once: without the paths an ``OSError`` and PyMeshLab's loader repeat.
+
+    PyMeshLab says ``Unable to open file: PATH / Error encountered while loading file: "NAME" /
+    Error details: REASON``; an ``OSError`` ``[Errno 13] Permission denied: 'PATH'``. The caller
+    names the file once; this gives ``REASON`` / ``Permission denied``.
+    """
+    if isinstance(exc, OSError) and exc.strerror:
+        return exc.strerror
+    text = str(exc)
+    m = re.search(r"Error details:\s*(.*)", text, re.S)
+    reason = m.group(1) if m else re.sub(r'Unable to open file:[^\n]*|Error encountered while loading file:\s*"[^"]*"',
+                                         "", text)
+    return " ".join(reason.split()) or _one_line(exc)
+
+
 def _pymeshlab():
     import pymeshlab
 
@@ -300,7 +316,7 @@ def _check_kind(path: Path) -> None:
         with open(path, "rb") as fh:
             first = fh.readline(16).strip()
     except OSError as exc:
-        raise MeshIOError(f"cannot read mesh {path}: {_one_line(exc)}") from None
+        raise MeshIOError(f"cannot read mesh {path}: {_read_reason(exc)}") from None
     ext = _MAGIC.get(first)
     if ext is not None and path.suffix.lower() != ext:
         raise MeshIOError(f"mesh {path} is a {ext[1:].upper()} file named {path.suffix or 'without an extension'}; "
@@ -368,7 +384,7 @@ def load_meshset(path, *, bytes_per_face: int = LOAD_BYTES_PER_FACE):
         else:
             declared, malformed = declared_counts(path), 0
     except OSError as exc:
-        raise MeshIOError(f"cannot read mesh {path}: {_one_line(exc)}") from None
+        raise MeshIOError(f"cannot read mesh {path}: {_read_reason(exc)}") from None
     if declared[1]:
         check_memory(declared[1], bytes_per_face=bytes_per_face, what=f"mesh {path}")
     ms = _pymeshlab().MeshSet()
@@ -376,7 +392,7 @@ def load_meshset(path, *, bytes_per_face: int = LOAD_BYTES_PER_FACE):
         try:
             ms.load_new_mesh(str(path.resolve()))
         except Exception as exc:  # PyMeshLab raises its own PyMeshLabException
-            raise MeshIOError(f"cannot read mesh {path}: {_one_line(exc)}") from None
+            raise MeshIOError(f"cannot read mesh {path}: {_read_reason(exc)}") from None
     m = ms.current_mesh()
     if m.face_number() == 0:
         if m.vertex_number() == 0 and not declared[0]:

@@ -329,3 +329,21 @@ def test_quiet_changes_the_console_not_the_report(tmp_path, capfd, jobs):
         rows[quiet] = json.loads((out / "meshlab-rnn-report.json").read_text())["files"][0]["warning"]
     assert rows[False] is not None and "7 of its 169 vertices are in no face" in rows[False]
     assert rows[True] == rows[False]
+
+
+def test_a_read_error_states_one_reason_once(tmp_path):
+    """Issue 31 item 14: a read error named the path three times ("cannot read mesh P: Unable to open file: P
+    Error encountered while loading file: "t.ply" Error details: ...") and a failed file also carried the
+    planning's "no reference mesh ... no MAE"."""
+    src, ref = tmp_path / "in", tmp_path / "ref"
+    src.mkdir()
+    ref.mkdir()
+    bad = src / "t.ply"
+    bad.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 3\nend_header\n1 2\n")
+    (src / "e.ply").write_bytes(b"")
+    rep = run_batch(src, tmp_path / "out", method="bnf", jobs=0, reference_dir=ref)
+    rows = {r.input.rsplit("/", 1)[1]: r for r in rep.files}
+    assert rows["t.ply"].error == f"MeshIOError: cannot read mesh {bad}: No vertex field found"
+    assert rows["e.ply"].error == f"MeshIOError: cannot read mesh {src / 'e.ply'}: Eof in header"
+    assert [r.warning for r in rep.files] == [None, None]
+    assert [r.status for r in rep.files] == ["failed", "failed"]
