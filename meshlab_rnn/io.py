@@ -183,9 +183,21 @@ def _count_lines(path: Path, prefixes: tuple[bytes, ...]) -> int:
     return n
 
 
-def _scan_obj(path: Path) -> tuple[int, int, int]:
-    """OBJ vertex count, triangle count (a k-gon makes k - 2) and malformed v/f lines."""
+#: An OBJ face corner: ``v``, ``v/vt``, ``v//vn`` or ``v/vt/vn``.
+_OBJ_CORNER = re.compile(rb"-?\d+(?:/(?:-?\d+)?/-?\d+|/-?\d+)?")
+
+
+def _scan_obj(path: Path) -> tuple[int, int, int, bool]:
+    """OBJ vertex count, triangle count (a k-gon makes k - 2), malformed v/f lines, and whether it is cut.
+
+    A file cut off inside a line leaves that line unfinished: a face of fewer than three
+    corners, a corner such as ``5800//``, or a last corner of another form than the
+    others of its face (``17//17 1``) counts as malformed; the last value says the
+    file ends inside a ``v`` or ``f`` line (no newline after it), which
+    :func:`_check_unused_vertices` refuses where vertices are then left in no face.
+    """
     nv = nf = bad = 0
+    last = b""
     with open(path, "rb") as fh:
         for line in fh:
             t = line.lstrip()[:2]
@@ -196,7 +208,17 @@ def _scan_obj(path: Path) -> tuple[int, int, int]:
                 k = len(line.split()) - 1
                 nf += max(k - 2, 1)  # a face of fewer than 3 corners counts, to be seen missing
                 bad += k < 3
-    return nv, nf, bad
+            if line.strip():
+                last = line
+    t = last.lstrip()[:2]
+    if t in (b"f ", b"f\t") and len(last.split()) >= 4:
+        # where a file is cut, its last line is: the only corner that can be unfinished is there, and
+        # all corners of a face have one form (v, v/vt, v//vn, v/vt/vn)
+        corners = last.split()[1:]
+        forms = {(c.count(b"/"), b"//" in c) for c in corners}
+        bad += len(forms) > 1 or not all(_OBJ_CORNER.fullmatch(c) for c in corners)
+    cut = t in (b"v ", b"v\t", b"f ", b"f\t") and not last.endswith(b"\n")
+    return nv, nf, bad, cut
 
 
 def _stl_nonfinite(path: Path) -> int:
@@ -255,7 +277,7 @@ def declared_counts(path) -> tuple[int | None, int | None]:
         counts = head[0]
         return counts.get("vertex"), counts.get("face")
     if ext == ".obj":
-        return _scan_obj(path)[:2]
+        return tuple(_scan_obj(path)[:2])
     if ext == ".off":
         words: list[str] = []
         with open(path, "rb") as fh:
@@ -323,14 +345,24 @@ def _check_kind(path: Path) -> None:
                           f"rename it to {path.with_suffix(ext).name}")
 
 
-def _warn_unused_vertices(path: Path, mesh) -> None:
-    """Warn about OBJ vertices that no face uses: the sign of a file cut short at a line boundary.
+def _check_unused_vertices(path: Path, mesh, cut: bool = False) -> None:
+    """Warn about OBJ vertices that no face uses; refuse them in a file that ends inside a line.
 
     An OBJ file declares no counts, so a copy truncated between two lines loads
     as a valid mesh with fewer faces; its vertices, written first, are all there.
+    A file that also ends without a newline, inside a ``v`` or ``f`` line, was
+    cut off there: it is refused rather than denoised without its last faces.
+
+    Raises
+    ------
+    MeshIOError
+        If ``cut`` and some vertices are in no face.
     """
     n = mesh.vertex_number()
     used = np.unique(np.asarray(mesh.face_matrix()).ravel()).size
+    if used < n and cut:
+        raise MeshIOError(f"mesh {path} is cut off (a truncated file?): it ends inside a line, without a newline, "
+                          f"and {n - used} of its {n} vertices are in no face")
     if used < n:
         log.warning("%s: %d of its %d vertices are in no face; the file may be truncated (an OBJ file declares "
                     "no counts to check), or it holds loose points", path, n - used, n)
@@ -368,8 +400,10 @@ def load_meshset(path, *, bytes_per_face: int = LOAD_BYTES_PER_FACE):
     Raises
     ------
     MeshIOError
-        If the file is missing, unreadable, holds no triangles, or has vertices
-        with NaN or Inf coordinates (which PyMeshLab would drop).
+        If the file is missing, unreadable, holds no triangles, has vertices
+        with NaN or Inf coordinates (which PyMeshLab would drop), or is an OBJ
+        file cut off inside its face list (a malformed last face, or no newline
+        at its end and vertices left in no face).
     meshlab_rnn.validation.MeshTooLargeError
         If the mesh would need more memory than is available.
     """
@@ -379,10 +413,10 @@ def load_meshset(path, *, bytes_per_face: int = LOAD_BYTES_PER_FACE):
     _check_kind(path)
     try:
         if path.suffix.lower() == ".obj":  # one pass over the file for counts and malformed lines
-            nv, nf, malformed = _scan_obj(path)
+            nv, nf, malformed, cut = _scan_obj(path)
             declared = (nv, nf)
         else:
-            declared, malformed = declared_counts(path), 0
+            declared, malformed, cut = declared_counts(path), 0, False
     except OSError as exc:
         raise MeshIOError(f"cannot read mesh {path}: {_read_reason(exc)}") from None
     if declared[1]:
@@ -400,7 +434,7 @@ def load_meshset(path, *, bytes_per_face: int = LOAD_BYTES_PER_FACE):
         raise MeshIOError(f"mesh {path} has no triangles: a point cloud of {m.vertex_number()} vertices")
     _check_counts(path, m, declared, malformed)
     if path.suffix.lower() == ".obj":
-        _warn_unused_vertices(path, m)
+        _check_unused_vertices(path, m, cut)
     if not np.isfinite(m.vertex_matrix()).all():
         bad = int((~np.isfinite(m.vertex_matrix())).any(axis=1).sum())
         raise MeshIOError(f"mesh {path}: {bad} of its {m.vertex_number()} vertices have NaN or Inf coordinates")

@@ -118,6 +118,42 @@ def _truncated_obj_faces(d):
     return p
 
 
+def _obj_with_normals(V, F) -> str:
+    """An OBJ as exporters write it with normals: ``f a//a b//b c//c`` lines."""
+    from meshlab_rnn.geometry import vertex_normals
+
+    N = vertex_normals(V, F)
+    return ("".join(f"v {x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in V)
+            + "".join(f"vn {x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in N)
+            + "".join(f"f {a + 1}//{a + 1} {b + 1}//{b + 1} {c + 1}//{c + 1}\n" for a, b, c in F))
+
+
+def _cut_obj(name: str, end, at: float = 0.9):
+    """Issue 31 item 14: an OBJ cut off inside its face list (``head -c``), its last line ``f ... 5800//`` or
+    ``f ... 17//17 1``, was denoised without its last faces and reported ok. ``at``: where in the face list."""
+
+    def write(d):
+        V, F = _noisy_sphere()
+        text = _obj_with_normals(V, F)
+        start = text.index("f ")
+        lines = text[start:].splitlines(keepends=True)
+        k = int(at * len(lines))
+        line = lines[k].rstrip("\n")
+        cut = line[: line.rindex(" ") + 1] + end(line.rsplit(" ", 1)[1])
+        p = d / name
+        p.write_text(text[:start] + "".join(lines[:k]) + cut)
+        return p
+
+    return write
+
+
+def _no_final_newline_obj(d):
+    V, F = _noisy_sphere()
+    p = d / "no_final_newline.obj"
+    p.write_text(_obj_with_normals(V, F).rstrip("\n"))  # complete, as some scripts write it
+    return p
+
+
 def _degenerate():
     V, F = _noisy_sphere()
     mid = (V[F[0, 0]] + V[F[0, 1]]) / 2
@@ -230,12 +266,19 @@ PROCESSED = {
     "colours.ply": _colours,
     "custom.ply": _custom_attribute,
     "bad_index.obj": _bad_index_obj,
+    "no_final_newline.obj": _no_final_newline_obj,
 }
 
 # name -> (writer, words the one-line error must contain)
 REFUSED = {
     "truncated.ply": (lambda d: _w("truncated.ply", _truncated())(d), ["truncated.ply"]),
     "trunc_faces.obj": (_truncated_obj_faces, ["trunc_faces.obj", "truncated"]),
+    # every vertex is still in a face at 90% of the faces: the unfinished last line tells
+    "cut_corner.obj": (_cut_obj("cut_corner.obj", lambda c: c.split("/")[0] + "//"), ["cut_corner.obj", "truncated"]),
+    "cut_digits.obj": (_cut_obj("cut_digits.obj", lambda c: c[0]), ["cut_digits.obj", "truncated"]),
+    # a cut inside the normal's digits (17//1) reads as a finished face: no newline and 30 vertices in no face tell
+    "cut_normal.obj": (_cut_obj("cut_normal.obj", lambda c: c[:-1], at=0.3),
+                       ["cut_normal.obj", "truncated", "30 of its 162 vertices are in no face"]),
     "mislabelled.obj": (lambda d: _w("mislabelled.obj", _ply_binary(*_noisy_sphere()))(d), ["mislabelled.obj"]),
     "garbage.ply": (_w("garbage.ply", b"\x00\x01binary junk\xff" * 20), ["garbage.ply"]),
     "unsupported.xyzw": (_w("unsupported.xyzw", "0 0 0\n1 0 0\n0 1 0\n"), ["unsupported.xyzw"]),
