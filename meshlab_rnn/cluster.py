@@ -21,7 +21,7 @@ This module does not import :mod:`meshlab_rnn.batch`.
   scheduler setting) ends in ``KilledWorker`` and is reported as failed. Outputs
   are atomic, so an attempt that died left no output, and a rerun that finds
   the output written by an earlier attempt of the same task keeps it rather
-  than writing it again.
+  than writing it again (it runs the job again beside it, for the file's metrics).
 
 ``distributed`` is imported lazily; without it :func:`connect` raises
 :class:`ClusterUnavailableError` with the install command.
@@ -335,32 +335,70 @@ def prepare(client, in_dir, out_dir, *, model=None, reference_dir=None, timeout:
 # --------------------------------------------------------------------------------------
 
 
-def _job(task: dict, plugin: str, fresh: bool) -> dict:
-    """One file on a worker: the job of :mod:`meshlab_rnn.jobs`, with the worker's loaded model."""
+def _worker_model(plugin: str):
+    """The batch's model, loaded once in this worker process by its :class:`ModelPlugin`."""
     from distributed import get_worker
 
-    out = Path(task["output"])
-    if fresh and out.exists():
-        # The output did not exist when the batch was planned: an earlier attempt of this
-        # task wrote it (atomically, so it is complete) and its worker died before reporting.
-        from .io import load_mesh
+    return get_worker().plugins[plugin].model()
 
-        log.info("%s was written by an earlier attempt; not writing it again", out)
-        rec = {"input": task["input"], "output": task["output"], "status": "ok"}
-        try:
-            V, F = load_mesh(out)
-            rec.update(vertices=int(V.shape[0]), faces=int(F.shape[0]))
-        except (OSError, ValueError):  # a write-only format (u3d, json): no counts then
-            log.debug("cannot read back %s for its counts", out, exc_info=True)
-        return rec
+
+def _run_job(task: dict, plugin: str) -> dict:
+    """The job of :mod:`meshlab_rnn.jobs` on ``task``, with this worker's model for ``rnn``."""
     if task.get("method", "rnn") != "rnn":  # a classical method takes no model
         return _worker(task)
     try:
-        model = get_worker().plugins[plugin].model()
+        model = _worker_model(plugin)
     except Exception as exc:  # noqa: BLE001 - the file fails, the batch goes on
         return {"input": task["input"], "output": task["output"], "status": "failed",
                 "error": f"cannot load the model on this worker: {type(exc).__name__}: {exc}"}
     return _worker(dict(task, model=model))
+
+
+def _recollect(task: dict, plugin: str) -> dict:
+    """The record of a task whose output an earlier attempt wrote: the job run again, beside, for its metrics.
+
+    The earlier attempt's worker died after the atomic rename and before its result
+    (MAE, the vertex solve's convergence and fallback, warnings) reached the client.
+    The job is run again into a temporary folder of this worker; the output in place
+    is kept as it is, never written again. The record says when the new run's bytes
+    differ from it, or, where the new run fails, that the metrics were not collected.
+    """
+    import tempfile
+
+    from .io import load_mesh
+
+    out = Path(task["output"])
+    log.info("%s was written by an earlier attempt; running the job again beside it for its metrics, "
+             "not writing it again", out)
+    with tempfile.TemporaryDirectory(prefix="meshlab-rnn-recollect-") as tmp:
+        again = Path(tmp) / out.name
+        res = _run_job(dict(task, output=str(again), overwrite=False), plugin)
+        same = res.get("status") == "ok" and again.is_file() and again.read_bytes() == out.read_bytes()
+    if res.get("status") == "ok":
+        res = dict(res, output=task["output"])
+        if not same:
+            note = ("its output was written by an earlier attempt (kept); the metrics are from a run again, "
+                    "whose output differs from it")
+            res["warning"] = "; ".join(w for w in (res.get("warning"), note) if w)
+        return res
+    rec = {"input": task["input"], "output": task["output"], "status": "ok",
+           "warning": ("written by an earlier attempt whose worker died before reporting; its metrics were not "
+                       f"collected (running it again failed: {res.get('error')}); rerun it with --overwrite for them")}
+    try:
+        V, F = load_mesh(out)
+        rec.update(vertices=int(V.shape[0]), faces=int(F.shape[0]))
+    except (OSError, ValueError):  # a write-only format (u3d, json): no counts then
+        log.debug("cannot read back %s for its counts", out, exc_info=True)
+    return rec
+
+
+def _job(task: dict, plugin: str, fresh: bool) -> dict:
+    """One file on a worker: the job of :mod:`meshlab_rnn.jobs`, with the worker's loaded model."""
+    if fresh and Path(task["output"]).exists():
+        # The output did not exist when the batch was planned: an earlier attempt of this
+        # task wrote it (atomically, so it is complete) and its worker died before reporting.
+        return _recollect(task, plugin)
+    return _run_job(task, plugin)
 
 
 def _remove_stale_temporaries(outputs) -> None:

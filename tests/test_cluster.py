@@ -124,7 +124,35 @@ def test_rerun_keeps_an_output_an_earlier_attempt_wrote(tmp_path):
     task = {"input": str(tmp_path / "in.ply"), "output": str(out), "overwrite": False}
     res = cluster._job(task, "no-plugin-needed", True)
     assert res["status"] == "ok" and res["vertices"] == 42 and res["faces"] == 80
+    assert "its metrics were not collected" in res["warning"]  # the input is gone: it cannot be run again
     assert (out.stat().st_mtime_ns, out.read_bytes()) == before
+
+
+_RESULT_KEYS = ("status", "vertices", "faces", "mae", "mae_input", "solve_converged", "solve_fallback",
+                "solve_self_check", "warning", "route")
+
+
+@pytest.mark.parametrize("method", ["bnf", "rnn"])
+def test_a_recomputed_task_collects_its_metrics(tmp_path, monkeypatch, tiny_cascade, method):  # noqa: F811
+    """Issue 31 item 7: a task run again after its worker died between the atomic rename and its report
+    found the output written and returned only the counts: no MAE, no solve_converged / solve_fallback,
+    so the summary's mean MAE and fallbacks undercounted, silently. Now the job runs again beside the
+    output (kept, not written again) and the record is the first attempt's."""
+    src, ref = _make_folder(tmp_path, n=1, broken=False)
+    monkeypatch.setattr(cluster, "_worker_model", lambda plugin: tiny_cascade, raising=False)
+    task = {"input": str(src / "s0.ply"), "output": str(tmp_path / "s0.ply"), "reference": str(ref / "s0.ply"),
+            "method": method, "model": None, "vertex_iterations": None, "overwrite": False,
+            "vertex_update": "solve" if method == "rnn" else None}
+    first = cluster._job(task, "plugin", True)  # the attempt whose worker then died before reporting
+    out = tmp_path / "s0.ply"
+    before = (out.stat().st_mtime_ns, out.read_bytes())
+    again = cluster._job(task, "plugin", True)
+    assert (out.stat().st_mtime_ns, out.read_bytes()) == before
+    assert first["mae"] is not None and first["mae"] < first["mae_input"]
+    if method == "rnn":
+        assert first["solve_converged"] is not None and "solve_fallback" in first
+    assert {k: again.get(k) for k in _RESULT_KEYS} == {k: first.get(k) for k in _RESULT_KEYS}
+    assert again["output"] == str(out) and sorted(p.name for p in tmp_path.iterdir()) == ["in", "ref", "s0.ply"]
 
 
 def test_stale_temporaries_of_our_outputs_are_removed(tmp_path):
