@@ -443,35 +443,147 @@ def _remove_stale_temporaries(outputs) -> None:
 
 
 INTERRUPT_GRACE = 30.0
-"""Seconds an interrupted batch waits for the cancelled tasks still running on the workers."""
+"""Seconds an interrupted batch waits for the files in progress on the workers."""
+
+STILL_RUNNING = ("still running on the Dask cluster when the batch stopped waiting for it: its output may appear "
+                 "after this report, and its temporary files were left in place")
+"""The report's warning for a file whose task may still write after the batch ends (its temporaries are kept)."""
 
 
-def _running_keys(prefix: str, dask_worker=None) -> int:
-    """On a worker: how many of this run's tasks are executing."""
-    return sum(1 for ts in dask_worker.state.executing if str(ts.key).startswith(prefix))
+def _running_keys(prefix: str, dask_worker=None) -> list:
+    """On a worker: the keys of this run's tasks that are executing."""
+    return [str(ts.key) for ts in dask_worker.state.executing if str(ts.key).startswith(prefix)]
 
 
-def _wait_for_running(client, prefix: str) -> None:
-    """After Ctrl-C: wait (at most :data:`INTERRUPT_GRACE` s) until no task of this run runs on a worker.
+def _executing(client, prefix: str) -> set:
+    """The keys of this run's tasks executing on the workers now.
 
-    A cancelled task that is running finishes on its worker and writes its output;
-    the batch settles those files from the folder afterwards, so its report must
-    not be written before they are done.
+    Raises
+    ------
+    OSError, TimeoutError
+        If the cluster cannot be asked.
+    """
+    return {k for keys in client.run(_running_keys, prefix).values() for k in keys}
+
+
+def _wait_for_running(client, prefix: str, deadline: float) -> set | None:
+    """Wait until no task of this run runs on a worker, or until ``deadline`` (``time.monotonic``).
+
+    A cancelled task that is running finishes on its worker (a Python thread
+    cannot be stopped) and writes its output; the batch settles those files
+    from the folder afterwards, so its report must not be written before they
+    are done.
+
+    Returns
+    -------
+    set of str or None
+        The keys still running at the deadline (empty: none is), or None when
+        that is not known (the cluster cannot be asked, or a second Ctrl-C).
+    """
+    import time
+
+    try:
+        while True:
+            running = _executing(client, prefix)
+            if not running or time.monotonic() >= deadline:
+                return running
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        log.warning("not waiting for the tasks still running on the cluster")
+    except (OSError, TimeoutError) as exc:  # the scheduler went away: nothing known
+        log.warning("cannot ask the cluster for its running tasks: %s", exc)
+    return None
+
+
+def _result(fut, distributed, allowed) -> dict:
+    """A finished future's record; a task error, a dead worker or a cancel as a failed file."""
+    import asyncio
+    import concurrent.futures
+
+    # result(), not the status: a finished task whose worker died before its result was
+    # read is "lost" and computed again (its job then finds the output written), and
+    # result() waits for that; reading the status reported it failed with "NoneType: None"
+    try:
+        return fut.result()
+    except distributed.KilledWorker:
+        tries = "" if allowed is None else f" {allowed + 1} times"
+        return {"status": "failed", "error": f"the worker process died{tries} on this file "
+                "(crash or out of memory); given up (distributed.scheduler.allowed-failures)"}
+    except (concurrent.futures.CancelledError, asyncio.CancelledError):
+        return {"status": "failed", "error": "the task was cancelled on the cluster"}
+    except Exception as exc:  # noqa: BLE001 - a task error: the file fails, the batch goes on
+        return {"status": "failed", "error": f"{type(exc).__name__}: {' '.join(str(exc).split())}"}
+
+
+def _record(finish: Callable, rec, task: dict, res: dict) -> None:
+    """Hand a task's record to the batch; its warnings on this process's log, as the local pool's workers print them."""
+    w = res.get("warning")
+    if w:
+        log.warning("%s", w if w.startswith(task["input"]) else f"{task['input']}: {w}")
+    finish(rec, res)
+
+
+def _drain_after_interrupt(client, pending: dict, finish: Callable, prefix: str, distributed, allowed) -> set:
+    """After Ctrl-C: cancel the files not started, wait for those in progress, and record them.
+
+    The tasks executing on the workers are waited for (at most
+    :data:`INTERRUPT_GRACE` s; a second Ctrl-C stops the wait) and recorded as
+    they finish, with their metrics, as the local batch does; the others are
+    cancelled. What still runs after that is cancelled too and named.
+
+    Parameters
+    ----------
+    pending : dict
+        ``{future: (FileResult, task)}`` of the tasks not recorded yet.
+
+    Returns
+    -------
+    set of str
+        The outputs whose tasks may still be writing: their temporaries must be
+        left alone, and their rows say so (:data:`STILL_RUNNING`).
     """
     import time
 
     deadline = time.monotonic() + INTERRUPT_GRACE
     try:
-        while time.monotonic() < deadline:
-            if not any(client.run(_running_keys, prefix).values()):
-                return
-            time.sleep(0.2)
-        log.warning("tasks still running on the cluster after %.0f s; their files are reported as cancelled",
-                    INTERRUPT_GRACE)
+        running = _executing(client, prefix)
+    except (OSError, TimeoutError) as exc:
+        log.warning("interrupted: cannot ask the cluster which files are in progress (%s); cancelling all", exc)
+        running = None
+    busy = {f: v for f, v in pending.items() if running is not None and str(f.key) in running}
+    client.cancel([f for f in pending if f not in busy])
+    if busy:
+        log.warning("interrupted: waiting up to %.0f s for the %d file(s) in progress on the Dask cluster "
+                    "(Ctrl-C again to stop now); %d file(s) not started are cancelled",
+                    INTERRUPT_GRACE, len(busy), len(pending) - len(busy))
+    left = dict(busy)
+    stopped = running is None
+    try:
+        if busy:
+            for fut in distributed.as_completed(list(busy), loop=client.loop, timeout=INTERRUPT_GRACE):
+                rec, task = left.pop(fut)
+                _record(finish, rec, task, _result(fut, distributed, allowed))
+                fut.release()
     except KeyboardInterrupt:
-        log.warning("not waiting for the tasks still running on the cluster")
-    except (OSError, TimeoutError) as exc:  # the scheduler went away: nothing to wait for
-        log.warning("cannot ask the cluster for its running tasks: %s", exc)
+        log.warning("not waiting for the %d file(s) still in progress on the cluster", len(left))
+        stopped = True
+    except TimeoutError:
+        pass
+    client.cancel(list(left))
+    # also the tasks that started between the question and the cancel
+    still = None if stopped else _wait_for_running(client, prefix, deadline)
+    if still is None:  # not known: nothing not recorded may be cleaned up
+        maybe = {t["output"] for f, (rec, t) in pending.items() if f not in busy or f in left}
+        named = [rec for f, (rec, _) in left.items()]
+    else:
+        maybe = {t["output"] for f, (rec, t) in pending.items() if str(f.key) in still}
+        named = [rec for f, (rec, _) in pending.items() if str(f.key) in still]
+    for rec in named:
+        rec.warning = "; ".join(w for w in (rec.warning, STILL_RUNNING) if w)
+    if named:
+        log.warning("%d file(s) still running on the Dask cluster after the wait: reported as they stand, "
+                    "their temporary files left in place", len(named))
+    return maybe
 
 
 def run_tasks(client, tasks, finish: Callable, *, plugin: str) -> None:
@@ -490,48 +602,42 @@ def run_tasks(client, tasks, finish: Callable, *, plugin: str) -> None:
     Raises
     ------
     KeyboardInterrupt
-        After cancelling the tasks still on the cluster.
+        After cancelling the tasks not started and waiting for those in progress
+        (:func:`_drain_after_interrupt`).
     """
-    import asyncio
-    import concurrent.futures
-
     distributed = _distributed()
     try:
         allowed = client.run_on_scheduler(lambda dask_scheduler: dask_scheduler.allowed_failures)
     except Exception:  # noqa: BLE001 - only for the message
         allowed = None
     run = uuid.uuid4().hex[:12]
-    futures = {}
+    prefix = f"meshlab-rnn-denoise-{run}-"
+    futures: dict = {}
+    recorded: set = set()
+    unsettled: set | None = set()  # outputs whose tasks may still write (None: any not recorded)
     try:
         for i, (rec, task) in enumerate(tasks):
             fresh = not task.get("overwrite") and not os.path.exists(task["output"])
-            fut = client.submit(_job, task, plugin, fresh, key=f"meshlab-rnn-denoise-{run}-{i}", pure=False)
-            futures[fut] = rec
+            fut = client.submit(_job, task, plugin, fresh, key=f"{prefix}{i}", pure=False)
+            futures[fut] = (rec, task)
         for fut in distributed.as_completed(futures, loop=client.loop):
-            rec = futures[fut]
-            # result(), not the status: a finished task whose worker died before its result was
-            # read is "lost" and computed again (its job then finds the output written), and
-            # result() waits for that; reading the status reported it failed with "NoneType: None"
-            try:
-                res = fut.result()
-            except distributed.KilledWorker:
-                tries = "" if allowed is None else f" {allowed + 1} times"
-                res = {"status": "failed", "error": f"the worker process died{tries} on this file "
-                       "(crash or out of memory); given up (distributed.scheduler.allowed-failures)"}
-            except (concurrent.futures.CancelledError, asyncio.CancelledError):
-                res = {"status": "failed", "error": "the task was cancelled on the cluster"}
-            except Exception as exc:  # noqa: BLE001 - a task error: the file fails, the batch goes on
-                res = {"status": "failed", "error": f"{type(exc).__name__}: {' '.join(str(exc).split())}"}
+            rec, task = futures[fut]
+            res = _result(fut, distributed, allowed)
             fut.release()
-            finish(rec, res)
-    except BaseException as exc:
+            recorded.add(fut)
+            _record(finish, rec, task, res)
+    except KeyboardInterrupt:
+        pending = {f: v for f, v in futures.items() if f not in recorded}
+        unsettled = _drain_after_interrupt(client, pending, finish, prefix, distributed, allowed)
+        raise
+    except BaseException:
         client.cancel(list(futures))
-        if isinstance(exc, KeyboardInterrupt):
-            _wait_for_running(client, f"meshlab-rnn-denoise-{run}-")
+        unsettled = None  # not waited for: a task not recorded may still be writing
         raise
     finally:
         try:
             client.unregister_worker_plugin(plugin)
         except Exception:  # noqa: BLE001 - workers gone or scheduler down: nothing to tidy
             log.debug("could not unregister %s", plugin, exc_info=True)
-        _remove_stale_temporaries(t["output"] for _, t in tasks)
+        done = [t["output"] for f, (_, t) in futures.items() if unsettled is not None or f in recorded]
+        _remove_stale_temporaries(o for o in done if not unsettled or o not in unsettled)

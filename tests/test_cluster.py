@@ -465,11 +465,8 @@ def _executing(dask_worker):
 
 def test_interrupt_cancels_the_cluster_tasks_and_resume_finishes(client, tmp_path, tiny_model):
     src, _ = _make_folder(tmp_path, n=8, broken=False)
-
-    def stop(rec):
-        raise KeyboardInterrupt
-
-    rep = run_batch(src, tmp_path / "out", model=tiny_model, client=client, callback=stop)
+    # one Ctrl-C (a callback that raised again on the files recorded while the batch waits would be a second)
+    rep = run_batch(src, tmp_path / "out", model=tiny_model, client=client, callback=_interrupt_once())
     assert rep.interrupted and not rep.ok
     counts = rep.counts()
     # a task cancelled while it runs finishes on its worker (Python threads cannot be stopped):
@@ -630,3 +627,196 @@ def test_a_result_lost_with_its_worker_before_it_is_read_is_not_a_failure(tmp_pa
     cluster.run_tasks(Client(), tasks, lambda rec, res: done.append((rec.input, res["status"], res.get("error"))),
                       plugin="p")
     assert done == [(f"s{i}.ply", "ok", None) for i in range(3)]
+
+
+# --------------------------------------------------------------------------------------
+# Issue 31: Ctrl-C on Dask says what it does and does it; per-file warnings on the client
+# --------------------------------------------------------------------------------------
+
+
+def _gate_plugin(started, release, *, temp_for=()):
+    """A worker plugin: every file marks ``started/NAME`` and waits for ``release/NAME`` (events, not the clock).
+
+    For the names in ``temp_for`` it first leaves a temporary file as io's atomic write names it, beside the
+    output, as a write in progress does."""
+    from distributed.diagnostics.plugin import WorkerPlugin
+
+    class Gate(WorkerPlugin):
+        def setup(self, worker):
+            import meshlab_rnn.jobs as b
+
+            self.orig = orig = b.process_file
+
+            def process_file(input_path, output_path, *args, **kwargs):
+                from meshlab_rnn.io import TEMP_MARK
+
+                name = os.path.basename(str(input_path))
+                if name in temp_for:
+                    out = os.path.join(os.path.dirname(str(output_path)), f".{name}{TEMP_MARK}{os.getpid()}-w1ting.ply")
+                    open(out, "w").close()
+                open(os.path.join(started, name), "w").close()
+                deadline = time.monotonic() + 120
+                while not os.path.exists(os.path.join(release, name)) and time.monotonic() < deadline:
+                    time.sleep(0.02)
+                return orig(input_path, output_path, *args, **kwargs)
+
+            b.process_file = process_file
+
+        def teardown(self, worker):
+            import meshlab_rnn.jobs as b
+
+            b.process_file = self.orig
+
+    return Gate()
+
+
+class _OnMessage(__import__("logging").Handler):
+    """Runs ``action`` when the package logs a message containing ``text`` (an event to wait on)."""
+
+    def __init__(self, text, action):
+        super().__init__()
+        self.text, self.action, self.seen = text, action, []
+
+    def emit(self, record):
+        msg = record.getMessage()
+        if self.text in msg:
+            self.seen.append(msg)
+            self.action()
+
+
+def _wait_for_files(folder, n, timeout=120):
+    deadline = time.monotonic() + timeout
+    while len(list(folder.iterdir())) < n:
+        assert time.monotonic() < deadline, f"fewer than {n} files in {folder}"
+        time.sleep(0.02)
+    return sorted(p.name for p in folder.iterdir())
+
+
+def _release_all(started, release):
+    for p in started.iterdir():
+        (release / p.name).touch()
+
+
+@pytest.fixture
+def gate(client, tmp_path):
+    import logging
+
+    started, release = tmp_path / "started", tmp_path / "release"
+    started.mkdir()
+    release.mkdir()
+    handlers = []
+
+    def install(*, temp_for=(), on_message=None):
+        client.register_plugin(_gate_plugin(str(started), str(release), temp_for=temp_for), name="test-gate")
+        if on_message is not None:
+            handlers.append(_OnMessage(*on_message))
+            logging.getLogger("meshlab_rnn").addHandler(handlers[-1])
+        return handlers[-1] if handlers else None
+
+    yield started, release, install
+    for h in handlers:
+        logging.getLogger("meshlab_rnn").removeHandler(h)
+    for name in [f"s{i}.ply" for i in range(20)]:
+        (release / name).touch()
+    deadline = time.monotonic() + 60  # no task of the test may still run when the next test starts
+    while any(client.run(_executing).values()) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    client.unregister_worker_plugin("test-gate")
+
+
+def test_ctrl_c_on_dask_waits_for_the_files_in_progress_and_says_so(client, tmp_path, gate, monkeypatch):
+    """Issue 31 item 14: Ctrl-C on a Dask batch ended (exit 130) with no message while the files in progress
+    finished on the workers, their results thrown away (the folder settled them, metrics not collected). Now
+    it says it waits for them, and records them with their metrics, as the local batch does."""
+    started, release, install = gate
+    src, _ = _make_folder(tmp_path, n=8, broken=False)
+    said = install(on_message=("waiting up to", lambda: _release_all(started, release)))
+    monkeypatch.setattr(cluster, "INTERRUPT_GRACE", 20.0)  # before the fix the wait timed out
+    first = _wait_in_thread(started, release, 2)  # both workers inside a file: let one finish
+    rep = run_batch(src, tmp_path / "out", method="bnf", client=client, callback=_interrupt_once())
+    first.join()
+    assert rep.interrupted
+    import re
+
+    # the worker that finished the first file may have started another before the interrupt: 1 or 2 in progress
+    m = [re.search(r"waiting up to 20 s for the (\d) file\(s\) in progress on the Dask cluster", t) for t in said.seen]
+    assert len(m) == 1 and m[0], said.seen
+    busy = int(m[0].group(1))
+    assert sorted(p.name for p in started.iterdir()) == sorted(os.path.basename(r.input) for r in rep.files
+                                                                 if r.status == "ok")
+    ok = [r for r in rep.files if r.status == "ok"]
+    assert busy in (1, 2) and len(ok) == 1 + busy and {r.status for r in rep.files} == {"ok", "cancelled"}
+    for r in ok:  # recorded from their results, not settled from the folder
+        assert r.faces == 320 and r.seconds is not None and r.warning is None, r
+    assert {os.path.basename(r.output) for r in ok} == {p.name for p in (tmp_path / "out").glob("*.ply")}
+
+
+def _interrupt_once():
+    calls = []
+
+    def callback(rec):
+        calls.append(rec)
+        if len(calls) == 1:
+            raise KeyboardInterrupt
+
+    return callback
+
+
+def _wait_in_thread(started, release, n):
+    """In a thread: once ``n`` files are started (every worker busy), release the first of them."""
+    import threading
+
+    def go():
+        names = _wait_for_files(started, n)
+        (release / names[0]).touch()
+
+    t = threading.Thread(target=go, daemon=True)
+    t.start()
+    return t
+
+
+def test_ctrl_c_on_dask_leaves_what_may_still_be_written(client, tmp_path, gate, monkeypatch):
+    """Issue 31 item 1: after Ctrl-C, a wait for the running tasks that timed out went on to remove their
+    temporaries ("every task has ended" was false there). A file still running keeps its temporary and its
+    row says so."""
+    from meshlab_rnn.io import TEMP_MARK
+
+    started, release, install = gate
+    src, _ = _make_folder(tmp_path, n=8, broken=False)
+    install(temp_for=tuple(f"s{i}.ply" for i in range(8)))
+    monkeypatch.setattr(cluster, "INTERRUPT_GRACE", 1.0)
+    first = _wait_in_thread(started, release, 2)
+    rep = run_batch(src, tmp_path / "out", method="bnf", client=client, callback=_interrupt_once())
+    first.join()
+    done = [os.path.basename(r.input) for r in rep.files if r.status == "ok"]
+    for p in started.iterdir():  # a write in progress (every file started and not released): not removed
+        if p.name not in done:
+            assert len(list((tmp_path / "out").glob(f".{p.name}{TEMP_MARK}*"))) == 1, _hidden(tmp_path / "out")
+    still = [r for r in rep.files if r.warning and cluster.STILL_RUNNING in r.warning]
+    # every file started and not released is still running: named, and cancelled in the report
+    assert len(done) == 1 and sorted(os.path.basename(r.input) for r in still) == sorted(
+        p.name for p in started.iterdir() if p.name not in done), [(r.status, r.warning) for r in rep.files]
+    assert still and {r.status for r in still} == {"cancelled"}
+
+
+def test_a_dask_batch_prints_each_files_warnings_on_the_client(client, tmp_path, capsys):
+    """Issue 31 item 14: the local batch prints a file's warnings on stderr (its workers do); a Dask batch
+    printed none on the client (they went to the workers' logs). -q quiets them and keeps them in the report."""
+    V, F = icosphere(2)
+    src = tmp_path / "in"
+    src.mkdir()
+    (src / "loose.obj").write_text("".join(f"v {x} {y} {z}\n" for x, y, z in V)
+                                   + "".join(f"v {5 + i} 0 0\n" for i in range(7))
+                                   + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in F))
+    save_mesh(src / "plain.ply", V, F)
+    for quiet in (False, True):
+        out = tmp_path / f"out{quiet}"
+        rc = main(["batch", str(src), str(out), "--method", "bnf", "--scheduler", client.scheduler.address,
+                   *(["-q"] if quiet else [])])
+        assert rc == 0
+        err = capsys.readouterr().err
+        lines = [ln for ln in err.splitlines() if "WARNING" in ln]
+        want = f"meshlab-rnn: WARNING: {src.resolve() / 'loose.obj'}: 7 of its 169 vertices are in no face"
+        assert [ln.startswith(want) for ln in lines] == ([] if quiet else [True]), err
+        rows = json.loads((out / "meshlab-rnn-report.json").read_text())["files"]
+        assert [r["warning"] is not None and "7 of its 169" in r["warning"] for r in rows] == [True, False]
