@@ -248,6 +248,11 @@ def _console_level() -> int:
 
 
 def _quiet_worker_init(level: int, pin_threads: bool = False) -> None:
+    import signal
+
+    # Ctrl-C in a terminal reaches the whole process group: the batch's process decides (it waits for the
+    # files its workers have, then stops them), so a worker must not be interrupted in the middle of a file
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     logging.basicConfig(level=level, format="meshlab-rnn[%(process)d]: %(levelname)s: %(message)s", stream=sys.stderr)
     for h in logging.getLogger().handlers:
         h.setLevel(level)  # the console shows what the batch's own process shows
@@ -786,8 +791,9 @@ def _drain_after_interrupt(pool, pending: dict, finish) -> None:
         fut.cancel()
     busy = {f: item for f, item in pending.items() if not f.cancelled()}
     if busy:
-        log.warning("interrupted: waiting up to %.0f s for the %d file(s) in progress (Ctrl-C again to stop now)",
-                    INTERRUPT_GRACE, len(busy))
+        # a future the pool has moved to its workers' queue cannot be cancelled: started or next in line
+        log.warning("interrupted: waiting up to %.0f s for the %d file(s) in progress or queued to the workers "
+                    "(Ctrl-C again to stop now)", INTERRUPT_GRACE, len(busy))
     try:
         for fut in cf.as_completed(busy, timeout=INTERRUPT_GRACE):
             item, _alone = busy.pop(fut)

@@ -30,6 +30,16 @@ def _install_hook() -> None:
                 time.sleep(float(arg))
             elif kind == "segfault" and "segfault" in Path(input_path).name:
                 os.kill(os.getpid(), signal.SIGSEGV)  # what a crash inside PyMeshLab does
+            elif kind == "gate":
+                # gate:DIR:N: the files after the first N mark DIR/NAME.started and wait for DIR/go
+                # (the test's events, not the clock)
+                gate, n = arg.rsplit(":", 1)
+                name = Path(input_path).name
+                if sorted(p.name for p in Path(input_path).parent.iterdir()).index(name) >= int(n):
+                    (Path(gate) / f"{name}.started").touch()
+                    deadline = time.monotonic() + 120
+                    while not (Path(gate) / "go").exists() and time.monotonic() < deadline:
+                        time.sleep(0.02)
         return real(input_path, output_path, **kw)
 
     jobs.process_file = hooked
@@ -169,33 +179,68 @@ def test_a_dying_worker_costs_only_its_file(tmp_path):
     assert sorted(p.name for p in out.iterdir()) == sorted(good + ["meshlab-rnn-report.json"])
 
 
+def _read_lines(stream, lines: list, seen, text: str):
+    """In a thread: collect ``stream``'s lines; set ``seen`` once one contains ``text``."""
+    import threading
+
+    def run():
+        for ln in stream:
+            lines.append(ln)
+            if text in ln:
+                seen.set()
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    return t
+
+
 def test_ctrl_c_report_matches_the_folder(tmp_path):
-    """Issue 25 defect C: files whose workers finish after Ctrl-C are reported as done, not cancelled."""
-    src, out = tmp_path / "in", tmp_path / "out"
+    """Issue 25 defect C: files whose workers finish after Ctrl-C are reported as done, not cancelled.
+
+    Issue 31 items 12 and 14: events, not the clock (a 0.3 s sleep said "both workers are inside a file"):
+    the first two files pass, the next ones wait inside the job until the batch has said that it waits for
+    them. And Ctrl-C as a terminal sends it, to the whole process group: the workers got it too, so the
+    files the batch said it waited for were cancelled after all."""
+    import re
+    import threading
+
+    src, out, gate = tmp_path / "in", tmp_path / "out", tmp_path / "gate"
+    gate.mkdir()
     names = [p.name for p in _scans(src, 8)]
-    proc = _batch_proc([src, out, "--method", "bnf", "--jobs", "2", "-q"], "slow:0.8")
+    proc = _batch_proc([src, out, "--method", "bnf", "--jobs", "2"], f"gate:{gate}:2")
+    lines, said = [], threading.Event()
+    reader = _read_lines(proc.stderr, lines, said, "waiting up to")
     try:
         deadline = time.monotonic() + 120
-        while len(_outputs(out)) < 2 and proc.poll() is None and time.monotonic() < deadline:
+        # both workers inside a file: the two files after the first two are waiting at the gate
+        while (len(_outputs(out)) < 2 or len(list(gate.glob("*.started"))) < 2) and proc.poll() is None:
+            assert time.monotonic() < deadline, "".join(lines)[-2000:]
             time.sleep(0.02)
-        time.sleep(0.3)  # both workers are inside a file now
-        assert proc.poll() is None and len(_outputs(out)) < len(names), "the batch ended before the interrupt"
-        proc.send_signal(signal.SIGINT)  # the batch's process; its workers are busy in a file
-        _, err = proc.communicate(timeout=120)
+        assert proc.poll() is None, "".join(lines)[-2000:]
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C in a terminal: the batch and its workers
+        assert said.wait(60), "".join(lines)[-2000:]  # the batch says it waits for them, then they go on
+        (gate / "go").touch()
+        proc.wait(timeout=120)
+        reader.join(timeout=30)
+        err = "".join(lines)
         assert proc.returncode == 130, err
+        said_n = re.search(r"waiting up to 30 s for the (\d) file\(s\) in progress or queued to the workers", err)
+        assert said_n, err
         deadline = time.monotonic() + 30  # any worker still alive would write now
         while subprocess.run(["pgrep", "-s", str(proc.pid)], capture_output=True).stdout and time.monotonic() < deadline:
             time.sleep(0.1)
     finally:
+        (gate / "go").touch()
         try:
             os.killpg(proc.pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
-    time.sleep(1.0)
     report = json.loads((out / "meshlab-rnn-report.json").read_text())
     status = {Path(r["input"]).name: r["status"] for r in report["files"]}
     done = set(_outputs(out))
-    assert sorted(status) == names and 2 <= len(done) < len(names), (status, done)
+    started = {p.name[: -len(".started")] for p in gate.glob("*.started")}
+    # the files it said it waited for are done: the two at the gate and those queued behind them
+    assert done == set(names[:2]) | started and len(started) == int(said_n.group(1)), (status, done, started, err)
     assert {n for n, s in status.items() if s == "ok"} == done, (status, done)
     assert {status[n] for n in names if n not in done} == {"cancelled"}
     assert report["summary"]["interrupted"] is True
