@@ -9,10 +9,13 @@ not exist, a point cloud, a folder named ``x.ply``, and a file nobody may read (
 The local run (``meshlab-rnn batch -j 2 --method bnf``, as subprocesses):
 
 1. a worker process is killed (SIGKILL) part-way, then the whole batch (its process group)
-   is killed with SIGKILL;
+   is killed with SIGKILL; both kills wait on events, not on the clock or output counts: a gate in
+   the job (``MRNN_CHAOS_GATE``) holds the file that starts at 10% (then 30%) of the folder and
+   names the worker holding it, which is killed (then the batch) while it is inside that file;
 2. ``--resume`` runs on into an output folder on a small filesystem that fills up (a tmpfs
-   of a few MB mounted when this runs as root and may mount; otherwise a write limit,
-   ``RLIMIT_FSIZE``, set in the batch process and its workers: the large outputs exceed it);
+   of a few MB mounted when this runs as root and may mount and remount it, which is checked
+   right after mounting; otherwise a write limit, ``RLIMIT_FSIZE``, set in the batch process and
+   its workers: the large outputs exceed it; ``faults`` says which and why);
 3. space is freed (the tmpfs grown, or the limit lifted) and ``--resume`` finishes.
 
 After runs 2 and 3 it checks: every input in the report exactly once (the folder ``x.ply`` is
@@ -20,6 +23,10 @@ no input: the batch takes files); every ``ok`` / ``skipped`` output complete and
 the input's face count, finite); no partial or temporary file in the output folder; every
 failure with its reason; at the end every good file ``ok`` and every broken one refused (or
 processed with a warning, where docs/robustness.md says so). It prints files/s and the counts.
+
+A user's own hidden files (``.NAME.original.EXT``, ``.NAME.20240101.EXT``) are seeded beside the
+outputs before each run; every check counts those removed or changed (``user files removed``,
+which must be 0).
 
 Unreadable permissions as root: mode 000 does not stop root (CAP_DAC_OVERRIDE). The batch
 processes are then started without CAP_DAC_OVERRIDE and CAP_DAC_READ_SEARCH in their
@@ -68,7 +75,11 @@ BROKEN = {
     "broken_bad_index.ply": "failed",
     "broken_point_cloud.ply": "failed",
     "broken_unreadable.ply": "failed",
+    "broken_cut.obj": "failed",  # cut off inside its face list (head -c), ending "f 4811//4811 4762//4762 5800//"
 }
+
+USER_FILES = (".{stem}.original{ext}", ".{stem}.20240101{ext}")
+"""A user's own hidden files beside an output NAME.EXT (issue 31 item 1): no clean-up may remove them."""
 
 
 def log(msg: str) -> None:
@@ -134,6 +145,13 @@ def make_folder(folder: Path, n: int, *, seed: int = 0) -> dict:
     (folder / "broken_point_cloud.ply").write_text(
         f"ply\nformat ascii 1.0\nelement vertex {len(V)}\nproperty float x\nproperty float y\nproperty float z\n"
         f"end_header\n{pts}")
+    V3, F3 = icosphere(3)
+    N3 = V3 / np.linalg.norm(V3, axis=1, keepdims=True)
+    obj = ("".join(f"v {x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in V3) + "".join(f"vn {x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in N3)
+           + "".join(f"f {a + 1}//{a + 1} {b + 1}//{b + 1} {c + 1}//{c + 1}\n" for a, b, c in F3))
+    cut = obj.index("f ", len(obj) * 9 // 10)
+    cut = obj.index(" ", obj.index(" ", cut + 2) + 1) + 1  # "f a//a b//b " then the third corner unfinished
+    (folder / "broken_cut.obj").write_text(obj[:cut] + obj[cut:].split("/", 1)[0] + "//")
     shutil.copyfile(folder / "m0000.ply", folder / "broken_unreadable.ply")
     os.chmod(folder / "broken_unreadable.ply", 0)
     (folder / "x.ply").mkdir()  # a folder named like a mesh: no input of the batch (it takes files)
@@ -181,12 +199,72 @@ def _preexec(fsize: int | None):
     return fn
 
 
-def start(args: list[str], *, fsize: int | None = None, log_path: Path) -> subprocess.Popen:
+GATE_ENV = "MRNN_CHAOS_GATE"
+"""``DIR:K1:K2``: in the batch's workers, the K1-th and K2-th file to start are held (see :func:`_install_gate`)."""
+
+
+def _install_gate(spec: str) -> None:
+    """Hold chosen files inside the job, so that a kill lands on a worker in the middle of a file.
+
+    Each file that starts takes the next number (a counter under a lock in ``DIR``); the
+    ``K1``-th writes ``DIR/hold1`` (its worker's pid) and waits for ``DIR/release1``, the
+    ``K2``-th writes ``DIR/hold2`` and waits to be killed. The batch's process and its
+    workers run this script as their main module, so they install it on import.
+    """
+    import fcntl
+
+    import meshlab_rnn.jobs as jobs
+
+    gate, k1, k2 = spec.rsplit(":", 2)
+    gate, holds = Path(gate), {int(k1): "1", int(k2): "2"}
+    real = jobs.process_file
+
+    def process_file(input_path, output_path, **kw):
+        with open(gate / "lock", "a+") as fh:
+            fcntl.flock(fh, fcntl.LOCK_EX)
+            fh.seek(0)
+            n = len(fh.read())
+            fh.write(".")  # one character per file started
+        which = holds.get(n)
+        if which is not None:
+            (gate / f"hold{which}.tmp").write_text(f"{os.getpid()} {Path(input_path).name}")
+            os.replace(gate / f"hold{which}.tmp", gate / f"hold{which}")
+            deadline = time.monotonic() + 600
+            while not (gate / f"release{which}").exists() and time.monotonic() < deadline:
+                time.sleep(0.01)
+        return real(input_path, output_path, **kw)
+
+    jobs.process_file = process_file
+
+
+if os.environ.get(GATE_ENV):  # the batch's process, and its pool's workers (this script is their main module)
+    _install_gate(os.environ[GATE_ENV])
+
+
+def start(args: list[str], *, fsize: int | None = None, log_path: Path, gate: str | None = None) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
                OMP_NUM_THREADS="1")
+    env.pop(GATE_ENV, None)
+    if gate is not None:
+        env[GATE_ENV] = gate
     fh = open(log_path, "ab")
-    cmd = [sys.executable, "-c", "import sys; from meshlab_rnn.cli import main; sys.exit(main())", *args]
+    cmd = [sys.executable, str(Path(__file__).resolve()), "_batch", *args]
     return subprocess.Popen(cmd, stdout=fh, stderr=fh, env=env, preexec_fn=_preexec(fsize), cwd=str(log_path.parent))
+
+
+def wait_for_hold(proc: subprocess.Popen, gate: Path, which: str, timeout: float) -> tuple[int, str] | None:
+    """Wait until the gate holds a file (``(pid, name)`` of its worker); None if the batch ended first."""
+    t = time.monotonic() + timeout
+    while time.monotonic() < t:
+        try:
+            pid, name = (gate / f"hold{which}").read_text().split(" ", 1)
+            return int(pid), name
+        except (OSError, ValueError):
+            pass
+        if proc.poll() is not None:
+            return None
+        time.sleep(0.01)
+    return None
 
 
 def outputs_done(out: Path) -> int:
@@ -197,56 +275,44 @@ def outputs_done(out: Path) -> int:
         return 0
 
 
-def children(pid: int) -> list[int]:
-    """Descendants of ``pid`` (from /proc)."""
-    kids: dict[int, list[int]] = collections.defaultdict(list)
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            except (OSError, IndexError, ValueError):
-                continue
-            kids[ppid].append(int(d.name))
-    out, todo = [], [pid]
-    while todo:
-        for c in kids.get(todo.pop(), []):
-            out.append(c)
-            todo.append(c)
-    return out
-
-
-def pool_workers(pid: int) -> list[int]:
-    """The batch's pool worker processes (not multiprocessing's resource tracker)."""
-    out = []
-    for c in children(pid):
-        try:
-            cmd = Path(f"/proc/{c}/cmdline").read_bytes().replace(b"\0", b" ")
-        except OSError:
-            continue
-        if b"multiprocessing" in cmd and b"resource_tracker" not in cmd:
-            out.append(c)
-    return out
-
-
-def wait_for(proc: subprocess.Popen, out: Path, n: int, timeout: float) -> bool:
-    t = time.monotonic() + timeout
-    while time.monotonic() < t:
-        if proc.poll() is not None:
-            return False
-        if outputs_done(out) >= n:
-            return True
-        time.sleep(0.05)
-    return False
-
-
 # --------------------------------------------------------------------------------------
 # Checking
 # --------------------------------------------------------------------------------------
 
 
+def seed_user_files(out_dir: Path, expected: dict) -> dict:
+    """Write a user's own hidden files (:data:`USER_FILES`) beside every good file's output; ``{path: bytes}``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    seeded = {}
+    for name, (st, _) in expected.items():
+        if st == "ok":
+            stem, ext = os.path.splitext(name)
+            for pattern in USER_FILES:
+                p = out_dir / pattern.format(stem=stem, ext=ext)
+                p.write_bytes(f"the user's own file beside {name}\n".encode())
+                seeded[p] = p.read_bytes()
+    return seeded
+
+
+def user_files_removed(seeded: dict) -> list[str]:
+    """The seeded user files that are gone or changed."""
+    out = []
+    for p, data in seeded.items():
+        try:
+            if p.read_bytes() == data:
+                continue
+        except OSError:
+            pass
+        out.append(p.name)
+    return out
+
+
 def check(in_dir: Path, out_dir: Path, report_path: Path, expected: dict, *, final: bool,
-          allow_failure=lambda name, error: False, ignore=()) -> dict:
-    """The accounting of one run; ``problems`` lists what is wrong (empty: nothing lost)."""
+          allow_failure=lambda name, error: False, ignore=(), seeded=None) -> dict:
+    """The accounting of one run; ``problems`` lists what is wrong (empty: nothing lost).
+
+    ``seeded``: the user's files (:func:`seed_user_files`); each one removed or changed is a problem.
+    """
     import numpy as np
 
     from meshlab_rnn.batch import find_inputs
@@ -294,10 +360,15 @@ def check(in_dir: Path, out_dir: Path, report_path: Path, expected: dict, *, fin
             problems.append(f"{name}: {st}")
         if final and want == "ok" and st not in ("ok", "skipped") and name not in ignore:
             problems.append(f"{name}: lost ({st})")
-    hidden = [str(p.relative_to(out_dir)) for p in out_dir.rglob(".*")]
+    seeded = seeded or {}
+    hidden = [str(p.relative_to(out_dir)) for p in out_dir.rglob(".*") if p not in seeded]
     if hidden:
         problems.append(f"partial or temporary files left: {hidden[:5]}{' ...' if len(hidden) > 5 else ''}")
-    return {"counts": dict(counts), "rows": sum(rows.values()), "problems": problems}
+    removed = user_files_removed(seeded)
+    if removed:
+        problems.append(f"{len(removed)} of the user's {len(seeded)} own files removed or changed: {removed[:5]}")
+    return {"counts": dict(counts), "rows": sum(rows.values()), "problems": problems,
+            "user_files": len(seeded), "user_files_removed": len(removed)}
 
 
 def digests(folder: Path) -> dict:
@@ -310,12 +381,29 @@ def digests(folder: Path) -> dict:
 # --------------------------------------------------------------------------------------
 
 
-def _mount(path: Path, size: int) -> bool:
+def _mount(path: Path, size: int) -> tuple[bool, str]:
+    """Mount a tmpfs of ``size`` bytes at ``path`` and check that it remounts (the run resizes it).
+
+    Returns
+    -------
+    (bool, str)
+        Whether the tmpfs is mounted, and why not: some machines mount a tmpfs but refuse
+        ``mount -o remount,size=...`` (exit 32); the tmpfs is then unmounted again and the run
+        fills the disk with the ``RLIMIT_FSIZE`` write limit instead.
+    """
     path.mkdir(parents=True, exist_ok=True)
     if os.geteuid() != 0:
-        return False
+        return False, "not root"
     r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)], capture_output=True)
-    return r.returncode == 0
+    if r.returncode != 0:
+        return False, f"mount -t tmpfs exits {r.returncode}"
+    r = subprocess.run(["mount", "-o", f"remount,size={size}", str(path)], capture_output=True)
+    if r.returncode != 0:
+        subprocess.run(["umount", str(path)], capture_output=True)
+        if os.path.ismount(path):
+            subprocess.run(["umount", "-l", str(path)], capture_output=True)
+        return False, f"a tmpfs mounts here but mount -o remount,size=... exits {r.returncode}"
+    return True, ""
 
 
 def _remount(path: Path, size: int) -> None:
@@ -334,8 +422,13 @@ def run_local(work: Path, in_dir: Path, expected: dict, *, jobs: int = 2, mount:
     small = max((in_dir / k).stat().st_size for k, (st, f) in expected.items()
                 if st == "ok" and not k.startswith("large"))
     base = ["batch", str(in_dir), str(out), "--method", "bnf", "-j", str(jobs), "-q"]
-    mounted = mount and _mount(out, max(good_bytes * 4, 1 << 20))  # roomy for the first run
-    faults.append("disk full: tmpfs" if mounted else "disk full: RLIMIT_FSIZE write limit (not root or no mount)")
+    if mount:
+        mounted, why = _mount(out, max(good_bytes * 4, 1 << 20))  # roomy for the first run
+    else:
+        mounted, why = False, "--no-mount"
+    faults.append("disk full: tmpfs (mounted, and remount checked)" if mounted
+                  else f"disk full: RLIMIT_FSIZE write limit (no tmpfs: {why})")
+    seeded = seed_user_files(out, expected)
     if not unreadable_works(in_dir):
         expected["broken_unreadable.ply"] = ("ok", expected["m0000.ply"][1])
         faults.append("unreadable file: CANNOT be injected here (a root without CAP_DAC_OVERRIDE is refused); "
@@ -344,16 +437,21 @@ def run_local(work: Path, in_dir: Path, expected: dict, *, jobs: int = 2, mount:
         faults.append("unreadable file: mode 000, batch run without CAP_DAC_OVERRIDE")
     t0 = time.perf_counter()
     try:
-        # run 1: a worker killed, then the whole batch
-        p = start(base, log_path=blog)
-        if wait_for(p, out, max(2, n // 10), timeout):
-            ws = pool_workers(p.pid)
-            if ws:
-                os.kill(ws[0], signal.SIGKILL)
-                faults.append(f"worker killed (pid {ws[0]}) at {outputs_done(out)} outputs")
-        if wait_for(p, out, max(4, n * 3 // 10), timeout):
+        # run 1: a worker killed inside a file, then the whole batch while a worker is inside one
+        gate = work / "gate"
+        shutil.rmtree(gate, ignore_errors=True)
+        gate.mkdir()
+        p = start(base, log_path=blog, gate=f"{gate}:{max(2, n // 10)}:{max(4, n * 3 // 10)}")
+        held = wait_for_hold(p, gate, "1", timeout)
+        if held:
+            os.kill(held[0], signal.SIGKILL)
+            faults.append(f"worker killed (pid {held[0]}) inside {held[1]}, at {outputs_done(out)} outputs")
+            (gate / "release1").touch()
+        held = wait_for_hold(p, gate, "2", timeout)
+        if held:
             os.killpg(p.pid, signal.SIGKILL)
-            faults.append(f"batch SIGKILLed (process group) at {outputs_done(out)} outputs")
+            faults.append(f"batch SIGKILLed (process group) while a worker was inside {held[1]}, "
+                          f"at {outputs_done(out)} outputs")
         p.wait()
         done1 = outputs_done(out)
         # run 2: --resume onto a disk that fills up
@@ -373,7 +471,8 @@ def run_local(work: Path, in_dir: Path, expected: dict, *, jobs: int = 2, mount:
         report2 = Path(moved.group(1)) if moved else report
         c2 = None
         if report2.is_file() and json.loads(report2.read_text())["summary"]["total"] == n:
-            c2 = check(in_dir, out, report2, expected, final=False, allow_failure=lambda name, e: full in e or "bytes free" in e)
+            c2 = check(in_dir, out, report2, expected, final=False, seeded=seeded,
+                       allow_failure=lambda name, e: full in e or "bytes free" in e)
             failed_full = sum(1 for r in json.loads(report2.read_text())["files"] if full in (r.get("error") or ""))
             faults.append(f"disk full during --resume: {failed_full} file(s) failed with '{full}' (rc {rc2}); "
                           + (f"the report written to {report2} instead" if moved else "the report written"))
@@ -388,15 +487,15 @@ def run_local(work: Path, in_dir: Path, expected: dict, *, jobs: int = 2, mount:
             _remount(out, good_bytes * 4 + (8 << 20))
         rc3 = start(base + ["--resume"], log_path=blog).wait()
         seconds = time.perf_counter() - t0
-        c3 = check(in_dir, out, report, expected, final=True)
+        c3 = check(in_dir, out, report, expected, final=True, seeded=seeded)
         result = {"files": n, "seconds": round(seconds, 1), "files_per_s": round(n / seconds, 2),
                   "faults": faults, "outputs_after_kill": done1, "run2": c2, "final": c3, "rc": [rc2, rc3]}
         if c2 is None:
             result["final"]["problems"].append("the disk-full run left no complete report")
-        if mounted:  # the outputs, for the Dask comparison, before the tmpfs goes
-            shutil.copytree(out, work / "out_local", ignore=shutil.ignore_patterns(".*"))
-        else:
-            os.rename(out, work / "out_local")
+        # the outputs, for the Dask comparison (without the user's files), before the tmpfs goes
+        shutil.copytree(out, work / "out_local", ignore=shutil.ignore_patterns(".*"))
+        if not mounted:
+            shutil.rmtree(out)
         return result
     finally:
         if mounted:
@@ -425,12 +524,13 @@ def _dask_driver(in_dir: str, out_dir: str, corrupt: str, state_path: str, worke
 
             def on_result(rec):
                 done.append(rec.input)
-                if len(done) == max(2, n // 10) and not any("killed" in f for f in state["faults"]):
+                # on the results as they come (events), from 10% on until a worker is busy to be killed
+                if len(done) >= max(2, n // 10) and not any("killed" in f for f in state["faults"]):
                     busy = [a for a, keys in client.processing().items() if keys]
                     if busy:
                         os.kill(pids[busy[0]], signal.SIGKILL)
                         state["faults"].append(f"worker killed (pid {pids[busy[0]]}) at {len(done)} results")
-                if len(done) == max(3, n // 5) and not any("corrupted" in f for f in state["faults"]):
+                if len(done) >= max(3, n // 5) and not any("corrupted" in f for f in state["faults"]):
                     p = Path(corrupt)
                     data = p.read_bytes()
                     p.write_bytes(data[: len(data) // 3])
@@ -450,6 +550,7 @@ def run_dask(work: Path, in_dir: Path, expected: dict, local_out: Path, *, worke
     din, dout = work / "in_dask", work / "out_dask"
     shutil.copytree(in_dir, din, symlinks=True)
     os.chmod(din / "broken_unreadable.ply", 0)
+    seeded = seed_user_files(dout, expected)
     # the last good file in the folder's order: the batch reaches it last, after the corruption
     corrupt = sorted(k for k, (st, _) in expected.items() if st == "ok" and k.startswith("m"))[-1]
     state_path = work / "dask_state.json"
@@ -468,7 +569,7 @@ def run_dask(work: Path, in_dir: Path, expected: dict, local_out: Path, *, worke
     if rc != 0:
         raise RuntimeError(f"the Dask driver failed (rc {rc}); see {work / 'dask.log'}")
     state = json.loads(state_path.read_text())
-    c = check(din, dout, dout / "meshlab-rnn-report.json", expected, final=True, ignore={corrupt})
+    c = check(din, dout, dout / "meshlab-rnn-report.json", expected, final=True, ignore={corrupt}, seeded=seeded)
     rows = {Path(r["input"]).name: r for r in json.loads((dout / "meshlab-rnn-report.json").read_text())["files"]}
     crow = rows[corrupt]
     if crow["status"] == "failed" and not crow.get("error"):
@@ -487,6 +588,11 @@ def run_dask(work: Path, in_dir: Path, expected: dict, local_out: Path, *, worke
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["_batch"]:  # a batch of the run (start()): this script is its main module, for the gate
+        from meshlab_rnn.cli import main as cli_main
+
+        return cli_main(argv[1:])
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--files", type=int, default=1000, help="inputs in the folder, broken ones included (>= 30)")
@@ -527,7 +633,7 @@ def main(argv=None) -> int:
 
 def _print(name: str, r: dict) -> None:
     log(f"[{name}] {r['files']} files in {r['seconds']} s: {r['files_per_s']} files/s; final counts "
-        f"{r['final']['counts']}")
+        f"{r['final']['counts']}; user files removed: {r['final']['user_files_removed']} of {r['final']['user_files']}")
     for f in r["faults"]:
         log(f"[{name}] fault: {f}")
     if r.get("corrupted"):

@@ -47,7 +47,13 @@ def test_chaos_batch_loses_nothing(chaos_local):
     assert res["run2"] is not None and res["run2"]["problems"] == []
     assert res["files"] == 59 and res["final"]["rows"] == 59
     faults = " | ".join(res["faults"])
-    assert "worker killed" in faults and "batch SIGKILLed" in faults, faults
+    # issue 31 item 12: the kills wait on events (a gate holds a file in a worker), not on output counts
+    assert "worker killed" in faults and "batch SIGKILLed" in faults and "inside" in faults, faults
+    # a tmpfs that mounts but does not remount falls back to the write limit, and says so
+    assert "disk full: tmpfs (mounted, and remount checked)" in faults or "RLIMIT_FSIZE write limit (no tmpfs: " in faults
+    # issue 31 item 1: the user's own hidden files beside the outputs are all there, unchanged
+    assert res["final"]["user_files"] == 2 * sum(1 for st, _ in expected.values() if st == "ok")
+    assert res["final"]["user_files_removed"] == 0
     good = sum(1 for st, _ in expected.values() if st == "ok")
     c = res["final"]["counts"]
     assert c.get("ok", 0) + c.get("skipped", 0) == good
@@ -63,7 +69,29 @@ def test_chaos_on_dask_loses_nothing_and_matches_local(chaos, chaos_local):
     assert res["final"]["problems"] == []
     faults = " | ".join(res["faults"])
     assert "worker killed" in faults and "corrupted" in faults, faults
+    assert res["final"]["user_files"] > 0 and res["final"]["user_files_removed"] == 0  # issue 31 item 1
     assert res["equal_to_local"] >= sum(1 for st, _ in expected.values() if st == "ok") - 1
+
+
+def test_a_tmpfs_that_does_not_remount_falls_back_to_the_write_limit(chaos, tmp_path, monkeypatch):
+    """Issue 31 item 12: on some machines a tmpfs mounts but ``mount -o remount,size=...`` exits 32; the run
+    then failed at its first resize (tests/test_chaos.py errored). Now the remount is tried right after
+    mounting, and where it fails the tmpfs is unmounted and the write limit used, saying why."""
+    import subprocess
+    import types
+
+    calls = []
+
+    def run(cmd, **kw):
+        calls.append(cmd)
+        return types.SimpleNamespace(returncode=32 if "remount" in " ".join(cmd) else 0, stdout=b"", stderr=b"")
+
+    monkeypatch.setattr(subprocess, "run", run)
+    monkeypatch.setattr(os, "geteuid", lambda: 0)
+    monkeypatch.setattr(os.path, "ismount", lambda p: False)
+    res = chaos._mount(tmp_path / "out", 1 << 20)
+    assert res == (False, "a tmpfs mounts here but mount -o remount,size=... exits 32")
+    assert [c[0] for c in calls] == ["mount", "mount", "umount"] and calls[-1][-1] == str(tmp_path / "out")
 
 
 # --------------------------------------------------------------------------------------
