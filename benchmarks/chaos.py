@@ -428,13 +428,13 @@ def run_local(work: Path, in_dir: Path, expected: dict, *, jobs: int = 2, mount:
         mounted, why = False, "--no-mount"
     faults.append("disk full: tmpfs (mounted, and remount checked)" if mounted
                   else f"disk full: RLIMIT_FSIZE write limit (no tmpfs: {why})")
-    seeded = seed_user_files(out, expected)
     if not unreadable_works(in_dir):
         expected["broken_unreadable.ply"] = ("ok", expected["m0000.ply"][1])
         faults.append("unreadable file: CANNOT be injected here (a root without CAP_DAC_OVERRIDE is refused); "
                       "expected to be processed")
     else:
         faults.append("unreadable file: mode 000, batch run without CAP_DAC_OVERRIDE")
+    seeded = seed_user_files(out, expected)  # beside every output to be (after the line above: its expectation)
     t0 = time.perf_counter()
     try:
         # run 1: a worker killed inside a file, then the whole batch while a worker is inside one
