@@ -232,8 +232,34 @@ def _check_format(fmt: str | None) -> str | None:
     return f
 
 
+def _console_level() -> int:
+    """The level from which this process prints the package's messages (its logger and handlers).
+
+    A worker prints from the same level; its package logger still passes warnings on, so
+    that a file's warnings reach its report row whatever the console shows (``batch -q``).
+    """
+    logger = logging.getLogger("meshlab_rnn")
+    level = logger.getEffectiveLevel()
+    handlers, lg = [], logger
+    while lg is not None:
+        # the handlers that print (a test runner's capturing handlers do not)
+        handlers += [h for h in lg.handlers if getattr(h, "stream", None) in (sys.stderr, sys.stdout)]
+        lg = lg.parent if lg.propagate else None
+    if handlers:
+        level = max(level, min(h.level for h in handlers))
+    return level
+
+
 def _quiet_worker_init(level: int, pin_threads: bool = False) -> None:
+    import signal
+
+    # Ctrl-C in a terminal reaches the whole process group: the batch's process decides (it waits for the
+    # files its workers have, then stops them), so a worker must not be interrupted in the middle of a file
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     logging.basicConfig(level=level, format="meshlab-rnn[%(process)d]: %(levelname)s: %(message)s", stream=sys.stderr)
+    for h in logging.getLogger().handlers:
+        h.setLevel(level)  # the console shows what the batch's own process shows
+    logging.getLogger("meshlab_rnn").setLevel(min(level, logging.WARNING))  # the report gets every warning
     if pin_threads:
         # Several workers: one BLAS/OpenMP/filter thread each, or they oversubscribe the cores.
         from threadpoolctl import threadpool_limits
@@ -483,7 +509,10 @@ def run_batch(
                   "solve_self_check", "solve_detail_blend", "warning"):
             if k in res:
                 setattr(rec, k, res[k])
-        if planned and rec.warning != planned:
+        if rec.status == "failed":
+            # its error is the one reason; "no reference mesh ... no MAE" says nothing of a file that failed
+            rec.warning = res.get("warning")
+        elif planned and rec.warning != planned:
             rec.warning = "; ".join(w for w in (planned, rec.warning) if w)
         if rec.status == "failed":
             log.warning("failed: %s: %s", rec.input, rec.error)
@@ -684,7 +713,7 @@ def _largest_first(tasks: list) -> list:
 def _make_pool(jobs: int, tasks_per_worker: int) -> cf.ProcessPoolExecutor:
     ctx = multiprocessing.get_context("spawn")
     kw = {"max_workers": jobs, "mp_context": ctx, "initializer": _quiet_worker_init,
-          "initargs": (logging.getLogger("meshlab_rnn").getEffectiveLevel(), jobs > 1)}
+          "initargs": (_console_level(), jobs > 1)}
     if sys.version_info >= (3, 11):
         kw["max_tasks_per_child"] = tasks_per_worker
     else:  # pragma: no cover - Python 3.10
@@ -765,8 +794,9 @@ def _drain_after_interrupt(pool, pending: dict, finish) -> None:
         fut.cancel()
     busy = {f: item for f, item in pending.items() if not f.cancelled()}
     if busy:
-        log.warning("interrupted: waiting up to %.0f s for the %d file(s) in progress (Ctrl-C again to stop now)",
-                    INTERRUPT_GRACE, len(busy))
+        # a future the pool has moved to its workers' queue cannot be cancelled: started or next in line
+        log.warning("interrupted: waiting up to %.0f s for the %d file(s) in progress or queued to the workers "
+                    "(Ctrl-C again to stop now)", INTERRUPT_GRACE, len(busy))
     try:
         for fut in cf.as_completed(busy, timeout=INTERRUPT_GRACE):
             item, _alone = busy.pop(fut)

@@ -306,3 +306,44 @@ def test_planning_and_reference_messages_are_in_the_report_rows(tmp_path):
     assert rows["c.ply"].warning == f"reference {ref / 'c.ply'} has another connectivity than {src / 'c.ply'}: no MAE"
     assert rows["c.ply"].mae is None
     assert [r.status for r in rep.files] == ["ok"] * 3
+
+
+@pytest.mark.parametrize("jobs", ["0", "1"])
+def test_quiet_changes_the_console_not_the_report(tmp_path, capfd, jobs):
+    """Issue 31 item 14: with -q a file's warnings (here: an OBJ with vertices in no face) were missing from
+    the JSON report (``warning: None``): -q raised the package logger's level, so the job's collector never
+    saw them, in this process (-j 0) and in the pool's workers alike."""
+    V, F = icosphere(2)
+    src = tmp_path / "in"
+    src.mkdir()
+    loose = "".join(f"v {5 + i} 0 0\n" for i in range(7))
+    (src / "loose.obj").write_text("".join(f"v {x} {y} {z}\n" for x, y, z in V) + loose
+                                   + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in F))
+    rows = {}
+    for quiet in (False, True):
+        out = tmp_path / f"out_{quiet}"
+        rc = main(["batch", str(src), str(out), "--method", "bnf", "-j", jobs, *(["-q"] if quiet else [])])
+        assert rc == 0
+        err = capfd.readouterr().err  # the pool's workers print on the file descriptor
+        assert ("vertices are in no face" in err) is (not quiet), err
+        rows[quiet] = json.loads((out / "meshlab-rnn-report.json").read_text())["files"][0]["warning"]
+    assert rows[False] is not None and "7 of its 169 vertices are in no face" in rows[False]
+    assert rows[True] == rows[False]
+
+
+def test_a_read_error_states_one_reason_once(tmp_path):
+    """Issue 31 item 14: a read error named the path three times ("cannot read mesh P: Unable to open file: P
+    Error encountered while loading file: "t.ply" Error details: ...") and a failed file also carried the
+    planning's "no reference mesh ... no MAE"."""
+    src, ref = tmp_path / "in", tmp_path / "ref"
+    src.mkdir()
+    ref.mkdir()
+    bad = src / "t.ply"
+    bad.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 3\nend_header\n1 2\n")
+    (src / "e.ply").write_bytes(b"")
+    rep = run_batch(src, tmp_path / "out", method="bnf", jobs=0, reference_dir=ref)
+    rows = {r.input.rsplit("/", 1)[1]: r for r in rep.files}
+    assert rows["t.ply"].error == f"MeshIOError: cannot read mesh {bad}: No vertex field found"
+    assert rows["e.ply"].error == f"MeshIOError: cannot read mesh {src / 'e.ply'}: Eof in header"
+    assert [r.warning for r in rep.files] == [None, None]
+    assert [r.status for r in rep.files] == ["failed", "failed"]
