@@ -41,11 +41,16 @@ def sliver_fraction(V, F, *, quality: float = 0.2) -> float:
     return float(np.mean(q < quality))
 
 
-def _grid(P: np.ndarray, *, flip_diagonal: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """Quads of a (a + 1, b + 1, 3) point grid, each split in two: ``(V, F)``, oriented as (u, v, u x v)."""
+def _quad_corners(P: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The corners ``p, q, r, s`` (each (k,)) of the quads of a (a + 1, b + 1, 3) point grid, in (u, v) order."""
     a, b = P.shape[0] - 1, P.shape[1] - 1
     idx = np.arange((a + 1) * (b + 1)).reshape(a + 1, b + 1)
-    p, q, r, s = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    return idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+
+
+def _grid(P: np.ndarray, *, flip_diagonal: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Quads of a (a + 1, b + 1, 3) point grid, each split in two: ``(V, F)``, oriented as (u, v, u x v)."""
+    p, q, r, s = _quad_corners(P)
     if flip_diagonal:
         F = np.concatenate([np.c_[p, q, s], np.c_[q, r, s]])
     else:
@@ -89,8 +94,12 @@ def _finish(V, F, rng) -> tuple[np.ndarray, np.ndarray]:
     return V @ rotation(rng).T, F.astype(np.int64)
 
 
-def _box_faces(size, counts, rng, *, jitter: float = 0.0):
-    """The six faces of a box as quad grids; ``counts`` quads along each axis (jittered spacing)."""
+def _box_faces(size, counts, rng, *, jitter: float = 0.0, fan_share: float | None = None):
+    """The six faces of a box as quad grids; ``counts`` quads along each axis (jittered spacing).
+
+    Each face's quads are split along one diagonal, the same for the face and drawn per face; with
+    ``fan_share`` instead that share of them is fanned from a centre vertex (:func:`_grid_mixed`).
+    """
     def ticks(n, length):
         t = np.linspace(0.0, 1.0, n + 1)
         if jitter and n > 1:
@@ -105,7 +114,8 @@ def _box_faces(size, counts, rng, *, jitter: float = 0.0):
         for sign in (-1.0, 1.0):
             P = np.zeros(u.shape + (3,))
             P[..., i], P[..., j], P[..., k] = u, v, sign * size[k] / 2
-            parts.append(_grid(P, flip_diagonal=bool(rng.integers(2))))
+            parts.append(_grid(P, flip_diagonal=bool(rng.integers(2))) if fan_share is None
+                         else _grid_mixed(P, rng, fan_share))
     V, F = _weld(parts)
     return V, _orient(V, F, lambda c: np.zeros_like(c))
 
@@ -274,9 +284,7 @@ def _radial_bumps(dirs: np.ndarray, rng, n_bumps: int, width: tuple, height: tup
 def _grid_mixed(P: np.ndarray, rng, share: float) -> tuple[np.ndarray, np.ndarray]:
     """Quads of a (a + 1, b + 1, 3) point grid as :func:`_grid` makes them, but a ``share`` of them fanned
     into four triangles from a new centre vertex (a modeller's triangles among the quads)."""
-    a, b = P.shape[0] - 1, P.shape[1] - 1
-    idx = np.arange((a + 1) * (b + 1)).reshape(a + 1, b + 1)
-    p, q, r, s = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    p, q, r, s = _quad_corners(P)
     V = P.reshape(-1, 3)
     fan = rng.random(p.size) < share
     c = V.shape[0] + np.arange(int(fan.sum()))
@@ -286,26 +294,6 @@ def _grid_mixed(P: np.ndarray, rng, share: float) -> tuple[np.ndarray, np.ndarra
     F = np.concatenate([np.c_[p[keep], q[keep], r[keep]], np.c_[p[keep], r[keep], s[keep]],
                         np.c_[pf, qf, c], np.c_[qf, rf, c], np.c_[rf, sf, c], np.c_[sf, pf, c]])
     return np.concatenate([V, centres]), F
-
-
-def _box_faces_mixed(size, counts, rng, share: float, *, jitter: float):
-    """:func:`_box_faces` with a ``share`` of its quads fanned (:func:`_grid_mixed`)."""
-    def ticks(n, length):
-        t = np.linspace(0.0, 1.0, n + 1)
-        if jitter and n > 1:
-            t[1:-1] += rng.uniform(-jitter, jitter, n - 1) / n
-        return (t - 0.5) * length
-
-    ax = [ticks(c, s) for c, s in zip(counts, size)]
-    parts = []
-    for k in range(3):
-        i, j = [a for a in range(3) if a != k]
-        u, v = np.meshgrid(ax[i], ax[j], indexing="ij")
-        for sign in (-1.0, 1.0):
-            P = np.zeros(u.shape + (3,))
-            P[..., i], P[..., j], P[..., k] = u, v, sign * size[k] / 2
-            parts.append(_grid_mixed(P, rng, share))
-    return _weld(parts)
 
 
 def organic_lowpoly_model(kind: str, *, seed: int, target_faces: int = 1000) -> tuple[np.ndarray, np.ndarray]:
@@ -350,7 +338,7 @@ def organic_lowpoly_model(kind: str, *, seed: int, target_faces: int = 1000) -> 
         size = rng.uniform(0.5, 1.0, 3)
         area = 2 * (size[0] * size[1] + size[1] * size[2] + size[0] * size[2])
         counts = np.maximum(2, np.round(size * np.sqrt(quads / area) * rng.uniform(0.7, 1.3, 3))).astype(int)
-        V, F = _box_faces_mixed(size, counts, rng, share, jitter=0.45)
+        V, F = _box_faces(size, counts, rng, jitter=0.45, fan_share=share)
         r = np.linalg.norm(V, axis=1, keepdims=True)
         d = V / r
         h = np.pi / (2 * counts.mean())  # about one quad, as an angle seen from the centre
