@@ -24,6 +24,7 @@ import csv
 import io as _io
 import json
 import logging
+import math
 import multiprocessing
 import os
 import shutil
@@ -816,6 +817,16 @@ def _drain_after_interrupt(pool, pending: dict, finish) -> None:
         proc.join(timeout=10)
 
 
+def _finite_or_null(obj):
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite_or_null(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite_or_null(v) for v in obj]
+    return obj
+
+
 def write_report(report: BatchReport, path) -> Path:
     """Write the report atomically: CSV for a ``.csv`` path, JSON otherwise.
 
@@ -835,7 +846,8 @@ def write_report(report: BatchReport, path) -> Path:
             w.writerow({k: ("" if v is None else json.dumps(v) if isinstance(v, dict) else v) for k, v in asdict(r).items()})
         text = buf.getvalue()
     else:
-        text = json.dumps(report.to_dict(), indent=2) + "\n"
+        # strict JSON (jq, JSON.parse): a non-finite number, which json writes as NaN or Infinity, becomes null
+        text = json.dumps(_finite_or_null(report.to_dict()), indent=2, allow_nan=False) + "\n"
     with atomic_path(path) as tmp:
         with open(tmp, "w", encoding="utf-8", newline="") as fh:
             fh.write(text)

@@ -147,7 +147,8 @@ def process_file(
     dict
         ``vertices``, ``faces``, ``seconds``, with a reference ``mae``, ``mae_input``,
         after a vertex solve ``solve_converged``, ``solve_fallback`` (None, "input" or "smooth") and,
-        when the model self-checks, ``solve_self_check`` (the misfit ratio), ``solve_detail_blend`` where the low-poly
+        when the model self-checks, ``solve_self_check`` (the misfit ratio; absent where it is infinite, no face
+        counted), ``solve_detail_blend`` where the low-poly
         detail check kept only that share of the change, and ``warning``: the warnings of the load (a
         truncated file, dropped faces or properties, unwelded seams) and of a solve that did not
         converge or fell back, joined by ``"; "``,
@@ -193,7 +194,9 @@ def process_file(
         if solve is not None:
             out["solve_converged"] = bool(solve["converged"])
             out["solve_fallback"] = solve["fallback"]
-            if solve.get("self_check") is not None:
+            if solve.get("self_check") is not None and np.isfinite(solve["self_check"]):
+                # inf (no face counted: the check failed) is left out, so that the report stays strict JSON;
+                # the warning below names it
                 out["solve_self_check"] = round(float(solve["self_check"]), 4)
             if solve["fallback"] == "smooth":
                 out["warning"] = (f"the vertex solve's self-check predicted harm (misfit ratio {solve['self_check']:.2f} "

@@ -306,6 +306,34 @@ def test_filter_and_batch_say_what_a_non_finite_solve_returned(shipped, noisy_bo
     np.testing.assert_array_equal(load_mesh(tmp_path / "out" / "a.ply")[0], load_mesh(tmp_path / "in" / "a.ply")[0])
 
 
+def test_a_batch_report_is_strict_json_when_the_self_check_ratio_is_infinite(noisy_box, monkeypatch, tmp_path):
+    """A solve that left no valid face has an infinite misfit ratio (issue 31 item 3); the batch report wrote it
+    as ``Infinity``, which Python reads but strict JSON parsers (jq, JavaScript's JSON.parse) refuse. The ratio
+    is recorded as null, the warning still names it."""
+    import json
+
+    import meshlab_rnn.vertex_update as vu
+    from meshlab_rnn.batch import run_batch, write_report
+    from meshlab_rnn.io import save_mesh
+
+    # what misfit_ratio returns where no face counts (no face with a target of the reference is valid)
+    monkeypatch.setattr(vu, "misfit_ratio", lambda *a, **kw: float("inf"))
+    Vn, F = noisy_box
+    (tmp_path / "in").mkdir()
+    save_mesh(tmp_path / "in" / "a.ply", Vn, F)
+    rep = run_batch(tmp_path / "in", tmp_path / "out", jobs=0)  # the shipped default self-checks
+    (rec,) = rep.files
+    assert rec.status == "ok" and rec.solve_fallback == "input" and rec.solve_self_check is None
+    assert "misfit ratio inf" in rec.warning
+    text = write_report(rep, tmp_path / "report.json").read_text()
+
+    def refuse(name):
+        raise ValueError(f"not strict JSON: {name}")
+
+    files = json.loads(text, parse_constant=refuse)["files"]
+    assert files[0]["solve_self_check"] is None
+
+
 # --- issue 31 item 10: options another one switches off are refused at construction and at load ------------
 
 def test_a_fallback_without_a_self_check_and_a_gate_without_edge_weight_are_refused(shipped, tmp_path):
