@@ -12,7 +12,7 @@ Modules: :mod:`.geometry` (normals, areas, cached topology), :mod:`.normal_filte
 import logging
 import os as _os
 
-__version__ = "0.1.0"
+from .version import __version__
 
 logging.getLogger(__name__).addHandler(logging.NullHandler())
 

@@ -128,7 +128,7 @@ class BatchReport:
         return out
 
     def to_dict(self) -> dict:
-        from . import __version__
+        from .version import __version__
 
         return {
             "tool": "meshlab-rnn batch",

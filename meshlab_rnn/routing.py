@@ -27,7 +27,7 @@ import logging
 
 import numpy as np
 
-from . import __version__
+from .version import __version__
 from ._estimator import Estimator, NotFittedError
 from .cascade import CascadeDenoiser, in_local_order, smoothed_normals
 from .metrics import unit_angles

@@ -381,7 +381,7 @@ def test_train_calls_train_from_folder(tmp_path, monkeypatch, capsys):
 
 
 def test_unexpected_exception_is_one_line_with_hint(meshes, monkeypatch, capsys):
-    import meshlab_rnn.cli as cli
+    import meshlab_rnn.cli.inspect as cli  # the module that runs evaluate
 
     def boom(args):
         raise RuntimeError("kaboom")
@@ -394,7 +394,7 @@ def test_unexpected_exception_is_one_line_with_hint(meshes, monkeypatch, capsys)
 
 
 def test_keyboard_interrupt(meshes, monkeypatch, capsys):
-    import meshlab_rnn.cli as cli
+    import meshlab_rnn.cli.inspect as cli  # the module that runs evaluate
 
     def stop(args):
         raise KeyboardInterrupt

@@ -14,7 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from meshlab_rnn.cli import _commands, build_parser, main
+from meshlab_rnn.cli import build_parser, main
+from meshlab_rnn.cli.parser import commands
 
 ROOT = Path(__file__).resolve().parents[1]
 COMMON = {"--help", "--quiet", "--verbose"}
@@ -35,7 +36,7 @@ def _help_options(cmd: str, capsys) -> set[str]:
 
 
 def _commands_list():
-    return _commands(build_parser())
+    return commands(build_parser())
 
 
 @pytest.mark.parametrize("cmd", _commands_list())

@@ -23,7 +23,8 @@ NOT_FOR_APPLY = ("sklearn", "torch", "scipy.stats", "scipy.spatial", "matplotlib
                  "meshlab_rnn.batch", "meshlab_rnn.jobs", "meshlab_rnn.cluster", "meshlab_rnn.evaluation",
                  "meshlab_rnn.report",
                  "meshlab_rnn.render", "meshlab_rnn.preview", "meshlab_rnn.training", "meshlab_rnn.shapes",
-                 "meshlab_rnn.synth", "meshlab_rnn._moved")
+                 "meshlab_rnn.synth", "meshlab_rnn._moved",
+                 "meshlab_rnn.cli.model", "meshlab_rnn.cli.inspect")  # the other commands' modules (lazy dispatch)
 NOT_FOR_HELP = ("numpy", "scipy", "pymeshlab") + NOT_FOR_APPLY
 
 _RUN = """

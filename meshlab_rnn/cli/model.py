@@ -1,7 +1,7 @@
 """``meshlab-rnn train`` and ``meshlab-rnn info``: the model commands, and a model card as text.
 
-Moved out of :mod:`meshlab_rnn.cli` (issue 26: no module over 900 lines), which imports this
-module only when one of these commands runs; ``meshlab_rnn.cli.cmd_train`` and ``cmd_info`` call these.
+The parser (:mod:`.parser`) imports this module only when one of these commands runs or
+``train --help`` is asked (:func:`add_arguments`, whose help reads the trainer's defaults).
 """
 
 from __future__ import annotations
@@ -10,13 +10,13 @@ import json
 import time
 from pathlib import Path
 
-from .cli import EXIT_OK, PROG, UsageError, _out, _print_json, _require, log
+from .base import EXIT_OK, PROG, UsageError, common_options, log, print_json, require, write_out
 
 
 def cmd_train(args) -> int:
-    _require(("torch",), what="meshlab-rnn train", extra="train")
+    require(("torch",), what="meshlab-rnn train", extra="train")
     try:
-        from .training import train_from_folder
+        from ..training import train_from_folder
     except ImportError as exc:
         raise UsageError(f"training is not available in this installation ({exc}); install meshlab-rnn[train]")
     clean = Path(args.clean_dir)
@@ -32,7 +32,7 @@ def cmd_train(args) -> int:
         kw["levels"] = tuple(args.levels)
     if args.seeds:
         kw["seeds"] = tuple(args.seeds)
-    from .cascade import PRESETS, CascadeDenoiser
+    from ..cascade import PRESETS, CascadeDenoiser
 
     kw.update(PRESETS[args.preset])
     known = set(CascadeDenoiser().get_params()) - {"random_state"}
@@ -75,30 +75,30 @@ def cmd_train(args) -> int:
         **kw,
     )
     if not args.quiet:
-        _out(f"wrote model {out} ({time.perf_counter() - t0:.1f} s)")
+        write_out(f"wrote model {out} ({time.perf_counter() - t0:.1f} s)")
     log.debug("model card: %s", model.model_card() if hasattr(model, "model_card") else None)
     return EXIT_OK
 
 
 def cmd_info(args) -> int:
-    from .meshset_filters import resolve_model
+    from ..meshset_filters import resolve_model
 
     model = resolve_model(args.model)
     card = model.model_card()
     names = None
     try:
-        from .models import available_models
+        from ..models import available_models
 
         names = list(available_models())
     except ImportError:
         pass
     if args.json:
-        _print_json(card if names is None else dict(card, available_models=names))
+        print_json(card if names is None else dict(card, available_models=names))
         return EXIT_OK
     for line in _card_lines(args.model or "default", card, sha256=_model_sha256(args.model, names or [])):
-        _out(line)
+        write_out(line)
     if names is not None:
-        _out(f"shipped models: {', '.join(map(str, names)) or '(none)'}; full card: {PROG} info --json")
+        write_out(f"shipped models: {', '.join(map(str, names)) or '(none)'}; full card: {PROG} info --json")
     return EXIT_OK
 
 
@@ -108,7 +108,7 @@ def _model_sha256(spec, shipped) -> str | None:
 
     try:
         if spec is None or spec in shipped:
-            from .models import model_path
+            from ..models import model_path
 
             data = model_path(spec or "default").read_bytes()
         else:
@@ -238,3 +238,61 @@ def _short(n) -> str:
     if not isinstance(n, (int, float)):
         return "?"
     return f"{n / 1e6:.1f}M" if n >= 1e6 else (f"{n / 1e3:.0f}k" if n >= 1e4 else str(int(n)))
+
+
+def _train_arguments(p) -> None:
+    """The options of ``train`` (its help reads the trainer's defaults, so it imports the trainer)."""
+    p.add_argument("clean_dir", metavar="CLEAN_DIR")
+    p.add_argument("-o", "--output", required=True, metavar="MODEL", help="model file to write (.npz)")
+    p.add_argument("--noisy-dir", metavar="DIR", help="noisy meshes with the same names as the clean ones")
+    trainer = _train_defaults()
+    p.add_argument("--levels", type=float, nargs="+", metavar="L",
+                   help=f"noise levels, x mean edge length (default: {trainer.get('levels', '?')})")
+    p.add_argument("--seeds", type=int, nargs="+", metavar="S",
+                   help=f"noise seeds per level (default: {trainer.get('seeds', '?')})")
+    p.add_argument("--noise", choices=("gaussian", "mixed", "scan", "correlated"), default="gaussian",
+                   help="synthetic noise: along vertex normals (default), mixed with random directions, "
+                        "Kinect-like scan noise, or along the normals with a spatial correlation length drawn "
+                        "per copy (1-32 mean edges, as real scanners' error)")
+    p.add_argument("--procedural", type=int, default=0, metavar="N",
+                   help="add N generated CAD-like shapes (default: %(default)s)")
+    p.add_argument("--procedural-faces", type=int, default=8000, metavar="M",
+                   help="faces per generated shape (default: %(default)s)")
+    p.add_argument("--organic", type=int, default=0, metavar="N",
+                   help="add N generated organic shapes (default: %(default)s)")
+    p.add_argument("--organic-faces", type=int, nargs="+", default=[8000, 30000, 100000], metavar="M",
+                   help="face counts of the generated organic shapes, cycled (default: 8000 30000 100000)")
+    p.add_argument("--routed", action="store_true",
+                   help="train an organic and a CAD specialist and a per-mesh router between them (needs --procedural)")
+    p.add_argument("--specialist-param", action="append", default=[], metavar="NAME:KEY=VALUE",
+                   help="with --routed: a parameter of one specialist (organic or cad), e.g. organic:active_stages=1")
+    p.add_argument("--preset", choices=("default", "paper"), default="default",
+                   help="default: the configuration chosen on validation; paper: the paper's own "
+                        "(3 stages, 4 clusters, 10 tanh units, Eq 8 squared loss, global coordinates); "
+                        "--param overrides either (default: %(default)s)")
+    p.add_argument("--exclude", nargs="+", default=(), metavar="STEM",
+                   help="leave these meshes (file stems) out (default: none)")
+    p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                   help="a CascadeDenoiser parameter, VALUE as JSON (e.g. n_stages=3, loss=\"norm\"); "
+                        "repeatable (default: the CascadeDenoiser defaults)")
+    p.add_argument("--seed", type=int, default=0, help="random state of the training (default: %(default)s)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing MODEL")
+    common_options(p)
+
+
+def _train_defaults() -> dict:
+    """The trainer's own defaults for ``levels`` and ``seeds``, as help text (read, not copied)."""
+    import inspect
+
+    try:
+        from ..training import train_from_folder
+    except ImportError:  # pragma: no cover - training needs only numpy to import
+        return {}
+    sig = inspect.signature(train_from_folder).parameters
+    return {k: " ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in sig[k].default)
+            for k in ("levels", "seeds") if k in sig}
+
+
+def add_arguments(command: str, p) -> None:
+    """Add the options of ``command`` (``train``) to its parser ``p``, on the parser's first use (:class:`.base.LazyParser`)."""
+    {"train": _train_arguments}[command](p)

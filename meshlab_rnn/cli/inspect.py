@@ -1,8 +1,7 @@
-"""``meshlab-rnn demo``, ``preview`` and ``evaluate``: the commands that show and score results.
+"""``meshlab-rnn demo``, ``preview``, ``evaluate`` and ``benchmark``: the commands that show and score results.
 
-Moved out of :mod:`meshlab_rnn.cli` (issue 26: no module over 900 lines), which imports this
-module only when one of these commands runs; ``meshlab_rnn.cli.cmd_demo``, ``cmd_preview`` and
-``cmd_evaluate`` call these.
+The parser (:mod:`.parser`) imports this module only when one of these commands runs or
+``benchmark --help`` is asked (:func:`add_arguments`, whose help is the benchmark's docstring).
 """
 
 from __future__ import annotations
@@ -10,17 +9,17 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from .cli import EXIT_OK, UsageError, _input_file, _out, _print_json, _require
+from .base import EXIT_OK, UsageError, common_options, input_file, plain_text, print_json, require, write_out
 
 
 def cmd_demo(args) -> int:
     """Denoise a noisy copy of a sample mesh with a shipped model and score it against the clean one."""
     import tempfile
 
-    from . import meshset_filters as mf
-    from .io import meshset_from_arrays, save_mesh, save_meshset_current
-    from .metrics import mean_angular_error
-    from .noise import gaussian_noise
+    from .. import meshset_filters as mf
+    from ..io import meshset_from_arrays, save_mesh, save_meshset_current
+    from ..metrics import mean_angular_error
+    from ..noise import gaussian_noise
 
     if args.level < 0:
         raise UsageError("--level must be >= 0")
@@ -48,26 +47,26 @@ def cmd_demo(args) -> int:
     mf.compute_scalar_angular_error_per_face(ms, reference_mesh=0, max_angle=30.0)
     paths.append(save_meshset_current(ms, out / names[3]))
     if not args.quiet:
-        _out(f"demo mesh: {source} ({V.shape[0]:,} vertices, {F.shape[0]:,} faces), Gaussian noise level "
+        write_out(f"demo mesh: {source} ({V.shape[0]:,} vertices, {F.shape[0]:,} faces), Gaussian noise level "
              f"{args.level:g} x mean edge length, seed {args.seed}")
-        _out(f"model: {args.model or 'default'}, denoised in {seconds:.2f} s")
-        _out(f"mean angular error (MAE, deg) against the clean mesh: noisy {before:.2f} -> denoised {after:.2f}")
-        _out(f"wrote {len(paths)} meshes to {out}:")
+        write_out(f"model: {args.model or 'default'}, denoised in {seconds:.2f} s")
+        write_out(f"mean angular error (MAE, deg) against the clean mesh: noisy {before:.2f} -> denoised {after:.2f}")
+        write_out(f"wrote {len(paths)} meshes to {out}:")
         for p in paths:
-            _out(f"  {p}")
-        _out("open them in MeshLab (File > Import Mesh, or on the command line):")
-        _out(f"  meshlab {paths[1]} {paths[2]}")
-        _out("  denoised_error.ply: per-face error as colour (Render > Color > Per Face), the benchmark pictures' "
+            write_out(f"  {p}")
+        write_out("open them in MeshLab (File > Import Mesh, or on the command line):")
+        write_out(f"  meshlab {paths[1]} {paths[2]}")
+        write_out("  denoised_error.ply: per-face error as colour (Render > Color > Per Face), the benchmark pictures' "
              "scale: dark small, bright yellow >= 30 deg")
     return EXIT_OK
 
 
 def _demo_mesh(path):
     """The demo's clean mesh ``((V, F), description)``: ``path``, else PyMeshLab's bone.ply, else a generated box."""
-    from .meshset_filters import load_arrays
+    from ..meshset_filters import load_arrays
 
     if path:
-        p = _input_file(path)
+        p = input_file(path)
         return load_arrays(p), str(p)
     try:
         import pymeshlab
@@ -77,19 +76,19 @@ def _demo_mesh(path):
         bone = None
     if bone is not None and bone.is_file():
         return load_arrays(bone), f"PyMeshLab's sample {bone.name}"
-    from .synth.primitives import box
+    from ..synth.primitives import box
 
     return box((1.0, 0.6, 0.4), target_faces=3000), "a generated box"
 
 
 def cmd_preview(args) -> int:
     """Render meshes side by side into one PNG (headless)."""
-    from .io import atomic_path
-    from .meshset_filters import load_arrays
+    from ..io import atomic_path
+    from ..meshset_filters import load_arrays
 
-    _require(("matplotlib",), what="meshlab-rnn preview", extra=None)  # a base dependency
-    inputs = [_input_file(p) for p in args.inputs]
-    ref = _input_file(args.reference) if args.reference else None
+    require(("matplotlib",), what="meshlab-rnn preview", extra=None)  # a base dependency
+    inputs = [input_file(p) for p in args.inputs]
+    ref = input_file(args.reference) if args.reference else None
     out = Path(args.output)
     if out.suffix.lower() != ".png":
         raise UsageError(f"output {out} must be a .png file")
@@ -99,8 +98,8 @@ def cmd_preview(args) -> int:
         raise UsageError("--error needs --reference CLEAN (the error is measured against it)")
     if args.size < 32:
         raise UsageError(f"--size must be >= 32, got {args.size}")
-    from .preview import preview_image
-    from .render import save_png
+    from ..preview import preview_image
+    from ..render import save_png
 
     # panels are titled by file name, or by the path as given where two files share a name (in/a.ply, out/a.ply)
     names = [p.name for p in [*inputs, *([ref] if ref is not None else [])]]
@@ -112,19 +111,19 @@ def cmd_preview(args) -> int:
     with atomic_path(out) as tmp:
         save_png(tmp, img)
     if not args.quiet:
-        _out(f"wrote {out} ({img.shape[1]} x {img.shape[0]} pixels, {len(meshes) + (ref is not None)} meshes)")
+        write_out(f"wrote {out} ({img.shape[1]} x {img.shape[0]} pixels, {len(meshes) + (ref is not None)} meshes)")
     return EXIT_OK
 
 
 def cmd_evaluate(args) -> int:
-    from .meshset_filters import load_arrays as load_mesh
-    from .metrics import angular_error_summary, vertex_hausdorff
-    from .surface_distance import surface_distances
+    from ..meshset_filters import load_arrays as load_mesh
+    from ..metrics import angular_error_summary, vertex_hausdorff
+    from ..surface_distance import surface_distances
 
-    clean, other = _input_file(args.clean), _input_file(args.other)
+    clean, other = input_file(args.clean), input_file(args.other)
     Vc, Fc = load_mesh(clean)
     Vo, Fo = load_mesh(other)
-    from .metrics import shared_faces
+    from ..metrics import shared_faces
 
     # a quad mesh reads back with other diagonals (PyMeshLab writes each polygon from another
     # vertex): the same polygons over the same vertices are scored on the clean mesh's triangles
@@ -153,17 +152,41 @@ def cmd_evaluate(args) -> int:
                    surface_hausdorff_pct=d["max_pct"], surface_mean_pct=d["mean_pct"], surface_rms_pct=d["rms_pct"],
                    surface_samples=d["samples"])
     if args.json:
-        _print_json(res)
+        print_json(res)
         return EXIT_OK
     pct = (lambda v: f"  ({100.0 * v / res['diag']:.4f}% of the diagonal)") if res["diag"] > 0 else (lambda v: "")
     if "mae" in res:
-        _out(f"MAE (deg):             {res['mae']:.4f}"
+        write_out(f"MAE (deg):             {res['mae']:.4f}"
              + (f" ({res['degenerate_faces']} zero-area reference face(s) left out)" if res["degenerate_faces"] else ""))
-    _out(f"vertex Hausdorff:      {res['vertex_hausdorff']:.6g}{pct(res['vertex_hausdorff'])}")
+    write_out(f"vertex Hausdorff:      {res['vertex_hausdorff']:.6g}{pct(res['vertex_hausdorff'])}")
     if "surface_hausdorff" in res:
-        _out(f"surface distance mean: {res['surface_mean']:.6g}{pct(res['surface_mean'])}")
-        _out(f"surface distance RMS:  {res['surface_rms']:.6g}{pct(res['surface_rms'])}")
-        _out(f"surface Hausdorff:     {res['surface_hausdorff']:.6g}{pct(res['surface_hausdorff'])}"
+        write_out(f"surface distance mean: {res['surface_mean']:.6g}{pct(res['surface_mean'])}")
+        write_out(f"surface distance RMS:  {res['surface_rms']:.6g}{pct(res['surface_rms'])}")
+        write_out(f"surface Hausdorff:     {res['surface_hausdorff']:.6g}{pct(res['surface_hausdorff'])}"
              f"  (max over {res['surface_samples']:,} surface samples)")
-    _out(f"bbox diagonal:         {res['diag']:.6g}")
+    write_out(f"bbox diagonal:         {res['diag']:.6g}")
     return EXIT_OK
+
+
+def _benchmark_arguments(p) -> None:
+    """The options and description of ``benchmark`` (imports the benchmark module)."""
+    from .. import evaluation
+
+    p.description = (plain_text(evaluation.__doc__ or "") + " Needs the eval extra (matplotlib) for the "
+                     "figures: pip install \".[eval]\".")
+    evaluation.add_arguments(p)
+    common_options(p)
+
+
+def cmd_benchmark(args) -> int:
+    """``meshlab-rnn benchmark``: the benchmark's own runner, once its extra is checked."""
+    from .. import evaluation
+
+    if not getattr(args, "no_images", False):
+        require(("matplotlib",), what="meshlab-rnn benchmark", extra="eval")
+    return evaluation.run(args)
+
+
+def add_arguments(command: str, p) -> None:
+    """Add the options of ``command`` (``benchmark``) to its parser ``p``, on the parser's first use (:class:`.base.LazyParser`)."""
+    {"benchmark": _benchmark_arguments}[command](p)
