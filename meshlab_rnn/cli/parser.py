@@ -26,12 +26,15 @@ COMMAND_MODULES = {"apply": "apply", "noise": "apply", "batch": "apply", "train"
 def _module(command: str):
     """The module that runs ``command``, imported now."""
     name = COMMAND_MODULES[command]
+    # one import statement per module, not import_module(name): the imports stay visible to a reader
     if name == "apply":
         from . import apply as module
     elif name == "model":
         from . import model as module
-    else:
+    elif name == "inspect":
         from . import inspect as module
+    else:  # pragma: no cover - a COMMAND_MODULES entry without its import here
+        raise LookupError(f"command {command!r}: module {name!r} has no import in cli.parser._module")
     return module
 
 
