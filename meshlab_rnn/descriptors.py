@@ -31,6 +31,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from .diffusion import implicit_diffusion
 from .geometry import MeshContext, normalize_rows
 from .normal_filters import FilterBank, columnwise_product, filter_pool, filter_threads
 from .validation import MeshValidationError, check_face_vectors
@@ -81,6 +82,12 @@ class DescriptorConfig:
         weights that orient the local frame's x axis (the voting tensor and
         the skewness sign). 1.0, what every model so far was trained with
         (a model file without the key reads 1.0).
+    implicit : tuple of (float, float)
+        Also stack, for each ``(sigma_r, t)``, the input normals after one implicit step of
+        screened diffusion of time ``t`` (:func:`meshlab_rnn.diffusion.implicit_diffusion`; range
+        sigma ``sigma_r``, ``math.inf`` for none): a reach of about ``sqrt(t)`` rings for one
+        sparse solve, where the explicit members reach ``sqrt(checkpoints[-1])`` (issue 30).
+        Empty (default): the descriptor of every model so far.
     """
 
     sigma_r: tuple = (0.2, 0.4, math.inf)
@@ -92,6 +99,7 @@ class DescriptorConfig:
     frame_axis: str = "feature"
     taubin: tuple = ()
     frame_sigma_s: float = 1.0
+    implicit: tuple = ()
 
     def __post_init__(self):
         if not self.sigma_r or any((not isinstance(s, (int, float))) or s <= 0 for s in self.sigma_r):
@@ -116,12 +124,22 @@ class DescriptorConfig:
         if self.frame_axis in ("feature", "mild") and all(math.isinf(s) for s in self.sigma_r):
             raise MeshValidationError(f"frame_axis={self.frame_axis!r} needs a finite sigma_r")
         object.__setattr__(self, "sigma_r", tuple(float(s) for s in self.sigma_r))
+        implicit = []
+        for pair in self.implicit:
+            ok = isinstance(pair, (tuple, list)) and len(pair) == 2
+            sr, t = pair if ok else (None, None)
+            if not ok or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0 for v in (sr, t)) \
+                    or math.isinf(t):
+                raise MeshValidationError(f"implicit must be (sigma_r > 0, finite t > 0) pairs, got {pair!r}")
+            implicit.append((float(sr), float(t)))
+        object.__setattr__(self, "implicit", tuple(implicit))
         object.__setattr__(self, "checkpoints", tuple(int(c) for c in cps))
 
     @property
     def n_normals(self) -> int:
         """L, the number of normals in a descriptor."""
-        return len(self.sigma_r) * len(self.checkpoints) + int(self.include_input) + len(self.taubin)
+        return (len(self.sigma_r) * len(self.checkpoints) + int(self.include_input) + len(self.taubin)
+                + len(self.implicit))
 
     @property
     def n_features(self) -> int:
@@ -134,6 +152,9 @@ class DescriptorConfig:
         d["sigma_r"] = ["inf" if math.isinf(s) else s for s in self.sigma_r]
         d["checkpoints"] = list(self.checkpoints)
         d["taubin"] = list(self.taubin)
+        d["implicit"] = [["inf" if math.isinf(sr) else sr, t] for sr, t in self.implicit]
+        if not self.implicit:  # the model files of every descriptor without it stay as they were
+            del d["implicit"]
         return d
 
     @classmethod
@@ -144,6 +165,7 @@ class DescriptorConfig:
         d["checkpoints"] = tuple(d["checkpoints"])
         d.setdefault("frame_axis", "smooth")  # written before the option existed
         d["taubin"] = tuple(d.get("taubin", ()))
+        d["implicit"] = tuple((math.inf if sr == "inf" else float(sr), float(t)) for sr, t in d.get("implicit", ()))
         return cls(**d)
 
 
@@ -361,6 +383,8 @@ def compute_descriptors(
         # the others only go into the float32 descriptor: rounded now, as it would round them
         members += [N.astype(np.float32) for N in taubin[:-1]] + [taubin_axis]
         del taubin
+    for sr, t in config.implicit:  # one sparse solve each, from the stage's input normals (float32, as stored)
+        members.append(implicit_diffusion(bank, N0, t=t, sigma_s=config.sigma_s, sigma_r=sr).astype(np.float32))
     if config.local_frame:
         z = np.array({"feature": feature_axis, "mild": mild_axis, "smooth": zaxis, "taubin": taubin_axis}[config.frame_axis],
                      dtype=np.float64)  # a float64 member (see exact above)
