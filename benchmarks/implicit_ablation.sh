@@ -1,0 +1,44 @@
+#!/bin/bash
+# Issue 30, docs/ablation.md G: toy single cascades with and without the implicit descriptor members,
+# trained the same way and scored on validation v4 (python benchmarks/lowpoly_guard.py collect val4 ...).
+#
+#   bash benchmarks/implicit_ablation.sh 1   # round 1: 4 training meshes + 6 procedural parts, ~1 min a model
+#   bash benchmarks/implicit_ablation.sh 2   # round 2: the 9 training meshes that are no validation object + 8 parts
+#
+# Run from the repository root with ../shared/data/train present and the "train" extra installed.
+# Two jobs at a time, OMP_NUM_THREADS=1 each; models, logs and v4 rows under build/ablation-g/ROUND/.
+# Then: python benchmarks/lowpoly_guard.py table build/ablation-g/1/v4_A0.json build/ablation-g/1/v4_B0.json
+
+set -u
+case "${1:-}" in
+  -h|--help) sed -n '2,/^$/{s/^# \{0,1\}//;p}' "$0"; exit 0 ;;
+  1|2) ROUND=$1 ;;
+  *) echo "implicit_ablation.sh: the round, 1 or 2 (--help for the usage)" >&2; exit 2 ;;
+esac
+cd "$(dirname "$0")/.."
+OUT=build/ablation-g/$ROUND
+mkdir -p "$OUT/clean"
+DATA=../shared/data/train
+if [ "$ROUND" = 1 ]; then
+  MESHES="alligator cow spot twelve"
+  TRAIN="--procedural 6 --procedural-faces 6000 --param max_epochs=30 --param max_faces_per_mesh=8000 --param max_samples_per_cluster=60000"
+else  # not homer, cheburashka, angel, rabbit: synth.splits.VAL_OBJECTS
+  MESHES="alligator beast beetle-alt cow iron nefertiti ogre spot twelve"
+  TRAIN="--procedural 8 --procedural-faces 8000 --param max_epochs=40 --param max_faces_per_mesh=10000 --param max_samples_per_cluster=100000"
+fi
+for m in $MESHES; do ln -sf "$(realpath $DATA/$m.ply)" "$OUT/clean/$m.ply"; done
+COMMON="$OUT/clean --noise correlated --levels 0.1 0.2 0.3 0.5 --seeds 0 1 $TRAIN --overwrite -q"
+A='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16]}'
+B='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16],"implicit":[[0.4,128],["inf",512],["inf",2048]]}'
+C='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16],"implicit":[[0.4,128],[0.4,512]]}'
+D='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16,32,64]}'
+job() {  # NAME SEED DESCRIPTOR
+  local t0; t0=$(date +%s)
+  OMP_NUM_THREADS=1 meshlab-rnn train $COMMON --seed "$2" -o "$OUT/$1.npz" --param "$3" > "$OUT/$1.log" 2>&1
+  echo "rc=$? train_s=$(( $(date +%s) - t0 ))" >> "$OUT/$1.log"
+  OMP_NUM_THREADS=1 python benchmarks/lowpoly_guard.py collect val4 "$OUT/v4_$1.json" --model "$OUT/$1.npz" > "$OUT/v4_$1.log" 2>&1
+  echo "rc=$? total_s=$(( $(date +%s) - t0 ))" >> "$OUT/v4_$1.log"
+}
+job A0 0 "$A" & job B0 0 "$B" & wait
+job A1 1 "$A" & job B1 1 "$B" & wait
+if [ "$ROUND" = 1 ]; then job C0 0 "$C" & job D0 0 "$D" & wait; fi
