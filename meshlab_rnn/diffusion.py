@@ -30,6 +30,8 @@ from .validation import MeshValidationError, check_face_vectors, check_positive
 
 __all__ = ["implicit_diffusion", "diffusion_system"]
 
+_CHUNK = 1 << 20  # neighbourhood entries per chunk of the range weights
+
 
 def diffusion_system(bank: FilterBank, N: np.ndarray, *, t: float, sigma_s: float = 1.0,
                      sigma_r: float = math.inf) -> tuple[sp.csr_matrix, np.ndarray]:
@@ -58,8 +60,9 @@ def diffusion_system(bank: FilterBank, N: np.ndarray, *, t: float, sigma_s: floa
     w = bank.spatial(sigma_s).astype(np.float64)
     if not math.isinf(sigma_r):
         rows, cols = bank.rows, bank.indices
-        diff = np.einsum("ij,ij->i", N[rows] - N[cols], N[rows] - N[cols])
-        w = w * np.exp(diff * (-0.5 / sigma_r**2))
+        for a in range(0, w.size, _CHUNK):  # by entry chunks: two (nnz, 3) gathers are 0.6 GB at 1M faces
+            d = N[rows[a : a + _CHUNK]] - N[cols[a : a + _CHUNK]]
+            w[a : a + _CHUNK] *= np.exp(np.einsum("ij,ij->i", d, d) * (-0.5 / sigma_r**2))
     m = bank.context.n_faces
     Wa = sp.csr_matrix((w, bank.indices, bank.indptr), shape=(m, m))
     W = ((Wa + Wa.T) * 0.5).tocsr()

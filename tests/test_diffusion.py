@@ -139,3 +139,15 @@ def test_the_option_round_trips_and_old_cards_read_without_it():
     for bad in ((0.4,), (0.0, 8), (0.4, math.inf), (0.4, -1), "x"):
         with pytest.raises(MeshValidationError, match="implicit"):
             DescriptorConfig(implicit=(bad,))
+
+
+def test_the_range_weights_by_chunks_are_the_weights_at_once(monkeypatch):
+    import meshlab_rnn.diffusion as diffusion
+
+    V, F = icosphere(2)
+    Vn = gaussian_noise(V, F, level=0.3, seed=5)
+    bank = _bank(Vn, F)
+    A, d = diffusion_system(bank, bank.unit_normals, t=9.0, sigma_r=0.3)
+    monkeypatch.setattr(diffusion, "_CHUNK", 7)  # far fewer entries than the mesh has
+    A7, d7 = diffusion_system(bank, bank.unit_normals, t=9.0, sigma_r=0.3)
+    assert (A != A7).nnz == 0 and np.array_equal(d, d7)
