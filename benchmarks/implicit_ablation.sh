@@ -6,6 +6,8 @@
 #   bash benchmarks/implicit_ablation.sh 2   # round 2: the 9 training meshes that are no validation object + 8 parts
 #
 # Run from the repository root with ../shared/data/train present and the "train" extra installed.
+# Each descriptor names frame_axis "feature", the shipped default's: a descriptor dict without the key reads the
+# legacy "smooth" (DescriptorConfig.from_dict), which the first toys of docs/ablation.md G used by mistake.
 # Two jobs at a time, OMP_NUM_THREADS=1 each; models, logs and v4 rows under build/ablation-g/ROUND/.
 # Then: python benchmarks/lowpoly_guard.py table build/ablation-g/1/v4_A0.json build/ablation-g/1/v4_B0.json
 
@@ -28,10 +30,10 @@ else  # not homer, cheburashka, angel, rabbit: synth.splits.VAL_OBJECTS
 fi
 for m in $MESHES; do ln -sf "$(realpath $DATA/$m.ply)" "$OUT/clean/$m.ply"; done
 COMMON="$OUT/clean --noise correlated --levels 0.1 0.2 0.3 0.5 --seeds 0 1 $TRAIN --overwrite -q"
-A='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16]}'
-B='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16],"implicit":[[0.4,128],["inf",512],["inf",2048]]}'
-C='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16],"implicit":[[0.4,128],[0.4,512]]}'
-D='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16,32,64]}'
+A='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16],"frame_axis":"feature"}'
+B='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16],"frame_axis":"feature","implicit":[[0.4,128],["inf",512],["inf",2048]]}'
+C='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16],"frame_axis":"feature","implicit":[[0.4,128],[0.4,512]]}'
+D='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16,32,64],"frame_axis":"feature"}'
 job() {  # NAME SEED DESCRIPTOR
   local t0; t0=$(date +%s)
   OMP_NUM_THREADS=1 meshlab-rnn train $COMMON --seed "$2" -o "$OUT/$1.npz" --param "$3" > "$OUT/$1.log" 2>&1

@@ -85,8 +85,8 @@ class DescriptorConfig:
     implicit : tuple of (float, float)
         Also stack, for each ``(sigma_r, t)``, the input normals after one implicit step of
         screened diffusion of time ``t`` (:func:`meshlab_rnn.diffusion.implicit_diffusion`; range
-        sigma ``sigma_r``, ``math.inf`` for none): a reach of about ``sqrt(t)`` rings for one
-        sparse solve, where the explicit members reach ``sqrt(checkpoints[-1])`` (issue 30).
+        sigma ``sigma_r``, ``math.inf`` for none): one sparse solve whose reach grows with
+        ``sqrt(t)``, as the explicit members' with ``sqrt(checkpoints[-1])`` (issue 30).
         Empty (default): the descriptor of every model so far.
     """
 
@@ -124,6 +124,8 @@ class DescriptorConfig:
         if self.frame_axis in ("feature", "mild") and all(math.isinf(s) for s in self.sigma_r):
             raise MeshValidationError(f"frame_axis={self.frame_axis!r} needs a finite sigma_r")
         object.__setattr__(self, "sigma_r", tuple(float(s) for s in self.sigma_r))
+        if not isinstance(self.implicit, (tuple, list)):
+            raise MeshValidationError(f"implicit must be (sigma_r > 0, finite t > 0) pairs, got {self.implicit!r}")
         implicit = []
         for pair in self.implicit:
             ok = isinstance(pair, (tuple, list)) and len(pair) == 2
@@ -165,7 +167,11 @@ class DescriptorConfig:
         d["checkpoints"] = tuple(d["checkpoints"])
         d.setdefault("frame_axis", "smooth")  # written before the option existed
         d["taubin"] = tuple(d.get("taubin", ()))
-        d["implicit"] = tuple((math.inf if sr == "inf" else float(sr), float(t)) for sr, t in d.get("implicit", ()))
+        implicit = d.get("implicit", ())
+        if isinstance(implicit, (tuple, list)):  # "inf" as written by to_dict; the rest is checked by __post_init__
+            implicit = tuple(tuple(math.inf if v == "inf" else v for v in p) if isinstance(p, (tuple, list)) else p
+                             for p in implicit)
+        d["implicit"] = implicit
         return cls(**d)
 
 

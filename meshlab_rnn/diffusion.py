@@ -11,9 +11,9 @@ with ``W`` the filter bank's spatial weights, symmetrised, times a range term on
 differences of ``N`` itself (``sigma_r = inf``: none). ``X`` minimises
 ``sum_i d_i |x_i - n_i|^2 + t/2 sum_ij w_ij |x_i - x_j|^2``: the normals are held to their
 input (screened) while their differences across the neighbourhood are penalised, less so
-across a feature, where the range weight is small. Its reach is about ``sqrt(t)`` rings, and
-conjugate gradients converge in about ``sqrt(t)`` iterations (``benchmarks/reach.py``
-measures both).
+across a feature, where the range weight is small. Its reach grows with ``sqrt(t)``, and
+conjugate gradients converge in about 4-5 ``sqrt(t)`` iterations (``benchmarks/reach.py``
+measures both: at t = 2048, half the error of noise correlated over 16 edges is removed).
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ def diffusion_system(bank: FilterBank, N: np.ndarray, *, t: float, sigma_s: floa
         rows, cols = bank.rows, bank.indices
         for a in range(0, w.size, _CHUNK):  # by entry chunks: two (nnz, 3) gathers are 0.6 GB at 1M faces
             d = N[rows[a : a + _CHUNK]] - N[cols[a : a + _CHUNK]]
-            w[a : a + _CHUNK] *= np.exp(np.einsum("ij,ij->i", d, d) * (-0.5 / sigma_r**2))
+            w[a : a + _CHUNK] *= np.exp(np.einsum("ij,ij->i", d, d) * (-0.5 / max(sigma_r, 1e-150) ** 2))
     m = bank.context.n_faces
     Wa = sp.csr_matrix((w, bank.indices, bank.indptr), shape=(m, m))
     W = ((Wa + Wa.T) * 0.5).tocsr()
@@ -83,7 +83,7 @@ def implicit_diffusion(bank: FilterBank, N, *, t: float, sigma_s: float = 1.0, s
     N : array_like, shape (m, 3)
         Face normals (renormalised here); also the range term's guide.
     t : float
-        Diffusion time (> 0): a reach of about ``sqrt(t)`` rings.
+        Diffusion time (> 0); the reach grows with ``sqrt(t)``.
     sigma_s : float
         Spatial sigma, relative to the mesh scale.
     sigma_r : float

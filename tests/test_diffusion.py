@@ -151,3 +151,24 @@ def test_the_range_weights_by_chunks_are_the_weights_at_once(monkeypatch):
     monkeypatch.setattr(diffusion, "_CHUNK", 7)  # far fewer entries than the mesh has
     A7, d7 = diffusion_system(bank, bank.unit_normals, t=9.0, sigma_r=0.3)
     assert (A != A7).nnz == 0 and np.array_equal(d, d7)
+
+
+def test_a_card_with_a_bad_implicit_entry_is_refused_by_name():
+    good = DescriptorConfig().to_dict()
+    for bad in ([[True, 8]], [["0.4", "8"]], [["Infinity", 8]], None, [0.4, 8], [[0.4, 8, 1]], [[0.4, float("nan")]]):
+        with pytest.raises(MeshValidationError, match="implicit"):
+            DescriptorConfig.from_dict(dict(good, implicit=bad))
+    assert DescriptorConfig.from_dict(dict(good, implicit=[["inf", 8], [0.4, 2]])).implicit == ((math.inf, 8.0), (0.4, 2.0))
+
+
+def test_a_face_with_no_weighted_neighbour_keeps_its_normal():
+    V, F = icosphere(2)
+    # a lone triangle far away: its neighbourhood is itself, its weighted degree 0
+    V2 = np.vstack([V, [[5.0, 0, 0], [6.0, 0, 0], [5.0, 1.0, 0]]])
+    F2 = np.vstack([F, [[len(V), len(V) + 1, len(V) + 2]]])
+    bank = _bank(V2, F2)
+    A, d = diffusion_system(bank, bank.unit_normals, t=4.0)
+    assert d[-1] == 0 and (d[:-1] > 0).all()
+    X = implicit_diffusion(bank, bank.unit_normals, t=4.0, sigma_r=0.4)
+    assert np.isfinite(X).all()
+    np.testing.assert_allclose(X[-1], bank.unit_normals[-1], atol=1e-12)
