@@ -34,7 +34,8 @@ A='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16],"frame_axis"
 B='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16],"frame_axis":"feature","implicit":[[0.4,128],["inf",512],["inf",2048]]}'
 C='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16],"frame_axis":"feature","implicit":[[0.4,128],[0.4,512]]}'
 D='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16,32,64],"frame_axis":"feature"}'
-job() {  # NAME SEED DESCRIPTOR
+job() {  # NAME SEED DESCRIPTOR; with ONLY="C1 D1" in the environment, only those jobs run
+  if [ -n "${ONLY:-}" ] && [[ " $ONLY " != *" $1 "* ]]; then return 0; fi
   local t0; t0=$(date +%s)
   OMP_NUM_THREADS=1 meshlab-rnn train $COMMON --seed "$2" -o "$OUT/$1.npz" --param "$3" > "$OUT/$1.log" 2>&1
   echo "rc=$? train_s=$(( $(date +%s) - t0 ))" >> "$OUT/$1.log"
@@ -43,4 +44,7 @@ job() {  # NAME SEED DESCRIPTOR
 }
 job A0 0 "$A" & job B0 0 "$B" & wait
 job A1 1 "$A" & job B1 1 "$B" & wait
-if [ "$ROUND" = 1 ]; then job C0 0 "$C" & job D0 0 "$D" & wait; fi
+if [ "$ROUND" = 1 ]; then
+  job C0 0 "$C" & job D0 0 "$D" & wait
+  job C1 1 "$C" & job D1 1 "$D" & wait
+fi
