@@ -30,7 +30,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 
 LENGTHS = (0, 2, 4, 8, 16, 32)
 MEMBERS = ([("explicit", k, math.inf) for k in (16, 64, 256)] + [("explicit", k, 0.4) for k in (16, 64)]
@@ -48,7 +47,10 @@ def member(bank, N, kind, k, sr, info=None):
 
 
 def mae(N, Nc) -> float:
-    return float(np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", N, Nc), -1.0, 1.0))).mean())
+    """The mean angular error of face normals ``N`` against ``Nc`` (degrees, Eq 14 on normals)."""
+    from meshlab_rnn.metrics import normal_angular_errors
+
+    return float(normal_angular_errors(N, Nc).mean())
 
 
 def main(argv=None) -> int:

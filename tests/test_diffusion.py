@@ -14,6 +14,7 @@ from conftest import box, grid, icosphere, rotation
 from meshlab_rnn.descriptors import DescriptorConfig, compute_descriptors
 from meshlab_rnn.diffusion import diffusion_system, implicit_diffusion
 from meshlab_rnn.geometry import MeshContext, face_normals
+from meshlab_rnn.metrics import normal_angular_errors
 from meshlab_rnn.noise import gaussian_noise
 from meshlab_rnn.normal_filters import FilterBank
 from meshlab_rnn.validation import MeshValidationError
@@ -24,7 +25,7 @@ def _bank(V, F):
 
 
 def _mae(N, Nc):
-    return float(np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", N, Nc), -1, 1))).mean())
+    return float(normal_angular_errors(N, Nc).mean())
 
 
 def test_the_system_holds_constants_and_is_symmetric_positive_definite():
