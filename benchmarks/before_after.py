@@ -57,9 +57,9 @@ def _run(code_root: Path, noisy: Path, out: Path, model: str) -> dict:
 
 
 def _mae(V, F, gt) -> float:
-    from meshlab_rnn.geometry import _unit_face_normals
+    from meshlab_rnn.geometry import unit_face_normals
 
-    N = _unit_face_normals(V, F)[0]
+    N = unit_face_normals(V, F)[0]
     return float(np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", N, gt), -1, 1))).mean())
 
 
@@ -73,7 +73,7 @@ def main(argv=None) -> int:
     p.add_argument("--json", type=Path, help="also write the rows to this JSON file")
     args = p.parse_args(argv)
     sys.path.insert(0, str(ROOT))
-    from meshlab_rnn.geometry import _unit_face_normals
+    from meshlab_rnn.geometry import unit_face_normals
     from meshlab_rnn.io import load_mesh
 
     data = Path(args.data).resolve()  # the children run in a scratch folder
@@ -91,7 +91,7 @@ def main(argv=None) -> int:
                 for side, root in (("old", args.old.resolve()), ("new", ROOT)):
                     runs[side].append(_run(root, noisy, Path(tmp) / f"{side}.npy", model))
             V, F = load_mesh(noisy)
-            gt = _unit_face_normals(load_mesh(clean)[0], F)[0]
+            gt = unit_face_normals(load_mesh(clean)[0], F)[0]
             Xo, Xn = np.load(Path(tmp) / "old.npy"), np.load(Path(tmp) / "new.npy")
             bbox = float(np.ptp(V, axis=0).max())
             row = {"case": c["case"], "faces": int(F.shape[0]), "mae_old": _mae(Xo, F, gt), "mae_new": _mae(Xn, F, gt),

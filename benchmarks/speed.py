@@ -33,7 +33,7 @@ median of ``--repeats`` runs in this one process:
 - ``--all``: all of it in one run (``--batch --scaling bunny_hi_n3:2``).
 
 The stage split follows whatever :meth:`CascadeDenoiser._run` does: it wraps the
-cascade's ``compute_descriptors``, ``_predict_stage``, ``update_vertices``, ``_final_update``
+cascade's ``compute_descriptors``, ``_predict_stage``, ``update_vertices``, ``final_update``
 and ``noise_angle`` and the router with timers, so it stays right when the stage count or
 the vertex update change::
 
@@ -86,11 +86,11 @@ class StageTimer:
         (_cascade, "compute_descriptors", "descriptors"),
         (_cascade.CascadeDenoiser, "_predict_stage", "cluster+regress"),
         (_cascade, "update_vertices", "vertex update"),
-        (_cascade.CascadeDenoiser, "_final_update", "final vertex update"),
+        (_cascade.CascadeDenoiser, "final_update", "final vertex update"),
         (_cascade, "noise_angle", "noise estimate"),
         (_routing, "_features", "route"),  # the router's features: the route, or the gate's mesh-level input
         (_mixture.FaceGate, "weights", "gate"),
-        (_cascade.CascadeDenoiser, "_stages", "stages"),  # not timed: each run of stages counts its own
+        (_cascade.CascadeDenoiser, "run_stages", "stages"),  # not timed: each run of stages counts its own
     ]
 
     def __init__(self):

@@ -101,7 +101,7 @@ def _stagewise(model, V, F):
     from meshlab_rnn.geometry import MeshContext
 
     ctx = MeshContext(F, V.shape[0])
-    for s, V_s, Np in model._stages(V, ctx, len(model.stages_)):
+    for s, V_s, Np in model.run_stages(V, ctx, len(model.stages_)):
         yield s, V_s, Np, ctx
 
 
@@ -212,7 +212,7 @@ def cmd_build(args):
     for name, path, params in (("organic", args.organic, args.organic_params), ("cad", args.cad, args.cad_params)):
         m = CascadeDenoiser.load(path)
         m.set_params(**json.loads(params))  # inference-only settings chosen on validation
-        m._check_params()
+        m.check_params()
         experts[name] = m
     tr, _ = real_split()
     # The router also sees noise beyond the specialists' levels: it must not send a very noisy

@@ -76,13 +76,13 @@ def load_cases(part: str) -> list:
 
 def specialist_outputs(model, Vn, F):
     """Per case: the context, routing features, both specialists' last stages and the gate features."""
-    from meshlab_rnn.geometry import MeshContext, _unit_face_normals
+    from meshlab_rnn.geometry import MeshContext, unit_face_normals
     from meshlab_rnn.mixture import gate_features
 
     ctx = MeshContext(F, Vn.shape[0])
     V = ctx.trust(Vn)
     feats, proba, out = model._specialists(V, ctx)
-    X = gate_features(ctx, _unit_face_normals(V, ctx.F)[0], out["organic"][1], out["cad"][1], feats)
+    X = gate_features(ctx, unit_face_normals(V, ctx.F)[0], out["organic"][1], out["cad"][1], feats)
     return ctx, V, proba, out, X
 
 
@@ -150,7 +150,7 @@ def first_stage_outputs(model_path, part: str) -> list:
     for i, (name, (Vn, Vc, F)) in enumerate(cases):
         ctx = MeshContext(F, Vn.shape[0])
         V = ctx.trust(Vn)
-        item = {e: next(model.experts[e]._stages(V, ctx, 1))[2] for e in ("organic", "cad")}
+        item = {e: next(model.experts[e].run_stages(V, ctx, 1))[2] for e in ("organic", "cad")}
         items.append(item)
         for e in ("organic", "cad"):
             arrays[f"{i}_{e}"] = item[e]
@@ -175,7 +175,7 @@ def gate_meshes(model, part: str, *, stage: str = "last", features=None, exclude
     ``groups`` is each mesh's object (:func:`meshlab_rnn.synth.splits.gate_case_objects`); meshes of
     the objects in ``exclude`` are left out.
     """
-    from meshlab_rnn.geometry import MeshContext, _unit_face_normals
+    from meshlab_rnn.geometry import MeshContext, unit_face_normals
     from meshlab_rnn.mixture import FACE_FEATURES, all_gate_features, gate_inputs
     from meshlab_rnn.synth.splits import gate_case_objects
 
@@ -191,9 +191,9 @@ def gate_meshes(model, part: str, *, stage: str = "last", features=None, exclude
             continue
         Vn, Vc, F = it["case"]
         ctx = MeshContext(F, Vn.shape[0])
-        G, ok = _unit_face_normals(Vc, ctx.F)
+        G, ok = unit_face_normals(Vc, ctx.F)
         if stage == "first":
-            N0 = _unit_face_normals(ctx.trust(Vn), ctx.F)[0]
+            N0 = unit_face_normals(ctx.trust(Vn), ctx.F)[0]
             X, mesh = gate_inputs(ctx, N0, first[i]["organic"], first[i]["cad"], it["X"][0, 8:], features=keep)
         else:  # the cached broadcast features of the last stages, split
             X = it["X"][:, [c for c in cols if c < kf]]
@@ -206,15 +206,16 @@ def gate_meshes(model, part: str, *, stage: str = "last", features=None, exclude
 
 
 def cmd_fit_gate(args):
-    from meshlab_rnn.mixture import FaceGate, all_gate_features
+    from meshlab_rnn.gate_training import TrainableFaceGate
+    from meshlab_rnn.mixture import all_gate_features
     from meshlab_rnn.synth.splits import gate_training_objects_excluded
 
     t0 = time.perf_counter()
     features = tuple(f for f in all_gate_features() if not (args.no_face_count and f == "log10 face count"))
     exclude = () if args.keep_specialist_objects else gate_training_objects_excluded()
     meshes, groups, names = gate_meshes(args.model, args.part, stage=args.stage, features=features, exclude=exclude)
-    gate = FaceGate(hidden=args.hidden, rounds=args.rounds, random_state=args.seed, features=features,
-                    stage=args.stage)
+    gate = TrainableFaceGate(hidden=args.hidden, rounds=args.rounds, random_state=args.seed, features=features,
+                             stage=args.stage)
     kinds = [g.split(":")[0] for g in groups]
     weights = [1.0 / kinds.count(k) for k in kinds] if args.balance_kinds else None
     gate.fit(meshes, groups=groups, strata=kinds, mesh_weights=weights)
@@ -257,7 +258,7 @@ def cmd_build(args):
         decider = model.gate
     if args.halo is not None:
         decider.halo = args.halo
-    decider._check_options()
+    decider.check_options()
     model._check()
     part = record.get("part") or ("train4" if "--part train4" in record.get("command", "") else "train")
     data = {"train": "validate_v3 training part (build/v3/train.npz)",
@@ -273,11 +274,11 @@ def cmd_build(args):
 
 def _later_work(model, gate, ctx, V, first, route, thresholds, halos):
     """Faces times later stages each specialist runs, for every (t, k), and what running everything costs."""
-    from meshlab_rnn.geometry import _unit_face_normals
+    from meshlab_rnn.geometry import unit_face_normals
     from meshlab_rnn.mixture import WHOLE_MESH_FRACTION, dilate_faces
 
-    p = gate.weights_for(ctx, _unit_face_normals(V, ctx.F)[0], first["organic"], first["cad"], route)
-    later = {e: model.experts[e]._stage_count(V, ctx)[0] - 1 for e in ("organic", "cad")}  # light stop: fewer
+    p = gate.weights_for(ctx, unit_face_normals(V, ctx.F)[0], first["organic"], first["cad"], route)
+    later = {e: model.experts[e].stage_plan(V, ctx)[0] - 1 for e in ("organic", "cad")}  # light stop: fewer
     full = sum(later.values()) * ctx.n_faces
     out = {}
     for t in thresholds:
@@ -297,7 +298,7 @@ def cmd_skip_work(args):
     """The later-stage face work a first-stage gate saves, per (t, k): on a validation part, or a folder of meshes."""
     from meshlab_rnn.geometry import MeshContext
     from meshlab_rnn.models import load_model
-    from meshlab_rnn.routing import _features
+    from meshlab_rnn.mesh_features import trusted_route_features as _features
 
     model = load_model(args.model)
     gate = _load_gate(args.gate)[0]
@@ -319,7 +320,7 @@ def cmd_skip_work(args):
         V = ctx.trust(np.asarray(Vn, dtype=np.float64))
         if cached is None:
             route = _features(V, ctx)
-            fs = {e: next(model.experts[e]._stages(V, ctx, 1))[2] for e in ("organic", "cad")}
+            fs = {e: next(model.experts[e].run_stages(V, ctx, 1))[2] for e in ("organic", "cad")}
         else:
             fs, route = cached
         full, work = _later_work(model, gate, ctx, V, fs, route, args.thresholds, args.halos)
@@ -339,7 +340,7 @@ def cmd_check_skip(args):
     """Real runs of the skipping mixture on chosen cases: its MAE beside the whole-mesh clipped blend's, and times."""
     import copy
 
-    from meshlab_rnn.geometry import MeshContext, _unit_face_normals
+    from meshlab_rnn.geometry import MeshContext, unit_face_normals
     from meshlab_rnn.metrics import mean_angular_error
     from meshlab_rnn.mixture import route_reports
     from meshlab_rnn.models import load_model
@@ -359,7 +360,7 @@ def cmd_check_skip(args):
         Vn, Vc, F = it["case"]
         ctx = MeshContext(F, Vn.shape[0])
         V = ctx.trust(Vn)
-        p = gate.clipped(gate.weights_for(ctx, _unit_face_normals(V, ctx.F)[0], first[i]["organic"], first[i]["cad"],
+        p = gate.clipped(gate.weights_for(ctx, unit_face_normals(V, ctx.F)[0], first[i]["organic"], first[i]["cad"],
                                           it["X"][0, 8:]))
         if blend is not None:
             p = np.where(p <= 0.0, 0.0, np.where(p >= 1.0, 1.0, blend.weights(it["X"], ctx)))
@@ -411,7 +412,7 @@ def classical_scores(part: str, cases) -> dict:
 
 
 def cmd_score(args):
-    from meshlab_rnn.geometry import MeshContext, _unit_face_normals
+    from meshlab_rnn.geometry import MeshContext, unit_face_normals
     from meshlab_rnn.metrics import mean_angular_error
     from meshlab_rnn.models import load_model
     from meshlab_rnn.mixture import faces_with_outputs, hybrid_weights
@@ -435,21 +436,21 @@ def cmd_score(args):
         t = time.perf_counter()
         ctx = MeshContext(F, Vn.shape[0])
         V = ctx.trust(Vn)
-        G, ok = _unit_face_normals(Vc, ctx.F)
+        G, ok = unit_face_normals(Vc, ctx.F)
         eo, ec = _face_err(out["organic"][1], G, ok), _face_err(out["cad"][1], G, ok)
         r = {"noisy": mean_angular_error(Vn, F, Vc), "faces": int(F.shape[0]), "router_cad": it["proba"].get("cad")}
         weights = {} if args.only_mixture else {"organic": np.zeros(len(eo)), "cad": np.ones(len(eo)),
                                                  "face_oracle": (ec < eo).astype(float)}
         if gate is not None:
             if first is not None:  # a first-stage gate reads the first stages' normals; the blend the final ones
-                p = gate.weights_for(ctx, _unit_face_normals(V, ctx.F)[0], first[i]["organic"], first[i]["cad"],
+                p = gate.weights_for(ctx, unit_face_normals(V, ctx.F)[0], first[i]["organic"], first[i]["cad"],
                                      it["X"][0, 8:])
             else:
                 p = gate.weights(it["X"], ctx)
             inner = p
             if blend_gate is not None:  # the first-stage gate decides what runs, the last-stage one blends the rest
                 inner = blend_gate.weights(it["X"], ctx)
-                stages = {e: model.experts[e]._stage_count(V, ctx)[0] for e in ("organic", "cad")}
+                stages = {e: model.experts[e].stage_plan(V, ctx)[0] for e in ("organic", "cad")}
 
             def clip(th):
                 pc = np.where(p <= th, 0.0, np.where(p >= 1.0 - th, 1.0, p))
@@ -503,7 +504,7 @@ def _set_final_update(model, args):
             value = getattr(args, key, None)
             if value is not None:
                 setattr(e, key, value)
-        e._check_params()
+        e.check_params()
 
 
 def _record(args, means, checks, **extra):

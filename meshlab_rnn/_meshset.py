@@ -23,15 +23,15 @@ from .validation import MeshValidationError, check_nonnegative
 log = logging.getLogger("meshlab_rnn.meshset_filters")
 
 
-def _pymeshlab():
+def pymeshlab_module():
     import pymeshlab
 
     return pymeshlab
 
 
-def _check_meshset(ms):
+def check_meshset(ms):
     """Return the current mesh of ``ms``, raising ``ValueError`` for anything unusable."""
-    pymeshlab = _pymeshlab()
+    pymeshlab = pymeshlab_module()
     if not isinstance(ms, pymeshlab.MeshSet):
         raise TypeError(f"ms must be a pymeshlab.MeshSet, got {type(ms).__name__}")
     if ms.mesh_number() == 0:
@@ -42,18 +42,18 @@ def _check_meshset(ms):
     return ms.current_mesh()
 
 
-def _check_mesh_id(ms, mesh_id, name: str = "reference_mesh") -> int:
+def check_mesh_id(ms, mesh_id, name: str = "reference_mesh") -> int:
     """Validate a mesh id of ``ms`` (PyMeshLab segfaults on an id that does not exist)."""
     if isinstance(mesh_id, bool) or not isinstance(mesh_id, numbers.Integral):
         raise ValueError(f"{name} must be an integer mesh id, got {mesh_id!r}")
     mesh_id = int(mesh_id)
     if mesh_id < 0 or not ms.mesh_id_exists(mesh_id):
-        ids = _mesh_ids(ms)
+        ids = mesh_ids(ms)
         raise ValueError(f"{name}={mesh_id} is not a mesh of this MeshSet (mesh ids: {ids})")
     return mesh_id
 
 
-def _mesh_ids(ms) -> list[int]:
+def mesh_ids(ms) -> list[int]:
     ids, k = [], 0
     # ids are never reused and grow monotonically; scan until all meshes are found
     n = ms.mesh_number()
@@ -64,13 +64,13 @@ def _mesh_ids(ms) -> list[int]:
     return ids
 
 
-def _ensure_compact(mesh) -> None:
+def ensure_compact(mesh) -> None:
     if not mesh.is_compact():
         log.info("compacting mesh %r (it holds deleted elements) before writing attributes", mesh.label())
         mesh.compact()
 
 
-def _mesh_arrays(mesh, what: str = "mesh", *, read_only: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def mesh_arrays(mesh, what: str = "mesh", *, read_only: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """(V float64, F int64) of a pymeshlab.Mesh, raising ValueError for meshes without triangles.
 
     A mesh holding deleted elements must be compacted to be read, which renumbers
@@ -84,12 +84,12 @@ def _mesh_arrays(mesh, what: str = "mesh", *, read_only: bool = False) -> tuple[
     scratch = None
     if read_only:
         if not mesh.is_compact():
-            scratch = _pymeshlab().MeshSet()  # kept alive until the arrays are copied out
+            scratch = pymeshlab_module().MeshSet()  # kept alive until the arrays are copied out
             scratch.add_mesh(mesh, "mrnn_readonly_copy")
             mesh = scratch.current_mesh()
             mesh.compact()
     else:
-        _ensure_compact(mesh)
+        ensure_compact(mesh)
     V = np.array(mesh.vertex_matrix(), dtype=np.float64)
     F = np.array(mesh.face_matrix(), dtype=np.int64)
     if not np.isfinite(V).all():
@@ -104,7 +104,7 @@ _counter = itertools.count()
 _counter_lock = threading.Lock()
 
 
-def _scratch_names(prefix: str) -> tuple[str, str, str]:
+def scratch_names(prefix: str) -> tuple[str, str, str]:
     # Custom attribute names cannot be reused on a mesh (PyMeshLab refuses an existing
     # name and cannot delete one), so each write gets fresh names.
     with _counter_lock:
@@ -113,7 +113,7 @@ def _scratch_names(prefix: str) -> tuple[str, str, str]:
     return f"{tag}_x", f"{tag}_y", f"{tag}_z"
 
 
-def _write_vertices(ms, V_new: np.ndarray) -> None:
+def write_vertices(ms, V_new: np.ndarray) -> None:
     """Set the current mesh's vertex positions exactly, keeping the mesh in its layer.
 
     The new positions go into a temporary mesh of the set, and PyMeshLab's
@@ -125,9 +125,9 @@ def _write_vertices(ms, V_new: np.ndarray) -> None:
     mesh that has any, and they cannot be deleted. The cost: each call uses up
     one mesh id of the set.
     """
-    pymeshlab = _pymeshlab()
+    pymeshlab = pymeshlab_module()
     mesh = ms.current_mesh()
-    _ensure_compact(mesh)
+    ensure_compact(mesh)
     V_new = np.asarray(V_new, dtype=np.float64)
     if V_new.shape != (mesh.vertex_number(), 3) or not np.isfinite(V_new).all():
         raise MeshValidationError(
@@ -149,40 +149,34 @@ def _write_vertices(ms, V_new: np.ndarray) -> None:
     # the morph recomputes normals and the bounding box of the mesh
 
 
-def _write_face_normals(ms, N: np.ndarray) -> None:
+def write_face_normals(ms, N: np.ndarray) -> None:
     mesh = ms.current_mesh()
-    _ensure_compact(mesh)
+    ensure_compact(mesh)
     N = np.asarray(N, dtype=np.float64)
-    names = _scratch_names("fn")
+    names = scratch_names("fn")
     for k, name in enumerate(names):
         mesh.add_face_custom_scalar_attribute(np.ascontiguousarray(N[:, k]), name)
     ms.compute_normal_by_function_per_face(x=names[0], y=names[1], z=names[2], onselected=False)
 
 
-def _write_face_quality(ms, q: np.ndarray) -> None:
+def write_face_quality(ms, q: np.ndarray) -> None:
     mesh = ms.current_mesh()
-    _ensure_compact(mesh)
-    name = _scratch_names("fq")[0]
+    ensure_compact(mesh)
+    name = scratch_names("fq")[0]
     mesh.add_face_custom_scalar_attribute(np.ascontiguousarray(q, dtype=np.float64), name)
     ms.compute_scalar_by_function_per_face(q=name, normalize=False, map=False, onselected=False)
 
 
-def _error_colors(e: np.ndarray, *, vmax: float) -> np.ndarray:
-    from .render import error_colors
-
-    return error_colors(e, vmax=vmax)
-
-
-def _write_face_colors(ms, rgb: np.ndarray) -> None:
+def write_face_colors(ms, rgb: np.ndarray) -> None:
     """Set the current mesh's face colours (RGB in [0, 1]); PyMeshLab has no colour setter, but a colour function."""
     mesh = ms.current_mesh()
-    names = _scratch_names("fc")
+    names = scratch_names("fc")
     for k, name in enumerate(names):
         mesh.add_face_custom_scalar_attribute(np.ascontiguousarray(np.round(rgb[:, k] * 255.0), dtype=np.float64), name)
     ms.compute_color_by_function_per_face(r=names[0], g=names[1], b=names[2], a="255", onselected=False)
 
 
-def _selection_mask(mesh, F: np.ndarray, selected: bool) -> np.ndarray | None:
+def selection_mask(mesh, F: np.ndarray, selected: bool) -> np.ndarray | None:
     """Vertices that may move: None (all) or a bool mask of the vertices of selected faces."""
     if not selected:
         return None
@@ -194,7 +188,7 @@ def _selection_mask(mesh, F: np.ndarray, selected: bool) -> np.ndarray | None:
     return mask
 
 
-def _apply_moves(ms, V: np.ndarray, V_new: np.ndarray, mask: np.ndarray | None, t0: float) -> dict:
+def apply_moves(ms, V: np.ndarray, V_new: np.ndarray, mask: np.ndarray | None, t0: float) -> dict:
     if mask is not None:
         V_new = np.where(mask[:, None], V_new, V)
     if not np.isfinite(V_new).all():
@@ -202,7 +196,7 @@ def _apply_moves(ms, V: np.ndarray, V_new: np.ndarray, mask: np.ndarray | None, 
     d = np.linalg.norm(V_new - V, axis=1)
     moved = d > 0
     if moved.any():
-        _write_vertices(ms, V_new)
+        write_vertices(ms, V_new)
     return {
         "moved_vertices": int(moved.sum()),
         "max_displacement": float(d.max()),
@@ -211,12 +205,12 @@ def _apply_moves(ms, V: np.ndarray, V_new: np.ndarray, mask: np.ndarray | None, 
     }
 
 
-def _length(value, *, scale: float, diag: float, name: str) -> float:
+def mesh_length(value, *, scale: float, diag: float, name: str) -> float:
     """A mesh-relative length: a float (times ``scale``), PureValue (absolute) or PercentageValue (% of diag).
 
     Returned relative to ``scale``.
     """
-    pymeshlab = _pymeshlab()
+    pymeshlab = pymeshlab_module()
     if isinstance(value, pymeshlab.PureValue):
         return check_nonnegative(float(value.value()), name) / scale
     if isinstance(value, pymeshlab.PercentageValue):
@@ -224,5 +218,5 @@ def _length(value, *, scale: float, diag: float, name: str) -> float:
     return check_nonnegative(value, name)
 
 
-def _diag(V: np.ndarray) -> float:
+def bbox_diagonal(V: np.ndarray) -> float:
     return float(np.linalg.norm(np.ptp(V, axis=0)))

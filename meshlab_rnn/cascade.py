@@ -27,7 +27,7 @@ from .version import __version__
 from ._estimator import Estimator
 from .clustering import FaceClusterer
 from .descriptors import DescriptorConfig, compute_descriptors, to_local, to_world
-from .geometry import MeshContext, _unit_face_normals, mean_centroid_distance
+from .geometry import MeshContext, unit_face_normals, mean_centroid_distance
 from .metrics import unit_angles
 from .models.files import FORMAT, FORMAT_VERSION, ModelError, check_version, json_array, read_model_file, write_npz
 from .normal_filters import FilterBank
@@ -332,7 +332,14 @@ class CascadeDenoiser(Estimator):
     def _regressor_params(self) -> dict:
         return {k: getattr(self, k) for k in NETWORK_PARAMS}
 
-    def _check_params(self):
+    def check_params(self):
+        """Check every hyper-parameter; return the descriptor configuration.
+
+        Raises
+        ------
+        MeshValidationError
+            Naming the first bad parameter.
+        """
         check_int(self.n_stages, "n_stages", minimum=1)
         check_int(self.n_clusters, "n_clusters", minimum=1)
         check_int(self.stage_vertex_iterations, "stage_vertex_iterations")
@@ -363,7 +370,7 @@ class CascadeDenoiser(Estimator):
         check_positive(self.light_fidelity, "light_fidelity")
         check_int(self.max_faces_per_mesh, "max_faces_per_mesh", minimum=1)
         check_int(self.max_samples_per_cluster, "max_samples_per_cluster", minimum=1)
-        RNNRegressor(**self._regressor_params())._check_params()
+        RNNRegressor(**self._regressor_params()).check_params()
         return _as_config(self.descriptor)
 
     def _stage_kind(self, s: int) -> str:
@@ -402,11 +409,11 @@ class CascadeDenoiser(Estimator):
 
         def chunk(a):
             X = desc.features[a : a + size].astype(np.float64)
-            labels = stage["clusterer"]._nearest(X)
+            labels = stage["clusterer"].nearest(X)
             for l, reg in enumerate(stage["regressors"]):
                 sel = np.flatnonzero(labels == l)
                 if sel.size:
-                    local[a + sel] = reg._predict_trusted(X[sel])
+                    local[a + sel] = reg.predict_trusted(X[sel])
 
         # Fixed chunks, whatever the thread count: a product's last bits follow its row count.
         size = _PREDICT_CHUNK
@@ -439,19 +446,19 @@ class CascadeDenoiser(Estimator):
         MeshValidationError
             On invalid pairs or hyper-parameters.
         """
-        config = self._check_params()
+        config = self.check_params()
         pairs = self._check_pairs(pairs)
         rng = np.random.default_rng(self.random_state)
         t0 = time.perf_counter()
         states = []
         for Vn, Vc, F in pairs:
             ctx = MeshContext(F, Vn.shape[0])
-            gt, gt_ok = _unit_face_normals(Vc, ctx.F)
+            gt, gt_ok = unit_face_normals(Vc, ctx.F)
             states.append(
                 dict(
                     ctx=ctx,
                     V=Vn,
-                    N=_unit_face_normals(Vn, ctx.F)[0],
+                    N=unit_face_normals(Vn, ctx.F)[0],
                     gt=gt,
                     ok=gt_ok,
                     scale=mean_centroid_distance(Vn, ctx.F, context=ctx),
@@ -497,7 +504,7 @@ class CascadeDenoiser(Estimator):
                 if s < self.n_stages - 1:
                     if its:
                         st["V"] = update_vertices(st["V"], st["ctx"].F, Np, iterations=its, context=st["ctx"])
-                    st["N"] = Np if self.stage_input == "predicted" else _unit_face_normals(st["V"], st["ctx"].F)[0]
+                    st["N"] = Np if self.stage_input == "predicted" else unit_face_normals(st["V"], st["ctx"].F)[0]
             records.append(
                 {
                     "stage": s + 1,
@@ -520,16 +527,53 @@ class CascadeDenoiser(Estimator):
         return self
 
     # ------------------------------------------------------------------
-    def _n_active(self) -> int:
+    # The stage API: what an orchestrator (the mixture, the stage filters) runs a cascade with.
+    # Every method takes a mesh already validated once at a public entry: ``ctx`` a
+    # :class:`~meshlab_rnn.geometry.MeshContext` and ``V`` (n, 3) float64 a vertex array it trusts
+    # (``MeshContext.entry``); none of them checks its arrays again.
+    def active_stage_count(self) -> int:
+        """The stages inference runs: the fitted ones, cut to :attr:`active_stages`.
+
+        Raises
+        ------
+        meshlab_rnn.NotFittedError
+            Before :meth:`fit` or :meth:`load`.
+        """
+        self._check_fitted()
         n = len(self.stages_)
         return n if self.active_stages is None else min(int(self.active_stages), n)
 
-    def _final_update(self, V, Np, ctx, its: int, *, fidelity: float | None = None, cap: int | None = None,
-                      original=None) -> np.ndarray:
-        # ``cap``: the caller's vertex_iterations (None: the model's own). Under the solve it caps
-        # the conjugate-gradient iterations; 0 skips the final update in both methods.
-        # ``original``: the mesh the user gave (``V`` is the last stage's anchor), which the
-        # sliver share is read from, the self-check compares with and every fallback returns.
+    def final_update(self, V, normals, ctx, *, fidelity: float | None = None, cap: int | None = None,
+                     original=None) -> np.ndarray:
+        """The model's final vertex update from the stages' mesh ``V`` to the face normals ``normals``.
+
+        Parameters
+        ----------
+        V : numpy.ndarray, shape (n, 3)
+            The anchor: the last stage's input mesh (or a blend of them), trusted by ``ctx``.
+        normals : numpy.ndarray, shape (m, 3)
+            Unit face normals to fit.
+        ctx : MeshContext
+        fidelity : float, optional
+            Overrides the model's fidelity (the light-noise stop's); set, the update is the solve.
+        cap : int, optional
+            The caller's ``vertex_iterations``: Eq 13 steps, or the cap on the solve's
+            conjugate-gradient iterations; 0 skips the update; None: the model's own.
+        original : numpy.ndarray, shape (n, 3), optional
+            The user's mesh: the self-check compares with it, the sliver share is read from it and
+            every fallback returns it. None: ``V``.
+
+        Returns
+        -------
+        numpy.ndarray, shape (n, 3)
+            The new positions; ``V`` itself when the update is skipped.
+
+        Raises
+        ------
+        meshlab_rnn.NotFittedError
+            Before :meth:`fit` or :meth:`load`.
+        """
+        its = self._vertex_iterations(0, 1)  # the last stage's: the final iteration count
         if self.vertex_update == "solve" or fidelity is not None:
             if cap == 0:
                 return V
@@ -549,9 +593,9 @@ class CascadeDenoiser(Estimator):
                     kw["fallback"] = self.fallback
             if self.detail_check or (self.detail_check is None and self.self_check is not None):
                 kw.update(detail_check=True, original=ref)
-            return solve_vertices(V, ctx.F, Np, fidelity=fid, robust=self.robust, context=ctx, **kw)
+            return solve_vertices(V, ctx.F, normals, fidelity=fid, robust=self.robust, context=ctx, **kw)
         its = its if cap is None else cap
-        return update_vertices(V, ctx.F, Np, iterations=its, context=ctx) if its else V
+        return update_vertices(V, ctx.F, normals, iterations=its, context=ctx) if its else V
 
     def _is_light(self, V, ctx) -> bool:
         if self.light_below is None:
@@ -560,24 +604,48 @@ class CascadeDenoiser(Estimator):
         log.info("noise estimate %.2f deg (light below %.2f)", angle, self.light_below)
         return angle < self.light_below
 
-    def _first_chains(self) -> tuple[int, list[tuple]]:
+    def first_chains(self) -> tuple[int, list[tuple]]:
         """The range-filter chains the first stage reads from the input's own normals: ``(ring, requests)``.
 
-        Requests as :meth:`~meshlab_rnn.normal_filters.FilterBank.prefetch_chains` takes them.
+        Requests as :meth:`~meshlab_rnn.normal_filters.FilterBank.prefetch_chains` takes them, so that
+        an orchestrator running several cascades on one mesh computes each chain once.
+
+        Raises
+        ------
+        meshlab_rnn.NotFittedError
+            Before :meth:`fit` or :meth:`load`.
         """
         self._check_fitted()
         cfg = self.descriptor_config_
         kind = self.stages_[0]["kind"]
         return cfg.ring, [(kind, cfg.checkpoints, cfg.sigma_s, sr) for sr in cfg.sigma_r if not math.isinf(sr)]
 
-    def _stages(self, V, ctx, n_stages: int, *, scale: float | None = None, first: np.ndarray | None = None):
-        """Run the first ``n_stages`` stages; yield ``(s, V, Np)``: the stage's input mesh and its normals.
+    def run_stages(self, V, ctx, n_stages: int, *, scale: float | None = None, first: np.ndarray | None = None):
+        """Run the first ``n_stages`` stages; yield ``(s, V_s, Np)`` per stage ``s`` (0-based).
 
-        ``scale`` (default: ``V``'s own) and ``first`` (the first stage's normals, already
-        computed) let the mixture run the later stages on part of a mesh (issue 24).
+        ``V_s`` (n, 3) is stage ``s``'s input mesh and ``Np`` (m, 3) its unit normals. Between
+        stages the mesh takes ``stage_vertex_iterations`` Eq 13 steps to ``Np``, and the next stage
+        reads ``Np`` (``stage_input="predicted"``) or the new mesh's own normals.
+
+        Parameters
+        ----------
+        V : numpy.ndarray, shape (n, 3)
+            Trusted by ``ctx``.
+        ctx : MeshContext
+        n_stages : int
+            At most :meth:`active_stage_count`.
+        scale : float, optional
+            The descriptors' length scale (default: ``V``'s mean centroid distance); a run on
+            part of a mesh passes the whole mesh's.
+        first : numpy.ndarray, shape (m, 3), optional
+            The first stage's normals, already computed (then stage 0 computes nothing).
+
+        Yields
+        ------
+        tuple of (int, numpy.ndarray, numpy.ndarray)
         """
         scale = mean_centroid_distance(V, ctx.F, context=ctx) if scale is None else scale
-        N = _unit_face_normals(V, ctx.F)[0] if first is None else None
+        N = unit_face_normals(V, ctx.F)[0] if first is None else None
         for s in range(n_stages):
             stage = self.stages_[s]
             if s == 0 and first is not None:
@@ -590,22 +658,50 @@ class CascadeDenoiser(Estimator):
                 del d  # not kept while the caller works (the mixture runs two cascades' stages in turn)
             yield s, V, Np
             if s < n_stages - 1:
-                if self.stage_vertex_iterations:
-                    V = ctx.trust(update_vertices(V, ctx.F, Np, iterations=self.stage_vertex_iterations, context=ctx))
-                N = Np if self.stage_input == "predicted" else _unit_face_normals(V, ctx.F)[0]
+                V, N = self._next_stage_input(V, ctx, Np)
+
+    def _next_stage_input(self, V, ctx, Np):
+        """The next stage's ``(mesh, normals)`` after a stage that predicted ``Np``."""
+        if self.stage_vertex_iterations:
+            V = ctx.trust(update_vertices(V, ctx.F, Np, iterations=self.stage_vertex_iterations, context=ctx))
+        return V, (Np if self.stage_input == "predicted" else unit_face_normals(V, ctx.F)[0])
+
+    def stage_descriptors(self, V, ctx, stage: int) -> np.ndarray:
+        """The descriptor that stage ``stage`` (1-based) reads, shape (m, d): the earlier stages run first.
+
+        The same array :meth:`run_stages` hands that stage's regressor (see
+        :func:`meshlab_rnn.descriptors.compute_descriptors`).
+
+        Raises
+        ------
+        ValueError
+            If ``stage`` is not in ``1 .. len(stages_)``.
+        meshlab_rnn.NotFittedError
+            Before :meth:`fit` or :meth:`load`.
+        """
+        self._check_fitted()
+        stage = check_int(stage, "stage", minimum=1)
+        if stage > len(self.stages_):
+            raise MeshValidationError(f"stage must be at most {len(self.stages_)} (this model's stages), got {stage}")
+        scale = mean_centroid_distance(V, ctx.F, context=ctx)
+        V_s, N = V, unit_face_normals(V, ctx.F)[0]
+        if stage > 1:
+            for _, V_s, Np in self.run_stages(V, ctx, stage - 1, scale=scale):
+                pass
+            V_s, N = self._next_stage_input(V_s, ctx, Np)
+        return compute_descriptors(V_s, ctx.F, N, kind=self.stages_[stage - 1]["kind"],
+                                   config=self.descriptor_config_, context=ctx, scale=scale)
 
     def _run(self, V, F, context, vertex_iterations, *, update_last: bool):
         self._check_fitted()
         ctx, V = MeshContext.entry(V, F, context)  # validated once; every stage's functions accept it as is
-        n = self._n_active()
-        its = self._vertex_iterations(n - 1, n)
         if vertex_iterations is not None:
             vertex_iterations = check_int(vertex_iterations, "vertex_iterations")
         V_s, Np, fidelity = self._last_stage(V, ctx)
         FilterBank.release(ctx)  # the filters are done: free their weights before the solve
         if not update_last:
             return V_s, Np
-        return self._final_update(V_s, Np, ctx, its, fidelity=fidelity, cap=vertex_iterations, original=V), Np
+        return self.final_update(V_s, Np, ctx, fidelity=fidelity, cap=vertex_iterations, original=V), Np
 
     def _last_stage(self, V, ctx):
         """The active stages on a trusted mesh: ``(V_s, Np, fidelity)``.
@@ -613,19 +709,29 @@ class CascadeDenoiser(Estimator):
         ``V_s`` is the last stage's input mesh, ``Np`` its normals, and ``fidelity``
         the final update's fidelity override (the light-noise stop's), or None.
         """
-        stages, fidelity = self._stage_run(V, ctx)
+        stages, fidelity = self.run_active_stages(V, ctx)
         for s, V_s, Np in stages:
             pass
         return V_s, Np, fidelity
 
-    def _stage_run(self, V, ctx):
-        """The active stages as a generator (see :meth:`_stages`) and the final update's fidelity override."""
-        n, fidelity = self._stage_count(V, ctx)
-        return self._stages(V, ctx, n), fidelity
+    def run_active_stages(self, V, ctx):
+        """The stages this mesh runs, as :meth:`run_stages`' generator, and the final update's fidelity override.
 
-    def _stage_count(self, V, ctx) -> tuple[int, float | None]:
-        """The stages a mesh runs and the final update's fidelity override (the light-noise stop's, or None)."""
-        n = self._n_active()
+        Returns
+        -------
+        tuple of (generator, float or None)
+            See :meth:`stage_plan`.
+        """
+        n, fidelity = self.stage_plan(V, ctx)
+        return self.run_stages(V, ctx, n), fidelity
+
+    def stage_plan(self, V, ctx) -> tuple[int, float | None]:
+        """The stages a mesh runs and the final update's fidelity override: ``(n_stages, fidelity or None)``.
+
+        :meth:`active_stage_count` stages, or ``light_stages`` with ``light_fidelity`` when the
+        mesh's noise estimate is below ``light_below`` (the light-noise stop).
+        """
+        n = self.active_stage_count()
         light = self._is_light(V, ctx)
         if light:
             n = min(n, int(self.light_stages))
@@ -661,9 +767,7 @@ class CascadeDenoiser(Estimator):
         ctx = MeshContext.ensure(V, F, context)
         V = ctx.check_vertices(V)
         N = check_face_vectors(normals, ctx.n_faces, name="normals")
-        n = len(self.stages_) if hasattr(self, "stages_") else self.n_stages
-        its = self._vertex_iterations(n - 1, n)
-        out = self._final_update(V, N, ctx, its)
+        out = self.final_update(V, N, ctx)
         return np.array(out, copy=True) if out is V or not out.flags.writeable else out  # never an alias of V
 
     def select_stages(self, pairs) -> "CascadeDenoiser":
@@ -694,10 +798,10 @@ class CascadeDenoiser(Estimator):
         err = np.zeros((len(pairs), n))
         for p, (Vn, Vc, F) in enumerate(pairs):
             ctx = MeshContext(F, Vn.shape[0])
-            gt, ok = _unit_face_normals(Vc, ctx.F)
-            for s, V_s, Np in self._stages(Vn, ctx, n):
-                Vd = self._final_update(V_s, Np, ctx, self._vertex_iterations(s, s + 1))
-                err[p, s] = unit_angles(_unit_face_normals(Vd, ctx.F)[0], gt)[ok].mean()
+            gt, ok = unit_face_normals(Vc, ctx.F)
+            for s, V_s, Np in self.run_stages(Vn, ctx, n):
+                Vd = self.final_update(V_s, Np, ctx)
+                err[p, s] = unit_angles(unit_face_normals(Vd, ctx.F)[0], gt)[ok].mean()
         means = err.mean(axis=0)
         best = int(np.argmin(means))  # the first minimum: a later stage must lower the mean to be kept
         self.active_stages = best + 1
@@ -820,10 +924,11 @@ class CascadeDenoiser(Estimator):
         OSError
             If the file cannot be written.
         """
-        arrays = {"metadata": json_array(self.model_card()), **self._weight_arrays()}
+        arrays = {"metadata": json_array(self.model_card()), **self.weight_arrays()}
         return write_npz(path, arrays)
 
-    def _weight_arrays(self, prefix: str = "") -> dict:
+    def weight_arrays(self, prefix: str = "") -> dict:
+        """The fitted weights as named arrays ``{prefix + name: array}`` (a routed file holds several under prefixes)."""
         arrays = {}
         for s, st in enumerate(self.stages_):
             arrays[f"{prefix}s{s}_centers"] = st["clusterer"].cluster_centers_
@@ -854,17 +959,24 @@ class CascadeDenoiser(Estimator):
         name, arrays, card = read_model_file(path)
         if card.get("format") != FORMAT:
             raise ModelError(f"{name} is not a meshlab-rnn cascade model")
-        return cls._from_arrays(arrays, card, name)
+        return cls.from_arrays(arrays, card, name)
 
     @classmethod
-    def _from_arrays(cls, arrays: dict, card: dict, name, prefix: str = "") -> "CascadeDenoiser":
+    def from_arrays(cls, arrays: dict, card: dict, name, prefix: str = "") -> "CascadeDenoiser":
+        """The cascade a model file's arrays (under ``prefix``) and card describe; :meth:`load` and routed files use it.
+
+        Raises
+        ------
+        ModelError
+            If the card is of an incompatible version or does not match its arrays.
+        """
         try:
             check_version(card, name, FORMAT_VERSION)
             params = dict(card["params"])
             config = DescriptorConfig.from_dict(params["descriptor"])
             params["descriptor"] = config
             est = cls(**params, random_state=card.get("random_state"))
-            est._check_params()
+            est.check_params()
             stages = []
             for s, st in enumerate(card["stages"]):
                 clusterer = FaceClusterer.from_centers(arrays[f"{prefix}s{s}_centers"])
@@ -903,7 +1015,7 @@ def smoothed_normals(V, ctx: MeshContext, checkpoints) -> tuple:
     face is valid. The noise estimate, the router's features and the first
     stage's descriptor share it (:meth:`FilterBank.gaussian`).
     """
-    N, ok = _unit_face_normals(V, ctx.F)
+    N, ok = unit_face_normals(V, ctx.F)
     if not ok.any():
         return N, ok, []
     bank = FilterBank.for_mesh(V, ctx, ring=1)  # shared with the first stage's descriptor

@@ -76,9 +76,10 @@ class FaceClusterer(Estimator):
             On invalid data or a feature count that differs from the fit.
         """
         self._check_fitted()
-        return self._nearest(check_features(X, n_features=self.cluster_centers_.shape[1]))
+        return self.nearest(check_features(X, n_features=self.cluster_centers_.shape[1]))
 
-    def _nearest(self, X: np.ndarray) -> np.ndarray:
+    def nearest(self, X: np.ndarray) -> np.ndarray:
+        """:meth:`predict` of rows already checked, ``X`` (N, d) float64: the nearest centre's index, shape (N,)."""
         # Trusted (N, d) float64 rows (the cascade validates once, at its entry).
         C = self.cluster_centers_
         # |x - c|^2 = |x|^2 - 2 x.c + |c|^2; |x|^2 is the same for every centre.

@@ -205,7 +205,7 @@ def _local_frames(bank: FilterBank, z: np.ndarray, smooth: np.ndarray, raw: np.n
     m = z.shape[0]
     # Neighbourhood sums sum_j w_ij f(n_j), one sparse product per monomial column f (no (nnz, k)
     # temporaries). The monomials are stored one per row, as columnwise_product's one-vector products read them.
-    S = bank._spatial_matrix(sigma_s)
+    S = bank.spatial_matrix(sigma_s)
     a, b = np.array(_PAIRS).T
     a3, b3, c3 = np.array(_TRIPLES).T
     smooth_t, raw_t = np.ascontiguousarray(smooth.T), np.ascontiguousarray(raw.T)
@@ -252,7 +252,7 @@ def _local_frames(bank: FilterBank, z: np.ndarray, smooth: np.ndarray, raw: np.n
             frames[r0:r1, 2] = zb
 
     n = filter_threads() if bank.indices.size >= _FRAME_THREAD_MIN_NNZ else 1
-    blocks = bank._blocks(n)
+    blocks = bank.pair_blocks(n)
     if len(blocks) == 1:
         rows(blocks[0])
     else:

@@ -21,6 +21,10 @@ from .validation import MeshValidationError, check_faces, check_int, check_mesh,
 __all__ = [
     "MeshContext",
     "face_normals",
+    "unit_face_normals",
+    "raw_face_normals",
+    "triangle_areas",
+    "area_weighted_vertex_normals",
     "face_areas",
     "face_centroids",
     "vertex_normals",
@@ -54,12 +58,24 @@ def normalize_rows(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return out, valid
 
 
-def _raw_face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+def raw_face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Un-normalised face normals ``(v1 - v0) x (v2 - v0)`` of trusted arrays, shape (m, 3).
+
+    Their length is twice the triangle's area. ``V`` (n, 3) float64 and ``F`` (m, 3) int64 are
+    taken as they are (a :class:`MeshContext`'s ``F``, a vertex array it trusts): no checks;
+    :func:`face_normals` is the checked entry.
+    """
     v0, v1, v2 = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
     return np.cross(v1 - v0, v2 - v0)
 
 
-def _unit_face_normals(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def unit_face_normals(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit face normals of trusted arrays and the mask of non-degenerate faces: ``(N (m, 3), valid (m,))``.
+
+    A face whose cross product is below ``1e-12`` of its longest squared edge is degenerate: a zero
+    row and ``valid`` False. No checks (see :func:`raw_face_normals`); :func:`face_normals` is the
+    checked entry.
+    """
     v0, v1, v2 = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
     a, b = v1 - v0, v2 - v0
     cross = np.cross(a, b)
@@ -96,7 +112,7 @@ def face_normals(V, F, *, return_valid: bool = False):
         If ``V`` or ``F`` is invalid (see :func:`meshlab_rnn.validation.check_mesh`).
     """
     V, F = check_mesh(V, F)
-    N, valid = _unit_face_normals(V, F)
+    N, valid = unit_face_normals(V, F)
     return (N, valid) if return_valid else N
 
 
@@ -118,12 +134,12 @@ def face_areas(V, F) -> np.ndarray:
         If ``V`` or ``F`` is invalid.
     """
     V, F = check_mesh(V, F)
-    return _face_areas(V, F)
+    return triangle_areas(V, F)
 
 
-def _face_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    # trusted arrays (a MeshContext's F, a trusted V): no checks
-    return 0.5 * np.linalg.norm(_raw_face_normals(V, F), axis=1)
+def triangle_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Triangle areas of trusted arrays, shape (m,); no checks (:func:`face_areas` is the checked entry)."""
+    return 0.5 * np.linalg.norm(raw_face_normals(V, F), axis=1)
 
 
 def face_centroids(V, F) -> np.ndarray:
@@ -147,9 +163,13 @@ def face_centroids(V, F) -> np.ndarray:
     return V[F].mean(axis=1)
 
 
-def _vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+def area_weighted_vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals of trusted arrays, shape (n, 3); no checks (:func:`vertex_normals` checks).
+
+    A vertex with no face (or whose faces cancel out) gets a zero row.
+    """
     # The raw cross product has length 2*area, so summing it is area weighting.
-    cross = _raw_face_normals(V, F)
+    cross = raw_face_normals(V, F)
     acc = np.zeros((V.shape[0], 3))
     for k in range(3):
         for d in range(3):
@@ -176,7 +196,7 @@ def vertex_normals(V, F) -> np.ndarray:
         If ``V`` or ``F`` is invalid.
     """
     V, F = check_mesh(V, F)
-    return _vertex_normals(V, F)
+    return area_weighted_vertex_normals(V, F)
 
 
 def _argsort_keys(a: np.ndarray) -> np.ndarray:

@@ -40,7 +40,7 @@ import weakref
 import numpy as np
 import scipy.sparse as sp
 
-from .geometry import MeshContext, _unit_face_normals, mean_centroid_distance, normalize_rows
+from .geometry import MeshContext, unit_face_normals, mean_centroid_distance, normalize_rows
 from .validation import MeshValidationError, check_face_vectors, check_int, check_nonnegative, check_positive
 from .vertex_update import update_vertices
 
@@ -183,7 +183,7 @@ def patch_guidance_normals(
     ctx = MeshContext.ensure(V, F, context)
     V = ctx.check_vertices(V)
     eps = _check_eps(eps)
-    N0, valid = _unit_face_normals(V, ctx.F)
+    N0, valid = unit_face_normals(V, ctx.F)
     if normals is not None:
         N0, valid = normalize_rows(check_face_vectors(normals, ctx.n_faces, name="normals"))
     areas = 0.5 * np.linalg.norm(np.cross(V[ctx.F[:, 1]] - V[ctx.F[:, 0]], V[ctx.F[:, 2]] - V[ctx.F[:, 0]]), axis=1)
@@ -295,7 +295,7 @@ def guided_mesh_normals(
     sigma_s, sigma_r, iterations, radius, ring, eps = _check_options(sigma_s, sigma_r, iterations, radius, ring, eps)
     ctx = MeshContext.ensure(V, F, context)
     V = ctx.check_vertices(V)
-    N, valid = _unit_face_normals(V, ctx.F)
+    N, valid = unit_face_normals(V, ctx.F)
     if normals is not None:
         N, valid = normalize_rows(check_face_vectors(normals, ctx.n_faces, name="normals"))
     if iterations == 0:
@@ -373,7 +373,7 @@ def denoise_guided_mesh(
     # The neighbourhood is fixed from the input mesh, as in the authors' program.
     filt = _Filter(ctx, *_neighbourhood(X, ctx, radius, ring))
     for _ in range(normal_iterations):
-        N, valid = _unit_face_normals(X, ctx.F)
+        N, valid = unit_face_normals(X, ctx.F)
         filt.set_geometry(X, sigma_s)
         X = update_vertices(X, ctx.F, filt(N, valid, sigma_r, eps), iterations=vertex_iterations, context=ctx)
     return X

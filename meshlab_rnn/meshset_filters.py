@@ -43,18 +43,17 @@ import numpy as np
 
 from . import io as _io
 from ._meshset import (
-    _apply_moves,
-    _check_mesh_id,
-    _check_meshset,
-    _diag,
-    _error_colors,
-    _length,
-    _mesh_arrays,
-    _pymeshlab,
-    _selection_mask,
-    _write_face_colors,
-    _write_face_normals,
-    _write_face_quality,
+    apply_moves,
+    bbox_diagonal,
+    check_mesh_id,
+    check_meshset,
+    mesh_arrays,
+    mesh_length,
+    pymeshlab_module,
+    selection_mask,
+    write_face_colors,
+    write_face_normals,
+    write_face_quality,
 )
 from .geometry import mean_centroid_distance, mean_edge_length
 from .validation import MeshValidationError, check_int, check_memory, check_nonnegative
@@ -211,12 +210,12 @@ def apply_coord_rnn_denoising(ms, model=None, *, vertex_iterations=None, vertex_
         a mesh too large for the available memory (``MeshTooLargeError``, before any work).
     """
     t0 = time.perf_counter()
-    mesh = _check_meshset(ms)
-    V, F = _mesh_arrays(mesh)
+    mesh = check_meshset(ms)
+    V, F = mesh_arrays(mesh)
     check_memory(F.shape[0], bytes_per_face=DENOISE_BYTES_PER_FACE, what=f"mesh {mesh.label()!r}")
     if vertex_iterations is not None:
         vertex_iterations = check_int(vertex_iterations, "vertex_iterations")
-    mask = _selection_mask(mesh, F, selected)
+    mask = selection_mask(mesh, F, selected)
     from .routing import with_inference_params
 
     from .vertex_update import solve_reports
@@ -231,7 +230,7 @@ def apply_coord_rnn_denoising(ms, model=None, *, vertex_iterations=None, vertex_
 
     with solve_reports() as solves, route_reports() as routes:  # this call's own, whatever other threads do
         V_new = np.asarray(mdl.denoise(V, F, vertex_iterations=vertex_iterations, **kw), dtype=np.float64)
-    out = _apply_moves(ms, V, V_new, mask, t0)
+    out = apply_moves(ms, V, V_new, mask, t0)
     out["vertex_solve"] = solves[-1] if solves else None
     out["fallback"] = out["vertex_solve"]["fallback"] if solves else None
     route = routes[-1] if routes else None
@@ -263,8 +262,8 @@ def compute_normal_rnn_per_face(ms, model=None, *, selected: bool = False) -> di
         As for :func:`apply_coord_rnn_denoising`.
     """
     t0 = time.perf_counter()
-    mesh = _check_meshset(ms)
-    V, F = _mesh_arrays(mesh)
+    mesh = check_meshset(ms)
+    V, F = mesh_arrays(mesh)
     check_memory(F.shape[0], bytes_per_face=DENOISE_BYTES_PER_FACE, what=f"mesh {mesh.label()!r}")
     mdl = resolve_model(model)
     N = np.asarray(mdl.predict_normals(V, F), dtype=np.float64)
@@ -280,19 +279,19 @@ def compute_normal_rnn_per_face(ms, model=None, *, selected: bool = False) -> di
     from .metrics import normal_angular_errors
 
     delta = normal_angular_errors(N, old)
-    _write_face_normals(ms, N)
+    write_face_normals(ms, N)
     return {"changed_faces": changed, "mean_change": float(delta.mean()), "seconds": time.perf_counter() - t0}
 
 
 def _noise_common(ms, fn, *, level, selected, **kw) -> dict:
-    """Read the current mesh, resolve ``level`` against it (see :func:`_length`), add ``fn``'s noise."""
+    """Read the current mesh, resolve ``level`` against it (see :func:`mesh_length`), add ``fn``'s noise."""
     t0 = time.perf_counter()
-    mesh = _check_meshset(ms)
-    V, F = _mesh_arrays(mesh)
-    lvl = _length(level, scale=mean_edge_length(V, F), diag=_diag(V), name="level")
-    mask = _selection_mask(mesh, F, selected)
+    mesh = check_meshset(ms)
+    V, F = mesh_arrays(mesh)
+    lvl = mesh_length(level, scale=mean_edge_length(V, F), diag=bbox_diagonal(V), name="level")
+    mask = selection_mask(mesh, F, selected)
     V_new = np.asarray(fn(V, F, level=lvl, **kw), dtype=np.float64)
-    return _apply_moves(ms, V, V_new, mask, t0)
+    return apply_moves(ms, V, V_new, mask, t0)
 
 
 def apply_coord_gaussian_noise(
@@ -399,11 +398,11 @@ def apply_coord_scan_noise(ms, *, level=0.3, view_direction=None, seed=None, sel
 
 def _classical(ms, fn, sigma_s, sigma_r, normal_iterations, vertex_iterations, selected) -> dict:
     t0 = time.perf_counter()
-    mesh = _check_meshset(ms)
-    V, F = _mesh_arrays(mesh)
+    mesh = check_meshset(ms)
+    V, F = mesh_arrays(mesh)
     check_memory(F.shape[0], bytes_per_face=CLASSICAL_BYTES_PER_FACE, what=f"mesh {mesh.label()!r}")
-    mask = _selection_mask(mesh, F, selected)
-    s = _length(sigma_s, scale=mean_centroid_distance(V, F), diag=_diag(V), name="sigma_s")
+    mask = selection_mask(mesh, F, selected)
+    s = mesh_length(sigma_s, scale=mean_centroid_distance(V, F), diag=bbox_diagonal(V), name="sigma_s")
     V_new = fn(
         V,
         F,
@@ -412,7 +411,7 @@ def _classical(ms, fn, sigma_s, sigma_r, normal_iterations, vertex_iterations, s
         normal_iterations=normal_iterations,
         vertex_iterations=vertex_iterations,
     )
-    return _apply_moves(ms, V, V_new, mask, t0)
+    return apply_moves(ms, V, V_new, mask, t0)
 
 
 def apply_coord_bilateral_normal_denoising(
@@ -483,10 +482,10 @@ def apply_coord_guided_normal_denoising(
 def _angular_errors_vs(ms, reference_mesh, *, write: bool = False) -> np.ndarray:
     from .metrics import angular_errors
 
-    mesh = _check_meshset(ms)
-    ref_id = _check_mesh_id(ms, reference_mesh)
-    V, F = _mesh_arrays(mesh, read_only=not write)
-    Vr, Fr = _mesh_arrays(ms.mesh(ref_id), "reference mesh", read_only=True)
+    mesh = check_meshset(ms)
+    ref_id = check_mesh_id(ms, reference_mesh)
+    V, F = mesh_arrays(mesh, read_only=not write)
+    Vr, Fr = mesh_arrays(ms.mesh(ref_id), "reference mesh", read_only=True)
     if Vr.shape != V.shape or Fr.shape != F.shape or not np.array_equal(Fr, F):
         raise MeshValidationError(
             f"the angular error needs the same connectivity: current mesh has {V.shape[0]} vertices and "
@@ -517,9 +516,9 @@ def get_mean_angular_error(ms, *, reference_mesh: int) -> dict:
     ValueError
         On an unknown mesh id or different connectivity.
     """
-    from .metrics import _summary
+    from .metrics import angular_summary
 
-    return _summary(_angular_errors_vs(ms, reference_mesh))
+    return angular_summary(_angular_errors_vs(ms, reference_mesh))
 
 
 def get_symmetric_hausdorff_distance(ms, *, reference_mesh: int, sampled: bool = True, samples=None) -> dict:
@@ -548,14 +547,14 @@ def get_symmetric_hausdorff_distance(ms, *, reference_mesh: int, sampled: bool =
     """
     from .metrics import surface_hausdorff, vertex_hausdorff
 
-    mesh = _check_meshset(ms)
-    ref_id = _check_mesh_id(ms, reference_mesh)
-    V, F = _mesh_arrays(mesh, read_only=True)
-    Vr, Fr = _mesh_arrays(ms.mesh(ref_id), "reference mesh", read_only=True)
+    mesh = check_meshset(ms)
+    ref_id = check_mesh_id(ms, reference_mesh)
+    V, F = mesh_arrays(mesh, read_only=True)
+    Vr, Fr = mesh_arrays(ms.mesh(ref_id), "reference mesh", read_only=True)
     out = {"vertex_hausdorff": vertex_hausdorff(V, Vr)}
     if sampled:
         out["surface_hausdorff"] = surface_hausdorff(V, F, Vr, Fr, samples=samples)
-    out["diag_mesh"] = _diag(Vr)
+    out["diag_mesh"] = bbox_diagonal(Vr)
     return out
 
 
@@ -594,15 +593,17 @@ def compute_scalar_angular_error_per_face(
     ValueError
         On an unknown mesh id or different connectivity.
     """
-    from .metrics import _summary
+    from .metrics import angular_summary
 
     e = _angular_errors_vs(ms, reference_mesh, write=True)
-    out = _summary(e)
+    out = angular_summary(e)
     e0 = np.nan_to_num(e, nan=0.0)  # a face without a reference normal: quality 0
-    _write_face_quality(ms, e0)
+    write_face_quality(ms, e0)
     top = out["max"] if max_angle is None else check_nonnegative(max_angle, "max_angle")
     if colorize and colormap == "inferno":
-        _write_face_colors(ms, _error_colors(e0, vmax=max(top, 1e-9)))
+        from .render import error_colors  # at the call: render is not needed by the other filters
+
+        write_face_colors(ms, error_colors(e0, vmax=max(top, 1e-9)))
     elif colorize:
         ms.compute_color_from_scalar_per_face(minval=0.0, maxval=max(top, 1e-9), colormap=colormap)
     return {**out, "max_angle": top}
@@ -664,7 +665,7 @@ def register() -> list[str]:
     list of str
         The names registered.
     """
-    pymeshlab = _pymeshlab()
+    pymeshlab = pymeshlab_module()
     MeshSet = pymeshlab.MeshSet
     with _reg_lock:
         if _state["original"] is not None:
@@ -700,7 +701,7 @@ def register() -> list[str]:
 
 def unregister() -> None:
     """Undo :func:`register`: PyMeshLab's ``apply_filter`` is restored and our methods removed."""
-    pymeshlab = _pymeshlab()
+    pymeshlab = pymeshlab_module()
     MeshSet = pymeshlab.MeshSet
     with _reg_lock:
         if _state["original"] is None:

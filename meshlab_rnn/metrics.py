@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import _unit_face_normals
+from .geometry import unit_face_normals
 from .validation import MeshValidationError, check_face_vectors, check_mesh, check_vertices
 
 __all__ = [
     "angular_errors",
     "angular_error_summary",
+    "angular_summary",
     "normal_angular_errors",
     "mean_angular_error",
     "vertex_hausdorff",
@@ -99,8 +100,8 @@ def angular_errors(V, F, V_ref, F_ref=None) -> np.ndarray:
         F_ref = np.asarray(F_ref)
         if F_ref.shape != F.shape or not np.array_equal(F_ref, F):
             raise MeshValidationError(f"F_ref (shape {F_ref.shape}) differs from F (shape {F.shape})")
-    N_ref, ref_ok = _unit_face_normals(V_ref, F)
-    e = normal_angular_errors(_unit_face_normals(V, F)[0], N_ref)
+    N_ref, ref_ok = unit_face_normals(V_ref, F)
+    e = normal_angular_errors(unit_face_normals(V, F)[0], N_ref)
     e[~ref_ok] = np.nan
     return e
 
@@ -122,10 +123,20 @@ def angular_error_summary(V, F, V_ref, F_ref=None) -> dict:
         If the meshes are invalid, their connectivity differs, or no face of the
         reference has a normal.
     """
-    return _summary(angular_errors(V, F, V_ref, F_ref))
+    return angular_summary(angular_errors(V, F, V_ref, F_ref))
 
 
-def _summary(e: np.ndarray) -> dict:
+def angular_summary(e: np.ndarray) -> dict:
+    """Summary of per-face angular errors ``e`` (m,) in degrees, NaN where a face has no reference normal.
+
+    Returns ``mean``, ``median``, ``max`` over the scored faces, ``faces`` (scored) and
+    ``degenerate_faces`` (left out).
+
+    Raises
+    ------
+    MeshValidationError
+        If no face is scored.
+    """
     scored = e[np.isfinite(e)]
     if scored.size == 0:
         raise MeshValidationError(f"the reference mesh has no face with a normal (all {e.size} faces are degenerate)")

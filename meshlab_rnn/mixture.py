@@ -20,8 +20,8 @@ stages only on the faces the gate gives it (with a halo of face rings), or not
 at all: a mesh the gate gives wholly to the CAD specialist costs one specialist
 and two first stages. The loss is still on the blend of the final outputs.
 
-The gate is a small network (one layer of tanh units) fitted with torch to
-minimise the blended normals' mean angle to the truth on training meshes,
+The gate is a small network (one layer of tanh units) fitted with torch (on the training side,
+:mod:`meshlab_rnn.gate_training`) to minimise the blended normals' mean angle to the truth on training meshes,
 every mesh weighing the same. It is stored as plain arrays: inference needs
 numpy and scipy only.
 """
@@ -38,6 +38,7 @@ import scipy.sparse as sp
 from ._estimator import Estimator
 from .metrics import unit_angles
 from .geometry import MeshContext
+from .mesh_features import FEATURE_NAMES
 from .validation import MeshValidationError, check_int
 
 log = logging.getLogger(__name__)
@@ -126,8 +127,6 @@ def gate_features(ctx: MeshContext, N_noisy, N_organic, N_cad, route) -> np.ndar
 
 def all_gate_features() -> tuple:
     """Every feature a gate can read, in the order of :func:`gate_features`' columns."""
-    from .routing import FEATURE_NAMES
-
     return tuple(GATE_FEATURES) + tuple(FEATURE_NAMES)
 
 
@@ -181,7 +180,7 @@ def _boundary_fraction(ctx: MeshContext) -> float:
     return float(max(n_edges - ctx.edge_adjacent_pairs.shape[0], 0) / max(n_edges, 1))
 
 
-def _averaging(ctx: MeshContext) -> tuple[sp.csr_matrix, np.ndarray]:
+def face_averaging(ctx: MeshContext) -> tuple[sp.csr_matrix, np.ndarray]:
     """The face adjacency with each face its own neighbour, and its row sums: one averaging round is ``(A @ x) / deg``."""
     A = _adjacency(ctx) + sp.identity(ctx.n_faces, format="csr")
     return A, np.asarray(A.sum(axis=1)).ravel()
@@ -191,7 +190,7 @@ def smooth_on_faces(x: np.ndarray, ctx: MeshContext, rounds: int = SMOOTHING_ROU
     """``x`` (m,) averaged with its edge neighbours ``rounds`` times (each face counts once itself)."""
     if rounds <= 0:
         return x
-    A, deg = _averaging(ctx)
+    A, deg = face_averaging(ctx)
     out = x
     for _ in range(rounds):
         out = (A @ out) / deg
@@ -203,12 +202,13 @@ class FaceGate(Estimator):
 
     ``p = sigmoid(S^r (tanh(Z W1 + b1) w2 + b2))`` with ``Z`` the standardised
     :func:`gate_features` and ``S`` one round of neighbour averaging
-    (:func:`smooth_on_faces`). It is fitted with torch (the ``train`` extra) to
-    minimise what the mixture is for: the mean angle between the blended
+    (:func:`smooth_on_faces`). Inference reads its arrays with numpy alone; it is fitted on the
+    training side, by :class:`meshlab_rnn.gate_training.TrainableFaceGate` (torch, the ``train``
+    extra), to minimise what the mixture is for: the mean angle between the blended
     normals and the true ones, every training mesh weighing the same.
 
     A gate fitted on per-face features with the per-mesh ones given apart (``mesh``
-    in :meth:`fit`, ``mesh_bias_`` True) folds the per-mesh columns into the first
+    in ``fit``, ``mesh_bias_`` True) folds the per-mesh columns into the first
     layer's bias, ``b1 + z_mesh W1_mesh``, instead of broadcasting them to every
     face: the same network, equal to rounding. A gate read from an older file keeps
     the broadcast, bit for bit.
@@ -254,7 +254,7 @@ class FaceGate(Estimator):
     mesh_bias_ : bool
         Whether the per-mesh columns are folded into the first layer's bias.
     held_out_meshes_ : numpy.ndarray of int
-        The meshes :meth:`fit` held out for the early stop (whole groups).
+        The meshes the fit held out for the early stop (whole groups).
     fit_record_ : dict
         Steps, meshes, the best step and the training and held-out losses (degrees) at it.
     """
@@ -286,7 +286,7 @@ class FaceGate(Estimator):
     def n_face_features(self) -> int:
         return sum(f in FACE_FEATURES for f in self.feature_names)
 
-    def _check_options(self):
+    def check_options(self):
         if self.stage not in GATE_STAGES:
             raise MeshValidationError(f"stage must be one of {GATE_STAGES}, got {self.stage!r}")
         t = self.threshold
@@ -300,173 +300,6 @@ class FaceGate(Estimator):
         if [f for f in names if f in feats] != list(feats) or len(set(feats)) != len(feats):
             raise MeshValidationError(f"features must be distinct gate features in the order of all_gate_features(), "
                                       f"got {list(feats)}")
-
-    def fit(self, meshes, *, groups=None, strata=None, mesh_weights=None) -> "FaceGate":
-        """Fit on training meshes with both specialists' normals and the truth.
-
-        Parameters
-        ----------
-        meshes : sequence of dict
-            Each with ``X`` gate features, ``organic``, ``cad``, ``truth`` (m, 3) unit normals of
-            the final outputs (what the blend mixes), ``valid`` (m,) bool (faces with a defined
-            true normal) and ``context`` (the mesh's :class:`MeshContext`). Either every ``X``
-            is (m, k) with all of :attr:`feature_names` (the broadcast layout of
-            :func:`gate_features`), or every mesh also has ``mesh`` (g,): then ``X`` (m, f)
-            holds the per-face features and ``mesh`` the per-mesh ones (:func:`gate_inputs`),
-            folded into the first layer's bias.
-        groups : sequence, optional
-            One label per mesh (for example its object): the held-out meshes of the early stop
-            are whole groups, about a fifth of the meshes. Default: every mesh its own group.
-        strata : sequence, optional
-            One label per mesh (for example its object's kind, constant over a group): about a
-            fifth of every stratum's meshes are held out, so that the early stop watches every
-            kind of mesh (a fifth of the objects drawn at random can be all CAD parts). Default:
-            one stratum.
-        mesh_weights : sequence of float, optional
-            Each mesh's weight in the losses (for example one over its kind's mesh count, so that
-            every kind weighs the same). Default: every mesh the same.
-
-        Returns
-        -------
-        self
-
-        Raises
-        ------
-        MeshValidationError
-            On ``epochs``, ``hidden`` or ``patience`` below 1, fewer than two meshes or groups,
-            mismatched shapes, non-finite features, or a held-out loss that is never finite.
-        """
-        import torch
-
-        for name in ("epochs", "hidden", "patience"):  # 0 epochs would leave no parameters to keep
-            check_int(getattr(self, name), name, minimum=1)
-        check_int(self.rounds, "rounds")
-        self._check_options()
-        if len(meshes) < 2:
-            raise MeshValidationError("the gate needs at least two training meshes")
-        k = len(self.feature_names)
-        folded = "mesh" in meshes[0]
-        kf = self.n_face_features if folded else k
-        for d in meshes:
-            m = d["X"].shape[0]
-            if ("mesh" in d) != folded or (folded and np.shape(d["mesh"]) != (k - kf,)):
-                raise MeshValidationError(f"every mesh needs its per-mesh features 'mesh' ({k - kf},), or none does")
-            if d["X"].shape != (m, kf) or any(d[key].shape != (m, 3) for key in ("organic", "cad", "truth")):
-                raise MeshValidationError(f"every mesh needs X (m, {kf}) and organic/cad/truth normals (m, 3)")
-            if not np.isfinite(d["X"]).all() or (folded and not np.isfinite(d["mesh"]).all()):
-                raise MeshValidationError("X has NaN or inf values")
-        if groups is None:
-            groups = list(range(len(meshes)))
-        if len(groups) != len(meshes):
-            raise MeshValidationError(f"groups needs one label per mesh: {len(groups)} for {len(meshes)} meshes")
-        sizes = np.array([d["X"].shape[0] for d in meshes], dtype=np.float64)
-        if folded:  # the standardisation of the broadcast layout, without the broadcast: per-mesh values weighted by faces
-            Mx = np.array([d["mesh"] for d in meshes], dtype=np.float64)
-            Fx = np.vstack([d["X"] for d in meshes])
-            mean_m = (sizes @ Mx) / sizes.sum()
-            sd_m = np.sqrt(np.maximum((sizes @ (Mx - mean_m) ** 2) / sizes.sum(), 0.0))
-            mean, sd = np.concatenate([Fx.mean(axis=0), mean_m]), np.concatenate([Fx.std(axis=0), sd_m])
-        else:
-            Fx = np.vstack([d["X"] for d in meshes])
-            mean, sd = Fx.mean(axis=0), Fx.std(axis=0)
-        self.mean_ = mean
-        self.scale_ = np.where(sd > 1e-12, sd, 1.0)
-        g = torch.Generator().manual_seed(int(self.random_state))
-        rng = np.random.default_rng(self.random_state)
-        if strata is None:
-            strata = [0] * len(meshes)
-        if len(strata) != len(meshes):
-            raise MeshValidationError(f"strata needs one label per mesh: {len(strata)} for {len(meshes)} meshes")
-        labels = list(dict.fromkeys(groups))
-        if len(labels) < 2:
-            raise MeshValidationError("the gate's held-out split needs at least two groups of meshes")
-        of = np.array([labels.index(x) for x in groups])
-        stratum = np.array([list(dict.fromkeys(strata)).index(x) for x in strata])
-        held = np.zeros(len(meshes), bool)
-        for st in range(stratum.max() + 1):
-            in_st = stratum == st
-            mine = [i for i in rng.permutation(len(labels)) if in_st[of == i].any()]
-            target = max(1, int(round(in_st.sum() / 5))) if len(mine) >= 2 else 0
-            for i in mine:  # whole groups until a fifth of the stratum's meshes; never all of them
-                if (held & in_st).sum() >= target or (~(held | (of == i))).sum() == 0:
-                    continue
-                held |= of == i
-        mesh_of = np.repeat(np.arange(len(meshes)), [d["X"].shape[0] for d in meshes])
-
-        # all meshes as one block-diagonal system: one product per step instead of a loop over meshes
-        blocks = []
-        for d in meshes:
-            A, deg = _averaging(d["context"])
-            blocks.append(sp.diags(1.0 / deg) @ A)
-        A = sp.block_diag(blocks, format="coo")
-        S = torch.sparse_coo_tensor(np.vstack([A.row, A.col]), A.data, A.shape, dtype=torch.float64,
-                                    check_invariants=True).coalesce()
-        cat = lambda key: torch.as_tensor(np.vstack([d[key] for d in meshes]), dtype=torch.float64)  # noqa: E731
-        Z = torch.as_tensor((Fx - self.mean_[:kf]) / self.scale_[:kf], dtype=torch.float64)
-        Zm = torch.as_tensor((Mx - self.mean_[kf:]) / self.scale_[kf:], dtype=torch.float64) if folded else None
-        rows = torch.as_tensor(mesh_of)
-        Nc, No, G = cat("cad"), cat("organic"), cat("truth")
-        ok = np.concatenate([np.asarray(d["valid"], bool) for d in meshes])
-        # each mesh weighs the same: a face's weight is 1 / (valid faces of its mesh)
-        counts = np.bincount(mesh_of[ok], minlength=len(meshes)).astype(np.float64)
-        mw = np.ones(len(meshes)) if mesh_weights is None else np.asarray(mesh_weights, dtype=np.float64)
-        if mw.shape != (len(meshes),) or not np.isfinite(mw).all() or (mw <= 0).any():
-            raise MeshValidationError("mesh_weights needs one positive weight per mesh")
-        w = np.where(ok, mw[mesh_of] / np.maximum(counts[mesh_of], 1.0), 0.0)
-        w_train = torch.as_tensor(np.where(held[mesh_of], 0.0, w) / max(mw[~held].sum(), 1e-300))
-        w_held = torch.as_tensor(np.where(held[mesh_of], w, 0.0) / max(mw[held].sum(), 1e-300))
-
-        h = int(self.hidden)
-        W1 = (torch.randn(k, h, generator=g, dtype=torch.float64) / np.sqrt(k)).requires_grad_()
-        b1 = torch.zeros(h, dtype=torch.float64, requires_grad=True)
-        w2 = (torch.randn(h, generator=g, dtype=torch.float64) / np.sqrt(h)).requires_grad_()
-        b2 = torch.zeros((), dtype=torch.float64, requires_grad=True)
-        params = [W1, b1, w2, b2]
-        opt = torch.optim.Adam(params, lr=self.lr)
-
-        def face_errors():
-            if folded:
-                z = torch.tanh(Z @ W1[:kf] + (Zm @ W1[kf:] + b1)[rows]) @ w2 + b2
-            else:
-                z = torch.tanh(Z @ W1 + b1) @ w2 + b2
-            for _ in range(int(self.rounds)):
-                z = torch.sparse.mm(S, z[:, None])[:, 0]
-            p = torch.sigmoid(z)[:, None]
-            N = p * Nc + (1 - p) * No
-            N = N / N.norm(dim=1, keepdim=True).clamp_min(1e-12)
-            return torch.rad2deg(torch.acos((N * G).sum(dim=1).clamp(-1 + 1e-7, 1 - 1e-7)))
-
-        best, best_step, best_state, since, history = np.inf, -1, None, 0, []
-        for step in range(int(self.epochs)):
-            opt.zero_grad()
-            e = face_errors()
-            loss = (e * w_train).sum()
-            val = float((e.detach() * w_held).sum())  # the held-out meshes' loss at these parameters
-            history.append((float(loss.detach()), val))
-            if step % 25 == 0:
-                log.info("gate step %d: training %.4f deg, held-out %.4f deg", step, history[-1][0], val)
-            if val < best - 1e-4:
-                best, best_step, since = val, step, 0
-                best_state = [q.detach().clone() for q in params]
-            else:
-                since += 1
-                if since >= self.patience:
-                    break
-            (loss + self.weight_decay * (W1.square().sum() + w2.square().sum())).backward()
-            opt.step()
-        if best_state is None:  # every held-out loss was NaN: nothing to keep
-            raise MeshValidationError("the gate's held-out loss was never finite (NaN normals in the training data?)")
-        W1v, b1v, w2v, b2v = (q.numpy() for q in best_state)
-        self.W1_, self.b1_, self.w2_, self.b2_ = W1v.copy(), b1v.copy(), w2v.copy(), float(b2v)
-        self.mesh_bias_ = folded
-        self.held_out_meshes_ = np.flatnonzero(held)
-        # both losses at the kept parameters (the best step), so that they compare like with like
-        self.fit_record_ = {"meshes": len(meshes), "held_out": int(held.sum()), "groups": len(labels),
-                            "held_out_groups": len(set(of[held].tolist())), "steps": len(history),
-                            "best_step": best_step, "train_loss_deg": round(history[best_step][0], 4),
-                            "held_out_loss_deg": round(history[best_step][1], 4),
-                            "last_train_loss_deg": round(history[-1][0], 4)}
-        return self
 
     def logits(self, X, mesh=None) -> np.ndarray:
         """Raw per-face logits before the smoothing, shape (n,), numpy only.
@@ -553,7 +386,7 @@ class FaceGate(Estimator):
 
         g = cls(**params)
         try:
-            g._check_options()
+            g.check_options()
         except MeshValidationError as exc:
             raise ModelError(f"gate settings: {exc}") from None
         if len(g.feature_names) != n_features:
@@ -636,7 +469,7 @@ def run_specialists(model, V, ctx, route_features):
             if not side_by_side:
                 # Both first stages, then the input's banks and chains go, then the later stages:
                 # one specialist's later banks never sit beside the input's.
-                runs = {name: model.experts[name]._stage_run(V, ctx) for name in names}
+                runs = {name: model.experts[name].run_active_stages(V, ctx) for name in names}
                 last = {name: next(runs[name][0]) for name in names}
                 FilterBank.release(ctx)
                 for bank in banks:
@@ -661,7 +494,7 @@ def run_specialists(model, V, ctx, route_features):
                             _release_input(ctx, V, banks)
 
                 def run(name):
-                    stages, fidelity = model.experts[name]._stage_run(V, ctx)
+                    stages, fidelity = model.experts[name].run_active_stages(V, ctx)
                     for s, V_s, Np in stages:
                         if s == 0:
                             first_done()
@@ -682,12 +515,9 @@ def _release_input(ctx, V, banks: list) -> None:
 
     ``banks`` (the pinned ones) is emptied, so that no reference here keeps their weights alive.
     """
-    from .normal_filters import _BANK_KEY, _PINNED_KEY  # the cache keys of FilterBank (release drops both)
+    from .normal_filters import FilterBank
 
-    ctx.cache.pop(_PINNED_KEY, None)
-    hit = ctx.cache.get(_BANK_KEY)
-    if hit is not None and np.array_equal(hit[0], V):  # the router's bank of the input mesh
-        ctx.cache.pop(_BANK_KEY, None)
+    FilterBank.release_pinned(ctx, V)  # the router's bank of the input mesh too, not a later stage's
     for bank in banks:
         bank.drop_chains()
     banks.clear()
@@ -701,7 +531,7 @@ def _pin_first_chains(model, V, ctx, names, threads):
     scale = mean_centroid_distance(V, ctx.F, context=ctx)  # as the cascades' stages name it
     chains: dict[int, list] = {}
     for name in names:
-        ring, requests = model.experts[name]._first_chains()
+        ring, requests = model.experts[name].first_chains()
         chains.setdefault(ring, []).extend(requests)
     banks = [FilterBank.pin(V, ctx, ring=ring, scale=scale) for ring in chains]
     for bank, requests in zip(banks, chains.values()):
@@ -782,7 +612,7 @@ def _later_stages(expert, V, ctx, scale, first, n, needed, halo):
         return V_s, Np, ctx.n_faces
     gen.close()
     sub, V_sub, vertices = _sub_mesh(ctx, V0, region)
-    for _, V_s_sub, Np_sub in expert._stages(V_sub, sub, n, scale=scale, first=np.ascontiguousarray(N0[region])):
+    for _, V_s_sub, Np_sub in expert.run_stages(V_sub, sub, n, scale=scale, first=np.ascontiguousarray(N0[region])):
         pass
     FilterBank.release(sub)
     V_s = np.array(V0, copy=True)
@@ -809,7 +639,7 @@ def run_gated(model, V, ctx, route_features, *, gate=None):
     (default: the model's ``skip_gate``, or its ``gate``).
     """
     from ._blas import single_thread_blas
-    from .geometry import _unit_face_normals
+    from .geometry import unit_face_normals
     from .normal_filters import FilterBank, filter_threads
 
     names = ("organic", "cad")
@@ -821,17 +651,17 @@ def run_gated(model, V, ctx, route_features, *, gate=None):
             feats = route_features(V, ctx)
             proba = {c: float(q) for c, q in zip(model.router.classes_, model.router.predict_proba_features(feats)[0])}
             banks, scale = _pin_first_chains(model, V, ctx, names, threads)
-            plan = {name: model.experts[name]._stage_count(V, ctx) for name in names}  # (stages, fidelity)
+            plan = {name: model.experts[name].stage_plan(V, ctx) for name in names}  # (stages, fidelity)
             first = {}
             for name in names:
-                gen = model.experts[name]._stages(V, ctx, plan[name][0])
+                gen = model.experts[name].run_stages(V, ctx, plan[name][0])
                 first[name] = (gen, next(gen))
             # the input's banks and chains have no reader left: both first stages are done
             FilterBank.release(ctx)
             for bank in banks:
                 bank.drop_chains()
             del banks
-            N0 = _unit_face_normals(V, ctx.F)[0]
+            N0 = unit_face_normals(V, ctx.F)[0]
             p = gate.clipped(gate.weights_for(ctx, N0, first["organic"][1][2], first["cad"][1][2], feats))
             needed = gate.needed(p)
             ran = {name: faces_with_outputs(ctx, needed[name], plan[name][0], gate.halo) for name in names}
@@ -863,7 +693,7 @@ def run_gated(model, V, ctx, route_features, *, gate=None):
 
 def blend_specialists(model, V, ctx, out, p):
     """Blend the specialists' normals with per-face CAD weights ``p``: ``(V_anchor, N, fidelity, share_cad)``."""
-    from .geometry import _face_areas
+    from .geometry import triangle_areas
 
     (Vo, No, fo), (Vc, Nc, fc) = out["organic"], out["cad"]
     N = p[:, None] * Nc + (1.0 - p[:, None]) * No
@@ -872,7 +702,7 @@ def blend_specialists(model, V, ctx, out, p):
     pv = np.bincount(ctx.F.ravel(), weights=np.repeat(p, 3), minlength=V.shape[0])
     pv /= np.maximum(np.bincount(ctx.F.ravel(), minlength=V.shape[0]), 1)
     V_anchor = pv[:, None] * Vc + (1.0 - pv[:, None]) * Vo
-    area = _face_areas(V, ctx.F)  # trusted V and F
+    area = triangle_areas(V, ctx.F)  # trusted V and F
     share_cad = float((p * area).sum() / max(area.sum(), 1e-300))
     fo, fc = (f if f is not None else (m.fidelity if m.vertex_update == "solve" else None)
               for f, m in ((fo, model.experts["organic"]), (fc, model.experts["cad"])))
@@ -885,10 +715,8 @@ def blend_specialists(model, V, ctx, out, p):
 def final_update(model, V_anchor, N, ctx, fidelity, share_cad, vertex_iterations=None, original=None):
     # ``original``: the input mesh, for the leading specialist's self-check and sliver share (None: V_anchor)
     lead = model.experts["cad" if share_cad >= 0.5 else "organic"]
-    n = lead._n_active()
     cap = None if vertex_iterations is None else check_int(vertex_iterations, "vertex_iterations")
-    out = lead._final_update(V_anchor, N, ctx, lead._vertex_iterations(n - 1, n), fidelity=fidelity, cap=cap,
-                             original=original)
+    out = lead.final_update(V_anchor, N, ctx, fidelity=fidelity, cap=cap, original=original)
     return np.array(out, copy=True)
 
 _routes = threading.local()
@@ -928,7 +756,7 @@ def record_route(model, route: dict) -> None:
 
 def mix(model, V, ctx, route_features):
     """The mixture's blend on a trusted mesh: ``(V_anchor, N, fidelity, share_cad)``; sets :attr:`last_route_`."""
-    from .geometry import _unit_face_normals
+    from .geometry import unit_face_normals
     
     extra = {}
     decider = getattr(model, "skip_gate", None) or (model.gate if model.gate.stage == "first" else None)
@@ -936,12 +764,12 @@ def mix(model, V, ctx, route_features):
         feats, proba, out, p, later, ran = run_gated(model, V, ctx, route_features, gate=decider)
         extra = {"later_stage_faces": later, "faces": int(ctx.n_faces)}
         if decider is not model.gate:  # the last-stage gate blends the faces where both specialists ran
-            N0 = _unit_face_normals(V, ctx.F)[0]
+            N0 = unit_face_normals(V, ctx.F)[0]
             q = model.gate.weights_for(ctx, N0, out["organic"][1], out["cad"][1], feats)
             p = hybrid_weights(p, q, ran["organic"], ran["cad"])
     else:
         feats, proba, out = run_specialists(model, V, ctx, route_features)
-        N0 = _unit_face_normals(V, ctx.F)[0]
+        N0 = unit_face_normals(V, ctx.F)[0]
         p = model.gate.weights_for(ctx, N0, out["organic"][1], out["cad"][1], feats)
     V_anchor, N, fidelity, share_cad = blend_specialists(model, V, ctx, out, p)
     share = {"organic": 1.0 - share_cad, "cad": share_cad}

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import _vertex_normals, mean_edge_length
+from .geometry import area_weighted_vertex_normals, mean_edge_length
 from .validation import MeshValidationError, check_int, check_mesh, check_nonnegative, check_positive
 
 __all__ = ["gaussian_noise", "impulsive_noise", "scan_noise", "correlated_field"]
@@ -23,7 +23,7 @@ def _rng(seed) -> np.random.Generator:
 
 def _directions(V: np.ndarray, F: np.ndarray, direction: str, rng: np.random.Generator) -> np.ndarray:
     if direction == "normal":
-        return _vertex_normals(V, F)
+        return area_weighted_vertex_normals(V, F)
     if direction == "random":
         d = rng.standard_normal(V.shape)
         return d / np.linalg.norm(d, axis=1, keepdims=True)
@@ -352,7 +352,7 @@ def scan_noise(
     z = proj - proj.min()
     zmax = z.max()
     t = z / zmax if zmax > 0 else np.zeros(n)
-    cos = np.abs(_vertex_normals(V, F) @ d)
+    cos = np.abs(area_weighted_vertex_normals(V, F) @ d)
     theta = np.minimum(np.arccos(np.clip(cos, 0.0, 1.0)), np.radians(80.0))
     g = (1.0 + depth_gain * t**2) * (1.0 + grazing * theta**2 / (np.pi / 2 - theta) ** 2)
     g /= np.sqrt(np.mean(g**2))

@@ -38,7 +38,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import _jit
-from .geometry import MeshContext, _unit_face_normals, mean_centroid_distance, normalize_rows
+from .geometry import MeshContext, unit_face_normals, mean_centroid_distance, normalize_rows
 from .validation import MeshValidationError, check_face_vectors, check_int, check_positive
 
 __all__ = ["bilateral_normals", "guided_normals", "FilterBank"]
@@ -163,7 +163,7 @@ class FilterBank:
         self.ring = check_int(ring, "ring", minimum=1)
         self.indptr, self.indices = context.face_ring32(self.ring)  # int32: what the CSR matrices share
         F = context.F
-        self.normals, self.valid = _unit_face_normals(V, F)
+        self.normals, self.valid = unit_face_normals(V, F)
         cross = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
         self.areas = 0.5 * np.linalg.norm(cross, axis=1)
         C = V[F].mean(axis=1)
@@ -257,6 +257,18 @@ class FilterBank:
         context.cache.pop(_BANK_KEY, None)
         context.cache.pop(_PINNED_KEY, None)
 
+    @staticmethod
+    def release_pinned(context: MeshContext, V) -> None:
+        """Drop the pinned banks, and the cached one only if it is the bank of ``V`` (n, 3).
+
+        A later stage's bank, cached beside the input mesh's pinned ones, stays: the mixture frees
+        the input's banks when its last reader is done, not at the end of the run.
+        """
+        context.cache.pop(_PINNED_KEY, None)
+        hit = context.cache.get(_BANK_KEY)
+        if hit is not None and np.array_equal(hit[0], V):
+            context.cache.pop(_BANK_KEY, None)
+
     @cached_property
     def unit_normals(self) -> np.ndarray:
         """The mesh's face normals as the filters read them (renormalised), shape (m, 3)."""
@@ -326,13 +338,14 @@ class FilterBank:
             mats["W"] = sp.csr_matrix((np.empty(self.indices.size, np.float32), W.indices, W.indptr), shape=W.shape)
         return mats["W"]
 
-    def _spatial_matrix(self, sigma_s: float) -> sp.csr_matrix:
+    def spatial_matrix(self, sigma_s: float) -> sp.csr_matrix:
+        """The neighbourhood's spatial Gaussian weights for ``sigma_s`` as an (m, m) CSR matrix, cached per ``sigma_s``."""
         if sigma_s not in self._spatial_matrices:
             W = self._matrix  # shares its index arrays
             self._spatial_matrices[sigma_s] = sp.csr_matrix((self.spatial(sigma_s), W.indices, W.indptr), shape=W.shape)
         return self._spatial_matrices[sigma_s]
 
-    def _blocks(self, n: int, *, pairs: bool = False) -> list[tuple[int, int, int, int, int, int]]:
+    def pair_blocks(self, n: int, *, pairs: bool = False) -> list[tuple[int, int, int, int, int, int]]:
         """``n`` row blocks of about equal entry counts: (row0, row1, entry0, entry1, pair0, pair1).
 
         The pair bounds only with ``pairs`` (else 0): they need the ring's pair
@@ -349,7 +362,7 @@ class FilterBank:
     def row_block(self, W: sp.csr_matrix, block) -> sp.csr_matrix:
         """Rows ``row0:row1`` of ``W`` as a CSR matrix whose data is a view of ``W.data`` (no copy).
 
-        ``block`` is ``(row0, row1, entry0, entry1, ...)``, as :meth:`_blocks` makes them.
+        ``block`` is ``(row0, row1, entry0, entry1, ...)``, as :meth:`pair_blocks` makes them.
         Package-internal kernel API (the local frames of :mod:`meshlab_rnn.descriptors` use it).
         """
         r0, r1, e0, e1 = block[:4]
@@ -375,12 +388,12 @@ class FilterBank:
         if jit is not None:
             return self._filter_jit(jit, X, sigma_s, S, coef)
         n = filter_threads() if self.indices.size >= _THREAD_MIN_NNZ else 1
-        W = self._spatial_matrix(sigma_s) if S is None else self._scratch()
+        W = self.spatial_matrix(sigma_s) if S is None else self._scratch()
         if n == 1:
             if S is not None:
                 self._weights(self.spatial(sigma_s), S, 0.0, out=W.data, coef=coef)
             return _normalize32(columnwise_product(W, X))
-        blocks = self._blocks(n, pairs=S is not None)
+        blocks = self.pair_blocks(n, pairs=S is not None)
         pool = filter_pool(n)
         if S is not None:
             ws = self.spatial(sigma_s)

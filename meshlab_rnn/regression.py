@@ -178,7 +178,14 @@ class RNNRegressor(Estimator):
         self.random_state = random_state
 
     # -- validation ------------------------------------------------------
-    def _check_params(self):
+    def check_params(self):
+        """Check every hyper-parameter (the cascade checks its regressors' with it).
+
+        Raises
+        ------
+        MeshValidationError
+            Naming the first bad parameter.
+        """
         check_int(self.hidden, "hidden", minimum=1)
         check_int(self.steps, "steps", minimum=1)
         if self.reading not in READINGS:
@@ -212,7 +219,7 @@ class RNNRegressor(Estimator):
         """
         import torch
 
-        self._check_params()
+        self.check_params()
         X = check_features(X, multiple_of=3)
         y = np.asarray(y, dtype=np.float64)
         if y.shape != (X.shape[0], 3) or not np.isfinite(y).all():
@@ -305,7 +312,8 @@ class RNNRegressor(Estimator):
             X, w["U"], w["W"], w["b"], w["V"], reading=self.reading, steps=self.steps, residual=bool(self.residual)
         )
 
-    def _predict_trusted(self, X: np.ndarray) -> np.ndarray:
+    def predict_trusted(self, X: np.ndarray) -> np.ndarray:
+        """:meth:`predict` of rows already checked (the cascade validates once, at its entry): shape (N, 3) unit."""
         out, ok = normalize_rows(self._forward(X))
         out[~ok] = (0.0, 0.0, 1.0)
         return out
@@ -322,7 +330,7 @@ class RNNRegressor(Estimator):
         """
         self._check_fitted()
         # A zero output falls back to the frame's z axis, never NaN.
-        return self._predict_trusted(check_features(X, n_features=self.n_features_in_, multiple_of=3))
+        return self.predict_trusted(check_features(X, n_features=self.n_features_in_, multiple_of=3))
 
     @classmethod
     def from_weights(cls, weights: dict, *, n_features_in: int, **params) -> "RNNRegressor":

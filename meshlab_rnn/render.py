@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .geometry import _raw_face_normals
+from .geometry import raw_face_normals
 from .validation import MeshValidationError, check_mesh
 
 __all__ = ["render_mesh", "save_png", "view_direction", "auto_view", "picture_bounds", "error_colors",
@@ -51,7 +51,7 @@ def view_direction(elev: float, azim: float) -> np.ndarray:
     return np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
 
 
-def _camera(view, up) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def camera_basis(view, up) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(right, up, towards-camera) orthonormal frame."""
     if isinstance(view, tuple) and len(view) == 3 and all(np.ndim(x) == 1 for x in view):
         return tuple(np.asarray(x, dtype=np.float64) for x in view)  # an already built frame
@@ -92,7 +92,7 @@ def auto_view(V, F) -> tuple[np.ndarray, np.ndarray]:
     X = V - V.mean(axis=0)
     _, _, Wt = np.linalg.svd(X[:: max(1, len(X) // 20000)], full_matrices=False)
     axes = Wt  # rows: principal axes, largest spread first
-    raw = _raw_face_normals(V, F)  # length = 2 * area
+    raw = raw_face_normals(V, F)  # length = 2 * area
     best, best_score = None, -np.inf
     for sx in (1, -1):
         for sy in (1, -1):
@@ -120,7 +120,7 @@ def picture_bounds(V, *, view=(25.0, -60.0), up=None, size=(300, 300), margin: f
     (xmin, xmax, ymin, ymax) : tuple of float
     """
     V = np.asarray(V, dtype=np.float64)
-    r, u, _ = _camera(view, up)
+    r, u, _ = camera_basis(view, up)
     P = np.stack([V @ r, V @ u], axis=1)
     w, h = int(size[0]), int(size[1])
     lo, hi = P.min(axis=0), P.max(axis=0)
@@ -184,12 +184,12 @@ def zoom_windows(V, F, *, view=(25.0, -60.0), up=None, bounds=None, size=(300, 3
     V, F = check_mesh(V, F)
     if not 0 < float(fraction) <= 1:
         raise MeshValidationError(f"fraction must be in (0, 1], got {fraction}")
-    r, u, d = _camera(view, up)
+    r, u, d = camera_basis(view, up)
     if bounds is None:
         bounds = picture_bounds(V, view=(r, u, d), size=size)
     xmin, xmax, ymin, ymax = map(float, bounds)
     side = float(fraction) * min(xmax - xmin, ymax - ymin)
-    raw = _raw_face_normals(V, F)
+    raw = raw_face_normals(V, F)
     area = 0.5 * np.linalg.norm(raw, axis=1)
     N = np.divide(raw, 2 * area[:, None], out=np.zeros_like(raw), where=area[:, None] > 0)
     C = V[F].mean(axis=1)
@@ -372,7 +372,7 @@ def render_mesh(
     w, h = (int(size[0]), int(size[1]))
     if w < 1 or h < 1:
         raise MeshValidationError(f"size must be positive (width, height), got {size}")
-    r, u, d = _camera(view, up)
+    r, u, d = camera_basis(view, up)
     m = F.shape[0]
     if face_colors is None:
         C = np.tile(np.asarray(BASE_COLOR, dtype=np.float64), (m, 1))
@@ -385,7 +385,7 @@ def render_mesh(
         C = np.clip(C[:, :3], 0.0, 1.0)
     if shade:
         L = _unit(light) if light is not None else _unit(d + 0.55 * u - 0.35 * r)
-        N = _raw_face_normals(V, F)
+        N = raw_face_normals(V, F)
         ln = np.linalg.norm(N, axis=1, keepdims=True)
         N = np.divide(N, ln, out=np.zeros_like(N), where=ln > 0)
         lam = np.clip(N @ L, 0.0, 1.0)

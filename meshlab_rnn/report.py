@@ -564,9 +564,9 @@ def render_comparison(V_clean, F, outputs: list[tuple[str, np.ndarray]], path: P
     # Close-ups draw only the faces near their window: a crop of a big mesh stays fast.
     crop_faces = {}
     if windows:
-        from .render import _camera
+        from .render import camera_basis
 
-        r, u, _ = _camera(view, up)
+        r, u, _ = camera_basis(view, up)
         Cx, Cy = V_clean[F].mean(axis=1) @ r, V_clean[F].mean(axis=1) @ u
         for name, (x0, x1, y0, y1) in windows.items():
             pad = 0.5 * (x1 - x0)

@@ -29,71 +29,17 @@ import numpy as np
 
 from .version import __version__
 from ._estimator import Estimator, NotFittedError
-from .cascade import CascadeDenoiser, in_local_order, smoothed_normals
+from .cascade import CascadeDenoiser, in_local_order
 from .metrics import unit_angles
 from .mixture import blend_specialists, final_update, mix, record_route, run_specialists
-from .models.files import ROUTED_FORMAT, ROUTED_FORMAT_VERSION, ModelError, check_version, json_array, read_model_file, write_npz
+from .models.files import FORMAT, ROUTED_FORMAT, ROUTED_FORMAT_VERSION, ModelError, check_version, json_array, read_model_file, write_npz
 from .geometry import MeshContext
+from .mesh_features import FEATURE_NAMES, route_features, trusted_route_features
 from .validation import MeshValidationError
 
-__all__ = ["route_features", "geometric_label", "fit_router", "MeshRouter", "RoutedDenoiser", "ROUTED_FORMAT", "FEATURE_NAMES"]
+__all__ = ["route_features", "geometric_label", "fit_router", "MeshRouter", "RoutedDenoiser", "ROUTED_FORMAT", "FEATURE_NAMES", "read_denoiser"]
 
 log = logging.getLogger(__name__)
-
-_ANGLE_BINS = (0.0, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 181.0)
-#: Gaussian-filter iteration counts at which the features are read off.
-_SMOOTHING = (8, 32)
-FEATURE_NAMES = tuple(
-    name
-    for its in _SMOOTHING
-    for name in [f"dihedral {a:g}-{b:g} deg after {its} smoothing steps" for a, b in zip(_ANGLE_BINS[:-1], _ANGLE_BINS[1:])]
-    + [f"log noise angle after {its} smoothing steps"]
-)
-
-
-def _features(V: np.ndarray, ctx: MeshContext) -> np.ndarray:
-    # Chosen on the validation split (benchmarks/validate_routed.py router): the dihedral-angle
-    # histograms after 8 and 32 Gaussian normal-smoothing steps separated CAD from organic meshes
-    # on every validation mesh (light bilateral filtering read strong noise on CAD parts as curvature).
-    pairs = ctx.edge_adjacent_pairs
-    if pairs.shape[0] == 0:
-        return np.zeros(len(FEATURE_NAMES))
-    N, ok, smoothed = smoothed_normals(V, ctx, _SMOOTHING)  # its face normals serve the checks too
-    if not ok.any():
-        return np.zeros(len(FEATURE_NAMES))
-    good = ok[pairs[:, 0]] & ok[pairs[:, 1]]
-    pairs = pairs[good] if good.any() else pairs
-    out = []
-    for Ns in smoothed:
-        dihedral = unit_angles(Ns[pairs[:, 0]], Ns[pairs[:, 1]])
-        out.append(np.histogram(dihedral, bins=_ANGLE_BINS)[0] / max(dihedral.size, 1))
-        out.append([np.log1p(np.median(unit_angles(N[ok], Ns[ok])))])
-    return np.concatenate(out)
-
-
-def route_features(V, F, *, context: MeshContext | None = None) -> np.ndarray:
-    """Per-mesh routing features of a (noisy) mesh.
-
-    Parameters
-    ----------
-    V : array_like, shape (n, 3)
-    F : array_like, shape (m, 3)
-    context : MeshContext, optional
-        Cached topology of ``F``.
-
-    Returns
-    -------
-    numpy.ndarray, shape (len(FEATURE_NAMES),)
-        Scale-, rotation- and translation-invariant features (see :data:`FEATURE_NAMES`).
-
-    Raises
-    ------
-    MeshValidationError
-        On invalid arrays.
-    """
-    ctx = MeshContext.ensure(V, F, context)
-    return _features(ctx.check_vertices(V), ctx)
-
 
 class MeshRouter(Estimator):
     """Per-mesh classifier that names the specialist for a mesh.
@@ -228,11 +174,11 @@ def geometric_label(V, F, *, crease: float = 30.0, smooth: float = 5.0, min_crea
     MeshValidationError
         On invalid arrays.
     """
-    from .geometry import _unit_face_normals
+    from .geometry import unit_face_normals
 
     ctx = MeshContext.ensure(V, F, None)
     V = ctx.check_vertices(V)
-    N = _unit_face_normals(V, ctx.F)[0]
+    N = unit_face_normals(V, ctx.F)[0]
     pairs = ctx.edge_adjacent_pairs
     if pairs.shape[0] == 0:
         return "organic"
@@ -349,7 +295,7 @@ class RoutedDenoiser(Estimator):
 
     def _specialists(self, V, ctx):
         """Routing features and both specialists' last stages (:func:`meshlab_rnn.mixture.run_specialists`)."""
-        return run_specialists(self, V, ctx, _features)
+        return run_specialists(self, V, ctx, trusted_route_features)
 
     def _blend(self, V, ctx, out, p):
         """The per-face blend (:func:`meshlab_rnn.mixture.blend_specialists`): ``(V_anchor, N, fidelity, share_cad)``."""
@@ -364,7 +310,7 @@ class RoutedDenoiser(Estimator):
 
     def _mix(self, V, ctx):
         """The mixture's blend on a trusted mesh (:func:`meshlab_rnn.mixture.mix`); sets :attr:`last_route_`."""
-        return mix(self, V, ctx, _features)
+        return mix(self, V, ctx, trusted_route_features)
 
     def _choose(self, V, ctx, specialist):
         """The expert for a whole mesh, or None for the mixture."""
@@ -483,7 +429,7 @@ class RoutedDenoiser(Estimator):
         card = self.model_card()
         arrays = {"metadata": json_array(card), **self.router.to_arrays()}
         for i, name in enumerate(self.router.classes_):
-            arrays.update(self.experts[name]._weight_arrays(prefix=f"e{i}_"))
+            arrays.update(self.experts[name].weight_arrays(prefix=f"e{i}_"))
         if self.gate is not None:
             arrays.update(self.gate.to_arrays())
         if getattr(self, "skip_gate", None) is not None:
@@ -500,10 +446,17 @@ class RoutedDenoiser(Estimator):
             If the file is missing, corrupt, truncated or of another format version.
         """
         name, arrays, card = read_model_file(path)
-        return cls._from_card(name, arrays, card)
+        return cls.from_card(name, arrays, card)
 
     @classmethod
-    def _from_card(cls, name, arrays, card) -> "RoutedDenoiser":
+    def from_card(cls, name, arrays, card) -> "RoutedDenoiser":
+        """The routed model a model file's arrays and card describe (:func:`read_denoiser` reads them).
+
+        Raises
+        ------
+        ModelError
+            If the card is not a routed model's, of an incompatible version, or does not match its arrays.
+        """
         if card.get("format") != ROUTED_FORMAT:
             raise ModelError(f"{name} is not a routed meshlab-rnn model")
         check_version(card, name, ROUTED_FORMAT_VERSION, "routed format")
@@ -511,7 +464,7 @@ class RoutedDenoiser(Estimator):
             rc = card["router"]
             router = MeshRouter.from_arrays(arrays, rc["classes"], C=float(rc.get("C", 10.0)))
             experts = {
-                ename: CascadeDenoiser._from_arrays(arrays, card["experts"][ename], name, prefix=f"e{i}_")
+                ename: CascadeDenoiser.from_arrays(arrays, card["experts"][ename], name, prefix=f"e{i}_")
                 for i, ename in enumerate(router.classes_)
             }
             gate = skip_gate = None
@@ -624,18 +577,40 @@ def _with_params(model, params: dict):
         common = set.intersection(*ignored) if ignored else set()
         return out, {k: next(why for _, why in parts.values() if k in why)[k] for k in common}
     out.set_params(**params)
-    out._check_params()
+    out.check_params()
     return out, _ignored(out, params)
 
 
+def read_denoiser(path):
+    """The denoiser a model file holds: a :class:`RoutedDenoiser` or a :class:`CascadeDenoiser`.
+
+    Parameters
+    ----------
+    path : str, os.PathLike or binary file object
+
+    Returns
+    -------
+    RoutedDenoiser or CascadeDenoiser
+
+    Raises
+    ------
+    ModelError
+        If the file is missing, corrupt, truncated or incompatible.
+    """
+    name, arrays, card = read_model_file(path)
+    if card.get("format") == ROUTED_FORMAT:
+        return RoutedDenoiser.from_card(name, arrays, card)
+    if card.get("format") != FORMAT:
+        raise ModelError(f"{name} is not a meshlab-rnn model")
+    return CascadeDenoiser.from_arrays(arrays, card, name)
+
+
 def __getattr__(name):
-    # Moved names, importable from here for one release (through importlib: the deprecated alias
-    # is no import edge of routing's, which models/ imports).
+    # Moved names, importable from here for one release.
     if name == "load_any":
-        import importlib
         import warnings
 
         warnings.warn("meshlab_rnn.routing.load_any is deprecated: it moved to meshlab_rnn.models.load_any",
                       DeprecationWarning, stacklevel=2)
-        return importlib.import_module("meshlab_rnn.models").load_any
+        return read_denoiser
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -199,7 +199,7 @@ def test_active_stages_and_solve_vertex_update(tiny_cascade, tmp_path):
     assert loaded.vertex_update == "solve" and loaded.fidelity == 0.02
     np.testing.assert_allclose(loaded.denoise(Vn, F), solved, atol=1e-9)
     with pytest.raises(MeshValidationError, match="vertex_update"):
-        CascadeDenoiser(vertex_update="magic")._check_params()
+        CascadeDenoiser(vertex_update="magic").check_params()
 
 
 def test_light_noise_stop(tiny_cascade):

@@ -7,6 +7,7 @@ import meshlab_rnn
 from meshlab_rnn._estimator import Estimator, NotFittedError
 from meshlab_rnn.cascade import CascadeDenoiser
 from meshlab_rnn.clustering import FaceClusterer
+from meshlab_rnn.gate_training import TrainableFaceGate
 from meshlab_rnn.mixture import FaceGate
 from meshlab_rnn.regression import RNNRegressor
 from meshlab_rnn.routing import MeshRouter, RoutedDenoiser
@@ -26,6 +27,7 @@ ESTIMATORS = {
     "FaceClusterer": lambda: FaceClusterer(n_clusters=3, random_state=2),
     "MeshRouter": lambda: MeshRouter(C=2.5),
     "FaceGate": lambda: FaceGate(hidden=5, epochs=7),
+    "TrainableFaceGate": lambda: TrainableFaceGate(hidden=6, stage="first", threshold=0.1),
     "RoutedDenoiser": _routed,
 }
 

@@ -6,11 +6,13 @@ import numpy as np
 import pytest
 
 from meshlab_rnn.cascade import CascadeDenoiser
-from meshlab_rnn.geometry import MeshContext, _unit_face_normals
+from meshlab_rnn.geometry import MeshContext, unit_face_normals
+from meshlab_rnn.gate_training import TrainableFaceGate
 from meshlab_rnn.mixture import (FACE_FEATURES, FaceGate, all_gate_features, dilate_faces, gate_features,
                                  gate_inputs)
 from meshlab_rnn.models import load_any
-from meshlab_rnn.routing import MeshRouter, RoutedDenoiser, _features, route_features
+from meshlab_rnn.mesh_features import trusted_route_features
+from meshlab_rnn.routing import MeshRouter, RoutedDenoiser, route_features
 
 from conftest import box, icosphere
 from model_fixtures import TINY_PARAMS, tiny_cascade, tiny_training_pairs, unseen_shape  # noqa: F401
@@ -49,7 +51,7 @@ def _model(experts, router, gate):
 
 @pytest.fixture(scope="module")
 def experts(tiny_cascade, organic2):
-    assert tiny_cascade._n_active() == 2 and organic2._n_active() == 2
+    assert tiny_cascade.active_stage_count() == 2 and organic2.active_stage_count() == 2
     return {"cad": tiny_cascade, "organic": organic2}
 
 
@@ -96,9 +98,9 @@ def test_threshold_zero_is_the_run_everything_path_bit_for_bit(experts, router, 
     assert model.last_route_["later_stage_faces"] == {"organic": F.shape[0], "cad": F.shape[0]}
     # the reference: everything run, the gate on the first stages' normals, the blend of the last ones
     ctx, V = MeshContext.entry(Vn, F, None)
-    feats, _, out = run_specialists(model, V, ctx, _features)
-    first = {n: next(experts[n]._stages(V, ctx, 2))[2] for n in ("organic", "cad")}
-    p = gate.weights_for(ctx, _unit_face_normals(V, ctx.F)[0], first["organic"], first["cad"], feats)
+    feats, _, out = run_specialists(model, V, ctx, trusted_route_features)
+    first = {n: next(experts[n].run_stages(V, ctx, 2))[2] for n in ("organic", "cad")}
+    p = gate.weights_for(ctx, unit_face_normals(V, ctx.F)[0], first["organic"], first["cad"], feats)
     assert 0.05 < p.min() and p.max() < 0.95  # a real blend: every face needs both specialists
     Va, N, fid, share = model._blend(V, ctx, out, p)
     np.testing.assert_array_equal(N_out, N)
@@ -177,7 +179,7 @@ def test_dilation_adds_the_faces_that_share_a_vertex():
 def test_per_mesh_features_as_a_bias_equal_the_broadcast_gate_to_rounding(experts):
     Vn, _, F = unseen_shape(seed=2)
     ctx = MeshContext(F, Vn.shape[0])
-    N0 = _unit_face_normals(Vn, F)[0]
+    N0 = unit_face_normals(Vn, F)[0]
     No, Nc = experts["organic"].predict_normals(Vn, F), experts["cad"].predict_normals(Vn, F)
     feats = route_features(Vn, F)
     X = gate_features(ctx, N0, No, Nc, feats)
@@ -210,7 +212,7 @@ def test_the_gates_early_stop_holds_out_whole_objects_and_records_both_losses_at
     pytest.importorskip("torch")
     meshes = _meshes(12, 0)
     groups = [f"object{i // 3}" for i in range(12)]  # every object at three noise levels
-    gate = FaceGate(hidden=3, rounds=1, epochs=40, lr=0.05).fit(meshes, groups=groups)
+    gate = TrainableFaceGate(hidden=3, rounds=1, epochs=40, lr=0.05).fit(meshes, groups=groups)
     held = set(gate.held_out_meshes_.tolist())
     assert held and len(held) < 12
     for i in held:  # an object is held out with all its meshes, or not at all
@@ -233,17 +235,17 @@ def test_the_gates_early_stop_holds_out_whole_objects_and_records_both_losses_at
     assert r["held_out_loss_deg"] == pytest.approx(loss(sorted(held)), abs=2e-4)
     assert r["train_loss_deg"] == pytest.approx(loss(sorted(set(range(12)) - held)), abs=2e-4)
     with pytest.raises(Exception, match="one label per mesh"):
-        FaceGate(hidden=3, epochs=2).fit(meshes, groups=groups[:5])
+        TrainableFaceGate(hidden=3, epochs=2).fit(meshes, groups=groups[:5])
     with pytest.raises(Exception, match="one positive weight per mesh"):
-        FaceGate(hidden=3, epochs=2).fit(meshes, groups=groups, mesh_weights=[1.0] * 11)
+        TrainableFaceGate(hidden=3, epochs=2).fit(meshes, groups=groups, mesh_weights=[1.0] * 11)
     # mesh weights scale each mesh in both losses: doubling all of them changes nothing
-    a = FaceGate(hidden=3, rounds=1, epochs=5).fit(meshes, groups=groups, mesh_weights=[1.0] * 12)
-    b = FaceGate(hidden=3, rounds=1, epochs=5).fit(meshes, groups=groups, mesh_weights=[2.0] * 12)
+    a = TrainableFaceGate(hidden=3, rounds=1, epochs=5).fit(meshes, groups=groups, mesh_weights=[1.0] * 12)
+    b = TrainableFaceGate(hidden=3, rounds=1, epochs=5).fit(meshes, groups=groups, mesh_weights=[2.0] * 12)
     np.testing.assert_allclose(a.W1_, b.W1_, atol=1e-12)
     # strata: a fifth of every kind is held out, whole objects still
     kinds = ["cad"] * 3 + ["organic"] * 9
     for seed in range(4):
-        g = FaceGate(hidden=3, rounds=1, epochs=2, random_state=seed).fit(meshes, groups=groups, strata=kinds)
+        g = TrainableFaceGate(hidden=3, rounds=1, epochs=2, random_state=seed).fit(meshes, groups=groups, strata=kinds)
         held = set(g.held_out_meshes_.tolist())
         assert {0, 1, 2} & held == set()  # one CAD object: nothing to hold out without leaving the kind untrained
         assert len(held) == 3 and all({j for j in range(12) if groups[j] == groups[i]} <= held for i in held)
@@ -253,7 +255,7 @@ def test_a_gate_without_the_face_count_is_saved_with_its_feature_list_and_loads(
     pytest.importorskip("torch")
     drop = tuple(f for f in all_gate_features() if f != "log10 face count")
     meshes = [{**d, "mesh": np.delete(d["mesh"], 0)} for d in _meshes(4, 1)]
-    gate = FaceGate(hidden=2, rounds=1, epochs=5, features=drop, stage="first", threshold=0.05, halo=1).fit(meshes)
+    gate = TrainableFaceGate(hidden=2, rounds=1, epochs=5, features=drop, stage="first", threshold=0.05, halo=1).fit(meshes)
     model = _model(experts, router, gate)
     model.save(tmp_path / "m.npz")
     card = load_any(tmp_path / "m.npz").model_card()["gate"]
@@ -264,7 +266,7 @@ def test_a_gate_without_the_face_count_is_saved_with_its_feature_list_and_loads(
     np.testing.assert_array_equal(loaded.denoise(Vn, F), model.denoise(Vn, F))
     # all the features in the broadcast layout (as gate_features gives them): the gate takes its own columns
     ctx = MeshContext(F, Vn.shape[0])
-    N0 = _unit_face_normals(Vn, F)[0]
+    N0 = unit_face_normals(Vn, F)[0]
     No, Nc = experts["organic"].predict_normals(Vn, F), experts["cad"].predict_normals(Vn, F)
     feats = route_features(Vn, F)
     np.testing.assert_allclose(gate.weights(gate_features(ctx, N0, No, Nc, feats), ctx),
@@ -390,7 +392,7 @@ def test_threshold_zero_skips_nothing_even_where_the_sigmoid_rounds_to_one(exper
     assert ("organic", 1, m) in calls and ("cad", 1, m) in calls
     # the run-everything path's blend, bit for bit (every face's weight is 1: the CAD specialist's result)
     ctx, V = MeshContext.entry(Vn, F, None)
-    _, _, out = run_specialists(model, V, ctx, _features)
+    _, _, out = run_specialists(model, V, ctx, trusted_route_features)
     Va, N, fid, share = model._blend(V, ctx, out, np.ones(m))
     np.testing.assert_array_equal(N_out, N)
     np.testing.assert_array_equal(V_out, model._final(Va, N, ctx, fid, share))
@@ -448,8 +450,8 @@ def test_the_shipped_path_skip_gate_and_blend_gate_on_a_partial_region(experts, 
     np.testing.assert_array_equal(p[only_c], 1.0)
     np.testing.assert_array_equal(p[only_o], 0.0)
     out = seen["out"]
-    q = blend.weights_for(ctx, _unit_face_normals(seen["V"], ctx.F)[0], out["organic"][1], out["cad"][1],
-                          _features(seen["V"], ctx))
+    q = blend.weights_for(ctx, unit_face_normals(seen["V"], ctx.F)[0], out["organic"][1], out["cad"][1],
+                          trusted_route_features(seen["V"], ctx))
     np.testing.assert_array_equal(p[both], q[both])
     assert 0.05 < q[both].min() and q[both].max() < 0.95  # a real blend where both ran
     ref = {n: experts[n].predict_normals(Vn, F) for n in ("cad", "organic")}

@@ -16,10 +16,6 @@ import meshlab_rnn
 
 ROOT = Path(meshlab_rnn.__file__).parent
 
-#: The one circle left, through the mixture and the router, for issue 32 to break in the shape that
-#: model v2 (issue 30) leaves: routing takes the gate and the blend from mixture, mixture the
-#: routing features from routing, models/ the RoutedDenoiser from routing and routing ``models``.
-KNOWN = {frozenset({"meshlab_rnn.mixture", "meshlab_rnn.routing", "meshlab_rnn.models"})}
 
 
 def _modules() -> dict[str, Path]:
@@ -119,8 +115,9 @@ def test_the_graph_sees_imports_inside_functions_and_relative_ones():
 def test_no_import_circle_among_the_packages_modules():
     g = import_graph()
     found = circles(g)
-    new = [c for c in found if frozenset(c) not in KNOWN]
-    assert not new, "import circles: " + " | ".join(_describe(g, c) for c in new)
+    assert not found, "import circles: " + " | ".join(_describe(g, c) for c in found)
+    # the last one ran through the mixture, the router and models/ (issue 32): each now stands on the one below
+    assert "meshlab_rnn.routing" not in g["meshlab_rnn.mixture"] and "meshlab_rnn.models" not in g["meshlab_rnn.routing"]
     # the command-line package was one (cli.py <-> _cli_model.py, _cli_inspect.py): base imports no command
     assert not any(m.startswith("meshlab_rnn.cli") for c in found for m in c)
     assert not any(b.startswith("meshlab_rnn.cli.") and b != "meshlab_rnn.cli.base" for b in g["meshlab_rnn.cli.base"])

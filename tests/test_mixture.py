@@ -8,6 +8,7 @@ import pytest
 from meshlab_rnn import MeshValidationError
 from meshlab_rnn.cascade import CascadeDenoiser, ModelError
 from meshlab_rnn.geometry import MeshContext
+from meshlab_rnn.gate_training import TrainableFaceGate
 from meshlab_rnn.mixture import GATE_FEATURES, FaceGate, gate_features, smooth_on_faces
 from meshlab_rnn.models import load_any
 from meshlab_rnn.routing import FEATURE_NAMES, MeshRouter, RoutedDenoiser, route_features
@@ -133,7 +134,7 @@ def test_gate_learns_a_known_rule():
     from meshlab_rnn.metrics import unit_angles as _angle
 
     train, test = _synthetic_meshes(6, 0), _synthetic_meshes(2, 1)
-    gate = FaceGate(hidden=4, rounds=1, epochs=300, lr=0.05).fit(train)
+    gate = TrainableFaceGate(hidden=4, rounds=1, epochs=300, lr=0.05).fit(train)
     assert gate.fit_record_["meshes"] == 6 and gate.fit_record_["steps"] > 10
     for d in test:
         p = gate.weights(d["X"], d["context"])
@@ -142,11 +143,11 @@ def test_gate_learns_a_known_rule():
         N /= np.linalg.norm(N, axis=1, keepdims=True)
         blended, either = _angle(N, d["truth"]).mean(), min(_angle(d[k], d["truth"]).mean() for k in ("cad", "organic"))
         assert blended < 0.5 * either  # far better than either candidate alone
-    g0 = FaceGate(hidden=4, rounds=0, epochs=5).fit(train)
+    g0 = TrainableFaceGate(hidden=4, rounds=0, epochs=5).fit(train)
     np.testing.assert_allclose(g0.weights(test[0]["X"], test[0]["context"]),
                                1.0 / (1.0 + np.exp(-g0.logits(test[0]["X"]))), atol=1e-15)  # no smoothing: the sigmoid
     with pytest.raises(MeshValidationError, match="two training meshes"):
-        FaceGate().fit(train[:1])
+        TrainableFaceGate().fit(train[:1])
 
 
 def test_smoothing_keeps_constants_and_spreads_a_spike():
@@ -263,7 +264,7 @@ def test_side_by_side_specialists_give_the_sequential_result_and_share_the_first
         computed.clear()
         outs[label] = model.denoise(Vn, F, return_normals=True)
         # both tiny specialists read the same first-stage chains: each is computed once
-        assert len(computed) == len(set(computed)) == len(experts["cad"]._first_chains()[1]) > 0
+        assert len(computed) == len(set(computed)) == len(experts["cad"].first_chains()[1]) > 0
     for label in ("side by side", "large mesh"):
         np.testing.assert_array_equal(outs[label][0], outs["one thread"][0])
         np.testing.assert_array_equal(outs[label][1], outs["one thread"][1])
@@ -290,7 +291,7 @@ def test_every_threaded_path_gives_the_one_thread_result_on_a_small_mesh(experts
     monkeypatch.setattr(cascade, "_PREDICT_CHUNK", 256)
     monkeypatch.setattr(mixture, "SIDE_BY_SIDE_MAX_FACES", 10**9)
     seen = {"filter_row_blocks": 0, "frame_sub_blocks": 0, "jit_threads": 0, "chunks": 0, "side_by_side": 0}
-    real_blocks, real_jit, real_nearest = FilterBank._blocks, FilterBank._filter_jit, None
+    real_blocks, real_jit, real_nearest = FilterBank.pair_blocks, FilterBank._filter_jit, None
 
     def blocks(self, n, *, pairs=False):
         out = real_blocks(self, n, pairs=pairs)
@@ -319,19 +320,19 @@ def test_every_threaded_path_gives_the_one_thread_result_on_a_small_mesh(experts
         seen["filter_row_blocks"] += seen.get("blocks", 0) > before
         return out
 
-    monkeypatch.setattr(FilterBank, "_blocks", blocks)
+    monkeypatch.setattr(FilterBank, "pair_blocks", blocks)
     monkeypatch.setattr(FilterBank, "_filter_jit", filter_jit)
     monkeypatch.setattr(FilterBank, "_multi_pass", multi_pass)
     monkeypatch.setattr(FilterBank, "row_block", row_block)
     monkeypatch.setattr(FilterBank, "_filter32", filter32)
     clusterer = type(experts["cad"].stages_[0]["clusterer"])
-    real_nearest = clusterer._nearest
+    real_nearest = clusterer.nearest
 
     def nearest(self, X):
         seen["chunks"] += 1
         return real_nearest(self, X)
 
-    monkeypatch.setattr(clusterer, "_nearest", nearest)
+    monkeypatch.setattr(clusterer, "nearest", nearest)
     real_share = normal_filters.thread_share
 
     def share(threads):
@@ -376,7 +377,7 @@ def test_a_large_mesh_renumbered_for_locality_gives_the_same_denoised_mesh(exper
 def test_one_after_the_other_the_input_bank_goes_before_the_later_stages(experts, router, monkeypatch):
     from meshlab_rnn import cascade, mixture
 
-    assert experts["cad"]._n_active() >= 2  # a later stage to look at
+    assert experts["cad"].active_stage_count() >= 2  # a later stage to look at
     model = RoutedDenoiser(experts=experts, router=router, gate=_gate(0.3))
     Vn, _, F = unseen_shape(seed=7)
     seen, input_banks = [], []
@@ -403,7 +404,7 @@ def test_one_after_the_other_the_input_bank_goes_before_the_later_stages(experts
 def test_gate_fit_refuses_zero_steps_or_units(param):
     """Issue 25 review 4: FaceGate.fit(epochs=0) crashed on a None best state; now a clear refusal."""
     pytest.importorskip("torch")
-    gate = FaceGate(hidden=2, epochs=3).set_params(**{param: 0})
+    gate = TrainableFaceGate(hidden=2, epochs=3).set_params(**{param: 0})
     with pytest.raises(MeshValidationError, match=param):
         gate.fit(_synthetic_meshes(2, 0))
     assert not hasattr(gate, "W1_")

@@ -47,8 +47,8 @@ def test_old_cards_load_with_todays_update_and_new_ones_round_trip(shipped, tmp_
     old = copy.deepcopy(card)
     for k in ("edge_weight", "edge_weight_above", "self_check"):
         del old["params"][k]  # a card written before issue 25
-    arrays = cad._weight_arrays()
-    again = CascadeDenoiser._from_arrays(arrays, old, "old.npz")
+    arrays = cad.weight_arrays()
+    again = CascadeDenoiser.from_arrays(arrays, old, "old.npz")
     assert (again.edge_weight, again.edge_weight_above, again.self_check) == (0.0, 0.0, None)
     new = with_inference_params(shipped, edge_weight=1.0, edge_weight_above=0.05, self_check=0.6)
     assert shipped.experts["cad"].self_check is None  # the original is unchanged
@@ -165,7 +165,7 @@ def test_fallback_is_in_the_card_old_cards_return_the_input(shipped, tmp_path):
     assert card["params"]["fallback"] == "input"
     old = copy.deepcopy(card)
     del old["params"]["fallback"]  # a card written before the smooth fallback
-    assert CascadeDenoiser._from_arrays(cad._weight_arrays(), old, "old.npz").fallback == "input"
+    assert CascadeDenoiser.from_arrays(cad.weight_arrays(), old, "old.npz").fallback == "input"
     new = with_inference_params(shipped, self_check=0.6, fallback="smooth")
     assert shipped.experts["cad"].fallback == "input"
     back = load_model(new.save(tmp_path / "m.npz"))
@@ -354,7 +354,7 @@ def test_a_fallback_without_a_self_check_and_a_gate_without_edge_weight_are_refu
         card = copy.deepcopy(cad.model_card())
         card["params"][key] = value  # self_check None, edge_weight 0 in this card
         with pytest.raises(ModelError, match=argument) as err:
-            CascadeDenoiser._from_arrays(cad._weight_arrays(), card, "m.npz")
+            CascadeDenoiser.from_arrays(cad.weight_arrays(), card, "m.npz")
         assert "\n" not in str(err.value) and "has no effect" in str(err.value)
     # a saved model file (a routed one) with such a card: refused at load, naming the argument
     from meshlab_rnn.models.files import read_model_file, write_npz

@@ -306,10 +306,10 @@ def test_row_blocks_build_the_pair_table_only_for_the_range_weights():
     ctx = MeshContext(F, len(V))
     bank = FilterBank(V, ctx)
     ctx._ring_pairs.clear()
-    blocks = bank._blocks(3)
+    blocks = bank.pair_blocks(3)
     assert 1 not in ctx._ring_pairs and all(b[4] == b[5] == 0 for b in blocks)
     assert blocks[0][0] == 0 and blocks[-1][1] == ctx.n_faces and blocks[-1][3] == bank.indices.size
-    with_pairs = bank._blocks(3, pairs=True)
+    with_pairs = bank.pair_blocks(3, pairs=True)
     assert 1 in ctx._ring_pairs and [b[:4] for b in with_pairs] == [b[:4] for b in blocks]
     assert with_pairs[-1][5] == ctx.ring_pairs(1)[0].size
 

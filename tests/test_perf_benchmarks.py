@@ -155,19 +155,19 @@ def test_stage_timer_labels_the_later_stages_of_a_sub_mesh_run():
 
     speed = _load("speed")
     expert = load_model(None).experts["cad"]
-    n = expert._n_active()
+    n = expert.active_stage_count()
     assert n >= 2 and expert.stage_vertex_iterations > 0
     V, F = box(5)
     Vn = gaussian_noise(V, F, level=0.2, seed=1)
     ctx = MeshContext(F, len(Vn))
     with speed.StageTimer() as timer:
-        gen = expert._stages(Vn, ctx, n)
+        gen = expert.run_stages(Vn, ctx, n)
         first = next(gen)[2]
         for _ in gen:
             pass
         whole = set(timer.split)
         timer.reset()
-        for _ in expert._stages(Vn, ctx, n, first=first):
+        for _ in expert.run_stages(Vn, ctx, n, first=first):
             pass
         sub = set(timer.split)
     expect = {f"stage {k} {what}" for k in range(1, n + 1) for what in ("descriptors", "cluster+regress")}

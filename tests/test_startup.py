@@ -23,7 +23,7 @@ NOT_FOR_APPLY = ("sklearn", "torch", "scipy.stats", "scipy.spatial", "matplotlib
                  "meshlab_rnn.batch", "meshlab_rnn.jobs", "meshlab_rnn.cluster", "meshlab_rnn.evaluation",
                  "meshlab_rnn.report",
                  "meshlab_rnn.render", "meshlab_rnn.preview", "meshlab_rnn.training", "meshlab_rnn.shapes",
-                 "meshlab_rnn.synth", "meshlab_rnn._moved",
+                 "meshlab_rnn.synth", "meshlab_rnn._moved", "meshlab_rnn.gate_training",
                  "meshlab_rnn.cli.model", "meshlab_rnn.cli.inspect")  # the other commands' modules (lazy dispatch)
 NOT_FOR_HELP = ("numpy", "scipy", "pymeshlab") + NOT_FOR_APPLY
 
@@ -79,3 +79,25 @@ def test_importing_the_package_and_its_estimators_imports_no_sklearn():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[]"
+
+
+#: The workshop: modules only training, validation and the reports use.
+TRAINING_MODULES = ("meshlab_rnn.training", "meshlab_rnn.gate_training", "meshlab_rnn.evaluation", "meshlab_rnn.report",
+                    "meshlab_rnn.synth")
+
+
+def test_the_inference_path_imports_no_training_module_even_inside_functions():
+    """Statically, over every import (at any depth) reachable from the models and the stage modules (issue 32)."""
+    from tests.test_import_circles import import_graph
+
+    graph = import_graph()
+    starts = ["meshlab_rnn.models", "meshlab_rnn.routing", "meshlab_rnn.mixture", "meshlab_rnn.cascade"]
+    seen, todo = set(), list(starts)
+    while todo:
+        mod = todo.pop()
+        if mod not in seen:
+            seen.add(mod)
+            todo.extend(graph[mod])
+    assert "meshlab_rnn.mixture" in seen and "meshlab_rnn.vertex_update" in seen  # it walks the real path
+    bad = sorted(m for m in seen if any(m == t or m.startswith(t + ".") for t in TRAINING_MODULES))
+    assert not bad, f"the inference path reaches training modules: {bad}"

@@ -154,7 +154,7 @@ def test_paper_preset_is_the_papers_configuration():
     from meshlab_rnn.cascade import PRESETS
 
     m = CascadeDenoiser(**PRESETS["paper"])
-    m._check_params()
+    m.check_params()
     for name, (value, _) in PAPER.items():
         assert getattr(m, name) == value, name
     assert m.descriptor == {"local_frame": False}  # Eq 9 predicts the normal itself, in world coordinates

@@ -86,13 +86,6 @@ def load_any(path):
     ModelError
         If the file is missing, corrupt, truncated or incompatible.
     """
-    from ..cascade import CascadeDenoiser
-    from ..routing import RoutedDenoiser
-    from .files import FORMAT, ROUTED_FORMAT, ModelError, read_model_file
+    from ..routing import read_denoiser
 
-    name, arrays, card = read_model_file(path)
-    if card.get("format") == ROUTED_FORMAT:
-        return RoutedDenoiser._from_card(name, arrays, card)
-    if card.get("format") != FORMAT:
-        raise ModelError(f"{name} is not a meshlab-rnn model")
-    return CascadeDenoiser._from_arrays(arrays, card, name)
+    return read_denoiser(path)
