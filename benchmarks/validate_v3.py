@@ -415,7 +415,7 @@ def cmd_score(args):
     from meshlab_rnn.geometry import MeshContext, unit_face_normals
     from meshlab_rnn.metrics import mean_angular_error
     from meshlab_rnn.models import load_model
-    from meshlab_rnn.mixture import faces_with_outputs, hybrid_weights
+    from meshlab_rnn.mixture import clip_weights, faces_with_outputs, hybrid_weights
     from meshlab_rnn.vertex_update import solve_reports
 
     model = load_model(args.model)
@@ -453,7 +453,7 @@ def cmd_score(args):
                 stages = {e: model.experts[e].stage_plan(V, ctx)[0] for e in ("organic", "cad")}
 
             def clip(th):
-                pc = np.where(p <= th, 0.0, np.where(p >= 1.0 - th, 1.0, p))
+                pc = clip_weights(p, th)
                 if blend_gate is None:
                     return pc
                 # as mix does: the blend gate wherever both specialists' outputs exist (run_gated's rule)

@@ -666,8 +666,11 @@ class CascadeDenoiser(Estimator):
             V = ctx.trust(update_vertices(V, ctx.F, Np, iterations=self.stage_vertex_iterations, context=ctx))
         return V, (Np if self.stage_input == "predicted" else unit_face_normals(V, ctx.F)[0])
 
-    def stage_descriptors(self, V, ctx, stage: int) -> np.ndarray:
-        """The descriptor that stage ``stage`` (1-based) reads, shape (m, d): the earlier stages run first.
+    def stage_descriptors(self, V, ctx, stage: int):
+        """The descriptor that stage ``stage`` (1-based) reads: the earlier stages run first.
+
+        Returns a :class:`~meshlab_rnn.descriptors.Descriptors`: ``features`` (m, 3 L) float32 and
+        ``frames`` (m, 3, 3).
 
         The same array :meth:`run_stages` hands that stage's regressor (see
         :func:`meshlab_rnn.descriptors.compute_descriptors`).

@@ -27,6 +27,7 @@ __all__ = [
     "area_weighted_vertex_normals",
     "face_areas",
     "face_centroids",
+    "face_subset",
     "vertex_normals",
     "mean_edge_length",
     "mean_centroid_distance",
@@ -140,6 +141,19 @@ def face_areas(V, F) -> np.ndarray:
 def triangle_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Triangle areas of trusted arrays, shape (m,); no checks (:func:`face_areas` is the checked entry)."""
     return 0.5 * np.linalg.norm(raw_face_normals(V, F), axis=1)
+
+
+def face_subset(F: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The faces ``faces`` (m,) bool of a trusted ``F`` (m, 3) as their own mesh: ``(F_sub (k, 3), vertices (u,))``.
+
+    ``vertices`` are the used vertex indices in ascending order, and ``F_sub`` indexes them: the
+    sub-mesh's vertices are ``V[vertices]``.
+    """
+    F_sub = F[faces]
+    vertices = np.unique(F_sub)
+    remap = np.full(int(F.max()) + 1 if F.size else 0, -1, dtype=np.int64)
+    remap[vertices] = np.arange(vertices.size)
+    return remap[F_sub], vertices
 
 
 def face_centroids(V, F) -> np.ndarray:

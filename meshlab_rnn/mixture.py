@@ -44,7 +44,7 @@ from .validation import MeshValidationError, check_int
 log = logging.getLogger(__name__)
 
 __all__ = ["GATE_FEATURES", "FACE_FEATURES", "GATE_STAGES", "gate_features", "gate_inputs", "all_gate_features", "smooth_on_faces", "FaceGate", "run_specialists", "blend_specialists",
-           "final_update", "mix", "run_gated", "dilate_faces", "faces_with_outputs", "hybrid_weights", "SIDE_BY_SIDE_MAX_FACES", "WHOLE_MESH_FRACTION"]
+           "final_update", "mix", "run_gated", "dilate_faces", "faces_with_outputs", "hybrid_weights", "clip_weights", "face_averaging", "SIDE_BY_SIDE_MAX_FACES", "WHOLE_MESH_FRACTION"]
 
 #: Names of the per-face gate features (the mesh-level routing features follow them).
 GATE_FEATURES = (
@@ -108,21 +108,8 @@ def gate_features(ctx: MeshContext, N_noisy, N_organic, N_cad, route) -> np.ndar
     -------
     numpy.ndarray, shape (m, len(GATE_FEATURES) + k)
     """
-    m = ctx.n_faces
-    rough_c, crease_c = _neighbour_stats(N_cad, ctx)
-    rough_o, _ = _neighbour_stats(N_organic, ctx)
-    boundary = _boundary_fraction(ctx)
-    local = np.stack([
-        np.log1p(unit_angles(N_cad, N_organic)),
-        np.log1p(rough_c),
-        np.log1p(rough_o),
-        np.log1p(crease_c),
-        np.log1p(unit_angles(N_noisy, N_cad)),
-        np.log1p(unit_angles(N_noisy, N_organic)),
-        np.full(m, np.log10(max(m, 1))),
-        np.full(m, boundary),
-    ], axis=1)
-    return np.hstack([local, np.broadcast_to(np.asarray(route, dtype=np.float64), (m, len(route)))])
+    X, mesh = gate_inputs(ctx, N_noisy, N_organic, N_cad, route)  # one computation of the features, two layouts
+    return np.hstack([X, np.broadcast_to(mesh, (ctx.n_faces, mesh.size))])
 
 
 def all_gate_features() -> tuple:
@@ -178,6 +165,17 @@ def _boundary_fraction(ctx: MeshContext) -> float:
     # a manifold interior edge is one edge-adjacent pair; a boundary edge is none (open scans)
     n_edges = ctx.edges.shape[0]
     return float(max(n_edges - ctx.edge_adjacent_pairs.shape[0], 0) / max(n_edges, 1))
+
+
+def clip_weights(p: np.ndarray, threshold: float) -> np.ndarray:
+    """CAD weights ``p`` (m,) with those at most ``threshold`` set to 0 and at least ``1 - threshold`` to 1.
+
+    A threshold of 0 returns ``p`` itself: nothing is clipped.
+    """
+    t = float(threshold)
+    if t == 0.0:
+        return p
+    return np.where(p <= t, 0.0, np.where(p >= 1.0 - t, 1.0, p))
 
 
 def face_averaging(ctx: MeshContext) -> tuple[sp.csr_matrix, np.ndarray]:
@@ -341,10 +339,7 @@ class FaceGate(Estimator):
 
     def clipped(self, p) -> np.ndarray:
         """``p`` with weights at most :attr:`threshold` set to 0 and at least ``1 - threshold`` to 1."""
-        t = float(self.threshold)
-        if t == 0.0:
-            return p
-        return np.where(p <= t, 0.0, np.where(p >= 1.0 - t, 1.0, p))
+        return clip_weights(p, self.threshold)
 
     def needed(self, p) -> dict:
         """Where each specialist is needed, from the :meth:`clipped` weights ``p`` (m,): ``{"organic": mask, "cad": mask}``.
@@ -585,11 +580,10 @@ def hybrid_weights(p: np.ndarray, q: np.ndarray, ran_organic: np.ndarray, ran_ca
 
 def _sub_mesh(ctx: MeshContext, V, faces: np.ndarray):
     """The faces ``faces`` (bool) as their own mesh: ``(ctx_sub, V_sub, vertices)``, vertices in ascending order."""
-    F = ctx.F[faces]
-    vertices = np.unique(F)
-    remap = np.full(ctx.n_vertices, -1, dtype=np.int64)
-    remap[vertices] = np.arange(vertices.size)
-    sub = MeshContext(remap[F], vertices.size)
+    from .geometry import face_subset
+
+    F, vertices = face_subset(ctx.F, faces)
+    sub = MeshContext(F, vertices.size)
     return sub, sub.trust(np.ascontiguousarray(V[vertices])), vertices
 
 
