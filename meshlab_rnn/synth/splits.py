@@ -245,9 +245,10 @@ CORRELATED_LENGTHS = (0.0, 2.0, 4.0, 8.0, 16.0)
 
 def submesh(Vn, Vc, F, keep):
     """The faces ``keep`` (bool, shape (m,)) of a noisy/clean pair, unused vertices dropped: ``(Vn, Vc, F)``."""
-    Fk = F[keep]
-    used, inv = np.unique(Fk, return_inverse=True)
-    return Vn[used], Vc[used], inv.reshape(Fk.shape).astype(np.int64)
+    from ..geometry import face_subset
+
+    Fk, used = face_subset(np.asarray(F, dtype=np.int64), np.asarray(keep, bool))
+    return Vn[used], Vc[used], Fk
 
 
 def cone_regions(Vn, Vc, F) -> dict:
