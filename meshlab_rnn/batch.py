@@ -39,7 +39,7 @@ import numpy as np
 from ._choices import DEFAULT_PATTERNS, MESH_EXTENSIONS, METHODS, REPORT_NAME, SPECIALISTS, WRITE_ONLY_EXTENSIONS
 from .io import atomic_path, remove_stale_temporaries
 # The per-file job, shared with the Dask executor (meshlab_rnn.cluster); re-exported for the public API.
-from .jobs import _worker, check_method_options, process_file
+from .jobs import check_method_options, process_file, run_job
 
 __all__ = [
     "DEFAULT_PATTERNS",
@@ -530,7 +530,7 @@ def run_batch(
             run_tasks(client, tasks, finish, plugin=plugin)
         elif jobs == 0:
             for rec, task in tasks:
-                finish(rec, _worker(task))
+                finish(rec, run_job(task))
         elif tasks:
             _run_pool(_largest_first(tasks) if jobs > 1 else tasks, jobs, tasks_per_worker, finish)
     except KeyboardInterrupt:
@@ -746,11 +746,11 @@ def _run_pool(tasks, jobs: int, tasks_per_worker: int, finish) -> None:
                 if suspects:
                     if not pending:
                         item = suspects.pop(0)
-                        pending[pool.submit(_worker, item[1])] = (item, True)
+                        pending[pool.submit(run_job, item[1])] = (item, True)
                 else:
                     while queue and len(pending) < 2 * jobs:
                         item = queue.pop(0)
-                        pending[pool.submit(_worker, item[1])] = (item, False)
+                        pending[pool.submit(run_job, item[1])] = (item, False)
                 done, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
                 for fut in done:
                     item, alone = pending.pop(fut)

@@ -38,7 +38,7 @@ import uuid
 from pathlib import Path
 from typing import Callable
 
-from .jobs import _worker
+from .jobs import run_job
 
 __all__ = [
     "INSTALL_HINT",
@@ -342,16 +342,16 @@ def _worker_model(plugin: str):
     return get_worker().plugins[plugin].model()
 
 
-def _run_job(task: dict, plugin: str) -> dict:
-    """The job of :mod:`meshlab_rnn.jobs` on ``task``, with this worker's model for ``rnn``."""
+def _run_with_worker_model(task: dict, plugin: str) -> dict:
+    """:func:`meshlab_rnn.jobs.run_job` on ``task``, with this worker's model for ``rnn``."""
     if task.get("method", "rnn") != "rnn":  # a classical method takes no model
-        return _worker(task)
+        return run_job(task)
     try:
         model = _worker_model(plugin)
     except Exception as exc:  # noqa: BLE001 - the file fails, the batch goes on
         return {"input": task["input"], "output": task["output"], "status": "failed",
                 "error": f"cannot load the model on this worker: {type(exc).__name__}: {exc}"}
-    return _worker(dict(task, model=model))
+    return run_job(dict(task, model=model))
 
 
 def _recollect(task: dict, plugin: str) -> dict:
@@ -372,7 +372,7 @@ def _recollect(task: dict, plugin: str) -> dict:
              "not writing it again", out)
     with tempfile.TemporaryDirectory(prefix="meshlab-rnn-recollect-") as tmp:
         again = Path(tmp) / out.name
-        res = _run_job(dict(task, output=str(again), overwrite=False), plugin)
+        res = _run_with_worker_model(dict(task, output=str(again), overwrite=False), plugin)
         same = res.get("status") == "ok" and again.is_file() and again.read_bytes() == out.read_bytes()
     if res.get("status") == "ok":
         res = dict(res, output=task["output"])
@@ -398,7 +398,7 @@ def _job(task: dict, plugin: str, fresh: bool) -> dict:
         # The output did not exist when the batch was planned: an earlier attempt of this
         # task wrote it (atomically, so it is complete) and its worker died before reporting.
         return _recollect(task, plugin)
-    return _run_job(task, plugin)
+    return _run_with_worker_model(task, plugin)
 
 
 def _remove_stale_temporaries(outputs) -> None:

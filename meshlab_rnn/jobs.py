@@ -1,7 +1,7 @@
 """The per-file job of a batch: one mesh file in, one result record out.
 
 :func:`process_file` denoises one file into another (atomically written);
-:func:`_worker` is the task form that every executor runs, the local process
+:func:`run_job` is the task form that every executor runs, the local process
 pool of :mod:`meshlab_rnn.batch` and the Dask workers of
 :mod:`meshlab_rnn.cluster` alike: it takes a planned task (a dict of paths and
 options) and never raises for a bad file, returning a record with its error
@@ -21,7 +21,7 @@ import numpy as np
 
 from ._choices import METHODS
 
-__all__ = ["METHODS", "FILTER_PARAMS", "check_method_options", "process_file"]
+__all__ = ["METHODS", "FILTER_PARAMS", "check_method_options", "process_file", "run_job"]
 
 log = logging.getLogger(__name__)
 
@@ -242,8 +242,33 @@ def process_file(
     return out
 
 
-def _worker(task: dict) -> dict:
-    """Pool entry point: never raises for a bad file, returns a result record instead."""
+def run_job(task: dict) -> dict:
+    """The job of one planned batch task: :func:`process_file`, with a bad file recorded instead of raised.
+
+    Every executor runs this: the local process pool of :mod:`meshlab_rnn.batch` (and
+    ``jobs=0``, in the batch's own process) and the Dask workers of :mod:`meshlab_rnn.cluster`.
+
+    Parameters
+    ----------
+    task : dict
+        ``input`` and ``output`` (paths), ``method``, ``model`` and ``vertex_iterations``, and
+        optionally ``reference`` (:func:`process_file`'s ``reference_path``), ``overwrite``,
+        ``vertex_update``, ``fidelity``, ``float64``, ``filter_params``, ``weld`` and
+        ``specialist``: the arguments of :func:`process_file`.
+
+    Returns
+    -------
+    dict
+        ``input``, ``output`` and ``status``: ``"ok"`` with :func:`process_file`'s result, or
+        ``"failed"`` with ``error`` (``"ExceptionType: message"`` on one line) and ``seconds``.
+
+    Raises
+    ------
+    KeyboardInterrupt
+        Passed on: an interrupt stops the batch, not only this file.
+    KeyError
+        If ``task`` has no ``input`` or ``output`` (any other error is the file's, recorded).
+    """
     t0 = time.perf_counter()
     rec = {"input": task["input"], "output": task["output"]}
     try:

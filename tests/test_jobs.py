@@ -2,8 +2,8 @@
 
 ``batch.py`` (the local process pool) and ``cluster.py`` (Dask) used to import each other:
 ``batch`` took ``prepare``/``run_tasks`` from ``cluster`` and ``cluster`` took the job
-(``_worker``) from ``batch``. Now both take the job from ``jobs`` and ``cluster`` does not
-import ``batch`` at all, so the circle is gone.
+(``_worker``) from ``batch``. Now both take the job (``jobs.run_job``) from ``jobs`` and
+``cluster`` does not import ``batch`` at all, so the circle is gone.
 """
 
 from __future__ import annotations
@@ -55,8 +55,8 @@ def test_batch_imports_cluster_only_lazily_and_only_the_executor():
 
 
 def test_both_executors_take_the_job_from_jobs():
-    assert any(i[1] == "jobs" and "_worker" in i[2] for i in _imports("batch"))
-    assert any(i[1] == "jobs" and "_worker" in i[2] for i in _imports("cluster"))
+    assert any(i[1] == "jobs" and "run_job" in i[2] for i in _imports("batch"))
+    assert any(i[1] == "jobs" and "run_job" in i[2] for i in _imports("cluster"))
     assert [i for i in _imports("jobs") if i[1] in ("batch", "cluster")] == []
 
 
@@ -64,18 +64,19 @@ def test_the_job_is_defined_once_and_re_exported():
     from meshlab_rnn import batch, cluster, jobs
 
     assert jobs.process_file is batch.process_file
-    assert jobs._worker is batch._worker is cluster._worker
+    assert jobs.run_job is batch.run_job is cluster.run_job
+    assert "run_job" in jobs.__all__
     assert jobs.METHODS is batch.METHODS == ("rnn", "bnf", "gnf")
     assert jobs.process_file.__module__ == "meshlab_rnn.jobs"
     assert "process_file" in batch.__all__
 
 
 def test_the_job_records_a_bad_file_instead_of_raising(tmp_path):
-    from meshlab_rnn.jobs import _worker
+    from meshlab_rnn.jobs import run_job
 
     task = {"input": str(tmp_path / "missing.ply"), "output": str(tmp_path / "out.ply"),
             "method": "bnf", "model": None, "vertex_iterations": None}
-    rec = _worker(task)
+    rec = run_job(task)
     assert rec["status"] == "failed"
     assert rec["error"] == f"MeshIOError: no such mesh file: {tmp_path / 'missing.ply'}"
     assert not (tmp_path / "out.ply").exists()
