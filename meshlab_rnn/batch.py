@@ -39,7 +39,7 @@ import numpy as np
 from ._choices import DEFAULT_PATTERNS, MESH_EXTENSIONS, METHODS, REPORT_NAME, SPECIALISTS, WRITE_ONLY_EXTENSIONS
 from .io import atomic_path, remove_stale_temporaries
 # The per-file job, shared with the Dask executor (meshlab_rnn.cluster); re-exported for the public API.
-from .jobs import check_method_options, process_file, run_job
+from .jobs import INTERRUPT_GRACE, check_method_options, process_file, run_job
 
 __all__ = [
     "DEFAULT_PATTERNS",
@@ -776,10 +776,6 @@ def _run_pool(tasks, jobs: int, tasks_per_worker: int, finish) -> None:
             raise
         else:
             pool.shutdown(wait=True)
-
-
-INTERRUPT_GRACE = 30.0
-"""Seconds a batch interrupted by Ctrl-C waits for the files its workers are already running."""
 
 
 def _drain_after_interrupt(pool, pending: dict, finish) -> None:

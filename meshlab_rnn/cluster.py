@@ -38,7 +38,7 @@ import uuid
 from pathlib import Path
 from typing import Callable
 
-from .jobs import run_job
+from .jobs import INTERRUPT_GRACE, run_job
 
 __all__ = [
     "INSTALL_HINT",
@@ -441,9 +441,6 @@ def _remove_stale_temporaries(outputs) -> None:
                 else:
                     p.unlink(missing_ok=True)
 
-
-INTERRUPT_GRACE = 30.0
-"""Seconds an interrupted batch waits for the files in progress on the workers."""
 
 STILL_RUNNING = ("still running on the Dask cluster when the batch stopped waiting for it: its output may appear "
                  "after this report, and its temporary files were left in place")

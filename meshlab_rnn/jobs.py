@@ -21,7 +21,7 @@ import numpy as np
 
 from ._choices import METHODS
 
-__all__ = ["METHODS", "FILTER_PARAMS", "check_method_options", "process_file", "run_job"]
+__all__ = ["METHODS", "FILTER_PARAMS", "INTERRUPT_GRACE", "check_method_options", "process_file", "run_job"]
 
 log = logging.getLogger(__name__)
 
@@ -33,6 +33,13 @@ def _one_line(exc: BaseException) -> str:
 
 FILTER_PARAMS = ("sigma_s", "sigma_r", "normal_iterations")
 """The ``filter_params`` keys of the ``bnf`` / ``gnf`` methods."""
+
+INTERRUPT_GRACE = 30.0
+"""Seconds a batch interrupted by Ctrl-C waits for the files already in progress on its workers.
+
+Both executors wait this long: the local process pool (:mod:`meshlab_rnn.batch`) and the Dask
+workers (:mod:`meshlab_rnn.cluster`); each reads it under its own name.
+"""
 
 
 def check_method_options(method: str, *, model=None, vertex_update=None, fidelity=None, specialist=None,
