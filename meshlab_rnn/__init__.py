@@ -20,7 +20,7 @@ logging.getLogger(__name__).addHandler(logging.NullHandler())
 # ``.guided``) resolve to deprecation shims in ``_moved/`` for one release; see its docstring.
 __path__.append(_os.path.join(__path__[0], "_moved"))  # noqa: F821 - the package's own __path__
 
-__all__ = ["__version__", "MeshValidationError", "NotFittedError"]
+__all__ = ["__version__", "MeshValidationError", "NotFittedError", "denoise"]
 
 
 def __getattr__(name):
@@ -34,6 +34,10 @@ def __getattr__(name):
         from ._estimator import NotFittedError
 
         return NotFittedError
+    if name == "denoise":  # numpy arrays, a trimesh or an Open3D mesh: one call (meshlab_rnn.api)
+        from .api import denoise
+
+        return denoise
     if name == "register_pymeshlab_filters":
         from .meshset_filters import register
 

@@ -148,6 +148,27 @@ class DescriptorConfig:
         """3 L, the descriptor length."""
         return 3 * self.n_normals
 
+    def member_names(self, kind: str = "bilateral") -> list[str]:
+        """The L normals of a descriptor, in its order: each takes three columns (x, y, z of its frame).
+
+        ``kind`` names the range filter (``"bilateral"``, Eq 6, or ``"guided"``, Eq 7); a member
+        without a range term is ``"gaussian"``.
+
+        Raises
+        ------
+        MeshValidationError
+            On an unknown ``kind``.
+        """
+        if kind not in KINDS:
+            raise MeshValidationError(f"kind must be one of {KINDS}, got {kind!r}")
+        names = ["input"] if self.include_input else []
+        for sr in self.sigma_r:
+            what = "gaussian" if math.isinf(sr) else f"{kind} sigma_r={sr:g}"
+            names += [f"{what} x{cp}" for cp in self.checkpoints]
+        names += [f"taubin x{c}" for c in self.taubin]
+        names += [f"implicit sigma_r={sr:g} t={t:g}" for sr, t in self.implicit]
+        return names
+
     def to_dict(self) -> dict:
         """JSON-able form (``inf`` written as the string ``"inf"``)."""
         d = asdict(self)

@@ -34,10 +34,8 @@ own filters are untouched. :func:`unregister` restores PyMeshLab.
 from __future__ import annotations
 
 import logging
-import os
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -52,16 +50,21 @@ from ._meshset import (
     pymeshlab_module,
     selection_mask,
     write_face_colors,
-    write_face_normals,
     write_face_quality,
 )
 from .geometry import mean_centroid_distance, mean_edge_length
+from . import stage_filters as _stage_filters
+from .model_cache import resolve_model
+from .stage_filters import (apply_coord_vertex_update_per_face_normals, compute_descriptor_rnn_per_face,
+                            compute_normal_rnn_per_face)
 from .validation import MeshValidationError, check_int, check_memory, check_nonnegative
 
 __all__ = [
     "FILTERS",
     "apply_coord_rnn_denoising",
     "compute_normal_rnn_per_face",
+    "compute_descriptor_rnn_per_face",
+    "apply_coord_vertex_update_per_face_normals",
     "apply_coord_gaussian_noise",
     "apply_coord_impulsive_noise",
     "apply_coord_scan_noise",
@@ -81,7 +84,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-DENOISE_BYTES_PER_FACE = 4096
+DENOISE_BYTES_PER_FACE = _stage_filters.DENOISE_BYTES_PER_FACE
 """Peak memory of the learned cascade per face, MeshSet included (measured about 3 KB)."""
 
 CLASSICAL_BYTES_PER_FACE = 2048
@@ -101,59 +104,6 @@ load_meshset = _io.load_meshset
 def load_arrays(path) -> tuple[np.ndarray, np.ndarray]:
     """:func:`meshlab_rnn.io.load_mesh` (kept as a name scripts already use)."""
     return _io.load_mesh(path)
-
-
-# --------------------------------------------------------------------------------------
-# Models
-# --------------------------------------------------------------------------------------
-
-_model_cache: dict = {}
-_model_lock = threading.Lock()
-
-
-def _loader():
-    """``meshlab_rnn.models.load_model``; without the models package, a loader for model files only."""
-    try:
-        from .models import load_model
-
-        return load_model
-    except ImportError:
-        from .cascade import CascadeDenoiser
-
-        def load_model(model):
-            if model is None or not (Path(model).suffix or os.sep in str(model)):
-                raise ValueError(f"no shipped model {model or 'default'!r} in this installation; pass a model file")
-            return CascadeDenoiser.load(model)
-
-        return load_model
-
-
-def resolve_model(model=None):
-    """Return a loaded model for ``model``: None (the shipped default), a name, a path or a model.
-
-    Loaded models are cached per process (a path by its modification time).
-
-    Raises
-    ------
-    ValueError
-        If the name is unknown or the file is not a model (``meshlab_rnn.cascade.ModelError``).
-    OSError
-        If the file cannot be read.
-    """
-    if model is not None and not isinstance(model, (str, os.PathLike)):
-        if not hasattr(model, "denoise") or not hasattr(model, "predict_normals"):
-            raise TypeError(f"model must be None, a name, a path or a loaded model, got {type(model).__name__}")
-        return model
-    load_model = _loader()
-    if model is None:
-        key = (None,)
-    else:
-        p = Path(model)
-        key = (str(p.resolve()), p.stat().st_mtime_ns) if p.is_file() else (str(model),)
-    with _model_lock:
-        if key not in _model_cache:
-            _model_cache[key] = load_model(None if model is None else str(model))
-        return _model_cache[key]
 
 
 # --------------------------------------------------------------------------------------
@@ -238,49 +188,6 @@ def apply_coord_rnn_denoising(ms, model=None, *, vertex_iterations=None, vertex_
         out["route"] = {"mode": route["mode"], "expert": route["expert"],
                         "share": {k: round(float(v), 4) for k, v in route["share"].items()}}
     return out
-
-
-def compute_normal_rnn_per_face(ms, model=None, *, selected: bool = False) -> dict:
-    """Set the current mesh's face normals to the model's denoised normals; vertices stay put.
-
-    Parameters
-    ----------
-    ms : pymeshlab.MeshSet
-    model : None, str, os.PathLike or model
-        As for :func:`apply_coord_rnn_denoising`.
-    selected : bool
-        Only set the normals of the selected faces; the others keep their normals.
-
-    Returns
-    -------
-    dict
-        ``changed_faces``, ``mean_change`` (degrees, vs the current normals), ``seconds``.
-
-    Raises
-    ------
-    ValueError
-        As for :func:`apply_coord_rnn_denoising`.
-    """
-    t0 = time.perf_counter()
-    mesh = check_meshset(ms)
-    V, F = mesh_arrays(mesh)
-    check_memory(F.shape[0], bytes_per_face=DENOISE_BYTES_PER_FACE, what=f"mesh {mesh.label()!r}")
-    mdl = resolve_model(model)
-    N = np.asarray(mdl.predict_normals(V, F), dtype=np.float64)
-    if N.shape != F.shape or not np.isfinite(N).all():
-        raise MeshValidationError(f"the model returned normals of shape {N.shape} for {F.shape[0]} faces")
-    old = np.array(mesh.face_normal_matrix(), dtype=np.float64)
-    if selected:
-        fsel = np.asarray(mesh.face_selection_array(), dtype=bool)
-        N = np.where(fsel[:, None], N, old)
-        changed = int(fsel.sum())
-    else:
-        changed = F.shape[0]
-    from .metrics import normal_angular_errors
-
-    delta = normal_angular_errors(N, old)
-    write_face_normals(ms, N)
-    return {"changed_faces": changed, "mean_change": float(delta.mean()), "seconds": time.perf_counter() - t0}
 
 
 def _noise_common(ms, fn, *, level, selected, **kw) -> dict:
@@ -614,6 +521,8 @@ FILTERS = {
     for f in (
         apply_coord_rnn_denoising,
         compute_normal_rnn_per_face,
+        compute_descriptor_rnn_per_face,
+        apply_coord_vertex_update_per_face_normals,
         apply_coord_gaussian_noise,
         apply_coord_impulsive_noise,
         apply_coord_scan_noise,

@@ -44,7 +44,7 @@ from .validation import MeshValidationError, check_int
 log = logging.getLogger(__name__)
 
 __all__ = ["GATE_FEATURES", "FACE_FEATURES", "GATE_STAGES", "gate_features", "gate_inputs", "all_gate_features", "smooth_on_faces", "FaceGate", "run_specialists", "blend_specialists",
-           "final_update", "mix", "run_gated", "dilate_faces", "faces_with_outputs", "hybrid_weights", "clip_weights", "face_averaging", "SIDE_BY_SIDE_MAX_FACES", "WHOLE_MESH_FRACTION"]
+           "final_update", "mix", "run_gated", "dilate_faces", "faces_with_outputs", "hybrid_weights", "clip_weights", "face_averaging", "leading_specialist", "SIDE_BY_SIDE_MAX_FACES", "WHOLE_MESH_FRACTION"]
 
 #: Names of the per-face gate features (the mesh-level routing features follow them).
 GATE_FEATURES = (
@@ -706,9 +706,14 @@ def blend_specialists(model, V, ctx, out, p):
         fidelity = fc if share_cad >= 0.5 else fo
     return ctx.trust(V_anchor), N, fidelity, share_cad
 
+def leading_specialist(share_cad: float) -> str:
+    """The specialist whose final update the mixture runs: the one with the larger share of the surface (CAD on a tie)."""
+    return "cad" if share_cad >= 0.5 else "organic"
+
+
 def final_update(model, V_anchor, N, ctx, fidelity, share_cad, vertex_iterations=None, original=None):
     # ``original``: the input mesh, for the leading specialist's self-check and sliver share (None: V_anchor)
-    lead = model.experts["cad" if share_cad >= 0.5 else "organic"]
+    lead = model.experts[leading_specialist(share_cad)]
     cap = None if vertex_iterations is None else check_int(vertex_iterations, "vertex_iterations")
     out = lead.final_update(V_anchor, N, ctx, fidelity=fidelity, cap=cap, original=original)
     return np.array(out, copy=True)

@@ -29,9 +29,9 @@ import numpy as np
 
 from .version import __version__
 from ._estimator import Estimator, NotFittedError
-from .cascade import CascadeDenoiser, in_local_order
+from .cascade import CascadeDenoiser, UpdateInputs, in_local_order
 from .metrics import unit_angles
-from .mixture import blend_specialists, final_update, mix, record_route, run_specialists
+from .mixture import blend_specialists, final_update, leading_specialist, mix, record_route, run_specialists
 from .models.files import FORMAT, ROUTED_FORMAT, ROUTED_FORMAT_VERSION, ModelError, check_version, json_array, read_model_file, write_npz
 from .geometry import MeshContext
 from .mesh_features import FEATURE_NAMES, route_features, trusted_route_features
@@ -375,11 +375,50 @@ class RoutedDenoiser(Estimator):
         """The final vertex update applied to given normals (see :meth:`CascadeDenoiser.update_to`).
 
         A gated model uses its CAD specialist's update settings (both specialists share
-        the converged solve); a routed one the routed specialist's.
+        the converged solve); a routed one the routed specialist's (:meth:`update_settings`).
         """
         ctx, V = MeshContext.entry(V, F, context)  # validates V and F once for the whole pipeline
-        name = "cad" if self.gate is not None else self.route(V, ctx.F, context=ctx)[0]
-        return self.experts[name].update_to(V, ctx.F, normals, context=ctx)
+        return self.update_settings(V, ctx.F, context=ctx).update_to(V, ctx.F, normals, context=ctx)
+
+    def update_settings(self, V, F, *, context: MeshContext | None = None) -> CascadeDenoiser:
+        """The specialist whose final-update settings apply to normals from elsewhere: the CAD one of a
+        gated model (both specialists share the converged solve), else the routed one.
+
+        Raises
+        ------
+        meshlab_rnn.NotFittedError
+            Without experts or router.
+        """
+        self._check()
+        return self.experts["cad" if self.gate is not None else self.route(V, F, context=context)[0]]
+
+    def update_inputs(self, V, F, *, context: MeshContext | None = None, specialist: str | None = None) -> UpdateInputs:
+        """What the final vertex update starts from (see :meth:`CascadeDenoiser.update_inputs`).
+
+        For the mixture: the blended normals, the blend of the specialists' meshes, the blended
+        fidelity and the leading specialist (the larger share of the surface), as :meth:`denoise`
+        uses them; ``apply_final_update(model.update_inputs(V, F), V, F)`` is ``model.denoise(V, F)``.
+
+        Raises
+        ------
+        meshlab_rnn.NotFittedError
+            Without experts or router.
+        MeshValidationError
+            On invalid arrays or an unknown ``specialist``.
+        """
+        ctx, V = MeshContext.entry(V, F, context)  # validates V and F once for the whole pipeline
+        name = self._choose(V, ctx, specialist)
+        if name is not None:
+            return self.experts[name].update_inputs(V, ctx.F, context=ctx)
+        plan = {}
+
+        def mixture(V2, ctx2):
+            V_anchor, N, plan["fidelity"], share_cad = self._mix(V2, ctx2)
+            plan["lead"] = leading_specialist(share_cad)  # as the mixture's final update picks it
+            return V_anchor, N
+
+        anchor, N = in_local_order(V, ctx.F, ctx, mixture)
+        return UpdateInputs(anchor, N, plan["fidelity"], self.experts[plan["lead"]])
 
     # ------------------------------------------------------------------
     def model_card(self) -> dict:
