@@ -18,8 +18,16 @@ import numpy as np
 __all__ = [
     "FIGURE_CASES",
     "lead_table",
+    "metric_table",
+    "format_cell",
+    "seconds_pair",
+    "rnn_keys",
+    "classical_keys",
+    "best_result",
     "bar_series",
     "markdown_report",
+    "pyplot",
+    "key_colors",
     "plot_bars",
     "plot_sweep",
     "plot_histogram",
@@ -46,7 +54,11 @@ DASH = "—"
 # --------------------------------------------------------------------------------------
 
 
-def _fmt(v, kind: str) -> str:
+def format_cell(v, kind: str) -> str:
+    """One table cell: a dash for a missing or non-finite value, else ``v`` formatted by ``kind``.
+
+    ``kind`` ``"mae"`` gives 3 decimals, ``"seconds"`` 2, anything else 4 significant digits.
+    """
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return DASH
     if kind == "mae":
@@ -56,24 +68,43 @@ def _fmt(v, kind: str) -> str:
     return f"{v:#.4g}"
 
 
-def _table(report: dict, metric: str, paper_key: str | None, *, normals: bool = False, targets: bool = False,
-           means: bool = False) -> str:
-    """One Markdown table: rows = cases, columns = noisy, our methods, peers, paper's columns."""
+def metric_table(report: dict, metric: str, paper_key: str | None, *, normals: bool = False, targets: bool = False,
+                 means: bool = False) -> str:
+    """One Markdown table of ``metric``: rows = cases, columns = noisy, our methods, peers, paper's columns.
+
+    Parameters
+    ----------
+    report : dict
+        The benchmark report (:func:`meshlab_rnn.evaluation.evaluate`).
+    metric : str
+        A key of each method's results (``"mae"``, ``"vertex_hausdorff"``, ...; ``"seconds"``
+        drops the noisy and the published columns).
+    paper_key : str or None
+        The key of the paper's columns in each case's ``paper`` (None: no paper columns).
+    normals, targets, means : bool
+        Add each RNN model's normals and oracle columns, the first RNN model's target column,
+        and the CAD and organic mean rows (MAE).
+
+    Returns
+    -------
+    str
+        A Markdown table; **bold** marks the best method of each row.
+    """
     labels = report["labels"]
     ours = [k for k in report["method_keys"]]
     peers = report["peer_keys"]
-    rnn_keys = [k for k in ours if k.startswith("rnn")]
+    rnn_like = [k for k in ours if k.startswith("rnn")]
     has_paper = paper_key is not None and any(c.get("paper") for c in report["cases"])
     cols: list[tuple[str, str, str]] = []  # (header, source, key)
     if metric != "seconds":
         cols.append(("noisy", "ours", "noisy"))
     for k in ours:
-        if normals and k in rnn_keys:
+        if normals and k in rnn_like:
             cols.append((f"{labels[k]} normals", "normals", k))
         cols.append((labels[k], "ours", k))
-        if normals and k in rnn_keys:
+        if normals and k in rnn_like:
             cols.append((f"{labels[k]} oracle", "oracle", k))
-        if targets and rnn_keys and k == rnn_keys[0]:
+        if targets and rnn_like and k == rnn_like[0]:
             cols.append((f"{labels[k]} target", "target", k))
     for k in peers if metric != "seconds" else ():  # published outputs have no timing
         cols.append((labels[k], "ours", k))
@@ -112,7 +143,7 @@ def _table(report: dict, metric: str, paper_key: str | None, *, normals: bool = 
                 else:
                     cells.append(f"{t['target']:.2f} {'met' if t['met'] else 'not met'}")
                 continue
-            txt = _fmt(v, metric)
+            txt = format_cell(v, metric)
             if v is not None and best is not None and v == best and (s == "paper" or (s == "ours" and k != "noisy")):
                 txt = f"**{txt}**"
             cells.append(txt)
@@ -126,9 +157,9 @@ def _table(report: dict, metric: str, paper_key: str | None, *, normals: bool = 
             cells = []
             for h, s, k in cols:
                 if s == "ours":
-                    cells.append(_fmt(gm[g].get(k), "mae"))
+                    cells.append(format_cell(gm[g].get(k), "mae"))
                 elif s in ("normals", "oracle"):
-                    cells.append(_fmt(gm.get(f"{g}_{s}", {}).get(k), "mae"))
+                    cells.append(format_cell(gm.get(f"{g}_{s}", {}).get(k), "mae"))
                 else:
                     cells.append("")
             lines.append(f"| *{name}* ({n}) | | " + " | ".join(cells) + " |")
@@ -152,7 +183,7 @@ def lead_table(report: dict) -> str:
         A Markdown table.
     """
     labels = report["labels"]
-    rnn, classical, peers = _rnn_keys(report), _classical_keys(report), report["peer_keys"]
+    rnn, classical, peers = rnn_keys(report), classical_keys(report), report["peer_keys"]
     first = rnn[0] if rnn else None
     head = ["case", "noisy", "best classical", *(labels[k] for k in rnn), "paper's Ours", "peer (published)",
             "target", f"{labels[first]} vs target" if first else "met",
@@ -164,8 +195,8 @@ def lead_table(report: dict) -> str:
             lines.append(f"| {c['case']} | failed: {c.get('error', '')} |" + " |" * (len(head) - 2))
             continue
         res = c["results"]
-        bk, bv = _best(res, classical)
-        pk, pv = _best(res, peers)
+        bk, bv = best_result(res, classical)
+        pk, pv = best_result(res, peers)
         paper = ((c.get("paper") or {}).get("mae") or {}).get("OURS")
         ours = [res.get(k, {}).get("mae") for k in rnn]
         compared = [v for v in (bv, *ours, paper, pv) if v is not None]
@@ -182,8 +213,8 @@ def lead_table(report: dict) -> str:
         row = [c["case"], f"{res['noisy']['mae']:.2f}", cell(bv, labels.get(bk)), *(cell(v) for v in ours),
                cell(paper), cell(pv, labels.get(pk, "").replace(" (published)", "") if pk else None),
                f"{t['target']:.2f}" if t else DASH, ("met" if t["met"] else "missed") if t else DASH,
-               _seconds_pair(res.get(first, {}).get("seconds") if first else None,
-                             res.get("taubin", {}).get("seconds"))]
+               seconds_pair(res.get(first, {}).get("seconds") if first else None,
+                            res.get("taubin", {}).get("seconds"))]
         lines.append("| " + " | ".join(row) + " |")
         g = sums.setdefault(c.get("group", "organic"), {"n": 0, "noisy": [], "classical": [], "met": 0, "targets": 0,
                                                         **{k: [] for k in rnn}})
@@ -207,13 +238,13 @@ def lead_table(report: dict) -> str:
 
         row = [f"*{title}* ({g['n']})", mean(g["noisy"]), mean(g["classical"]) + " (per-case best)",
                *(mean(g[k]) for k in rnn), "", "", "", f"{g['met']} of {g['targets']} met" if g["targets"] else "",
-               _seconds_pair(*(None if not v or any(x is None for x in v) else float(np.mean(v))
-                               for v in (g["sec_rnn"], g["sec_taubin"])))]
+               seconds_pair(*(None if not v or any(x is None for x in v) else float(np.mean(v))
+                              for v in (g["sec_rnn"], g["sec_taubin"])))]
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
 
 
-def _seconds_pair(a, b) -> str:
+def seconds_pair(a, b) -> str:
     """``"a / b"`` seconds with the ratio, for the lead table; a dash for what was not run."""
     if a is None and b is None:
         return DASH
@@ -241,7 +272,7 @@ def markdown_report(report: dict, *, command: str | None = None) -> str:
     L.append(lead_table(report))
     L.append("")
     L.append("*best classical*: the lowest MAE of the non-learned methods on that case ("
-             + ", ".join(report["labels"][k] for k in _classical_keys(report))
+             + ", ".join(report["labels"][k] for k in classical_keys(report))
              + "; an oracle pick per case, named in brackets). *paper's Ours*: the paper's Table 1 for the case's "
              "`paper_row`, on the paper's own copy of the mesh. *peer*: the best published output shipped with "
              "the case. *target*: the RNN's MAE target, met when the final mesh's MAE is at or below it. "
@@ -278,7 +309,7 @@ def markdown_report(report: dict, *, command: str | None = None) -> str:
     L.append("")
     L.append("### Table 1: mean angular error (degrees, Eq 14)")
     L.append("")
-    L.append(_table(report, "mae", "mae", normals=True, targets=True, means=True))
+    L.append(metric_table(report, "mae", "mae", normals=True, targets=True, means=True))
     L.append("")
     t = report.get("targets_summary")
     if t:
@@ -295,17 +326,17 @@ def markdown_report(report: dict, *, command: str | None = None) -> str:
     L.append("Vertex-to-vertex, symmetric (Eq 15-16, the paper's definition); the paper's columns are its Table 2 "
              "on its own copy and scale of each mesh.")
     L.append("")
-    L.append(_table(report, "vertex_hausdorff", "hausdorff"))
+    L.append(metric_table(report, "vertex_hausdorff", "hausdorff"))
     L.append("")
     L.append("#### Table 2b: surface-sampled Hausdorff (PyMeshLab `get_hausdorff_distance`, both ways)")
     L.append("")
-    L.append(_table(report, "surface_hausdorff", None))
+    L.append(metric_table(report, "surface_hausdorff", None))
     L.append("")
     L.append("### Table 3: seconds")
     L.append("")
     L.append("Ours on this machine; the paper's on its own machine (Table 3).")
     L.append("")
-    L.append(_table(report, "seconds", "seconds"))
+    L.append(metric_table(report, "seconds", "seconds"))
     L.append("")
     imgs = report.get("images", {})
     if imgs:
@@ -374,7 +405,8 @@ def markdown_report(report: dict, *, command: str | None = None) -> str:
 # --------------------------------------------------------------------------------------
 
 
-def _plt():
+def pyplot():
+    """``matplotlib.pyplot`` on the headless Agg backend (unless a backend was chosen already)."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -383,24 +415,26 @@ def _plt():
     return plt
 
 
-def _colors(keys):
-    plt = _plt()
+def key_colors(keys):
+    """``{key: RGBA}``: one colour of matplotlib's ``tab10`` per key, in order (cycled after ten)."""
+    plt = pyplot()
     cmap = plt.get_cmap("tab10")
     return {k: cmap(i % 10) for i, k in enumerate(keys)}
 
 
-def _rnn_keys(report: dict) -> list[str]:
+def rnn_keys(report: dict) -> list[str]:
+    """The learned methods of the report, in its order (by ``kinds``; without it by an ``rnn`` key prefix)."""
     kinds = report.get("kinds") or {}
     return [k for k in report["method_keys"] if kinds.get(k, "rnn" if k.startswith("rnn") else "classical") == "rnn"]
 
 
-def _classical_keys(report: dict) -> list[str]:
+def classical_keys(report: dict) -> list[str]:
     """Every non-learned method of the report (whatever the method list holds)."""
-    rnn = set(_rnn_keys(report))
+    rnn = set(rnn_keys(report))
     return [k for k in report["method_keys"] if k not in rnn]
 
 
-def _best(results: dict, keys, metric: str = "mae") -> tuple[str | None, float | None]:
+def best_result(results: dict, keys, metric: str = "mae") -> tuple[str | None, float | None]:
     """``(key, value)`` of the smallest finite ``metric`` among ``keys`` in ``results``, or ``(None, None)``."""
     vals = [(results.get(k, {}).get(metric), k) for k in keys]
     vals = [(v, k) for v, k in vals if v is not None and math.isfinite(v)]
@@ -426,13 +460,13 @@ def bar_series(report: dict, metric: str = "mae", *, relative: bool = False) -> 
         return None if v is None else (100.0 * v / c["diag"] if relative else v)
 
     series = [("best classical", "classical",
-               [scale(c, _best(c["results"], _classical_keys(report), metric)[1]) for c in cases])]
-    for k in _rnn_keys(report):
+               [scale(c, best_result(c["results"], classical_keys(report), metric)[1]) for c in cases])]
+    for k in rnn_keys(report):
         series.append((f"ours: {labels[k]}", "ours", [scale(c, c["results"].get(k, {}).get(metric)) for c in cases]))
     if metric == "mae":
         series.append(("paper's Ours", "paper", [((c.get("paper") or {}).get("mae") or {}).get("OURS") for c in cases]))
     series.append(("published peer", "peer",
-                   [scale(c, _best(c["results"], report["peer_keys"], metric)[1]) for c in cases]))
+                   [scale(c, best_result(c["results"], report["peer_keys"], metric)[1]) for c in cases]))
     return [s for s in series if s[1] in ("classical", "ours") or any(v is not None for v in s[2])]
 
 
@@ -443,7 +477,7 @@ def plot_bars(report: dict, metric: str, path: Path, *, relative: bool = False) 
     model, the paper's Ours (MAE only) and the best published peer output,
     from :func:`bar_series`.
     """
-    plt = _plt()
+    plt = pyplot()
     cases = [c for c in report["cases"] if "results" in c]
     series = bar_series(report, metric, relative=relative)
     colours = {"classical": "0.6", "paper": "black", "peer": "tab:green"}
@@ -454,7 +488,7 @@ def plot_bars(report: dict, metric: str, path: Path, *, relative: bool = False) 
     fig, axes = plt.subplots(1, len(groups), figsize=(11, 3.8), dpi=90, squeeze=False,
                              gridspec_kw=dict(width_ratios=[max(len(i), 1) for _, i in groups]))
     width = 0.8 / max(len(series), 1)
-    best_names = [_best(c["results"], _classical_keys(report), metric)[0] for c in cases]
+    best_names = [best_result(c["results"], classical_keys(report), metric)[0] for c in cases]
     for ax, (g, idx) in zip(axes[0], groups):
         x = np.arange(len(idx))
         for s_i, ((label, kind, vals), col) in enumerate(zip(series, colour_of)):
@@ -483,9 +517,9 @@ def plot_bars(report: dict, metric: str, path: Path, *, relative: bool = False) 
 
 
 def plot_sweep(sweep: dict, labels: dict, path: Path) -> Path:
-    plt = _plt()
+    plt = pyplot()
     keys = [k for k in sweep["mae"] if k != "noisy"]
-    colors = _colors(keys)
+    colors = key_colors(keys)
     fig, ax = plt.subplots(figsize=(9, 3.4), dpi=90)
     ax.plot(sweep["levels"], sweep["mae"]["noisy"], "k--", label="noisy")
     for k in keys:
@@ -502,9 +536,9 @@ def plot_sweep(sweep: dict, labels: dict, path: Path) -> Path:
 
 
 def plot_histogram(errors: dict, labels: dict, case: str, path: Path) -> Path:
-    plt = _plt()
+    plt = pyplot()
     keys = [k for k in errors if k != "noisy"]
-    colors = _colors(keys)
+    colors = key_colors(keys)
     fig, ax = plt.subplots(figsize=(9, 3.2), dpi=90)
     top = max(60.0, float(np.percentile(errors.get("noisy", next(iter(errors.values()))), 99)))
     bins = np.linspace(0, top, 61)
@@ -546,7 +580,7 @@ def render_comparison(V_clean, F, outputs: list[tuple[str, np.ndarray]], path: P
     from .metrics import angular_errors
     from .render import auto_view, error_colors, picture_bounds, render_mesh, zoom_windows
 
-    plt = _plt()
+    plt = pyplot()
     if view is None:
         preset = next((v for k, v in RENDER_VIEWS.items() if case.lower().startswith(k)), None)
         if preset is not None:

@@ -178,7 +178,7 @@ def test_paper_columns_and_table_layout():
                    "target": {"target": 1.64, "met": True}}],
         "group_means": {"n_cad": 1, "n_organic": 0, "cad": {"noisy": 20.0, "bnf": 1.5}, "organic": {}},
     }
-    md = ev._table(report, "mae", "mae", targets=False, means=True)
+    md = ev.metric_table(report, "mae", "mae", targets=False, means=True)
     head, _, row, mean = md.splitlines()
     assert "paper GCN" in head and "paper OURS" in head
     assert "**1.500**" in row and "**1.600**" not in row  # ours beats the paper's best here
