@@ -37,7 +37,7 @@ from .geometry import MeshContext, face_normals
 from .validation import MeshValidationError, check_face_vectors, check_int, check_mesh, check_positive, check_unit_interval
 
 __all__ = ["update_vertices", "solve_vertices", "solve_reports", "edge_weights", "misfit_ratio", "sliver_share",
-           "residual_detail",
+           "sliver_faces", "residual_detail",
            "cotangent_smooth", "VERTEX_UPDATES", "FALLBACKS"]
 
 log = logging.getLogger(__name__)
@@ -224,8 +224,33 @@ def _assemble_edges(ctx: MeshContext, Nt: np.ndarray, face_weight: np.ndarray, f
 SLIVER_QUALITY = 0.2
 
 
+def sliver_faces(V, F, *, quality: float = SLIVER_QUALITY) -> np.ndarray:
+    """Which faces are slivers: quality ``4 sqrt(3) area / sum of squared edge lengths`` below ``quality``.
+
+    The one sliver test of the package: :func:`sliver_share` and
+    :func:`meshlab_rnn.synth.lowpoly.sliver_fraction` are its mean.
+
+    Parameters
+    ----------
+    V : array_like, shape (n, 3)
+    F : array_like, shape (m, 3)
+        Triangle indices into ``V`` (not checked).
+    quality : float
+        The threshold; default :data:`SLIVER_QUALITY`.
+
+    Returns
+    -------
+    numpy.ndarray, shape (m,), bool
+    """
+    P = np.asarray(V, dtype=np.float64)[np.asarray(F)]  # (m, 3 corners, 3)
+    E = P[:, [1, 2, 0]] - P
+    area2 = np.linalg.norm(np.cross(E[:, 0], -E[:, 2]), axis=1)  # twice the area
+    q = 2.0 * np.sqrt(3.0) * area2 / np.maximum(np.einsum("mej,mej->m", E, E), 1e-300)
+    return q < quality
+
+
 def sliver_share(V, ctx: MeshContext) -> float:
-    """Fraction of the faces that are slivers (quality below :data:`SLIVER_QUALITY`).
+    """Fraction of the faces that are slivers (quality below :data:`SLIVER_QUALITY`, :func:`sliver_faces`).
 
     Parameters
     ----------
@@ -239,11 +264,7 @@ def sliver_share(V, ctx: MeshContext) -> float:
     """
     if ctx.n_faces == 0:
         return 0.0
-    P = np.asarray(V, dtype=np.float64)[ctx.F]  # (m, 3 corners, 3)
-    E = P[:, [1, 2, 0]] - P
-    area2 = np.linalg.norm(np.cross(E[:, 0], -E[:, 2]), axis=1)  # twice the area
-    quality = 2.0 * np.sqrt(3.0) * area2 / np.maximum(np.einsum("mej,mej->m", E, E), 1e-300)
-    return float(np.mean(quality < SLIVER_QUALITY))
+    return float(np.mean(sliver_faces(V, ctx.F)))
 
 
 def _check_edge_weight(edge_weight, n_faces: int):

@@ -33,12 +33,16 @@ ORGANIC_LOWPOLY_KINDS = ("head", "limb", "cage")
 
 
 def sliver_fraction(V, F, *, quality: float = 0.2) -> float:
-    """Share of faces whose quality ``4 sqrt(3) area / sum of squared edges`` is below ``quality``."""
-    P = np.asarray(V, float)[np.asarray(F)]
-    E = P[:, [1, 2, 0]] - P
-    a2 = np.linalg.norm(np.cross(E[:, 0], -E[:, 2]), axis=1)
-    q = 2.0 * np.sqrt(3.0) * a2 / np.maximum(np.einsum("mej,mej->m", E, E), 1e-300)
-    return float(np.mean(q < quality))
+    """Share of faces whose quality ``4 sqrt(3) area / sum of squared edges`` is below ``quality``.
+
+    The mean of :func:`meshlab_rnn.vertex_update.sliver_faces` (the solver's sliver test; its
+    default threshold, :data:`~meshlab_rnn.vertex_update.SLIVER_QUALITY`, is this one's). Unlike
+    :func:`~meshlab_rnn.vertex_update.sliver_share` it takes the raw arrays, unchecked; without
+    faces it is NaN.
+    """
+    from ..vertex_update import sliver_faces  # here, so that importing this module stays as light as it was (no scipy)
+
+    return float(np.mean(sliver_faces(V, F, quality=quality)))
 
 
 def _quad_corners(P: np.ndarray) -> tuple[np.ndarray, ...]:
