@@ -55,7 +55,7 @@ def cwd(tmp_path):
 
 
 @pytest.mark.parametrize("script", ["denoise_scan.py", "cleanup_and_denoise.py", "compare_smoothers.py",
-                                    "batch_folder.py"])
+                                    "batch_folder.py", "chain_stages.py"])
 def test_help(script, tmp_path):
     assert "usage:" in _run(script, "--help", cwd=tmp_path)
 
@@ -155,3 +155,15 @@ def test_compare_smoothers_with_a_noisy_file(tmp_path):
     assert float(rows["noisy input"].split()[-4]) == pytest.approx(mean_angular_error(Vn, F, V, F), abs=2e-3)
     assert float(rows["GNF"].split()[-4]) < float(rows["noisy input"].split()[-4])
     assert len(list((tmp_path / "results").glob("*.ply"))) == 6
+
+
+def test_chain_stages_demo(tiny_model, cwd):
+    """Issue 33: the stages chain with PyMeshLab's filters; the RNN chain is the full filter's mesh."""
+    out = _run("chain_stages.py", "--model", tiny_model, cwd=cwd)
+    mae = {ln[:36].strip(): float(ln[36:]) for ln in out.splitlines()[1:]}
+    assert list(mae) == ["noisy input", "full filter", "RNN normals + vertex update", "PyMeshLab normals + vertex update",
+                         "PyMeshLab normals + Eq 13", "RNN on a region + PyMeshLab border"], out
+    assert mae["RNN normals + vertex update"] == mae["full filter"] < mae["noisy input"]
+    assert mae["PyMeshLab normals + vertex update"] < mae["noisy input"] and mae["PyMeshLab normals + Eq 13"] < mae["noisy input"]
+    # half the surface denoised: between the full filter and the input
+    assert mae["full filter"] < mae["RNN on a region + PyMeshLab border"] < mae["noisy input"]
