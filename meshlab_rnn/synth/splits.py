@@ -225,12 +225,12 @@ ORGANIC_KEYS = ("organic", "scan_organic", "corr_organic")
 CAD_KEYS = ("cad", "scan_cad", "corr_cad", "cone")
 
 
-#: Validation v4 (issue 23): v3's six groups and three of real depth-camera error. ``real``: the
-#: held-out region of the real Kinect cone (:func:`cone_regions`); ``calibrated``: virtual scans
-#: through the sensor calibrated on the cone's training region (``depth_scan.KINECT``) of objects not
-#: trained on; ``correlated``: CAD, organic and mixed objects not trained on, Gaussian noise along the
-#: normals at RMS 0.4 mean edges with correlation lengths of 0, 2, 4, 8 and 16 edges.
-V4_GROUPS = ("real", "calibrated", "correlated")
+# Validation v4 (issue 23): v3's six groups and three of real depth-camera error. ``real``: the
+# held-out region of the real Kinect cone (:func:`cone_regions`); ``calibrated``: virtual scans
+# through the sensor calibrated on the cone's training region (``depth_scan.KINECT``) of objects not
+# trained on; ``correlated``: CAD, organic and mixed objects not trained on, Gaussian noise along the
+# normals at RMS 0.4 mean edges with correlation lengths of 0, 2, 4, 8 and 16 edges.
+#: The correlation lengths (mean edges) of v4's ``correlated`` validation cases.
 CORRELATED_LENGTHS = (0.0, 2.0, 4.0, 8.0, 16.0)
 
 
@@ -401,6 +401,27 @@ def _corr(V, F, level, length, seed):
     return gaussian_noise(V, F, level=level, seed=np.random.default_rng(seed), correlation_length=length)
 
 
+#: Seed bases of v4's calibrated and correlated cases: of the validation part, and of the gate's
+#: training part (whose correlated draws :func:`_gate_correlation` makes, for the cases and for
+#: :func:`gate_case_objects`'s names alike).
+_V4_VAL_SEED0 = 40
+_V4_GATE_SEED0 = 50
+
+
+def _gate_correlation(i: int, j: int) -> tuple[float, float]:
+    """``(length, level)`` of the gate's ``j``-th correlated case of object ``i`` (``j`` = 0: white noise).
+
+    The length is log-uniform over the training range (:data:`meshlab_rnn.training.CORRELATION_LENGTHS`),
+    the level uniform over 0.2-0.8, both drawn from the seed ``[_V4_GATE_SEED0 + 1, i, j]``.
+    """
+    from ..training import CORRELATION_LENGTHS
+
+    rng = np.random.default_rng([_V4_GATE_SEED0 + 1, i, j])
+    L = 0.0 if j == 0 else float(np.exp(rng.uniform(*np.log(CORRELATION_LENGTHS))))
+    lv = float(rng.uniform(0.2, 0.8))
+    return L, lv
+
+
 def _v4_cases(part: str):
     """v4's cases of ``part`` (``"train"``, ``"val"`` or ``"val+K"``): ``(name, thunk)`` as :func:`_cases`.
 
@@ -412,7 +433,6 @@ def _v4_cases(part: str):
     part, _, k = part.partition("+")
     seed = _seeder(whole, int(k or 0))
     from .depth_scan import KINECT, virtual_scan
-    from ..training import CORRELATION_LENGTHS
 
     val = part == "val"
     yield "real:cone", (lambda: cone_region("val" if val else "gate"))
@@ -421,13 +441,13 @@ def _v4_cases(part: str):
     if val:
         scan_objs = [real["homer"], real["cheburashka"], curved[0], curved[3], organic[4], organic[5], poly[0], poly[2]]
         corr_objs = [poly[1], poly[3], poly[5], curved[2], curved[5], organic[0], organic[2], organic[6], mixed[1], mixed[4]]
-        seed0 = 40
+        seed0 = _V4_VAL_SEED0
     else:
         organic = organic[:6]  # the procedural ones (v3's list ends with cow and spot)
         scan_objs = [real["cow"], real["spot"], curved[1], curved[4], organic[2], organic[3], poly[0], poly[5]]
         corr_objs = [poly[2], poly[3], poly[6], curved[3], curved[6], curved[8], organic[4], organic[5], real["spot"],
                      mixed[0], mixed[2], mixed[5]]
-        seed0 = 50
+        seed0 = _V4_GATE_SEED0
     for i, (V, F) in enumerate(scan_objs):
         for j, lv in enumerate((0.6, 1.0)):
             s = seed(seed0 * 1000 + 10 * i + j, "calibrated", i, j, as_int=True)
@@ -438,9 +458,7 @@ def _v4_cases(part: str):
                 yield f"correlated:{i}@L{L:g}", (lambda V=V, F=F, L=L, s=seed([seed0 + 1, i, j], "correlated", i, j): (_corr(V, F, 0.4, L, s), V, F))
         else:
             for j in range(3):
-                rng = np.random.default_rng([seed0 + 1, i, j])
-                L = 0.0 if j == 0 else float(np.exp(rng.uniform(*np.log(CORRELATION_LENGTHS))))
-                lv = float(rng.uniform(0.2, 0.8))
+                L, lv = _gate_correlation(i, j)
                 yield f"correlated:{i}@L{L:.1f}", (lambda V=V, F=F, L=L, lv=lv, s=[seed0 + 2, i, j]: (_corr(V, F, lv, L, s), V, F))
 
 
@@ -683,15 +701,8 @@ def gate_case_objects(part: str = "train4") -> dict:
 
 
 def _correlated_labels(i: int) -> list:
-    """The ``L...`` labels of the gate's correlated cases of object ``i`` (as :func:`_v4_cases` draws them)."""
-    from ..training import CORRELATION_LENGTHS
-
-    out = []
-    for j in range(3):
-        rng = np.random.default_rng([50 + 1, i, j])
-        L = 0.0 if j == 0 else float(np.exp(rng.uniform(*np.log(CORRELATION_LENGTHS))))
-        out.append(f"L{L:.1f}")
-    return out
+    """The ``L...`` labels of the gate's correlated cases of object ``i`` (:func:`_gate_correlation`, as :func:`_v4_cases`)."""
+    return [f"L{_gate_correlation(i, j)[0]:.1f}" for j in range(3)]
 
 
 def gate_training_objects_excluded() -> tuple:
