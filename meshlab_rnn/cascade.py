@@ -15,25 +15,24 @@ holding the weights and the cluster centres plus a JSON metadata record
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import time
-from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from .version import __version__
 from ._estimator import Estimator
 from .clustering import FaceClusterer
 from .descriptors import DescriptorConfig, compute_descriptors, to_local, to_world
 from .geometry import MeshContext, unit_face_normals, mean_centroid_distance
 from .metrics import unit_angles
-from .models.files import FORMAT, FORMAT_VERSION, ModelError, check_version, json_array, read_model_file, write_npz
+from .models.cascade_file import CascadeFile
+from .models.files import FORMAT_VERSION, ModelError
+from .mesh_features import noise_angle
 from .normal_filters import FilterBank
+from .pipeline import UpdateInputs, apply_final_update, in_local_order  # noqa: F401 - importable from here too
 from ._blas import single_thread_blas
-from .regression import NETWORK_PARAMS, WEIGHT_NAMES, RNNRegressor
+from .regression import NETWORK_PARAMS, RNNRegressor
 from .validation import MeshValidationError, check_int, check_mesh, check_positive, check_unit_interval, check_vertices
 from .vertex_update import FALLBACKS, VERTEX_UPDATES, sliver_share, solve_vertices, update_vertices
 
@@ -81,130 +80,6 @@ def _progress(iterable, enabled: bool, **kw):
     return tqdm(iterable, **kw)
 
 
-#: Meshes of at least this many faces are denoised in a local order (:func:`in_local_order`).
-LOCAL_ORDER_MIN_FACES = 250_000
-_LOCAL_KEY = "in_local_order"
-
-
-def in_local_order(V, F, context, run, *, vertex_arrays=(), face_arrays=()):
-    """``run(V, ctx)`` on a large mesh renumbered for locality; ``(V_new, N)`` in the caller's order.
-
-    From :data:`LOCAL_ORDER_MIN_FACES` faces on, the mesh is renumbered by
-    :func:`~meshlab_rnn.geometry.local_order` first, so that the filters'
-    gathers stay in cache, and the results are put back in the input's order.
-    The values are those of the input order to float rounding (sums run in
-    another order). Smaller meshes, and a mesh already renumbered, run as they
-    are.
-
-    Parameters
-    ----------
-    V : array_like, shape (n, 3)
-    F : array_like, shape (m, 3)
-    context : MeshContext or None
-    run : callable
-        ``run(V, ctx, *vertex_arrays, *face_arrays) -> (V_new (n, 3), N (m, 3))`` on a trusted mesh.
-    vertex_arrays, face_arrays : sequence of numpy.ndarray
-        Per-vertex (n, ...) and per-face (m, ...) arrays renumbered with the mesh and passed to
-        ``run`` after ``ctx`` (for example a final update's anchor and normals).
-
-    Returns
-    -------
-    V_new : numpy.ndarray, shape (n, 3)
-    N : numpy.ndarray, shape (m, 3)
-
-    Raises
-    ------
-    MeshValidationError
-        On invalid arrays (and whatever ``run`` raises).
-    """
-    from .geometry import local_order
-
-    ctx = MeshContext.ensure(V, F, context)
-    V = ctx.trust(V)
-    if ctx.n_faces < LOCAL_ORDER_MIN_FACES or ctx.cache.get(_LOCAL_KEY):
-        return run(V, ctx, *vertex_arrays, *face_arrays)
-    vertex_order, face_order = local_order(ctx.F, ctx.n_vertices)
-    rank = np.empty_like(vertex_order)
-    rank[vertex_order] = np.arange(vertex_order.size)
-    local = MeshContext(rank[ctx.F[face_order]], ctx.n_vertices)
-    local.cache[_LOCAL_KEY] = True
-    extra = [np.ascontiguousarray(a[vertex_order]) for a in vertex_arrays]
-    extra += [np.ascontiguousarray(a[face_order]) for a in face_arrays]
-    V_new, N = run(local.trust(V[vertex_order]), local, *extra)
-    out = np.empty_like(V_new)
-    out[vertex_order] = V_new
-    N_out = np.empty_like(N)
-    N_out[face_order] = N
-    return out, N_out
-
-
-@dataclass(frozen=True)
-class UpdateInputs:
-    """What a model's final vertex update starts from, in the caller's vertex and face order.
-
-    ``denoise`` is :func:`apply_final_update` of these: the stages (or a mixture's blend of two
-    cascades' stages) give them, and the final update fits ``anchor`` to ``normals``.
-
-    Attributes
-    ----------
-    anchor : numpy.ndarray, shape (n, 3)
-        The last stage's input mesh (a mixture's blend of its specialists' meshes).
-    normals : numpy.ndarray, shape (m, 3)
-        The model's unit face normals.
-    fidelity : float or None
-        The final update's fidelity override (the light-noise stop's, a mixture's blend), or None.
-    cascade : CascadeDenoiser
-        Whose final-update settings apply (a mixture's leading specialist).
-    """
-
-    anchor: np.ndarray
-    normals: np.ndarray
-    fidelity: float | None
-    cascade: "CascadeDenoiser"
-
-
-def apply_final_update(inputs: UpdateInputs, V, F, *, context: MeshContext | None = None,
-                       vertex_iterations=None) -> np.ndarray:
-    """The final vertex update of ``inputs`` for the user's mesh ``(V, F)``: new positions, shape (n, 3).
-
-    Run in the same (local) order as ``denoise`` runs it, so that ``update_inputs`` then this is
-    ``denoise``, to the bit. ``V`` is the user's mesh: the self-check compares with it and every
-    fallback returns it.
-
-    Parameters
-    ----------
-    inputs : UpdateInputs
-    V : array_like, shape (n, 3)
-    F : array_like, shape (m, 3)
-    context : MeshContext, optional
-    vertex_iterations : int, optional
-        As for :meth:`CascadeDenoiser.denoise`: Eq 13 steps, or the cap on the solve's iterations; 0 skips it.
-
-    Returns
-    -------
-    numpy.ndarray, shape (n, 3)
-        A new array.
-
-    Raises
-    ------
-    MeshValidationError
-        On invalid arrays, or ``inputs`` of another mesh's size.
-    """
-    ctx, V = MeshContext.entry(V, F, context)
-    if inputs.anchor.shape != V.shape or inputs.normals.shape != ctx.F.shape:
-        raise MeshValidationError(f"the update inputs are for {inputs.anchor.shape[0]} vertices and "
-                                  f"{inputs.normals.shape[0]} faces, the mesh has {V.shape[0]} and {ctx.n_faces}")
-    cap = None if vertex_iterations is None else check_int(vertex_iterations, "vertex_iterations")
-
-    def run(V2, ctx2, anchor, normals):
-        out = inputs.cascade.final_update(ctx2.trust(anchor), normals, ctx2, fidelity=inputs.fidelity, cap=cap,
-                                          original=V2)
-        return out, normals
-
-    out, _ = in_local_order(V, ctx.F, ctx, run, vertex_arrays=(inputs.anchor,), face_arrays=(inputs.normals,))
-    return np.array(out, copy=True) if out is V or out is inputs.anchor or not out.flags.writeable else out
-
-
 def _check_final_update_options(fallback, self_check, edge_weight, edge_weight_above) -> None:
     """Refuse an option of the final update that another one switches off (no silent no-op).
 
@@ -224,7 +99,7 @@ def _check_final_update_options(fallback, self_check, edge_weight, edge_weight_a
                                   "edge_weight_above=0")
 
 
-class CascadeDenoiser(Estimator):
+class CascadeDenoiser(CascadeFile, Estimator):
     """Cascaded RNN normal regression (the paper's method).
 
     Parameters
@@ -402,7 +277,8 @@ class CascadeDenoiser(Estimator):
         _check_final_update_options(fallback, self_check, edge_weight, edge_weight_above)
 
     # ------------------------------------------------------------------
-    def _regressor_params(self) -> dict:
+    def regressor_params(self) -> dict:
+        """The network parameters each cluster's :class:`~meshlab_rnn.regression.RNNRegressor` takes."""
         return {k: getattr(self, k) for k in NETWORK_PARAMS}
 
     def check_params(self):
@@ -443,7 +319,7 @@ class CascadeDenoiser(Estimator):
         check_positive(self.light_fidelity, "light_fidelity")
         check_int(self.max_faces_per_mesh, "max_faces_per_mesh", minimum=1)
         check_int(self.max_samples_per_cluster, "max_samples_per_cluster", minimum=1)
-        RNNRegressor(**self._regressor_params()).check_params()
+        RNNRegressor(**self.regressor_params()).check_params()
         return _as_config(self.descriptor)
 
     def _stage_kind(self, s: int) -> str:
@@ -562,7 +438,7 @@ class CascadeDenoiser(Estimator):
                     idx = rng.choice(idx, self.max_samples_per_cluster, replace=False)
                 if idx.size == 0:  # an empty cluster: fit on everything so predict stays defined
                     idx = np.arange(X.shape[0])
-                reg = RNNRegressor(**self._regressor_params(), random_state=int(rng.integers(2**31)))
+                reg = RNNRegressor(**self.regressor_params(), random_state=int(rng.integers(2**31)))
                 reg.fit(X[idx], Y[idx])
                 regs.append(reg)
                 rec.append({"cluster": l, "size": int((labels == l).sum()), **reg.training_record_})
@@ -976,160 +852,3 @@ class CascadeDenoiser(Estimator):
         if V_new is V or not V_new.flags.writeable:  # never the caller's array or a read-only view of it
             V_new = np.array(V_new, copy=True)
         return (V_new, N) if return_normals else V_new
-
-    # ------------------------------------------------------------------
-    def _params_json(self) -> dict:
-        p = self.get_params()
-        p["descriptor"] = self.descriptor_config_.to_dict()
-        p.pop("random_state", None)
-        return p
-
-    def model_card(self) -> dict:
-        """JSON-able description of the fitted model.
-
-        Raises
-        ------
-        meshlab_rnn.NotFittedError
-            Before :meth:`fit` or :meth:`load`.
-        """
-        self._check_fitted()
-        return {
-            "format": FORMAT,
-            "format_version": FORMAT_VERSION,
-            "package_version": getattr(self, "package_version_", __version__),
-            "params": self._params_json(),
-            "random_state": self.random_state,
-            "n_features": self.descriptor_config_.n_features,
-            "stages": [{"kind": st["kind"], "n_clusters": len(st["regressors"])} for st in self.stages_],
-            "training": getattr(self, "training_record_", {}),
-            "stage_selection": getattr(self, "stage_selection_", None),
-            "training_info": getattr(self, "training_info_", {}),
-        }
-
-    def save(self, path) -> Path:
-        """Write the model as one ``.npz`` (weights, centres, JSON metadata), atomically.
-
-        Parameters
-        ----------
-        path : str or os.PathLike
-            Target file; ``.npz`` is appended when missing.
-
-        Returns
-        -------
-        pathlib.Path
-
-        Raises
-        ------
-        meshlab_rnn.NotFittedError
-            Before :meth:`fit`.
-        OSError
-            If the file cannot be written.
-        """
-        arrays = {"metadata": json_array(self.model_card()), **self.weight_arrays()}
-        return write_npz(path, arrays)
-
-    def weight_arrays(self, prefix: str = "") -> dict:
-        """The fitted weights as named arrays ``{prefix + name: array}`` (a routed file holds several under prefixes)."""
-        arrays = {}
-        for s, st in enumerate(self.stages_):
-            arrays[f"{prefix}s{s}_centers"] = st["clusterer"].cluster_centers_
-            for l, reg in enumerate(st["regressors"]):
-                for k in WEIGHT_NAMES:
-                    arrays[f"{prefix}s{s}_c{l}_{k}"] = reg.weights_[k]
-        return arrays
-
-    @classmethod
-    def load(cls, path) -> "CascadeDenoiser":
-        """Read a model written by :meth:`save`.
-
-        Parameters
-        ----------
-        path : str, os.PathLike or binary file object
-
-        Returns
-        -------
-        CascadeDenoiser
-            Fitted.
-
-        Raises
-        ------
-        ModelError
-            If the file is missing, not a model, corrupt, truncated, or of an
-            incompatible format version.
-        """
-        name, arrays, card = read_model_file(path)
-        if card.get("format") != FORMAT:
-            raise ModelError(f"{name} is not a meshlab-rnn cascade model")
-        return cls.from_arrays(arrays, card, name)
-
-    @classmethod
-    def from_arrays(cls, arrays: dict, card: dict, name, prefix: str = "") -> "CascadeDenoiser":
-        """The cascade a model file's arrays (under ``prefix``) and card describe; :meth:`load` and routed files use it.
-
-        Raises
-        ------
-        ModelError
-            If the card is of an incompatible version or does not match its arrays.
-        """
-        try:
-            check_version(card, name, FORMAT_VERSION)
-            params = dict(card["params"])
-            config = DescriptorConfig.from_dict(params["descriptor"])
-            params["descriptor"] = config
-            est = cls(**params, random_state=card.get("random_state"))
-            est.check_params()
-            stages = []
-            for s, st in enumerate(card["stages"]):
-                clusterer = FaceClusterer.from_centers(arrays[f"{prefix}s{s}_centers"])
-                if clusterer.n_features_in_ != config.n_features:
-                    raise ModelError(f"model {name}: stage {s + 1} centres do not match the descriptor size")
-                regs = [
-                    RNNRegressor.from_weights(
-                        {k: arrays[f"{prefix}s{s}_c{l}_{k}"] for k in WEIGHT_NAMES},
-                        n_features_in=config.n_features,
-                        **est._regressor_params(),
-                    )
-                    for l in range(int(st["n_clusters"]))
-                ]
-                if len(regs) != clusterer.n_clusters:
-                    raise ModelError(f"model {name}: stage {s + 1} has {len(regs)} regressors for {clusterer.n_clusters} clusters")
-                stages.append({"kind": st["kind"], "clusterer": clusterer, "regressors": regs})
-        except ModelError:
-            raise
-        except (KeyError, TypeError, ValueError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise ModelError(f"model {name} is corrupt or incompatible: {exc}") from None
-        est.stages_ = stages
-        est.descriptor_config_ = config
-        est.training_record_ = card.get("training", {})
-        est.training_info_ = card.get("training_info", {})
-        if card.get("stage_selection"):
-            est.stage_selection_ = card["stage_selection"]
-        est.package_version_ = card.get("package_version")
-        return est
-
-
-def smoothed_normals(V, ctx: MeshContext, checkpoints) -> tuple:
-    """Face normals and their Gaussian-smoothed versions: ``(N, ok, [N after each checkpoint])``.
-
-    One-step Gaussian normal smoothing (sigma_s 1, a 1-ring) repeated, read off
-    after each count in the increasing ``checkpoints``; an empty list when no
-    face is valid. The noise estimate, the router's features and the first
-    stage's descriptor share it (:meth:`FilterBank.gaussian`).
-    """
-    N, ok = unit_face_normals(V, ctx.F)
-    if not ok.any():
-        return N, ok, []
-    bank = FilterBank.for_mesh(V, ctx, ring=1)  # shared with the first stage's descriptor
-    return N, ok, [bank.gaussian(its) for its in checkpoints]
-
-
-def noise_angle(V, ctx: MeshContext, *, steps: int = 8) -> float:
-    """Median angle (degrees) between the face normals and their Gaussian-smoothed version.
-
-    A scale-free estimate of how noisy a mesh is (it also grows with the
-    surface's own detail per triangle); the router reads the same quantity.
-    """
-    N, ok, smoothed = smoothed_normals(V, ctx, (steps,))
-    if not smoothed:
-        return 0.0
-    return float(np.median(unit_angles(N[ok], smoothed[0][ok])))

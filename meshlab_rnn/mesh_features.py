@@ -1,4 +1,4 @@
-"""The per-mesh routing features of a noisy mesh: what the router and the per-face gate read about a whole mesh.
+"""Per-mesh features of a noisy mesh: the routing features the router and the gate read, and the noise estimate.
 
 * the distribution of dihedral angles between edge-adjacent faces after 8 and after 32 steps of
   Gaussian normal smoothing (CAD parts: most angles near zero on their flat sides, a few large ones
@@ -13,11 +13,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .cascade import smoothed_normals
-from .geometry import MeshContext
+from .geometry import MeshContext, unit_face_normals
 from .metrics import unit_angles
+from .normal_filters import FilterBank
 
-__all__ = ["FEATURE_NAMES", "route_features", "trusted_route_features"]
+__all__ = ["FEATURE_NAMES", "route_features", "trusted_route_features", "smoothed_normals", "noise_angle"]
 
 _ANGLE_BINS = (0.0, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 181.0)
 #: Gaussian-filter iteration counts at which the features are read off.
@@ -76,3 +76,30 @@ def route_features(V, F, *, context: MeshContext | None = None) -> np.ndarray:
     """
     ctx = MeshContext.ensure(V, F, context)
     return trusted_route_features(ctx.check_vertices(V), ctx)
+
+
+def smoothed_normals(V, ctx: MeshContext, checkpoints) -> tuple:
+    """Face normals and their Gaussian-smoothed versions: ``(N, ok, [N after each checkpoint])``.
+
+    One-step Gaussian normal smoothing (sigma_s 1, a 1-ring) repeated, read off
+    after each count in the increasing ``checkpoints``; an empty list when no
+    face is valid. The noise estimate, the router's features and the first
+    stage's descriptor share it (:meth:`FilterBank.gaussian`).
+    """
+    N, ok = unit_face_normals(V, ctx.F)
+    if not ok.any():
+        return N, ok, []
+    bank = FilterBank.for_mesh(V, ctx, ring=1)  # shared with the first stage's descriptor
+    return N, ok, [bank.gaussian(its) for its in checkpoints]
+
+
+def noise_angle(V, ctx: MeshContext, *, steps: int = 8) -> float:
+    """Median angle (degrees) between the face normals and their Gaussian-smoothed version.
+
+    A scale-free estimate of how noisy a mesh is (it also grows with the
+    surface's own detail per triangle); the router reads the same quantity.
+    """
+    N, ok, smoothed = smoothed_normals(V, ctx, (steps,))
+    if not smoothed:
+        return 0.0
+    return float(np.median(unit_angles(N[ok], smoothed[0][ok])))

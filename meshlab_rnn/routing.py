@@ -29,7 +29,8 @@ import numpy as np
 
 from .version import __version__
 from ._estimator import Estimator, NotFittedError
-from .cascade import CascadeDenoiser, UpdateInputs, in_local_order
+from .cascade import CascadeDenoiser
+from .pipeline import UpdateInputs, in_local_order
 from .metrics import unit_angles
 from .mixture import blend_specialists, final_update, leading_specialist, mix, record_route, run_specialists
 from .models.files import FORMAT, ROUTED_FORMAT, ROUTED_FORMAT_VERSION, ModelError, check_version, json_array, read_model_file, write_npz

@@ -289,7 +289,7 @@ def apply_coord_vertex_update_per_face_normals(ms, model=None, *, method: str | 
         (``MeshValidationError``; the mesh is not changed), an unknown method, an option the
         method ignores, an unknown model.
     """
-    from .cascade import UpdateInputs, apply_final_update
+    from .pipeline import UpdateInputs, apply_final_update
     from .routing import with_inference_params
     from .vertex_update import solve_reports
 

@@ -206,7 +206,7 @@ def test_light_noise_stop(tiny_cascade):
     """Below light_below (the noise estimate, degrees) the cascade stops early and solves with light_fidelity."""
     import copy
 
-    from meshlab_rnn.cascade import noise_angle
+    from meshlab_rnn.mesh_features import noise_angle
     from meshlab_rnn.geometry import MeshContext
 
     Vn, Vc, F = unseen_shape(seed=4, level=0.2)

@@ -340,7 +340,7 @@ def test_local_order_is_a_permutation_that_brings_a_shuffled_mesh_together():
 
 
 def test_in_local_order_runs_on_the_renumbered_mesh_and_answers_in_the_callers_order(monkeypatch):
-    from meshlab_rnn import cascade
+    from meshlab_rnn import pipeline
     from meshlab_rnn.geometry import face_normals as fn
 
     V, F = icosphere(3)
@@ -353,13 +353,13 @@ def test_in_local_order_runs_on_the_renumbered_mesh_and_answers_in_the_callers_o
         seen.append(ctx2)
         return V2 + 1.0, fn(V2, ctx2.F)
 
-    monkeypatch.setattr(cascade, "LOCAL_ORDER_MIN_FACES", 10**9)
-    V_a, N_a = cascade.in_local_order(V, F, None, run)
+    monkeypatch.setattr(pipeline, "LOCAL_ORDER_MIN_FACES", 10**9)
+    V_a, N_a = pipeline.in_local_order(V, F, None, run)
     assert seen[-1].F is not F and np.array_equal(seen[-1].F, F)  # small: as it is
-    monkeypatch.setattr(cascade, "LOCAL_ORDER_MIN_FACES", 10)
-    V_b, N_b = cascade.in_local_order(V, F, None, run)
+    monkeypatch.setattr(pipeline, "LOCAL_ORDER_MIN_FACES", 10)
+    V_b, N_b = pipeline.in_local_order(V, F, None, run)
     assert not np.array_equal(seen[-1].F, F)  # renumbered...
     np.testing.assert_array_equal(V_b, V + 1.0)  # ...and put back
     np.testing.assert_allclose(N_b, fn(V, F), atol=1e-15)
-    V_c, _ = cascade.in_local_order(V, seen[-1].F, seen[-1], run)  # already local: not renumbered again
+    V_c, _ = pipeline.in_local_order(V, seen[-1].F, seen[-1], run)  # already local: not renumbered again
     assert seen[-1] is seen[-2]

@@ -359,15 +359,15 @@ def test_every_threaded_path_gives_the_one_thread_result_on_a_small_mesh(experts
 
 
 def test_a_large_mesh_renumbered_for_locality_gives_the_same_denoised_mesh(experts, router, monkeypatch):
-    from meshlab_rnn import cascade
+    from meshlab_rnn import pipeline
 
     Vn, _, F = unseen_shape(seed=6)
     rng = np.random.default_rng(2)
     F = F[rng.permutation(len(F))]  # scattered faces
     for model in (RoutedDenoiser(experts=experts, router=router, gate=_gate(0.3)), experts["cad"]):
-        monkeypatch.setattr(cascade, "LOCAL_ORDER_MIN_FACES", 10**9)
+        monkeypatch.setattr(pipeline, "LOCAL_ORDER_MIN_FACES", 10**9)
         ref, N_ref = model.denoise(Vn, F, return_normals=True)
-        monkeypatch.setattr(cascade, "LOCAL_ORDER_MIN_FACES", 10)
+        monkeypatch.setattr(pipeline, "LOCAL_ORDER_MIN_FACES", 10)
         out, N = model.denoise(Vn, F, return_normals=True)
         diag = np.linalg.norm(np.ptp(Vn, axis=0))
         assert np.abs(out - ref).max() < 1e-6 * diag  # float rounding only: the sums run in another order

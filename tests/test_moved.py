@@ -21,9 +21,13 @@ def test_old_module_name_warns_and_reexports_the_new_one(old):
         assert getattr(shim, name) is getattr(new, name)
 
 
-def test_load_any_from_routing_warns_and_is_the_model_files_one():
+def test_load_any_from_routing_warns_and_reads_what_models_load_any_reads():
+    # routing reads model files itself (read_denoiser), so that it imports nothing of models/ (issue 32)
     from meshlab_rnn import routing
-    from meshlab_rnn.models import load_any
+    from meshlab_rnn.models import load_any, model_path
 
     with pytest.warns(DeprecationWarning, match="moved to meshlab_rnn.models.load_any"):
-        assert routing.load_any is load_any
+        old = routing.load_any
+    assert old is routing.read_denoiser
+    with model_path("default").open("rb") as a, model_path("default").open("rb") as b:
+        assert old(a).model_card() == load_any(b).model_card()

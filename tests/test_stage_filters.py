@@ -10,7 +10,7 @@ import pytest
 from model_fixtures import tiny_cascade, tiny_model_path  # noqa: F401
 
 import meshlab_rnn
-from meshlab_rnn import cascade as cascade_module
+from meshlab_rnn import pipeline
 from meshlab_rnn import meshset_filters as mf
 from meshlab_rnn._meshset import write_face_normals
 from meshlab_rnn.geometry import MeshContext, face_normals
@@ -70,7 +70,7 @@ def test_normals_then_vertex_update_is_the_full_filter_to_the_bit(model):
 def test_the_chain_is_exact_on_a_mesh_run_in_local_order_too(monkeypatch, tiny_model_path):  # noqa: F811
     # A mesh from LOCAL_ORDER_MIN_FACES faces on runs renumbered for locality: lowered here so that
     # a small mesh takes that path, for the routed default and for a single cascade.
-    monkeypatch.setattr(cascade_module, "LOCAL_ORDER_MIN_FACES", 100)
+    monkeypatch.setattr(pipeline, "LOCAL_ORDER_MIN_FACES", 100)
     _, Vn, F = _noisy(icosphere, 3)
     for model in (None, str(tiny_model_path)):
         full, chain = meshset_from_arrays((Vn, F)), meshset_from_arrays((Vn, F))
