@@ -38,3 +38,27 @@ def check_output(path: Path, *, overwrite: bool) -> None:
         raise FileExistsError(f"{path} exists; pass --overwrite to replace it")
     if path.exists() and path.is_dir():
         raise IsADirectoryError(f"output {path} is a folder")
+
+
+def clean_and_noisy(clean: str | None, noisy: str | None, *, noise_level: float, seed: int) -> pymeshlab.MeshSet:
+    """A MeshSet with the clean mesh (id 0) and a noisy one (current): the files given, or generated ones.
+
+    ``noisy`` None adds Gaussian noise of ``noise_level`` to a copy of the clean mesh; ``clean`` None
+    gives :func:`demo_meshset`'s torus.
+    """
+    from meshlab_rnn.io import load_meshset
+
+    if not clean:
+        return demo_meshset(noise_level=noise_level, seed=seed)
+    ms = load_meshset(clean)  # refuses NaN/Inf vertices, which PyMeshLab would drop silently
+    ms.current_mesh().set_label("clean")
+    if noisy:
+        # keep the loaded MeshSet alive: its mesh is a reference into it, and add_mesh
+        # would otherwise copy from a freed MeshSet (an empty mesh)
+        noisy_ms = load_meshset(noisy)
+        ms.add_mesh(noisy_ms.current_mesh(), "noisy")
+    else:
+        ms.add_mesh(ms.current_mesh(), "noisy")
+        mf.apply_coord_gaussian_noise(ms, level=noise_level, seed=seed)
+    return ms
+

@@ -28,7 +28,6 @@ from pathlib import Path
 import pymeshlab
 
 import meshlab_rnn
-from meshlab_rnn.io import load_meshset
 
 
 #: Passes of PyMeshLab's face-normal smoothing (one pass barely changes strong noise).
@@ -86,19 +85,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     meshlab_rnn.register_pymeshlab_filters()
-    if args.clean:
-        ms = load_meshset(args.clean)  # refuses NaN/Inf vertices, which PyMeshLab would drop silently
-        ms.current_mesh().set_label("clean")
-        if args.noisy:
-            noisy_ms = load_meshset(args.noisy)  # kept alive: add_mesh copies from it
-            ms.add_mesh(noisy_ms.current_mesh(), "noisy")
-        else:
-            ms.add_mesh(ms.current_mesh(), "noisy")
-            ms.apply_coord_gaussian_noise(level=args.noise_level, seed=args.seed)
-    else:
-        from _common import demo_meshset
+    from _common import clean_and_noisy
 
-        ms = demo_meshset(noise_level=args.noise_level, seed=args.seed)
+    ms = clean_and_noisy(args.clean, args.noisy, noise_level=args.noise_level, seed=args.seed)
     clean_id, noisy_id = 0, ms.current_mesh_id()
 
     rows = [("noisy input", noisy_id)]
