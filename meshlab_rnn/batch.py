@@ -369,10 +369,51 @@ def run_batch(
         Input folder missing; with ``client``, a worker that cannot see the folders
         (:class:`meshlab_rnn.cluster.SharedStorageError`).
     """
-    from .validation import check_int
-
     t0, start_ns = time.perf_counter(), time.time_ns()
     in_dir, out_dir = Path(in_dir), Path(out_dir)
+    jobs, tasks_per_worker, vertex_iterations, fmt, ref_dir, model_arg = _check_options(
+        in_dir, out_dir, recursive=recursive, jobs=jobs, tasks_per_worker=tasks_per_worker, reference_dir=reference_dir,
+        model=model, method=method, vertex_iterations=vertex_iterations, vertex_update=vertex_update,
+        fidelity=fidelity, specialist=specialist, fmt=fmt, filter_params=filter_params)
+    job = _job_settings(vertex_iterations=vertex_iterations, vertex_update=vertex_update, fidelity=fidelity,
+                        float64=float64, filter_params=filter_params, weld=weld, specialist=specialist)
+    options = _report_options(job, patterns=patterns, recursive=recursive, jobs=jobs, resume=resume, method=method,
+                              model=model, model_arg=model_arg, fmt=fmt, ref_dir=ref_dir, client=client)
+    plugin = None
+    if client is not None:  # before any work: every worker must see the folders and load the model
+        from .cluster import prepare
+
+        plugin = prepare(client, in_dir, out_dir, model=model_arg if jobs > 0 else model, reference_dir=ref_dir)
+    report = BatchReport(in_dir=str(in_dir), out_dir=str(out_dir), options=options)
+    tasks = _plan(report, in_dir, out_dir, job, patterns=patterns, recursive=recursive, resume=resume,
+                  overwrite=overwrite, fmt=fmt, ref_dir=ref_dir, method=method,
+                  model=model_arg if jobs > 0 else model, previous=previous, callback=callback)
+    progress_report = _progress_writer(report, report_path, report_every, t0)
+    progress_report(force=True)
+    _execute(report, tasks, _finisher(callback, progress_report), client=client, plugin=plugin, jobs=jobs,
+             tasks_per_worker=tasks_per_worker, start_ns=start_ns)
+    report.seconds = time.perf_counter() - t0
+    return report
+
+
+def _check_options(in_dir: Path, out_dir: Path, *, recursive, jobs, tasks_per_worker, reference_dir, model, method,
+                   vertex_iterations, vertex_update, fidelity, specialist, fmt, filter_params):
+    """:func:`run_batch`'s options checked, in its order (the first bad one is the one reported).
+
+    Returns
+    -------
+    tuple
+        ``(jobs, tasks_per_worker, vertex_iterations, fmt, ref_dir, model_arg)``: the checked
+        values, the reference folder as a path (or None) and the model as the workers get it
+        (a model file's path resolved).
+
+    Raises
+    ------
+    ValueError, OSError
+        As :func:`run_batch`.
+    """
+    from .validation import check_int
+
     check_method_options(method, model=model, vertex_update=vertex_update, fidelity=fidelity, specialist=specialist,
                          filter_params=filter_params)
     jobs = check_int(jobs, "jobs", minimum=0)
@@ -399,9 +440,12 @@ def run_batch(
     model_arg = str(model) if isinstance(model, os.PathLike) else model
     if isinstance(model_arg, str) and Path(model_arg).is_file():
         model_arg = str(Path(model_arg).resolve())
+    return jobs, tasks_per_worker, vertex_iterations, fmt, ref_dir, model_arg
 
-    # the per-file job's settings: recorded in the report's options and handed to every task
-    job = {
+
+def _job_settings(*, vertex_iterations, vertex_update, fidelity, float64, filter_params, weld, specialist) -> dict:
+    """The per-file job's settings: recorded in the report's options and handed to every task."""
+    return {
         "vertex_iterations": vertex_iterations,
         "vertex_update": vertex_update,
         "fidelity": fidelity,
@@ -410,7 +454,12 @@ def run_batch(
         "weld": weld,
         "specialist": specialist,
     }
-    options = {
+
+
+def _report_options(job: dict, *, patterns, recursive, jobs, resume, method, model, model_arg, fmt, ref_dir,
+                    client) -> dict:
+    """The report's ``options``: the batch's settings and the per-file ``job``'s, as JSON values."""
+    return {
         "patterns": list(patterns or DEFAULT_PATTERNS),
         "recursive": recursive,
         "jobs": jobs,
@@ -422,11 +471,22 @@ def run_batch(
         "reference_dir": None if ref_dir is None else str(ref_dir),
         "scheduler": None if client is None else str(client.scheduler.address),
     }
-    if client is not None:  # before any work: every worker must see the folders and load the model
-        from .cluster import prepare
 
-        plugin = prepare(client, in_dir, out_dir, model=model_arg if jobs > 0 else model, reference_dir=ref_dir)
-    report = BatchReport(in_dir=str(in_dir), out_dir=str(out_dir), options=options)
+
+def _plan(report: BatchReport, in_dir: Path, out_dir: Path, job: dict, *, patterns, recursive, resume, overwrite, fmt,
+          ref_dir, method, model, previous, callback) -> list[tuple[FileResult, dict]]:
+    """Plan the batch: one row of ``report`` per input, and the tasks of the files to process.
+
+    A file refused here (its output is an input or another file's output, or exists) or
+    skipped (``resume``) gets its final row now, reported to ``callback``; with ``resume``,
+    ``previous``'s rows for files outside this run are kept. The temporaries a killed run
+    left in the output folder are removed first.
+
+    Returns
+    -------
+    list of (FileResult, dict)
+        Each pending row with its task for :func:`meshlab_rnn.jobs.run_job` (absolute paths).
+    """
     # an earlier report's results: a skipped file (resume), or one refused because its output
     # exists (a plain rerun), keeps the last result recorded for its output
     earlier = _earlier_results(previous, out_dir) if not overwrite else {}
@@ -476,7 +536,7 @@ def run_batch(
                     "input": str(src.resolve()),
                     "output": str(key),
                     "method": method,
-                    "model": model_arg if jobs > 0 else model,
+                    "model": model,
                     **job,
                     # absolute like the input and output: a Dask worker runs in another folder
                     "reference": None if ref is None else str(ref.resolve()),
@@ -490,6 +550,15 @@ def run_batch(
             log.info("%d row(s) of the earlier report are outside this run (another pattern?): kept", len(kept))
             report.files.extend(kept)
     log.info("%d file(s) found, %d to process", len(rels), len(tasks))
+    return tasks
+
+
+def _progress_writer(report: BatchReport, report_path, report_every: float, t0: float) -> Callable[..., None]:
+    """``progress_report(force=False)``: write ``report`` to ``report_path`` at most every ``report_every`` s.
+
+    A write that fails is logged (debug) and the batch goes on; the final write reports it.
+    Without ``report_path`` it does nothing.
+    """
     last_write = [-float("inf")]
 
     def progress_report(force: bool = False) -> None:
@@ -502,7 +571,11 @@ def run_batch(
             log.debug("cannot write the progress report %s: %s", report_path, exc)
         last_write[0] = time.perf_counter()
 
-    progress_report(force=True)
+    return progress_report
+
+
+def _finisher(callback, progress_report) -> Callable[[FileResult, dict], None]:
+    """``finish(rec, res)``: record a job's result ``res`` in its row ``rec``, log it, report it."""
 
     def finish(rec: FileResult, res: dict) -> None:
         planned = rec.warning  # the planning's warning (no reference mesh) stays beside the job's
@@ -523,6 +596,16 @@ def run_batch(
             callback(rec)
         progress_report()
 
+    return finish
+
+
+def _execute(report: BatchReport, tasks: list, finish, *, client, plugin, jobs: int, tasks_per_worker: int,
+             start_ns: int) -> None:
+    """Run the planned ``tasks`` on the executor (Dask ``client``, this process, or a pool), then settle Ctrl-C.
+
+    After an interrupt the report says so, and every row still pending is settled by
+    :func:`_settle_interrupted` (its output written during this run, or cancelled).
+    """
     try:
         if client is not None:
             from .cluster import run_tasks
@@ -539,8 +622,6 @@ def run_batch(
             if rec.status == "pending":
                 _settle_interrupted(rec, since_ns=start_ns)
         log.warning("interrupted: %d file(s) cancelled", report.counts()["cancelled"])
-    report.seconds = time.perf_counter() - t0
-    return report
 
 
 def _settle_interrupted(rec: FileResult, *, since_ns: int) -> None:
