@@ -4,6 +4,7 @@
 #
 #   bash benchmarks/implicit_ablation.sh 1   # round 1: 4 training meshes + 6 procedural parts, ~1 min a model
 #   bash benchmarks/implicit_ablation.sh 2   # round 2: the 9 training meshes that are no validation object + 8 parts
+#   bash benchmarks/implicit_ablation.sh 3   # round 3 (round 1's data): capacity and fewer members at reach 64 (E, F, H)
 #
 # Run from the repository root with ../shared/data/train present and the "train" extra installed.
 # Each descriptor names frame_axis "feature", the shipped default's: a descriptor dict without the key reads the
@@ -14,14 +15,14 @@
 set -u
 case "${1:-}" in
   -h|--help) sed -n '2,/^$/{s/^# \{0,1\}//;p}' "$0"; exit 0 ;;
-  1|2) ROUND=$1 ;;
-  *) echo "implicit_ablation.sh: the round, 1 or 2 (--help for the usage)" >&2; exit 2 ;;
+  1|2|3) ROUND=$1 ;;
+  *) echo "implicit_ablation.sh: the round, 1, 2 or 3 (--help for the usage)" >&2; exit 2 ;;
 esac
 cd "$(dirname "$0")/.."
 OUT=build/ablation-g/$ROUND
 mkdir -p "$OUT/clean"
 DATA=../shared/data/train
-if [ "$ROUND" = 1 ]; then
+if [ "$ROUND" != 2 ]; then
   MESHES="alligator cow spot twelve"
   TRAIN="--procedural 6 --procedural-faces 6000 --param max_epochs=30 --param max_faces_per_mesh=8000 --param max_samples_per_cluster=60000"
 else  # not homer, cheburashka, angel, rabbit: synth.splits.VAL_OBJECTS
@@ -34,14 +35,22 @@ A='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16],"frame_axis"
 B='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16],"frame_axis":"feature","implicit":[[0.4,128],["inf",512],["inf",2048]]}'
 C='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16],"frame_axis":"feature","implicit":[[0.4,128],[0.4,512]]}'
 D='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16,32,64],"frame_axis":"feature"}'
-job() {  # NAME SEED DESCRIPTOR; with ONLY="C1 D1" in the environment, only those jobs run
+# round 3: D with 8 clusters (E), with 32 tanh units (F), and with one range sigma fewer (H: a third fewer passes)
+H='descriptor={"sigma_r":[0.4,"inf"],"checkpoints":[1,2,4,8,16,32,64],"frame_axis":"feature"}'
+job() {  # NAME SEED DESCRIPTOR [MORE --param ...]; with ONLY="C1 D1" in the environment, only those jobs run
   if [ -n "${ONLY:-}" ] && [[ " $ONLY " != *" $1 "* ]]; then return 0; fi
   local t0; t0=$(date +%s)
-  OMP_NUM_THREADS=1 meshlab-rnn train $COMMON --seed "$2" -o "$OUT/$1.npz" --param "$3" > "$OUT/$1.log" 2>&1
+  OMP_NUM_THREADS=1 meshlab-rnn train $COMMON --seed "$2" -o "$OUT/$1.npz" --param "$3" "${@:4}" > "$OUT/$1.log" 2>&1
   echo "rc=$? train_s=$(( $(date +%s) - t0 ))" >> "$OUT/$1.log"
   OMP_NUM_THREADS=1 python benchmarks/lowpoly_guard.py collect val4 "$OUT/v4_$1.json" --model "$OUT/$1.npz" > "$OUT/v4_$1.log" 2>&1
   echo "rc=$? total_s=$(( $(date +%s) - t0 ))" >> "$OUT/v4_$1.log"
 }
+if [ "$ROUND" = 3 ]; then
+  job E0 0 "$D" --param n_clusters=8 & job F0 0 "$D" --param hidden=32 & wait
+  job H0 0 "$H" & job E1 1 "$D" --param n_clusters=8 & wait
+  job F1 1 "$D" --param hidden=32 & job H1 1 "$H" & wait
+  exit 0
+fi
 job A0 0 "$A" & job B0 0 "$B" & wait
 job A1 1 "$A" & job B1 1 "$B" & wait
 if [ "$ROUND" = 1 ]; then

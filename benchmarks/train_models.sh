@@ -24,6 +24,10 @@
 #
 # MODEL_DIR (default meshlab_rnn/models, the shipped files) is where the built models go;
 # name another folder to time or check a rebuild without touching the shipped models.
+#
+# Resumable: every step writes its file beside a stamp of its command and commit (benchmarks/steps.sh),
+# so that a rerun after an interruption skips the steps that finished and redoes the rest; a step whose
+# command or code changed runs again. STEPS_FRESH=1 redoes every step.
 set -euo pipefail
 case ${1:-all} in
   -h|--help) sed -n '2,/^$/{s/^# \{0,1\}//;p}' "$0"; exit 0 ;;
@@ -35,6 +39,7 @@ which=${1:-all}
 WORK=${2:-build/models}
 MODELS=${3:-meshlab_rnn/models}
 mkdir -p "$WORK" "$MODELS"
+source benchmarks/steps.sh
 # The two specialists train side by side: one thread each (BLAS, torch and the filters).
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 export MESHLAB_RNN_THREADS=${MESHLAB_RNN_THREADS:-1}
@@ -56,11 +61,13 @@ SCAN_ORGANIC_INFER='{"vertex_update": "solve", "fidelity": 0.01, "active_stages"
 
 build() {  # name noise router_levels organic_infer organic_data cad_data gate(yes|no) levels...
   local name=$1 noise=$2 router=$3 organic_infer=$4 organic_data=$5 cad_data=$6 gate=$7; shift 7
-  # a stale specialist from an earlier run must never be built into the model: remove, train, check each
-  rm -f "$WORK/${name}_organic.npz" "$WORK/${name}_cad.npz"
-  python $V train "$WORK/${name}_organic.npz" organic --noise "$noise" --levels "$@" --params "$ORGANIC" $organic_data &
+  # a stale specialist from an earlier run is never built into the model: step removes an output whose
+  # stamp does not match this command and code, trains, and checks that the file was written
+  step "$WORK/${name}_organic.npz" python $V train "$WORK/${name}_organic.npz" organic --noise "$noise" --levels "$@" \
+    --params "$ORGANIC" $organic_data &
   local organic_pid=$!
-  python $V train "$WORK/${name}_cad.npz" cad --noise "$noise" --levels "$@" --params "$CAD" $cad_data &
+  step "$WORK/${name}_cad.npz" python $V train "$WORK/${name}_cad.npz" cad --noise "$noise" --levels "$@" \
+    --params "$CAD" $cad_data &
   local cad_pid=$!
   local failed=0
   wait "$organic_pid" || { echo "train_models.sh: the organic specialist of $name failed" >&2; failed=1; }
@@ -68,7 +75,7 @@ build() {  # name noise router_levels organic_infer organic_data cad_data gate(y
   ((failed == 0)) || exit 1
   local routed="$MODELS/${name}.npz"
   [[ $gate == yes ]] && routed="$WORK/${name}_routed.npz"
-  python $V build "$routed" --organic "$WORK/${name}_organic.npz" --cad "$WORK/${name}_cad.npz" \
+  step "$routed" python $V build "$routed" --organic "$WORK/${name}_organic.npz" --cad "$WORK/${name}_cad.npz" \
     --organic-params "$organic_infer" --cad-params "$CAD_INFER" --noise "$noise" --levels "$@" \
     ${router:+--router-levels $router} $cad_data
   if [[ $gate == yes ]]; then
@@ -81,17 +88,18 @@ build() {  # name noise router_levels organic_infer organic_data cad_data gate(y
     [[ -d $old ]] || git worktree add --detach "$old" e2429b4
     local gate_out routed_abs
     gate_out=$(realpath "$WORK/${name}_gate.npz") routed_abs=$(realpath "$routed")
-    (cd "$old" && PYTHONPATH="$old" python benchmarks/validate_v3.py fit-gate "$gate_out" --model "$routed_abs" --part train4)
+    step "$gate_out" bash -c 'cd "$1" && PYTHONPATH="$1" python benchmarks/validate_v3.py fit-gate "$2" --model "$3" --part train4' \
+      _ "$old" "$gate_out" "$routed_abs"
     # issue 24: a first-stage gate that decides which specialists' later stages run (leak-free, without
     # the face-count feature); weights <= 0.02 skip the CAD specialist's later stages, >= 0.98 the organic's
-    python benchmarks/validate_v3.py fit-gate "$WORK/${name}_skip_gate.npz" --model "$routed" --part train4 \
-      --stage first --no-face-count --seed 0
-    python benchmarks/validate_v3.py build "$WORK/${name}_hybrid.npz" --gate "$WORK/${name}_gate.npz" \
-      --skip-gate "$WORK/${name}_skip_gate.npz" --threshold 0.02 --halo 3 --model "$routed"
+    step "$WORK/${name}_skip_gate.npz" python benchmarks/validate_v3.py fit-gate "$WORK/${name}_skip_gate.npz" \
+      --model "$routed" --part train4 --stage first --no-face-count --seed 0
+    step "$WORK/${name}_hybrid.npz" python benchmarks/validate_v3.py build "$WORK/${name}_hybrid.npz" \
+      --gate "$WORK/${name}_gate.npz" --skip-gate "$WORK/${name}_skip_gate.npz" --threshold 0.02 --halo 3 --model "$routed"
     # issue 25: the scale-free edge weighting on sliver meshes and the self-check with its smoothed fallback
-    python -c "import sys; from meshlab_rnn.models import load_model; from meshlab_rnn.routing import with_inference_params; \
-with_inference_params(load_model(sys.argv[1]), edge_weight=1.0, edge_weight_above=0.1, self_check=0.6, \
-fallback='smooth').save(sys.argv[2])" "$WORK/${name}_hybrid.npz" "$MODELS/${name}.npz"
+    step "$MODELS/${name}.npz" python -c "import sys; from meshlab_rnn.models import load_model; \
+from meshlab_rnn.routing import with_inference_params; with_inference_params(load_model(sys.argv[1]), edge_weight=1.0, \
+edge_weight_above=0.1, self_check=0.6, fallback='smooth').save(sys.argv[2])" "$WORK/${name}_hybrid.npz" "$MODELS/${name}.npz"
   fi
 }
 

@@ -40,3 +40,34 @@ def test_help_has_no_side_effects(script, tmp_path):
 def test_every_benchmark_script_is_covered():
     # the list is read from the folder: a new script is covered without editing this test
     assert {"model_cards.py", "doc_figures.py", "train_models.sh"} <= set(SCRIPTS)
+
+
+def test_training_steps_resume_skip_what_finished_and_redo_what_changed_or_failed(tmp_path):
+    """Issue 30 item 5: benchmarks/steps.sh, which makes benchmarks/train_models.sh resumable."""
+    import os
+
+    steps = Path(__file__).resolve().parents[1] / "benchmarks" / "steps.sh"
+    script = f"""
+source {steps}
+work() {{ echo run >> runs.txt; echo "$1" > out.npz; }}
+fail() {{ echo run >> runs.txt; echo half > out.npz; return 3; }}
+case $1 in
+  a) step out.npz work one ;;
+  b) step out.npz work two ;;
+  f) step out.npz fail ;;
+  missing) step out.npz true ;;
+esac
+"""
+    def run(arg, **env):
+        r = subprocess.run(["bash", "-c", script, "_", arg], cwd=tmp_path, capture_output=True, text=True,
+                           env={**os.environ, **env}, timeout=60)
+        return r.returncode, (tmp_path / "runs.txt").read_text().count("run") if (tmp_path / "runs.txt").exists() else 0
+
+    assert run("a") == (0, 1) and (tmp_path / "out.npz").read_text() == "one\n"
+    assert run("a") == (0, 1)  # done: skipped
+    assert run("a", STEPS_FRESH="1") == (0, 2)  # redone on request
+    assert run("b") == (0, 3) and (tmp_path / "out.npz").read_text() == "two\n"  # another command: redone
+    rc, n = run("f")
+    assert rc == 3 and n == 4 and not (tmp_path / "out.npz.step").exists()  # failed: no stamp...
+    assert run("b") == (0, 5)  # ...so the rerun redoes it
+    assert run("missing")[0] == 1 and not (tmp_path / "out.npz").exists()  # a step that writes nothing fails
