@@ -171,7 +171,6 @@ def process_file(
     """
     from . import meshset_filters as mf
     from .io import MeshIOError, coordinate_precision, save_meshset_current
-    from .metrics import mean_angular_error, shared_faces
 
     t0 = time.perf_counter()
     check_method_options(method, model=model, vertex_update=vertex_update, fidelity=fidelity, specialist=specialist,
@@ -195,34 +194,7 @@ def process_file(
     if method == "rnn":
         res = mf.apply_coord_rnn_denoising(ms, model, vertex_iterations=vertex_iterations, vertex_update=vertex_update,
                                            fidelity=fidelity, specialist=specialist)
-        if res.get("route") is not None:
-            out["route"] = res["route"]
-        solve = res["vertex_solve"]
-        if solve is not None:
-            out["solve_converged"] = bool(solve["converged"])
-            out["solve_fallback"] = solve["fallback"]
-            if solve.get("self_check") is not None and np.isfinite(solve["self_check"]):
-                # inf (no face counted: the check failed) is left out, so that the report stays strict JSON;
-                # the warning below names it
-                out["solve_self_check"] = round(float(solve["self_check"]), 4)
-            if solve["fallback"] == "smooth":
-                out["warning"] = (f"the vertex solve's self-check predicted harm (misfit ratio {solve['self_check']:.2f} "
-                                  f"> {solve['self_check_threshold']:.2f}): the output is the input after gentle "
-                                  f"cotangent smoothing (its misfit ratio {solve['smooth_check']:.2f})")
-            elif solve["fallback"] and solve.get("fallback_reason") == "self-check":
-                out["warning"] = (f"the vertex solve's self-check predicted harm (misfit ratio {solve['self_check']:.2f} "
-                                  f"> {solve['self_check_threshold']:.2f}): the output keeps the input's positions")
-            elif solve["fallback"]:
-                out["warning"] = "the vertex solve gave non-finite positions: the output is the input, unchanged"
-            elif not solve["converged"]:
-                out["warning"] = (f"the vertex solve did not converge in {solve['max_iterations']} iterations "
-                                  f"(relative residual {solve['relative_residual']:.2g})")
-            if solve.get("detail_blend") is not None:
-                out["solve_detail_blend"] = round(float(solve["detail_blend"]), 4)
-                detail = (f"detail taken for noise on a low-poly mesh (what the update removed is shared by "
-                          f"neighbouring vertices, edge correlation {solve['residual_rho']:.2f}): the output "
-                          f"keeps {100 * solve['detail_blend']:.0f}% of the change")
-                out["warning"] = "; ".join(w for w in (out.get("warning"), detail) if w)
+        out.update(_rnn_record(res))
     else:
         fn = mf.apply_coord_bilateral_normal_denoising if method == "bnf" else mf.apply_coord_guided_normal_denoising
         kw = {} if vertex_iterations is None else {"vertex_iterations": vertex_iterations}
@@ -233,20 +205,89 @@ def process_file(
         save_meshset_current(ms, dst.resolve(), overwrite=overwrite,
                              precision="float64" if float64 else coordinate_precision(src))
     if reference_path is not None:
-        Vr, Fr = mf.load_arrays(reference_path)
-        # the reference's own triangles where it triangulates the same polygons otherwise (a quad mesh)
-        Fs = shared_faces(F, Fr, Vr.shape[0]) if Vr.shape == V1.shape else None
-        if Fs is not None:
-            out["mae"] = mean_angular_error(V1, Fs, Vr, Fs)
-            out["mae_input"] = mean_angular_error(V0, Fs, Vr, Fs)
-        else:
-            msg = f"reference {reference_path} has another connectivity than {src}: no MAE"
-            log.warning("%s", msg)
-            out["warning"] = "; ".join(w for w in (out.get("warning"), msg) if w)
+        _score_against_reference(out, reference_path, src, V0, V1, F)
     if load_warnings:
         out["warning"] = "; ".join([*load_warnings, *([out["warning"]] if out.get("warning") else [])])
     out["seconds"] = time.perf_counter() - t0
     return out
+
+
+def _rnn_record(res: dict) -> dict:
+    """The result record's entries from an ``rnn`` run: its route, and its vertex solve's report and warning.
+
+    Parameters
+    ----------
+    res : dict
+        What :func:`meshlab_rnn.meshset_filters.apply_coord_rnn_denoising` returns.
+
+    Returns
+    -------
+    dict
+        ``route``, ``solve_converged``, ``solve_fallback``, ``solve_self_check``, ``solve_detail_blend``
+        and ``warning``, each where it applies (see :func:`process_file`).
+    """
+    out: dict = {}
+    if res.get("route") is not None:
+        out["route"] = res["route"]
+    solve = res["vertex_solve"]
+    if solve is not None:
+        out["solve_converged"] = bool(solve["converged"])
+        out["solve_fallback"] = solve["fallback"]
+        if solve.get("self_check") is not None and np.isfinite(solve["self_check"]):
+            # inf (no face counted: the check failed) is left out, so that the report stays strict JSON;
+            # the warning below names it
+            out["solve_self_check"] = round(float(solve["self_check"]), 4)
+        if solve["fallback"] == "smooth":
+            out["warning"] = (f"the vertex solve's self-check predicted harm (misfit ratio {solve['self_check']:.2f} "
+                              f"> {solve['self_check_threshold']:.2f}): the output is the input after gentle "
+                              f"cotangent smoothing (its misfit ratio {solve['smooth_check']:.2f})")
+        elif solve["fallback"] and solve.get("fallback_reason") == "self-check":
+            out["warning"] = (f"the vertex solve's self-check predicted harm (misfit ratio {solve['self_check']:.2f} "
+                              f"> {solve['self_check_threshold']:.2f}): the output keeps the input's positions")
+        elif solve["fallback"]:
+            out["warning"] = "the vertex solve gave non-finite positions: the output is the input, unchanged"
+        elif not solve["converged"]:
+            out["warning"] = (f"the vertex solve did not converge in {solve['max_iterations']} iterations "
+                              f"(relative residual {solve['relative_residual']:.2g})")
+        if solve.get("detail_blend") is not None:
+            out["solve_detail_blend"] = round(float(solve["detail_blend"]), 4)
+            detail = (f"detail taken for noise on a low-poly mesh (what the update removed is shared by "
+                      f"neighbouring vertices, edge correlation {solve['residual_rho']:.2f}): the output "
+                      f"keeps {100 * solve['detail_blend']:.0f}% of the change")
+            out["warning"] = "; ".join(w for w in (out.get("warning"), detail) if w)
+    return out
+
+
+def _score_against_reference(out: dict, reference_path, src: Path, V0: np.ndarray, V1: np.ndarray,
+                             F: np.ndarray) -> None:
+    """Add ``mae`` and ``mae_input`` to the record ``out``, or, for another connectivity, a warning.
+
+    Parameters
+    ----------
+    out : dict
+        The file's result record (updated in place).
+    reference_path : str or os.PathLike
+        The clean mesh.
+    src : pathlib.Path
+        The input file (named in the warning).
+    V0, V1 : numpy.ndarray, shape (n, 3)
+        The input's and the output's vertices.
+    F : numpy.ndarray, shape (m, 3)
+        Their faces.
+    """
+    from . import meshset_filters as mf
+    from .metrics import mean_angular_error, shared_faces
+
+    Vr, Fr = mf.load_arrays(reference_path)
+    # the reference's own triangles where it triangulates the same polygons otherwise (a quad mesh)
+    Fs = shared_faces(F, Fr, Vr.shape[0]) if Vr.shape == V1.shape else None
+    if Fs is not None:
+        out["mae"] = mean_angular_error(V1, Fs, Vr, Fs)
+        out["mae_input"] = mean_angular_error(V0, Fs, Vr, Fs)
+    else:
+        msg = f"reference {reference_path} has another connectivity than {src}: no MAE"
+        log.warning("%s", msg)
+        out["warning"] = "; ".join(w for w in (out.get("warning"), msg) if w)
 
 
 def run_job(task: dict) -> dict:
