@@ -632,8 +632,6 @@ def evaluate(data, out, *, methods=None, models=None, cases=None, tables="auto",
     dict
         The report written to the JSON.
     """
-    from .meshset_filters import load_arrays
-
     t_start = time.perf_counter()
     data, out = Path(data), Path(out)
     case_list = discover_cases(data, cases=cases)
@@ -650,8 +648,24 @@ def evaluate(data, out, *, methods=None, models=None, cases=None, tables="auto",
     if histogram_case is None:
         histogram_case = "fandisk_n2" if "fandisk_n2" in names else names[0]
     samples = 4000 if quick else None
-    img_dir = out / "images"
     out.mkdir(parents=True, exist_ok=True)
+    report = _new_report(meth, data=data, tables=tables, tab=tab, quick=quick, command=command)
+    rnn_methods = [m.key for m in meth if m.kind == "rnn"]
+    kept = _score_cases(report, case_list, meth, tab=tab, samples=samples, keep_for=set(render_cases) | {histogram_case},
+                        rnn_methods=rnn_methods)
+    ok = [c for c in report["cases"] if "results" in c]
+    _summarise(report, ok, rnn_methods)
+    if images and ok:
+        _draw_figures(report, out, case_list, meth, kept, quick=quick, sweep_case=sweep_case,
+                      histogram_case=histogram_case, render_cases=render_cases, rnn_methods=rnn_methods)
+    report["wall_seconds"] = time.perf_counter() - t_start
+    (out / json_name).write_text(json.dumps(report, indent=1, default=_json_default) + "\n")
+    (out / markdown_name).write_text(markdown_report(report, command=command))
+    return report
+
+
+def _new_report(meth, *, data: Path, tables, tab, quick: bool, command) -> dict:
+    """The report before any case ran: the methods' keys, labels, descriptions and parameters, the machine."""
     labels = {"clean": "clean", "noisy": "noisy"}
     descriptions = {"noisy": "the noisy input itself", "clean": "the clean mesh against itself (sanity check: 0)"}
     params = {}
@@ -661,7 +675,7 @@ def evaluate(data, out, *, methods=None, models=None, cases=None, tables="auto",
                                                if m.kind != "rnn" else f", model `{m.params.get('model')}`"
                                                + (f" (sha256 {m.params['sha256'][:12]}…)" if m.params.get("sha256") else ""))
         params[m.key] = m.params
-    report: dict = {
+    return {
         "generated": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
         "machine": machine_description(),
         "command": command,
@@ -680,9 +694,19 @@ def evaluate(data, out, *, methods=None, models=None, cases=None, tables="auto",
         "failed": [],
         "images": {},
     }
-    keep_for = set(render_cases) | {histogram_case}
+
+
+def _score_cases(report: dict, case_list, meth, *, tab, samples, keep_for: set, rnn_methods: list) -> dict:
+    """Run and score every case into ``report["cases"]`` (a failed case is recorded in ``report["failed"]``).
+
+    Returns
+    -------
+    dict
+        ``{case name: (V_clean, F, outputs)}`` of the cases in ``keep_for`` that ran: what the
+        pictures and the histogram draw.
+    """
+    labels, descriptions = report["labels"], report["descriptions"]
     kept: dict = {}
-    rnn_keys = [m.key for m in meth if m.kind == "rnn"]
     for case in case_list:
         log.info("case %s", case.name)
         t0 = time.perf_counter()
@@ -702,23 +726,27 @@ def evaluate(data, out, *, methods=None, models=None, cases=None, tables="auto",
         rec.update(faces=int(Fc.shape[0]), vertices=int(Vc.shape[0]),
                    diag=float(np.linalg.norm(np.ptp(Vc, axis=0))), results=results)
         rec["paper"] = paper_columns(tab, case.paper_row)
-        if rnn_keys and case.name in TARGETS:
-            mae = results[rnn_keys[0]]["mae"]
-            rec["target"] = {"method": rnn_keys[0], "target": TARGETS[case.name], "mae": mae,
+        if rnn_methods and case.name in TARGETS:
+            mae = results[rnn_methods[0]]["mae"]
+            rec["target"] = {"method": rnn_methods[0], "target": TARGETS[case.name], "mae": mae,
                              "met": bool(mae <= TARGETS[case.name])}
-            for k in rnn_keys[1:]:
+            for k in rnn_methods[1:]:
                 rec["target"][f"met_{k}"] = bool(results[k]["mae"] <= TARGETS[case.name])
         rec["case_seconds"] = time.perf_counter() - t0
         report["cases"].append(rec)
         if outs:
             kept[case.name] = (Vc, Fc, outs)
-    ok = [c for c in report["cases"] if "results" in c]
+    return kept
+
+
+def _summarise(report: dict, ok: list, rnn_methods: list) -> None:
+    """Add the group means (MAE, with the RNN normals and oracle; vertex Hausdorff) and the targets' summary."""
     all_keys = ["noisy"] + report["method_keys"] + report["peer_keys"]
     gm = group_means(ok, all_keys, "mae")
     for g in ("cad", "organic"):
         for what in ("normals", "oracle"):
             gm[f"{g}_{what}"] = {}
-            for k in rnn_keys:
+            for k in rnn_methods:
                 vals = [c["results"][k].get(f"mae_{what}") for c in ok if c["group"] == g]
                 gm[f"{g}_{what}"][k] = float(np.mean(vals)) if vals and None not in vals else None
     report["group_means"] = gm
@@ -726,49 +754,52 @@ def evaluate(data, out, *, methods=None, models=None, cases=None, tables="auto",
     tg = [c for c in ok if c.get("target")]
     if tg:
         report["targets_summary"] = {
-            "method": rnn_keys[0], "total": len(tg), "met": sum(c["target"]["met"] for c in tg),
+            "method": rnn_methods[0], "total": len(tg), "met": sum(c["target"]["met"] for c in tg),
             "met_cases": [c["case"] for c in tg if c["target"]["met"]],
             "missed_cases": [c["case"] for c in tg if not c["target"]["met"]],
         }
-    # --- figures
-    if images and ok:
-        imgs = report["images"]
-        imgs["mae_bars"] = plot_bars(report, "mae", img_dir / "bench_mae.png").relative_to(out).as_posix()
-        imgs["hausdorff_bars"] = plot_bars(report, "vertex_hausdorff", img_dir / "bench_hausdorff.png",
-                                           relative=True).relative_to(out).as_posix()
-        sc = next(c for c in case_list if c.name == sweep_case)
-        Vs, Fs = load_arrays(sc.clean)
-        log.info("noise sweep on %s", sc.name)
-        levels = (0.2, 0.6) if quick else SWEEP_LEVELS
-        sw = noise_sweep(Vs, Fs, meth, levels=levels)
-        sw["case"] = sc.name
-        report["noise_sweep"] = sw
-        imgs["noise_sweep"] = plot_sweep(sw, labels, img_dir / "noise_sweep.png").relative_to(out).as_posix()
-        if histogram_case in kept:
-            from .metrics import angular_errors
 
-            Vc, Fc, outs = kept[histogram_case]
-            errs = {k: angular_errors(outs[k], Fc, Vc) for k in ["noisy"] + report["method_keys"] if k in outs}
-            errs = {k: e[np.isfinite(e)] for k, e in errs.items()}  # faces without a reference normal are not scored
-            report["histogram_case"] = histogram_case
-            imgs["error_histogram"] = plot_histogram(
-                errs, labels, histogram_case, img_dir / f"error_hist_{histogram_case}.png"
-            ).relative_to(out).as_posix()
-        imgs["renders"] = {}
-        for name in render_cases:
-            if name not in kept:
-                continue
-            Vc, Fc, outs = kept[name]
-            # Laplacian and Taubin first among the methods: what PyMeshLab users run today
-            cols = [(labels[k], outs[k]) for k in ["noisy", "laplacian", "taubin", "bnf", "gnf"] + rnn_keys[:1]
-                    + report["peer_keys"] if k in outs]
-            log.info("rendering %s", name)
-            p = render_comparison(Vc, Fc, cols, img_dir / f"render_{name}.png", case=name, panel=120 if quick else 190)
-            imgs["renders"][name] = p.relative_to(out).as_posix()
-    report["wall_seconds"] = time.perf_counter() - t_start
-    (out / json_name).write_text(json.dumps(report, indent=1, default=_json_default) + "\n")
-    (out / markdown_name).write_text(markdown_report(report, command=command))
-    return report
+
+def _draw_figures(report: dict, out: Path, case_list, meth, kept: dict, *, quick: bool, sweep_case, histogram_case,
+                  render_cases, rnn_methods: list) -> None:
+    """Draw the figures under ``out/images`` (bars, noise sweep, histogram, pictures) into ``report["images"]``."""
+    from .meshset_filters import load_arrays
+
+    img_dir = out / "images"
+    labels = report["labels"]
+    imgs = report["images"]
+    imgs["mae_bars"] = plot_bars(report, "mae", img_dir / "bench_mae.png").relative_to(out).as_posix()
+    imgs["hausdorff_bars"] = plot_bars(report, "vertex_hausdorff", img_dir / "bench_hausdorff.png",
+                                       relative=True).relative_to(out).as_posix()
+    sc = next(c for c in case_list if c.name == sweep_case)
+    Vs, Fs = load_arrays(sc.clean)
+    log.info("noise sweep on %s", sc.name)
+    levels = (0.2, 0.6) if quick else SWEEP_LEVELS
+    sw = noise_sweep(Vs, Fs, meth, levels=levels)
+    sw["case"] = sc.name
+    report["noise_sweep"] = sw
+    imgs["noise_sweep"] = plot_sweep(sw, labels, img_dir / "noise_sweep.png").relative_to(out).as_posix()
+    if histogram_case in kept:
+        from .metrics import angular_errors
+
+        Vc, Fc, outs = kept[histogram_case]
+        errs = {k: angular_errors(outs[k], Fc, Vc) for k in ["noisy"] + report["method_keys"] if k in outs}
+        errs = {k: e[np.isfinite(e)] for k, e in errs.items()}  # faces without a reference normal are not scored
+        report["histogram_case"] = histogram_case
+        imgs["error_histogram"] = plot_histogram(
+            errs, labels, histogram_case, img_dir / f"error_hist_{histogram_case}.png"
+        ).relative_to(out).as_posix()
+    imgs["renders"] = {}
+    for name in render_cases:
+        if name not in kept:
+            continue
+        Vc, Fc, outs = kept[name]
+        # Laplacian and Taubin first among the methods: what PyMeshLab users run today
+        cols = [(labels[k], outs[k]) for k in ["noisy", "laplacian", "taubin", "bnf", "gnf"] + rnn_methods[:1]
+                + report["peer_keys"] if k in outs]
+        log.info("rendering %s", name)
+        p = render_comparison(Vc, Fc, cols, img_dir / f"render_{name}.png", case=name, panel=120 if quick else 190)
+        imgs["renders"][name] = p.relative_to(out).as_posix()
 
 
 def _json_default(o):
