@@ -254,6 +254,16 @@ def seconds_pair(a, b) -> str:
 
 def markdown_report(report: dict, *, command: str | None = None) -> str:
     """The benchmark report as Markdown (tables laid out like the paper's Tables 1-3, figures embedded)."""
+    L = _opening(report, command)
+    L += _what_is_compared(report)
+    L += _full_tables(report)
+    L += _figures(report)
+    L += _method_parameters(report)
+    return "\n".join(L)
+
+
+def _opening(report: dict, command: str | None) -> list[str]:
+    """The page's title, how to regenerate it, and the lead table with its note (Markdown lines)."""
     L = []
     L.append("# Benchmarks: the learned cascade against the classical denoisers and the paper")
     L.append("")
@@ -279,6 +289,12 @@ def markdown_report(report: dict, *, command: str | None = None) -> str:
              "**Bold**: the best of the row. Every method, metric and the paper's other columns: "
              "[Full tables](#full-tables) below.")
     L.append("")
+    return L
+
+
+def _what_is_compared(report: dict) -> list[str]:
+    """The methods compared, how, the data set's caveats and the failed cases (Markdown lines)."""
+    L = []
     L.append("## What is compared")
     L.append("")
     for k in ["noisy"] + report["method_keys"] + report["peer_keys"]:
@@ -305,6 +321,12 @@ def markdown_report(report: dict, *, command: str | None = None) -> str:
     if report.get("failed"):
         L.append("**Failed cases**: " + ", ".join(f"{c['case']} ({c['error']})" for c in report["failed"]))
         L.append("")
+    return L
+
+
+def _full_tables(report: dict) -> list[str]:
+    """Tables 1-3 (MAE, Hausdorff, seconds) with the RNN targets met (Markdown lines)."""
+    L = []
     L.append("## Full tables")
     L.append("")
     L.append("### Table 1: mean angular error (degrees, Eq 14)")
@@ -338,6 +360,12 @@ def markdown_report(report: dict, *, command: str | None = None) -> str:
     L.append("")
     L.append(metric_table(report, "seconds", "seconds"))
     L.append("")
+    return L
+
+
+def _figures(report: dict) -> list[str]:
+    """The figures and pictures of ``report["images"]``, if any (Markdown lines)."""
+    L = []
     imgs = report.get("images", {})
     if imgs:
         L.append("## Figures")
@@ -391,13 +419,19 @@ def markdown_report(report: dict, *, command: str | None = None) -> str:
                 L.append("")
                 L.append(f"![{case}: clean, noisy, Laplacian, Taubin, BNF, GNF, RNN]({path})")
                 L.append("")
+    return L
+
+
+def _method_parameters(report: dict) -> list[str]:
+    """Every method's parameters, as JSON (Markdown lines)."""
+    L = []
     L.append("## Method parameters")
     L.append("")
     L.append("```json")
     L.append(json.dumps({k: report["params"][k] for k in report["method_keys"]}, indent=1, default=str))
     L.append("```")
     L.append("")
-    return "\n".join(L)
+    return L
 
 
 # --------------------------------------------------------------------------------------
