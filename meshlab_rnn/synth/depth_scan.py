@@ -27,6 +27,7 @@ on a benchmark scan.
 from __future__ import annotations
 
 import logging
+from typing import NamedTuple
 
 import numpy as np
 
@@ -167,6 +168,38 @@ def virtual_scan(V, F, *, seed, level: float = 1.0, target_faces: int = 8000, fo
     seed = check_int(seed, "seed", minimum=0)
     level = check_nonnegative(level, "level")
     target_faces = check_int(target_faces, "target_faces", minimum=200)
+    sensor = _check_sensor(correlation_length=correlation_length, correlated_share=correlated_share,
+                           depth_exponent=depth_exponent, incidence_exponent=incidence_exponent, bias=bias,
+                           quantization=quantization, flying_pixels=flying_pixels, lateral_jitter=lateral_jitter)
+    rng = np.random.default_rng(seed)
+    caster = _intersector(V, F)
+    camera = _place_camera(V, rng, fov)
+    D, t, z = _depth_image(caster, camera, target_faces)
+    ok = np.isfinite(z)
+    P = camera.origin + D * t[..., None]
+    cos_inc = _incidence_cosines(P, ok, D)
+    pixel = np.nanmean(z) * 2 * camera.half / z.shape[1]  # footprint of one pixel at the mean depth
+    jump = 6.0 * pixel
+    Fs, Vc = _grid_faces(z, ok, P, camera.origin, jump, max_incidence)
+    Vn = _sensor_model(rng, seed, z, ok, D, cos_inc, Vc, Fs, camera, level=level, jump=jump, **sensor)
+    # compact to the used samples
+    used = np.unique(Fs)
+    remap = -np.ones(int(ok.sum()), dtype=np.int64)
+    remap[used] = np.arange(used.size)
+    out = (Vn[used], Vc[used], remap[Fs])
+    return out + (z,) if return_depth else out
+
+
+def _check_sensor(*, correlation_length, correlated_share, depth_exponent, incidence_exponent, bias, quantization,
+                  flying_pixels, lateral_jitter) -> dict:
+    """:func:`virtual_scan`'s sensor keywords, checked (in its order) and returned as a dict.
+
+    Raises
+    ------
+    MeshValidationError
+        On a negative or non-finite value, a share or probability above 1, or a correlated
+        share without a correlation length.
+    """
     correlation_length = check_nonnegative(correlation_length, "correlation_length")
     correlated_share = check_nonnegative(correlated_share, "correlated_share")
     for name, val in (("depth_exponent", depth_exponent), ("incidence_exponent", incidence_exponent)):
@@ -180,17 +213,23 @@ def virtual_scan(V, F, *, seed, level: float = 1.0, target_faces: int = 8000, fo
         raise MeshValidationError("correlated_share and flying_pixels must lie in [0, 1]")
     if correlated_share > 0 and correlation_length <= 0:
         raise MeshValidationError("a correlated share needs a positive correlation_length")
-    rng = np.random.default_rng(seed)
-    caster = _intersector(V, F)
-    lo, hi = V.min(axis=0), V.max(axis=0)
-    centre, diag = (lo + hi) / 2, float(np.linalg.norm(hi - lo))
-    R = _rotation(rng)  # camera frame: columns right, up, forward
-    right, up, fwd = R[:, 0], R[:, 1], R[:, 2]
-    dist = diag * rng.uniform(1.2, 1.8)
-    cam = centre - fwd * dist
-    half = np.tan(np.radians(fov) / 2)
-    # a coarse pass finds how much of the image the object covers, to set the resolution
-    def rays(w, h, jitter=None):
+    return dict(correlation_length=correlation_length, correlated_share=correlated_share,
+                depth_exponent=depth_exponent, incidence_exponent=incidence_exponent, bias=bias,
+                quantization=quantization, flying_pixels=flying_pixels, lateral_jitter=lateral_jitter)
+
+
+class _Camera(NamedTuple):
+    """A pinhole camera: its position, its frame (unit ``right``, ``up``, ``forward``) and ``tan(fov / 2)``."""
+
+    origin: np.ndarray
+    right: np.ndarray
+    up: np.ndarray
+    fwd: np.ndarray
+    half: float
+
+    def rays(self, w: int, h: int, jitter=None) -> np.ndarray:
+        """Unit ray directions through the centres of a ``w`` x ``h`` pixel grid, shape (h, w, 3)."""
+        half, right, up, fwd = self.half, self.right, self.up, self.fwd
         u = (np.arange(w) + 0.5) / w * 2 - 1
         v = (np.arange(h) + 0.5) / h * 2 - 1
         uu, vv = np.meshgrid(u * half, v * half * h / w)
@@ -200,31 +239,70 @@ def virtual_scan(V, F, *, seed, level: float = 1.0, target_faces: int = 8000, fo
         d = fwd + uu[..., None] * right + vv[..., None] * up
         return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
-    d0 = rays(64, 48).reshape(-1, 3)
+
+def _place_camera(V: np.ndarray, rng: np.random.Generator, fov: float) -> _Camera:
+    """A random viewpoint looking at the centre of ``V``'s bounding box from 1.2-1.8 diagonals away."""
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    centre, diag = (lo + hi) / 2, float(np.linalg.norm(hi - lo))
+    R = _rotation(rng)  # camera frame: columns right, up, forward
+    right, up, fwd = R[:, 0], R[:, 1], R[:, 2]
+    dist = diag * rng.uniform(1.2, 1.8)
+    return _Camera(centre - fwd * dist, right, up, fwd, np.tan(np.radians(fov) / 2))
+
+
+def _depth_image(caster, camera: _Camera, target_faces: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rays ``D`` (h, w, 3), hit distances ``t`` (h, w) and depths ``z`` (h, w) of one scan (NaN: a miss).
+
+    A coarse pass finds how much of the image the object covers, to set the resolution
+    for about ``target_faces`` triangles.
+
+    Raises
+    ------
+    MeshValidationError
+        If the object covers less than 2% of the coarse image.
+    """
+    cam, fwd = camera.origin, camera.fwd
+    d0 = camera.rays(64, 48).reshape(-1, 3)
     cover = np.isfinite(_cast(caster, cam, d0)).mean()
     if cover < 0.02:
         raise MeshValidationError("the viewpoint sees too little of the object")
     w = int(np.clip(np.sqrt(target_faces / 2 / cover / 0.75), 16, 2048))
     h = int(round(w * 0.75))
-    D = rays(w, h)
+    D = camera.rays(w, h)
     t = _cast(caster, cam, D.reshape(-1, 3)).reshape(h, w)
     z = t * (D @ fwd)  # depth along the optical axis
-    ok = np.isfinite(z)
-    P = cam + D * t[..., None]
-    # incidence angle per sample from the hit geometry (finite differences of the hit grid)
+    return D, t, z
+
+
+def _incidence_cosines(P: np.ndarray, ok: np.ndarray, D: np.ndarray) -> np.ndarray:
+    """``|cos|`` of the incidence angle per sample, shape (h, w), from finite differences of the hit grid ``P``."""
     with np.errstate(invalid="ignore"):
         gx, gy = np.gradient(np.where(ok[..., None], P, np.nan), axis=(1, 0))
     n = np.cross(gx, gy)
     n /= np.linalg.norm(n, axis=-1, keepdims=True) + 1e-30
     # a sample beside a hole has no finite difference: take it as seen head-on
-    cos_inc = np.nan_to_num(np.abs(np.einsum("hwk,hwk->hw", n, D)), nan=1.0)
-    pixel = np.nanmean(z) * 2 * half / w  # footprint of one pixel at the mean depth
+    return np.nan_to_num(np.abs(np.einsum("hwk,hwk->hw", n, D)), nan=1.0)
+
+
+def _grid_faces(z: np.ndarray, ok: np.ndarray, P: np.ndarray, cam: np.ndarray, jump: float,
+                max_incidence: float) -> tuple[np.ndarray, np.ndarray]:
+    """The scan's triangles ``Fs`` (l, 3) over its samples ``Vc = P[ok]`` (k, 3), oriented towards ``cam``.
+
+    Two triangles per 2x2 block of present samples without a depth jump (``jump`` at the
+    mean depth, growing with depth); faces seen steeper than ``max_incidence`` degrees, and
+    faces of zero area, are dropped.
+
+    Raises
+    ------
+    MeshValidationError
+        If fewer than 100 faces are left.
+    """
+    h, w = z.shape
     # faces: two per 2x2 block whose samples are all present, without a depth jump
     idx = -np.ones((h, w), dtype=np.int64)
     idx[ok] = np.arange(int(ok.sum()))
     a, b, c, d = idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:]
     za, zb, zc, zd = z[:-1, :-1], z[:-1, 1:], z[1:, :-1], z[1:, 1:]
-    jump = 6.0 * pixel
     tris = []
     for (i, j, k), (zi, zj, zk) in (((a, c, b), (za, zc, zb)), ((b, c, d), (zb, zc, zd))):
         good = (i >= 0) & (j >= 0) & (k >= 0)
@@ -246,10 +324,22 @@ def virtual_scan(V, F, *, seed, level: float = 1.0, target_faces: int = 8000, fo
     Fs = Fs[keep]
     if Fs.shape[0] < 100:
         raise MeshValidationError("the viewpoint sees too little of the object")
-    # --- the sensor model ---
+    return Fs, Vc
+
+
+def _sensor_model(rng: np.random.Generator, seed: int, z: np.ndarray, ok: np.ndarray, D: np.ndarray,
+                  cos_inc: np.ndarray, Vc: np.ndarray, Fs: np.ndarray, camera: _Camera, *, level: float, jump: float,
+                  correlation_length, correlated_share, depth_exponent, incidence_exponent, bias, quantization,
+                  flying_pixels, lateral_jitter) -> np.ndarray:
+    """The noisy samples, shape (k, 3) like ``Vc``: :func:`virtual_scan`'s sensor model on the clean depths ``z``.
+
+    Axial noise (white and correlated), the bias field, quantisation, flying pixels and lateral
+    jitter, drawn from ``rng`` in that order (the correlated part from its own generator).
+    """
+    h, w = z.shape
+    cam, right, up, fwd, half = camera
     zv, Dv, cv = z[ok], D[ok], np.clip(cos_inc[ok], np.cos(np.radians(75.0)), 1.0)
     zv_mean = float(np.mean(zv))
-    used = np.unique(Fs)
     edge = np.linalg.norm(Vc[Fs[:, [1, 2, 0]]] - Vc[Fs], axis=2).mean()
     # (the default branches below keep the arithmetic of issue 16's scanner exactly)
     grow = (zv / zv_mean) ** 2 if depth_exponent == 2.0 else (zv / zv_mean) ** float(depth_exponent)
@@ -282,12 +372,7 @@ def virtual_scan(V, F, *, seed, level: float = 1.0, target_faces: int = 8000, fo
     jit = lateral_jitter * min(level, 1.0) * rng.standard_normal((zv.size, 2))
     Dj = Dv + (jit[:, :1] * right + jit[:, 1:] * up) * 2 * half / w
     Dj /= np.linalg.norm(Dj, axis=1, keepdims=True)
-    Vn = cam + Dj * (z_noisy / (Dj @ fwd))[:, None]
-    # compact to the used samples
-    remap = -np.ones(zv.size, dtype=np.int64)
-    remap[used] = np.arange(used.size)
-    out = (Vn[used], Vc[used], remap[Fs])
-    return out + (z,) if return_depth else out
+    return cam + Dj * (z_noisy / (Dj @ fwd))[:, None]
 
 
 def random_sensor(rng: np.random.Generator) -> dict:
