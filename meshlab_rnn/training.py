@@ -262,63 +262,18 @@ def train_from_folder(
         If a mesh cannot be read.
     """
     from .cascade import CascadeDenoiser
-    from .io import load_mesh
 
     t0 = time.perf_counter()
     started = datetime.now(timezone.utc)
     procedural = check_int(procedural, "procedural")
-    files = [p for p in find_meshes(clean_dir) if p.stem not in set(exclude)]
-    data = []
-    if noisy_dir is not None:
-        pairs = paired_folder(clean_dir, noisy_dir, exclude=exclude)
-        data = [{"source": str(noisy_dir), "kind": "paired", "pairs": len(pairs)}]
-    else:
-        meshes = []
-        for p in files:
-            V, F = load_mesh(p)
-            meshes.append((V, F))
-            data.append({"mesh": p.stem, "faces": int(F.shape[0])})
-        extra = subdivide_small(meshes, below=check_int(subdivide_below, "subdivide_below"))
-        if extra:
-            data.append({"subdivided_copies": len(extra), "below_faces": subdivide_below})
-        pairs = synthesize_pairs(meshes + extra, levels=levels, seeds=seeds, noise=noise, random_state=random_state)
-    cad_pairs, organic_pairs = [], []
-    if procedural:
-        from .synth.shapes import cad_shapes
-
-        shapes = cad_shapes(procedural, seed=random_state, target_faces=procedural_faces)
-        cad_pairs = synthesize_pairs(shapes, levels=levels, seeds=seeds, noise=noise, random_state=random_state + 1)
-        data.append({"procedural_shapes": procedural, "faces_each": procedural_faces, "seed": random_state})
-    organic = check_int(organic, "organic")
-    if organic:
-        from .synth.shapes import organic_shapes
-
-        faces = [organic_faces] if np.isscalar(organic_faces) else list(organic_faces)
-        shapes = organic_shapes(organic, seed=random_state + 500, target_faces=faces)
-        organic_pairs = synthesize_pairs(shapes, levels=levels, seeds=seeds, noise=noise, random_state=random_state + 2)
-        data.append({"organic_shapes": organic, "faces": faces, "seed": random_state + 500})
+    pairs, data = _folder_pairs(clean_dir, noisy_dir, exclude=exclude, levels=levels, seeds=seeds, noise=noise,
+                                subdivide_below=subdivide_below, random_state=random_state)
+    cad_pairs, organic_pairs = _shape_pairs(data, procedural=procedural, procedural_faces=procedural_faces,
+                                            organic=organic, organic_faces=organic_faces, levels=levels, seeds=seeds,
+                                            noise=noise, random_state=random_state)
     if routed:
-        from .routing import RoutedDenoiser, fit_router
-
-        if not cad_pairs:
-            raise MeshValidationError("routed training needs procedural CAD shapes (procedural > 0)")
-        from .routing import geometric_label
-
-        overrides = router_specialists or {}
-        # a training mesh is CAD-like or organic by its geometry, not by where it comes from
-        labels = [geometric_label(Vc, F) for _, Vc, F in pairs]
-        sets = {"organic": [p for p, lab in zip(pairs, labels) if lab == "organic"] + organic_pairs, "cad": pairs + cad_pairs}
-        experts = {}
-        for name, subset in sets.items():
-            log.info("training the %s specialist on %d pairs", name, len(subset))
-            params = {**estimator_params, **overrides.get(name, {})}
-            experts[name] = CascadeDenoiser(random_state=random_state, **params).fit(subset, progress=progress)
-        # real meshes by their geometry; generated shapes by their kind (a CAD part by construction)
-        labelled = ([(p, lab) for p, lab in zip(pairs, labels)] + [(p, "organic") for p in organic_pairs]
-                    + [(p, "cad") for p in cad_pairs])
-        router, record = fit_router(labelled)
-        model = RoutedDenoiser(experts=experts, router=router)
-        model.router_record_ = record
+        model = _fit_routed(pairs, organic_pairs, cad_pairs, router_specialists=router_specialists,
+                            random_state=random_state, progress=progress, estimator_params=estimator_params)
         pairs = pairs + organic_pairs + cad_pairs
     else:
         pairs = pairs + organic_pairs + cad_pairs
@@ -339,4 +294,88 @@ def train_from_folder(
         "machine": f"{platform.machine()} {platform.processor() or ''} python {platform.python_version()}".strip(),
     }
     model.save(output_path)
+    return model
+
+
+def _folder_pairs(clean_dir, noisy_dir, *, exclude, levels, seeds, noise, subdivide_below, random_state):
+    """The training pairs of the folder: paired with ``noisy_dir``, else synthesised (and subdivided copies).
+
+    Returns
+    -------
+    pairs : list of (V_noisy, V_clean, F)
+    data : list of dict
+        The model card's record of where the pairs came from (one entry per mesh, or the paired folder).
+    """
+    from .io import load_mesh
+
+    files = [p for p in find_meshes(clean_dir) if p.stem not in set(exclude)]
+    data = []
+    if noisy_dir is not None:
+        pairs = paired_folder(clean_dir, noisy_dir, exclude=exclude)
+        data = [{"source": str(noisy_dir), "kind": "paired", "pairs": len(pairs)}]
+    else:
+        meshes = []
+        for p in files:
+            V, F = load_mesh(p)
+            meshes.append((V, F))
+            data.append({"mesh": p.stem, "faces": int(F.shape[0])})
+        extra = subdivide_small(meshes, below=check_int(subdivide_below, "subdivide_below"))
+        if extra:
+            data.append({"subdivided_copies": len(extra), "below_faces": subdivide_below})
+        pairs = synthesize_pairs(meshes + extra, levels=levels, seeds=seeds, noise=noise, random_state=random_state)
+    return pairs, data
+
+
+def _shape_pairs(data: list, *, procedural: int, procedural_faces, organic, organic_faces, levels, seeds, noise,
+                 random_state: int) -> tuple[list, list]:
+    """The pairs of the procedural CAD and organic shapes, ``(cad_pairs, organic_pairs)``; ``data`` records them."""
+    cad_pairs, organic_pairs = [], []
+    if procedural:
+        from .synth.shapes import cad_shapes
+
+        shapes = cad_shapes(procedural, seed=random_state, target_faces=procedural_faces)
+        cad_pairs = synthesize_pairs(shapes, levels=levels, seeds=seeds, noise=noise, random_state=random_state + 1)
+        data.append({"procedural_shapes": procedural, "faces_each": procedural_faces, "seed": random_state})
+    organic = check_int(organic, "organic")
+    if organic:
+        from .synth.shapes import organic_shapes
+
+        faces = [organic_faces] if np.isscalar(organic_faces) else list(organic_faces)
+        shapes = organic_shapes(organic, seed=random_state + 500, target_faces=faces)
+        organic_pairs = synthesize_pairs(shapes, levels=levels, seeds=seeds, noise=noise, random_state=random_state + 2)
+        data.append({"organic_shapes": organic, "faces": faces, "seed": random_state + 500})
+    return cad_pairs, organic_pairs
+
+
+def _fit_routed(pairs: list, organic_pairs: list, cad_pairs: list, *, router_specialists, random_state: int,
+                progress: bool, estimator_params: dict):
+    """Two specialists and a router (:class:`~meshlab_rnn.routing.RoutedDenoiser`), fitted as :func:`train_from_folder` says.
+
+    Raises
+    ------
+    MeshValidationError
+        Without CAD shape pairs.
+    """
+    from .cascade import CascadeDenoiser
+    from .routing import RoutedDenoiser, fit_router
+
+    if not cad_pairs:
+        raise MeshValidationError("routed training needs procedural CAD shapes (procedural > 0)")
+    from .routing import geometric_label
+
+    overrides = router_specialists or {}
+    # a training mesh is CAD-like or organic by its geometry, not by where it comes from
+    labels = [geometric_label(Vc, F) for _, Vc, F in pairs]
+    sets = {"organic": [p for p, lab in zip(pairs, labels) if lab == "organic"] + organic_pairs, "cad": pairs + cad_pairs}
+    experts = {}
+    for name, subset in sets.items():
+        log.info("training the %s specialist on %d pairs", name, len(subset))
+        params = {**estimator_params, **overrides.get(name, {})}
+        experts[name] = CascadeDenoiser(random_state=random_state, **params).fit(subset, progress=progress)
+    # real meshes by their geometry; generated shapes by their kind (a CAD part by construction)
+    labelled = ([(p, lab) for p, lab in zip(pairs, labels)] + [(p, "organic") for p in organic_pairs]
+                + [(p, "cad") for p in cad_pairs])
+    router, record = fit_router(labelled)
+    model = RoutedDenoiser(experts=experts, router=router)
+    model.router_record_ = record
     return model
