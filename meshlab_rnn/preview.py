@@ -59,8 +59,7 @@ def preview_image(meshes, *, reference=None, error: bool = False, zoom: bool = F
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from .metrics import angular_errors, shared_faces
-    from .render import ERROR_CMAP, ERROR_VMAX, auto_view, error_colors, picture_bounds, render_mesh, zoom_windows
+    from .render import ERROR_VMAX, auto_view, error_colors, picture_bounds, render_mesh, zoom_windows
 
     cols = [(str(n), *check_mesh(V, F)) for n, V, F in meshes]
     if not cols:
@@ -84,15 +83,7 @@ def preview_image(meshes, *, reference=None, error: bool = False, zoom: bool = F
     bounds = picture_bounds(Vr, view=view_v, up=up, size=px)
     win = zoom_windows(Vr, Fr, view=view_v, up=up, bounds=bounds, size=px)["detail"] if zoom else None
 
-    errs = []
-    for j, (name, V, F) in enumerate(cols):
-        # the same polygons triangulated otherwise (a quad mesh read back) are scored on the reference's triangles
-        Fs = shared_faces(F, Fr, Vr.shape[0]) if reference is not None and V.shape == Vr.shape else None
-        errs.append(angular_errors(V, Fs, Vr, Fs) if Fs is not None else None)
-        if Fs is not None:
-            cols[j] = (name, V, Fs)  # drawn on the triangles its error colours belong to
-        if error and reference is not None and Fs is None:
-            log.warning("%s has another connectivity than the reference: no error colours", name)
+    errs = _column_errors(cols, Vr, Fr, reference=reference is not None, error=error)
     rows = ["mesh"] + (["error"] if error else []) + (["zoom"] if zoom else [])
     n = len(cols)
     fig = Figure(figsize=(n * size / 100 + (0.9 if error else 0.1), len(rows) * size / 100 + 0.45), dpi=100,
@@ -134,13 +125,55 @@ def preview_image(meshes, *, reference=None, error: bool = False, zoom: bool = F
     fig.subplots_adjust(left=0.05 / width, right=1 - (0.85 if error else 0.05) / width,
                         top=1 - 0.4 / (len(rows) * size / 100 + 0.45), bottom=0.01, wspace=0.03, hspace=0.05)
     if error:  # the legend: the error scale beside the error row
-        import matplotlib as mpl
-
-        pos = axes[rows.index("error"), -1].get_position()
-        cax = fig.add_axes([pos.x1 + 0.1 / width, pos.y0, 0.12 / width, pos.height])
-        sm = mpl.cm.ScalarMappable(norm=mpl.colors.Normalize(0, vmax), cmap=ERROR_CMAP)
-        cb = fig.colorbar(sm, cax=cax)
-        cb.set_label("angular error (deg)", fontsize=7)
-        cb.ax.tick_params(labelsize=7)
+        _error_legend(fig, axes[rows.index("error"), -1], width, vmax)
     fig.canvas.draw()
     return np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy()
+
+
+def _column_errors(cols: list, Vr: np.ndarray, Fr: np.ndarray, *, reference: bool, error: bool) -> list:
+    """Per-face angular errors (degrees) of each column against the reference, None where there are none.
+
+    A column with the reference's connectivity (the same polygons, triangulated otherwise
+    included: :func:`meshlab_rnn.metrics.shared_faces`) is scored on the reference's triangles
+    and replaced in ``cols`` by the mesh on those triangles, on which its error colours are
+    drawn. Without a ``reference`` nothing is scored; with ``error`` a column of another
+    connectivity is logged.
+
+    Parameters
+    ----------
+    cols : list of (str, V, F)
+        The columns (modified in place).
+    Vr : numpy.ndarray, shape (n, 3)
+    Fr : numpy.ndarray, shape (m, 3)
+        The reference (or, without one, the first mesh).
+
+    Returns
+    -------
+    list of (numpy.ndarray of shape (k,), or None)
+    """
+    from .metrics import angular_errors, shared_faces
+
+    errs = []
+    for j, (name, V, F) in enumerate(cols):
+        # the same polygons triangulated otherwise (a quad mesh read back) are scored on the reference's triangles
+        Fs = shared_faces(F, Fr, Vr.shape[0]) if reference and V.shape == Vr.shape else None
+        errs.append(angular_errors(V, Fs, Vr, Fs) if Fs is not None else None)
+        if Fs is not None:
+            cols[j] = (name, V, Fs)  # drawn on the triangles its error colours belong to
+        if error and reference and Fs is None:
+            log.warning("%s has another connectivity than the reference: no error colours", name)
+    return errs
+
+
+def _error_legend(fig, ax, width: float, vmax: float) -> None:
+    """The colour bar of the error scale (0 to ``vmax`` degrees), beside the axes ``ax`` (the error row's last)."""
+    import matplotlib as mpl
+
+    from .render import ERROR_CMAP
+
+    pos = ax.get_position()
+    cax = fig.add_axes([pos.x1 + 0.1 / width, pos.y0, 0.12 / width, pos.height])
+    sm = mpl.cm.ScalarMappable(norm=mpl.colors.Normalize(0, vmax), cmap=ERROR_CMAP)
+    cb = fig.colorbar(sm, cax=cax)
+    cb.set_label("angular error (deg)", fontsize=7)
+    cb.ax.tick_params(labelsize=7)
