@@ -104,7 +104,6 @@ def build_parser() -> argparse.ArgumentParser:
     ``benchmark`` options are added when those parsers are first used (:class:`LazyParser`).
     """
     from ..version import __version__
-    from .._choices import DEFAULT_PATTERNS, METHODS
 
     parser = Parser(
         prog=PROG,
@@ -115,7 +114,20 @@ def build_parser() -> argparse.ArgumentParser:
     common_options(parser)
     # LazyParser: ``train`` and ``benchmark`` add their options on first use (populate=)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=LazyParser)
+    _add_demo(sub)
+    _add_apply(sub)
+    _add_batch(sub)
+    _add_noise(sub)
+    _add_train(sub)
+    _add_evaluate(sub)
+    _add_preview(sub)
+    _add_info(sub)
+    _add_benchmark(sub)
+    return parser
 
+
+def _add_demo(sub) -> None:
+    """The ``demo`` command: a shipped model on a noisy sample mesh."""
     p = sub.add_parser("demo", help="denoise a noisy sample mesh and show the error before/after",
                        description="Add Gaussian noise to a clean sample mesh (PyMeshLab's bone.ply, or a "
                        "generated box when PyMeshLab ships no samples), denoise it with a shipped model, print "
@@ -130,6 +142,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="noise seed (default: %(default)s)")
     common_options(p)
     p.set_defaults(func=_run("demo"))
+
+
+def _add_apply(sub) -> None:
+    """The ``apply`` command: denoise one mesh file."""
+    from .._choices import METHODS
 
     p = sub.add_parser("apply", help="denoise one mesh file", description="Denoise one mesh file. "
                        "Any format PyMeshLab reads; the output format follows OUT's extension.")
@@ -148,6 +165,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
     common_options(p)
     p.set_defaults(func=_run("apply"))
+
+
+def _add_batch(sub) -> None:
+    """The ``batch`` command: denoise every mesh of a folder."""
+    from .._choices import DEFAULT_PATTERNS, METHODS
 
     p = sub.add_parser("batch", help="denoise every mesh of a folder", description="Denoise every mesh of "
                        "IN_DIR into OUT_DIR (same relative paths), with a pool of worker processes, a report "
@@ -179,6 +201,9 @@ def build_parser() -> argparse.ArgumentParser:
     common_options(p)
     p.set_defaults(func=_run("batch"))
 
+
+def _add_noise(sub) -> None:
+    """The ``noise`` command: add synthetic noise to a mesh."""
     p = sub.add_parser("noise", help="add synthetic noise to a mesh", description="Add synthetic noise; "
                        "--level is a multiple of the mean edge length.")
     p.add_argument("input", metavar="IN")
@@ -201,10 +226,16 @@ def build_parser() -> argparse.ArgumentParser:
     common_options(p)
     p.set_defaults(func=_run("noise"))
 
+
+def _add_train(sub) -> None:
+    """The ``train`` command; its options are added on first use (``cli.model.add_arguments``)."""
     p = sub.add_parser("train", help="train a model on a folder of clean meshes", populate=_populate("train"),
                        description="Train a cascade on clean meshes (noise synthesised, or paired noisy meshes).")
     p.set_defaults(func=_run("train"))
 
+
+def _add_evaluate(sub) -> None:
+    """The ``evaluate`` command: compare a mesh with its clean original."""
     p = sub.add_parser("evaluate", help="compare a mesh with its clean original",
                        description="MAE (degrees; needs the same connectivity), vertex Hausdorff, and the "
                        "surface distance of OTHER against CLEAN (mean, RMS and maximum, absolute and as a "
@@ -220,6 +251,9 @@ def build_parser() -> argparse.ArgumentParser:
     common_options(p)
     p.set_defaults(func=_run("evaluate"))
 
+
+def _add_preview(sub) -> None:
+    """The ``preview`` command: render meshes side by side into a PNG."""
     p = sub.add_parser("preview", help="render meshes side by side into a PNG (headless)",
                        description="Render IN meshes (e.g. noisy and denoised) side by side from one view and "
                        "at one scale into a PNG, without a display; optionally with a reference, a row of "
@@ -240,6 +274,9 @@ def build_parser() -> argparse.ArgumentParser:
     common_options(p)
     p.set_defaults(func=_run("preview"))
 
+
+def _add_info(sub) -> None:
+    """The ``info`` command: show a model card."""
     p = sub.add_parser("info", help="show a model card", description="Print a model's card "
                        "(format, version, descriptor config, training record, metrics).")
     _model_arg(p)
@@ -247,9 +284,11 @@ def build_parser() -> argparse.ArgumentParser:
     common_options(p)
     p.set_defaults(func=_run("info"))
 
+
+def _add_benchmark(sub) -> None:
+    """The ``benchmark`` command; its options are added on first use (``cli.inspect.add_arguments``)."""
     p = sub.add_parser("benchmark", help="run the benchmark (needs the eval extra)", populate=_populate("benchmark"))
     p.set_defaults(func=_run("benchmark"))
-    return parser
 
 
 def _setup_logging(args) -> None:
