@@ -279,26 +279,10 @@ def _check_edge_weight(edge_weight, n_faces: int):
     return w
 
 
-def solve_vertices(
-    V,
-    F,
-    normals,
-    *,
-    fidelity: float = 0.05,
-    robust: int = 0,
-    edge_weight=0.0,
-    self_check: float | None = None,
-    original=None,
-    fallback: str = "input",
-    detail_check: bool = False,
-    smooth_steps: int = 5,
-    smooth_step: float = 0.5,
-    tol: float = 1e-7,
-    max_iterations: int = 500,
-    start=None,
-    context: MeshContext | None = None,
-    return_info: bool = False,
-):
+def solve_vertices(V, F, normals, *, fidelity: float = 0.05, robust: int = 0, edge_weight=0.0,
+                   self_check: float | None = None, original=None, fallback: str = "input", detail_check: bool = False,
+                   smooth_steps: int = 5, smooth_step: float = 0.5, tol: float = 1e-7, max_iterations: int = 500,
+                   start=None, context: MeshContext | None = None, return_info: bool = False):
     """Vertex positions that best match the target face normals (a converged Eq 13).
 
     Minimises ``sum_k r_k sum_{(i,j) in edges of f_k} (n_k . (v_i - v_j))^2
@@ -315,68 +299,58 @@ def solve_vertices(
     normals : array_like, shape (m, 3)
         Target unit face normals (rows of zeros leave their face without effect).
     fidelity : float
-        Weight of the fidelity term, relative to the normal-matching term
-        (> 0; smaller follows the normals more closely).
+        Weight of the fidelity term, relative to the normal-matching term (> 0; smaller follows the normals more
+        closely).
     robust : int
-        Rounds of reweighting: each face's weight becomes
-        ``1 / (1 + (e_k / e_med)^2)`` with ``e_k`` its residual edge misfit
-        after the previous solve and ``e_med`` the median; 0 solves once.
+        Rounds of reweighting: each face's weight becomes ``1 / (1 + (e_k / e_med)^2)`` with ``e_k`` its
+        residual edge misfit after the previous solve and ``e_med`` the median; 0 solves once.
     edge_weight : float or array_like, shape (m,)
-        In [0, 1], one value for all faces or one per face: each edge term is
-        weighted by ``(|e| / l)^(-2 edge_weight)``, ``|e|`` the edge's length in
-        ``V`` and ``l`` the median (:func:`edge_weights`), and each vertex's
-        fidelity weight is ``fidelity`` times half the sum of its edge terms'
-        weights over its faces instead of ``|F_i|`` (the two are equal when every
-        weight is 1). 0 (default) is the energy above, to the bit; 1 makes every
-        edge term scale-free, so that slivers' long edges, where predicted normals
-        are least reliable, no longer outweigh everything else.
+        In [0, 1], one value for all faces or one per face: each edge term is weighted by
+        ``(|e| / l)^(-2 edge_weight)``, ``|e|`` the edge's length in ``V`` and ``l`` the median
+        (:func:`edge_weights`), and each vertex's fidelity weight is ``fidelity`` times half the sum of its edge
+        terms' weights over its faces instead of ``|F_i|`` (the two are equal when every weight is 1). 0
+        (default) is the energy above, to the bit; 1 makes every edge term scale-free, so that slivers' long
+        edges, where predicted normals are least reliable, no longer outweigh everything else.
     self_check : float, optional
-        The self-check, which needs no ground truth: the result's *misfit ratio*
-        (:func:`misfit_ratio`: the mean angle between its face normals and the
-        targets, over the same for ``original``). A ratio near 1 means the
-        targets cannot be met by any surface near the input (inconsistent
-        normals, typically on slivers), and on validation such results were worse
-        than the noisy input. Above ``self_check``, ``original`` is returned, with
-        a warning in the log and ``fallback="input"`` in the report. (A gentler
-        solve, a larger fidelity, is no way out: it keeps more of the input's
-        misfit, so its ratio is higher still.) None (default) checks nothing.
+        The self-check, which needs no ground truth: the result's *misfit ratio* (:func:`misfit_ratio`: the mean
+        angle between its face normals and the targets, over the same for ``original``). A ratio near 1 means
+        the targets cannot be met by any surface near the input (inconsistent normals, typically on slivers),
+        and on validation such results were worse than the noisy input. Above ``self_check``, ``original`` is
+        returned, with a warning in the log and ``fallback="input"`` in the report. (A gentler solve, a larger
+        fidelity, is no way out: it keeps more of the input's misfit, so its ratio is higher still.) None
+        (default) checks nothing.
     original : array_like, shape (n, 3), optional
-        What the self-check compares with and what every fallback (the self-check's
-        and a non-finite result's) returns: the mesh the caller's user gave (``V``
-        may already be a smoothed anchor); default ``V``.
+        What the self-check compares with and what every fallback (the self-check's and a non-finite result's)
+        returns: the mesh the caller's user gave (``V`` may already be a smoothed anchor); default ``V``.
     fallback : {"input", "smooth"}
-        What a self-check that fires returns. "input" (default): ``original``.
-        "smooth": ``original`` after ``smooth_steps`` steps of cotangent Laplacian
-        smoothing (:func:`cotangent_smooth`), kept only where it passes a check that
-        needs no truth either: its misfit ratio to the same target normals must be
-        below the rejected solve's (and below 1), i.e. it meets the predicted normals
-        better than both the solve and the input; otherwise ``original``. The report
-        then says ``fallback="smooth"`` (or "input") and ``smooth_check`` (the
-        smoothed mesh's misfit ratio).
+        What a self-check that fires returns. "input" (default): ``original``. "smooth": ``original`` after
+        ``smooth_steps`` steps of cotangent Laplacian smoothing (:func:`cotangent_smooth`), kept only where it
+        passes a check that needs no truth either: its misfit ratio to the same target normals must be below the
+        rejected solve's (and below 1), i.e. it meets the predicted normals better than both the solve and the
+        input; otherwise ``original``. The report then says ``fallback="smooth"`` (or "input") and
+        ``smooth_check`` (the smoothed mesh's misfit ratio).
     detail_check : bool
-        The second self-check, for low-poly models (issue 31 item 5), which needs no truth either: on a
-        mesh of at most :data:`DETAIL_FACES` faces whose result the first check kept, the residual
-        ``original - X`` is read by :func:`residual_detail`. A denoiser that removed noise leaves a
-        white residual; one that took real detail one or two faces wide for noise (a decimated or
-        hand-modelled low-poly model) leaves a residual that neighbours share, and on validation such
-        results were worse than their noisy input. Where the residual moved more than
-        :data:`DETAIL_RMS` mean edges and its edge correlation ``rho`` exceeds :data:`DETAIL_RHO`, the
-        result goes back towards ``original``: ``original + a (X - original)`` with
-        ``a = max(DETAIL_FLOOR, 1 - DETAIL_SLOPE (rho - DETAIL_RHO))``, logged, and reported as
-        ``detail_blend`` (``a``; None when not applied). False (default) checks nothing.
+        The second self-check, for low-poly models (issue 31 item 5), which needs no truth either: on a mesh of
+        at most :data:`DETAIL_FACES` faces whose result the first check kept, the residual ``original - X`` is
+        read by :func:`residual_detail`. A denoiser that removed noise leaves a white residual; one that took
+        real detail one or two faces wide for noise (a decimated or hand-modelled low-poly model) leaves a
+        residual that neighbours share, and on validation such results were worse than their noisy input. Where
+        the residual moved more than :data:`DETAIL_RMS` mean edges and its edge correlation ``rho`` exceeds
+        :data:`DETAIL_RHO`, the result goes back towards ``original``: ``original + a (X - original)`` with
+        ``a = max(DETAIL_FLOOR, 1 - DETAIL_SLOPE (rho - DETAIL_RHO))``, logged, and reported as ``detail_blend``
+        (``a``; None when not applied). False (default) checks nothing.
     smooth_steps, smooth_step : int, float
         The smoothing of ``fallback="smooth"``: steps (at least 1) and step size in [0, 1].
     tol : float
-        Relative residual at which conjugate gradients stop. With edge weights it
-        must hold for the unweighted residual too (each vertex's rows divided by
-        its mean edge-term weight), which the few heaviest rows cannot dominate.
+        Relative residual at which conjugate gradients stop. With edge weights it must hold for the unweighted
+        residual too (each vertex's rows divided by its mean edge-term weight), which the few heaviest rows
+        cannot dominate.
     max_iterations : int
-        Cap on the conjugate-gradient iterations of each solve (each robust
-        round is one solve). Reaching it before ``tol`` is reported: a warning
-        in the log and ``converged=False`` in the info.
+        Cap on the conjugate-gradient iterations of each solve (each robust round is one solve). Reaching it
+        before ``tol`` is reported: a warning in the log and ``converged=False`` in the info.
     start : array_like, shape (n, 3), optional
-        Initial guess of the solver (for example a few Eq 13 steps from
-        ``V``); default ``V``. It changes the speed, not the minimiser.
+        Initial guess of the solver (for example a few Eq 13 steps from ``V``); default ``V``. It changes the
+        speed, not the minimiser.
     context : MeshContext, optional
         Cached topology of ``F``.
     return_info : bool
@@ -385,24 +359,19 @@ def solve_vertices(
     Returns
     -------
     X : numpy.ndarray, shape (n, 3), float64
-        New vertex positions; ``V`` is not modified. Vertices without faces stay put.
-        If the solve gives non-finite positions (it cannot for this positive
-        definite system, barring overflow), ``X`` is a copy of ``original``
-        (default ``V``): that fallback is logged as a warning and reported as
-        ``fallback="input"``.
+        New vertex positions; ``V`` is not modified. Vertices without faces stay put. If the solve gives
+        non-finite positions (it cannot for this positive definite system, barring overflow), ``X`` is a copy of
+        ``original`` (default ``V``): that fallback is logged as a warning and reported as ``fallback="input"``.
     info : dict
-        Only with ``return_info``: ``method`` ("solve"), ``converged`` (every
-        solve reached ``tol``), ``iterations`` (CG iterations, all rounds and
-        solves), ``max_iterations``, ``relative_residual`` (of the last solve; with
-        edge weights the larger of the weighted and the unweighted one),
-        ``tol``, ``fallback`` (None, "input" when ``original`` was returned,
-        or "smooth"), ``fallback_reason`` (None,
-        "self-check" or "non-finite"), ``self_check`` (the result's misfit ratio,
-        None when not checked, ``inf`` when no face could be compared), ``self_check_threshold`` and ``smooth_check`` (the
-        smoothed fallback's misfit ratio; None unless ``fallback="smooth"`` was tried), ``detail_blend``
-        (``detail_check``'s share ``a`` of the result that was kept; None when it did not act) and
-        ``residual_rho`` (the residual's edge correlation; None unless ``detail_check`` read it). The
-        same record goes to an enclosing :func:`solve_reports` block.
+        Only with ``return_info``: ``method`` ("solve"), ``converged`` (every solve reached ``tol``),
+        ``iterations`` (CG iterations, all rounds and solves), ``max_iterations``, ``relative_residual`` (of the
+        last solve; with edge weights the larger of the weighted and the unweighted one), ``tol``, ``fallback``
+        (None, "input" when ``original`` was returned, or "smooth"), ``fallback_reason`` (None, "self-check" or
+        "non-finite"), ``self_check`` (the result's misfit ratio, None when not checked, ``inf`` when no face
+        could be compared), ``self_check_threshold`` and ``smooth_check`` (the smoothed fallback's misfit ratio;
+        None unless ``fallback="smooth"`` was tried), ``detail_blend`` (``detail_check``'s share ``a`` of the
+        result that was kept; None when it did not act) and ``residual_rho`` (the residual's edge correlation;
+        None unless ``detail_check`` read it). The same record goes to an enclosing :func:`solve_reports` block.
 
     Raises
     ------
@@ -412,8 +381,42 @@ def solve_vertices(
     ctx = MeshContext.ensure(V, F, context)
     X0 = np.array(ctx.check_vertices(V), dtype=np.float64, copy=True)
     Nt = check_face_vectors(normals, ctx.n_faces, name="normals")
+    fidelity, edge_weight, robust, tol, max_iterations, self_check, smooth_steps, smooth_step = _check_solve_options(
+        ctx.n_faces, fidelity=fidelity, edge_weight=edge_weight, robust=robust, tol=tol, max_iterations=max_iterations,
+        self_check=self_check, fallback=fallback, smooth_steps=smooth_steps, smooth_step=smooth_step)
+    Xorig = X0 if original is None else np.array(ctx.check_vertices(original, name="original"), dtype=np.float64)
+    info = _new_info(max_iterations=max_iterations, tol=tol, self_check=self_check)
+    if ctx.n_faces == 0 or ctx.n_vertices == 0:
+        _report(info)
+        return (X0, info) if return_info else X0
+    X = _solve_once(fidelity, ctx, X0, Nt, edge_weight, robust, tol, max_iterations, start, info)
+    if self_check is not None and np.isfinite(X).all():
+        X = _self_check(X, Xorig, Nt, ctx, info, self_check, fallback=fallback, smooth_steps=smooth_steps,
+                        smooth_step=smooth_step)
+    if detail_check and info["fallback"] is None and ctx.n_faces <= DETAIL_FACES and np.isfinite(X).all():
+        X = _detail_check(X, Xorig, ctx, info)
+    X = _final_guard(X, Xorig, info)
+    _report(info)
+    return (X, info) if return_info else X
+
+
+def _check_solve_options(n_faces: int, *, fidelity, edge_weight, robust, tol, max_iterations, self_check, fallback,
+                         smooth_steps, smooth_step) -> tuple:
+    """:func:`solve_vertices`' scalar options checked, in its order; ``fallback`` is only checked.
+
+    Returns
+    -------
+    tuple
+        ``(fidelity, edge_weight, robust, tol, max_iterations, self_check, smooth_steps, smooth_step)``;
+        ``edge_weight`` a float or a float array of shape (m,).
+
+    Raises
+    ------
+    MeshValidationError
+        On a bad value.
+    """
     fidelity = check_positive(fidelity, "fidelity")
-    edge_weight = _check_edge_weight(edge_weight, ctx.n_faces)
+    edge_weight = _check_edge_weight(edge_weight, n_faces)
     robust = check_int(robust, "robust")
     tol = check_positive(tol, "tol")
     max_iterations = check_int(max_iterations, "max_iterations", minimum=1)
@@ -423,49 +426,58 @@ def solve_vertices(
         raise MeshValidationError(f"fallback must be one of {FALLBACKS}, got {fallback!r}")
     smooth_steps = check_int(smooth_steps, "smooth_steps", minimum=1)
     smooth_step = check_unit_interval(smooth_step, "smooth_step")
-    Xorig = X0 if original is None else np.array(ctx.check_vertices(original, name="original"), dtype=np.float64)
-    n = ctx.n_vertices
-    info = {"method": "solve", "converged": True, "iterations": 0, "max_iterations": max_iterations,
+    return fidelity, edge_weight, robust, tol, max_iterations, self_check, smooth_steps, smooth_step
+
+
+def _new_info(*, max_iterations: int, tol: float, self_check: float | None) -> dict:
+    """:func:`solve_vertices`' report before it solves: converged, nothing checked, no fallback."""
+    return {"method": "solve", "converged": True, "iterations": 0, "max_iterations": max_iterations,
             "relative_residual": 0.0, "tol": tol, "fallback": None, "fallback_reason": None,
             "self_check": None, "self_check_threshold": self_check, "smooth_check": None,
             "detail_blend": None, "residual_rho": None}
-    if ctx.n_faces == 0 or n == 0:
-        _report(info)
-        return (X0, info) if return_info else X0
-    X = _solve_once(fidelity, ctx, X0, Nt, edge_weight, robust, tol, max_iterations, start, info)
-    if self_check is not None and np.isfinite(X).all():
-        info["self_check"] = ratio = misfit_ratio(X, Xorig, Nt, ctx)
-        if ratio > self_check:
-            # an unfinished solve says nothing of the normals: blame what failed
-            why = ("the predicted normals fit no nearby surface" if info["converged"] else
-                   "the solve stopped before it converged (relative residual %.2g), so this says nothing of the "
-                   "predicted normals" % info["relative_residual"])
-            kept = ("keeps %.0f%% of the input's misfit to the target normals" % (100 * ratio) if np.isfinite(ratio)
-                    else "is no closer to the target normals than an input that meets them, or has no face to compare")
-            log.warning("vertex solve: the result %s (self-check above %.0f%%): %s; returning the input positions "
-                        "unchanged", kept, 100 * self_check, why)
-            X, info["fallback"], info["fallback_reason"] = Xorig.copy(), "input", "self-check"
-            if fallback == "smooth":
-                S = cotangent_smooth(Xorig, ctx, steps=smooth_steps, step=smooth_step)
-                if np.isfinite(S).all():
-                    info["smooth_check"] = smooth = misfit_ratio(S, Xorig, Nt, ctx)
-                    if smooth < min(ratio, 1.0):
-                        log.warning("vertex solve: the smoothed input meets the target normals better (misfit ratio "
-                                    "%.2f): returning it instead", smooth)
-                        X, info["fallback"] = S, "smooth"
-    if detail_check and info["fallback"] is None and ctx.n_faces <= DETAIL_FACES and np.isfinite(X).all():
-        X = _detail_check(X, Xorig, ctx, info)
+
+
+def _self_check(X, Xorig, Nt, ctx: MeshContext, info: dict, threshold: float, *, fallback: str, smooth_steps: int,
+                smooth_step: float) -> np.ndarray:
+    """``self_check`` of :func:`solve_vertices` on a finite result ``X``: ``X``, or the fallback; fills ``info``.
+
+    Above ``threshold``, the misfit ratio (:func:`misfit_ratio`) sends back ``Xorig``, or with
+    ``fallback="smooth"`` its :func:`cotangent_smooth` where that meets the targets better than both.
+    """
+    info["self_check"] = ratio = misfit_ratio(X, Xorig, Nt, ctx)
+    if ratio > threshold:
+        # an unfinished solve says nothing of the normals: blame what failed
+        why = ("the predicted normals fit no nearby surface" if info["converged"] else
+               "the solve stopped before it converged (relative residual %.2g), so this says nothing of the "
+               "predicted normals" % info["relative_residual"])
+        kept = ("keeps %.0f%% of the input's misfit to the target normals" % (100 * ratio) if np.isfinite(ratio)
+                else "is no closer to the target normals than an input that meets them, or has no face to compare")
+        log.warning("vertex solve: the result %s (self-check above %.0f%%): %s; returning the input positions "
+                    "unchanged", kept, 100 * threshold, why)
+        X, info["fallback"], info["fallback_reason"] = Xorig.copy(), "input", "self-check"
+        if fallback == "smooth":
+            S = cotangent_smooth(Xorig, ctx, steps=smooth_steps, step=smooth_step)
+            if np.isfinite(S).all():
+                info["smooth_check"] = smooth = misfit_ratio(S, Xorig, Nt, ctx)
+                if smooth < min(ratio, 1.0):
+                    log.warning("vertex solve: the smoothed input meets the target normals better (misfit ratio "
+                                "%.2f): returning it instead", smooth)
+                    X, info["fallback"] = S, "smooth"
+    return X
+
+
+def _final_guard(X, Xorig, info: dict) -> np.ndarray:
+    """The last of :func:`solve_vertices`: warn of a solve that did not converge; never hand out non-finite ``X``."""
     if not info["converged"]:
         log.warning(
             "vertex solve did not converge in %d conjugate-gradient iterations (relative residual %.2g, tol %.2g); "
-            "the result is the last iterate", max_iterations, info["relative_residual"], tol,
+            "the result is the last iterate", info["max_iterations"], info["relative_residual"], info["tol"],
         )
     if not np.isfinite(X).all():  # should not happen for an SPD system; never hand out NaN, and say so
         # the user's input (``original``), as the report says, not the anchor ``V`` the solve started from
         log.warning("vertex solve gave non-finite positions; returning the input positions unchanged")
         X, info["fallback"], info["fallback_reason"], info["converged"] = Xorig.copy(), "input", "non-finite", False
-    _report(info)
-    return (X, info) if return_info else X
+    return X
 
 
 def cotangent_smooth(V, ctx: MeshContext, *, steps: int = 3, step: float = 0.5) -> np.ndarray:
