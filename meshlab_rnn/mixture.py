@@ -240,6 +240,10 @@ class FaceGate(Estimator):
     halo : int
         Only for ``stage="first"``: rings of faces around the faces where a specialist is
         needed that its later stages run on too (its filters read neighbours).
+    sure : {"blend", "clip"}
+        Only for a first-stage gate beside a blending one (a ``skip_gate``): on a face both
+        specialists ran on, ``"blend"`` takes the blending gate's weight; ``"clip"`` keeps this
+        gate's 0 or 1 where it is sure (:func:`hybrid_weights`).
 
     Attributes
     ----------
@@ -262,7 +266,7 @@ class FaceGate(Estimator):
 
     def __init__(self, *, hidden: int = 16, rounds: int = SMOOTHING_ROUNDS, epochs: int = 300, lr: float = 0.03,
                  weight_decay: float = 1e-4, patience: int = 25, random_state: int = 0, features=None,
-                 stage: str = "last", threshold: float = 0.0, halo: int = 2):
+                 stage: str = "last", threshold: float = 0.0, halo: int = 2, sure: str = "blend"):
         self.hidden = hidden
         self.rounds = rounds
         self.epochs = epochs
@@ -274,6 +278,7 @@ class FaceGate(Estimator):
         self.stage = stage
         self.threshold = threshold
         self.halo = halo
+        self.sure = sure
 
     @property
     def feature_names(self) -> tuple:
@@ -293,6 +298,8 @@ class FaceGate(Estimator):
         if self.stage == "last" and float(t) != 0.0:
             raise MeshValidationError("threshold needs stage='first': a gate on the last stages decides after they ran")
         check_int(self.halo, "halo")
+        if self.sure not in ("blend", "clip"):
+            raise MeshValidationError(f"sure must be 'blend' or 'clip', got {self.sure!r}")
         names = all_gate_features()
         feats = self.feature_names
         if [f for f in names if f in feats] != list(feats) or len(set(feats)) != len(feats):
@@ -566,15 +573,21 @@ def faces_with_outputs(ctx: MeshContext, needed: np.ndarray, stages: int, halo: 
     return needed.copy()
 
 
-def hybrid_weights(p: np.ndarray, q: np.ndarray, ran_organic: np.ndarray, ran_cad: np.ndarray) -> np.ndarray:
+def hybrid_weights(p: np.ndarray, q: np.ndarray, ran_organic: np.ndarray, ran_cad: np.ndarray, *,
+                   sure: str = "blend") -> np.ndarray:
     """The CAD weights of a mixture whose first-stage gate decided what ran: shape (m,).
 
     ``q`` (the last-stage gate's weights) where both specialists' outputs exist, 1 where only the
     CAD one's does, 0 where only the organic one's; ``p`` (the first-stage gate's clipped weights) is
-    kept only where neither does (which :func:`run_gated` never leaves). A face both specialists
-    ran on keeps its blend, whatever the first-stage gate said.
+    kept only where neither does (which :func:`run_gated` never leaves). With ``sure="blend"`` a face
+    both specialists ran on keeps its blend, whatever the first-stage gate said; with ``"clip"`` a
+    face where the first-stage gate is sure (``p`` 0 or 1) keeps ``p`` even where both ran.
     """
     both = ran_organic & ran_cad
+    if sure == "clip":
+        both &= (p > 0.0) & (p < 1.0)
+    elif sure != "blend":
+        raise MeshValidationError(f"sure must be 'blend' or 'clip', got {sure!r}")
     return np.where(both, q, np.where(ran_cad & ~ran_organic, 1.0, np.where(ran_organic & ~ran_cad, 0.0, p)))
 
 
@@ -765,7 +778,7 @@ def mix(model, V, ctx, route_features):
         if decider is not model.gate:  # the last-stage gate blends the faces where both specialists ran
             N0 = unit_face_normals(V, ctx.F)[0]
             q = model.gate.weights_for(ctx, N0, out["organic"][1], out["cad"][1], feats)
-            p = hybrid_weights(p, q, ran["organic"], ran["cad"])
+            p = hybrid_weights(p, q, ran["organic"], ran["cad"], sure=decider.sure)
     else:
         feats, proba, out = run_specialists(model, V, ctx, route_features)
         N0 = unit_face_normals(V, ctx.F)[0]

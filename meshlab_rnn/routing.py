@@ -454,6 +454,8 @@ class RoutedDenoiser(Estimator):
             # issue 24's gates; an older gate's card stays as it was (no entry: last stages, broadcast, no threshold)
             card.update({"reads": "first stage" if g.stage == "first" else "last stage", "stage": g.stage,
                          "threshold": float(g.threshold), "halo": int(g.halo), "mesh_bias": bool(g.mesh_bias_)})
+        if getattr(g, "sure", "blend") != "blend":  # issue 30: a card without it blends, as every gate before
+            card["sure"] = g.sure
         return card
 
     def save(self, path):
@@ -537,7 +539,7 @@ def _gate_from_card(arrays, gc: dict, prefix: str):
         arrays, rounds=int(gc["rounds"]), n_features=len(features), prefix=prefix,
         features=None if features == all_gate_features() else features,
         stage=str(gc.get("stage", "last")), threshold=float(gc.get("threshold", 0.0)),
-        halo=int(gc.get("halo", 2)), mesh_bias=bool(gc.get("mesh_bias", False)))
+        halo=int(gc.get("halo", 2)), mesh_bias=bool(gc.get("mesh_bias", False)), sure=str(gc.get("sure", "blend")))
 
 
 #: CascadeDenoiser parameters that change inference only (not the learned weights).

@@ -5,6 +5,8 @@ import json
 import numpy as np
 import pytest
 
+from meshlab_rnn.validation import MeshValidationError
+
 from meshlab_rnn.cascade import CascadeDenoiser
 from meshlab_rnn.geometry import MeshContext, unit_face_normals
 from meshlab_rnn.gate_training import TrainableFaceGate
@@ -347,6 +349,10 @@ def test_hybrid_weights_and_the_faces_with_outputs_known_answers():
     ran_c = np.array([False, True, True, True])
     # both ran: the blend gate's weight, even where the first-stage gate was sure (face 1)
     np.testing.assert_array_equal(hybrid_weights(p, q, ran_o, ran_c), [0.0, 0.7, 0.4, 1.0])
+    # sure="clip": where the first-stage gate is sure, its 0 or 1 even where both ran (face 1); the blend elsewhere
+    np.testing.assert_array_equal(hybrid_weights(p, q, ran_o, ran_c, sure="clip"), [0.0, 1.0, 0.4, 1.0])
+    with pytest.raises(MeshValidationError, match="sure must be"):
+        hybrid_weights(p, q, ran_o, ran_c, sure="maybe")
     V, F = box(6)
     ctx = MeshContext(F, V.shape[0])
     few = np.zeros(ctx.n_faces, bool)
