@@ -183,12 +183,12 @@ def test_the_descriptor_of_a_rotated_mesh_is_the_descriptor_of_the_mesh():
     angle = 0.7
     c, s = np.cos(angle), np.sin(angle)
     R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
-    a = mf.compute_descriptor_rnn_per_face(meshset_from_arrays((Vn, F)), specialist="cad")
-    b = mf.compute_descriptor_rnn_per_face(meshset_from_arrays((Vn @ R.T, F)), specialist="cad")
-    assert a["frame"] == "local" and a["specialist"] == "cad"
-    # the local frame's x axis is a vote: faces where it is ambiguous may flip, the rest agree to rounding
-    close = np.abs(a["descriptor"] - b["descriptor"]).max(axis=1) < 1e-4
-    assert close.mean() > 0.98, close.mean()
+    for specialist in ("cad", "organic"):
+        a = mf.compute_descriptor_rnn_per_face(meshset_from_arrays((Vn, F)), specialist=specialist)
+        b = mf.compute_descriptor_rnn_per_face(meshset_from_arrays((Vn @ R.T, F)), specialist=specialist)
+        assert a["frame"] == "local" and a["specialist"] == specialist
+        # every face, to float32 rounding (measured: at most 9e-7)
+        np.testing.assert_allclose(b["descriptor"], a["descriptor"], rtol=0, atol=1e-5)
 
 
 def test_the_descriptor_clusters_with_scikit_learn_as_documented():
