@@ -88,7 +88,7 @@ class StageTimer:
         (_cascade, "update_vertices", "vertex update"),
         (_cascade.CascadeDenoiser, "final_update", "final vertex update"),
         (_cascade, "noise_angle", "noise estimate"),
-        (_routing, "_features", "route"),  # the router's features: the route, or the gate's mesh-level input
+        (_routing, "trusted_route_features", "route"),  # the router's features: the route, or the gate's mesh-level input
         (_mixture.FaceGate, "weights", "gate"),
         (_cascade.CascadeDenoiser, "run_stages", "stages"),  # not timed: each run of stages counts its own
     ]
