@@ -20,7 +20,7 @@ from meshlab_rnn.synth.shapes import icosphere
 # Never needed to denoise one mesh with the shipped model: scikit-learn (~1.2-1.9 s, with
 # scipy.stats) was imported by the estimators' base class; the rest by commands apply never runs.
 NOT_FOR_APPLY = ("sklearn", "torch", "scipy.stats", "scipy.spatial", "matplotlib", "dask", "distributed",
-                 "meshlab_rnn.batch", "meshlab_rnn.jobs", "meshlab_rnn.cluster", "meshlab_rnn.evaluation",
+                 "meshlab_rnn.batch", "meshlab_rnn.batch_report", "meshlab_rnn.jobs", "meshlab_rnn.cluster", "meshlab_rnn.evaluation",
                  "meshlab_rnn.report",
                  "meshlab_rnn.render", "meshlab_rnn.preview", "meshlab_rnn.training", "meshlab_rnn.shapes",
                  "meshlab_rnn.synth", "meshlab_rnn._moved", "meshlab_rnn.gate_training",
