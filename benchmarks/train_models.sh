@@ -96,10 +96,13 @@ build() {  # name noise router_levels organic_infer organic_data cad_data gate(y
       --model "$routed" --part train4 --stage first --no-face-count --seed 0
     step "$WORK/${name}_hybrid.npz" python benchmarks/validate_v3.py build "$WORK/${name}_hybrid.npz" \
       --gate "$WORK/${name}_gate.npz" --skip-gate "$WORK/${name}_skip_gate.npz" --threshold 0.02 --halo 3 --model "$routed"
-    # issue 25: the scale-free edge weighting on sliver meshes and the self-check with its smoothed fallback
+    # issue 25: the scale-free edge weighting on sliver meshes and the self-check with its smoothed fallback;
+    # issue 30 item 6: where the first-stage gate is sure, its 0 or 1 also on faces both specialists ran on
+    # (sure="clip", decided again on validation v4 and the users' part: docs/ablation.md F)
     step "$MODELS/${name}.npz" python -c "import sys; from meshlab_rnn.models import load_model; \
-from meshlab_rnn.routing import with_inference_params; with_inference_params(load_model(sys.argv[1]), edge_weight=1.0, \
-edge_weight_above=0.1, self_check=0.6, fallback='smooth').save(sys.argv[2])" "$WORK/${name}_hybrid.npz" "$MODELS/${name}.npz"
+from meshlab_rnn.routing import with_inference_params; m = with_inference_params(load_model(sys.argv[1]), edge_weight=1.0, \
+edge_weight_above=0.1, self_check=0.6, fallback='smooth'); m.skip_gate.sure = 'clip'; m.save(sys.argv[2])" \
+      "$WORK/${name}_hybrid.npz" "$MODELS/${name}.npz"
   fi
 }
 
