@@ -791,10 +791,8 @@ class CascadeDenoiser(CascadeFile, Estimator):
 
         Raises
         ------
-        meshlab_rnn.NotFittedError
-            Before :meth:`fit` or :meth:`load`.
-        MeshValidationError
-            On invalid arrays.
+        meshlab_rnn.NotFittedError, MeshValidationError
+            As :meth:`denoise`.
         """
         self._check_fitted()
         plan = {}

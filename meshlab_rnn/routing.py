@@ -402,10 +402,8 @@ class RoutedDenoiser(Estimator):
 
         Raises
         ------
-        meshlab_rnn.NotFittedError
-            Without experts or router.
-        MeshValidationError
-            On invalid arrays or an unknown ``specialist``.
+        meshlab_rnn.NotFittedError, MeshValidationError
+            As :meth:`denoise`.
         """
         ctx, V = MeshContext.entry(V, F, context)  # validates V and F once for the whole pipeline
         name = self._choose(V, ctx, specialist)
