@@ -25,9 +25,10 @@
 # MODEL_DIR (default meshlab_rnn/models, the shipped files) is where the built models go;
 # name another folder to time or check a rebuild without touching the shipped models.
 #
-# Resumable: every step writes its file beside a stamp of its command and commit (benchmarks/steps.sh),
-# so that a rerun after an interruption skips the steps that finished and redoes the rest; a step whose
-# command or code changed runs again. STEPS_FRESH=1 redoes every step.
+# Resumable: every step's file has a stamp (WORK_DIR/steps) of its command, code and input files
+# (benchmarks/steps.sh), so that a rerun after an interruption skips the steps that finished and redoes
+# the rest; a step whose command, code or inputs changed runs again, and so every step after it.
+# STEPS_FRESH=1 redoes every step.
 set -euo pipefail
 case ${1:-all} in
   -h|--help) sed -n '2,/^$/{s/^# \{0,1\}//;p}' "$0"; exit 0 ;;
@@ -39,6 +40,7 @@ which=${1:-all}
 WORK=${2:-build/models}
 MODELS=${3:-meshlab_rnn/models}
 mkdir -p "$WORK" "$MODELS"
+export STEP_STAMPS=${STEP_STAMPS:-$WORK/steps}  # the steps' stamps beside the work, never in the package
 source benchmarks/steps.sh
 # The two specialists train side by side: one thread each (BLAS, torch and the filters).
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}

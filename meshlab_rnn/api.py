@@ -12,7 +12,8 @@ import copy
 import numpy as np
 
 from .model_cache import resolve_model
-from .validation import MeshValidationError
+from .stage_filters import DENOISE_BYTES_PER_FACE
+from .validation import MeshValidationError, check_memory
 
 __all__ = ["denoise"]
 
@@ -42,9 +43,9 @@ def denoise(V, F=None, *, model=None, **options):
         loaded model.
     **options
         ``vertex_iterations`` and ``specialist`` as for
-        :meth:`meshlab_rnn.routing.RoutedDenoiser.denoise`; any inference setting
-        (:data:`meshlab_rnn.routing.INFERENCE_PARAMS`, e.g. ``vertex_update="eq13"``,
-        ``fidelity=0.05``), as the MeshSet filter takes them.
+        :meth:`meshlab_rnn.routing.RoutedDenoiser.denoise`; any inference setting of
+        :func:`meshlab_rnn.routing.with_inference_params` (:data:`meshlab_rnn.routing.INFERENCE_PARAMS`,
+        e.g. ``vertex_update="eq13"``, ``fidelity=0.05``; the MeshSet filter takes these two of them).
 
     Returns
     -------
@@ -55,9 +56,12 @@ def denoise(V, F=None, *, model=None, **options):
     Raises
     ------
     MeshValidationError
-        On invalid arrays, a mesh object with ``F``, an unknown option or one the model ignores.
+        On invalid arrays, a mesh object with ``F``, an unknown option or one the model ignores, a mesh
+        too large for the available memory (``MeshTooLargeError``, before any work).
     ValueError
         On an unknown model (``ModelError``).
+    TypeError
+        On a ``model`` that is no name, path or model.
     """
     if _is_trimesh(V) or _is_open3d(V):
         if F is not None:
@@ -72,12 +76,19 @@ def denoise(V, F=None, *, model=None, **options):
         else:  # Open3D: its vector type built from numpy, without importing open3d here
             out = copy.deepcopy(mesh)
             out.vertices = type(mesh.vertices)(V_new)
+            # normals the input carried are the noisy mesh's: recompute them for the new positions
+            for has, compute in (("has_vertex_normals", "compute_vertex_normals"),
+                                 ("has_triangle_normals", "compute_triangle_normals")):
+                if getattr(out, has, lambda: False)():
+                    getattr(out, compute)()
         return out
     if F is None:
         raise MeshValidationError("F is needed with vertex arrays V (or pass a trimesh or Open3D mesh as V)")
     from .routing import with_inference_params
 
     call = {k: options.pop(k) for k in CALL_OPTIONS if k in options}
+    n_faces = int(np.shape(F)[0]) if np.ndim(F) == 2 else 0
+    check_memory(n_faces, bytes_per_face=DENOISE_BYTES_PER_FACE, what="the mesh")
     mdl = resolve_model(model)
     if call.get("specialist") is not None and not hasattr(mdl, "experts"):
         raise MeshValidationError(f"specialist={call['specialist']!r} needs a model of specialists; "

@@ -28,7 +28,7 @@ from .geometry import MeshContext, unit_face_normals, mean_centroid_distance
 from .metrics import unit_angles
 from .models.cascade_file import CascadeFile
 from .models.files import FORMAT_VERSION, ModelError
-from .mesh_features import noise_angle
+from .mesh_features import noise_angle, smoothed_normals  # noqa: F401 - smoothed_normals importable from here too
 from .normal_filters import FilterBank
 from .pipeline import UpdateInputs, apply_final_update, in_local_order  # noqa: F401 - importable from here too
 from ._blas import single_thread_blas
@@ -519,8 +519,8 @@ class CascadeDenoiser(CascadeFile, Estimator):
 
         Raises
         ------
-        meshlab_rnn.NotFittedError
-            Before :meth:`fit` or :meth:`load`.
+        MeshValidationError
+            On a bad ``fidelity`` or ``cap`` (:func:`~meshlab_rnn.vertex_update.solve_vertices`' checks).
         """
         its = self._vertex_iterations(0, 1)  # the last stage's: the final iteration count
         if self.vertex_update == "solve" or fidelity is not None:
@@ -850,3 +850,16 @@ class CascadeDenoiser(CascadeFile, Estimator):
         if V_new is V or not V_new.flags.writeable:  # never the caller's array or a read-only view of it
             V_new = np.array(V_new, copy=True)
         return (V_new, N) if return_normals else V_new
+
+
+def __getattr__(name):
+    # Moved names, importable from here for one release.
+    if name == "LOCAL_ORDER_MIN_FACES":
+        import warnings
+
+        from . import pipeline
+
+        warnings.warn("meshlab_rnn.cascade.LOCAL_ORDER_MIN_FACES is deprecated: it moved to "
+                      "meshlab_rnn.pipeline.LOCAL_ORDER_MIN_FACES (set it there)", DeprecationWarning, stacklevel=2)
+        return pipeline.LOCAL_ORDER_MIN_FACES
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -300,11 +300,24 @@ class FaceGate(Estimator):
         check_int(self.halo, "halo")
         if self.sure not in ("blend", "clip"):
             raise MeshValidationError(f"sure must be 'blend' or 'clip', got {self.sure!r}")
+        if self.sure != "blend" and self.stage != "first":
+            raise MeshValidationError("sure needs stage='first': only a first-stage gate decides which faces are sure")
         names = all_gate_features()
         feats = self.feature_names
         if [f for f in names if f in feats] != list(feats) or len(set(feats)) != len(feats):
             raise MeshValidationError(f"features must be distinct gate features in the order of all_gate_features(), "
                                       f"got {list(feats)}")
+
+    def fit(self, *args, **kwargs):
+        """Moved to the training side: :class:`meshlab_rnn.gate_training.TrainableFaceGate` fits a gate.
+
+        Raises
+        ------
+        AttributeError
+            Always, naming the class that fits.
+        """
+        raise AttributeError("FaceGate.fit moved to the training side: fit a meshlab_rnn.gate_training.TrainableFaceGate "
+                             "(same parameters; torch, the 'train' extra)")
 
     def logits(self, X, mesh=None) -> np.ndarray:
         """Raw per-face logits before the smoothing, shape (n,), numpy only.

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import numbers
 import threading
 import time
 from collections import OrderedDict
@@ -70,9 +71,11 @@ def _remember(V, F, N, inputs) -> None:
             _chain.popitem(last=False)
 
 
-def _recall(V, F, N):
+def _recall(V, F, N, *, pop: bool = False):
+    # ``pop``: a record serves one vertex update (the vertices move, so it can never match again)
     with _chain_lock:
-        return _chain.get(_digest(V, F, N))
+        key = _digest(V, F, N)
+        return _chain.pop(key, None) if pop else _chain.get(key)
 
 
 def _current(ms):
@@ -297,34 +300,43 @@ def apply_coord_vertex_update_per_face_normals(ms, model=None, *, method: str | 
     mesh, V, F = _current(ms)
     if method is not None and method not in UPDATE_METHODS:
         raise MeshValidationError(f"method must be one of {UPDATE_METHODS} or None, got {method!r}")
-    if not isinstance(self_check, bool) and (not isinstance(self_check, (int, float)) or not self_check > 0):
+    if not isinstance(self_check, bool) and (not isinstance(self_check, numbers.Real) or not self_check > 0):
         raise MeshValidationError(f"self_check must be True, False or a ratio > 0, got {self_check!r}")
     if iterations is not None:
         iterations = check_int(iterations, "iterations")
-    N = _checked_normals(_face_normals(mesh, F.shape[0]), normalize=normalize)
+    raw = _face_normals(mesh, F.shape[0])
+    N = _checked_normals(raw, normalize=normalize)
     mask = selection_mask(mesh, F, selected)
     mdl = resolve_model(model)
-    record = _recall(V, F, N)
+    # the normals as they were read: normalising them again would change their last bits, and the match
+    record = _recall(V, F, raw)
     resumed = record is not None and record[0] is mdl  # the cascade of this model set these normals on this mesh
     if resumed:
         inputs = record[1]
+        N = raw  # the cascade's normals to the bit (normalising them again would round their last bits)
     else:
         cascade = mdl.update_settings(V, F) if hasattr(mdl, "update_settings") else mdl
         if not hasattr(cascade, "final_update"):
             raise MeshValidationError(f"a {type(mdl).__name__} has no vertex update settings; pass a cascade model")
         inputs = UpdateInputs(V, N, None, cascade)
-    method = inputs.cascade.vertex_update if method is None else method
+    own = method is None
+    method = inputs.cascade.vertex_update if own else method
+    # the cascade's own fidelity override (the light-noise stop's, a mixture's blend), unless a fidelity or
+    # Eq 13 is asked for: with it the model's own update is the solve, as denoise runs it
+    fid = inputs.fidelity if fidelity is None and (own or method == "solve") else None
+    if fid is not None:
+        method = "solve"
     if method == "eq13" and (fidelity is not None or self_check is not True):
         raise MeshValidationError("fidelity and self_check have no effect with method='eq13' (they are the solve's)")
-    cascade = with_inference_params(inputs.cascade, vertex_update=method, fidelity=fidelity,
+    cascade = with_inference_params(inputs.cascade, vertex_update=None if own else method, fidelity=fidelity,
                                     self_check=None if isinstance(self_check, bool) else float(self_check))
     if self_check is False:
         cascade = _without_self_check(cascade)
-    # the cascade's own fidelity override (light stop, mixture blend) unless one is given; none for Eq 13
-    fid = inputs.fidelity if fidelity is None and method == "solve" else None
     with solve_reports() as solves:
         V_new = apply_final_update(UpdateInputs(inputs.anchor, N, fid, cascade), V, F, vertex_iterations=iterations)
     out = apply_moves(ms, V, np.asarray(V_new, dtype=np.float64), mask, t0)
+    if resumed:  # served: the vertices moved, so the record can never match again
+        _recall(V, F, raw, pop=True)
     solve = solves[-1] if solves else None
     out.update(method=method, resumed=bool(resumed), vertex_solve=solve,
                iterations=None if solve is None else solve["iterations"],

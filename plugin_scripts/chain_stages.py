@@ -41,7 +41,8 @@ def _full(ms, model):
 def _rnn_chain(ms, model):
     ms.compute_normal_rnn_per_face(model=model)
     out = ms.apply_coord_vertex_update_per_face_normals(model=model)
-    assert out["resumed"]  # it resumed the cascade: the full filter's mesh
+    if not out["resumed"]:  # it resumes the cascade, so that the mesh is the full filter's
+        raise RuntimeError("the vertex update did not resume the cascade's normals")
 
 
 def _pymeshlab_normals(ms, model, method=None, iterations=None):

@@ -49,25 +49,35 @@ def test_training_steps_resume_skip_what_finished_and_redo_what_changed_or_faile
     steps = Path(__file__).resolve().parents[1] / "benchmarks" / "steps.sh"
     script = f"""
 source {steps}
-work() {{ echo run >> runs.txt; echo "$1" > out.npz; }}
+work() {{ echo run >> runs.txt; cat "$2" > "$1"; echo "$3" >> "$1"; }}
 fail() {{ echo run >> runs.txt; echo half > out.npz; return 3; }}
 case $1 in
-  a) step out.npz work one ;;
-  b) step out.npz work two ;;
+  a) step out.npz work out.npz in.txt one ;;
+  b) step out.npz work out.npz in.txt two ;;
+  next) step next.npz work next.npz out.npz more ;;
   f) step out.npz fail ;;
   missing) step out.npz true ;;
 esac
 """
+    (tmp_path / "in.txt").write_text("input 1\n")
+
     def run(arg, **env):
         r = subprocess.run(["bash", "-c", script, "_", arg], cwd=tmp_path, capture_output=True, text=True,
                            env={**os.environ, **env}, timeout=60)
-        return r.returncode, (tmp_path / "runs.txt").read_text().count("run") if (tmp_path / "runs.txt").exists() else 0
+        runs = tmp_path / "runs.txt"
+        return r.returncode, runs.read_text().count("run") if runs.exists() else 0
 
-    assert run("a") == (0, 1) and (tmp_path / "out.npz").read_text() == "one\n"
+    assert run("a") == (0, 1) and (tmp_path / "out.npz").read_text() == "input 1\none\n"
     assert run("a") == (0, 1)  # done: skipped
-    assert run("a", STEPS_FRESH="1") == (0, 2)  # redone on request
-    assert run("b") == (0, 3) and (tmp_path / "out.npz").read_text() == "two\n"  # another command: redone
+    assert run("next") == (0, 2) and run("next") == (0, 2)  # a step after it, done once
+    assert list((tmp_path / "build" / "steps").glob("*.step")) and not list(tmp_path.glob("*.step"))
+    assert run("a", STEPS_FRESH="1") == (0, 3)  # redone on request...
+    assert run("next") == (0, 3)  # ...to the same bytes: the step after it stays done
+    (tmp_path / "in.txt").write_text("input 2\n")
+    assert run("a") == (0, 4)  # an input changed: redone...
+    assert run("next") == (0, 5)  # ...and so the step that reads its output
+    assert run("b") == (0, 6) and (tmp_path / "out.npz").read_text() == "input 2\ntwo\n"  # another command
     rc, n = run("f")
-    assert rc == 3 and n == 4 and not (tmp_path / "out.npz.step").exists()  # failed: no stamp...
-    assert run("b") == (0, 5)  # ...so the rerun redoes it
+    assert rc == 3 and n == 7 and not list((tmp_path / "build" / "steps").glob("out.npz.step"))  # failed: no stamp...
+    assert run("b") == (0, 8)  # ...so the rerun redoes it
     assert run("missing")[0] == 1 and not (tmp_path / "out.npz").exists()  # a step that writes nothing fails

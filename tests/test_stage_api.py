@@ -56,13 +56,12 @@ def test_final_update_of_the_last_stage_is_denoise(tiny_cascade, mesh):
 
 
 def test_stage_plan_stops_after_the_light_stages_below_the_noise_estimate(tiny_cascade, mesh):
+    from meshlab_rnn.routing import with_inference_params
+
     V, _, ctx = mesh
-    light = tiny_cascade.set_params(light_below=90.0, light_stages=1, light_fidelity=0.2)
-    try:
-        assert light.stage_plan(V, ctx) == (1, 0.2)
-    finally:
-        tiny_cascade.set_params(light_below=None)
-    assert tiny_cascade.stage_plan(V, ctx) == (2, None)
+    light = with_inference_params(tiny_cascade, light_below=90.0, light_stages=1, light_fidelity=0.2)  # a copy
+    assert light.stage_plan(V, ctx) == (1, 0.2)
+    assert tiny_cascade.stage_plan(V, ctx) == (2, None) and tiny_cascade.light_below is None
 
 
 def test_stage_descriptors_are_what_each_stage_reads(tiny_cascade, mesh):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -111,8 +112,71 @@ def test_vertex_update_after_pymeshlab_smoothing_fits_those_normals_from_the_mes
     ms = meshset_from_arrays((Vn, F))
     mf.compute_normal_rnn_per_face(ms)
     ms.apply_normal_smoothing_per_face()  # PyMeshLab's own: no longer the cascade's normals
+    target = np.array(ms.current_mesh().face_normal_matrix())
+    misfit_before = np.degrees(np.arccos(np.clip((face_normals(Vn, F) * target).sum(axis=1), -1, 1))).mean()
     out = mf.apply_coord_vertex_update_per_face_normals(ms)
-    assert not out["resumed"] and out["moved_vertices"] > 0
+    assert not out["resumed"] and out["moved_vertices"] > 0 and out["fallback"] is None
+    misfit_after = np.degrees(np.arccos(np.clip((face_normals(_positions(ms), F) * target).sum(axis=1), -1, 1))).mean()
+    assert misfit_after < 0.5 * misfit_before, (misfit_before, misfit_after)  # the faces now fit PyMeshLab's normals
+
+
+def test_the_chain_resumes_once_and_only_for_the_model_that_set_the_normals(tiny_model_path):  # noqa: F811
+    _, Vn, F = _noisy(icosphere, 3)
+    ms = meshset_from_arrays((Vn, F))
+    mf.compute_normal_rnn_per_face(ms)
+    assert not mf.apply_coord_vertex_update_per_face_normals(ms, str(tiny_model_path))["resumed"]  # another model
+    ms = meshset_from_arrays((Vn, F))
+    mf.compute_normal_rnn_per_face(ms)
+    N = np.array(ms.current_mesh().face_normal_matrix())
+    assert mf.apply_coord_vertex_update_per_face_normals(ms)["resumed"]
+    again = meshset_from_arrays((Vn, F))
+    write_face_normals(again, N)  # the same normals on the same mesh once more: the record served once
+    assert not mf.apply_coord_vertex_update_per_face_normals(again)["resumed"]
+
+
+def test_the_chain_remembers_the_last_meshes_only():
+    from meshlab_rnn import stage_filters
+
+    meshes = [meshset_from_arrays((_noisy(icosphere, 2, seed=s)[1], icosphere(2)[1])) for s in range(3)]
+    for ms in meshes:
+        mf.compute_normal_rnn_per_face(ms)
+    assert stage_filters.CHAIN_MEMORY == 2
+    assert not mf.apply_coord_vertex_update_per_face_normals(meshes[0])["resumed"]  # forgotten
+    assert mf.apply_coord_vertex_update_per_face_normals(meshes[2])["resumed"]
+
+
+def test_the_chain_is_exact_with_the_light_stop_on_an_eq13_model_and_with_normalize(tiny_cascade):  # noqa: F811
+    # the light-noise stop finishes with the solve at its own fidelity, also on a model whose update is Eq 13
+    from meshlab_rnn.routing import with_inference_params
+
+    model = with_inference_params(tiny_cascade, light_below=90.0, light_stages=1, light_fidelity=0.2)
+    assert model.vertex_update == "eq13"
+    _, Vn, F = _noisy()
+    for kw in ({}, {"normalize": True}):
+        full, chain = meshset_from_arrays((Vn, F)), meshset_from_arrays((Vn, F))
+        mf.apply_coord_rnn_denoising(full, model)
+        mf.compute_normal_rnn_per_face(chain, model)
+        out = mf.apply_coord_vertex_update_per_face_normals(chain, model, **kw)
+        assert out["resumed"] and out["method"] == "solve" and out["iterations"] > 0
+        np.testing.assert_array_equal(_positions(chain), _positions(full))
+
+
+def test_the_chain_without_the_self_check_is_the_full_filter_without_it():
+    import copy
+
+    from meshlab_rnn.models import load_model
+
+    unchecked = copy.copy(load_model())  # the shipped model with no check at all (with_inference_params skips None)
+    unchecked.experts = {k: copy.copy(e).set_params(self_check=None, fallback="input", detail_check=False)
+                         for k, e in unchecked.experts.items()}
+    V, F = box(8)  # a clean box: the self-check keeps it, an unchecked solve moves it
+    full, chain = meshset_from_arrays((V, F)), meshset_from_arrays((V, F))
+    want = mf.apply_coord_rnn_denoising(full, unchecked)
+    mf.compute_normal_rnn_per_face(chain)
+    got = mf.apply_coord_vertex_update_per_face_normals(chain, self_check=False)
+    assert got["resumed"] and got["self_check"] is None and got["fallback"] is None
+    assert want["vertex_solve"]["self_check"] is None
+    np.testing.assert_allclose(_positions(chain), _positions(full), rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("bad, match", [("nan", "are NaN or inf"), ("zero", "are zero"), ("scaled", "are not unit")])
@@ -128,7 +192,9 @@ def test_bad_face_normals_get_the_error_and_nothing_changes(bad, match):
     np.testing.assert_array_equal(_positions(ms), before_V)
     np.testing.assert_array_equal(np.array(ms.current_mesh().face_normal_matrix()), before_N)
     if bad == "scaled":  # PyMeshLab's compute_normal_per_face leaves such lengths: normalize=True takes them
-        assert mf.apply_coord_vertex_update_per_face_normals(ms, normalize=True)["moved_vertices"] >= 0
+        out = mf.apply_coord_vertex_update_per_face_normals(ms, normalize=True)
+        # normalised, they are the mesh's own normals: the mesh fits them as it is
+        assert not out["resumed"] and out["max_displacement"] <= 1e-6 * np.linalg.norm(np.ptp(Vn, axis=0))
 
 
 def test_vertex_update_options_are_checked():
@@ -248,7 +314,21 @@ def test_denoise_on_an_open3d_mesh_returns_a_new_one_without_importing_open3d():
     assert type(out) is _FakeOpen3DMesh and out is not mesh and type(out.vertices) is _Vector
     np.testing.assert_array_equal(np.asarray(out.vertices), meshlab_rnn.denoise(Vn, F))
     np.testing.assert_array_equal(np.asarray(mesh.vertices), Vn)
-    assert "open3d" not in sys.modules or pytest.importorskip("open3d")
+
+
+def test_denoise_imports_neither_trimesh_nor_open3d_unless_given_one():
+    import subprocess
+
+    code = ("import sys, numpy as np, meshlab_rnn\n"
+            "sys.path.insert(0, 'tests')\n"
+            "from conftest import icosphere\n"
+            "V, F = icosphere(2)\n"
+            "meshlab_rnn.denoise(V * 1.01, F)\n"
+            "print(sorted(m for m in ('trimesh', 'open3d') if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                       cwd=Path(__file__).resolve().parents[1])
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip().splitlines()[-1] == "[]"
 
 
 def test_denoise_on_a_real_open3d_mesh():
