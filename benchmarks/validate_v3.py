@@ -456,10 +456,11 @@ def cmd_score(args):
                 pc = clip_weights(p, th)
                 if blend_gate is None:
                     return pc
-                # as mix does: the blend gate wherever both specialists' outputs exist (run_gated's rule)
+                # as mix does: the blend gate wherever both specialists' outputs exist (run_gated's rule), but where
+                # the first-stage gate is sure with its sure="clip" (issue 30 item 6)
                 ran = {e: faces_with_outputs(ctx, pc < 1.0 if e == "organic" else pc > 0.0, stages[e], gate.halo)
                        for e in ("organic", "cad")}
-                return hybrid_weights(pc, inner, ran["organic"], ran["cad"])
+                return hybrid_weights(pc, inner, ran["organic"], ran["cad"], sure=getattr(gate, "sure", "blend"))
 
             weights["mixture"] = clip(gate.threshold)
             for th in args.thresholds:  # the skip at threshold th: a skipped specialist never contributes
