@@ -28,6 +28,15 @@ def _modules() -> dict[str, Path]:
     return out
 
 
+def imported_from(node: ast.ImportFrom, package: str) -> str:
+    """The module a ``from ... import`` in a module of ``package`` names, relative levels resolved."""
+    if not node.level:
+        return node.module or ""
+    base = package.split(".")
+    base = ".".join(base[: len(base) - (node.level - 1)])
+    return f"{base}.{node.module}" if node.module else base
+
+
 def import_graph() -> dict[str, dict[str, set[str]]]:
     """``{module: {imported module: names taken}}`` over every import statement of every module."""
     mods = _modules()
@@ -45,12 +54,7 @@ def import_graph() -> dict[str, dict[str, set[str]]]:
             if isinstance(node, ast.Import):
                 targets = [(a.name, a.name) for a in node.names]
             elif isinstance(node, ast.ImportFrom):
-                if node.level:
-                    base = package.split(".")
-                    base = ".".join(base[: len(base) - (node.level - 1)])
-                    where = f"{base}.{node.module}" if node.module else base
-                else:
-                    where = node.module or ""
+                where = imported_from(node, package)
                 for a in node.names:  # a submodule, else a name of the module ``where``
                     targets.append((f"{where}.{a.name}" if f"{where}.{a.name}" in mods else where, a.name))
             elif isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant):

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import ast
 
-from tests.test_import_circles import _modules
+from tests.test_import_circles import _modules, imported_from
 
 #: Private names that a class hands down to the subclasses of other modules (the estimator base's).
 INHERITED = {"_check_fitted", "_get_param_names", "_changed_params"}
@@ -57,12 +57,7 @@ def private_uses() -> list[str]:
         bound = {}  # local name -> package module it stands for
         for node in ast.walk(tree):
             if isinstance(node, ast.ImportFrom):
-                if node.level:
-                    base = package.split(".")
-                    base = ".".join(base[: len(base) - (node.level - 1)])
-                    where = f"{base}.{node.module}" if node.module else base
-                else:
-                    where = node.module or ""
+                where = imported_from(node, package)
                 if not where.startswith("meshlab_rnn"):
                     continue
                 for a in node.names:
