@@ -5,6 +5,7 @@
 #   bash benchmarks/implicit_ablation.sh 1   # round 1: 4 training meshes + 6 procedural parts, ~1 min a model
 #   bash benchmarks/implicit_ablation.sh 2   # round 2: the 9 training meshes that are no validation object + 8 parts
 #   bash benchmarks/implicit_ablation.sh 3   # round 3 (round 1's data): capacity and fewer members at reach 64 (E, F, H)
+#   bash benchmarks/implicit_ablation.sh 4   # round 4 (round 1's data): 32 units with fewer members (I: sigma_r 0.2, inf; J: 0.4, inf)
 #
 # Run from the repository root with ../shared/data/train present and the "train" extra installed.
 # Each descriptor names frame_axis "feature", the shipped default's: a descriptor dict without the key reads the
@@ -15,8 +16,8 @@
 set -u
 case "${1:-}" in
   -h|--help) sed -n '2,/^$/{s/^# \{0,1\}//;p}' "$0"; exit 0 ;;
-  1|2|3) ROUND=$1 ;;
-  *) echo "implicit_ablation.sh: the round, 1, 2 or 3 (--help for the usage)" >&2; exit 2 ;;
+  1|2|3|4) ROUND=$1 ;;
+  *) echo "implicit_ablation.sh: the round, 1 to 4 (--help for the usage)" >&2; exit 2 ;;
 esac
 cd "$(dirname "$0")/.."
 OUT=build/ablation-g/$ROUND
@@ -37,6 +38,7 @@ C='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16],"frame_axis"
 D='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16,32,64],"frame_axis":"feature"}'
 # round 3: D with 8 clusters (E), with 32 tanh units (F), and with one range sigma fewer (H: a third fewer passes)
 H='descriptor={"sigma_r":[0.4,"inf"],"checkpoints":[1,2,4,8,16,32,64],"frame_axis":"feature"}'
+I='descriptor={"sigma_r":[0.2,"inf"],"checkpoints":[1,2,4,8,16,32,64],"frame_axis":"feature"}'
 job() {  # NAME SEED DESCRIPTOR [MORE --param ...]; with ONLY="C1 D1" in the environment, only those jobs run
   if [ -n "${ONLY:-}" ] && [[ " $ONLY " != *" $1 "* ]]; then return 0; fi
   local t0; t0=$(date +%s)
@@ -45,6 +47,11 @@ job() {  # NAME SEED DESCRIPTOR [MORE --param ...]; with ONLY="C1 D1" in the env
   OMP_NUM_THREADS=1 python benchmarks/lowpoly_guard.py collect val4 "$OUT/v4_$1.json" --model "$OUT/$1.npz" > "$OUT/v4_$1.log" 2>&1
   echo "rc=$? total_s=$(( $(date +%s) - t0 ))" >> "$OUT/v4_$1.log"
 }
+if [ "$ROUND" = 4 ]; then
+  job I0 0 "$I" --param hidden=32 & job J0 0 "$H" --param hidden=32 & wait
+  job I1 1 "$I" --param hidden=32 & job J1 1 "$H" --param hidden=32 & wait
+  exit 0
+fi
 if [ "$ROUND" = 3 ]; then
   job E0 0 "$D" --param n_clusters=8 & job F0 0 "$D" --param hidden=32 & wait
   job H0 0 "$H" & job E1 1 "$D" --param n_clusters=8 & wait
