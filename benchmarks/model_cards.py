@@ -67,7 +67,10 @@ def render() -> str:
                 lines.append(f"- skip gate: reads the specialists' first stages, {k['hidden']} tanh units on "
                              f"{len(k['features'])} features (no face count); weights <= {k['threshold']} skip the CAD "
                              f"specialist's later stages on a face, >= {1 - k['threshold']:g} the organic's, each run "
-                             f"on its faces grown by {k['halo']} rings (docs/ablation.md F); {k['record']}")
+                             f"on its faces grown by {k['halo']} rings"
+                             + ("; where it is sure (0 or 1), that weight stands also on faces both specialists ran on "
+                                "(`sure='clip'`, decided on validation)" if k.get("sure") == "clip" else "")
+                             + f" (docs/ablation.md F); {k['record']}")
         lines.append("")
         for ename, ec in experts.items():
             p = ec["params"]

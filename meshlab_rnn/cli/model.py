@@ -193,7 +193,8 @@ def _gate_lines(card: dict, width: int) -> list[str]:
         rec = g.get("record") or {}
         what = ("blends the specialists' normals face by face" if key == "gate" else
                 f"decides before stage 2 which specialist's later stages run (threshold {g.get('threshold', '?')}, "
-                f"halo {g.get('halo', '?')} rings)")
+                f"halo {g.get('halo', '?')} rings"
+                + ("; where it is sure, its 0 or 1 also on faces both ran on" if g.get("sure") == "clip" else "") + ")")
         text = (f"{what}; {g.get('hidden', '?')} hidden units, {g.get('rounds', '?')} rounds, "
                 f"{len(g.get('features', []))} features; trained on {rec.get('meshes', '?')} meshes "
                 f"({rec.get('held_out', '?')} held out): {rec.get('data') or 'part ' + str(rec.get('part', '?'))}")
