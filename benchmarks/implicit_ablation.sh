@@ -6,6 +6,7 @@
 #   bash benchmarks/implicit_ablation.sh 2   # round 2: the 9 training meshes that are no validation object + 8 parts
 #   bash benchmarks/implicit_ablation.sh 3   # round 3 (round 1's data): capacity and fewer members at reach 64 (E, F, H)
 #   bash benchmarks/implicit_ablation.sh 4   # round 4 (round 1's data): 32 units with fewer members (I: sigma_r 0.2, inf; J: 0.4, inf)
+#   bash benchmarks/implicit_ablation.sh 5   # round 5 (round 2's data, 10-15 minutes a model): A against I, the toy's best
 #
 # Run from the repository root with ../shared/data/train present and the "train" extra installed.
 # Each descriptor names frame_axis "feature", the shipped default's: a descriptor dict without the key reads the
@@ -16,14 +17,14 @@
 set -u
 case "${1:-}" in
   -h|--help) sed -n '2,/^$/{s/^# \{0,1\}//;p}' "$0"; exit 0 ;;
-  1|2|3|4) ROUND=$1 ;;
-  *) echo "implicit_ablation.sh: the round, 1 to 4 (--help for the usage)" >&2; exit 2 ;;
+  1|2|3|4|5) ROUND=$1 ;;
+  *) echo "implicit_ablation.sh: the round, 1 to 5 (--help for the usage)" >&2; exit 2 ;;
 esac
 cd "$(dirname "$0")/.."
 OUT=build/ablation-g/$ROUND
 mkdir -p "$OUT/clean"
 DATA=../shared/data/train
-if [ "$ROUND" != 2 ]; then
+if [ "$ROUND" != 2 ] && [ "$ROUND" != 5 ]; then
   MESHES="alligator cow spot twelve"
   TRAIN="--procedural 6 --procedural-faces 6000 --param max_epochs=30 --param max_faces_per_mesh=8000 --param max_samples_per_cluster=60000"
 else  # not homer, cheburashka, angel, rabbit: synth.splits.VAL_OBJECTS
@@ -47,6 +48,10 @@ job() {  # NAME SEED DESCRIPTOR [MORE --param ...]; with ONLY="C1 D1" in the env
   OMP_NUM_THREADS=1 python benchmarks/lowpoly_guard.py collect val4 "$OUT/v4_$1.json" --model "$OUT/$1.npz" > "$OUT/v4_$1.log" 2>&1
   echo "rc=$? total_s=$(( $(date +%s) - t0 ))" >> "$OUT/v4_$1.log"
 }
+if [ "$ROUND" = 5 ]; then
+  job A0 0 "$A" & job I0 0 "$I" --param hidden=32 & wait
+  exit 0
+fi
 if [ "$ROUND" = 4 ]; then
   job I0 0 "$I" --param hidden=32 & job J0 0 "$H" --param hidden=32 & wait
   job I1 1 "$I" --param hidden=32 & job J1 1 "$H" --param hidden=32 & wait
