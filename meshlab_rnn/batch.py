@@ -653,10 +653,12 @@ def _drain_after_interrupt(pool, pending: dict, finish) -> None:
     for fut in pending:
         fut.cancel()
     busy = {f: item for f, item in pending.items() if not f.cancelled()}
-    if busy:
-        # a future the pool has moved to its workers' queue cannot be cancelled: started or next in line
+    # a future the pool has moved to its workers' queue cannot be cancelled: started or next in line; one that
+    # finished just before the interrupt cannot either, and is recorded below without being waited for
+    waiting = sum(1 for f in busy if not f.done())
+    if waiting:
         log.warning("interrupted: waiting up to %.0f s for the %d file(s) in progress or queued to the workers "
-                    "(Ctrl-C again to stop now)", INTERRUPT_GRACE, len(busy))
+                    "(Ctrl-C again to stop now)", INTERRUPT_GRACE, waiting)
     try:
         for fut in cf.as_completed(busy, timeout=INTERRUPT_GRACE):
             item, _alone = busy.pop(fut)
