@@ -50,6 +50,7 @@ job() {  # NAME SEED DESCRIPTOR [MORE --param ...]; with ONLY="C1 D1" in the env
 }
 if [ "$ROUND" = 5 ]; then
   job A0 0 "$A" & job I0 0 "$I" --param hidden=32 & wait
+  job A1 1 "$A" & job I1 1 "$I" --param hidden=32 & wait
   exit 0
 fi
 if [ "$ROUND" = 4 ]; then
