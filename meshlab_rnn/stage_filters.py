@@ -71,11 +71,17 @@ def _remember(V, F, N, inputs) -> None:
             _chain.popitem(last=False)
 
 
-def _recall(V, F, N, *, pop: bool = False):
-    # ``pop``: a record serves one vertex update (the vertices move, so it can never match again)
+def _recall(V, F, N):
+    """``(key, record or None)``: the record of these arrays, and its key for :func:`_forget`."""
+    key = _digest(V, F, N)
     with _chain_lock:
-        key = _digest(V, F, N)
-        return _chain.pop(key, None) if pop else _chain.get(key)
+        return key, _chain.get(key)
+
+
+def _forget(key: str) -> None:
+    # a record serves one vertex update (the vertices move, so it can never match again)
+    with _chain_lock:
+        _chain.pop(key, None)
 
 
 def _current(ms):
@@ -308,8 +314,7 @@ def apply_coord_vertex_update_per_face_normals(ms, model=None, *, method: str | 
     N = _checked_normals(raw, normalize=normalize)
     mask = selection_mask(mesh, F, selected)
     mdl = resolve_model(model)
-    # the normals as they were read: normalising them again would change their last bits, and the match
-    record = _recall(V, F, raw)
+    key, record = _recall(V, F, raw)  # the normals as they were read, not normalised again
     resumed = record is not None and record[0] is mdl  # the cascade of this model set these normals on this mesh
     if resumed:
         inputs = record[1]
@@ -335,8 +340,8 @@ def apply_coord_vertex_update_per_face_normals(ms, model=None, *, method: str | 
     with solve_reports() as solves:
         V_new = apply_final_update(UpdateInputs(inputs.anchor, N, fid, cascade), V, F, vertex_iterations=iterations)
     out = apply_moves(ms, V, np.asarray(V_new, dtype=np.float64), mask, t0)
-    if resumed:  # served: the vertices moved, so the record can never match again
-        _recall(V, F, raw, pop=True)
+    if resumed:
+        _forget(key)
     solve = solves[-1] if solves else None
     out.update(method=method, resumed=bool(resumed), vertex_solve=solve,
                iterations=None if solve is None else solve["iterations"],
