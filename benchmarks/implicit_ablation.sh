@@ -7,6 +7,8 @@
 #   bash benchmarks/implicit_ablation.sh 3   # round 3 (round 1's data): capacity and fewer members at reach 64 (E, F, H)
 #   bash benchmarks/implicit_ablation.sh 4   # round 4 (round 1's data): 32 units with fewer members (I: sigma_r 0.2, inf; J: 0.4, inf)
 #   bash benchmarks/implicit_ablation.sh 5   # round 5 (round 2's data, 10-15 minutes a model): A against I, the toy's best
+#   bash benchmarks/implicit_ablation.sh 6   # round 6 (after 5): I as the CAD expert beside an organic expert of the same
+#                                            # descriptor (round 5's organic meshes), a first-stage gate; shared and separate stages
 #
 # Run from the repository root with ../shared/data/train present and the "train" extra installed.
 # Each descriptor names frame_axis "feature", the shipped default's: a descriptor dict without the key reads the
@@ -17,14 +19,14 @@
 set -u
 case "${1:-}" in
   -h|--help) sed -n '2,/^$/{s/^# \{0,1\}//;p}' "$0"; exit 0 ;;
-  1|2|3|4|5) ROUND=$1 ;;
-  *) echo "implicit_ablation.sh: the round, 1 to 5 (--help for the usage)" >&2; exit 2 ;;
+  1|2|3|4|5|6) ROUND=$1 ;;
+  *) echo "implicit_ablation.sh: the round, 1 to 6 (--help for the usage)" >&2; exit 2 ;;
 esac
 cd "$(dirname "$0")/.."
 OUT=build/ablation-g/$ROUND
 mkdir -p "$OUT/clean"
 DATA=../shared/data/train
-if [ "$ROUND" != 2 ] && [ "$ROUND" != 5 ]; then
+if [ "$ROUND" != 2 ] && [ "$ROUND" != 5 ] && [ "$ROUND" != 6 ]; then
   MESHES="alligator cow spot twelve"
   TRAIN="--procedural 6 --procedural-faces 6000 --param max_epochs=30 --param max_faces_per_mesh=8000 --param max_samples_per_cluster=60000"
 else  # not homer, cheburashka, angel, rabbit: synth.splits.VAL_OBJECTS
@@ -40,6 +42,7 @@ D='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16,32,64],"frame
 # round 3: D with 8 clusters (E), with 32 tanh units (F), and with one range sigma fewer (H: a third fewer passes)
 H='descriptor={"sigma_r":[0.4,"inf"],"checkpoints":[1,2,4,8,16,32,64],"frame_axis":"feature"}'
 I='descriptor={"sigma_r":[0.2,"inf"],"checkpoints":[1,2,4,8,16,32,64],"frame_axis":"feature"}'
+I_DESC=$I
 job() {  # NAME SEED DESCRIPTOR [MORE --param ...]; with ONLY="C1 D1" in the environment, only those jobs run
   if [ -n "${ONLY:-}" ] && [[ " $ONLY " != *" $1 "* ]]; then return 0; fi
   local t0; t0=$(date +%s)
@@ -48,6 +51,30 @@ job() {  # NAME SEED DESCRIPTOR [MORE --param ...]; with ONLY="C1 D1" in the env
   OMP_NUM_THREADS=1 python benchmarks/lowpoly_guard.py collect val4 "$OUT/v4_$1.json" --model "$OUT/$1.npz" > "$OUT/v4_$1.log" 2>&1
   echo "rc=$? total_s=$(( $(date +%s) - t0 ))" >> "$OUT/v4_$1.log"
 }
+if [ "$ROUND" = 6 ]; then
+  # the CAD expert is round 5's I (all nine meshes and the eight parts, as a routed fit's CAD specialist would be);
+  # the organic expert learns from the seven organic ones alone (routing.geometric_label: not beetle-alt, twelve)
+  for seed in ${SEEDS:-0 1}; do
+    I=build/ablation-g/5/I$seed.npz
+    [ -f "$I" ] || { echo "implicit_ablation.sh 6: run round 5 first ($I)" >&2; exit 1; }
+    [ -f "$OUT/O$seed.npz" ] || OMP_NUM_THREADS=1 meshlab-rnn train "$OUT/clean" --exclude beetle-alt twelve --noise correlated \
+      --levels 0.1 0.2 0.3 0.5 --seeds 0 1 --param max_epochs=40 --param max_faces_per_mesh=10000 \
+      --param max_samples_per_cluster=100000 --overwrite -q --seed "$seed" -o "$OUT/O$seed.npz" --param "$I_DESC" \
+      --param hidden=32 > "$OUT/O$seed.log" 2>&1 || exit 1
+    OMP_NUM_THREADS=1 python benchmarks/validate_routed.py build "$OUT/R$seed.npz" --organic "$OUT/O$seed.npz" --cad "$I" \
+      --organic-params '{}' --cad-params '{}' --levels 0.1 0.2 0.3 0.5 > "$OUT/R$seed.log" 2>&1 || exit 1
+    OMP_NUM_THREADS=1 python benchmarks/validate_v3.py fit-gate "$OUT/G$seed.npz" --model "$OUT/R$seed.npz" --part train4 \
+      --stage first --no-face-count --seed 0 > "$OUT/G$seed.log" 2>&1 || exit 1
+    for kind in S P; do  # S: shared stages; P: separate, the same gate deciding (threshold 0: both run everywhere)
+      OMP_NUM_THREADS=1 python benchmarks/validate_v3.py build "$OUT/$kind$seed.npz" --gate "$OUT/G$seed.npz" --threshold 0 \
+        --model "$OUT/R$seed.npz" $([ $kind = S ] && echo --shared) > "$OUT/$kind$seed.log" 2>&1 || exit 1
+      OMP_NUM_THREADS=1 python benchmarks/lowpoly_guard.py collect val4 "$OUT/v4_$kind$seed.json" --model "$OUT/$kind$seed.npz" \
+        > "$OUT/v4_$kind$seed.log" 2>&1 &
+    done
+    wait
+  done
+  exit 0
+fi
 if [ "$ROUND" = 5 ]; then
   job A0 0 "$A" & job I0 0 "$I" --param hidden=32 & wait
   job A1 1 "$A" & job I1 1 "$I" --param hidden=32 & wait

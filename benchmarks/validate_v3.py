@@ -256,6 +256,10 @@ def cmd_build(args):
         model.skip_gate_record_ = {"command": "python benchmarks/validate_v3.py fit-gate", **skip_record}
     else:
         decider = model.gate
+    if args.shared:  # issue 30 item 3: one descriptor per stage for both specialists, the gate blends every stage
+        if args.skip_gate or model.gate.stage != "first":
+            sys.exit("validate_v3.py build: --shared needs a first-stage --gate (fit-gate --stage first) and no --skip-gate")
+        model.stages = "shared"
     if args.halo is not None:
         decider.halo = args.halo
     decider.check_options()
@@ -595,6 +599,9 @@ def main(argv=None):
                         "the last-stage --gate that blends where both ran; --threshold and --halo are its")
     p.add_argument("--halo", type=int, default=None,
                    help="a first-stage gate's halo k: face rings around a specialist's faces that its later stages run on")
+    p.add_argument("--shared", action="store_true",
+                   help="the specialists share their stages (issue 30): a first-stage --gate blends every stage, "
+                        "and each stage's descriptor is computed once, from the blend")
     p.set_defaults(fn=cmd_build)
     p = sub.add_parser("score")
     p.add_argument("model")

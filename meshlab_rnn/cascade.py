@@ -609,6 +609,55 @@ class CascadeDenoiser(CascadeFile, Estimator):
             if s < n_stages - 1:
                 V, N = self._next_stage_input(V, ctx, Np)
 
+    def predict_stage(self, stage: int, desc) -> np.ndarray:
+        """Stage ``stage``'s (0-based) unit normals, shape (m, 3), from a descriptor it reads.
+
+        ``desc`` is a :class:`~meshlab_rnn.descriptors.Descriptors` of this model's
+        ``descriptor_config_`` and the stage's kind (:meth:`stage_descriptors`), on a trusted
+        mesh. Models that share a descriptor (:meth:`shares_stages`) read the same one: the
+        mixture's shared stages compute it once for both (:func:`meshlab_rnn.mixture.run_shared`).
+
+        Raises
+        ------
+        meshlab_rnn.NotFittedError
+            Before :meth:`fit` or :meth:`load`.
+        MeshValidationError
+            If ``stage`` is not in ``0 .. len(stages_) - 1``.
+        """
+        self._check_fitted()
+        stage = check_int(stage, "stage")
+        if stage >= len(self.stages_):
+            raise MeshValidationError(f"stage must be below {len(self.stages_)} (this model's stages), got {stage}")
+        return self._predict_stage(self.stages_[stage], desc)
+
+    def shares_stages(self, other) -> bool:
+        """Whether ``other`` reads the same descriptor at every stage and moves the mesh between them alike.
+
+        The same descriptor configuration, stage count and kinds, and the same step between
+        stages (``stage_vertex_iterations``, ``stage_input``): then one descriptor per stage
+        serves both models.
+
+        Raises
+        ------
+        meshlab_rnn.NotFittedError
+            If either model is not fitted.
+        """
+        self._check_fitted()
+        other._check_fitted()
+        return (self.descriptor_config_ == other.descriptor_config_
+                and [s["kind"] for s in self.stages_] == [s["kind"] for s in other.stages_]
+                and int(self.stage_vertex_iterations) == int(other.stage_vertex_iterations)
+                and self.stage_input == other.stage_input)
+
+    def next_stage_input(self, V, ctx, Np):
+        """The next stage's ``(mesh, normals)`` after a stage that predicted ``Np`` (m, 3) on ``V`` (n, 3).
+
+        ``V`` is trusted by ``ctx``; the new mesh is too. Between stages the mesh takes
+        ``stage_vertex_iterations`` Eq 13 steps to ``Np``, and the next stage reads ``Np``
+        (``stage_input="predicted"``) or the new mesh's own normals.
+        """
+        return self._next_stage_input(V, ctx, Np)
+
     def _next_stage_input(self, V, ctx, Np):
         """The next stage's ``(mesh, normals)`` after a stage that predicted ``Np``."""
         if self.stage_vertex_iterations:

@@ -44,7 +44,7 @@ from .validation import MeshValidationError, check_int
 log = logging.getLogger(__name__)
 
 __all__ = ["GATE_FEATURES", "FACE_FEATURES", "GATE_STAGES", "gate_features", "gate_inputs", "all_gate_features", "smooth_on_faces", "FaceGate", "run_specialists", "blend_specialists",
-           "final_update", "mix", "run_gated", "dilate_faces", "faces_with_outputs", "hybrid_weights", "clip_weights", "face_averaging", "leading_specialist", "SIDE_BY_SIDE_MAX_FACES", "WHOLE_MESH_FRACTION"]
+           "final_update", "mix", "run_gated", "run_shared", "dilate_faces", "faces_with_outputs", "hybrid_weights", "clip_weights", "face_averaging", "leading_specialist", "SIDE_BY_SIDE_MAX_FACES", "WHOLE_MESH_FRACTION"]
 
 #: Names of the per-face gate features (the mesh-level routing features follow them).
 GATE_FEATURES = (
@@ -711,6 +711,60 @@ def run_gated(model, V, ctx, route_features, *, gate=None):
     return feats, proba, out, p, later, ran
 
 
+def run_shared(model, V, ctx, route_features):
+    """The mixture of specialists that share their stages: ``(feats, proba, out, p)`` on a trusted mesh.
+
+    Issue 30: specialists that read the same descriptor (:meth:`CascadeDenoiser.shares_stages
+    <meshlab_rnn.cascade.CascadeDenoiser.shares_stages>`) cost one cascade, not two. Each stage
+    computes its descriptor once, from the blend of the previous stage; both specialists'
+    regressors read it; the first-stage gate's weights ``p`` (m,), from the first stage's two
+    outputs, blend every stage's normals, and the next stage filters the blend. The stage count and
+    the final update's fidelity are the leading specialist's (the larger share of the surface,
+    :func:`leading_specialist`), so that the light-noise stop of an organic specialist still ends
+    an organic mesh early. ``out`` has both specialists' entry ``(V_s, N, fidelity)``: the last
+    stage's input mesh and the blend, so that :func:`blend_specialists` finishes as for a mixture
+    that ran them apart.
+    """
+    from ._blas import single_thread_blas
+    from .descriptors import compute_descriptors
+    from .geometry import mean_centroid_distance, triangle_areas, unit_face_normals
+    from .normal_filters import FilterBank
+
+    experts = model.experts["organic"], model.experts["cad"]
+    gate = model.gate
+    try:
+        with single_thread_blas():
+            feats = route_features(V, ctx)
+            proba = {c: float(q) for c, q in zip(model.router.classes_, model.router.predict_proba_features(feats)[0])}
+            plans = [e.stage_plan(V, ctx) for e in experts]  # (stages, fidelity), the light-noise stop's
+            scale = mean_centroid_distance(V, ctx.F, context=ctx)
+            N0 = unit_face_normals(V, ctx.F)[0]
+            V_s, N, n, p = V, N0, max(n for n, _ in plans), None
+            config, lead = experts[0].descriptor_config_, 0
+            s = 0
+            while s < n:
+                d = compute_descriptors(V_s, ctx.F, N, kind=experts[0].stages_[s]["kind"], config=config,
+                                        context=ctx, scale=scale)
+                No, Nc = (e.predict_stage(s, d) for e in experts)
+                del d
+                if p is None:
+                    p = gate.weights_for(ctx, N0, No, Nc, feats)
+                    area = triangle_areas(V, ctx.F)
+                    lead = 1 if float((p * area).sum()) >= 0.5 * float(area.sum()) else 0
+                    n = plans[lead][0]
+                Np = p[:, None] * Nc + (1.0 - p[:, None]) * No
+                Np /= np.maximum(np.linalg.norm(Np, axis=1, keepdims=True), 1e-300)
+                s += 1
+                if s < n:
+                    FilterBank.release(ctx)  # this stage's filters are done; the next reads a new mesh
+                    V_s, N = experts[lead].next_stage_input(V_s, ctx, Np)
+    finally:
+        FilterBank.release(ctx)
+    out = {name: (V_s, Np, plan[1]) for name, plan in zip(("organic", "cad"), plans)}
+    log.info("shared stages: %d, led by the %s specialist", n, ("organic", "cad")[lead])
+    return feats, proba, out, p
+
+
 def blend_specialists(model, V, ctx, out, p):
     """Blend the specialists' normals with per-face CAD weights ``p``: ``(V_anchor, N, fidelity, share_cad)``."""
     from .geometry import triangle_areas
@@ -785,7 +839,10 @@ def mix(model, V, ctx, route_features):
     
     extra = {}
     decider = getattr(model, "skip_gate", None) or (model.gate if model.gate.stage == "first" else None)
-    if decider is not None:
+    if getattr(model, "stages", "separate") == "shared":
+        feats, proba, out, p = run_shared(model, V, ctx, route_features)
+        extra = {"stages": "shared"}
+    elif decider is not None:
         feats, proba, out, p, later, ran = run_gated(model, V, ctx, route_features, gate=decider)
         extra = {"later_stage_faces": later, "faces": int(ctx.n_faces)}
         if decider is not model.gate:  # the last-stage gate blends the faces where both specialists ran

@@ -33,12 +33,14 @@ from .cascade import CascadeDenoiser
 from .pipeline import UpdateInputs, in_local_order
 from .metrics import unit_angles
 from .mixture import blend_specialists, final_update, leading_specialist, mix, record_route, run_specialists
-from .models.files import FORMAT, ROUTED_FORMAT, ROUTED_FORMAT_VERSION, ModelError, check_version, json_array, read_model_file, write_npz
+from .models.files import FORMAT, ROUTED_FORMAT, ROUTED_FORMAT_VERSION, ROUTED_SHARED_VERSION, ModelError, check_version, json_array, read_model_file, write_npz
 from .geometry import MeshContext
 from .mesh_features import FEATURE_NAMES, route_features, trusted_route_features
 from .validation import MeshValidationError
 
-__all__ = ["route_features", "geometric_label", "fit_router", "MeshRouter", "RoutedDenoiser", "ROUTED_FORMAT", "FEATURE_NAMES", "read_denoiser"]
+ROUTED_STAGES = ("separate", "shared")
+
+__all__ = ["ROUTED_STAGES", "route_features", "geometric_label", "fit_router", "MeshRouter", "RoutedDenoiser", "ROUTED_FORMAT", "FEATURE_NAMES", "read_denoiser"]
 
 log = logging.getLogger(__name__)
 
@@ -244,6 +246,12 @@ class RoutedDenoiser(Estimator):
         A fitted first-stage gate (``stage="first"``) beside a last-stage ``gate``: it decides
         which later stages run (its weights at most its threshold ``t``: the organic specialist
         alone, at least ``1 - t``: the CAD one), and ``gate`` blends the faces where both ran.
+    stages : {"separate", "shared"}
+        ``"separate"`` (every model before issue 30): each specialist runs its own cascade and the
+        gate blends their outputs. ``"shared"``: specialists that read the same descriptor
+        (:meth:`~meshlab_rnn.cascade.CascadeDenoiser.shares_stages`) share each stage's
+        descriptor, a first-stage ``gate`` blends every stage, and the next stage filters the blend
+        (:func:`meshlab_rnn.mixture.run_shared`): one cascade's filter work.
 
     Attributes
     ----------
@@ -255,11 +263,12 @@ class RoutedDenoiser(Estimator):
         ``share`` ({name: fraction of the surface area}) and ``proba`` (the router's).
     """
 
-    def __init__(self, experts=None, router=None, gate=None, skip_gate=None):
+    def __init__(self, experts=None, router=None, gate=None, skip_gate=None, stages="separate"):
         self.experts = experts
         self.router = router
         self.gate = gate
         self.skip_gate = skip_gate
+        self.stages = stages
 
     def _check(self):
         if not self.experts or self.router is None:
@@ -272,6 +281,14 @@ class RoutedDenoiser(Estimator):
         skip = getattr(self, "skip_gate", None)
         if skip is not None and (self.gate is None or skip.stage != "first" or self.gate.stage != "last"):
             raise ModelError("a skip_gate is a first-stage gate beside a last-stage gate")
+        stages = getattr(self, "stages", "separate")
+        if stages not in ROUTED_STAGES:
+            raise ModelError(f"stages must be one of {ROUTED_STAGES}, got {stages!r}")
+        if stages == "shared":
+            if self.gate is None or self.gate.stage != "first" or skip is not None:
+                raise ModelError("shared stages need a first-stage gate and no skip_gate")
+            if not self.experts["organic"].shares_stages(self.experts["cad"]):
+                raise ModelError("shared stages need specialists with the same descriptor, stages and step between them")
 
     def _check_specialist(self, specialist):
         if specialist is not None and specialist not in self.experts:
@@ -425,7 +442,7 @@ class RoutedDenoiser(Estimator):
         self._check()
         return {
             "format": ROUTED_FORMAT,
-            "format_version": ROUTED_FORMAT_VERSION,
+            "format_version": ROUTED_SHARED_VERSION if getattr(self, "stages", "separate") == "shared" else ROUTED_FORMAT_VERSION,
             "package_version": getattr(self, "package_version_", __version__),
             "router": {
                 "classes": list(self.router.classes_),
@@ -438,6 +455,8 @@ class RoutedDenoiser(Estimator):
             **({"gate": self._gate_card()} if self.gate is not None else {}),
             **({"skip_gate": self._gate_card(self.skip_gate, getattr(self, "skip_gate_record_", {}))}
                if getattr(self, "skip_gate", None) is not None else {}),
+            # issue 30: written only when shared, so that every earlier model's card stays as it was
+            **({"stages": "shared"} if getattr(self, "stages", "separate") == "shared" else {}),
         }
 
     def _gate_card(self, g=None, record=None) -> dict:
@@ -499,7 +518,8 @@ class RoutedDenoiser(Estimator):
         """
         if card.get("format") != ROUTED_FORMAT:
             raise ModelError(f"{name} is not a routed meshlab-rnn model")
-        check_version(card, name, ROUTED_FORMAT_VERSION, "routed format")
+        shared = card.get("stages") == "shared"
+        check_version(card, name, ROUTED_SHARED_VERSION if shared else ROUTED_FORMAT_VERSION, "routed format")
         try:
             rc = card["router"]
             router = MeshRouter.from_arrays(arrays, rc["classes"], C=float(rc.get("C", 10.0)))
@@ -516,7 +536,8 @@ class RoutedDenoiser(Estimator):
             raise
         except (KeyError, TypeError, ValueError, json.JSONDecodeError) as exc:
             raise ModelError(f"model {name} is corrupt or incompatible: {exc}") from None
-        model = cls(experts=experts, router=router, gate=gate, skip_gate=skip_gate)
+        model = cls(experts=experts, router=router, gate=gate, skip_gate=skip_gate,
+                    stages="shared" if shared else "separate")
         model._check()
         if gate is not None:
             model.gate_record_ = card["gate"].get("record", {})

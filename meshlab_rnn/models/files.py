@@ -28,6 +28,9 @@ FORMAT_VERSION = 1
 #: A routed or gated model's (:class:`meshlab_rnn.routing.RoutedDenoiser`).
 ROUTED_FORMAT = "meshlab-rnn-routed"
 ROUTED_FORMAT_VERSION = 1
+#: A routed model whose specialists share their stages (issue 30): a reader before it refuses the file
+#: instead of running the specialists apart.
+ROUTED_SHARED_VERSION = 2
 
 
 class ModelError(ValueError):
