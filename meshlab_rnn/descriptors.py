@@ -88,6 +88,12 @@ class DescriptorConfig:
         sigma ``sigma_r``, ``math.inf`` for none): one sparse solve whose reach grows with
         ``sqrt(t)``, as the explicit members' with ``sqrt(checkpoints[-1])`` (issue 30).
         Empty (default): the descriptor of every model so far.
+    gaussian_checkpoints : tuple of int
+        Further read-offs of the Gaussian member (``sigma_r = inf``, which must be among
+        ``sigma_r``) beyond ``checkpoints[-1]``, increasing: reach for the Gaussian chain alone,
+        whose passes are linear and cheap, while the range filters stop at ``checkpoints[-1]``
+        (issue 30 item 4). Stacked after the other members. Empty (default): the descriptor of
+        every model so far.
     """
 
     sigma_r: tuple = (0.2, 0.4, math.inf)
@@ -100,6 +106,7 @@ class DescriptorConfig:
     taubin: tuple = ()
     frame_sigma_s: float = 1.0
     implicit: tuple = ()
+    gaussian_checkpoints: tuple = ()
 
     def __post_init__(self):
         if not self.sigma_r or any((not isinstance(s, (int, float))) or s <= 0 for s in self.sigma_r):
@@ -136,12 +143,36 @@ class DescriptorConfig:
             implicit.append((float(sr), float(t)))
         object.__setattr__(self, "implicit", tuple(implicit))
         object.__setattr__(self, "checkpoints", tuple(int(c) for c in cps))
+        gcs = self.gaussian_checkpoints
+        if not isinstance(gcs, (tuple, list)) or any(isinstance(c, bool) or not isinstance(c, (int, float)) or int(c) != c
+                                                      for c in gcs):
+            raise MeshValidationError(f"gaussian_checkpoints must be increasing integers, got {gcs!r}")
+        gcs = tuple(int(c) for c in gcs)
+        if gcs and (list(gcs) != sorted(set(gcs)) or gcs[0] <= self.checkpoints[-1]):
+            raise MeshValidationError(f"gaussian_checkpoints must be increasing and above checkpoints[-1] "
+                                      f"({self.checkpoints[-1]}), got {self.gaussian_checkpoints!r}")
+        if gcs and math.inf not in self.sigma_r:
+            raise MeshValidationError("gaussian_checkpoints needs math.inf among sigma_r (the Gaussian member)")
+        object.__setattr__(self, "gaussian_checkpoints", gcs)
 
     @property
     def n_normals(self) -> int:
         """L, the number of normals in a descriptor."""
         return (len(self.sigma_r) * len(self.checkpoints) + int(self.include_input) + len(self.taubin)
-                + len(self.implicit))
+                + len(self.implicit) + len(self.gaussian_checkpoints))
+
+    @property
+    def filter_passes(self) -> int:
+        """The one-ring filter passes one descriptor of this configuration costs.
+
+        One pass per iteration of every range sigma's chain up to ``checkpoints[-1]``, and of the
+        Gaussian chain up to its last read-off (a Gaussian pass costs about half a range pass: its
+        weights are fixed); Taubin steps and implicit solves are not filter passes.
+        """
+        gaussian = math.inf in self.sigma_r
+        last = self.checkpoints[-1]
+        far = self.gaussian_checkpoints[-1] if self.gaussian_checkpoints else last
+        return (len(self.sigma_r) - int(gaussian)) * last + int(gaussian) * far
 
     @property
     def n_features(self) -> int:
@@ -167,6 +198,7 @@ class DescriptorConfig:
             names += [f"{what} x{cp}" for cp in self.checkpoints]
         names += [f"taubin x{c}" for c in self.taubin]
         names += [f"implicit sigma_r={sr:g} t={t:g}" for sr, t in self.implicit]
+        names += [f"gaussian x{cp}" for cp in self.gaussian_checkpoints]
         return names
 
     def to_dict(self) -> dict:
@@ -178,6 +210,9 @@ class DescriptorConfig:
         d["implicit"] = [["inf" if math.isinf(sr) else sr, t] for sr, t in self.implicit]
         if not self.implicit:  # the model files of every descriptor without it stay as they were
             del d["implicit"]
+        d["gaussian_checkpoints"] = list(self.gaussian_checkpoints)
+        if not self.gaussian_checkpoints:  # likewise
+            del d["gaussian_checkpoints"]
         return d
 
     @classmethod
@@ -193,6 +228,7 @@ class DescriptorConfig:
             implicit = tuple(tuple(math.inf if v == "inf" else v for v in p) if isinstance(p, (tuple, list)) else p
                              for p in implicit)
         d["implicit"] = implicit
+        d["gaussian_checkpoints"] = tuple(d.get("gaussian_checkpoints", ()))
         return cls(**d)
 
 
@@ -380,7 +416,11 @@ def compute_descriptors(
     # Every sigma's chain in one fused sweep over the neighbourhood (FilterBank.chains). From the
     # mesh's own normals the range chains are the bank's (kept there when several cascades read
     # this mesh) and the Gaussian member its shared chain, when the checkpoints are powers of two.
-    fused = [sr for sr in config.sigma_r if not (math.isinf(sr) and shared_chain)]
+    far = config.gaussian_checkpoints
+    shared_chain = shared_chain and all(c & (c - 1) == 0 for c in far)
+    # A Gaussian chain that reads off beyond the range chains' last checkpoint runs apart (its own,
+    # longer, sweep); without such read-offs everything is as before, to the bit.
+    fused = [sr for sr in config.sigma_r if not (math.isinf(sr) and (shared_chain or far))]
     # The chains' members are float32, except those the local frame reads (its axes and moments): float64.
     last, inf = config.checkpoints[-1], math.inf
     exact = [(inf, config.checkpoints[0]), (inf, last)] if config.local_frame else []
@@ -390,6 +430,16 @@ def compute_descriptors(
         exact.append((mild_sr, mild_cp))
     chains = dict(zip(fused, bank.chains(kind, config.checkpoints, sigma_s=config.sigma_s, sigma_rs=fused,
                                          normals=None if own else N0, exact=exact)))
+    if far and not shared_chain:
+        long = bank.chains(kind, config.checkpoints + far, sigma_s=config.sigma_s, sigma_rs=[inf],
+                           normals=None if own else N0, exact=[e for e in exact if math.isinf(e[0])])[0]
+        chains[inf] = long[: len(config.checkpoints)]
+        far_members = long[len(config.checkpoints):]
+        del long
+    elif far:
+        far_members = [bank.gaussian(cp, sigma_s=config.sigma_s) for cp in far]
+    else:
+        far_members = []
     for sr in config.sigma_r:
         for c, cp in enumerate(config.checkpoints):
             N = bank.gaussian(cp, sigma_s=config.sigma_s) if sr not in chains else chains[sr][c]
@@ -412,6 +462,8 @@ def compute_descriptors(
         del taubin
     for sr, t in config.implicit:  # one sparse solve each, from the stage's input normals (float32, as stored)
         members.append(implicit_diffusion(bank, N0, t=t, sigma_s=config.sigma_s, sigma_r=sr).astype(np.float32))
+    members += far_members
+    del far_members
     if config.local_frame:
         z = np.array({"feature": feature_axis, "mild": mild_axis, "smooth": zaxis, "taubin": taubin_axis}[config.frame_axis],
                      dtype=np.float64)  # a float64 member (see exact above)
