@@ -9,6 +9,8 @@
 #   bash benchmarks/implicit_ablation.sh 5   # round 5 (round 2's data, 10-15 minutes a model): A against I, the toy's best
 #   bash benchmarks/implicit_ablation.sh 6   # round 6 (after 5): I as the CAD expert beside an organic expert of the same
 #                                            # descriptor (round 5's organic meshes), a first-stage gate; shared and separate stages
+#   bash benchmarks/implicit_ablation.sh 7   # round 7 (round 5's data): K, I's reach for the Gaussian chain alone (range
+#                                            # filter to 16, Gaussian read off at 32 and 64: 80 passes a stage, I's 128)
 #
 # Run from the repository root with ../shared/data/train present and the "train" extra installed.
 # Each descriptor names frame_axis "feature", the shipped default's: a descriptor dict without the key reads the
@@ -19,14 +21,14 @@
 set -u
 case "${1:-}" in
   -h|--help) sed -n '2,/^$/{s/^# \{0,1\}//;p}' "$0"; exit 0 ;;
-  1|2|3|4|5|6) ROUND=$1 ;;
-  *) echo "implicit_ablation.sh: the round, 1 to 6 (--help for the usage)" >&2; exit 2 ;;
+  1|2|3|4|5|6|7) ROUND=$1 ;;
+  *) echo "implicit_ablation.sh: the round, 1 to 7 (--help for the usage)" >&2; exit 2 ;;
 esac
 cd "$(dirname "$0")/.."
 OUT=build/ablation-g/$ROUND
 mkdir -p "$OUT/clean"
 DATA=../shared/data/train
-if [ "$ROUND" != 2 ] && [ "$ROUND" != 5 ] && [ "$ROUND" != 6 ]; then
+if [ "$ROUND" != 2 ] && [ "$ROUND" != 5 ] && [ "$ROUND" != 6 ] && [ "$ROUND" != 7 ]; then
   MESHES="alligator cow spot twelve"
   TRAIN="--procedural 6 --procedural-faces 6000 --param max_epochs=30 --param max_faces_per_mesh=8000 --param max_samples_per_cluster=60000"
 else  # not homer, cheburashka, angel, rabbit: synth.splits.VAL_OBJECTS
@@ -43,6 +45,7 @@ D='descriptor={"sigma_r":[0.2,0.4,"inf"],"checkpoints":[1,2,4,8,16,32,64],"frame
 H='descriptor={"sigma_r":[0.4,"inf"],"checkpoints":[1,2,4,8,16,32,64],"frame_axis":"feature"}'
 I='descriptor={"sigma_r":[0.2,"inf"],"checkpoints":[1,2,4,8,16,32,64],"frame_axis":"feature"}'
 I_DESC=$I
+K='descriptor={"sigma_r":[0.2,"inf"],"checkpoints":[1,2,4,8,16],"gaussian_checkpoints":[32,64],"frame_axis":"feature"}'
 job() {  # NAME SEED DESCRIPTOR [MORE --param ...]; with ONLY="C1 D1" in the environment, only those jobs run
   if [ -n "${ONLY:-}" ] && [[ " $ONLY " != *" $1 "* ]]; then return 0; fi
   local t0; t0=$(date +%s)
@@ -51,6 +54,10 @@ job() {  # NAME SEED DESCRIPTOR [MORE --param ...]; with ONLY="C1 D1" in the env
   OMP_NUM_THREADS=1 python benchmarks/lowpoly_guard.py collect val4 "$OUT/v4_$1.json" --model "$OUT/$1.npz" > "$OUT/v4_$1.log" 2>&1
   echo "rc=$? total_s=$(( $(date +%s) - t0 ))" >> "$OUT/v4_$1.log"
 }
+if [ "$ROUND" = 7 ]; then
+  job K0 0 "$K" --param hidden=32 & job K1 1 "$K" --param hidden=32 & wait
+  exit 0
+fi
 if [ "$ROUND" = 6 ]; then
   # the CAD expert is round 5's I (all nine meshes and the eight parts, as a routed fit's CAD specialist would be);
   # the organic expert learns from the seven organic ones alone (routing.geometric_label: not beetle-alt, twelve)
