@@ -65,6 +65,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from meshlab_rnn import cascade as _cascade  # noqa: E402
+from meshlab_rnn import descriptors as _descriptors  # noqa: E402
 from meshlab_rnn import meshset_filters as mf  # noqa: E402
 from meshlab_rnn import mixture as _mixture  # noqa: E402
 from meshlab_rnn import routing as _routing  # noqa: E402
@@ -84,6 +85,8 @@ class StageTimer:
 
     _TARGETS = [
         (_cascade, "compute_descriptors", "descriptors"),
+        # the shared stages' (mixture.run_shared imports it when it runs): one descriptor per stage for both
+        (_descriptors, "compute_descriptors", "descriptors"),
         (_cascade.CascadeDenoiser, "_predict_stage", "cluster+regress"),
         (_cascade, "update_vertices", "vertex update"),
         (_cascade.CascadeDenoiser, "final_update", "final vertex update"),
@@ -124,6 +127,9 @@ class StageTimer:
             state = getattr(self._local, "state", None) or self._outside
             if key == "descriptors":
                 state["stage"] += 1
+                config = kw.get("config")
+                with self._lock:  # the filter passes this descriptor costs (issue 30 item 4)
+                    self.split[f"stage {state['stage']} filter passes"] += getattr(config, "filter_passes", 0)
             state["depth"] += 1
             t = time.perf_counter()
             try:
@@ -503,7 +509,7 @@ def markdown(results: list[dict], machine: str, repeats: int) -> str:
     stage_keys = []
     for r in results:
         for k in r["median_s"]:
-            if k.startswith("stage ") and k not in stage_keys:
+            if k.startswith("stage ") and k not in stage_keys and not k.endswith(" filter passes"):
                 stage_keys.append(k)
     lines = [f"Machine: {machine}. Median of {repeats} runs, wall-clock seconds; CPU: process CPU seconds "
              "(all threads), the steadier figure on a shared machine.", ""]
@@ -521,6 +527,13 @@ def markdown(results: list[dict], machine: str, repeats: int) -> str:
     lines += ["", "Stage split (seconds):", "", "| case | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
     for r in results:
         lines.append(f"| {r['case']} | " + " | ".join(_fmt(r["median_s"].get(k), 3) for k in cols) + " |")
+    passes = sorted({k for r in results for k in r["median_s"] if k.endswith(" filter passes")})
+    if passes:  # summed over the descriptors each stage computes (a mixture of separate specialists: both)
+        lines += ["", "One-ring filter passes per stage, summed over the descriptors it computes (two specialists' first "
+                  "stages read chains of the input computed once: their shared chains count twice here):", "",
+                  "| case | " + " | ".join(k[: -len(" filter passes")] for k in passes) + " |", "|---" * (len(passes) + 1) + "|"]
+        for r in results:
+            lines.append(f"| {r['case']} | " + " | ".join(_fmt(r["median_s"].get(k), 0) for k in passes) + " |")
     return "\n".join(lines)
 
 
