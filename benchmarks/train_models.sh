@@ -20,7 +20,14 @@
 # `scan` (Kinect-like scan noise) is the earlier routed model without a gate, deprecated (default beats
 # it on every validation group); `all` rebuilds both.
 #
-#   bash benchmarks/train_models.sh [default|scan|all] [WORK_DIR] [MODEL_DIR]
+# `v2` (issue 30) is the second generation, two specialists that share their stages: one descriptor
+# per stage that reaches 64 filter passes (docs/ablation.md G), read by both specialists' regressors
+# (32 tanh units), a first-stage gate that blends every stage, one cascade's filter work. Both learn
+# from white noise, spatially correlated noise (1-32 edges) and calibrated virtual scans, the CAD one
+# also from the kernel's parts and the real cone's specialists' region; the gate from validation v4's
+# training part, as the default's. It is written to WORK_DIR/v2.npz (not shipped unless it is chosen).
+#
+#   bash benchmarks/train_models.sh [default|scan|v2|all] [WORK_DIR] [MODEL_DIR]
 #
 # MODEL_DIR (default meshlab_rnn/models, the shipped files) is where the built models go;
 # name another folder to time or check a rebuild without touching the shipped models.
@@ -32,8 +39,8 @@
 set -euo pipefail
 case ${1:-all} in
   -h|--help) sed -n '2,/^$/{s/^# \{0,1\}//;p}' "$0"; exit 0 ;;
-  all|default|scan) ;;
-  *) echo "train_models.sh: unknown model '$1' (one of: default, scan, all; --help for the usage)" >&2; exit 2 ;;
+  all|default|scan|v2) ;;
+  *) echo "train_models.sh: unknown model '$1' (one of: default, scan, v2, all; --help for the usage)" >&2; exit 2 ;;
 esac
 cd "$(dirname "$0")/.."
 which=${1:-all}
@@ -108,6 +115,40 @@ edge_weight_above=0.1, self_check=0.6, fallback='smooth'); m.skip_gate.sure = 'c
   fi
 }
 
+# issue 30: the descriptor both v2 specialists read (docs/ablation.md G), their width, and their data
+V2_PARAMS=${V2_PARAMS:-'{"descriptor": {"frame_axis": "feature", "sigma_r": [0.2, "inf"], "checkpoints": [1, 2, 4, 8, 16, 32, 64]}, "hidden": 32}'}
+V2_DATA="--scans --sensor kinect --correlated-levels 0.2 0.5 1.0"
+V2_LEVELS="0.1 0.2 0.3 0.5 0.7"
+
+build_v2() {
+  step "$WORK/v2_organic.npz" python $V train "$WORK/v2_organic.npz" organic --noise gaussian --levels $V2_LEVELS \
+    --params "$V2_PARAMS" $V2_DATA &
+  local organic_pid=$!
+  step "$WORK/v2_cad.npz" python $V train "$WORK/v2_cad.npz" cad --noise gaussian --levels $V2_LEVELS \
+    --params "$V2_PARAMS" $V2_DATA --mechanical 16 --cone &
+  local cad_pid=$!
+  local failed=0
+  wait "$organic_pid" || { echo "train_models.sh: the v2 organic specialist failed" >&2; failed=1; }
+  wait "$cad_pid" || { echo "train_models.sh: the v2 CAD specialist failed" >&2; failed=1; }
+  ((failed == 0)) || exit 1
+  # the specialists' inference settings are the default's (its organic one's light-noise stop included)
+  step "$WORK/v2_routed.npz" python $V build "$WORK/v2_routed.npz" --organic "$WORK/v2_organic.npz" \
+    --cad "$WORK/v2_cad.npz" --organic-params "$ORGANIC_INFER" --cad-params "$CAD_INFER" --noise gaussian \
+    --levels $V2_LEVELS $CAD_DATA
+  # the first-stage gate, as the default's skip gate (leak-free, no face count), on the v2 specialists' first stages
+  step "$WORK/v2_gate.npz" python benchmarks/validate_v3.py fit-gate "$WORK/v2_gate.npz" --model "$WORK/v2_routed.npz" \
+    --part train4 --stage first --no-face-count --seed 0
+  step "$WORK/v2_shared.npz" python benchmarks/validate_v3.py build "$WORK/v2_shared.npz" --gate "$WORK/v2_gate.npz" \
+    --threshold 0 --model "$WORK/v2_routed.npz" --shared
+  # the default's final-update settings (edge weighting on sliver meshes, the self-check and its smoothed fallback)
+  step "$WORK/v2.npz" python -c "import sys; from meshlab_rnn.models import load_any; \
+from meshlab_rnn.routing import with_inference_params; m = with_inference_params(load_any(sys.argv[1]), edge_weight=1.0, \
+edge_weight_above=0.1, self_check=0.6, fallback='smooth'); m.save(sys.argv[2])" "$WORK/v2_shared.npz" "$WORK/v2.npz"
+}
+
+if [[ $which == v2 ]]; then
+  build_v2
+fi
 if [[ $which == all || $which == default ]]; then
   # the router (whose features feed the gate) learns from the specialists' own noise levels: the earlier
   # extra levels 0.9 and 1.1 had been chosen after a benchmark result (issue 16), so they are gone
