@@ -711,7 +711,7 @@ def run_gated(model, V, ctx, route_features, *, gate=None):
     return feats, proba, out, p, later, ran
 
 
-def run_shared(model, V, ctx, route_features):
+def run_shared(model, V, ctx, route_features, *, describe: int | None = None):
     """The mixture of specialists that share their stages: ``(feats, proba, out, p)`` on a trusted mesh.
 
     Issue 30: specialists that read the same descriptor (:meth:`CascadeDenoiser.shares_stages
@@ -724,6 +724,10 @@ def run_shared(model, V, ctx, route_features):
     an organic mesh early. ``out`` has both specialists' entry ``(V_s, N, fidelity)``: the last
     stage's input mesh and the blend, so that :func:`blend_specialists` finishes as for a mixture
     that ran them apart.
+
+    With ``describe`` (a 1-based stage, at most the specialists' stage count, checked by the caller)
+    the earlier stages run as above and the :class:`~meshlab_rnn.descriptors.Descriptors` that
+    stage reads is returned instead (whatever the light-noise stop would have run).
     """
     from ._blas import single_thread_blas
     from .descriptors import compute_descriptors
@@ -739,19 +743,21 @@ def run_shared(model, V, ctx, route_features):
             plans = [e.stage_plan(V, ctx) for e in experts]  # (stages, fidelity), the light-noise stop's
             scale = mean_centroid_distance(V, ctx.F, context=ctx)
             N0 = unit_face_normals(V, ctx.F)[0]
-            V_s, N, n, p = V, N0, max(n for n, _ in plans), None
+            V_s, N, n, p = V, N0, max(n for n, _ in plans) if describe is None else describe, None
             config, lead = experts[0].descriptor_config_, 0
             s = 0
             while s < n:
                 d = compute_descriptors(V_s, ctx.F, N, kind=experts[0].stages_[s]["kind"], config=config,
                                         context=ctx, scale=scale)
+                if describe == s + 1:
+                    return d
                 No, Nc = (e.predict_stage(s, d) for e in experts)
                 del d
                 if p is None:
                     p = gate.weights_for(ctx, N0, No, Nc, feats)
                     area = triangle_areas(V, ctx.F)
                     lead = 1 if float((p * area).sum()) >= 0.5 * float(area.sum()) else 0
-                    n = plans[lead][0]
+                    n = plans[lead][0] if describe is None else describe
                 Np = p[:, None] * Nc + (1.0 - p[:, None]) * No
                 Np /= np.maximum(np.linalg.norm(Np, axis=1, keepdims=True), 1e-300)
                 s += 1

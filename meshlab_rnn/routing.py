@@ -32,7 +32,7 @@ from ._estimator import Estimator, NotFittedError
 from .cascade import CascadeDenoiser
 from .pipeline import UpdateInputs, in_local_order
 from .metrics import unit_angles
-from .mixture import blend_specialists, final_update, leading_specialist, mix, record_route, run_specialists
+from .mixture import blend_specialists, final_update, leading_specialist, mix, record_route, run_shared, run_specialists
 from .models.files import FORMAT, ROUTED_FORMAT, ROUTED_FORMAT_VERSION, ROUTED_SHARED_VERSION, ModelError, check_version, json_array, read_model_file, write_npz
 from .geometry import MeshContext
 from .mesh_features import FEATURE_NAMES, route_features, trusted_route_features
@@ -409,6 +409,32 @@ class RoutedDenoiser(Estimator):
         """
         self._check()
         return self.experts["cad" if self.gate is not None else self.route(V, F, context=context)[0]]
+
+    def stage_descriptors(self, V, ctx, stage: int):
+        """The descriptor that stage ``stage`` (1-based) of specialists that share their stages reads.
+
+        The blend's: the earlier shared stages run first (:func:`meshlab_rnn.mixture.run_shared`).
+        ``V`` (n, 3) is trusted by ``ctx``. Returns a :class:`~meshlab_rnn.descriptors.Descriptors`,
+        as :meth:`CascadeDenoiser.stage_descriptors <meshlab_rnn.cascade.CascadeDenoiser.stage_descriptors>`.
+
+        Raises
+        ------
+        MeshValidationError
+            If the specialists do not share their stages (ask one of them), or ``stage`` is not in
+            ``1 .. len(stages_)``.
+        meshlab_rnn.NotFittedError
+            Without experts or router.
+        """
+        from .validation import check_int
+
+        self._check()
+        if getattr(self, "stages", "separate") != "shared":
+            raise MeshValidationError("this model's specialists run apart: ask one of them (experts[name].stage_descriptors)")
+        stage = check_int(stage, "stage", minimum=1)
+        n = len(self.experts["cad"].stages_)
+        if stage > n:
+            raise MeshValidationError(f"stage must be at most {n} (this model's stages), got {stage}")
+        return run_shared(self, V, ctx, trusted_route_features, describe=stage)
 
     def update_inputs(self, V, F, *, context: MeshContext | None = None, specialist: str | None = None) -> UpdateInputs:
         """What the final vertex update starts from (see :meth:`CascadeDenoiser.update_inputs`).

@@ -115,7 +115,8 @@ def compute_descriptor_rnn_per_face(ms, model=None, *, stage: int = 1, specialis
         The cascade stage (1-based) whose input descriptor to give; the earlier stages run first.
     specialist : str, optional
         With a model of specialists: whose descriptor (``"organic"`` or ``"cad"``); default the
-        one the model's router picks for this mesh.
+        one the model's router picks for this mesh, or, for specialists that share their stages,
+        the one descriptor they both read (the earlier stages' blend's; ``specialist`` None).
 
     Returns
     -------
@@ -142,11 +143,13 @@ def compute_descriptor_rnn_per_face(ms, model=None, *, stage: int = 1, specialis
     mdl = resolve_model(model)
     ctx, V = MeshContext.entry(V, F, None)
     name = None
+    shared = getattr(mdl, "stages", "separate") == "shared" and specialist is None
     if hasattr(mdl, "experts"):
         if specialist is not None and specialist not in mdl.experts:
             raise MeshValidationError(f"specialist must be one of {sorted(mdl.experts)}, got {specialist!r}")
-        name = specialist if specialist is not None else mdl.route(V, ctx.F, context=ctx)[0]
-        cascade = mdl.experts[name]
+        # specialists that share their stages read one descriptor, the blend's: no router's pick
+        name = specialist if specialist is not None or shared else mdl.route(V, ctx.F, context=ctx)[0]
+        cascade = mdl.experts[name or "cad"]
     elif specialist is not None:
         raise MeshValidationError(f"specialist={specialist!r} needs a model of specialists; this model is a single cascade")
     else:
@@ -155,7 +158,10 @@ def compute_descriptor_rnn_per_face(ms, model=None, *, stage: int = 1, specialis
         raise MeshValidationError(f"a {type(cascade).__name__} has no cascade stages to describe")
     stage = check_int(stage, "stage", minimum=1)
     try:
-        d = cascade.stage_descriptors(V, ctx, stage)
+        if shared:
+            d = mdl.stage_descriptors(V, ctx, stage)
+        else:
+            d = cascade.stage_descriptors(V, ctx, stage)
     finally:
         FilterBank.release(ctx)
     cfg = cascade.descriptor_config_

@@ -178,3 +178,43 @@ def test_predict_stage_names_a_stage_out_of_range(tiny_cascade):
     d = tiny_cascade.stage_descriptors(ctx.trust(V), ctx, 1)
     with pytest.raises(MeshValidationError, match="stage must be below 2"):
         tiny_cascade.predict_stage(2, d)
+
+
+def test_the_stage_descriptor_of_shared_stages_is_the_blends(experts, router):
+    """The descriptor filter gives, for shared stages, what stage k reads: the earlier stages' blend's."""
+    Vn, _, F = unseen_shape(seed=9)
+    gate = _gate(0.2, seed=1)
+    model = _shared(experts, router, gate)
+    ctx, V = MeshContext.entry(Vn, F, None)
+    d1 = model.stage_descriptors(V, ctx, 1)
+    np.testing.assert_array_equal(d1.features, experts["cad"].stage_descriptors(V, ctx, 1).features)
+    d2 = model.stage_descriptors(V, ctx, 2)
+    feats = trusted_route_features(V, ctx)
+    No, Nc = experts["organic"].predict_stage(0, d1), experts["cad"].predict_stage(0, d1)
+    p = gate.weights_for(ctx, unit_face_normals(V, F)[0], No, Nc, feats)
+    blend = p[:, None] * Nc + (1 - p[:, None]) * No
+    blend /= np.linalg.norm(blend, axis=1, keepdims=True)
+    V1, N1 = experts["cad"].next_stage_input(V, ctx, blend)
+    ref = descriptors.compute_descriptors(V1, F, N1, kind=experts["cad"].stages_[1]["kind"],
+                                          config=experts["cad"].descriptor_config_, context=ctx, scale=_scale(V, ctx))
+    np.testing.assert_allclose(d2.features, ref.features, rtol=0, atol=1e-6)
+    from meshlab_rnn.validation import MeshValidationError
+
+    with pytest.raises(MeshValidationError, match="at most 2"):
+        model.stage_descriptors(V, ctx, 3)
+    with pytest.raises(MeshValidationError, match="run apart"):
+        RoutedDenoiser(experts=experts, router=router, gate=_gate(0.0, stage="last")).stage_descriptors(V, ctx, 1)
+
+
+def test_the_descriptor_filter_of_a_shared_model_gives_the_shared_descriptor(experts, router, tmp_path):
+    pymeshlab = pytest.importorskip("pymeshlab")
+    from meshlab_rnn.stage_filters import compute_descriptor_rnn_per_face
+
+    Vn, _, F = unseen_shape(seed=10)
+    model = _shared(experts, router, _gate(0.2, seed=1))
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=Vn, face_matrix=F))
+    out = compute_descriptor_rnn_per_face(ms, model, stage=2)
+    ctx, V = MeshContext.entry(Vn, F, None)
+    np.testing.assert_array_equal(out["descriptor"], model.stage_descriptors(V, ctx, 2).features)
+    assert out["specialist"] is None
