@@ -718,12 +718,12 @@ def run_shared(model, V, ctx, route_features, *, describe: int | None = None):
     <meshlab_rnn.cascade.CascadeDenoiser.shares_stages>`) cost one cascade, not two. Each stage
     computes its descriptor once, from the blend of the previous stage; both specialists'
     regressors read it; the first-stage gate's weights ``p`` (m,), from the first stage's two
-    outputs, blend every stage's normals, and the next stage filters the blend. The stage count and
-    the final update's fidelity are the leading specialist's (the larger share of the surface,
-    :func:`leading_specialist`), so that the light-noise stop of an organic specialist still ends
-    an organic mesh early. ``out`` has both specialists' entry ``(V_s, N, fidelity)``: the last
-    stage's input mesh and the blend, so that :func:`blend_specialists` finishes as for a mixture
-    that ran them apart.
+    outputs, blend every stage's normals, and the next stage filters the blend. A specialist whose
+    own plan ends earlier (the light-noise stop of an organic specialist) keeps its last output in
+    the blends after it, and its last stage's input mesh is its anchor, as when the specialists run
+    apart. ``out`` has each specialist's ``(V_s, N, fidelity)``: its last stage's input mesh, its
+    last normals and the fidelity override of its plan, so that :func:`blend_specialists` finishes
+    as for a mixture that ran them apart.
 
     With ``describe`` (a 1-based stage, at most the specialists' stage count, checked by the caller)
     the earlier stages run as above and the :class:`~meshlab_rnn.descriptors.Descriptors` that
@@ -731,43 +731,43 @@ def run_shared(model, V, ctx, route_features, *, describe: int | None = None):
     """
     from ._blas import single_thread_blas
     from .descriptors import compute_descriptors
-    from .geometry import mean_centroid_distance, triangle_areas, unit_face_normals
+    from .geometry import mean_centroid_distance, unit_face_normals
     from .normal_filters import FilterBank
 
-    experts = model.experts["organic"], model.experts["cad"]
-    gate = model.gate
+    names = ("organic", "cad")
+    experts = [model.experts[name] for name in names]
     try:
         with single_thread_blas():
             feats = route_features(V, ctx)
             proba = {c: float(q) for c, q in zip(model.router.classes_, model.router.predict_proba_features(feats)[0])}
             plans = [e.stage_plan(V, ctx) for e in experts]  # (stages, fidelity), the light-noise stop's
+            counts = [n for n, _ in plans] if describe is None else [describe, describe]
             scale = mean_centroid_distance(V, ctx.F, context=ctx)
             N0 = unit_face_normals(V, ctx.F)[0]
-            V_s, N, n, p = V, N0, max(n for n, _ in plans) if describe is None else describe, None
-            config, lead = experts[0].descriptor_config_, 0
-            s = 0
-            while s < n:
+            V_s, N, p = V, N0, None
+            last = [None, None]  # each specialist's (V_s, normals) of its last stage so far
+            config = experts[0].descriptor_config_
+            for s in range(max(counts)):
                 d = compute_descriptors(V_s, ctx.F, N, kind=experts[0].stages_[s]["kind"], config=config,
                                         context=ctx, scale=scale)
                 if describe == s + 1:
                     return d
-                No, Nc = (e.predict_stage(s, d) for e in experts)
+                for k, e in enumerate(experts):
+                    if s < counts[k]:
+                        last[k] = (V_s, e.predict_stage(s, d))
                 del d
+                (_, No), (_, Nc) = last
                 if p is None:
-                    p = gate.weights_for(ctx, N0, No, Nc, feats)
-                    area = triangle_areas(V, ctx.F)
-                    lead = 1 if float((p * area).sum()) >= 0.5 * float(area.sum()) else 0
-                    n = plans[lead][0] if describe is None else describe
-                Np = p[:, None] * Nc + (1.0 - p[:, None]) * No
-                Np /= np.maximum(np.linalg.norm(Np, axis=1, keepdims=True), 1e-300)
-                s += 1
-                if s < n:
+                    p = model.gate.weights_for(ctx, N0, No, Nc, feats)
+                if s + 1 < max(counts):
+                    Np = p[:, None] * Nc + (1.0 - p[:, None]) * No
+                    Np /= np.maximum(np.linalg.norm(Np, axis=1, keepdims=True), 1e-300)
                     FilterBank.release(ctx)  # this stage's filters are done; the next reads a new mesh
-                    V_s, N = experts[lead].next_stage_input(V_s, ctx, Np)
+                    V_s, N = experts[0].next_stage_input(V_s, ctx, Np)  # both step alike (shares_stages)
     finally:
         FilterBank.release(ctx)
-    out = {name: (V_s, Np, plan[1]) for name, plan in zip(("organic", "cad"), plans)}
-    log.info("shared stages: %d, led by the %s specialist", n, ("organic", "cad")[lead])
+    out = {name: (last[k][0], last[k][1], plans[k][1]) for k, name in enumerate(names)}
+    log.info("shared stages: %s", ", ".join(f"{name} {n}" for name, n in zip(names, counts)))
     return feats, proba, out, p
 
 

@@ -120,10 +120,11 @@ def test_every_stage_filters_the_blend(experts, router):
     No2, Nc2 = org.predict_stage(1, d2), cad.predict_stage(1, d2)
     blend2 = p[:, None] * Nc2 + (1 - p[:, None]) * No2
     blend2 /= np.linalg.norm(blend2, axis=1, keepdims=True)
-    for name in ("organic", "cad"):
+    for name, N2 in (("organic", No2), ("cad", Nc2)):  # each specialist's last normals and its anchor
         np.testing.assert_array_equal(out[name][0], V1)
-        np.testing.assert_allclose(out[name][1], blend2, rtol=0, atol=1e-15)
-    assert np.isfinite(out["cad"][1]).all()
+        np.testing.assert_array_equal(out[name][1], N2)
+    _, N, _, _ = model._blend(V, ctx, out, p)  # the blend of the last stage, as when they run apart
+    np.testing.assert_allclose(N, blend2, rtol=0, atol=1e-15)
 
 
 def _scale(V, ctx):
@@ -218,3 +219,31 @@ def test_the_descriptor_filter_of_a_shared_model_gives_the_shared_descriptor(exp
     ctx, V = MeshContext.entry(Vn, F, None)
     np.testing.assert_array_equal(out["descriptor"], model.stage_descriptors(V, ctx, 2).features)
     assert out["specialist"] is None
+
+
+def test_a_specialist_whose_plan_ends_early_keeps_its_output_and_anchor(experts, router, monkeypatch):
+    """The organic specialist's light-noise stop (one stage) beside a two-stage CAD one: the later stage
+    computes one descriptor, only the CAD regressor reads it, and the organic output and anchor stay its first."""
+    from meshlab_rnn.routing import with_inference_params
+
+    light = with_inference_params(experts["organic"], light_below=1e9, light_stages=1)  # every mesh is light
+    pair = {"organic": light, "cad": experts["cad"]}
+    Vn, _, F = unseen_shape(seed=11)
+    gate = _gate(0.2, seed=1)
+    model = _shared(pair, router, gate)
+    calls = _count_descriptors(monkeypatch)
+    ctx, V = MeshContext.entry(Vn, F, None)
+    feats, _, out, p = run_shared(model, V, ctx, trusted_route_features)
+    assert calls == [F.shape[0]] * 2  # two stages (the CAD specialist's), one descriptor each
+    d1 = experts["cad"].stage_descriptors(V, ctx, 1)
+    No, Nc = light.predict_stage(0, d1), experts["cad"].predict_stage(0, d1)
+    np.testing.assert_array_equal(out["organic"][0], V)  # its anchor: its one stage's input, the input mesh
+    np.testing.assert_array_equal(out["organic"][1], No)
+    assert out["organic"][2] == light.light_fidelity and out["cad"][2] is None
+    assert not np.array_equal(out["cad"][0], V)  # the CAD specialist's second stage read the stepped mesh
+    blend = p[:, None] * Nc + (1 - p[:, None]) * No
+    blend /= np.linalg.norm(blend, axis=1, keepdims=True)
+    V1, N1 = experts["cad"].next_stage_input(V, ctx, blend)
+    np.testing.assert_array_equal(out["cad"][0], V1)
+    V_out = model.denoise(Vn, F)
+    assert V_out.shape == Vn.shape and np.isfinite(V_out).all()
