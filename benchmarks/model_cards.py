@@ -62,6 +62,10 @@ def render() -> str:
                 lines.append(f"- gate: the CAD specialist's weight per face, {g['hidden']} tanh units on {len(g['features'])} "
                              f"features, logits averaged over {g['rounds']} rounds of edge neighbours; fitted by "
                              f"`{info.get('gate_command', '?')}`; {g['record']}")
+            if card.get("stages") == "shared":  # issue 30: one descriptor per stage for both specialists
+                lines.append("- stages: shared; each stage's descriptor is computed once, from the previous stage's blend, "
+                             "both specialists' regressors read it and the gate (reading their first stages) blends "
+                             "every stage (`RoutedDenoiser(stages='shared')`, docs/ablation.md G rounds 6 and 8)")
             if "skip_gate" in card:  # issue 24: the first-stage gate that decides which later stages run
                 k = card["skip_gate"]
                 lines.append(f"- skip gate: reads the specialists' first stages, {k['hidden']} tanh units on "

@@ -22,10 +22,11 @@
 #
 # `v2` (issue 30) is the second generation, two specialists that share their stages: one descriptor
 # per stage that reaches 64 filter passes (docs/ablation.md G), read by both specialists' regressors
-# (32 tanh units), a first-stage gate that blends every stage, one cascade's filter work. Both learn
-# from white noise, spatially correlated noise (1-32 edges) and calibrated virtual scans, the CAD one
-# also from the kernel's parts and the real cone's specialists' region; the gate from validation v4's
-# training part, as the default's. It is written to WORK_DIR/v2.npz (not shipped unless it is chosen).
+# (32 tanh units), a first-stage gate that blends every stage, one cascade's filter work. They learn
+# from the shipped specialists' data (white noise and virtual scans; the CAD one also from the kernel's
+# parts), the gate from validation v4's training part (real, calibrated and correlated noise), as the
+# default's. It is written to WORK_DIR/v2.npz and not shipped: docs/ablation.md G round 8 says why.
+# V2_DATA and V2_PARAMS override the specialists' data and parameters (the ablation's variants).
 #
 #   bash benchmarks/train_models.sh [default|scan|v2|all] [WORK_DIR] [MODEL_DIR]
 #
@@ -116,8 +117,12 @@ edge_weight_above=0.1, self_check=0.6, fallback='smooth'); m.skip_gate.sure = 'c
 }
 
 # issue 30: the descriptor both v2 specialists read (docs/ablation.md G), their width, and their data
-V2_PARAMS=${V2_PARAMS:-'{"descriptor": {"frame_axis": "feature", "sigma_r": [0.2, "inf"], "checkpoints": [1, 2, 4, 8, 16, 32, 64]}, "hidden": 32}'}
-V2_DATA="--scans --sensor kinect --correlated-levels 0.2 0.5 1.0"
+# (round 8: the organic specialist's Taubin members in the shared descriptor won 0.16 deg on v4's mean)
+V2_PARAMS=${V2_PARAMS:-'{"descriptor": {"frame_axis": "feature", "sigma_r": [0.2, "inf"], "checkpoints": [1, 2, 4, 8, 16, 32, 64], "taubin": [1, 3, 6, 10]}, "hidden": 32}'}
+# issue 30 round 8 (docs/ablation.md G): correlated training noise cost the white-noise groups 0.3-4.5 deg on
+# validation v4 and bought the correlated group nothing (the reach does that), so the specialists learn the
+# shipped ones' data (white noise and virtual scans) and the gate the real and correlated noise, as the default's
+V2_DATA=${V2_DATA:-"--scans"}
 V2_LEVELS="0.1 0.2 0.3 0.5 0.7"
 
 build_v2() {
@@ -125,7 +130,7 @@ build_v2() {
     --params "$V2_PARAMS" $V2_DATA &
   local organic_pid=$!
   step "$WORK/v2_cad.npz" python $V train "$WORK/v2_cad.npz" cad --noise gaussian --levels $V2_LEVELS \
-    --params "$V2_PARAMS" $V2_DATA --mechanical 16 --cone &
+    --params "$V2_PARAMS" $V2_DATA --mechanical 16 &
   local cad_pid=$!
   local failed=0
   wait "$organic_pid" || { echo "train_models.sh: the v2 organic specialist failed" >&2; failed=1; }

@@ -247,3 +247,16 @@ def test_a_specialist_whose_plan_ends_early_keeps_its_output_and_anchor(experts,
     np.testing.assert_array_equal(out["cad"][0], V1)
     V_out = model.denoise(Vn, F)
     assert V_out.shape == Vn.shape and np.isfinite(V_out).all()
+
+
+def test_info_says_the_specialists_share_their_stages(experts, router, tmp_path, capsys):
+    from meshlab_rnn.cli import main
+
+    path = tmp_path / "shared.npz"
+    _shared(experts, router, _gate(0.2, seed=1)).save(path)
+    assert main(["info", "--model", str(path)]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    assert "at every stage" in out and "share each stage's descriptor" in out
+    RoutedDenoiser(experts=experts, router=router, gate=_gate(0.2, seed=1, stage="last")).save(tmp_path / "apart.npz")
+    assert main(["info", "--model", str(tmp_path / "apart.npz")]) == 0
+    assert "at every stage" not in capsys.readouterr().out

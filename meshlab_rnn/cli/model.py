@@ -191,7 +191,10 @@ def _gate_lines(card: dict, width: int) -> list[str]:
         if not g:
             continue
         rec = g.get("record") or {}
-        what = ("blends the specialists' normals face by face" if key == "gate" else
+        shared = key == "gate" and card.get("stages") == "shared"
+        what = ("blends the specialists' normals face by face"
+                + (" at every stage, from their first stages; the specialists share each stage's descriptor"
+                   if shared else "") if key == "gate" else
                 f"decides before stage 2 which specialist's later stages run (threshold {g.get('threshold', '?')}, "
                 f"halo {g.get('halo', '?')} rings"
                 + ("; where it is sure, its 0 or 1 also on faces both ran on" if g.get("sure") == "clip" else "") + ")")
