@@ -51,6 +51,25 @@ def tiny_cascade():
 
 
 @pytest.fixture(scope="session")
+def second_specialist():
+    """A second tiny specialist: ``tiny_cascade``'s descriptor and stages, another seed and the solve (fidelity 0.05)."""
+    pytest.importorskip("torch")
+    from meshlab_rnn.cascade import CascadeDenoiser
+
+    return CascadeDenoiser(**{**TINY_PARAMS, "random_state": 3, "vertex_update": "solve",
+                              "fidelity": 0.05}).fit(tiny_training_pairs())
+
+
+@pytest.fixture(scope="session")
+def tiny_router():
+    """A router fitted on two boxes (CAD) and two icospheres (organic)."""
+    from meshlab_rnn.routing import MeshRouter, route_features
+
+    X = [route_features(*box(8)), route_features(*box(10))] + [route_features(*icosphere(s)) for s in (2, 3)]
+    return MeshRouter().fit(X, ["cad", "cad", "organic", "organic"])
+
+
+@pytest.fixture(scope="session")
 def tiny_model_path(tiny_cascade, tmp_path_factory):
     """The tiny model saved as an .npz file."""
     return tiny_cascade.save(tmp_path_factory.mktemp("model") / "tiny.npz")

@@ -14,26 +14,23 @@ from meshlab_rnn.mixture import (FACE_FEATURES, FaceGate, all_gate_features, dil
                                  gate_inputs)
 from meshlab_rnn.models import load_any
 from meshlab_rnn.mesh_features import trusted_route_features
-from meshlab_rnn.routing import MeshRouter, RoutedDenoiser, route_features
+from meshlab_rnn.routing import RoutedDenoiser, route_features
 
-from conftest import box, icosphere
-from model_fixtures import TINY_PARAMS, tiny_cascade, tiny_training_pairs, unseen_shape  # noqa: F401
+from conftest import box
+from model_fixtures import second_specialist, tiny_cascade, tiny_router, unseen_shape  # noqa: F401
 
 K = len(all_gate_features())
 
 
 @pytest.fixture(scope="module")
-def organic2():
+def organic2(second_specialist):
     """A second tiny specialist with two stages (so that it has later stages to skip)."""
-    pytest.importorskip("torch")
-    return CascadeDenoiser(**{**TINY_PARAMS, "random_state": 3, "vertex_update": "solve",
-                              "fidelity": 0.05}).fit(tiny_training_pairs())
+    return second_specialist
 
 
 @pytest.fixture(scope="module")
-def router():
-    X = [route_features(*box(8)), route_features(*box(10))] + [route_features(*icosphere(s)) for s in (2, 3)]
-    return MeshRouter().fit(X, ["cad", "cad", "organic", "organic"])
+def router(tiny_router):
+    return tiny_router
 
 
 def _gate(bias, *, stage="first", threshold=0.0, halo=2, seed=None, mesh_bias=True):

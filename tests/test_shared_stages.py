@@ -13,32 +13,18 @@ from meshlab_rnn.mixture import FaceGate, all_gate_features, run_shared
 from meshlab_rnn.models import load_any
 from meshlab_rnn.models.files import ModelError
 from meshlab_rnn.models.files import ROUTED_FORMAT_VERSION, ROUTED_SHARED_VERSION  # noqa: E402
-from meshlab_rnn.routing import MeshRouter, RoutedDenoiser, route_features
+from meshlab_rnn.routing import RoutedDenoiser
 
-from conftest import box, icosphere
-from model_fixtures import TINY_PARAMS, tiny_cascade, tiny_training_pairs, unseen_shape  # noqa: F401
+from conftest import icosphere
+from model_fixtures import TINY_PARAMS, second_specialist, tiny_cascade, tiny_router, unseen_shape  # noqa: F401
 
 K = len(all_gate_features())
 
 
 @pytest.fixture(scope="module")
-def organic2():
-    """A second tiny specialist with the same descriptor and stages as ``tiny_cascade``, another seed and update."""
-    pytest.importorskip("torch")
-    return CascadeDenoiser(**{**TINY_PARAMS, "random_state": 3, "vertex_update": "solve",
-                              "fidelity": 0.05}).fit(tiny_training_pairs())
-
-
-@pytest.fixture(scope="module")
-def router():
-    X = [route_features(*box(8)), route_features(*box(10))] + [route_features(*icosphere(s)) for s in (2, 3)]
-    return MeshRouter().fit(X, ["cad", "cad", "organic", "organic"])
-
-
-@pytest.fixture(scope="module")
-def experts(tiny_cascade, organic2):
-    assert tiny_cascade.shares_stages(organic2)
-    return {"cad": tiny_cascade, "organic": organic2}
+def experts(tiny_cascade, second_specialist):
+    assert tiny_cascade.shares_stages(second_specialist)
+    return {"cad": tiny_cascade, "organic": second_specialist}
 
 
 def _gate(bias, *, seed=None, stage="first"):
@@ -52,8 +38,8 @@ def _gate(bias, *, seed=None, stage="first"):
     return g
 
 
-def _shared(experts, router, gate):
-    return RoutedDenoiser(experts=experts, router=router, gate=gate, stages="shared")
+def _shared(experts, tiny_router, gate):
+    return RoutedDenoiser(experts=experts, router=tiny_router, gate=gate, stages="shared")
 
 
 def _count_descriptors(monkeypatch):
@@ -71,38 +57,38 @@ def _count_descriptors(monkeypatch):
     return calls
 
 
-def test_an_all_cad_gate_gives_the_cad_specialist_alone(experts, router):
+def test_an_all_cad_gate_gives_the_cad_specialist_alone(experts, tiny_router):
     Vn, _, F = unseen_shape(seed=4)
-    out, N = _shared(experts, router, _gate(80.0)).denoise(Vn, F, return_normals=True)
+    out, N = _shared(experts, tiny_router, _gate(80.0)).denoise(Vn, F, return_normals=True)
     ref, Nref = experts["cad"].denoise(Vn, F, return_normals=True)
     np.testing.assert_allclose(N, Nref, rtol=0, atol=1e-14)  # renormalised blends: rounding only
     np.testing.assert_allclose(out, ref, atol=1e-9)
 
 
-def test_an_all_organic_gate_gives_the_organic_specialist_alone(experts, router):
+def test_an_all_organic_gate_gives_the_organic_specialist_alone(experts, tiny_router):
     Vn, _, F = unseen_shape(seed=5)
-    out, N = _shared(experts, router, _gate(-80.0)).denoise(Vn, F, return_normals=True)
+    out, N = _shared(experts, tiny_router, _gate(-80.0)).denoise(Vn, F, return_normals=True)
     ref, Nref = experts["organic"].denoise(Vn, F, return_normals=True)
     np.testing.assert_allclose(N, Nref, rtol=0, atol=1e-14)
     np.testing.assert_allclose(out, ref, atol=1e-9)
 
 
-def test_one_descriptor_per_stage_where_separate_specialists_compute_two(experts, router, monkeypatch):
+def test_one_descriptor_per_stage_where_separate_specialists_compute_two(experts, tiny_router, monkeypatch):
     Vn, _, F = unseen_shape(seed=6)
     calls = _count_descriptors(monkeypatch)
     gate = _gate(0.2, seed=1)
-    _shared(experts, router, gate).denoise(Vn, F)
+    _shared(experts, tiny_router, gate).denoise(Vn, F)
     assert calls == [F.shape[0]] * 2  # two stages, one descriptor each
     calls.clear()
-    RoutedDenoiser(experts=experts, router=router, gate=_gate(0.2, seed=1, stage="last")).denoise(Vn, F)
+    RoutedDenoiser(experts=experts, router=tiny_router, gate=_gate(0.2, seed=1, stage="last")).denoise(Vn, F)
     assert calls == [F.shape[0]] * 4  # two specialists, two stages each
 
 
-def test_every_stage_filters_the_blend(experts, router):
+def test_every_stage_filters_the_blend(experts, tiny_router):
     """The second stage reads the first stage's blend: its descriptor is the blend's, not either specialist's."""
     Vn, _, F = unseen_shape(seed=7)
     gate = _gate(0.2, seed=1)
-    model = _shared(experts, router, gate)
+    model = _shared(experts, tiny_router, gate)
     ctx, V = MeshContext.entry(Vn, F, None)
     feats, _, out, p = run_shared(model, V, ctx, trusted_route_features)
     assert 0.05 < p.min() and p.max() < 0.95  # a real blend
@@ -133,9 +119,9 @@ def _scale(V, ctx):
     return mean_centroid_distance(V, ctx.F, context=ctx)
 
 
-def test_a_shared_model_file_round_trips_and_older_readers_refuse_it(experts, router, tmp_path):
+def test_a_shared_model_file_round_trips_and_older_readers_refuse_it(experts, tiny_router, tmp_path):
     Vn, _, F = unseen_shape(seed=8)
-    model = _shared(experts, router, _gate(0.2, seed=1))
+    model = _shared(experts, tiny_router, _gate(0.2, seed=1))
     path = tmp_path / "shared.npz"
     model.save(path)
     back = load_any(path)
@@ -144,7 +130,7 @@ def test_a_shared_model_file_round_trips_and_older_readers_refuse_it(experts, ro
     card = back.model_card()
     assert card["stages"] == "shared" and card["format_version"] == ROUTED_SHARED_VERSION
     # a separate mixture's card is as before: no "stages" entry, version 1
-    separate = RoutedDenoiser(experts=experts, router=router, gate=_gate(0.2, seed=1, stage="last")).model_card()
+    separate = RoutedDenoiser(experts=experts, router=tiny_router, gate=_gate(0.2, seed=1, stage="last")).model_card()
     assert "stages" not in separate and separate["format_version"] == ROUTED_FORMAT_VERSION
     # a shared card that says version 1 is what a reader before issue 30 would run apart: it is refused here too
     with np.load(path) as z:
@@ -158,17 +144,17 @@ def test_a_shared_model_file_round_trips_and_older_readers_refuse_it(experts, ro
         load_any(bad)
 
 
-def test_shared_stages_need_a_first_stage_gate_and_specialists_that_share_a_descriptor(experts, router, tiny_cascade):
+def test_shared_stages_need_a_first_stage_gate_and_specialists_that_share_a_descriptor(experts, tiny_router, tiny_cascade):
     with pytest.raises(ModelError, match="first-stage gate"):
-        _shared(experts, router, _gate(0.0, stage="last"))._check()
+        _shared(experts, tiny_router, _gate(0.0, stage="last"))._check()
     other = CascadeDenoiser(**{**TINY_PARAMS, "descriptor": dict(sigma_r=(0.4, np.inf), checkpoints=(1, 2, 4))})
     other.__dict__.update({k: v for k, v in tiny_cascade.__dict__.items() if k.endswith("_") and k != "descriptor_config_"})
     other.descriptor_config_ = descriptors.DescriptorConfig(sigma_r=(0.4, np.inf), checkpoints=(1, 2, 4))
     assert not tiny_cascade.shares_stages(other)
     with pytest.raises(ModelError, match="same descriptor"):
-        _shared({"cad": tiny_cascade, "organic": other}, router, _gate(0.0))._check()
+        _shared({"cad": tiny_cascade, "organic": other}, tiny_router, _gate(0.0))._check()
     with pytest.raises(ModelError, match="stages must be one of"):
-        RoutedDenoiser(experts=experts, router=router, gate=_gate(0.0), stages="both")._check()
+        RoutedDenoiser(experts=experts, router=tiny_router, gate=_gate(0.0), stages="both")._check()
 
 
 def test_predict_stage_names_a_stage_out_of_range(tiny_cascade):
@@ -181,11 +167,11 @@ def test_predict_stage_names_a_stage_out_of_range(tiny_cascade):
         tiny_cascade.predict_stage(2, d)
 
 
-def test_the_stage_descriptor_of_shared_stages_is_the_blends(experts, router):
+def test_the_stage_descriptor_of_shared_stages_is_the_blends(experts, tiny_router):
     """The descriptor filter gives, for shared stages, what stage k reads: the earlier stages' blend's."""
     Vn, _, F = unseen_shape(seed=9)
     gate = _gate(0.2, seed=1)
-    model = _shared(experts, router, gate)
+    model = _shared(experts, tiny_router, gate)
     ctx, V = MeshContext.entry(Vn, F, None)
     d1 = model.stage_descriptors(V, ctx, 1)
     np.testing.assert_array_equal(d1.features, experts["cad"].stage_descriptors(V, ctx, 1).features)
@@ -204,15 +190,15 @@ def test_the_stage_descriptor_of_shared_stages_is_the_blends(experts, router):
     with pytest.raises(MeshValidationError, match="at most 2"):
         model.stage_descriptors(V, ctx, 3)
     with pytest.raises(MeshValidationError, match="run apart"):
-        RoutedDenoiser(experts=experts, router=router, gate=_gate(0.0, stage="last")).stage_descriptors(V, ctx, 1)
+        RoutedDenoiser(experts=experts, router=tiny_router, gate=_gate(0.0, stage="last")).stage_descriptors(V, ctx, 1)
 
 
-def test_the_descriptor_filter_of_a_shared_model_gives_the_shared_descriptor(experts, router, tmp_path):
+def test_the_descriptor_filter_of_a_shared_model_gives_the_shared_descriptor(experts, tiny_router, tmp_path):
     pymeshlab = pytest.importorskip("pymeshlab")
     from meshlab_rnn.stage_filters import compute_descriptor_rnn_per_face
 
     Vn, _, F = unseen_shape(seed=10)
-    model = _shared(experts, router, _gate(0.2, seed=1))
+    model = _shared(experts, tiny_router, _gate(0.2, seed=1))
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=Vn, face_matrix=F))
     out = compute_descriptor_rnn_per_face(ms, model, stage=2)
@@ -221,7 +207,7 @@ def test_the_descriptor_filter_of_a_shared_model_gives_the_shared_descriptor(exp
     assert out["specialist"] is None
 
 
-def test_a_specialist_whose_plan_ends_early_keeps_its_output_and_anchor(experts, router, monkeypatch):
+def test_a_specialist_whose_plan_ends_early_keeps_its_output_and_anchor(experts, tiny_router, monkeypatch):
     """The organic specialist's light-noise stop (one stage) beside a two-stage CAD one: the later stage
     computes one descriptor, only the CAD regressor reads it, and the organic output and anchor stay its first."""
     from meshlab_rnn.routing import with_inference_params
@@ -230,7 +216,7 @@ def test_a_specialist_whose_plan_ends_early_keeps_its_output_and_anchor(experts,
     pair = {"organic": light, "cad": experts["cad"]}
     Vn, _, F = unseen_shape(seed=11)
     gate = _gate(0.2, seed=1)
-    model = _shared(pair, router, gate)
+    model = _shared(pair, tiny_router, gate)
     calls = _count_descriptors(monkeypatch)
     ctx, V = MeshContext.entry(Vn, F, None)
     feats, _, out, p = run_shared(model, V, ctx, trusted_route_features)
@@ -249,14 +235,14 @@ def test_a_specialist_whose_plan_ends_early_keeps_its_output_and_anchor(experts,
     assert V_out.shape == Vn.shape and np.isfinite(V_out).all()
 
 
-def test_info_says_the_specialists_share_their_stages(experts, router, tmp_path, capsys):
+def test_info_says_the_specialists_share_their_stages(experts, tiny_router, tmp_path, capsys):
     from meshlab_rnn.cli import main
 
     path = tmp_path / "shared.npz"
-    _shared(experts, router, _gate(0.2, seed=1)).save(path)
+    _shared(experts, tiny_router, _gate(0.2, seed=1)).save(path)
     assert main(["info", "--model", str(path)]) == 0
     out = " ".join(capsys.readouterr().out.split())
     assert "at every stage" in out and "share each stage's descriptor" in out
-    RoutedDenoiser(experts=experts, router=router, gate=_gate(0.2, seed=1, stage="last")).save(tmp_path / "apart.npz")
+    RoutedDenoiser(experts=experts, router=tiny_router, gate=_gate(0.2, seed=1, stage="last")).save(tmp_path / "apart.npz")
     assert main(["info", "--model", str(tmp_path / "apart.npz")]) == 0
     assert "at every stage" not in capsys.readouterr().out
