@@ -128,8 +128,9 @@ class StageTimer:
             if key == "descriptors":
                 state["stage"] += 1
                 config = kw.get("config")
-                with self._lock:  # the filter passes this descriptor costs (issue 30 item 4)
-                    self.split[f"stage {state['stage']} filter passes"] += getattr(config, "filter_passes", 0)
+                with self._lock:  # the filter passes this descriptor costs (issue 30 item 4); not seconds
+                    self.passes[f"stage {state['stage']}"] += config.filter_passes(kw.get("kind", "bilateral")) \
+                        if config is not None else 0
             state["depth"] += 1
             t = time.perf_counter()
             try:
@@ -155,6 +156,7 @@ class StageTimer:
 
     def reset(self):
         self.split = defaultdict(float)
+        self.passes = defaultdict(int)  # one-ring filter passes per stage of one denoise
         self._local = threading.local()
         self._outside = {"stage": 0, "depth": 0}  # calls outside any run of stages (the final update)
 
@@ -168,6 +170,7 @@ def _apply_once(src: Path, dst: Path, model, timer: StageTimer) -> dict:
     t2 = time.perf_counter()
     save_meshset_current(ms, dst, overwrite=True)
     t3 = time.perf_counter()
+    timer.last_passes = dict(timer.passes)
     return {"load": t1 - t0, **timer.split, "denoise": t2 - t1, "save": t3 - t2, "apply": t3 - t0,
             "apply_cpu": time.process_time() - c0}
 
@@ -495,6 +498,7 @@ def bench_case(case: dict, data: Path, *, repeats: int, model, model_name, table
     return {
         "case": case["case"], "faces": case.get("faces"), "repeats": repeats, "median_s": med,
         "runs_s": dict(runs), "cli_apply_s": cli_s, "paper_s": paper,
+        "filter_passes": dict(getattr(timer, "last_passes", {})),
         "ratio_two_step": med["apply"] / med["two_step"],
         "ratio_two_step_cpu": med["apply_cpu"] / med["two_step_cpu"],
         "ratio_paper": None if paper is None else med["apply"] / paper,
@@ -509,7 +513,7 @@ def markdown(results: list[dict], machine: str, repeats: int) -> str:
     stage_keys = []
     for r in results:
         for k in r["median_s"]:
-            if k.startswith("stage ") and k not in stage_keys and not k.endswith(" filter passes"):
+            if k.startswith("stage ") and k not in stage_keys:
                 stage_keys.append(k)
     lines = [f"Machine: {machine}. Median of {repeats} runs, wall-clock seconds; CPU: process CPU seconds "
              "(all threads), the steadier figure on a shared machine.", ""]
@@ -527,13 +531,13 @@ def markdown(results: list[dict], machine: str, repeats: int) -> str:
     lines += ["", "Stage split (seconds):", "", "| case | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
     for r in results:
         lines.append(f"| {r['case']} | " + " | ".join(_fmt(r["median_s"].get(k), 3) for k in cols) + " |")
-    passes = sorted({k for r in results for k in r["median_s"] if k.endswith(" filter passes")})
+    passes = sorted({k for r in results for k in r.get("filter_passes", {})})
     if passes:  # summed over the descriptors each stage computes (a mixture of separate specialists: both)
         lines += ["", "One-ring filter passes per stage, summed over the descriptors it computes (two specialists' first "
                   "stages read chains of the input computed once: their shared chains count twice here):", "",
-                  "| case | " + " | ".join(k[: -len(" filter passes")] for k in passes) + " |", "|---" * (len(passes) + 1) + "|"]
+                  "| case | " + " | ".join(passes) + " |", "|---" * (len(passes) + 1) + "|"]
         for r in results:
-            lines.append(f"| {r['case']} | " + " | ".join(_fmt(r["median_s"].get(k), 0) for k in passes) + " |")
+            lines.append(f"| {r['case']} | " + " | ".join(str(r["filter_passes"].get(k, "-")) for k in passes) + " |")
     return "\n".join(lines)
 
 

@@ -257,8 +257,9 @@ def cmd_build(args):
     else:
         decider = model.gate
     if args.shared:  # issue 30 item 3: one descriptor per stage for both specialists, the gate blends every stage
-        if args.skip_gate or model.gate.stage != "first":
-            sys.exit("validate_v3.py build: --shared needs a first-stage --gate (fit-gate --stage first) and no --skip-gate")
+        if args.skip_gate or model.gate.stage != "first" or (args.threshold or 0.0) != 0.0:
+            sys.exit("validate_v3.py build: --shared needs a first-stage --gate (fit-gate --stage first), no --skip-gate "
+                     "and --threshold 0 (every face reads both specialists)")
         model.stages = "shared"
     if args.halo is not None:
         decider.halo = args.halo

@@ -622,12 +622,21 @@ class CascadeDenoiser(CascadeFile, Estimator):
         meshlab_rnn.NotFittedError
             Before :meth:`fit` or :meth:`load`.
         MeshValidationError
-            If ``stage`` is not in ``0 .. len(stages_) - 1``.
+            If ``stage`` is not in ``0 .. len(stages_) - 1``, or ``desc`` is not a descriptor of this
+            model's configuration.
         """
+        from .descriptors import Descriptors
+
         self._check_fitted()
         stage = check_int(stage, "stage")
         if stage >= len(self.stages_):
             raise MeshValidationError(f"stage must be below {len(self.stages_)} (this model's stages), got {stage}")
+        if not isinstance(desc, Descriptors):
+            raise MeshValidationError(f"desc must be a Descriptors (stage_descriptors' result), got {type(desc).__name__}")
+        width = self.descriptor_config_.n_features
+        if desc.features.ndim != 2 or desc.features.shape[1] != width or desc.frames.shape != (desc.features.shape[0], 3, 3):
+            raise MeshValidationError(f"desc.features must have shape (m, {width}) and desc.frames (m, 3, 3) for this "
+                                      f"model's descriptor, got {desc.features.shape} and {desc.frames.shape}")
         return self._predict_stage(self.stages_[stage], desc)
 
     def shares_stages(self, other) -> bool:
@@ -641,8 +650,12 @@ class CascadeDenoiser(CascadeFile, Estimator):
         ------
         meshlab_rnn.NotFittedError
             If either model is not fitted.
+        MeshValidationError
+            If ``other`` is not a :class:`CascadeDenoiser`.
         """
         self._check_fitted()
+        if not isinstance(other, CascadeDenoiser):
+            raise MeshValidationError(f"other must be a CascadeDenoiser, got {type(other).__name__}")
         other._check_fitted()
         return (self.descriptor_config_ == other.descriptor_config_
                 and [s["kind"] for s in self.stages_] == [s["kind"] for s in other.stages_]

@@ -26,6 +26,7 @@ regressor predicts the normal in this frame; :func:`to_world` rotates it back.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -144,8 +145,8 @@ class DescriptorConfig:
         object.__setattr__(self, "implicit", tuple(implicit))
         object.__setattr__(self, "checkpoints", tuple(int(c) for c in cps))
         gcs = self.gaussian_checkpoints
-        if not isinstance(gcs, (tuple, list)) or any(isinstance(c, bool) or not isinstance(c, (int, float)) or int(c) != c
-                                                      for c in gcs):
+        if not isinstance(gcs, (tuple, list)) or any(isinstance(c, bool) or not isinstance(c, numbers.Real)
+                                                      or not math.isfinite(c) or int(c) != c for c in gcs):
             raise MeshValidationError(f"gaussian_checkpoints must be increasing integers, got {gcs!r}")
         gcs = tuple(int(c) for c in gcs)
         if gcs and (list(gcs) != sorted(set(gcs)) or gcs[0] <= self.checkpoints[-1]):
@@ -161,18 +162,26 @@ class DescriptorConfig:
         return (len(self.sigma_r) * len(self.checkpoints) + int(self.include_input) + len(self.taubin)
                 + len(self.implicit) + len(self.gaussian_checkpoints))
 
-    @property
-    def filter_passes(self) -> int:
-        """The one-ring filter passes one descriptor of this configuration costs.
+    def filter_passes(self, kind: str = "bilateral") -> int:
+        """The one-ring filter passes one descriptor of this configuration costs, for the range filter ``kind``.
 
-        One pass per iteration of every range sigma's chain up to ``checkpoints[-1]``, and of the
-        Gaussian chain up to its last read-off (a Gaussian pass costs about half a range pass: its
-        weights are fixed); Taubin steps and implicit solves are not filter passes.
+        Per iteration, every range sigma's chain (up to ``checkpoints[-1]``) takes one pass with the
+        bilateral filter and two with the guided one (its guidance's spatial pass, then the range
+        pass), the Gaussian chain (up to its last read-off) one; a Gaussian pass costs about half a
+        range pass (its weights are fixed). Taubin steps and implicit solves are not filter passes.
+
+        Raises
+        ------
+        MeshValidationError
+            On an unknown ``kind``.
         """
+        if kind not in KINDS:
+            raise MeshValidationError(f"kind must be one of {KINDS}, got {kind!r}")
         gaussian = math.inf in self.sigma_r
         last = self.checkpoints[-1]
         far = self.gaussian_checkpoints[-1] if self.gaussian_checkpoints else last
-        return (len(self.sigma_r) - int(gaussian)) * last + int(gaussian) * far
+        per_range = 2 if kind == "guided" else 1
+        return per_range * (len(self.sigma_r) - int(gaussian)) * last + int(gaussian) * far
 
     @property
     def n_features(self) -> int:
@@ -228,7 +237,9 @@ class DescriptorConfig:
             implicit = tuple(tuple(math.inf if v == "inf" else v for v in p) if isinstance(p, (tuple, list)) else p
                              for p in implicit)
         d["implicit"] = implicit
-        d["gaussian_checkpoints"] = tuple(d.get("gaussian_checkpoints", ()))
+        far = d.get("gaussian_checkpoints", ())
+        # a list as written by to_dict; anything else is refused by name in __post_init__
+        d["gaussian_checkpoints"] = tuple(far) if isinstance(far, (tuple, list)) else far
         return cls(**d)
 
 

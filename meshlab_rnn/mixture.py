@@ -725,9 +725,13 @@ def run_shared(model, V, ctx, route_features, *, describe: int | None = None):
     last normals and the fidelity override of its plan, so that :func:`blend_specialists` finishes
     as for a mixture that ran them apart.
 
-    With ``describe`` (a 1-based stage, at most the specialists' stage count, checked by the caller)
-    the earlier stages run as above and the :class:`~meshlab_rnn.descriptors.Descriptors` that
+    With ``describe`` (a 1-based stage, at most the specialists' stage count) the earlier stages run as above and the :class:`~meshlab_rnn.descriptors.Descriptors` that
     stage reads is returned instead (whatever the light-noise stop would have run).
+
+    Raises
+    ------
+    MeshValidationError
+        If ``describe`` is not a stage of the specialists.
     """
     from ._blas import single_thread_blas
     from .descriptors import compute_descriptors
@@ -736,6 +740,11 @@ def run_shared(model, V, ctx, route_features, *, describe: int | None = None):
 
     names = ("organic", "cad")
     experts = [model.experts[name] for name in names]
+    if describe is not None:
+        describe = check_int(describe, "describe", minimum=1)
+        if describe > len(experts[0].stages_):
+            raise MeshValidationError(f"describe must be at most {len(experts[0].stages_)} (the specialists' stages), "
+                                      f"got {describe}")
     try:
         with single_thread_blas():
             feats = route_features(V, ctx)

@@ -287,6 +287,10 @@ class RoutedDenoiser(Estimator):
         if stages == "shared":
             if self.gate is None or self.gate.stage != "first" or skip is not None:
                 raise ModelError("shared stages need a first-stage gate and no skip_gate")
+            # every face reads both regressors: a threshold that skips a specialist, or a sure weight, has no meaning
+            if float(self.gate.threshold) != 0.0 or getattr(self.gate, "sure", "blend") != "blend":
+                raise ModelError("shared stages blend every face: the first-stage gate's threshold must be 0 and "
+                                 f"its sure 'blend' (got {self.gate.threshold!r}, {getattr(self.gate, 'sure', 'blend')!r})")
             if not self.experts["organic"].shares_stages(self.experts["cad"]):
                 raise ModelError("shared stages need specialists with the same descriptor, stages and step between them")
 
@@ -424,6 +428,8 @@ class RoutedDenoiser(Estimator):
             ``1 .. len(stages_)``.
         meshlab_rnn.NotFittedError
             Without experts or router.
+        ModelError
+            If the model's parts do not fit together (:meth:`_check`'s checks).
         """
         from .validation import check_int
 
@@ -544,6 +550,9 @@ class RoutedDenoiser(Estimator):
         """
         if card.get("format") != ROUTED_FORMAT:
             raise ModelError(f"{name} is not a routed meshlab-rnn model")
+        if card.get("stages", "separate") not in ROUTED_STAGES:
+            raise ModelError(f"model {name} is corrupt or incompatible: stages {card.get('stages')!r} "
+                             f"is not one of {ROUTED_STAGES}")
         shared = card.get("stages") == "shared"
         check_version(card, name, ROUTED_SHARED_VERSION if shared else ROUTED_FORMAT_VERSION, "routed format")
         try:

@@ -116,7 +116,9 @@ def compute_descriptor_rnn_per_face(ms, model=None, *, stage: int = 1, specialis
     specialist : str, optional
         With a model of specialists: whose descriptor (``"organic"`` or ``"cad"``); default the
         one the model's router picks for this mesh, or, for specialists that share their stages,
-        the one descriptor they both read (the earlier stages' blend's; ``specialist`` None).
+        the one descriptor they both read (the earlier stages' blend's; ``specialist`` None). A
+        specialist named gives its own cascade's descriptor, as it reads it run alone (from stage 2
+        on, not what a model whose specialists share their stages computes).
 
     Returns
     -------

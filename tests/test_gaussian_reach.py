@@ -49,10 +49,15 @@ def test_the_far_members_are_the_gaussian_chain_further_on_and_the_rest_is_uncha
 
 
 def test_filter_passes_count_each_chain_to_its_last_read_off():
-    assert DescriptorConfig().filter_passes == 3 * 16
-    assert BASE.filter_passes == 2 * 8
-    assert FAR.filter_passes == 8 + 32
-    assert DescriptorConfig(sigma_r=(0.2, math.inf), checkpoints=(1, 2, 4, 8, 16, 32, 64)).filter_passes == 128
+    assert DescriptorConfig().filter_passes() == 3 * 16
+    assert BASE.filter_passes() == 2 * 8
+    assert FAR.filter_passes() == 8 + 32
+    assert DescriptorConfig(sigma_r=(0.2, math.inf), checkpoints=(1, 2, 4, 8, 16, 32, 64)).filter_passes() == 128
+    # the guided filter: its guidance's spatial pass and the range pass for every range sigma, one for the Gaussian
+    assert DescriptorConfig().filter_passes("guided") == 2 * 2 * 16 + 16
+    assert FAR.filter_passes("guided") == 2 * 8 + 32
+    with pytest.raises(MeshValidationError, match="kind"):
+        FAR.filter_passes("median")
 
 
 def test_the_option_round_trips_and_old_cards_read_without_it():
@@ -62,10 +67,19 @@ def test_the_option_round_trips_and_old_cards_read_without_it():
     assert "gaussian_checkpoints" not in DescriptorConfig().to_dict()  # every model file so far: as it was
 
 
-@pytest.mark.parametrize("bad", [(8,), (4,), (32, 16), (16, 16), (16.5,), (True,), "16"])
+@pytest.mark.parametrize("bad", [(8,), (4,), (32, 16), (16, 16), (16.5,), (True,), "16", 16, None, (float("nan"),)])
 def test_bad_read_offs_are_refused_by_name(bad):
     with pytest.raises(MeshValidationError, match="gaussian_checkpoints"):
         DescriptorConfig(sigma_r=(0.2, math.inf), checkpoints=(1, 2, 4, 8), gaussian_checkpoints=bad)
+    # and from a card or a --params dict, where the value arrives as JSON
+    card = dict(BASE.to_dict(), gaussian_checkpoints=bad)
+    with pytest.raises(MeshValidationError, match="gaussian_checkpoints"):
+        DescriptorConfig.from_dict(card)
+
+
+def test_numpy_integers_are_read_offs_too():
+    cfg = DescriptorConfig(sigma_r=(0.2, math.inf), checkpoints=(1, 2, 4, 8), gaussian_checkpoints=(np.int64(16),))
+    assert cfg.gaussian_checkpoints == (16,) and isinstance(cfg.gaussian_checkpoints[0], int)
 
 
 def test_far_read_offs_need_the_gaussian_member():

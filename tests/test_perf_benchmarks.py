@@ -61,10 +61,11 @@ def test_speed_benchmark(data, tmp_path, capsys):
     m = res["median_s"]
     assert m["apply"] >= m["denoise"] > 0 and m["two_step"] > 0
     # the stage split covers the denoise: router features, gate, noise estimate, each stage's parts, the final update
-    parts = sum(v for k, v in m.items() if (k.startswith("stage ") and not k.endswith(" filter passes"))
-                or k in ("route", "gate", "noise estimate", "final vertex update"))
-    # the shipped mixture's two specialists: 48 passes each per stage (their first stages' shared chains count twice)
-    assert m["stage 2 filter passes"] == 96 and "One-ring filter passes per stage" in text
+    parts = sum(v for k, v in m.items() if k.startswith("stage ") or k in ("route", "gate", "noise estimate", "final vertex update"))
+    # the shipped mixture's two specialists: 48 passes each per bilateral stage, 80 per guided first stage
+    # (their first stages' shared chains count twice); counts, apart from the seconds
+    assert res["filter_passes"]["stage 2"] == 96 and res["filter_passes"]["stage 1"] == 160
+    assert "One-ring filter passes per stage" in text
     assert "route" in m and "gate" in m and "final vertex update" in m
     # (the mixture's two specialists may run side by side: their stage times add up to at most twice the wall time)
     assert 0.5 * m["denoise"] < parts <= m["denoise"] * 2.02
@@ -173,9 +174,10 @@ def test_stage_timer_labels_the_later_stages_of_a_sub_mesh_run():
         for _ in expert.run_stages(Vn, ctx, n, first=first):
             pass
         sub = set(timer.split)
-    expect = {f"stage {k} {what}" for k in range(1, n + 1) for what in ("descriptors", "cluster+regress", "filter passes")}
+    expect = {f"stage {k} {what}" for k in range(1, n + 1) for what in ("descriptors", "cluster+regress")}
     expect |= {f"stage {k} vertex update" for k in range(1, n)}
     assert whole == expect
-    assert sub == expect - {"stage 1 descriptors", "stage 1 cluster+regress", "stage 1 filter passes"}
-    # issue 30 item 4: each stage's descriptor costs its configuration's passes
-    assert timer.split["stage 2 filter passes"] == expert.descriptor_config_.filter_passes == 48
+    assert sub == expect - {"stage 1 descriptors", "stage 1 cluster+regress"}
+    # issue 30 item 4: each stage's descriptor costs its configuration's passes (the first stage is guided)
+    assert timer.passes["stage 2"] == expert.descriptor_config_.filter_passes() == 48
+    assert "stage 1" not in timer.passes  # the run from the first stage's normals computed no stage-1 descriptor

@@ -9,7 +9,7 @@ from meshlab_rnn import descriptors
 from meshlab_rnn.cascade import CascadeDenoiser
 from meshlab_rnn.geometry import MeshContext, unit_face_normals
 from meshlab_rnn.mesh_features import trusted_route_features
-from meshlab_rnn.mixture import FaceGate, all_gate_features, run_shared
+from meshlab_rnn.mixture import FaceGate, all_gate_features, blend_specialists, run_shared
 from meshlab_rnn.models import load_any
 from meshlab_rnn.models.files import ModelError
 from meshlab_rnn.models.files import ROUTED_FORMAT_VERSION, ROUTED_SHARED_VERSION  # noqa: E402
@@ -109,7 +109,7 @@ def test_every_stage_filters_the_blend(experts, tiny_router):
     for name, N2 in (("organic", No2), ("cad", Nc2)):  # each specialist's last normals and its anchor
         np.testing.assert_array_equal(out[name][0], V1)
         np.testing.assert_array_equal(out[name][1], N2)
-    _, N, _, _ = model._blend(V, ctx, out, p)  # the blend of the last stage, as when they run apart
+    _, N, _, _ = blend_specialists(model, V, ctx, out, p)  # the blend of the last stage, as when they run apart
     np.testing.assert_allclose(N, blend2, rtol=0, atol=1e-15)
 
 
@@ -184,7 +184,7 @@ def test_the_stage_descriptor_of_shared_stages_is_the_blends(experts, tiny_route
     V1, N1 = experts["cad"].next_stage_input(V, ctx, blend)
     ref = descriptors.compute_descriptors(V1, F, N1, kind=experts["cad"].stages_[1]["kind"],
                                           config=experts["cad"].descriptor_config_, context=ctx, scale=_scale(V, ctx))
-    np.testing.assert_allclose(d2.features, ref.features, rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(d2.features, ref.features)
     from meshlab_rnn.validation import MeshValidationError
 
     with pytest.raises(MeshValidationError, match="at most 2"):
@@ -246,3 +246,45 @@ def test_info_says_the_specialists_share_their_stages(experts, tiny_router, tmp_
     RoutedDenoiser(experts=experts, router=tiny_router, gate=_gate(0.2, seed=1, stage="last")).save(tmp_path / "apart.npz")
     assert main(["info", "--model", str(tmp_path / "apart.npz")]) == 0
     assert "at every stage" not in capsys.readouterr().out
+
+
+def test_shared_stages_refuse_a_skipping_threshold_a_sure_gate_and_bad_arguments(experts, tiny_router):
+    from meshlab_rnn.validation import MeshValidationError
+
+    gate = _gate(0.2, seed=1)
+    gate.threshold = 0.3
+    with pytest.raises(ModelError, match="threshold must be 0"):
+        _shared(experts, tiny_router, gate)._check()
+    gate = _gate(0.2, seed=1)
+    gate.sure = "clip"
+    with pytest.raises(ModelError, match="sure 'blend'"):
+        _shared(experts, tiny_router, gate)._check()
+    Vn, _, F = unseen_shape(seed=12)
+    ctx, V = MeshContext.entry(Vn, F, None)
+    model = _shared(experts, tiny_router, _gate(0.2, seed=1))
+    for bad in (0, 3):
+        with pytest.raises(MeshValidationError, match="describe"):
+            run_shared(model, V, ctx, trusted_route_features, describe=bad)
+    with pytest.raises(MeshValidationError, match="desc must be a Descriptors"):
+        experts["cad"].predict_stage(0, "x")
+    d = experts["cad"].stage_descriptors(V, ctx, 1)
+    short = descriptors.Descriptors(features=d.features[:, :-3], frames=d.frames)
+    with pytest.raises(MeshValidationError, match="desc.features must have shape"):
+        experts["cad"].predict_stage(0, short)
+    with pytest.raises(MeshValidationError, match="other must be a CascadeDenoiser"):
+        experts["cad"].shares_stages("x")
+
+
+def test_a_card_with_an_unknown_stages_value_is_refused_by_name(experts, tiny_router, tmp_path):
+    path = tmp_path / "shared.npz"
+    _shared(experts, tiny_router, _gate(0.2, seed=1)).save(path)
+    with np.load(path) as z:
+        arrays = dict(z)
+    for value, version in (("Shared", ROUTED_SHARED_VERSION), ("foo", ROUTED_FORMAT_VERSION)):
+        meta = json.loads(arrays["metadata"].tobytes())
+        meta["stages"], meta["format_version"] = value, version
+        arrays["metadata"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+        bad = tmp_path / f"bad_{value}.npz"
+        np.savez(bad, **arrays)
+        with pytest.raises(ModelError, match="stages"):
+            load_any(bad)

@@ -4,7 +4,7 @@ One home for what ``cascade.py`` and ``routing.py`` used to share: writing a mod
 atomically (:func:`write_npz`, :func:`json_array`), reading one without pickles
 (:func:`read_model_file`), the formats and their versions (:data:`FORMAT`,
 :data:`FORMAT_VERSION`, :data:`ROUTED_FORMAT`, :data:`ROUTED_FORMAT_VERSION`,
-:func:`check_version`). The estimators' own ``save`` / ``load`` build on these;
+:data:`ROUTED_SHARED_VERSION` (specialists that share their stages), :func:`check_version`). The estimators' own ``save`` / ``load`` build on these;
 :func:`meshlab_rnn.models.load_any`, which returns whichever model a file holds, sits
 beside :func:`~meshlab_rnn.models.load_model` (here it would close an import circle:
 this module is below ``cascade.py`` and ``routing.py``, ``load_any`` above them).
@@ -19,7 +19,8 @@ import numpy as np
 
 from ..io import atomic_path
 
-__all__ = ["ModelError", "FORMAT", "FORMAT_VERSION", "ROUTED_FORMAT", "ROUTED_FORMAT_VERSION", "check_version",
+__all__ = ["ModelError", "FORMAT", "FORMAT_VERSION", "ROUTED_FORMAT", "ROUTED_FORMAT_VERSION", "ROUTED_SHARED_VERSION",
+           "check_version",
            "json_array", "write_npz", "read_model_file"]
 
 #: A single cascade's format name and version (:class:`meshlab_rnn.cascade.CascadeDenoiser`).
