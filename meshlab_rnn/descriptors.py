@@ -47,6 +47,11 @@ _FRAME_THREAD_MIN_NNZ = 50_000
 _FRAME_ROWS = 1 << 16
 
 
+def _check_kind(kind) -> None:
+    if kind not in KINDS:
+        raise MeshValidationError(f"kind must be one of {KINDS}, got {kind!r}")
+
+
 @dataclass(frozen=True)
 class DescriptorConfig:
     """Filter bank of a descriptor.
@@ -173,10 +178,9 @@ class DescriptorConfig:
         Raises
         ------
         MeshValidationError
-            On an unknown ``kind``.
+            If ``kind`` is neither ``"bilateral"`` nor ``"guided"``.
         """
-        if kind not in KINDS:
-            raise MeshValidationError(f"kind must be one of {KINDS}, got {kind!r}")
+        _check_kind(kind)
         gaussian = math.inf in self.sigma_r
         last = self.checkpoints[-1]
         far = self.gaussian_checkpoints[-1] if self.gaussian_checkpoints else last
@@ -199,8 +203,7 @@ class DescriptorConfig:
         MeshValidationError
             On an unknown ``kind``.
         """
-        if kind not in KINDS:
-            raise MeshValidationError(f"kind must be one of {KINDS}, got {kind!r}")
+        _check_kind(kind)
         names = ["input"] if self.include_input else []
         for sr in self.sigma_r:
             what = "gaussian" if math.isinf(sr) else f"{kind} sigma_r={sr:g}"
