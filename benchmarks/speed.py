@@ -170,7 +170,6 @@ def _apply_once(src: Path, dst: Path, model, timer: StageTimer) -> dict:
     t2 = time.perf_counter()
     save_meshset_current(ms, dst, overwrite=True)
     t3 = time.perf_counter()
-    timer.last_passes = dict(timer.passes)
     return {"load": t1 - t0, **timer.split, "denoise": t2 - t1, "save": t3 - t2, "apply": t3 - t0,
             "apply_cpu": time.process_time() - c0}
 
@@ -492,13 +491,14 @@ def bench_case(case: dict, data: Path, *, repeats: int, model, model_name, table
         for _ in range(repeats):
             for k, v in {**_apply_once(src, dst, model, timer), **_two_step_once(src, dst2)}.items():
                 runs[k].append(v)
+        passes = dict(timer.passes)  # the last apply's (the two-step computes no descriptor)
         cli_s = _cli_once(src, Path(tmp) / "cli.ply", model_name) if cli else None
     med = {k: statistics.median(v) for k, v in runs.items()}
     paper = paper_seconds(tables, case.get("paper_row"))
     return {
         "case": case["case"], "faces": case.get("faces"), "repeats": repeats, "median_s": med,
         "runs_s": dict(runs), "cli_apply_s": cli_s, "paper_s": paper,
-        "filter_passes": dict(getattr(timer, "last_passes", {})),
+        "filter_passes": passes,
         "ratio_two_step": med["apply"] / med["two_step"],
         "ratio_two_step_cpu": med["apply_cpu"] / med["two_step_cpu"],
         "ratio_paper": None if paper is None else med["apply"] / paper,

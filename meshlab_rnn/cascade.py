@@ -23,7 +23,7 @@ import numpy as np
 
 from ._estimator import Estimator
 from .clustering import FaceClusterer
-from .descriptors import DescriptorConfig, compute_descriptors, to_local, to_world
+from .descriptors import DescriptorConfig, Descriptors, compute_descriptors, to_local, to_world
 from .geometry import MeshContext, unit_face_normals, mean_centroid_distance
 from .metrics import unit_angles
 from .models.cascade_file import CascadeFile
@@ -607,7 +607,7 @@ class CascadeDenoiser(CascadeFile, Estimator):
                 del d  # not kept while the caller works (the mixture runs two cascades' stages in turn)
             yield s, V, Np
             if s < n_stages - 1:
-                V, N = self._next_stage_input(V, ctx, Np)
+                V, N = self.next_stage_input(V, ctx, Np)
 
     def predict_stage(self, stage: int, desc) -> np.ndarray:
         """Stage ``stage``'s (0-based) unit normals, shape (m, 3), from a descriptor it reads.
@@ -625,8 +625,6 @@ class CascadeDenoiser(CascadeFile, Estimator):
             If ``stage`` is not in ``0 .. len(stages_) - 1``, or ``desc`` is not a descriptor of this
             model's configuration.
         """
-        from .descriptors import Descriptors
-
         self._check_fitted()
         stage = check_int(stage, "stage")
         if stage >= len(self.stages_):
@@ -669,10 +667,6 @@ class CascadeDenoiser(CascadeFile, Estimator):
         ``stage_vertex_iterations`` Eq 13 steps to ``Np``, and the next stage reads ``Np``
         (``stage_input="predicted"``) or the new mesh's own normals.
         """
-        return self._next_stage_input(V, ctx, Np)
-
-    def _next_stage_input(self, V, ctx, Np):
-        """The next stage's ``(mesh, normals)`` after a stage that predicted ``Np``."""
         if self.stage_vertex_iterations:
             V = ctx.trust(update_vertices(V, ctx.F, Np, iterations=self.stage_vertex_iterations, context=ctx))
         return V, (Np if self.stage_input == "predicted" else unit_face_normals(V, ctx.F)[0])
@@ -702,7 +696,7 @@ class CascadeDenoiser(CascadeFile, Estimator):
         if stage > 1:
             for _, V_s, Np in self.run_stages(V, ctx, stage - 1, scale=scale):
                 pass
-            V_s, N = self._next_stage_input(V_s, ctx, Np)
+            V_s, N = self.next_stage_input(V_s, ctx, Np)
         return compute_descriptors(V_s, ctx.F, N, kind=self.stages_[stage - 1]["kind"],
                                    config=self.descriptor_config_, context=ctx, scale=scale)
 

@@ -711,6 +711,13 @@ def run_gated(model, V, ctx, route_features, *, gate=None):
     return feats, proba, out, p, later, ran
 
 
+def _blend_normals(No: np.ndarray, Nc: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """``normalise(p n_cad + (1 - p) n_organic)`` per face, shape (m, 3)."""
+    N = p[:, None] * Nc + (1.0 - p[:, None]) * No
+    N /= np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
+    return N
+
+
 def run_shared(model, V, ctx, route_features, *, describe: int | None = None):
     """The mixture of specialists that share their stages: ``(feats, proba, out, p)`` on a trusted mesh.
 
@@ -725,8 +732,9 @@ def run_shared(model, V, ctx, route_features, *, describe: int | None = None):
     last normals and the fidelity override of its plan, so that :func:`blend_specialists` finishes
     as for a mixture that ran them apart.
 
-    With ``describe`` (a 1-based stage, at most the specialists' stage count) the earlier stages run as above and the :class:`~meshlab_rnn.descriptors.Descriptors` that
-    stage reads is returned instead (whatever the light-noise stop would have run).
+    With ``describe`` (a 1-based stage, at most the specialists' stage count) the earlier stages
+    run as above and the :class:`~meshlab_rnn.descriptors.Descriptors` that stage reads is
+    returned instead (whatever the light-noise stop would have run).
 
     Raises
     ------
@@ -769,8 +777,7 @@ def run_shared(model, V, ctx, route_features, *, describe: int | None = None):
                 if p is None:
                     p = model.gate.weights_for(ctx, N0, No, Nc, feats)
                 if s + 1 < max(counts):
-                    Np = p[:, None] * Nc + (1.0 - p[:, None]) * No
-                    Np /= np.maximum(np.linalg.norm(Np, axis=1, keepdims=True), 1e-300)
+                    Np = _blend_normals(No, Nc, p)
                     FilterBank.release(ctx)  # this stage's filters are done; the next reads a new mesh
                     V_s, N = experts[0].next_stage_input(V_s, ctx, Np)  # both step alike (shares_stages)
     finally:
@@ -785,8 +792,7 @@ def blend_specialists(model, V, ctx, out, p):
     from .geometry import triangle_areas
 
     (Vo, No, fo), (Vc, Nc, fc) = out["organic"], out["cad"]
-    N = p[:, None] * Nc + (1.0 - p[:, None]) * No
-    N /= np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
+    N = _blend_normals(No, Nc, p)
     # each vertex's anchor mixes the specialists' meshes by the mean weight of its faces
     pv = np.bincount(ctx.F.ravel(), weights=np.repeat(p, 3), minlength=V.shape[0])
     pv /= np.maximum(np.bincount(ctx.F.ravel(), minlength=V.shape[0]), 1)
