@@ -134,3 +134,33 @@ def centroid_dist2(indptr, indices, C, scale2, out):  # pragma: no cover - compi
                 d += t * t
             out[e] = d / scale2
 
+
+
+@njit(**_OPTS)
+def range_mean(indptr, indices, ws, X, S, coef, out):  # pragma: no cover - compiled
+    """``out_i = sum_j w_ij X_j / sum_j w_ij``, ``w_ij = ws_ij exp(coef |S_i - S_j|^2)`` (0 without weight).
+
+    A weighted mean, not a normalised sum: the coarse levels' corrections are spread with it.
+    float32 arrays, ``coef`` float32 (0: the spatial weights alone).
+    """
+    for i in prange(indptr.size - 1):
+        s0, s1, s2 = S[i, 0], S[i, 1], S[i, 2]
+        a0 = a1 = a2 = t = np.float32(0.0)
+        for e in range(indptr[i], indptr[i + 1]):
+            j = indices[e]
+            d0 = s0 - S[j, 0]
+            d1 = s1 - S[j, 1]
+            d2 = s2 - S[j, 2]
+            w = np.exp(((d0 * d0 + d1 * d1) + d2 * d2) * coef) * ws[e]
+            t += w
+            a0 += w * X[j, 0]
+            a1 += w * X[j, 1]
+            a2 += w * X[j, 2]
+        if t > 0:
+            out[i, 0] = a0 / t
+            out[i, 1] = a1 / t
+            out[i, 2] = a2 / t
+        else:
+            out[i, 0] = 0.0
+            out[i, 1] = 0.0
+            out[i, 2] = 0.0

@@ -135,6 +135,12 @@ class _Kernels:
             self._k.multi_pass(indptr, indices, ws, X, S, coefs, modes, out)
         return out
 
+    def range_mean(self, indptr, indices, ws, X, S, coef, out, *, threads: int):
+        with self._guard:
+            self._threads(threads)
+            self._k.range_mean(indptr, indices, ws, X, S, coef, out)
+        return out
+
     def centroid_dist2(self, indptr, indices, C, scale2, out, *, threads: int):
         with self._guard:
             self._threads(threads)
@@ -157,6 +163,7 @@ def _smoke(k: _Kernels) -> None:
     out2 = np.empty_like(X2)
     k.multi_pass(indptr, indices, ws, X2, X2, np.array([-1.0, 0.0], np.float32), np.array([1, 0], np.int8), out2,
                  threads=1)
+    k.range_mean(indptr, indices, ws, X, X, np.float32(-1.0), out, threads=1)
     d2 = np.empty(4, np.float32)
     k.centroid_dist2(indptr, indices, X.astype(np.float64), 1.0, d2, threads=1)
     if not (np.all(np.isfinite(out)) and np.all(np.isfinite(out2)) and np.all(np.isfinite(d2))):

@@ -32,6 +32,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from .coarse import coarse_chain, coarse_levels
 from .diffusion import implicit_diffusion
 from .geometry import MeshContext, normalize_rows
 from .normal_filters import FilterBank, columnwise_product, filter_pool, filter_threads
@@ -100,6 +101,13 @@ class DescriptorConfig:
         whose passes are linear and cheap, while the range filters stop at ``checkpoints[-1]``
         (issue 30 item 4). Stacked after the other members. Empty (default): the descriptor of
         every model so far.
+    coarse : tuple of (int, float, int)
+        Also stack, for each ``(level, sigma_r, passes)``, the last checkpoint of the ``sigma_r``
+        chain (which must be among ``sigma_r``) corrected by ``passes`` filter passes on the
+        faces' ``level``-th level of aggregates (:func:`meshlab_rnn.coarse.coarse_filter`; the
+        aggregates are built once per descriptor, guided by the feature member): reach for a few
+        cheap passes on a graph six times smaller per level (issue 30 item 1). Stacked last.
+        Empty (default): the descriptor of every model so far.
     """
 
     sigma_r: tuple = (0.2, 0.4, math.inf)
@@ -113,6 +121,7 @@ class DescriptorConfig:
     frame_sigma_s: float = 1.0
     implicit: tuple = ()
     gaussian_checkpoints: tuple = ()
+    coarse: tuple = ()
 
     def __post_init__(self):
         if not self.sigma_r or any((not isinstance(s, (int, float))) or s <= 0 for s in self.sigma_r):
@@ -160,12 +169,26 @@ class DescriptorConfig:
         if gcs and math.inf not in self.sigma_r:
             raise MeshValidationError("gaussian_checkpoints needs math.inf among sigma_r (the Gaussian member)")
         object.__setattr__(self, "gaussian_checkpoints", gcs)
+        if not isinstance(self.coarse, (tuple, list)):
+            raise MeshValidationError(f"coarse must be (level >= 1, sigma_r in sigma_r, passes >= 1) triples, "
+                                      f"got {self.coarse!r}")
+        coarse = []
+        for triple in self.coarse:
+            ok = isinstance(triple, (tuple, list)) and len(triple) == 3
+            level, sr, passes = triple if ok else (None, None, None)
+            ints = all(isinstance(v, numbers.Integral) and not isinstance(v, bool) for v in (level, passes))
+            if not (ok and ints and level >= 1 and passes >= 1 and isinstance(sr, numbers.Real)
+                    and not isinstance(sr, bool) and float(sr) in self.sigma_r):
+                raise MeshValidationError(f"coarse must be (level >= 1, sigma_r in sigma_r, passes >= 1) triples, "
+                                          f"got {triple!r}")
+            coarse.append((int(level), float(sr), int(passes)))
+        object.__setattr__(self, "coarse", tuple(coarse))
 
     @property
     def n_normals(self) -> int:
         """L, the number of normals in a descriptor."""
         return (len(self.sigma_r) * len(self.checkpoints) + int(self.include_input) + len(self.taubin)
-                + len(self.implicit) + len(self.gaussian_checkpoints))
+                + len(self.implicit) + len(self.gaussian_checkpoints) + len(self.coarse))
 
     def filter_passes(self, kind: str = "bilateral") -> int:
         """The one-ring filter passes one descriptor of this configuration costs, for the range filter ``kind``.
@@ -211,6 +234,8 @@ class DescriptorConfig:
         names += [f"taubin x{c}" for c in self.taubin]
         names += [f"implicit sigma_r={sr:g} t={t:g}" for sr, t in self.implicit]
         names += [f"gaussian x{cp}" for cp in self.gaussian_checkpoints]
+        names += [f"coarse{lv} {'gaussian' if math.isinf(sr) else f'{kind} sigma_r={sr:g}'} x{k}"
+                  for lv, sr, k in self.coarse]
         return names
 
     def to_dict(self) -> dict:
@@ -225,6 +250,9 @@ class DescriptorConfig:
         d["gaussian_checkpoints"] = list(self.gaussian_checkpoints)
         if not self.gaussian_checkpoints:  # likewise
             del d["gaussian_checkpoints"]
+        d["coarse"] = [[lv, "inf" if math.isinf(sr) else sr, k] for lv, sr, k in self.coarse]
+        if not self.coarse:  # likewise
+            del d["coarse"]
         return d
 
     @classmethod
@@ -243,6 +271,11 @@ class DescriptorConfig:
         far = d.get("gaussian_checkpoints", ())
         # a list as written by to_dict; anything else is refused by name in __post_init__
         d["gaussian_checkpoints"] = tuple(far) if isinstance(far, (tuple, list)) else far
+        coarse = d.get("coarse", ())
+        if isinstance(coarse, (tuple, list)):  # "inf" as written by to_dict; the rest is checked by __post_init__
+            coarse = tuple(tuple(math.inf if v == "inf" else v for v in t) if isinstance(t, (tuple, list)) else t
+                           for t in coarse)
+        d["coarse"] = coarse
         return cls(**d)
 
 
@@ -454,10 +487,13 @@ def compute_descriptors(
         far_members = [bank.gaussian(cp, sigma_s=config.sigma_s) for cp in far]
     else:
         far_members = []
+    lasts = {}  # each chain's last checkpoint (references): what the coarse members correct
     for sr in config.sigma_r:
         for c, cp in enumerate(config.checkpoints):
             N = bank.gaussian(cp, sigma_s=config.sigma_s) if sr not in chains else chains[sr][c]
             members.append(N)
+            if cp == last and config.coarse:
+                lasts[sr] = N
             if sr == feature_sr:
                 feature_axis = N
             if sr == mild_sr and cp == mild_cp:
@@ -478,6 +514,19 @@ def compute_descriptors(
         members.append(implicit_diffusion(bank, N0, t=t, sigma_s=config.sigma_s, sigma_r=sr).astype(np.float32))
     members += far_members
     del far_members
+    if config.coarse:
+        # the aggregates, once per descriptor, guided by the most feature-preserving chain's last checkpoint
+        levels = coarse_levels(bank, V, lasts[min(config.sigma_r)], levels=max(lv for lv, _, _ in config.coarse),
+                               sigma_s=config.sigma_s)
+        done = {}  # one chain per (level, sigma_r), read off at each of its pass counts
+        for lv, sr in dict.fromkeys((lv, sr) for lv, sr, _ in config.coarse):
+            counts = sorted({k for l2, s2, k in config.coarse if (l2, s2) == (lv, sr)})
+            chain = coarse_chain(bank, lasts[sr], levels[lv - 1], sigma_r=sr, checkpoints=counts, sigma_s=config.sigma_s)
+            done.update({(lv, sr, k): N.astype(np.float32) for k, N in zip(counts, chain)})
+            del chain
+        members += [done[c] for c in config.coarse]
+        del levels, done
+    del lasts
     if config.local_frame:
         z = np.array({"feature": feature_axis, "mild": mild_axis, "smooth": zaxis, "taubin": taubin_axis}[config.frame_axis],
                      dtype=np.float64)  # a float64 member (see exact above)
