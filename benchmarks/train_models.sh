@@ -123,6 +123,7 @@ V2_PARAMS=${V2_PARAMS:-'{"descriptor": {"frame_axis": "feature", "sigma_r": [0.2
 # validation v4 and bought the correlated group nothing (the reach does that), so the specialists learn the
 # shipped ones' data (white noise and virtual scans) and the gate the real and correlated noise, as the default's
 V2_DATA=${V2_DATA:-"--scans"}
+V2_CAD_DATA=${V2_CAD_DATA:-}  # the CAD specialist's own extra data (e.g. --cone)
 V2_LEVELS="0.1 0.2 0.3 0.5 0.7"
 
 build_v2() {
@@ -130,7 +131,7 @@ build_v2() {
     --params "$V2_PARAMS" $V2_DATA &
   local organic_pid=$!
   step "$WORK/v2_cad.npz" python $V train "$WORK/v2_cad.npz" cad --noise gaussian --levels $V2_LEVELS \
-    --params "$V2_PARAMS" $V2_DATA --mechanical 16 &
+    --params "$V2_PARAMS" $V2_DATA $V2_CAD_DATA --mechanical 16 &
   local cad_pid=$!
   local failed=0
   wait "$organic_pid" || { echo "train_models.sh: the v2 organic specialist failed" >&2; failed=1; }

@@ -158,8 +158,19 @@ def test_v4_and_the_low_poly_sets_are_disjoint_from_training_by_object(objects):
     assert report & (specialists | gate4) == set()
 
 
+def test_the_kernel_parts_are_held_out_from_training_and_the_gate(objects):
+    """Issue 30: the held-out CAD-kernel parts (white noise and the calibrated camera) are no training object."""
+    kernel = _v3(objects, "kernel")
+    assert {k for k, _ in kernel} == {"mechanical_part"} and len(kernel) >= 10
+    assert kernel & (_specialists(objects) | _v3(objects, "train4") | _v3(objects, "users")) == set()
+    names = [n for n, _ in splits.v3_cases("kernel")]
+    assert len(names) == len(set(names)) == 10 * (len(splits.KERNEL_LEVELS) + len(splits.KERNEL_SCAN_LEVELS))
+    assert {n.split(":")[0] for n in names} == {"kernel", "kernelscan"}
+
+
 #: Every part a case can come from (the seed-spread variants included).
-ALL_PARTS = ("train", "val", "val+1", "val+2", "train4", "val4", "val4+1", "val4+2", "users", "lowpoly2-tune", "lowpoly2")
+ALL_PARTS = ("train", "val", "val+1", "val+2", "train4", "val4", "val4+1", "val4+2", "users", "lowpoly2-tune", "lowpoly2",
+             "kernel")
 
 
 @pytest.fixture

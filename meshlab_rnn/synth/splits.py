@@ -331,6 +331,9 @@ def v3_cases(part: str):
     if part == "users":
         yield from users_cases()
         return
+    if part == "kernel":
+        yield from kernel_cases()
+        return
     if part.startswith("lowpoly2"):
         yield from lowpoly2_cases(part)
         return
@@ -506,6 +509,51 @@ def users_cases():
                 return _gauss(V, F, lv, s), V, F
 
             yield f"{group}:{name}@{lv}", thunk
+
+
+#: Seed of :func:`kernel_cases`' parts (the specialists train on seed 1000's, the users' set has 2525's).
+KERNEL_SEED = 3131
+#: Gaussian levels of :func:`kernel_cases`' ``kernel`` group, and the sensor levels of its ``kernelscan`` group.
+KERNEL_LEVELS = (0.1, 0.2, 0.3)
+KERNEL_SCAN_LEVELS = (0.6, 1.0)
+
+
+def kernel_cases(n: int = 10):
+    """Held-out CAD-kernel parts, white noise and the calibrated depth camera: ``(name, thunk)`` as :func:`v3_cases`.
+
+    Issue 30: validation v4 has no part made by the CAD kernel, and its one real depth-camera region
+    is of a cone. ``n`` OpenCascade parts (:func:`meshlab_rnn.synth.cad_parts.mechanical_parts`, seed
+    :data:`KERNEL_SEED`, every part kind, 6k-20k faces; no training or benchmark object):
+
+    * ``kernel``: Gaussian noise along the normals at :data:`KERNEL_LEVELS`;
+    * ``kernelscan``: virtual scans through the sensor calibrated on the cone's training region
+      (``depth_scan.KINECT``) at :data:`KERNEL_SCAN_LEVELS`, 10k faces.
+
+    Part ``"kernel"`` of :func:`v3_cases`; noise seeded by case.
+    """
+    from . import cad_parts as cp
+    from .depth_scan import KINECT, virtual_scan
+
+    made: dict = {}
+
+    def part(i):
+        if "parts" not in made:  # built once: OpenCascade keeps state between builds
+            made["parts"] = cp.mechanical_parts(n, seed=KERNEL_SEED, target_faces=[6000, 12000, 20000])
+        return made["parts"][i]
+
+    for i in range(n):
+        for j, lv in enumerate(KERNEL_LEVELS):
+            def thunk(i=i, lv=lv, s=[KERNEL_SEED, i, j]):
+                V, F = part(i)
+                return _gauss(V, F, lv, s), V, F
+
+            yield f"kernel:{i}@{lv}", thunk
+        for j, lv in enumerate(KERNEL_SCAN_LEVELS):
+            def scan(i=i, lv=lv, s=KERNEL_SEED * 100 + 10 * i + j):
+                V, F = part(i)
+                return virtual_scan(V, F, seed=s, level=lv, target_faces=10000, **KINECT)
+
+            yield f"kernelscan:{i}@{lv}", scan
 
 
 #: The clean training meshes (not :data:`VAL_OBJECTS`), by file stem.
