@@ -21,12 +21,14 @@
 # it on every validation group); `all` rebuilds both.
 #
 # `v2` (issue 30) is the second generation, two specialists that share their stages: one descriptor
-# per stage that reaches 64 filter passes (docs/ablation.md G), read by both specialists' regressors
-# (32 tanh units), a first-stage gate that blends every stage, one cascade's filter work. They learn
-# from the shipped specialists' data (white noise and virtual scans; the CAD one also from the kernel's
-# parts), the gate from validation v4's training part (real, calibrated and correlated noise), as the
-# default's. It is written to WORK_DIR/v2.npz and not shipped: docs/ablation.md G round 8 says why.
-# V2_DATA and V2_PARAMS override the specialists' data and parameters (the ablation's variants).
+# per stage whose 16-pass members are corrected on the faces' first coarse level (16 and 64 passes there: the
+# reach of some 64-256 passes on the faces; docs/ablation.md G rounds 8-9), read by both specialists'
+# regressors (32 tanh units), a first-stage gate that blends every stage, one cascade's filter work. They
+# learn from the shipped specialists' data (white noise and virtual scans, here through randomised sensors
+# around the calibrated Kinect; the CAD one also from the kernel's parts and the cone's training region),
+# the gate from validation v4's training part (real, calibrated and correlated noise), as the default's.
+# It is written to WORK_DIR/v2.npz and not shipped: docs/ablation.md G round 9 says why.
+# V2_DATA, V2_CAD_DATA and V2_PARAMS override the specialists' data and parameters (the ablation's variants).
 #
 #   bash benchmarks/train_models.sh [default|scan|v2|all] [WORK_DIR] [MODEL_DIR]
 #
@@ -117,13 +119,16 @@ edge_weight_above=0.1, self_check=0.6, fallback='smooth'); m.skip_gate.sure = 'c
 }
 
 # issue 30: the descriptor both v2 specialists read (docs/ablation.md G), their width, and their data
-# (round 8: the organic specialist's Taubin members in the shared descriptor won 0.16 deg on v4's mean)
-V2_PARAMS=${V2_PARAMS:-'{"descriptor": {"frame_axis": "feature", "sigma_r": [0.2, "inf"], "checkpoints": [1, 2, 4, 8, 16, 32, 64], "taubin": [1, 3, 6, 10]}, "hidden": 32}'}
+# (round 8: the organic specialist's Taubin members in the shared descriptor won 0.16 deg on v4's mean; round 9:
+# the reach of 64 explicit passes replaced by coarse corrections of the 16-pass members, cheaper and as good)
+V2_PARAMS=${V2_PARAMS:-'{"descriptor": {"frame_axis": "feature", "sigma_r": [0.2, "inf"], "checkpoints": [1, 2, 4, 8, 16], "taubin": [1, 3, 6, 10], "coarse": [[1, 0.2, 16], [1, "inf", 16], [1, 0.2, 64], [1, "inf", 64]]}, "hidden": 32}'}
 # issue 30 round 8 (docs/ablation.md G): correlated training noise cost the white-noise groups 0.3-4.5 deg on
 # validation v4 and bought the correlated group nothing (the reach does that), so the specialists learn the
-# shipped ones' data (white noise and virtual scans) and the gate the real and correlated noise, as the default's
-V2_DATA=${V2_DATA:-"--scans"}
-V2_CAD_DATA=${V2_CAD_DATA:-}  # the CAD specialist's own extra data (e.g. --cone)
+# shipped ones' data (white noise and virtual scans) and the gate the real and correlated noise, as the default's;
+# round 9: their virtual scans through randomised sensors around the calibrated Kinect, and the CAD specialist
+# the cone's own training region, won the calibrated scans of held-out kernel parts (part "kernel") and the real region
+V2_DATA=${V2_DATA:-"--scans --sensor kinect"}
+V2_CAD_DATA=${V2_CAD_DATA:-"--cone"}  # the CAD specialist's own extra data
 V2_LEVELS="0.1 0.2 0.3 0.5 0.7"
 
 build_v2() {
