@@ -27,6 +27,7 @@ Aggregates never cross a sharp edge: two faces join only where their guide norma
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,6 +42,8 @@ __all__ = ["CoarseLevel", "coarse_levels", "coarse_filter", "coarse_chain", "MAX
 
 #: Two faces (or aggregates) join an aggregate only where their guide normals differ by less (degrees).
 MAX_ANGLE = 35.0
+#: The smallest range sigma the passes use (a smaller one gives the same weights: 1 for equal normals, 0 else).
+_MIN_SIGMA_R = 1e-6
 _CHUNK = 1 << 20  # neighbourhood entries per chunk of the upsampling's range weights
 
 
@@ -74,16 +77,18 @@ def _aggregate(pairs: np.ndarray, guide: np.ndarray, n: int, cos_min: float) -> 
     from pyamg.aggregation import standard_aggregation
 
     strong = pairs[np.einsum("ij,ij->i", guide[pairs[:, 0]], guide[pairs[:, 1]]) >= cos_min]
-    C = sp.csr_array((np.ones(2 * len(strong)), (np.r_[strong[:, 0], strong[:, 1]], np.r_[strong[:, 1], strong[:, 0]])),
-                     shape=(n, n))
+    # a csr_matrix, not a csr_array: pyamg before 5.3 accepts only the former
+    C = sp.csr_matrix((np.ones(2 * len(strong)), (np.r_[strong[:, 0], strong[:, 1]], np.r_[strong[:, 1], strong[:, 0]])),
+                      shape=(n, n))
     C.sum_duplicates()
-    agg, _ = standard_aggregation(C)
+    agg, roots = standard_aggregation(C)
     agg = agg.tocsr()
     of = np.full(n, -1, np.int64)
     rows = np.repeat(np.arange(n), np.diff(agg.indptr))
     of[rows] = agg.indices
     alone = of < 0  # no strong neighbour: an aggregate of its own
-    of[alone] = agg.shape[1] + np.arange(int(alone.sum()))
+    # numbered after pyamg's aggregates (one per root: with none, its operator still has one empty column)
+    of[alone] = len(roots) + np.arange(int(alone.sum()))
     return of
 
 
@@ -120,13 +125,13 @@ def coarse_levels(bank: FilterBank, V, guide, *, levels: int, sigma_s: float = 1
     Raises
     ------
     MeshValidationError
-        If ``guide`` is not an (m, 3) finite array, or ``levels``, ``sigma_s`` or ``max_angle``
-        are out of range.
+        If ``guide`` is not an (m, 3) finite array, ``V`` does not match the bank's mesh, or
+        ``levels``, ``sigma_s`` or ``max_angle`` are out of range.
     """
     ctx = bank.context
     levels = check_int(levels, "levels", minimum=1)
     sigma_s = check_positive(sigma_s, "sigma_s")
-    if not (isinstance(max_angle, (int, float)) and 0 < max_angle <= 180):
+    if isinstance(max_angle, (bool, np.bool_)) or not isinstance(max_angle, numbers.Real) or not 0 < max_angle <= 180:
         raise MeshValidationError(f"max_angle must be in (0, 180] degrees, got {max_angle!r}")
     g = normalize_rows(check_face_vectors(guide, ctx.n_faces, name="guide"))[0]
     V = ctx.check_vertices(V)
@@ -165,12 +170,12 @@ def coarse_levels(bank: FilterBank, V, guide, *, levels: int, sigma_s: float = 1
     return out
 
 
-def _normalized32(Y: np.ndarray, X: np.ndarray) -> np.ndarray:
-    """Rows of ``Y`` made unit length in float32; a row without length keeps ``X``'s."""
+def _normalized32(Y: np.ndarray) -> np.ndarray:
+    """Rows of ``Y`` made unit length in float32; a row without length is zero, as the compiled kernels give."""
     n = np.sqrt(np.einsum("ij,ij->i", Y, Y))
     ok = n > 0
     Y[ok] /= n[ok, None]
-    Y[~ok] = X[~ok]
+    Y[~ok] = 0.0
     return Y
 
 
@@ -183,7 +188,7 @@ def _level_chain(W: sp.csr_matrix, X: np.ndarray, sigma_r: float, checkpoints) -
     indptr, indices = W.indptr.astype(np.int32), W.indices.astype(np.int32)
     ws = W.data.astype(np.float32)
     X = np.ascontiguousarray(X, dtype=np.float32)
-    coef = np.float32(0.0 if math.isinf(sigma_r) else -0.5 / sigma_r**2)
+    coef = np.float32(0.0 if math.isinf(sigma_r) else -0.5 / max(sigma_r, _MIN_SIGMA_R) ** 2)
     jit = _jit.kernels()
     threads = filter_threads()
     if jit is None:
@@ -193,7 +198,7 @@ def _level_chain(W: sp.csr_matrix, X: np.ndarray, sigma_r: float, checkpoints) -
     for target in checkpoints:
         for _ in range(target - done):
             Y = np.empty_like(X)
-            # the kernels normalise; every row has its own positive weight (coarse_levels), so none is zero
+            # the kernels normalise (a row without weight, an isolated aggregate of degenerate faces, gives zero)
             if jit is not None and coef:
                 X = jit.range_pass(indptr, indices, ws, X, X, coef, Y, threads=threads)
             elif jit is not None:
@@ -202,7 +207,7 @@ def _level_chain(W: sp.csr_matrix, X: np.ndarray, sigma_r: float, checkpoints) -
                 if coef:
                     d = X[rows] - X[indices]
                     M.data = np.exp(np.einsum("ij,ij->i", d, d) * coef) * ws
-                X = _normalized32(np.asarray(M @ X, dtype=np.float32), X)
+                X = _normalized32(np.asarray(M @ X, dtype=np.float32))
         done = target
         out.append(X)
     return out
@@ -211,7 +216,7 @@ def _level_chain(W: sp.csr_matrix, X: np.ndarray, sigma_r: float, checkpoints) -
 def _spread(bank: FilterBank, delta: np.ndarray, N: np.ndarray, sigma_r: float, sigma_s: float) -> np.ndarray:
     """Per face, the mean of ``delta`` over its one-ring: the bank's spatial weights times a range term on ``N``."""
     ws = bank.spatial(sigma_s)
-    coef = np.float32(0.0 if math.isinf(sigma_r) else -0.5 / sigma_r**2)
+    coef = np.float32(0.0 if math.isinf(sigma_r) else -0.5 / max(sigma_r, _MIN_SIGMA_R) ** 2)
     delta = np.ascontiguousarray(delta, dtype=np.float32)
     N = np.ascontiguousarray(N, dtype=np.float32)
     out = np.empty_like(delta)
@@ -228,7 +233,7 @@ def _spread(bank: FilterBank, delta: np.ndarray, N: np.ndarray, sigma_r: float, 
     Wf = sp.csr_matrix((w, bank.indices, bank.indptr), shape=(m, m))
     total = np.asarray(Wf.sum(axis=1), dtype=np.float32).ravel()
     np.divide(np.asarray(Wf @ delta, dtype=np.float32), total[:, None], out=out, where=total[:, None] > 0)
-    out[total <= 0] = 0.0
+    out[~(total > 0)] = 0.0
     return out
 
 
@@ -266,7 +271,8 @@ def coarse_filter(bank: FilterBank, N, level: CoarseLevel, *, sigma_r: float, pa
     Raises
     ------
     MeshValidationError
-        If ``N`` is not an (m, 3) finite array, or ``sigma_r`` or ``passes`` are out of range.
+        If ``N`` is not an (m, 3) finite array, ``level`` is not a level of this mesh, or ``sigma_r``
+        or ``passes`` are out of range.
     """
     passes = check_int(passes, "passes", minimum=0)
     return coarse_chain(bank, N, level, sigma_r=sigma_r, checkpoints=(passes,), sigma_s=sigma_s)[0]
@@ -280,7 +286,7 @@ def coarse_chain(bank: FilterBank, N, level: CoarseLevel, *, sigma_r: float, che
     ----------
     bank, N, level, sigma_r, sigma_s
         As :func:`coarse_filter`.
-    checkpoints : sequence of int
+    checkpoints : tuple, list or range of int
         Increasing pass counts (>= 0) at which the level's filter is read off.
 
     Returns
@@ -291,17 +297,22 @@ def coarse_chain(bank: FilterBank, N, level: CoarseLevel, *, sigma_r: float, che
     Raises
     ------
     MeshValidationError
-        If ``N`` is not an (m, 3) finite array, ``sigma_r`` is not positive or ``checkpoints``
-        are not increasing integers >= 0.
+        If ``N`` is not an (m, 3) finite array, ``level`` is not a level of this mesh,
+        ``sigma_r`` is not positive or ``checkpoints`` are not increasing integers >= 0.
     """
     m = bank.context.n_faces
     N = normalize_rows(check_face_vectors(N, m, name="N"))[0]
-    cps = list(checkpoints) if isinstance(checkpoints, (tuple, list)) else None
+    cps = list(checkpoints) if isinstance(checkpoints, (tuple, list, range)) else None
     if not cps or any(isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c < 0 for c in cps) \
             or cps != sorted(set(cps)):
-        raise MeshValidationError(f"passes must be increasing integers >= 0, got {checkpoints!r}")
-    if not (isinstance(sigma_r, (int, float)) and sigma_r > 0):
+        raise MeshValidationError(f"checkpoints must be increasing integers >= 0, got {checkpoints!r}")
+    if isinstance(sigma_r, (bool, np.bool_)) or not isinstance(sigma_r, numbers.Real) or not sigma_r > 0:
         raise MeshValidationError(f"sigma_r must be > 0 (math.inf for no range term), got {sigma_r!r}")
+    sigma_r = float(sigma_r)
+    if not (isinstance(level, CoarseLevel) and level.of_face.shape == (m,) and level.n_aggregates > 0
+            and int(level.of_face.max(initial=0)) < level.n_aggregates
+            and level.weights.shape == (level.n_aggregates,) * 2):
+        raise MeshValidationError(f"level must be a CoarseLevel of this mesh ({m} faces), from coarse_levels")
     # float32, as the level's filter: with no pass the change is exactly zero
     R = normalize_rows(_sums(level.of_face, level.n_aggregates, N, np.maximum(bank.areas, 1e-300)))[0].astype(np.float32)
     out = []

@@ -104,10 +104,11 @@ class DescriptorConfig:
     coarse : tuple of (int, float, int)
         Also stack, for each ``(level, sigma_r, passes)``, the last checkpoint of the ``sigma_r``
         chain (which must be among ``sigma_r``) corrected by ``passes`` filter passes on the
-        faces' ``level``-th level of aggregates (:func:`meshlab_rnn.coarse.coarse_filter`; the
-        aggregates are built once per descriptor, guided by the feature member): reach for a few
-        cheap passes on a graph six times smaller per level (issue 30 item 1). Stacked last.
-        Empty (default): the descriptor of every model so far.
+        faces' ``level``-th level of aggregates (:func:`meshlab_rnn.coarse.coarse_filter`: bilateral
+        passes there, Gaussian for ``sigma_r = inf``; the aggregates are built once per descriptor,
+        guided by the last checkpoint of the smallest ``sigma_r``'s chain): reach for a few cheap
+        passes on a graph six times smaller than the faces' at level 1 (issue 30 item 1). Levels
+        1-8, no triple twice; stacked last. Empty (default): the descriptor of every model so far.
     """
 
     sigma_r: tuple = (0.2, 0.4, math.inf)
@@ -177,10 +178,12 @@ class DescriptorConfig:
             ok = isinstance(triple, (tuple, list)) and len(triple) == 3
             level, sr, passes = triple if ok else (None, None, None)
             ints = all(isinstance(v, numbers.Integral) and not isinstance(v, bool) for v in (level, passes))
-            if not (ok and ints and level >= 1 and passes >= 1 and isinstance(sr, numbers.Real)
+            if not (ok and ints and 1 <= level <= 8 and passes >= 1 and isinstance(sr, numbers.Real)
                     and not isinstance(sr, bool) and float(sr) in self.sigma_r):
-                raise MeshValidationError(f"coarse must be (level >= 1, sigma_r in sigma_r, passes >= 1) triples, "
+                raise MeshValidationError(f"coarse must be (1 <= level <= 8, sigma_r in sigma_r, passes >= 1) triples, "
                                           f"got {triple!r}")
+            if (int(level), float(sr), int(passes)) in coarse:
+                raise MeshValidationError(f"coarse lists {triple!r} twice")
             coarse.append((int(level), float(sr), int(passes)))
         object.__setattr__(self, "coarse", tuple(coarse))
 
@@ -196,7 +199,9 @@ class DescriptorConfig:
         Per iteration, every range sigma's chain (up to ``checkpoints[-1]``) takes one pass with the
         bilateral filter and two with the guided one (its guidance's spatial pass, then the range
         pass), the Gaussian chain (up to its last read-off) one; a Gaussian pass costs about half a
-        range pass (its weights are fixed). Taubin steps and implicit solves are not filter passes.
+        range pass (its weights are fixed). Taubin steps, implicit solves and the coarse members
+        (their passes on the aggregates, one one-ring spreading per member, the aggregation) are
+        not counted.
 
         Raises
         ------

@@ -155,8 +155,16 @@ def test_bad_arguments_are_refused_by_name():
     with pytest.raises(MeshValidationError, match="sigma_r"):
         coarse_filter(bank, bank.unit_normals, level, sigma_r=0.0, passes=1)
     for bad in ((4, 2), (), (1.5,), "8"):
-        with pytest.raises(MeshValidationError, match="passes"):
+        with pytest.raises(MeshValidationError, match="checkpoints"):
             coarse_chain(bank, bank.unit_normals, level, sigma_r=0.4, checkpoints=bad)
+    for bad in (True, np.bool_(True), "0.4"):
+        with pytest.raises(MeshValidationError, match="sigma_r"):
+            coarse_filter(bank, bank.unit_normals, level, sigma_r=bad, passes=1)
+    # a level of another mesh is refused by name, not met with an index error
+    V2, F2 = icosphere(2)
+    other = coarse_levels(_bank(V2, F2), V2, face_normals(V2, F2), levels=1)[0]
+    with pytest.raises(MeshValidationError, match="level"):
+        coarse_filter(bank, bank.unit_normals, other, sigma_r=0.4, passes=1)
     with pytest.raises(MeshValidationError, match="N"):
         coarse_filter(bank, bank.unit_normals[:-1], level, sigma_r=0.4, passes=1)
     assert 0 < MAX_ANGLE < 90
@@ -191,11 +199,15 @@ def test_the_option_round_trips_and_old_cards_read_without_it():
     assert d["coarse"] == [[1, 0.2, 16], [1, "inf", 64]]
     assert DescriptorConfig.from_dict(d) == cfg
     assert "coarse" not in DescriptorConfig().to_dict()  # every model file so far: as it was
-    for bad in ((1, 0.3, 16), (0, 0.2, 16), (1, 0.2, 0), (1.5, 0.2, 4), (True, 0.2, 4), (1, 0.2), "x"):
+    for bad in ((1, 0.3, 16), (0, 0.2, 16), (9, 0.2, 16), (1, 0.2, 0), (1.5, 0.2, 4), (True, 0.2, 4), (1, 0.2), "x"):
         with pytest.raises(MeshValidationError, match="coarse"):
             DescriptorConfig(sigma_r=(0.2, math.inf), coarse=(bad,))
     with pytest.raises(MeshValidationError, match="coarse"):
         DescriptorConfig(coarse=5)
+    with pytest.raises(MeshValidationError, match="twice"):
+        DescriptorConfig(sigma_r=(0.2, math.inf), coarse=((1, 0.2, 16), (1, 0.2, 16)))
+    # numpy integers are integers
+    assert DescriptorConfig(sigma_r=(0.2, math.inf), coarse=((np.int64(1), 0.2, np.int32(8)),)).coarse == ((1, 0.2, 8),)
 
 
 def test_the_compiled_kernels_and_numpy_agree_to_float32_rounding(monkeypatch):
@@ -225,3 +237,38 @@ def test_the_compiled_kernels_and_numpy_agree_to_float32_rounding(monkeypatch):
         for a, b in zip(compiled, plain):
             np.testing.assert_allclose(a, b, atol=2e-5)
     assert len(calls) == 4  # the compiled spread ran, once per read-off
+
+
+def test_meshes_without_a_strong_pair_get_one_aggregate_a_face_and_no_warning():
+    import warnings
+
+    # one triangle, and an icosahedron: every dihedral angle above MAX_ANGLE, so no two faces join
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    F = np.array([[0, 1, 2]])
+    Vi, Fi = icosphere(0)
+    for Vx, Fx in ((V, F), (Vi, Fi)):
+        bank = _bank(Vx, Fx)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            levels = coarse_levels(bank, Vx, bank.unit_normals, levels=3)
+            for lv in levels:
+                assert lv.n_aggregates == len(Fx)  # no empty aggregate, level after level
+                assert np.isfinite(lv.weights.data).all()
+            X = coarse_filter(bank, bank.unit_normals, levels[-1], sigma_r=0.3, passes=4)
+        np.testing.assert_allclose(X, bank.unit_normals, atol=1e-6)  # nothing to average with
+
+
+def test_a_tiny_range_sigma_keeps_every_normal_and_the_paths_agree(monkeypatch):
+    import meshlab_rnn.coarse as coarse
+
+    V, F = icosphere(2)
+    Vn = gaussian_noise(V, F, level=0.3, seed=12)
+    bank = _bank(Vn, F)
+    level = coarse_levels(bank, Vn, bank.unit_normals, levels=1)[0]
+    X = coarse_filter(bank, bank.unit_normals, level, sigma_r=1e-25, passes=4)
+    with monkeypatch.context() as m:
+        m.setattr(coarse._jit, "kernels", lambda: None)
+        Y = coarse_filter(bank, bank.unit_normals, level, sigma_r=1e-25, passes=4)
+    # only equal normals have weight: each aggregate and each face keeps its own
+    np.testing.assert_allclose(X, bank.unit_normals, atol=1e-6)
+    np.testing.assert_allclose(Y, bank.unit_normals, atol=1e-6)

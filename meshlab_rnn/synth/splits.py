@@ -518,7 +518,7 @@ KERNEL_LEVELS = (0.1, 0.2, 0.3)
 KERNEL_SCAN_LEVELS = (0.6, 1.0)
 
 
-def kernel_cases(n: int = 10):
+def kernel_cases(*, n: int = 10):
     """Held-out CAD-kernel parts, white noise and the calibrated depth camera: ``(name, thunk)`` as :func:`v3_cases`.
 
     Issue 30: validation v4 has no part made by the CAD kernel, and its one real depth-camera region
@@ -530,6 +530,17 @@ def kernel_cases(n: int = 10):
       (``depth_scan.KINECT``) at :data:`KERNEL_SCAN_LEVELS`, 10k faces.
 
     Part ``"kernel"`` of :func:`v3_cases`; noise seeded by case.
+
+    Parameters
+    ----------
+    n : int
+        How many parts.
+
+    Yields
+    ------
+    (str, callable)
+        ``"kernel:I@LEVEL"`` or ``"kernelscan:I@LEVEL"``, and a thunk that builds
+        ``(V_noisy (n_v, 3), V_clean (n_v, 3), F (m, 3))`` (a scan's clean mesh is its ground truth).
     """
     from . import cad_parts as cp
     from .depth_scan import KINECT, virtual_scan
