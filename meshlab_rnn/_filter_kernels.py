@@ -28,6 +28,15 @@ def _store(out, i, a0, a1, a2):  # pragma: no cover - compiled
         out[i, 2] = 0.0
 
 
+@njit(inline="always", cache=True, nogil=True)
+def _range_weight(s0, s1, s2, S, j, coef, wse):  # pragma: no cover - compiled
+    """``wse exp(coef |s - S_j|^2)``, in the numpy path's order (float32)."""
+    d0 = s0 - S[j, 0]
+    d1 = s1 - S[j, 1]
+    d2 = s2 - S[j, 2]
+    return np.exp(((d0 * d0 + d1 * d1) + d2 * d2) * coef) * wse
+
+
 @njit(**_OPTS)
 def range_pass(indptr, indices, ws, X, S, coef, out):  # pragma: no cover - compiled
     """``out_i = norm(sum_j ws_ij exp(coef |S_i - S_j|^2) X_j)``; float32 arrays, ``coef`` float32."""
@@ -36,10 +45,7 @@ def range_pass(indptr, indices, ws, X, S, coef, out):  # pragma: no cover - comp
         a0 = a1 = a2 = np.float32(0.0)
         for e in range(indptr[i], indptr[i + 1]):
             j = indices[e]
-            d0 = s0 - S[j, 0]
-            d1 = s1 - S[j, 1]
-            d2 = s2 - S[j, 2]
-            w = np.exp(((d0 * d0 + d1 * d1) + d2 * d2) * coef) * ws[e]
+            w = _range_weight(s0, s1, s2, S, j, coef, ws[e])
             a0 += w * X[j, 0]
             a1 += w * X[j, 1]
             a2 += w * X[j, 2]
@@ -148,10 +154,7 @@ def range_mean(indptr, indices, ws, X, S, coef, out):  # pragma: no cover - comp
         a0 = a1 = a2 = t = np.float32(0.0)
         for e in range(indptr[i], indptr[i + 1]):
             j = indices[e]
-            d0 = s0 - S[j, 0]
-            d1 = s1 - S[j, 1]
-            d2 = s2 - S[j, 2]
-            w = np.exp(((d0 * d0 + d1 * d1) + d2 * d2) * coef) * ws[e]
+            w = _range_weight(s0, s1, s2, S, j, coef, ws[e])
             t += w
             a0 += w * X[j, 0]
             a1 += w * X[j, 1]

@@ -35,7 +35,7 @@ import scipy.sparse as sp
 
 from . import _jit
 from .geometry import normalize_rows
-from .normal_filters import FilterBank, filter_threads
+from .normal_filters import FilterBank, filter_threads, normalize32
 from .validation import MeshValidationError, check_face_vectors, check_int, check_positive
 
 __all__ = ["CoarseLevel", "coarse_levels", "coarse_filter", "coarse_chain", "MAX_ANGLE"]
@@ -170,15 +170,6 @@ def coarse_levels(bank: FilterBank, V, guide, *, levels: int, sigma_s: float = 1
     return out
 
 
-def _normalized32(Y: np.ndarray) -> np.ndarray:
-    """Rows of ``Y`` made unit length in float32; a row without length is zero, as the compiled kernels give."""
-    n = np.sqrt(np.einsum("ij,ij->i", Y, Y))
-    ok = n > 0
-    Y[ok] /= n[ok, None]
-    Y[~ok] = 0.0
-    return Y
-
-
 def _level_chain(W: sp.csr_matrix, X: np.ndarray, sigma_r: float, checkpoints) -> list[np.ndarray]:
     """Bilateral (or, for ``sigma_r = inf``, Gaussian) passes over one level's graph, read off at ``checkpoints``.
 
@@ -207,7 +198,7 @@ def _level_chain(W: sp.csr_matrix, X: np.ndarray, sigma_r: float, checkpoints) -
                 if coef:
                     d = X[rows] - X[indices]
                     M.data = np.exp(np.einsum("ij,ij->i", d, d) * coef) * ws
-                X = _normalized32(np.asarray(M @ X, dtype=np.float32))
+                X = normalize32(np.asarray(M @ X, dtype=np.float32))  # zero rows stay zero, as the kernels give
         done = target
         out.append(X)
     return out

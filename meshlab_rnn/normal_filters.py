@@ -19,7 +19,8 @@ filtering (GNF, patch-consistent guidance) is another method, in :mod:`meshlab_r
 Package-internal kernel API (no underscore, not in ``__all__``; for the package's own
 modules, not for users): :func:`filter_pool` (the shared filter threads),
 :func:`filter_threads` / :func:`thread_share` (how many of them a call uses),
-:func:`columnwise_product` (``W @ X`` column by column, to the bit) and
+:func:`columnwise_product` (``W @ X`` column by column, to the bit), :func:`normalize32` (unit rows of
+a float32 array, in place) and
 :meth:`FilterBank.row_block` (a row block of a neighbourhood matrix, without a copy).
 The descriptors' local frames and the cascade's chunked prediction use them.
 """
@@ -392,7 +393,7 @@ class FilterBank:
         if n == 1:
             if S is not None:
                 self._weights(self.spatial(sigma_s), S, 0.0, out=W.data, coef=coef)
-            return _normalize32(columnwise_product(W, X))
+            return normalize32(columnwise_product(W, X))
         blocks = self.pair_blocks(n, pairs=S is not None)
         pool = filter_pool(n)
         if S is not None:
@@ -410,7 +411,7 @@ class FilterBank:
                     np.multiply(out, ws[b[2] : b[3]], out=out)
 
                 list(pool.map(spread, blocks))
-        parts = list(pool.map(lambda b: _normalize32(columnwise_product(self.row_block(W, b), X)), blocks))
+        parts = list(pool.map(lambda b: normalize32(columnwise_product(self.row_block(W, b), X)), blocks))
         return np.concatenate(parts)
 
     def _filter_jit(self, jit, X, sigma_s, S, coef) -> np.ndarray:
@@ -784,7 +785,7 @@ def columnwise_product(W: sp.csr_matrix, X: np.ndarray) -> np.ndarray:
     return out
 
 
-def _normalize32(X: np.ndarray) -> np.ndarray:
+def normalize32(X: np.ndarray) -> np.ndarray:
     """Unit rows of a float32 (k, 3) array in place; zero rows stay zero (as :func:`normalize_rows`)."""
     sq = X * X
     n2 = sq[:, 0] + sq[:, 1]

@@ -80,6 +80,21 @@ def rotation(axis=(1.0, 2.0, 3.0), angle: float = 0.7) -> np.ndarray:
     return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
 
 
+def filter_bank(V, F):
+    """The filter bank of a generated mesh (one-ring neighbourhood, its own context)."""
+    from meshlab_rnn.geometry import MeshContext
+    from meshlab_rnn.normal_filters import FilterBank
+
+    return FilterBank(V, MeshContext(F, V.shape[0]))
+
+
+def normal_mae(N, Nc) -> float:
+    """Mean angular error of face normals ``N`` against ``Nc`` (degrees)."""
+    from meshlab_rnn.metrics import normal_angular_errors
+
+    return float(normal_angular_errors(N, Nc).mean())
+
+
 def noisy_normals(N: np.ndarray, sigma: float, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     M = N + sigma * rng.standard_normal(N.shape)

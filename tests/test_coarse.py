@@ -9,28 +9,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import box, grid, icosphere, rotation
+from conftest import box, filter_bank, grid, icosphere, normal_mae, rotation
 
 from meshlab_rnn.coarse import MAX_ANGLE, coarse_chain, coarse_filter, coarse_levels
 from meshlab_rnn.descriptors import DescriptorConfig, compute_descriptors
-from meshlab_rnn.geometry import MeshContext, face_normals
-from meshlab_rnn.metrics import normal_angular_errors
+from meshlab_rnn.geometry import face_normals
 from meshlab_rnn.noise import gaussian_noise
-from meshlab_rnn.normal_filters import FilterBank
 from meshlab_rnn.validation import MeshValidationError
-
-
-def _bank(V, F):
-    return FilterBank(V, MeshContext(F, V.shape[0]))
-
-
-def _mae(N, Nc):
-    return float(normal_angular_errors(N, Nc).mean())
 
 
 def test_every_face_has_one_aggregate_and_each_level_is_smaller():
     V, F = icosphere(4)
-    bank = _bank(V, F)
+    bank = filter_bank(V, F)
     levels = coarse_levels(bank, V, bank.unit_normals, levels=3)
     sizes = [len(F)] + [lv.n_aggregates for lv in levels]
     assert all(a > 3 * b for a, b in zip(sizes, sizes[1:]))  # standard aggregation: a node and its neighbours
@@ -48,7 +38,7 @@ def test_every_face_has_one_aggregate_and_each_level_is_smaller():
 def test_no_aggregate_crosses_a_sharp_edge():
     V, F = box(8)
     N = face_normals(V, F)
-    bank = _bank(V, F)
+    bank = filter_bank(V, F)
     for lv in coarse_levels(bank, V, N, levels=2):
         for a in range(lv.n_aggregates):
             members = N[lv.of_face == a]
@@ -60,14 +50,14 @@ def test_no_aggregate_crosses_a_sharp_edge():
 
 def test_clean_flat_normals_are_a_fixed_point():
     V, F = grid(12)
-    bank = _bank(V, F)
+    bank = filter_bank(V, F)
     level = coarse_levels(bank, V, bank.unit_normals, levels=1)[0]
     for sr in (0.3, math.inf):
         np.testing.assert_allclose(coarse_filter(bank, bank.unit_normals, level, sigma_r=sr, passes=20),
                                    bank.unit_normals, atol=1e-12)
     # no passes: the coarse change is zero, the normals come back
     Vn = gaussian_noise(V, F, level=0.3, seed=0)
-    b = _bank(Vn, F)
+    b = filter_bank(Vn, F)
     lv = coarse_levels(b, Vn, b.unit_normals, levels=1)[0]
     np.testing.assert_allclose(coarse_filter(b, b.unit_normals, lv, sigma_r=0.4, passes=0), b.unit_normals, atol=1e-12)
 
@@ -76,20 +66,20 @@ def test_the_coarse_correction_reaches_noise_that_the_fine_filter_does_not():
     V, F = icosphere(5)
     Nc = face_normals(V, F)
     Vn = gaussian_noise(V, F, level=0.3, seed=2, correlation_length=4)
-    bank = _bank(Vn, F)
+    bank = filter_bank(Vn, F)
     fine16 = bank.smooth_steps(bank.unit_normals, sigma_s=1.0, iterations=16)
     level = coarse_levels(bank, Vn, fine16, levels=1)[0]
     corrected = coarse_filter(bank, fine16, level, sigma_r=math.inf, passes=16)
     fine64 = bank.smooth_steps(bank.unit_normals, sigma_s=1.0, iterations=64)
     # noise correlated over 4 edges: 16 coarse passes on top of 16 fine ones remove about what 64 fine passes do
-    assert _mae(corrected, Nc) < 0.8 * _mae(fine16, Nc)
-    assert _mae(corrected, Nc) < 1.1 * _mae(fine64, Nc)
+    assert normal_mae(corrected, Nc) < 0.8 * normal_mae(fine16, Nc)
+    assert normal_mae(corrected, Nc) < 1.1 * normal_mae(fine64, Nc)
 
 
 def test_a_chain_reads_off_what_each_pass_count_gives_alone():
     V, F = icosphere(3)
     Vn = gaussian_noise(V, F, level=0.3, seed=6, correlation_length=3)
-    bank = _bank(Vn, F)
+    bank = filter_bank(Vn, F)
     level = coarse_levels(bank, Vn, bank.unit_normals, levels=1)[0]
     for sr in (0.4, math.inf):
         chain = coarse_chain(bank, bank.unit_normals, level, sigma_r=sr, checkpoints=(0, 3, 16))
@@ -101,13 +91,13 @@ def test_the_range_term_keeps_sharp_edges():
     V, F = box(10)
     Nc = face_normals(V, F)
     Vn = gaussian_noise(V, F, level=0.2, seed=3)
-    bank = _bank(Vn, F)
+    bank = filter_bank(Vn, F)
     fine = bank.bilateral(bank.unit_normals, sigma_s=1.0, sigma_r=0.3, iterations=16)
     level = coarse_levels(bank, Vn, fine, levels=1)[0]
-    feature = _mae(coarse_filter(bank, fine, level, sigma_r=0.3, passes=32), Nc)
+    feature = normal_mae(coarse_filter(bank, fine, level, sigma_r=0.3, passes=32), Nc)
     gaussian = bank.smooth_steps(bank.unit_normals, sigma_s=1.0, iterations=16)
-    plain = _mae(coarse_filter(bank, gaussian, level, sigma_r=math.inf, passes=32), Nc)
-    assert feature < 0.3 * plain and feature < _mae(bank.unit_normals, Nc) / 5
+    plain = normal_mae(coarse_filter(bank, gaussian, level, sigma_r=math.inf, passes=32), Nc)
+    assert feature < 0.3 * plain and feature < normal_mae(bank.unit_normals, Nc) / 5
 
 
 @settings(max_examples=8, deadline=None)
@@ -118,7 +108,7 @@ def test_rotating_the_mesh_rotates_the_result_and_nothing_is_nan(angle, seed):
     R = rotation((1.0, -2.0, 0.5), angle)
 
     def run(Vx):
-        b = _bank(Vx, F)
+        b = filter_bank(Vx, F)
         lv = coarse_levels(b, Vx, b.unit_normals, levels=2)
         return lv, coarse_filter(b, b.unit_normals, lv[1], sigma_r=0.4, passes=8)
 
@@ -134,7 +124,7 @@ def test_a_degenerate_face_gives_no_nan():
     V, F = icosphere(2)
     V = V.copy()
     V[F[0, 1]] = V[F[0, 0]]
-    bank = _bank(V, F)
+    bank = filter_bank(V, F)
     level = coarse_levels(bank, V, bank.unit_normals, levels=2)[1]
     X = coarse_filter(bank, face_normals(V, F), level, sigma_r=0.4, passes=8)
     assert np.isfinite(X).all() and np.allclose(np.linalg.norm(X, axis=1), 1.0)
@@ -142,7 +132,7 @@ def test_a_degenerate_face_gives_no_nan():
 
 def test_bad_arguments_are_refused_by_name():
     V, F = icosphere(1)
-    bank = _bank(V, F)
+    bank = filter_bank(V, F)
     level = coarse_levels(bank, V, bank.unit_normals, levels=1)[0]
     with pytest.raises(MeshValidationError, match="levels"):
         coarse_levels(bank, V, bank.unit_normals, levels=0)
@@ -162,7 +152,7 @@ def test_bad_arguments_are_refused_by_name():
             coarse_filter(bank, bank.unit_normals, level, sigma_r=bad, passes=1)
     # a level of another mesh is refused by name, not met with an index error
     V2, F2 = icosphere(2)
-    other = coarse_levels(_bank(V2, F2), V2, face_normals(V2, F2), levels=1)[0]
+    other = coarse_levels(filter_bank(V2, F2), V2, face_normals(V2, F2), levels=1)[0]
     with pytest.raises(MeshValidationError, match="level"):
         coarse_filter(bank, bank.unit_normals, other, sigma_r=0.4, passes=1)
     with pytest.raises(MeshValidationError, match="N"):
@@ -182,7 +172,7 @@ def test_descriptor_members_are_appended_and_the_rest_is_unchanged():
     np.testing.assert_array_equal(b.frames, a.frames)
     np.testing.assert_array_equal(b.features[:, : base.n_features], a.features)
     # the new members, rotated back to world coordinates, are the coarse corrections of the chains' last checkpoints
-    bank = _bank(Vn, F)
+    bank = filter_bank(Vn, F)
     last = {0.2: bank.bilateral(bank.unit_normals, sigma_s=1.0, sigma_r=0.2, iterations=16),
             math.inf: bank.gaussian(16, sigma_s=1.0)}
     levels = coarse_levels(bank, Vn, last[0.2], levels=2)
@@ -218,7 +208,7 @@ def test_the_compiled_kernels_and_numpy_agree_to_float32_rounding(monkeypatch):
     kernels = _kernels_or_fail()
     V, F = box(8)
     Vn = gaussian_noise(V, F, level=0.3, seed=9, correlation_length=2)
-    bank = _bank(Vn, F)
+    bank = filter_bank(Vn, F)
     fine = bank.bilateral(bank.unit_normals, sigma_s=1.0, sigma_r=0.3, iterations=8)
     level = coarse_levels(bank, Vn, fine, levels=1)[0]
     calls = []
@@ -247,7 +237,7 @@ def test_meshes_without_a_strong_pair_get_one_aggregate_a_face_and_no_warning():
     F = np.array([[0, 1, 2]])
     Vi, Fi = icosphere(0)
     for Vx, Fx in ((V, F), (Vi, Fi)):
-        bank = _bank(Vx, Fx)
+        bank = filter_bank(Vx, Fx)
         with warnings.catch_warnings():
             warnings.simplefilter("error")
             levels = coarse_levels(bank, Vx, bank.unit_normals, levels=3)
@@ -263,7 +253,7 @@ def test_a_tiny_range_sigma_keeps_every_normal_and_the_paths_agree(monkeypatch):
 
     V, F = icosphere(2)
     Vn = gaussian_noise(V, F, level=0.3, seed=12)
-    bank = _bank(Vn, F)
+    bank = filter_bank(Vn, F)
     level = coarse_levels(bank, Vn, bank.unit_normals, levels=1)[0]
     X = coarse_filter(bank, bank.unit_normals, level, sigma_r=1e-25, passes=4)
     with monkeypatch.context() as m:
