@@ -406,8 +406,32 @@ def _mount(path: Path, size: int) -> tuple[bool, str]:
     return True, ""
 
 
-def _remount(path: Path, size: int) -> None:
-    subprocess.run(["mount", "-o", f"remount,size={size}", str(path)], check=True, capture_output=True)
+def _remount(path: Path, size: int) -> int:
+    """Resize the tmpfs at ``path`` to ``size`` bytes; the exit status of ``mount -o remount``."""
+    return subprocess.run(["mount", "-o", f"remount,size={size}", str(path)], capture_output=True).returncode
+
+
+def _fill_disk(out: Path, *, margin: int, fsize: int) -> tuple[bool, int | None, str]:
+    """Make the tmpfs at ``out`` nearly full, or fall back to a write limit of ``fsize`` bytes.
+
+    The tmpfs is shrunk to what it holds (its own count, ``statvfs``: a file takes whole pages,
+    so the sum of file sizes is short of it and a remount below the pages in use is refused,
+    exit 32) plus ``margin``. Where the remount is refused all the same, the run keeps the roomy
+    tmpfs and limits the writes instead.
+
+    Returns
+    -------
+    (bool, int or None, str)
+        Whether the tmpfs was shrunk; the write limit to set (None where it was shrunk); and the
+        fault line that says which.
+    """
+    st = os.statvfs(out)
+    size = (st.f_blocks - st.f_bfree) * st.f_frsize + margin
+    rc = _remount(out, size)
+    if rc == 0:
+        return True, None, "disk full: tmpfs (mounted, and remount checked)"
+    return False, fsize, (f"disk full: RLIMIT_FSIZE write limit (tmpfs mounted, but its remount to "
+                          f"{size} bytes exits {rc})")
 
 
 def run_local(work: Path, in_dir: Path, expected: dict, *, jobs: int = 2, mount: bool = True,
@@ -454,18 +478,16 @@ def run_local(work: Path, in_dir: Path, expected: dict, *, jobs: int = 2, mount:
                           f"at {outputs_done(out)} outputs")
         p.wait()
         done1 = outputs_done(out)
-        # run 2: --resume onto a disk that fills up
-        used = sum(f.stat().st_size for f in out.iterdir() if f.is_file())
-        fsize = None
+        # run 2: --resume onto a disk that fills up. The write limit: the files above it fail; the
+        # report (about 600 bytes a row) must still fit. The largest files went first (the pool's
+        # order), so few may be left above it: the count says
+        limit = max(2 * small // 3, 600 * n + (16 << 10))
+        shrunk, fsize = False, limit
         if mounted:
-            _remount(out, used + max(good_bytes // 5, 256 << 10))
-        else:
-            # the files above it fail; the report (about 600 bytes a row) must still fit. The largest
-            # files went first (the pool's order), so few may be left above it: the count says
-            fsize = max(2 * small // 3, 600 * n + (16 << 10))
+            shrunk, fsize, faults[0] = _fill_disk(out, margin=max(good_bytes // 10, 128 << 10), fsize=limit)
         log2 = work / "batch-diskfull.log"
         rc2 = start(base + ["--resume"], fsize=fsize, log_path=log2).wait()
-        full = ("No space left" if mounted else "File too large")
+        full = ("No space left" if shrunk else "File too large")
         # the report cannot be written onto the full disk: the batch says where it put it instead
         moved = re.search(r"cannot write the batch report .*; it is in (\S+) \(free space", log2.read_text())
         report2 = Path(moved.group(1)) if moved else report
@@ -483,8 +505,10 @@ def run_local(work: Path, in_dir: Path, expected: dict, *, jobs: int = 2, mount:
         with open(blog, "ab") as fh:
             fh.write(log2.read_bytes())
         # run 3: space freed, --resume to the end
-        if mounted:
-            _remount(out, good_bytes * 4 + (8 << 20))
+        if shrunk:
+            rc = _remount(out, good_bytes * 4 + (8 << 20))
+            if rc != 0:
+                faults.append(f"space could NOT be freed: growing the tmpfs exits {rc}")
         rc3 = start(base + ["--resume"], log_path=blog).wait()
         seconds = time.perf_counter() - t0
         c3 = check(in_dir, out, report, expected, final=True, seeded=seeded)

@@ -50,7 +50,9 @@ def test_chaos_batch_loses_nothing(chaos_local):
     # issue 31 item 12: the kills wait on events (a gate holds a file in a worker), not on output counts
     assert "worker killed" in faults and "batch SIGKILLed" in faults and "inside" in faults, faults
     # a tmpfs that mounts but does not remount falls back to the write limit, and says so
-    assert "disk full: tmpfs (mounted, and remount checked)" in faults or "RLIMIT_FSIZE write limit (no tmpfs: " in faults
+    assert ("disk full: tmpfs (mounted, and remount checked)" in faults
+            or "RLIMIT_FSIZE write limit (no tmpfs: " in faults
+            or "RLIMIT_FSIZE write limit (tmpfs mounted, but its remount to " in faults), faults
     # issue 31 item 1: the user's own hidden files beside the outputs are all there, unchanged
     assert res["final"]["user_files"] == 2 * sum(1 for st, _ in expected.values() if st == "ok")
     assert res["final"]["user_files_removed"] == 0
@@ -92,6 +94,30 @@ def test_a_tmpfs_that_does_not_remount_falls_back_to_the_write_limit(chaos, tmp_
     res = chaos._mount(tmp_path / "out", 1 << 20)
     assert res == (False, "a tmpfs mounts here but mount -o remount,size=... exits 32")
     assert [c[0] for c in calls] == ["mount", "mount", "umount"] and calls[-1][-1] == str(tmp_path / "out")
+
+
+def test_a_tmpfs_that_will_not_shrink_falls_back_to_the_write_limit(chaos, tmp_path, monkeypatch):
+    """CI (stop 37): the tmpfs mounted and remounted at its size, then refused to shrink for the
+    disk-full run (exit 32) and both chaos tests errored. The shrink now asks the tmpfs what it
+    holds (whole pages, not the sum of file sizes), and where it is refused all the same the run
+    keeps the tmpfs and limits the writes instead, saying so."""
+    import subprocess
+    import types
+
+    sizes = []
+
+    def run(cmd, **kw):
+        sizes.append(int(cmd[2].split("size=")[1]))
+        return types.SimpleNamespace(returncode=rc, stdout=b"", stderr=b"")
+
+    monkeypatch.setattr(subprocess, "run", run)
+    monkeypatch.setattr(os, "statvfs", lambda p: types.SimpleNamespace(f_blocks=100, f_bfree=40, f_frsize=4096))
+    rc = 0
+    assert chaos._fill_disk(tmp_path, margin=1000, fsize=5) == (True, None, "disk full: tmpfs (mounted, and remount checked)")
+    assert sizes == [60 * 4096 + 1000]  # the pages in use, plus the margin
+    rc = 32
+    assert chaos._fill_disk(tmp_path, margin=1000, fsize=5) == (
+        False, 5, f"disk full: RLIMIT_FSIZE write limit (tmpfs mounted, but its remount to {60 * 4096 + 1000} bytes exits 32)")
 
 
 # --------------------------------------------------------------------------------------
