@@ -14,8 +14,9 @@ The local run (``meshlab-rnn batch -j 2 --method bnf``, as subprocesses):
    names the worker holding it, which is killed (then the batch) while it is inside that file;
 2. ``--resume`` runs on into an output folder on a small filesystem that fills up (a tmpfs
    of a few MB mounted when this runs as root and may mount and remount it, which is checked
-   right after mounting; otherwise a write limit, ``RLIMIT_FSIZE``, set in the batch process and
-   its workers: the large outputs exceed it; ``faults`` says which and why);
+   right after mounting, then shrunk to the pages it holds plus a margin; otherwise, or where it
+   will not shrink, a write limit, ``RLIMIT_FSIZE``, set in the batch process and its workers:
+   the large outputs exceed it; ``faults`` says which and why);
 3. space is freed (the tmpfs grown, or the limit lifted) and ``--resume`` finishes.
 
 After runs 2 and 3 it checks: every input in the report exactly once (the folder ``x.ply`` is
