@@ -35,15 +35,13 @@ import scipy.sparse as sp
 
 from . import _jit
 from .geometry import normalize_rows
-from .normal_filters import FilterBank, filter_threads, normalize32
+from .normal_filters import FilterBank, filter_threads, neg_half_inv_sq, normalize32
 from .validation import MeshValidationError, check_face_vectors, check_int, check_positive
 
 __all__ = ["CoarseLevel", "coarse_levels", "coarse_filter", "coarse_chain", "MAX_ANGLE"]
 
 #: Two faces (or aggregates) join an aggregate only where their guide normals differ by less (degrees).
 MAX_ANGLE = 35.0
-#: The smallest range sigma the passes use (a smaller one gives the same weights: 1 for equal normals, 0 else).
-_MIN_SIGMA_R = 1e-6
 _CHUNK = 1 << 20  # neighbourhood entries per chunk of the upsampling's range weights
 
 
@@ -179,7 +177,7 @@ def _level_chain(W: sp.csr_matrix, X: np.ndarray, sigma_r: float, checkpoints) -
     indptr, indices = W.indptr.astype(np.int32), W.indices.astype(np.int32)
     ws = W.data.astype(np.float32)
     X = np.ascontiguousarray(X, dtype=np.float32)
-    coef = np.float32(0.0 if math.isinf(sigma_r) else -0.5 / max(sigma_r, _MIN_SIGMA_R) ** 2)
+    coef = neg_half_inv_sq(sigma_r)  # clamped as the fine filters' (-0.0 for inf: no range term)
     jit = _jit.kernels()
     threads = filter_threads()
     if jit is None:
@@ -207,7 +205,7 @@ def _level_chain(W: sp.csr_matrix, X: np.ndarray, sigma_r: float, checkpoints) -
 def _spread(bank: FilterBank, delta: np.ndarray, N: np.ndarray, sigma_r: float, sigma_s: float) -> np.ndarray:
     """Per face, the mean of ``delta`` over its one-ring: the bank's spatial weights times a range term on ``N``."""
     ws = bank.spatial(sigma_s)
-    coef = np.float32(0.0 if math.isinf(sigma_r) else -0.5 / max(sigma_r, _MIN_SIGMA_R) ** 2)
+    coef = neg_half_inv_sq(sigma_r)  # clamped as the fine filters' (-0.0 for inf: no range term)
     delta = np.ascontiguousarray(delta, dtype=np.float32)
     N = np.ascontiguousarray(N, dtype=np.float32)
     out = np.empty_like(delta)

@@ -20,9 +20,9 @@ Package-internal kernel API (no underscore, not in ``__all__``; for the package'
 modules, not for users): :func:`filter_pool` (the shared filter threads),
 :func:`filter_threads` / :func:`thread_share` (how many of them a call uses),
 :func:`columnwise_product` (``W @ X`` column by column, to the bit), :func:`normalize32` (unit rows of
-a float32 array, in place) and
+a float32 array, in place), :func:`neg_half_inv_sq` (a range or spatial sigma's float32 coefficient) and
 :meth:`FilterBank.row_block` (a row block of a neighbourhood matrix, without a copy).
-The descriptors' local frames and the cascade's chunked prediction use them.
+The descriptors' local frames, the coarse levels and the cascade's chunked prediction use them.
 """
 
 from __future__ import annotations
@@ -124,11 +124,12 @@ def filter_pool(n: int) -> ThreadPoolExecutor:
         return _pools[n]
 
 
-def _neg_half_inv_sq(sigma: float) -> np.float32:
+def neg_half_inv_sq(sigma: float) -> np.float32:
     """``-1 / (2 sigma^2)`` as float32, clamped so that tiny or huge sigmas neither overflow nor divide by 0.
 
     With the clamp, ``0 * coef`` stays 0 (weight 1 for identical values) and any
-    representable nonzero squared difference still gets weight ~0 for tiny sigmas.
+    representable nonzero squared difference still gets weight ~0 for tiny sigmas; ``sigma = inf``
+    gives -0.0 (weight 1: no range term).
     """
     return np.float32(max(-0.5 / sigma / sigma, -1e30))
 
@@ -314,7 +315,7 @@ class FilterBank:
         """Per-entry weight ``A_j exp(-|c_i-c_j|^2 / 2 sigma_s^2)``, sigma_s relative to the scale."""
         sigma_s = check_positive(sigma_s, "sigma_s")
         if sigma_s not in self._spatial:
-            self._spatial[sigma_s] = self.area_j * np.exp(self.dist2 * _neg_half_inv_sq(sigma_s))
+            self._spatial[sigma_s] = self.area_j * np.exp(self.dist2 * neg_half_inv_sq(sigma_s))
         return self._spatial[sigma_s]
 
     @cached_property
@@ -384,7 +385,7 @@ class FilterBank:
         is the range coefficient ``-1 / (2 sigma_r^2)`` itself (``sigma_r`` is not read).
         """
         if S is not None:
-            coef = _neg_half_inv_sq(sigma_r) if coef is None else np.float32(coef)
+            coef = neg_half_inv_sq(sigma_r) if coef is None else np.float32(coef)
         jit = self._jit()
         if jit is not None:
             return self._filter_jit(jit, X, sigma_s, S, coef)
@@ -460,7 +461,7 @@ class FilterBank:
 
         ``coef``, when given, is ``-1 / (2 sigma_r^2)`` itself (then ``sigma_r`` is not read).
         """
-        coef = _neg_half_inv_sq(sigma_r) if coef is None else np.float32(coef)
+        coef = neg_half_inv_sq(sigma_r) if coef is None else np.float32(coef)
         sym = self.context.ring_pairs(self.ring)
         if sym is None:
             return np.multiply(ws, self._range_weights(S, None, coef=coef), out=out)
@@ -475,7 +476,7 @@ class FilterBank:
         di = np.take(flat, self.rows[e0:e1]).view(np.float32).reshape(-1, 4)
         dj = np.take(flat, self.indices[e0:e1]).view(np.float32).reshape(-1, 4)
         d2 = _sq_dist(di, dj, out=np.empty(di.shape[0], np.float32))
-        np.multiply(d2, _neg_half_inv_sq(sigma_r) if coef is None else coef, out=d2)
+        np.multiply(d2, neg_half_inv_sq(sigma_r) if coef is None else coef, out=d2)
         return np.exp(d2, out=d2)
 
     def smooth(self, N: np.ndarray, sigma_s: float) -> np.ndarray:
@@ -634,7 +635,7 @@ class FilterBank:
             return out
         m, K = self.context.n_faces, len(sigma_rs)
         modes = np.array([_SPATIAL if math.isinf(sr) else _RANGE for sr in sigma_rs], np.int8)
-        coefs = np.array([0.0 if math.isinf(sr) else _neg_half_inv_sq(sr) for sr in sigma_rs], np.float32)
+        coefs = np.array([0.0 if math.isinf(sr) else neg_half_inv_sq(sr) for sr in sigma_rs], np.float32)
         X = np.empty((m, K, 3), np.float32)
         X[:] = np.asarray(N0, dtype=np.float32)[:, None, :]
         out: list[list[np.ndarray]] = [[] for _ in range(K)]
